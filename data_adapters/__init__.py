@@ -1,0 +1,23 @@
+"""Readers and writers that turn logged clips into the canonical form (SPEC B.1)."""
+
+from .canonical import (
+    SCHEMA_VERSION,
+    CanonicalDataset,
+    Clip,
+    EgoPoses,
+    Obstacles,
+    VehicleGeometry,
+    write_dataset,
+)
+from .errors import InputError
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "CanonicalDataset",
+    "Clip",
+    "EgoPoses",
+    "InputError",
+    "Obstacles",
+    "VehicleGeometry",
+    "write_dataset",
+]

@@ -1,0 +1,574 @@
+"""The canonical clip form and its Parquet layout (SPEC B.1).
+
+A dataset is a directory holding four tables, each a Parquet file (``clips.parquet``) or a
+directory of Parquet parts (``clips/``): ``clips``, ``vehicle``, ``ego_poses`` and ``obstacles``.
+Rows are sorted by ``(clip_id, t_us)``; the reader streams the tables side by side and yields one
+:class:`Clip` at a time, so memory is bounded by the largest clip, never the dataset.
+
+Units: metres, radians, m/s; time stamps are int64 microseconds on the clip clock (may be
+negative). Poses and boxes are in the clip's world frame: ego poses are the rear-axle point, boxes
+are centred on the box centre.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+
+from .errors import InputError
+
+SCHEMA_VERSION = "1"
+SCHEMA_VERSION_KEY = b"navsim_lite.schema_version"
+TABLES = ("clips", "vehicle", "ego_poses", "obstacles")
+
+# (name, arrow type) — required then optional, per table.
+_STR = pa.string()
+_I64 = pa.int64()
+_F64 = pa.float64()
+REQUIRED: dict[str, list[tuple[str, pa.DataType]]] = {
+    "clips": [("clip_id", _STR), ("source", _STR)],
+    "vehicle": [
+        ("clip_id", _STR),
+        ("length", _F64),
+        ("width", _F64),
+        ("wheelbase", _F64),
+        ("rear_axle_to_bbox_center", _F64),
+    ],
+    "ego_poses": [("clip_id", _STR), ("t_us", _I64), ("x", _F64), ("y", _F64), ("yaw", _F64)],
+    "obstacles": [
+        ("clip_id", _STR),
+        ("t_us", _I64),
+        ("track_id", _STR),
+        ("label_class", _STR),
+        ("x", _F64),
+        ("y", _F64),
+        ("yaw", _F64),
+        ("length", _F64),
+        ("width", _F64),
+    ],
+}
+OPTIONAL: dict[str, list[tuple[str, pa.DataType]]] = {
+    "clips": [("label_t_min_us", _I64), ("label_t_max_us", _I64)],
+    "vehicle": [("height", _F64)],
+    "ego_poses": [("z", _F64), ("vx", _F64), ("vy", _F64), ("speed", _F64)],
+    "obstacles": [("z", _F64), ("height", _F64), ("source", _STR)],
+}
+
+
+@dataclass(frozen=True)
+class VehicleGeometry:
+    """Ego vehicle geometry in metres. ``rear_axle_to_bbox_center`` is ℓr, the forward offset of
+    the bounding-box centre (which stands in for the centre of gravity) from the rear axle."""
+
+    length: float
+    width: float
+    wheelbase: float
+    rear_axle_to_bbox_center: float
+    height: float | None = None
+
+
+@dataclass
+class EgoPoses:
+    """Recorded ego rear-axle poses, world frame. Optional columns are ``None`` when absent from
+    the table; a null value inside a present column is NaN."""
+
+    t_us: np.ndarray  # int64, strictly increasing
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    z: np.ndarray | None = None
+    vx: np.ndarray | None = None  # world frame, m/s
+    vy: np.ndarray | None = None
+    speed: np.ndarray | None = None  # m/s
+
+    def __len__(self) -> int:
+        return int(self.t_us.shape[0])
+
+
+@dataclass
+class Obstacles:
+    """Recorded obstacle boxes, world frame, one row per (track, observation time)."""
+
+    t_us: np.ndarray  # int64
+    track_id: np.ndarray  # object array of str
+    label_class: np.ndarray  # object array of str
+    x: np.ndarray  # box centre
+    y: np.ndarray
+    yaw: np.ndarray
+    length: np.ndarray  # along the box heading
+    width: np.ndarray
+    z: np.ndarray | None = None
+    height: np.ndarray | None = None
+    source: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.t_us.shape[0])
+
+    @staticmethod
+    def empty() -> Obstacles:
+        f = np.zeros(0, dtype=np.float64)
+        s = np.zeros(0, dtype=object)
+        return Obstacles(np.zeros(0, dtype=np.int64), s, s.copy(), f, f.copy(), f.copy(),
+                         f.copy(), f.copy())
+
+
+@dataclass
+class Clip:
+    """One logged clip in canonical form.
+
+    ``label_t_min_us``/``label_t_max_us`` bound the obstacle-label coverage; both ``None`` means the
+    clip has no obstacle labels at all ("unknown traffic", never "empty road"). ``vehicle`` is
+    ``None`` when the clip has no vehicle metadata. ``attrs`` holds extra ``clips`` columns
+    (e.g. a scenario tag) for slicing reports.
+    """
+
+    clip_id: str
+    source: str
+    ego: EgoPoses
+    obstacles: Obstacles
+    vehicle: VehicleGeometry | None
+    label_t_min_us: int | None = None
+    label_t_max_us: int | None = None
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def has_labels(self) -> bool:
+        return self.label_t_min_us is not None and self.label_t_max_us is not None
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+
+
+def _table_path(root: Path, name: str) -> Path | None:
+    for cand in (root / f"{name}.parquet", root / name):
+        if cand.exists():
+            return cand
+    return None
+
+
+def _check_schema(name: str, path: Path, schema: pa.Schema) -> list[str]:
+    """Check required columns and dtypes; return the optional columns present."""
+    for col, typ in REQUIRED[name]:
+        if col not in schema.names:
+            raise InputError(f"missing required column '{col}' in table '{name}'",
+                             file=str(path), field=col)
+        _check_type(name, path, col, schema.field(col).type, typ)
+    present = []
+    for col, typ in OPTIONAL[name]:
+        if col in schema.names:
+            _check_type(name, path, col, schema.field(col).type, typ)
+            present.append(col)
+    return present
+
+
+def _check_type(name: str, path: Path, col: str, got: pa.DataType, want: pa.DataType) -> None:
+    if pa.types.is_dictionary(got):
+        got = got.value_type
+    ok = (
+        (pa.types.is_string(want) and (pa.types.is_string(got) or pa.types.is_large_string(got)))
+        or (pa.types.is_int64(want) and pa.types.is_integer(got))
+        or (pa.types.is_float64(want) and (pa.types.is_floating(got) or pa.types.is_integer(got)))
+    )
+    if not ok:
+        raise InputError(f"column '{col}' of table '{name}' has type {got}, expected {want}",
+                         file=str(path), field=col)
+
+
+class _TableStream:
+    """Sequential reader of one table that yields ``(clip_id, pyarrow.Table)`` groups in file
+    order, checking that rows are grouped and sorted by clip_id."""
+
+    def __init__(self, name: str, path: Path, columns: list[str]) -> None:
+        self.name = name
+        self.path = path
+        self.columns = columns
+        self._dataset = ds.dataset(str(path), format="parquet")
+        self._batches = self._dataset.to_batches(columns=columns, batch_size=65536)
+        self._pending: list[pa.Table] = []
+        self._buffer: pa.Table | None = None
+        self._row0 = 0  # global row index of the first row in _buffer
+        self._last_clip: str | None = None
+        self._exhausted = False
+
+    def _fill(self) -> bool:
+        while self._buffer is None or self._buffer.num_rows == 0:
+            try:
+                batch = next(self._batches)
+            except StopIteration:
+                self._exhausted = True
+                return False
+            tbl = pa.Table.from_batches([batch])
+            col = tbl.column("clip_id")
+            if pa.types.is_dictionary(col.type):
+                tbl = tbl.set_column(0, "clip_id", col.cast(pa.string()))
+            self._buffer = tbl
+        return True
+
+    def peek(self) -> str | None:
+        if not self._fill():
+            return None
+        return self._buffer.column("clip_id")[0].as_py()
+
+    def take(self) -> tuple[str, pa.Table, int]:
+        """Return the next clip's rows and the global index of its first row."""
+        assert self._fill()
+        cid = self._buffer.column("clip_id")[0].as_py()
+        if self._last_clip is not None and cid <= self._last_clip:
+            raise InputError(
+                f"rows are not sorted by clip_id (clip '{cid}' follows '{self._last_clip}')",
+                file=str(self.path), row=self._row0, field="clip_id")
+        parts = []
+        start_row = self._row0
+        while self._fill():
+            ids = self._buffer.column("clip_id")
+            same = pc.equal(ids, cid)
+            n = self._buffer.num_rows
+            # rows of this clip are contiguous at the start of the buffer
+            first_other = pc.index(same, False).as_py()
+            k = n if first_other == -1 else first_other
+            parts.append(self._buffer.slice(0, k))
+            self._buffer = self._buffer.slice(k)
+            self._row0 += k
+            if k < n:
+                break
+        self._last_clip = cid
+        return cid, pa.concat_tables(parts), start_row
+
+
+class CanonicalDataset:
+    """A canonical dataset directory, opened and schema-checked; clips are read lazily."""
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise InputError("dataset directory does not exist", file=str(self.root))
+        self.paths: dict[str, Path] = {}
+        self.optional: dict[str, list[str]] = {}
+        for name in TABLES:
+            p = _table_path(self.root, name)
+            if p is None:
+                raise InputError(f"missing table '{name}' ({name}.parquet or {name}/)",
+                                 file=str(self.root))
+            schema = ds.dataset(str(p), format="parquet").schema
+            self.optional[name] = _check_schema(name, p, schema)
+            self.paths[name] = p
+        clips_schema = ds.dataset(str(self.paths["clips"]), format="parquet").schema
+        known = {c for c, _ in REQUIRED["clips"] + OPTIONAL["clips"]}
+        self.clip_attr_columns = [c for c in clips_schema.names if c not in known]
+        clips_tbl = ds.dataset(str(self.paths["clips"]), format="parquet").to_table(
+            columns=["clip_id"])
+        self.clip_ids: list[str] = [str(c) for c in clips_tbl.column("clip_id").to_pylist()]
+        for i, cid in enumerate(self.clip_ids):
+            if cid is None or cid == "None":
+                raise InputError("null clip_id", file=str(self.paths["clips"]), row=i,
+                                 field="clip_id")
+            if i and cid <= self.clip_ids[i - 1]:
+                raise InputError(
+                    f"clips are not sorted by clip_id or repeat ('{cid}' after "
+                    f"'{self.clip_ids[i - 1]}')", file=str(self.paths["clips"]), row=i,
+                    field="clip_id")
+
+    def __len__(self) -> int:
+        return len(self.clip_ids)
+
+    def fingerprint(self) -> str:
+        """sha256 over every Parquet file's relative path, size and content."""
+        h = hashlib.sha256()
+        for name in TABLES:
+            p = self.paths[name]
+            files = [p] if p.is_file() else sorted(f for f in p.rglob("*.parquet"))
+            for f in files:
+                h.update(str(f.relative_to(self.root)).encode())
+                with open(f, "rb") as fh:
+                    for chunk in iter(lambda: fh.read(1 << 20), b""):
+                        h.update(chunk)
+        return h.hexdigest()
+
+    def _columns(self, name: str) -> list[str]:
+        cols = [c for c, _ in REQUIRED[name]] + self.optional[name]
+        if name == "clips":
+            cols += self.clip_attr_columns
+        return cols
+
+    def iter_clips(self, clip_ids: Iterable[str] | None = None) -> Iterator[Clip]:
+        """Yield clips in clip_id order, streaming all four tables side by side.
+
+        ``clip_ids``, when given, restricts which clips are built (others are read past)."""
+        wanted = None if clip_ids is None else set(clip_ids)
+        streams = {n: _TableStream(n, self.paths[n], self._columns(n)) for n in TABLES}
+        known = set(self.clip_ids)
+        for cid in self.clip_ids:
+            groups: dict[str, tuple[pa.Table, int] | None] = {}
+            for name in TABLES:
+                st = streams[name]
+                while True:
+                    head = st.peek()
+                    if head is not None and head < cid:
+                        raise InputError(f"clip '{head}' is not listed in the clips table",
+                                         file=str(st.path), row=st._row0, field="clip_id")
+                    break
+                if head == cid:
+                    _, tbl, row0 = st.take()
+                    groups[name] = (tbl, row0)
+                else:
+                    groups[name] = None
+            if wanted is not None and cid not in wanted:
+                continue
+            yield self._build(cid, groups)
+        for name in ("vehicle", "ego_poses", "obstacles"):
+            head = streams[name].peek()
+            if head is not None:
+                what = "is not listed in the clips table" if head not in known else \
+                    "rows are not sorted by clip_id"
+                raise InputError(f"clip '{head}' {what}", file=str(streams[name].path),
+                                 row=streams[name]._row0, field="clip_id")
+
+    def read_clip(self, clip_id: str) -> Clip:
+        """Read a single clip by filtering each table (random access)."""
+        if clip_id not in set(self.clip_ids):
+            raise InputError(f"unknown clip '{clip_id}'", file=str(self.root), field="clip_id")
+        groups = {}
+        for name in TABLES:
+            dset = ds.dataset(str(self.paths[name]), format="parquet")
+            tbl = dset.to_table(columns=self._columns(name),
+                                filter=pc.field("clip_id") == clip_id)
+            groups[name] = (tbl, -1) if tbl.num_rows else None
+        return self._build(clip_id, groups)
+
+    # ----------------------------------------------------------------------------------------
+    def _build(self, cid: str, groups: dict[str, tuple[pa.Table, int] | None]) -> Clip:
+        clips_tbl, crow = groups["clips"]
+        if clips_tbl.num_rows != 1:
+            raise InputError(f"clip '{cid}' appears {clips_tbl.num_rows} times",
+                             file=str(self.paths["clips"]), row=crow, field="clip_id")
+        crow_d = clips_tbl.to_pylist()[0]
+        lo, hi = crow_d.get("label_t_min_us"), crow_d.get("label_t_max_us")
+        if (lo is None) != (hi is None):
+            raise InputError("label_t_min_us and label_t_max_us must both be set or both null",
+                             file=str(self.paths["clips"]), row=crow, field="label_t_min_us")
+        if lo is not None and hi < lo:
+            raise InputError("label_t_max_us < label_t_min_us",
+                             file=str(self.paths["clips"]), row=crow, field="label_t_max_us")
+        attrs = {c: crow_d.get(c) for c in self.clip_attr_columns}
+        vehicle = self._vehicle(cid, groups["vehicle"])
+        ego = self._ego(cid, groups["ego_poses"])
+        obstacles = self._obstacles(cid, groups["obstacles"])
+        return Clip(clip_id=cid, source=str(crow_d["source"]), ego=ego, obstacles=obstacles,
+                    vehicle=vehicle, label_t_min_us=lo, label_t_max_us=hi, attrs=attrs)
+
+    def _vehicle(self, cid: str, group) -> VehicleGeometry | None:
+        if group is None:
+            return None
+        tbl, row0 = group
+        path = str(self.paths["vehicle"])
+        if tbl.num_rows != 1:
+            raise InputError(f"clip '{cid}' has {tbl.num_rows} vehicle rows", file=path,
+                             row=row0, field="clip_id")
+        d = tbl.to_pylist()[0]
+        for key in ("length", "width", "wheelbase"):
+            v = d[key]
+            if v is None or not np.isfinite(v) or v <= 0:
+                raise InputError(f"vehicle {key} must be a positive finite number, got {v}",
+                                 file=path, row=row0, field=key)
+        lr = d["rear_axle_to_bbox_center"]
+        if lr is None or not np.isfinite(lr):
+            raise InputError(f"rear_axle_to_bbox_center must be finite, got {lr}", file=path,
+                             row=row0, field="rear_axle_to_bbox_center")
+        return VehicleGeometry(float(d["length"]), float(d["width"]), float(d["wheelbase"]),
+                               float(lr), None if d.get("height") is None else float(d["height"]))
+
+    def _ego(self, cid: str, group) -> EgoPoses:
+        path = str(self.paths["ego_poses"])
+        if group is None:
+            f = np.zeros(0)
+            return EgoPoses(np.zeros(0, dtype=np.int64), f, f.copy(), f.copy())
+        tbl, row0 = group
+        cols = {c: _np(tbl, c, path, row0, required=(c in ("t_us", "x", "y", "yaw")))
+                for c in ["t_us", "x", "y", "yaw"] + self.optional["ego_poses"]}
+        t = cols["t_us"]
+        bad = np.flatnonzero(np.diff(t) <= 0)
+        if bad.size:
+            raise InputError("egomotion time stamps are not strictly increasing",
+                             file=path, row=_row(row0, bad[0] + 1), field="t_us")
+        return EgoPoses(t_us=t, x=cols["x"], y=cols["y"], yaw=cols["yaw"], z=cols.get("z"),
+                        vx=cols.get("vx"), vy=cols.get("vy"), speed=cols.get("speed"))
+
+    def _obstacles(self, cid: str, group) -> Obstacles:
+        if group is None:
+            return Obstacles.empty()
+        tbl, row0 = group
+        path = str(self.paths["obstacles"])
+        req = ["t_us", "x", "y", "yaw", "length", "width"]
+        cols = {c: _np(tbl, c, path, row0, required=c in req)
+                for c in req + [c for c in self.optional["obstacles"] if c != "source"]}
+        for key in ("length", "width"):
+            bad = np.flatnonzero(~(cols[key] > 0))
+            if bad.size:
+                raise InputError(f"box {key} must be positive, got {cols[key][bad[0]]}",
+                                 file=path, row=_row(row0, bad[0]), field=key)
+        track = _str_col(tbl, "track_id", path, row0)
+        cls = _str_col(tbl, "label_class", path, row0)
+        order = np.lexsort((cols["t_us"], track))
+        ts, tr = cols["t_us"][order], track[order]
+        same = tr[1:] == tr[:-1]
+        bad = np.flatnonzero(same & (np.diff(ts) <= 0))
+        if bad.size:
+            raise InputError(
+                f"time stamps of track '{tr[bad[0] + 1]}' are not strictly increasing",
+                file=path, row=_row(row0, order[bad[0] + 1]), field="t_us")
+        src = _str_col(tbl, "source", path, row0, nullable=True) \
+            if "source" in self.optional["obstacles"] else None
+        return Obstacles(t_us=cols["t_us"], track_id=track, label_class=cls, x=cols["x"],
+                         y=cols["y"], yaw=cols["yaw"], length=cols["length"],
+                         width=cols["width"], z=cols.get("z"), height=cols.get("height"),
+                         source=src)
+
+
+def _row(row0: int, i: int) -> int | None:
+    return None if row0 < 0 else int(row0 + i)
+
+
+def _np(tbl: pa.Table, col: str, path: str, row0: int, required: bool) -> np.ndarray:
+    arr = tbl.column(col)
+    if arr.null_count and required:
+        i = pc.index(pc.is_null(arr), True).as_py()
+        raise InputError("null value in a required column", file=path, row=_row(row0, i),
+                         field=col)
+    if col == "t_us":
+        return arr.to_numpy().astype(np.int64)
+    out = arr.cast(pa.float64()).to_numpy(zero_copy_only=False).astype(np.float64)
+    if required:
+        bad = np.flatnonzero(~np.isfinite(out))
+        if bad.size:
+            raise InputError(f"non-finite value {out[bad[0]]}", file=path,
+                             row=_row(row0, bad[0]), field=col)
+    return out
+
+
+def _str_col(tbl: pa.Table, col: str, path: str, row0: int, nullable: bool = False) -> np.ndarray:
+    arr = tbl.column(col)
+    if pa.types.is_dictionary(arr.type):
+        arr = arr.cast(pa.string())
+    if arr.null_count and not nullable:
+        i = pc.index(pc.is_null(arr), True).as_py()
+        raise InputError("null value in a required column", file=path, row=_row(row0, i),
+                         field=col)
+    return np.array(arr.to_pylist(), dtype=object)
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+
+
+def _schema(name: str, optional: list[str], extra: list[tuple[str, pa.DataType]] = ()):
+    fields = [pa.field(c, t) for c, t in REQUIRED[name]]
+    fields += [pa.field(c, t) for c, t in OPTIONAL[name] if c in optional]
+    fields += [pa.field(c, t) for c, t in extra]
+    return pa.schema(fields, metadata={SCHEMA_VERSION_KEY: SCHEMA_VERSION.encode()})
+
+
+def _attr_type(v: Any) -> pa.DataType:
+    if isinstance(v, bool):
+        return pa.bool_()
+    if isinstance(v, int):
+        return pa.int64()
+    if isinstance(v, float):
+        return pa.float64()
+    return pa.string()
+
+
+def write_dataset(root: str | os.PathLike, clips: Iterable[Clip]) -> int:
+    """Write clips (in increasing clip_id order) as a canonical dataset; returns the clip count.
+
+    Streams: each clip is written as it arrives, one row group per clip and table. Files are
+    written under temporary names and renamed at the end, so a failed write leaves no dataset
+    that looks complete."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    writers: dict[str, pq.ParquetWriter] = {}
+    tmp = {n: root / f".{n}.parquet.tmp" for n in TABLES}
+    n = 0
+    last = None
+    try:
+        for clip in clips:
+            if last is not None and clip.clip_id <= last:
+                raise ValueError(f"clips must be written in increasing clip_id order "
+                                 f"('{clip.clip_id}' after '{last}')")
+            last = clip.clip_id
+            tables = _clip_tables(clip)
+            if not writers:
+                extra = [(k, _attr_type(v)) for k, v in clip.attrs.items()]
+                schemas = {
+                    "clips": _schema("clips", ["label_t_min_us", "label_t_max_us"], extra),
+                    "vehicle": _schema("vehicle", ["height"]),
+                    "ego_poses": _schema("ego_poses", ["z", "vx", "vy", "speed"]),
+                    "obstacles": _schema("obstacles", ["z", "height", "source"]),
+                }
+                for name in TABLES:
+                    writers[name] = pq.ParquetWriter(str(tmp[name]), schemas[name])
+            for name in TABLES:
+                w = writers[name]
+                w.write_table(pa.Table.from_pydict(tables[name], schema=w.schema))
+            n += 1
+        if not writers:
+            raise ValueError("no clips to write")
+    except BaseException:
+        for w in writers.values():
+            w.close()
+        for p in tmp.values():
+            p.unlink(missing_ok=True)
+        raise
+    for name in TABLES:
+        writers[name].close()
+        os.replace(tmp[name], root / f"{name}.parquet")
+    return n
+
+
+def _opt(a: np.ndarray | None, n: int) -> list:
+    if a is None:
+        return [None] * n
+    return [None if not np.isfinite(v) else float(v) for v in a]
+
+
+def _clip_tables(c: Clip) -> dict[str, dict[str, list]]:
+    ne, no = len(c.ego), len(c.obstacles)
+    clips = {"clip_id": [c.clip_id], "source": [c.source],
+             "label_t_min_us": [c.label_t_min_us], "label_t_max_us": [c.label_t_max_us]}
+    for k, v in c.attrs.items():
+        clips[k] = [v]
+    if c.vehicle is None:
+        vehicle = {k: [] for k in ("clip_id", "length", "width", "wheelbase",
+                                   "rear_axle_to_bbox_center", "height")}
+    else:
+        v = c.vehicle
+        vehicle = {"clip_id": [c.clip_id], "length": [v.length], "width": [v.width],
+                   "wheelbase": [v.wheelbase],
+                   "rear_axle_to_bbox_center": [v.rear_axle_to_bbox_center],
+                   "height": [v.height]}
+    e = c.ego
+    ego = {"clip_id": [c.clip_id] * ne, "t_us": e.t_us.astype(np.int64), "x": e.x, "y": e.y,
+           "yaw": e.yaw, "z": _opt(e.z, ne), "vx": _opt(e.vx, ne), "vy": _opt(e.vy, ne),
+           "speed": _opt(e.speed, ne)}
+    o = c.obstacles
+    order = np.lexsort((o.track_id.astype(str), o.t_us)) if no else np.zeros(0, dtype=int)
+    obst = {"clip_id": [c.clip_id] * no, "t_us": o.t_us[order].astype(np.int64),
+            "track_id": [str(s) for s in o.track_id[order]],
+            "label_class": [str(s) for s in o.label_class[order]],
+            "x": o.x[order], "y": o.y[order], "yaw": o.yaw[order],
+            "length": o.length[order], "width": o.width[order],
+            "z": _opt(None if o.z is None else o.z[order], no),
+            "height": _opt(None if o.height is None else o.height[order], no),
+            "source": [None] * no if o.source is None else [
+                None if s is None else str(s) for s in o.source[order]]}
+    return {"clips": clips, "vehicle": vehicle, "ego_poses": ego, "obstacles": obst}

@@ -1,0 +1,202 @@
+"""The predictions contract, ``preds.parquet`` (SPEC B.2): writer and validating reader.
+
+One row per scored observation: ``clip_id``, ``t0_us`` and the ego-frame waypoints
+``path_x/path_y`` (Np path waypoints at ``path_spacing_m`` arc-length spacing) and
+``speed_x/speed_y`` (Ns speed waypoints at ``t0 + i·speed_dt_s``), all in metres; optional
+``model``. File metadata carries ``navsim_lite.speed_dt_s`` and ``navsim_lite.path_spacing_m``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from .errors import InputError
+
+SPEED_DT_KEY = b"navsim_lite.speed_dt_s"
+PATH_SPACING_KEY = b"navsim_lite.path_spacing_m"
+DEFAULT_SPEED_DT_S = 0.1
+DEFAULT_PATH_SPACING_M = 1.0
+_LISTS = ("path_x", "path_y", "speed_x", "speed_y")
+
+
+@dataclass
+class Predictions:
+    """Validated predictions, row order as in the file.
+
+    ``path`` is (n, Np, 2) and ``speed`` is (n, Ns, 2), ego frame of each observation, metres."""
+
+    clip_id: np.ndarray  # object array of str
+    t0_us: np.ndarray  # int64
+    path: np.ndarray
+    speed: np.ndarray
+    model: str | None
+    speed_dt_s: float
+    path_spacing_m: float
+    file: str
+
+    def __len__(self) -> int:
+        return int(self.t0_us.shape[0])
+
+
+def write_predictions(
+    path: str | os.PathLike,
+    clip_id,
+    t0_us,
+    path_xy: np.ndarray,
+    speed_xy: np.ndarray,
+    *,
+    model: str | None = None,
+    speed_dt_s: float = DEFAULT_SPEED_DT_S,
+    path_spacing_m: float = DEFAULT_PATH_SPACING_M,
+) -> None:
+    """Write ``preds.parquet`` atomically (temp file + rename).
+
+    ``path_xy``: (n, Np, 2); ``speed_xy``: (n, Ns, 2); ego frame, metres."""
+    path_xy = np.asarray(path_xy, dtype=np.float64)
+    speed_xy = np.asarray(speed_xy, dtype=np.float64)
+    n = len(t0_us)
+    cols = {
+        "clip_id": pa.array([str(c) for c in clip_id], pa.string()),
+        "t0_us": pa.array(np.asarray(t0_us, dtype=np.int64), pa.int64()),
+        "path_x": _list(path_xy[..., 0]),
+        "path_y": _list(path_xy[..., 1]),
+        "speed_x": _list(speed_xy[..., 0]),
+        "speed_y": _list(speed_xy[..., 1]),
+    }
+    if model is not None:
+        cols["model"] = pa.array([model] * n, pa.string())
+    meta = {SPEED_DT_KEY: repr(float(speed_dt_s)).encode(),
+            PATH_SPACING_KEY: repr(float(path_spacing_m)).encode()}
+    table = pa.table(cols).replace_schema_metadata(meta)
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    pq.write_table(table, str(tmp))
+    os.replace(tmp, path)
+
+
+def _list(a: np.ndarray) -> pa.Array:
+    n, k = a.shape
+    return pa.ListArray.from_arrays(pa.array(np.arange(0, n * k + 1, k, dtype=np.int32)),
+                                    pa.array(a.reshape(-1), pa.float64()))
+
+
+def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
+                     expect_ns: int | None = None) -> Predictions:
+    """Read and validate ``preds.parquet``.
+
+    Raises :class:`InputError` naming file, row and field for: a missing file or column, an empty
+    file, a null key, duplicate ``(clip_id, t0_us)`` keys, list lengths that differ between rows
+    (or from ``expect_np``/``expect_ns``), and non-finite waypoint values."""
+    path = Path(path)
+    f = str(path)
+    if not path.exists():
+        raise InputError("predictions file does not exist", file=f)
+    try:
+        pf = pq.ParquetFile(str(path))
+    except Exception as exc:  # pyarrow raises several types for a corrupt file
+        raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
+    table = pf.read()
+    for col in ("clip_id", "t0_us") + _LISTS:
+        if col not in table.schema.names:
+            raise InputError(f"missing required column '{col}'", file=f, field=col)
+    if table.num_rows == 0:
+        raise InputError("predictions file has no rows (a run over zero observations)", file=f)
+    meta = table.schema.metadata or {}
+    dt = _meta_float(meta, SPEED_DT_KEY, DEFAULT_SPEED_DT_S, f)
+    spacing = _meta_float(meta, PATH_SPACING_KEY, DEFAULT_PATH_SPACING_M, f)
+
+    cid_col = table.column("clip_id")
+    if pa.types.is_dictionary(cid_col.type):
+        cid_col = cid_col.cast(pa.string())
+    if not (pa.types.is_string(cid_col.type) or pa.types.is_large_string(cid_col.type)):
+        raise InputError(f"clip_id must be a string column, got {cid_col.type}", file=f,
+                         field="clip_id")
+    t_col = table.column("t0_us")
+    if not pa.types.is_integer(t_col.type):
+        raise InputError(f"t0_us must be an integer column (µs), got {t_col.type}", file=f,
+                         field="t0_us")
+    for name, col in (("clip_id", cid_col), ("t0_us", t_col)):
+        if col.null_count:
+            raise InputError("null key", file=f, row=pc.index(pc.is_null(col), True).as_py(),
+                             field=name)
+    clip_id = np.array(cid_col.to_pylist(), dtype=object)
+    t0 = t_col.to_numpy().astype(np.int64)
+
+    order = np.lexsort((t0, clip_id.astype(str)))
+    dup = np.flatnonzero((clip_id[order][1:] == clip_id[order][:-1])
+                         & (t0[order][1:] == t0[order][:-1]))
+    if dup.size:
+        a, b = sorted((int(order[dup[0]]), int(order[dup[0] + 1])))
+        raise InputError(f"duplicate key (clip_id='{clip_id[b]}', t0_us={t0[b]}); first seen "
+                         f"at row {a}", file=f, row=b, field="t0_us")
+
+    arrays = {}
+    for name in _LISTS:
+        arrays[name] = _fixed_list(table.column(name), name, f)
+    np_, ns = arrays["path_x"].shape[1], arrays["speed_x"].shape[1]
+    for a, b in (("path_x", "path_y"), ("speed_x", "speed_y")):
+        if arrays[a].shape != arrays[b].shape:
+            raise InputError(f"{a} and {b} have different lengths", file=f, field=b)
+    for name, want, got in (("path_x", expect_np, np_), ("speed_x", expect_ns, ns)):
+        if want is not None and got != want:
+            raise InputError(f"lists have length {got}, expected {want}", file=f, row=0,
+                             field=name)
+    if ns == 0:
+        raise InputError("speed waypoint lists are empty", file=f, row=0, field="speed_x")
+    model = None
+    if "model" in table.schema.names:
+        models = set(table.column("model").to_pylist())
+        model = ",".join(sorted(str(m) for m in models if m is not None)) or None
+    path_xy = np.stack([arrays["path_x"], arrays["path_y"]], axis=-1)
+    speed_xy = np.stack([arrays["speed_x"], arrays["speed_y"]], axis=-1)
+    return Predictions(clip_id, t0, path_xy, speed_xy, model, dt, spacing, f)
+
+
+def _meta_float(meta: dict, key: bytes, default: float, f: str) -> float:
+    if key not in meta:
+        return default
+    try:
+        v = float(meta[key].decode())
+    except ValueError:
+        raise InputError(f"metadata {key.decode()} is not a number: {meta[key]!r}",
+                         file=f) from None
+    if not (np.isfinite(v) and v > 0):
+        raise InputError(f"metadata {key.decode()} must be positive, got {v}", file=f)
+    return v
+
+
+def _fixed_list(col: pa.ChunkedArray, name: str, f: str) -> np.ndarray:
+    """(n, k) float64 from a list column, checking equal lengths, no nulls, finite values."""
+    arr = col.combine_chunks()
+    if not (pa.types.is_list(arr.type) or pa.types.is_large_list(arr.type)
+            or pa.types.is_fixed_size_list(arr.type)):
+        raise InputError(f"expected a list<float64> column, got {arr.type}", file=f, field=name)
+    if arr.null_count:
+        raise InputError("null list", file=f, row=pc.index(pc.is_null(arr), True).as_py(),
+                         field=name)
+    lengths = pc.list_value_length(arr).to_numpy()
+    if np.any(lengths != lengths[0]):
+        row = int(np.flatnonzero(lengths != lengths[0])[0])
+        raise InputError(f"list has length {lengths[row]}, row 0 has {lengths[0]}", file=f,
+                         row=row, field=name)
+    flat = arr.flatten()
+    if flat.null_count:
+        i = pc.index(pc.is_null(flat), True).as_py()
+        raise InputError("null waypoint value", file=f, row=int(i // max(lengths[0], 1)),
+                         field=name)
+    values = flat.cast(pa.float64()).to_numpy(zero_copy_only=False)
+    k = int(lengths[0])
+    out = values.reshape(len(arr), k)
+    bad = np.argwhere(~np.isfinite(out))
+    if bad.size:
+        r, i = bad[0]
+        raise InputError(f"non-finite waypoint value {out[r, i]} at index {i}", file=f,
+                         row=int(r), field=name)
+    return out

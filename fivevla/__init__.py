@@ -1,0 +1,1 @@
+"""FIVE-VLA model side (the only package that imports torch)."""

@@ -1,0 +1,1 @@
+"""Scoring metrics as pure numpy functions (no files, no CLI)."""

@@ -1,0 +1,50 @@
+"""``navsim-lite`` command line. Each sub-command lives in ``navsim_lite.commands.<name>`` and
+exposes ``add_parser(subparsers)``, which registers the command and sets ``func(args) -> int``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from . import __version__
+from .errors import USER_ERRORS
+
+# Order shown in --help.
+COMMANDS = ("score", "demo", "convert", "observations", "report", "compare", "merge", "verify",
+            "doctor")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="navsim-lite",
+        description="Open-loop, non-reactive NAVSIM-style scoring of driving planners.")
+    parser.add_argument("--version", action="version", version=f"navsim-lite {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            mod = importlib.import_module(f"navsim_lite.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"navsim_lite.commands.{name}":
+                continue  # command not part of this build
+            raise
+        mod.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.argv = list(sys.argv if argv is None else ["navsim-lite", *argv])
+    try:
+        return int(args.func(args) or 0)
+    except USER_ERRORS as exc:
+        print(f"navsim-lite {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"navsim-lite {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

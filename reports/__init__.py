@@ -1,0 +1,1 @@
+"""Tables, plots and HTML pages built from score outputs (reads results only)."""
