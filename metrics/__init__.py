@@ -1,1 +1,36 @@
-"""Scoring metrics as pure numpy functions (no files, no CLI)."""
+"""Scoring metrics as pure numpy functions (no files, no CLI, no torch).
+
+One-call entry: ``metrics.pdms(rollout, boxes, reference_xy)``. Every metric returns a
+:class:`MetricResult` (value or None, the reason when None, and diagnostic facts).
+"""
+
+from .collision import contacts, excluded_at_t0, no_at_fault_collision
+from .comfort import comfort, comfort_channels, savgol_coefficients
+from .config import DEFAULT, ProtocolConfig
+from .displacement import displacement_errors, path_ground_truth
+from .pdms import PDMSResult, aggregate, combine_pdms, pdms
+from .progress import ego_progress
+from .ttc import time_to_collision
+from .types import Boxes, MetricResult, Rollout
+
+__all__ = [
+    "DEFAULT",
+    "Boxes",
+    "MetricResult",
+    "PDMSResult",
+    "ProtocolConfig",
+    "Rollout",
+    "aggregate",
+    "combine_pdms",
+    "comfort",
+    "comfort_channels",
+    "contacts",
+    "displacement_errors",
+    "ego_progress",
+    "excluded_at_t0",
+    "no_at_fault_collision",
+    "path_ground_truth",
+    "pdms",
+    "savgol_coefficients",
+    "time_to_collision",
+]

@@ -1,0 +1,89 @@
+"""Every protocol constant in one frozen object (SPEC A). Its hash goes into every output."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+
+PROTOCOL_NAME = "navsim-lite adapted PDMS (FIVE-VLA NAVSIM-style, non-reactive)"
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """Evaluation settings. Times in seconds, distances in metres, speeds in m/s."""
+
+    # A.2 model output
+    num_path: int = 30  # Np
+    num_speed: int = 30  # Ns
+    speed_dt_s: float = 0.1  # Δ
+    path_spacing_m: float = 1.0
+    # A.3 rollout
+    substeps: int = 5
+    min_lookahead_m: float = 2.0
+    lookahead_time_s: float = 0.2
+    kp: float = 5.0
+    ki: float = 0.01
+    kd: float = 0.03
+    integral_window: int = 5
+    max_accel_mps2: float | None = None  # optional limits, off by default
+    max_decel_mps2: float | None = None
+    max_steer_rad: float | None = None
+    # A.4 boxes
+    max_track_gap_s: float = 0.5
+    stopped_speed_mps: float = 0.005
+    # A.5 metrics
+    ttc_offsets_s: tuple[float, ...] = (0.0, 0.3, 0.6, 0.9)
+    ttc_min_speed_mps: float = 0.005
+    ep_min_reference_m: float = 0.1
+    ep_start: str = "first_pose"  # or "origin": project the t0 position instead of t0+Δ
+    comfort_window: int = 9
+    comfort_order: int = 2
+    comfort_a_long_min: float = -4.05
+    comfort_a_long_max: float = 2.40
+    comfort_a_lat_max: float = 4.89
+    comfort_yaw_rate_max: float = 0.95
+    comfort_yaw_rate_min_speed: float = 0.5
+    comfort_max_violations: int = 1
+    # A.6 PDMS weights
+    weight_ep: float = 5.0
+    weight_ttc: float = 5.0
+    weight_comfort: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.ep_start not in ("first_pose", "origin"):
+            raise ValueError(f"ep_start must be 'first_pose' or 'origin', got {self.ep_start!r}")
+        if self.comfort_window % 2 != 1 or self.comfort_window <= self.comfort_order:
+            raise ValueError("comfort_window must be odd and larger than comfort_order")
+        for name in ("num_speed", "substeps", "integral_window"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1")
+
+    @property
+    def horizon_s(self) -> float:
+        return self.num_speed * self.speed_dt_s
+
+    @property
+    def dt_us(self) -> int:
+        return int(round(self.speed_dt_s * 1e6))
+
+    @property
+    def ttc_offsets_us(self) -> tuple[int, ...]:
+        return tuple(int(round(o * 1e6)) for o in self.ttc_offsets_s)
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["ttc_offsets_s"] = list(self.ttc_offsets_s)
+        return d
+
+    def hash(self) -> str:
+        """sha256 of the canonical JSON of all settings (and the protocol name)."""
+        blob = json.dumps({"protocol": PROTOCOL_NAME, **self.as_dict()}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    def replace(self, **changes) -> ProtocolConfig:
+        return dataclasses.replace(self, **changes)
+
+
+DEFAULT = ProtocolConfig()

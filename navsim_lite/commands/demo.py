@@ -1,0 +1,43 @@
+"""``navsim-lite demo [--out DIR]``: synthetic dataset → baselines → scores → comparison."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..baselines import BASELINES, write_baseline
+from ..display import summary_table
+from ..pipeline import open_dataset, score
+from ..synthetic import write_synthetic_dataset
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="generate a synthetic dataset, score the baselines, compare",
+                       description="The main job on an embedded default: writes a seeded "
+                                   "synthetic dataset, runs the baseline planners, scores each "
+                                   "and prints the comparison table.")
+    p.add_argument("--out", default="navsim_lite_demo", help="output directory "
+                                                            "(default: %(default)s)")
+    p.add_argument("--repeats", type=int, default=2, help="clips per scenario (default: 2)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--engine", default="reference", help="scoring engine")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    data = out / "data"
+    n = write_synthetic_dataset(data, repeats=args.repeats, seed=args.seed)
+    print(f"synthetic dataset: {n} clips in {data}")
+    dataset = open_dataset(data)
+    summaries = []
+    for name in BASELINES:
+        preds = out / "preds" / f"{name}.parquet"
+        preds.parent.mkdir(parents=True, exist_ok=True)
+        rows = write_baseline(dataset, name, preds)
+        res = score(preds, data, out / "runs" / name, engine=args.engine, command=args.argv)
+        summaries.append((name, res.summary))
+        print(f"  {name}: {rows} observations scored → {out / 'runs' / name}")
+    print()
+    print(summary_table(summaries))
+    return 0

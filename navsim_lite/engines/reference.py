@@ -1,0 +1,51 @@
+"""Reference engine: the protocol as written, one observation at a time.
+
+It is slow on purpose: every step reads like SPEC A, and the fast engine must agree with it
+exactly (``tests/test_engines_differential.py``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from data_adapters.canonical import Clip
+from metrics.config import ProtocolConfig
+from metrics.displacement import displacement_errors, path_ground_truth
+from metrics.pdms import pdms
+
+from ..results import failure_row, is_failure, score_row, skipped_row
+from ..rollout import simulate
+from ..scene import EGO_SHORT_PATH, ObservationSkipped, build_scene, clip_tracks, sample_speeds
+
+
+class ReferenceEngine:
+    name = "reference"
+
+    def __init__(self, config: ProtocolConfig) -> None:
+        self.config = config
+
+    def score_clip(self, clip: Clip, t0_us: np.ndarray, path_xy: np.ndarray,
+                   speed_xy: np.ndarray, model: str | None) -> tuple[list[dict], list[dict]]:
+        """Score the observations of one clip. ``path_xy`` (n, Np, 2), ``speed_xy`` (n, Ns, 2),
+        ego frame. Returns (score rows, failure detail rows), in the order of ``t0_us``."""
+        cfg = self.config
+        tracks = clip_tracks(clip)
+        speeds = sample_speeds(clip.ego) if len(clip.ego) else np.zeros(0)
+        rows, failures = [], []
+        for i, t0 in enumerate(t0_us):
+            try:
+                scene = build_scene(clip, tracks, int(t0), speeds, cfg)
+            except ObservationSkipped as skip:
+                rows.append(skipped_row(clip.clip_id, int(t0), model, skip.reason))
+                continue
+            rollout = simulate(path_xy[i], speed_xy[i], scene.speed0, scene.vehicle, cfg)
+            res = pdms(rollout, scene.boxes, scene.ep_reference_xy, cfg,
+                       reference_reason=scene.ep_reference_reason)
+            ade_s, fde_s = displacement_errors(speed_xy[i], scene.expert_speed_xy,
+                                               scene.expert_speed_reason)
+            gt_path = path_ground_truth(scene.path_polyline_xy, cfg.num_path, cfg.path_spacing_m)
+            ade_p, fde_p = displacement_errors(path_xy[i], gt_path, EGO_SHORT_PATH)
+            row = score_row(scene, model, res, ade_s, fde_s, ade_p, fde_p)
+            rows.append(row)
+            if is_failure(row):
+                failures.append(failure_row(scene, row, rollout, path_xy[i], speed_xy[i], cfg))
+        return rows, failures

@@ -1,0 +1,216 @@
+"""Seeded synthetic scenarios written as canonical clips (for tests, the demo and benchmarks).
+
+Each scenario is built in a local road frame (lane along +x, left lane at y = +3.5 m) and then
+placed in the clip's world frame by a seeded rigid transform, so every test also exercises the
+world → ego transforms. Clips are sampled at 10 Hz from t = −1 s (history) to ``duration_s``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from data_adapters.canonical import Clip, EgoPoses, Obstacles, VehicleGeometry, write_dataset
+
+SCENARIOS = (
+    "straight", "curve", "stopped_lead", "braking_lead", "cut_in", "crossing_pedestrian",
+    "parked_cars", "approach_from_behind", "oncoming", "no_labels", "no_vehicle",
+)
+EGO = VehicleGeometry(length=4.8, width=1.9, wheelbase=2.9, rear_axle_to_bbox_center=1.4,
+                      height=1.6)
+DT_US = 100_000
+_FINE = 0.001  # s, integration step of the generator
+
+
+def _ramp(t, t0, t1, v0, v1):
+    w = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
+    return v0 + (v1 - v0) * w
+
+
+def _brake(t, t_start, v0, decel):
+    return np.maximum(0.0, v0 - decel * np.maximum(0.0, t - t_start))
+
+
+@dataclass
+class _Track:
+    tid: str
+    cls: str
+    length: float
+    width: float
+    fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]  # t -> x, y, yaw
+    t_from: float = -np.inf
+    t_to: float = np.inf
+    offset_us: int = 0  # staggered sampling
+    gap: tuple[float, float] | None = None  # no observations in (a, b)
+
+
+def _integrate(speed_fn, curvature: float, t: np.ndarray):
+    """Ego rear-axle trajectory in the road frame for a speed profile and constant curvature."""
+    tf = np.arange(t[0], t[-1] + _FINE / 2, _FINE)
+    v = speed_fn(tf)
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * _FINE)])
+    s -= np.interp(0.0, tf, s)  # s = 0 at t = 0
+    if curvature == 0.0:
+        x, y, yaw = s, np.zeros_like(s), np.zeros_like(s)
+    else:
+        r = 1.0 / curvature
+        yaw = s * curvature
+        x, y = r * np.sin(yaw), r * (1.0 - np.cos(yaw))
+    pick = lambda a: np.interp(t, tf, a)  # noqa: E731
+    return pick(x), pick(y), pick(yaw), pick(v)
+
+
+def _lane_track(tid, cls, x_fn, y_fn, yaw=0.0, length=4.5, width=1.9, **kw) -> _Track:
+    def fn(t):
+        x, y = x_fn(t), y_fn(t)
+        return x, y, np.full_like(x, yaw)
+    return _Track(tid, cls, length, width, fn, **kw)
+
+
+def _const(v):
+    return lambda t: np.full_like(np.asarray(t, dtype=float), v)
+
+
+def _pos_from_speed(x0, speed_fn):
+    def fn(t):
+        t = np.asarray(t, dtype=float)
+        tf = np.arange(-2.0, max(float(np.max(t)), 0.0) + 0.01, 0.001)
+        v = speed_fn(tf)
+        s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * 0.001)])
+        s -= np.interp(0.0, tf, s)
+        return x0 + np.interp(t, tf, s)
+    return fn
+
+
+def _scenario(name: str, rng: np.random.Generator):
+    """(speed_fn, curvature, tracks) in the road frame."""
+    tracks: list[_Track] = []
+    curv = 0.0
+    if name in ("straight", "no_labels", "no_vehicle"):
+        speed = _const(10.0 + rng.uniform(-1, 1))
+        tracks.append(_lane_track("far_car", "car", _pos_from_speed(80.0, _const(10.0)),
+                                  _const(3.5), offset_us=30_000))
+    elif name == "curve":
+        speed = _const(8.0)
+        curv = 1.0 / 60.0
+        tracks.append(_lane_track("sign", "unknown", _const(-30.0), _const(-6.0),
+                                  length=0.5, width=0.5))
+    elif name == "stopped_lead":
+        v0, a = 10.0, 3.0
+        # stop with the rear axle at x = 52; the stopped car's centre is at x = 60
+        t_brake = (52.0 - v0**2 / (2 * a)) / v0
+        speed = lambda t: _brake(t, t_brake, v0, a)  # noqa: E731
+        tracks.append(_lane_track("stopped_car", "car", _const(60.0), _const(0.0)))
+    elif name == "braking_lead":
+        speed = lambda t: _brake(t, 3.5, 10.0, 4.0)  # noqa: E731
+        tracks.append(_lane_track("lead", "car", _pos_from_speed(25.0, lambda t: _brake(
+            t, 3.0, 10.0, 4.0)), _const(0.0), offset_us=50_000))
+    elif name == "cut_in":
+        speed = lambda t: _ramp(t, 2.0, 4.0, 12.0, 9.5)  # noqa: E731
+        tracks.append(_lane_track("cutter", "car", _pos_from_speed(20.0, _const(10.0)),
+                                  lambda t: _ramp(t, 2.0, 5.0, 3.5, 0.0)))
+    elif name == "crossing_pedestrian":
+        v0, a = 8.0, 2.5
+        t_brake = (44.0 - v0**2 / (2 * a)) / v0
+        speed = lambda t: _brake(t, t_brake, v0, a)  # noqa: E731
+        tracks.append(_lane_track("ped", "pedestrian", _const(50.0),
+                                  lambda t: -8.0 + 1.4 * np.maximum(0.0, t - 2.0),
+                                  yaw=np.pi / 2, length=0.6, width=0.6, t_from=-0.5))
+    elif name == "parked_cars":
+        speed = _const(9.0)
+        for k, x in enumerate(np.arange(15.0, 130.0, 12.0)):
+            tracks.append(_lane_track(f"parked_{k}", "car", _const(float(x)), _const(-3.0)))
+        tracks.append(_lane_track("parked_gap", "truck", _const(140.0), _const(-3.2),
+                                  length=8.0, width=2.5, gap=(2.0, 3.0)))
+    elif name == "approach_from_behind":
+        speed = _const(8.0)
+        tracks.append(_lane_track("follower", "car", _pos_from_speed(-20.0, _const(14.0)),
+                                  lambda t: _ramp(t, 1.5, 3.5, 0.0, 3.5)))
+    elif name == "oncoming":
+        speed = _const(10.0)
+        for k, x0 in enumerate((40.0, 90.0, 140.0)):
+            tracks.append(_lane_track(f"oncoming_{k}", "car", _pos_from_speed(x0, _const(-12.0)),
+                                      _const(3.6), yaw=np.pi))
+        tracks.append(_lane_track("cyclist", "cyclist", _pos_from_speed(30.0, _const(5.0)),
+                                  _const(-2.2), length=1.8, width=0.7))
+    else:
+        raise ValueError(f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)}")
+    return speed, curv, tracks
+
+
+def make_clip(name: str, clip_id: str, seed: int = 0, duration_s: float = 12.0,
+              speed_source: str = "speed") -> Clip:
+    """One scenario clip. ``speed_source``: which ego speed columns to record: ``speed``,
+    ``velocity`` (world vx, vy only) or ``none`` (scorer falls back to finite differences)."""
+    rng = np.random.default_rng(seed)
+    t_us = np.arange(-1_000_000, int(duration_s * 1e6) + 1, DT_US, dtype=np.int64)
+    t = t_us * 1e-6
+    speed_fn, curv, tracks = _scenario(name, rng)
+    ex, ey, eyaw, ev = _integrate(speed_fn, curv, t)
+    # Seeded rigid placement of the road frame in the world.
+    th = rng.uniform(-np.pi, np.pi)
+    ox, oy = rng.uniform(-500, 500, size=2)
+    c, s = np.cos(th), np.sin(th)
+
+    def place(x, y, yaw):
+        return ox + c * x - s * y, oy + s * x + c * y, np.angle(np.exp(1j * (yaw + th)))
+
+    wx, wy, wyaw = place(ex, ey, eyaw)
+    ego = EgoPoses(t_us=t_us, x=wx, y=wy, yaw=wyaw)
+    if speed_source == "speed":
+        ego.speed = ev
+    elif speed_source == "velocity":
+        ego.vx, ego.vy = ev * np.cos(eyaw + th), ev * np.sin(eyaw + th)
+    elif speed_source != "none":
+        raise ValueError(f"unknown speed_source {speed_source!r}")
+
+    cols: dict[str, list] = {k: [] for k in ("t", "tid", "cls", "x", "y", "yaw", "l", "w")}
+    for tr in tracks:
+        tt_us = t_us + tr.offset_us
+        tt = tt_us * 1e-6
+        keep = (tt >= tr.t_from) & (tt <= tr.t_to) & (tt_us <= t_us[-1])
+        if tr.gap is not None:
+            keep &= ~((tt > tr.gap[0]) & (tt < tr.gap[1]))
+        x, y, yaw = tr.fn(tt[keep])
+        x, y, yaw = place(x, y, yaw)
+        n = int(keep.sum())
+        cols["t"].append(tt_us[keep])
+        cols["tid"] += [tr.tid] * n
+        cols["cls"] += [tr.cls] * n
+        cols["x"].append(x)
+        cols["y"].append(y)
+        cols["yaw"].append(yaw)
+        cols["l"].append(np.full(n, tr.length))
+        cols["w"].append(np.full(n, tr.width))
+    labels = name != "no_labels"
+    if labels and tracks:
+        obstacles = Obstacles(
+            t_us=np.concatenate(cols["t"]), track_id=np.array(cols["tid"], dtype=object),
+            label_class=np.array(cols["cls"], dtype=object), x=np.concatenate(cols["x"]),
+            y=np.concatenate(cols["y"]), yaw=np.concatenate(cols["yaw"]),
+            length=np.concatenate(cols["l"]), width=np.concatenate(cols["w"]))
+    else:
+        obstacles = Obstacles.empty()
+    return Clip(clip_id=clip_id, source="synthetic", ego=ego, obstacles=obstacles,
+                vehicle=None if name == "no_vehicle" else EGO,
+                label_t_min_us=int(t_us[0]) if labels else None,
+                label_t_max_us=int(t_us[-1]) if labels else None,
+                attrs={"scenario": name})
+
+
+def generate_clips(scenarios=SCENARIOS, repeats: int = 1, seed: int = 0,
+                   duration_s: float = 12.0) -> Iterator[Clip]:
+    """Clips in clip_id order: ``{scenario}_{k:03d}`` for each scenario and repeat."""
+    speed_sources = ("speed", "velocity", "none")
+    items = sorted((f"{name}_{k:03d}", name, k) for name in scenarios for k in range(repeats))
+    for i, (cid, name, k) in enumerate(items):
+        yield make_clip(name, cid, seed=seed * 100_003 + i, duration_s=duration_s,
+                        speed_source=speed_sources[(i + k) % 3])
+
+
+def write_synthetic_dataset(root, scenarios=SCENARIOS, repeats: int = 1, seed: int = 0,
+                            duration_s: float = 12.0) -> int:
+    """Generate and write a canonical dataset; returns the number of clips."""
+    return write_dataset(root, generate_clips(scenarios, repeats, seed, duration_s))
