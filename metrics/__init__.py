@@ -5,10 +5,10 @@ One-call entry: ``metrics.pdms(rollout, boxes, reference_xy)``. Every metric ret
 """
 
 from .collision import contacts, excluded_at_t0, no_at_fault_collision
-from .comfort import comfort, comfort_channels, savgol_coefficients
+from .comfort import comfort, comfort_channels, savgol_apply, savgol_coefficients
 from .config import DEFAULT, ProtocolConfig
 from .displacement import displacement_errors, path_ground_truth
-from .pdms import PDMSResult, aggregate, combine_pdms, pdms
+from .pdms import PDMSResult, aggregate, combine_pdms, combine_pdms_arrays, pdms
 from .progress import ego_progress
 from .ttc import time_to_collision
 from .types import Boxes, MetricResult, Rollout
@@ -22,6 +22,7 @@ __all__ = [
     "Rollout",
     "aggregate",
     "combine_pdms",
+    "combine_pdms_arrays",
     "comfort",
     "comfort_channels",
     "contacts",
@@ -31,6 +32,7 @@ __all__ = [
     "no_at_fault_collision",
     "path_ground_truth",
     "pdms",
+    "savgol_apply",
     "savgol_coefficients",
     "time_to_collision",
 ]

@@ -25,22 +25,29 @@ def savgol_coefficients(window: int, order: int, deriv: int, delta: float) -> np
     return weights
 
 
-def sliding_windows(series: np.ndarray, window: int) -> np.ndarray:
-    """(n − window + 1, window) view of the full windows of a 1-D series."""
-    return np.lib.stride_tricks.sliding_window_view(series, window)
+def savgol_apply(series: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Apply centre-sample weights over the full windows of the last axis: (..., n) →
+    (..., n − window + 1). The taps are summed one by one in a fixed order, so a batch of series
+    gives bit-identical results to the same series one at a time."""
+    w = weights.shape[0]
+    n = series.shape[-1] - w + 1
+    out = weights[0] * series[..., 0:n]
+    for j in range(1, w):
+        out = out + weights[j] * series[..., j:j + n]
+    return out
 
 
 def comfort_channels(speed: np.ndarray, heading: np.ndarray, dt_s: float,
                      config: ProtocolConfig = DEFAULT) -> dict[str, np.ndarray]:
     """Smoothed speed, a_long, yaw rate and a_lat on the samples whose filter window lies fully
     inside the series (``window // 2`` dropped at each end). Inputs are the Ns simulated samples
-    t0+Δ … t0+H; heading is unwrapped first."""
+    t0+Δ … t0+H along the last axis (any leading batch shape); heading is unwrapped first."""
     w, p = config.comfort_window, config.comfort_order
-    win_v = sliding_windows(np.asarray(speed, dtype=np.float64), w)
-    win_h = sliding_windows(np.unwrap(np.asarray(heading, dtype=np.float64)), w)
-    v_s = win_v @ savgol_coefficients(w, p, 0, dt_s)
-    a_long = win_v @ savgol_coefficients(w, p, 1, dt_s)
-    yaw_rate = win_h @ savgol_coefficients(w, p, 1, dt_s)
+    v = np.asarray(speed, dtype=np.float64)
+    h = np.unwrap(np.asarray(heading, dtype=np.float64), axis=-1)
+    v_s = savgol_apply(v, savgol_coefficients(w, p, 0, dt_s))
+    a_long = savgol_apply(v, savgol_coefficients(w, p, 1, dt_s))
+    yaw_rate = savgol_apply(h, savgol_coefficients(w, p, 1, dt_s))
     return {"speed": v_s, "a_long": a_long, "yaw_rate": yaw_rate, "a_lat": v_s * yaw_rate}
 
 

@@ -15,22 +15,34 @@ from .progress import ego_progress
 from .ttc import time_to_collision
 from .types import Boxes, MetricResult, Rollout
 
+NO_ADDITIVE = "no additive component (EP, TTC, C) available"
+
+
+def combine_pdms_arrays(nc, ep, ttc, c, config: ProtocolConfig = DEFAULT) -> np.ndarray:
+    """PDMS = NC · (w_EP·EP + w_TTC·TTC + w_C·C) / Σw over the *available* additive components;
+    the NC gate is dropped when NC is unavailable. Arrays of any common shape, NaN =
+    unavailable; the result is NaN where no additive component is available (NC alone is a
+    gate, not a score). The one place this formula lives."""
+    nc, ep, ttc, c = (np.asarray(a, dtype=np.float64) for a in (nc, ep, ttc, c))
+    num = np.zeros(np.broadcast(nc, ep, ttc, c).shape)
+    den = np.zeros_like(num)
+    for w, v in ((config.weight_ep, ep), (config.weight_ttc, ttc), (config.weight_comfort, c)):
+        ok = ~np.isnan(v)
+        num = num + np.where(ok, w * np.where(ok, v, 0.0), 0.0)
+        den = den + np.where(ok, w, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        score = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
+    return np.where(np.isnan(nc), score, nc * score)
+
 
 def combine_pdms(nc: float | None, ep: float | None, ttc: float | None, c: float | None,
                  config: ProtocolConfig = DEFAULT) -> tuple[float | None, str | None]:
-    """PDMS = NC · (w_EP·EP + w_TTC·TTC + w_C·C) / Σw over the *available* additive components;
-    the NC gate is dropped when NC is unavailable. Returns (value, reason): unavailable when no
-    additive component is available (NC alone is a gate, not a score). The one place this formula
-    lives: the CLI, ``verify`` and the fast engine all call it."""
-    terms = [(config.weight_ep, ep), (config.weight_ttc, ttc), (config.weight_comfort, c)]
-    avail = [(w, v) for w, v in terms if v is not None]
-    if not avail:
-        return None, "no additive component (EP, TTC, C) available"
-    total = sum(w for w, _ in avail)
-    score = sum(w * v for w, v in avail) / total
-    if nc is not None:
-        score = nc * score
-    return float(score), None
+    """Scalar form of :func:`combine_pdms_arrays` with None = unavailable; returns
+    (value, reason)."""
+    def f(v):
+        return np.nan if v is None else v
+    value = float(combine_pdms_arrays(f(nc), f(ep), f(ttc), f(c), config))
+    return (None, NO_ADDITIVE) if np.isnan(value) else (value, None)
 
 
 @dataclass(frozen=True)

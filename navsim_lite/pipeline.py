@@ -23,7 +23,7 @@ from metrics.pdms import aggregate
 from . import __version__
 from .engines import get_engine
 from .errors import RunError
-from .results import FAILURES_SCHEMA, METRIC_COLUMNS, SCORES_SCHEMA
+from .results import FAILURES_SCHEMA, METRIC_COLUMNS
 
 
 def open_dataset(path: str | os.PathLike, fmt: str = "auto"):
@@ -92,7 +92,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     for a, b in zip(bounds[:-1], bounds[1:]):
         by_clip[str(cids[a])] = order[a:b]
 
-    rows: list[dict] = []
+    tables: list[pa.Table] = []
     failures: list[dict] = []
     t_score = time.perf_counter()
     t_read = 0.0
@@ -106,17 +106,17 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
         idx = by_clip[clip.clip_id]
         r, f = eng.score_clip(clip, preds.t0_us[idx], preds.path[idx], preds.speed[idx],
                               preds.model)
-        rows.extend(r)
+        tables.append(r)
         failures.extend(f)
         if progress is not None:
             progress(len(idx))
     timings["read_clips_s"] = t_read
     timings["score_s"] = time.perf_counter() - t_score - t_read
-    if not rows:
+    if not tables:
         raise RunError("zero observations were scored")
 
     t = time.perf_counter()
-    scores = pa.Table.from_pylist(rows, schema=SCORES_SCHEMA)
+    scores = pa.concat_tables(tables)
     fails = pa.Table.from_pylist(failures, schema=FAILURES_SCHEMA)
     summary = summarize(scores, config)
     summary.update({

@@ -1,5 +1,6 @@
 """Scoring engines. Each has ``score_clip(clip, t0_us, path_xy, speed_xy, model)`` returning
-(score rows, failure rows); the fast engine must agree with the reference exactly."""
+(a ``scores`` table in the order of ``t0_us``, failure detail rows); the fast engine must agree
+with the reference exactly."""
 
 from __future__ import annotations
 

@@ -6,13 +6,14 @@ exactly (``tests/test_engines_differential.py``)."""
 from __future__ import annotations
 
 import numpy as np
+import pyarrow as pa
 
 from data_adapters.canonical import Clip
 from metrics.config import ProtocolConfig
 from metrics.displacement import displacement_errors, path_ground_truth
 from metrics.pdms import pdms
 
-from ..results import failure_row, is_failure, score_row, skipped_row
+from ..results import SCORES_SCHEMA, failure_row, is_failure, score_row, skipped_row
 from ..rollout import simulate
 from ..scene import EGO_SHORT_PATH, ObservationSkipped, build_scene, clip_tracks, sample_speeds
 
@@ -24,9 +25,9 @@ class ReferenceEngine:
         self.config = config
 
     def score_clip(self, clip: Clip, t0_us: np.ndarray, path_xy: np.ndarray,
-                   speed_xy: np.ndarray, model: str | None) -> tuple[list[dict], list[dict]]:
+                   speed_xy: np.ndarray, model: str | None) -> tuple[pa.Table, list[dict]]:
         """Score the observations of one clip. ``path_xy`` (n, Np, 2), ``speed_xy`` (n, Ns, 2),
-        ego frame. Returns (score rows, failure detail rows), in the order of ``t0_us``."""
+        ego frame. Returns (scores table, failure detail rows), in the order of ``t0_us``."""
         cfg = self.config
         tracks = clip_tracks(clip)
         speeds = sample_speeds(clip.ego) if len(clip.ego) else np.zeros(0)
@@ -48,4 +49,4 @@ class ReferenceEngine:
             rows.append(row)
             if is_failure(row):
                 failures.append(failure_row(scene, row, rollout, path_xy[i], speed_xy[i], cfg))
-        return rows, failures
+        return pa.Table.from_pylist(rows, schema=SCORES_SCHEMA), failures
