@@ -212,6 +212,11 @@ class _TableStream:
             col = tbl.column("clip_id")
             if pa.types.is_dictionary(col.type):
                 tbl = tbl.set_column(0, "clip_id", col.cast(pa.string()))
+            if col.null_count:
+                i = pc.index(pc.is_null(col), True).as_py()
+                rows_before = self._row0 + (0 if self._buffer is None else self._buffer.num_rows)
+                raise InputError("null clip_id", file=str(self.path), row=rows_before + i,
+                                 field="clip_id")
             self._buffer = tbl
         return True
 
@@ -312,12 +317,12 @@ class CanonicalDataset:
             groups: dict[str, tuple[pa.Table, int] | None] = {}
             for name in TABLES:
                 st = streams[name]
-                while True:
-                    head = st.peek()
-                    if head is not None and head < cid:
-                        raise InputError(f"clip '{head}' is not listed in the clips table",
-                                         file=str(st.path), row=st._row0, field="clip_id")
-                    break
+                head = st.peek()
+                if head is not None and head < cid:
+                    what = ("rows are not grouped and sorted by clip_id" if head in known
+                            else "is not listed in the clips table")
+                    raise InputError(f"clip '{head}' {what}", file=str(st.path), row=st._row0,
+                                     field="clip_id")
                 if head == cid:
                     _, tbl, row0 = st.take()
                     groups[name] = (tbl, row0)
@@ -360,6 +365,9 @@ class CanonicalDataset:
         if lo is not None and hi < lo:
             raise InputError("label_t_max_us < label_t_min_us",
                              file=str(self.paths["clips"]), row=crow, field="label_t_max_us")
+        if crow_d["source"] is None:
+            raise InputError("null value in a required column", file=str(self.paths["clips"]),
+                             row=crow, field="source")
         attrs = {c: crow_d.get(c) for c in self.clip_attr_columns}
         vehicle = self._vehicle(cid, groups["vehicle"])
         ego = self._ego(cid, groups["ego_poses"])
@@ -427,6 +435,10 @@ class CanonicalDataset:
             raise InputError(
                 f"time stamps of track '{tr[bad[0] + 1]}' are not strictly increasing",
                 file=path, row=_row(row0, order[bad[0] + 1]), field="t_us")
+        bad = np.flatnonzero(np.diff(cols["t_us"]) < 0)
+        if bad.size:
+            raise InputError("rows are not sorted by t_us within the clip", file=path,
+                             row=_row(row0, bad[0] + 1), field="t_us")
         src = _str_col(tbl, "source", path, row0, nullable=True) \
             if "source" in self.optional["obstacles"] else None
         return Obstacles(t_us=cols["t_us"], track_id=track, label_class=cls, x=cols["x"],

@@ -181,6 +181,9 @@ def _fixed_list(col: pa.ChunkedArray, name: str, f: str) -> np.ndarray:
     if arr.null_count:
         raise InputError("null list", file=f, row=pc.index(pc.is_null(arr), True).as_py(),
                          field=name)
+    vtype = arr.type.value_type
+    if not (pa.types.is_floating(vtype) or pa.types.is_integer(vtype)):
+        raise InputError(f"expected a list of numbers, got list<{vtype}>", file=f, field=name)
     lengths = pc.list_value_length(arr).to_numpy()
     if np.any(lengths != lengths[0]):
         row = int(np.flatnonzero(lengths != lengths[0])[0])

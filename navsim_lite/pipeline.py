@@ -117,6 +117,11 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
 
     t = time.perf_counter()
     scores = pa.concat_tables(tables)
+    skips = Counter(r for r in scores.column("skip_reason").to_pylist() if r is not None)
+    if sum(skips.values()) == scores.num_rows:
+        why = ", ".join(f"{r}: {c}" for r, c in sorted(skips.items()))
+        raise RunError(f"zero observations could be scored: all {scores.num_rows} were "
+                       f"skipped ({why})")
     fails = pa.Table.from_pylist(failures, schema=FAILURES_SCHEMA)
     summary = summarize(scores, config)
     summary.update({
