@@ -1,0 +1,83 @@
+"""Open any supported clip source with one reading interface.
+
+``open_dataset(path, fmt="auto", **options)`` returns an object with ``clip_ids`` (sorted list of
+str), ``iter_clips(clip_ids=None)`` (canonical :class:`~data_adapters.canonical.Clip` objects in
+clip_id order, one at a time), ``read_clip(clip_id)``, ``fingerprint()`` (hex sha256 of the
+inputs and reading options) and ``len()``: a :class:`CanonicalDataset`, a
+:class:`~data_adapters.mcap.McapDataset` or a
+:class:`~data_adapters.physical_ai_av.PhysicalAIAVDataset`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from .canonical import CanonicalDataset
+from .errors import InputError
+
+FORMATS = ("canonical", "mcap", "physical-ai-av")
+_ALIASES = {"pai": "physical-ai-av", "physical_ai_av": "physical-ai-av", "parquet": "canonical"}
+
+
+def detect_format(path: str | os.PathLike) -> str:
+    """``canonical`` (a directory with clips.parquet or clips/), ``mcap`` (a .mcap file or a
+    directory holding .mcap files), ``physical-ai-av`` (a directory with clip_index.parquet)."""
+    p = Path(path)
+    if p.is_file():
+        if p.suffix == ".mcap":
+            return "mcap"
+        raise InputError("cannot tell the data format of this file (expected a .mcap file or "
+                         "a dataset directory)", file=str(p))
+    if not p.is_dir():
+        raise InputError("data path does not exist", file=str(p))
+    if (p / "clips.parquet").exists() or (p / "clips").is_dir():
+        return "canonical"
+    if (p / "clip_index.parquet").is_file():
+        return "physical-ai-av"
+    if next(p.rglob("*.mcap"), None) is not None:
+        return "mcap"
+    raise InputError("cannot tell the data format of this directory: no clips.parquet "
+                     "(canonical), clip_index.parquet (Physical AI AV) or *.mcap files",
+                     file=str(p))
+
+
+def open_dataset(path: str | os.PathLike, fmt: str = "auto", **options: Any):
+    """Open ``path`` as a clip source. ``fmt``: ``auto`` (see :func:`detect_format`),
+    ``canonical``, ``mcap`` or ``physical-ai-av`` (alias ``pai``). ``options`` go to the
+    format's reader (see McapDataset / PhysicalAIAVDataset); options of another format, or any
+    option for a canonical dataset, raise TypeError."""
+    name = _ALIASES.get(fmt, fmt)
+    if name == "auto":
+        name = detect_format(path)
+    if name == "canonical":
+        if options:
+            raise TypeError(f"a canonical dataset takes no reading options: {sorted(options)}")
+        return CanonicalDataset(path)
+    if name == "mcap":
+        from .mcap import McapDataset
+        return McapDataset(path, **options)
+    if name == "physical-ai-av":
+        from .physical_ai_av import PhysicalAIAVDataset
+        return PhysicalAIAVDataset(path, **options)
+    raise ValueError(f"unknown data format {fmt!r} (choose auto, {', '.join(FORMATS)})")
+
+
+def parse_options(pairs: list[str] | None) -> dict[str, Any]:
+    """``["key=value", ...]`` from the command line → reader options. Values are read as JSON
+    when they parse (numbers, true/false, objects such as ``vehicle={"length": 4.8, ...}``),
+    else kept as strings."""
+    import json
+
+    out: dict[str, Any] = {}
+    for item in pairs or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"reader option '{item}' is not KEY=VALUE", field="--option")
+        try:
+            val = json.loads(raw)
+        except ValueError:
+            val = raw
+        out[key.strip()] = val
+    return out
