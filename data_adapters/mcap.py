@@ -631,8 +631,8 @@ class McapDataset:
                         return m.metadata["clip_id"]
         except Exception as exc:  # noqa: BLE001 - corrupt files are reported when read
             if not self._read_opts.get("allow_truncated"):
-                raise InputError(f"cannot read MCAP metadata ({type(exc).__name__}: {exc})",
-                                 file=str(f)) from exc
+                raise InputError(f"truncated or corrupt MCAP file, cannot read its metadata "
+                                 f"({type(exc).__name__}: {exc})", file=str(f)) from exc
         defaults = self._read_opts.get("clip_defaults") or {}
         return str(defaults.get("clip_id", f.stem)) if defaults else f.stem
 

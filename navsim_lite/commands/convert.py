@@ -1,0 +1,93 @@
+"""``navsim-lite convert``: MCAP logs or a Physical AI AV copy → canonical dataset (or canonical
+→ MCAP), clip by clip, so memory is bounded by the largest clip."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+from data_adapters.canonical import write_dataset
+from data_adapters.errors import InputError
+from data_adapters.sources import FORMATS, open_dataset, parse_options
+
+from ..errors import RunError
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "convert", help="convert MCAP logs or a Physical AI AV copy to a canonical dataset",
+        description="Convert a clip source to the canonical Parquet dataset (default) or to one "
+                    "MCAP file per clip (--to mcap). Streams clip by clip.")
+    p.add_argument("src", metavar="SRC", help="source: .mcap file or folder, Physical AI AV "
+                                               "root, or canonical dataset directory")
+    p.add_argument("--from", dest="src_format", default="auto",
+                   choices=("auto", *FORMATS, "pai"), help="source format (default: detect)")
+    p.add_argument("--to", dest="dst_format", default="canonical",
+                   choices=("canonical", "mcap"), help="output format (default: canonical)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--clips", nargs="+", metavar="ID", help="convert only these clip ids")
+    p.add_argument("--limit", type=int, metavar="N", help="convert only the first N clips")
+    p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
+                   help="reader option, repeatable (MCAP: pose_topic, state_topic, tf_topic, "
+                        "obstacles_topic, world_frame, rig_frame, allow_truncated, vehicle, "
+                        "clip_defaults; Physical AI AV: egomotion, labels, velocity_frame, "
+                        "split). Values are JSON when they parse.")
+    p.add_argument("--mcap-encoding", choices=("json", "protobuf"), default="json",
+                   help="--to mcap: message encoding (default json)")
+    p.add_argument("--box-frame", choices=("world", "rig"), default="world",
+                   help="--to mcap: frame of the obstacle cubes (default world, lossless)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    p.set_defaults(func=run)
+
+
+def _progress(it, total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(it, total=total, desc=desc, unit="clip", disable=not sys.stderr.isatty(),
+                file=sys.stderr)
+
+
+def run(args: argparse.Namespace) -> int:
+    src = open_dataset(args.src, args.src_format, **parse_options(args.option))
+    ids = list(src.clip_ids)
+    if args.clips:
+        unknown = sorted(set(args.clips) - set(ids))
+        if unknown:
+            raise InputError(f"unknown clip ids: {', '.join(unknown[:5])}", file=args.src,
+                             field="--clips")
+        wanted = set(args.clips)
+        ids = [c for c in ids if c in wanted]
+    if args.limit is not None:
+        ids = ids[: max(args.limit, 0)]
+    if not ids:
+        raise RunError("no clips to convert")
+    out = Path(args.out)
+    clips = _progress(src.iter_clips(ids), len(ids), "convert")
+    if args.dst_format == "canonical":
+        if (out / "clips.parquet").exists() and not args.overwrite:
+            raise RunError(f"{out} already holds a dataset (use --overwrite)")
+        n = write_dataset(out, clips)
+    else:
+        n = _write_mcap(clips, out, args)
+    print(f"wrote {n} clip(s) as {args.dst_format} to {out}")
+    return 0
+
+
+def _write_mcap(clips, out: Path, args: argparse.Namespace) -> int:
+    from data_adapters import mcap
+
+    if args.mcap_encoding == "protobuf" and not mcap.protobuf_available()[1]:
+        raise RunError("--mcap-encoding protobuf needs mcap-protobuf-support and "
+                       "foxglove-schemas-protobuf (pip install both)")
+    out.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for clip in clips:
+        name = re.sub(r"[^A-Za-z0-9._-]", "_", clip.clip_id) + ".mcap"
+        dst = out / name
+        if dst.exists() and not args.overwrite:
+            raise RunError(f"{dst} exists (use --overwrite)")
+        mcap.write_clip(clip, dst, encoding=args.mcap_encoding, box_frame=args.box_frame)
+        n += 1
+    return n

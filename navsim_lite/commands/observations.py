@@ -1,0 +1,151 @@
+"""``navsim-lite observations``: the list of scored observations (clip_id, t0_us) of a dataset.
+
+Rule (documented in docs/adapters.md): grid points k·stride on the clip clock (k integer, so
+the same times are chosen whatever the coverage), each replaced by the nearest *recorded* ego
+sample, if one lies within half the median ego sampling interval, that
+
+- has egomotion over [t0 − history, t0 + horizon] (no extrapolation) with no gap between
+  consecutive samples longer than ``max_ego_gap``;
+- with ``labels="require"`` (default): lies in a clip with obstacle labels whose coverage
+  [label_t_min_us, label_t_max_us] contains [t0, t0 + horizon + label_margin] (the TTC window by
+  default, so NC and TTC are both available); clips without labels give no observation.
+  ``labels="ignore"`` checks egomotion only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from data_adapters.canonical import Clip
+from data_adapters.sources import FORMATS, open_dataset, parse_options
+
+from ..errors import RunError
+
+
+def observation_times(clip: Clip, *, stride_us: int = 500_000, horizon_us: int = 3_000_000,
+                      history_us: int = 0, labels: str = "require",
+                      label_margin_us: int = 900_000,
+                      max_ego_gap_us: int = 500_000) -> tuple[np.ndarray, str | None]:
+    """Observation times t0_us (recorded ego sample times) of one clip, and why there are none
+    (``None`` when some were found)."""
+    if labels not in ("require", "ignore"):
+        raise ValueError("labels must be 'require' or 'ignore'")
+    if stride_us <= 0:
+        raise ValueError("stride must be positive")
+    t = np.asarray(clip.ego.t_us, dtype=np.int64)
+    if t.size == 0:
+        return t, "no egomotion"
+    if labels == "require" and not clip.has_labels:
+        return np.zeros(0, np.int64), "no obstacle labels"
+    ok = (t - history_us >= t[0]) & (t + horizon_us <= t[-1])
+    gaps = np.flatnonzero(np.diff(t) > max_ego_gap_us)
+    if gaps.size:
+        g_lo, g_hi = t[gaps], t[gaps + 1]
+        # a window [a, b] is broken by a gap (g_lo, g_hi) when g_lo < b and g_hi > a
+        a, b = t - history_us, t + horizon_us
+        k = np.searchsorted(g_lo, b, side="left")  # gaps with g_lo < b are gaps[:k]
+        # among those, the latest-ending one decides; g_hi is increasing with g_lo
+        last_hi = np.where(k > 0, g_hi[np.maximum(k - 1, 0)], np.iinfo(np.int64).min)
+        ok &= ~(last_hi > a)
+    if not ok.any():
+        return np.zeros(0, np.int64), "egomotion shorter than history + horizon"
+    if labels == "require":
+        ok &= (t >= clip.label_t_min_us) & \
+              (t + horizon_us + label_margin_us <= clip.label_t_max_us)
+        if not ok.any():
+            return np.zeros(0, np.int64), "label coverage shorter than the horizon"
+    tv = t[ok]
+    k0 = -(-int(tv[0]) // stride_us)  # ceil
+    k1 = int(tv[-1]) // stride_us
+    if k1 < k0 - 1:
+        return np.zeros(0, np.int64), "no grid point inside the covered span"
+    grid = np.arange(k0 - 1, k1 + 2, dtype=np.int64) * stride_us
+    j = np.clip(np.searchsorted(tv, grid), 1, tv.size - 1) if tv.size > 1 else \
+        np.zeros(grid.size, dtype=np.int64)
+    if tv.size > 1:
+        left, right = tv[j - 1], tv[j]
+        pick = np.where(np.abs(grid - left) <= np.abs(right - grid), left, right)
+    else:
+        pick = np.full(grid.size, tv[0])
+    half_dt = float(np.median(np.diff(t))) / 2 if t.size > 1 else 0.0
+    keep = np.abs(pick - grid) <= min(half_dt, stride_us / 2)
+    out = np.unique(pick[keep])
+    if out.size == 0:
+        return out, "no recorded sample near a grid point"
+    return out, None
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("observations", help="list the scored observations of a dataset",
+                       description="Write the scored-observation list (clip_id, t0_us at "
+                                   "recorded ego sample times) of a dataset.")
+    p.add_argument("data", metavar="DATA", help="canonical dataset, MCAP file/folder or "
+                                                 "Physical AI AV root")
+    p.add_argument("--out", required=True, metavar="FILE", help="output .parquet")
+    p.add_argument("--data-format", default="auto", choices=("auto", *FORMATS, "pai"))
+    p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
+                   help="reader option (see navsim-lite convert --help)")
+    p.add_argument("--stride-s", type=float, default=0.5, help="grid spacing (default 0.5)")
+    p.add_argument("--horizon-s", type=float, default=3.0,
+                   help="egomotion (and labels) needed after t0 (default 3.0 = Ns·Δ)")
+    p.add_argument("--history-s", type=float, default=0.0,
+                   help="egomotion needed before t0 (default 0)")
+    p.add_argument("--labels", choices=("require", "ignore"), default="require",
+                   help="require obstacle-label coverage of [t0, t0+horizon+margin] (default), "
+                        "or check egomotion only")
+    p.add_argument("--label-margin-s", type=float, default=0.9,
+                   help="label coverage needed beyond the horizon (default 0.9, the TTC "
+                        "projection)")
+    p.add_argument("--max-ego-gap-s", type=float, default=0.5,
+                   help="longest gap between ego samples inside a window (default 0.5)")
+    p.set_defaults(func=run)
+
+
+def _us(s: float) -> int:
+    return int(round(s * 1e6))
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.stride_s <= 0 or args.horizon_s <= 0 or args.history_s < 0:
+        raise RunError("--stride-s and --horizon-s must be positive, --history-s >= 0")
+    ds = open_dataset(args.data, args.data_format, **parse_options(args.option))
+    settings = {"stride_us": _us(args.stride_s), "horizon_us": _us(args.horizon_s),
+                "history_us": _us(args.history_s), "labels": args.labels,
+                "label_margin_us": _us(args.label_margin_s),
+                "max_ego_gap_us": _us(args.max_ego_gap_s)}
+    ids: list[str] = []
+    t0s: list[np.ndarray] = []
+    reasons: Counter[str] = Counter()
+    n_clips = 0
+    for clip in ds.iter_clips():
+        n_clips += 1
+        t, why = observation_times(clip, **settings)
+        if why is not None:
+            reasons[why] += 1
+            continue
+        ids.extend([clip.clip_id] * t.size)
+        t0s.append(t)
+    t0 = np.concatenate(t0s) if t0s else np.zeros(0, np.int64)
+    n_used = n_clips - sum(reasons.values())
+    why_none = ", ".join(f"{n} {why}" for why, n in sorted(reasons.items()))
+    if t0.size == 0:
+        raise RunError(f"no observation satisfies the coverage rules ({n_clips} clip(s): "
+                       f"{why_none or 'none'})")
+    meta = {b"navsim_lite.observations": json.dumps(
+        {**settings, "data_fingerprint": ds.fingerprint()}, sort_keys=True).encode()}
+    schema = pa.schema([("clip_id", pa.string()), ("t0_us", pa.int64())], metadata=meta)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.Table.from_pydict({"clip_id": ids, "t0_us": t0}, schema=schema), out)
+    msg = f"wrote {t0.size} observation(s) from {n_used} of {n_clips} clip(s) to {out}"
+    if reasons:
+        msg += f"; clips without observations: {why_none}"
+    print(msg)
+    return 0
