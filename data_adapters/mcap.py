@@ -890,8 +890,6 @@ class _ProtobufBuilder:
 def _pb_shape(o: Any) -> Any:
     """JSON-shaped foxglove dict → protobuf JSON mapping (times become RFC 3339 strings)."""
     if isinstance(o, dict):
-        if set(o) == {"sec", "nsec"}:
-            return None  # replaced by the caller below
         out = {}
         for k, v in o.items():
             if isinstance(v, dict) and set(v) == {"sec", "nsec"}:
