@@ -871,41 +871,39 @@ class _ProtobufBuilder:
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
         from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
         from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-        from google.protobuf import json_format
         from mcap_protobuf.schema import build_file_descriptor_set
 
         self._cls = {POSE_SCHEMA: PoseInFrame, TF_SCHEMA: FrameTransform,
                      SCENE_SCHEMA: SceneUpdate}
         self._fds = build_file_descriptor_set
-        self._json_format = json_format
 
     def descriptor(self, schema: str) -> bytes:
         return self._fds(self._cls[schema]).SerializeToString()
 
     def encode(self, schema: str, msg: dict) -> bytes:
-        return self._json_format.ParseDict(_pb_shape(msg), self._cls[schema]()) \
-            .SerializeToString()
+        out = self._cls[schema]()
+        _pb_fill(out, msg)
+        return out.SerializeToString()
 
 
-def _pb_shape(o: Any) -> Any:
-    """JSON-shaped foxglove dict → protobuf JSON mapping (times become RFC 3339 strings)."""
-    if isinstance(o, dict):
-        out = {}
-        for k, v in o.items():
-            if isinstance(v, dict) and set(v) == {"sec", "nsec"}:
-                out[k] = _pb_time(v, duration=(k == "lifetime"))
+_PB_TIME_TYPES = ("google.protobuf.Timestamp", "google.protobuf.Duration")
+
+
+def _pb_fill(pb: Any, d: dict) -> None:
+    """Copy a JSON-shaped foxglove dict into a protobuf message ({sec, nsec} → Timestamp)."""
+    fields_by_name = pb.DESCRIPTOR.fields_by_name
+    for key, val in d.items():
+        if val is None:
+            continue
+        if isinstance(val, dict):
+            sub = getattr(pb, key)
+            if fields_by_name[key].message_type.full_name in _PB_TIME_TYPES:
+                sub.seconds, sub.nanos = int(val["sec"]), int(val["nsec"])
             else:
-                out[k] = _pb_shape(v)
-        return out
-    if isinstance(o, list):
-        return [_pb_shape(v) for v in o]
-    return o
-
-
-def _pb_time(v: dict, duration: bool) -> str:
-    sec, nsec = int(v["sec"]), int(v["nsec"])
-    if duration:
-        return f"{sec}.{nsec:09d}s"
-    import datetime as _dt
-    base = _dt.datetime(1970, 1, 1, tzinfo=_dt.timezone.utc) + _dt.timedelta(seconds=sec)
-    return base.strftime("%Y-%m-%dT%H:%M:%S") + f".{nsec:09d}Z"
+                _pb_fill(sub, val)
+        elif isinstance(val, list):
+            rep = getattr(pb, key)
+            for item in val:
+                _pb_fill(rep.add(), item)
+        else:
+            setattr(pb, key, val)

@@ -320,3 +320,14 @@ def test_detect_format(tmp_path):
     mds = open_dataset(p)
     assert mds.fingerprint() == open_dataset(p).fingerprint()
     assert mds.fingerprint() != open_dataset(p, pose_topic="/ego/pose2").fingerprint()
+
+
+@needs_pb
+def test_protobuf_file_without_the_decoder_package(tmp_path, monkeypatch):
+    import sys
+
+    p = M.write_clip(make_clip(), tmp_path / "pb.mcap", encoding="protobuf")
+    monkeypatch.setitem(sys.modules, "mcap_protobuf.decoder", None)  # as if not installed
+    with pytest.raises(InputError, match="pip install mcap-protobuf-support") as e:
+        M.read_clip(p)
+    assert str(p) in str(e.value) and "'/ego/pose'" in str(e.value)
