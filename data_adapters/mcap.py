@@ -394,9 +394,6 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | None = None,
     else:
         raise InputError(f"labels must be 'present' or 'absent', got '{labels}'", file=path,
                          field=f"{CLIP_RECORD}.labels")
-    if lo is None and len(obstacles):
-        raise InputError("the file has obstacle boxes but navsim.clip says labels=absent",
-                         file=path, field=f"{CLIP_RECORD}.labels")
     return Clip(clip_id=clip_id, source=crec.get("source") or "mcap", ego=ego,
                 obstacles=obstacles, vehicle=veh, label_t_min_us=lo, label_t_max_us=hi,
                 attrs=attrs)
