@@ -200,7 +200,9 @@ def raw_mcap(path: Path, *, metadata: dict | None = None, pose_schema=M.POSE_SCH
 
 def test_unindexed_out_of_order_file(tmp_path):
     p = raw_mcap(tmp_path / "u.mcap", indexed=False, shuffle=True, offset=5 * 10**9)
-    clip = M.read_clip(p)
+    ds = open_dataset(p)
+    assert ds.clip_ids == ["hand"]
+    clip = next(ds.iter_clips())
     assert clip.clip_id == "hand"
     np.testing.assert_array_equal(clip.ego.t_us, np.arange(50) * 100_000)
     np.testing.assert_allclose(clip.ego.x, 0.5 * np.arange(50))

@@ -248,3 +248,34 @@ def test_missing_obstacle_zip_and_not_a_pai_root(tmp_path):
     assert "obstacle.offline.chunk_0000.zip" in str(e.value)
     with pytest.raises(InputError, match="clip_index.parquet"):
         PhysicalAIAVDataset(tmp_path)
+
+
+def test_features_csv_and_pandas_style_index(tmp_path):
+    import csv
+    import json
+
+    root = build_pai_tree(tmp_path / "t")
+    # move the egomotion zips and rename their members, as a features.csv may describe
+    new_dir = root / "labels/ego_v2"
+    new_dir.mkdir(parents=True)
+    for old in (root / "labels/egomotion").glob("*.zip"):
+        chunk = old.name.split("chunk_")[1]
+        with zipfile.ZipFile(old) as src, \
+                zipfile.ZipFile(new_dir / f"ego.{chunk}", "w", zipfile.ZIP_STORED) as dst:
+            for info in src.infolist():
+                dst.writestr(info.filename.replace(".egomotion.", ".ego."),
+                             src.read(info.filename))
+        old.unlink()
+    with open(root / "features.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["feature", "directory", "chunk_path", "clip_files_in_zip"])
+        w.writerow(["egomotion", "labels/ego_v2", "labels/ego_v2/ego.{chunk_id:04d}.zip",
+                    json.dumps({"egomotion": "{clip_id}.ego.parquet"})])
+    # clip_index as pandas writes an unnamed index
+    tbl = pq.read_table(root / "clip_index.parquet")
+    pq.write_table(tbl.rename_columns(["__index_level_0__", "chunk", "split"]),
+                   root / "clip_index.parquet")
+    ds = PhysicalAIAVDataset(root)
+    assert ds.clip_ids == sorted(CLIPS)
+    clip = ds.read_clip("0a1b2c3d-0000-4000-8000-000000000001")
+    np.testing.assert_array_equal(clip.ego.t_us, EGO_T)
