@@ -190,13 +190,13 @@ class _Decoders:
                     self._pb_factory = DecoderFactory()
                 try:
                     dec = self._pb_factory.decoder_for(enc, schema)
+                    if dec is None:
+                        self.errors.append(f"channel {channel.id} '{channel.topic}': protobuf "
+                                           f"messages without a protobuf schema")
                 except Exception as exc:  # noqa: BLE001 - bad descriptor data
                     self.errors.append(f"channel {channel.id} '{channel.topic}': cannot build "
                                        f"the protobuf decoder ({exc})")
                     dec = None
-                if dec is None and not self.errors:
-                    self.errors.append(f"channel {channel.id} '{channel.topic}': protobuf "
-                                       f"message without a protobuf schema")
         else:
             self.errors.append(
                 f"channel {channel.id} '{channel.topic}': unsupported message encoding "
@@ -263,8 +263,8 @@ def _scan(path: str, topics: set[str], allow_truncated: bool) -> _Scan:
     if truncated is None and not seen_footer:
         truncated = "no footer record"
     if truncated is not None and not allow_truncated:
-        raise InputError(f"truncated or corrupt MCAP file ({truncated}); pass "
-                         f"allow_truncated=True to keep the messages before the damage",
+        raise InputError(f"truncated or corrupt MCAP file ({truncated}); the reader option "
+                         f"allow_truncated=true keeps the messages before the damage",
                          file=path)
     errors = decoders.errors + list(bad_decode.values())
     if errors:

@@ -36,6 +36,8 @@ def test_convert_pai(converted, capsys):
     assert not clip.has_labels and clip.vehicle.wheelbase == CLIPS[NO_OBS][1]
     with pytest.raises(SystemExit):
         main(["convert", "--from", "nonsense", "x", "--out", "y"])
+    assert main(["convert", str(converted), "--out", "x", "-o", "pose_topic=/p"]) == 2
+    assert "bad reader option" in capsys.readouterr().err
     # refuses to overwrite a dataset silently
     assert main(["convert", str(converted), "--out", str(converted)]) == 2
     assert "--overwrite" in capsys.readouterr().err

@@ -42,6 +42,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def open_source(path: str, fmt: str, option_pairs: list[str] | None):
+    """open_dataset with command-line reader options; bad options are one clear line."""
+    options = parse_options(option_pairs)
+    try:
+        return open_dataset(path, fmt, **options)
+    except InputError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise RunError(f"bad reader option for {path}: {exc}") from exc
+
+
 def _progress(it, total: int, desc: str):
     from tqdm import tqdm
 
@@ -50,7 +61,7 @@ def _progress(it, total: int, desc: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    src = open_dataset(args.src, args.src_format, **parse_options(args.option))
+    src = open_source(args.src, args.src_format, args.option)
     ids = list(src.clip_ids)
     if args.clips:
         unknown = sorted(set(args.clips) - set(ids))

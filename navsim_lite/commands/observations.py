@@ -24,9 +24,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from data_adapters.canonical import Clip
-from data_adapters.sources import FORMATS, open_dataset, parse_options
+from data_adapters.sources import FORMATS
 
 from ..errors import RunError
+from .convert import open_source
 
 
 def observation_times(clip: Clip, *, stride_us: int = 500_000, horizon_us: int = 3_000_000,
@@ -115,7 +116,7 @@ def _us(s: float) -> int:
 def run(args: argparse.Namespace) -> int:
     if args.stride_s <= 0 or args.horizon_s <= 0 or args.history_s < 0:
         raise RunError("--stride-s and --horizon-s must be positive, --history-s >= 0")
-    ds = open_dataset(args.data, args.data_format, **parse_options(args.option))
+    ds = open_source(args.data, args.data_format, args.option)
     settings = {"stride_us": _us(args.stride_s), "horizon_us": _us(args.horizon_s),
                 "history_us": _us(args.history_s), "labels": args.labels,
                 "label_margin_us": _us(args.label_margin_s),
