@@ -151,3 +151,18 @@ def test_pai_scores_end_to_end(pai_root, converted, tmp_path):
     # no obstacle file → NC unavailable, never "empty road"
     assert no_labels and all(r["nc"] is None and r["nc_reason"] for r in no_labels)
     assert labelled and all(r["nc"] is not None for r in labelled)
+
+
+def test_convert_mixed_mcap_attrs(tmp_path, capsys):
+    from data_adapters import mcap
+    from tests.test_adapter_mcap import make_clip
+
+    a, b, c = make_clip("a"), make_clip("b"), make_clip("c")
+    b.attrs = {}
+    c.attrs = {**c.attrs, "extra": "x"}
+    for clip in (a, b, c):
+        mcap.write_clip(clip, tmp_path / "logs" / f"{clip.clip_id}.mcap")
+    assert main(["convert", str(tmp_path / "logs"), "--out", str(tmp_path / "d")]) == 0
+    assert "['extra']" in capsys.readouterr().err
+    got = CanonicalDataset(tmp_path / "d").read_clip("b")
+    assert got.attrs == {"scenario": None, "n": None}

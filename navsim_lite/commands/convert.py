@@ -79,11 +79,29 @@ def run(args: argparse.Namespace) -> int:
     if args.dst_format == "canonical":
         if (out / "clips.parquet").exists() and not args.overwrite:
             raise RunError(f"{out} already holds a dataset (use --overwrite)")
-        n = write_dataset(out, clips)
+        n = write_dataset(out, _uniform_attrs(clips))
     else:
         n = _write_mcap(clips, out, args)
     print(f"wrote {n} clip(s) as {args.dst_format} to {out}")
     return 0
+
+
+def _uniform_attrs(clips):
+    """The clips table's extra columns come from the first clip: later clips get None for a
+    missing one, and extra ones are dropped with one warning (sources may mix attrs)."""
+    keys = None
+    warned = False
+    for clip in clips:
+        if keys is None:
+            keys = list(clip.attrs)
+        else:
+            extra = sorted(set(clip.attrs) - set(keys))
+            if extra and not warned:
+                print(f"navsim-lite convert: warning: clip '{clip.clip_id}' has attributes "
+                      f"{extra} that the first clip lacks; they are not kept", file=sys.stderr)
+                warned = True
+            clip.attrs = {k: clip.attrs.get(k) for k in keys}
+        yield clip
 
 
 def _write_mcap(clips, out: Path, args: argparse.Namespace) -> int:
