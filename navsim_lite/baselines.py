@@ -18,22 +18,10 @@ from data_adapters.predictions import write_predictions
 from metrics.config import DEFAULT, ProtocolConfig
 from metrics.geometry import polyline_arclength
 
+from .observations import observation_times
 from .scene import ObservationSkipped, ego_future, sample_speeds
 
 BASELINES = ("expert", "constant_velocity", "never_brakes")
-
-
-def observation_times(clip: Clip, stride_s: float = 0.5,
-                      config: ProtocolConfig = DEFAULT) -> np.ndarray:
-    """Recorded ego sample times t0, every ``stride_s``, whose egomotion covers [t0, t0+H]."""
-    t = clip.ego.t_us
-    if len(t) == 0:
-        return np.zeros(0, dtype=np.int64)
-    horizon = config.num_speed * config.dt_us
-    ok = t + horizon <= t[-1]
-    stride = int(round(stride_s * 1e6))
-    ok &= (t - t[0]) % stride == 0
-    return t[ok]
 
 
 def _resample(poly: np.ndarray, s_query: np.ndarray) -> np.ndarray:
@@ -96,7 +84,9 @@ def write_baseline(dataset, name: str, out_path: str | os.PathLike, stride_s: fl
     """Run a baseline over every clip of an opened dataset; returns the number of rows."""
     cids, ts, ps, ss = [], [], [], []
     for clip in dataset.iter_clips():
-        t, p, s = predict_clip(clip, name, observation_times(clip, stride_s, config), config)
+        t0s, _ = observation_times(clip, stride_us=int(round(stride_s * 1e6)),
+                                   horizon_us=config.num_speed * config.dt_us, labels="ignore")
+        t, p, s = predict_clip(clip, name, t0s, config)
         cids += [clip.clip_id] * len(t)
         ts.append(t)
         ps.append(p)

@@ -82,7 +82,6 @@ class FastEngine:
     # ---------------------------------------------------------------------------------------
     def score_clip(self, clip: Clip, t0_us: np.ndarray, path_xy: np.ndarray,
                    speed_xy: np.ndarray, model: str | None) -> tuple[pa.Table, list[dict]]:
-        cfg = self.config
         n = len(t0_us)
         t0_us = np.asarray(t0_us, dtype=np.int64)
         cols = _empty_columns(n)

@@ -1,0 +1,61 @@
+"""Which observations of a clip are scored: recorded ego sample times on a stride grid whose
+egomotion (and, by default, label coverage) spans the horizon."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from data_adapters.canonical import Clip
+
+
+def observation_times(clip: Clip, *, stride_us: int = 500_000, horizon_us: int = 3_000_000,
+                      history_us: int = 0, labels: str = "require",
+                      label_margin_us: int = 900_000,
+                      max_ego_gap_us: int = 500_000) -> tuple[np.ndarray, str | None]:
+    """Observation times t0_us (recorded ego sample times) of one clip, and why there are none
+    (``None`` when some were found)."""
+    if labels not in ("require", "ignore"):
+        raise ValueError("labels must be 'require' or 'ignore'")
+    if stride_us <= 0:
+        raise ValueError("stride must be positive")
+    t = np.asarray(clip.ego.t_us, dtype=np.int64)
+    if t.size == 0:
+        return t, "no egomotion"
+    if labels == "require" and not clip.has_labels:
+        return np.zeros(0, np.int64), "no obstacle labels"
+    ok = (t - history_us >= t[0]) & (t + horizon_us <= t[-1])
+    gaps = np.flatnonzero(np.diff(t) > max_ego_gap_us)
+    if gaps.size:
+        g_lo, g_hi = t[gaps], t[gaps + 1]
+        # a window [a, b] is broken by a gap (g_lo, g_hi) when g_lo < b and g_hi > a
+        a, b = t - history_us, t + horizon_us
+        k = np.searchsorted(g_lo, b, side="left")  # gaps with g_lo < b are gaps[:k]
+        # among those, the latest-ending one decides; g_hi is increasing with g_lo
+        last_hi = np.where(k > 0, g_hi[np.maximum(k - 1, 0)], np.iinfo(np.int64).min)
+        ok &= ~(last_hi > a)
+    if not ok.any():
+        return np.zeros(0, np.int64), "egomotion shorter than history + horizon"
+    if labels == "require":
+        ok &= (t >= clip.label_t_min_us) & \
+              (t + horizon_us + label_margin_us <= clip.label_t_max_us)
+        if not ok.any():
+            return np.zeros(0, np.int64), "label coverage shorter than the horizon"
+    tv = t[ok]
+    k0 = -(-int(tv[0]) // stride_us)  # ceil
+    k1 = int(tv[-1]) // stride_us
+    if k1 < k0 - 1:
+        return np.zeros(0, np.int64), "no grid point inside the covered span"
+    grid = np.arange(k0 - 1, k1 + 2, dtype=np.int64) * stride_us
+    j = np.clip(np.searchsorted(tv, grid), 1, tv.size - 1) if tv.size > 1 else \
+        np.zeros(grid.size, dtype=np.int64)
+    if tv.size > 1:
+        left, right = tv[j - 1], tv[j]
+        pick = np.where(np.abs(grid - left) <= np.abs(right - grid), left, right)
+    else:
+        pick = np.full(grid.size, tv[0])
+    half_dt = float(np.median(np.diff(t))) / 2 if t.size > 1 else 0.0
+    keep = np.abs(pick - grid) <= min(half_dt, stride_us / 2)
+    out = np.unique(pick[keep])
+    if out.size == 0:
+        return out, "no recorded sample near a grid point"
+    return out, None
