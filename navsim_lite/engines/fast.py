@@ -178,8 +178,8 @@ class FastEngine:
         # Boxes, NC, TTC -----------------------------------------------------------------------
         nc = np.full(m, np.nan)
         ttc = np.full(m, np.nan)
-        boxes = None
         tracks = clip_tracks(clip)
+        boxes = self._boxes(tracks, t0, x0, y0, yaw0, c0, s0)
         if not clip.has_labels:
             cols["nc_reason"][rows] = _NO_LABELS
             cols["ttc_reason"][rows] = _NO_LABELS
@@ -188,7 +188,6 @@ class FastEngine:
             hi = int(clip.label_t_max_us) - t0
             nc_ok = (lo <= 0) & (hi >= H_us)
             ttc_ok = (lo <= 0) & (hi >= H_us + max(cfg.ttc_offsets_us))
-            boxes = self._boxes(tracks, t0, x0, y0, yaw0, c0, s0)
             res = self._collisions(boxes, roll, veh, nc_ok, ttc_ok, tracks)
             nc, ttc = res["nc"], res["ttc"]
             cols["nc_reason"][rows] = np.where(nc_ok, None, _NC_COVER)
@@ -542,12 +541,8 @@ class FastEngine:
         r = Rollout(cfg.speed_dt_s, np.stack([rear_x[i], rear_y[i]], -1), yaw[i],
                     np.stack([cg_x[i], cg_y[i]], -1), v[i], nanv, nanv, clip.vehicle.length,
                     clip.vehicle.width)
-        if B is None:
-            boxes = Boxes.empty(box_time_offsets(cfg), None)
-        else:
-            boxes = Boxes(B["t_us"], B["track_id"], B["label_class"], B["present"][i], B["x"][i],
-                          B["y"][i], B["yaw"][i], B["length"][i], B["width"][i], B["speed"][i],
-                          None)
+        boxes = Boxes(B["t_us"], B["track_id"], B["label_class"], B["present"][i], B["x"][i],
+                      B["y"][i], B["yaw"][i], B["length"][i], B["width"][i], B["speed"][i], None)
         ref = None
         if has_h[i]:  # drop the padding: [t0, the samples inside, t0+H]
             ref = np.concatenate([ep_ref[i, :ep_n[i] - 1], ep_ref[i, -1:]])
@@ -555,7 +550,7 @@ class FastEngine:
                       clip.vehicle, boxes,
                       np.stack([exp_x[i], exp_y[i]], -1) if has_h[i] else None, None,
                       polys[i], ref, None)
-        rowd = {k: _py(cols[k][row]) for k in cols}
+        rowd = {k: _py(cols[k][row], k in _INT_COLS) for k in cols}
         return failure_row(scene, rowd, r, path[i], speed[i], cfg)
 
 
@@ -657,12 +652,12 @@ def _to_table(cols: dict[str, np.ndarray]) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=SCORES_SCHEMA)
 
 
-def _py(v):
+def _py(v, sentinel_int: bool = False):
     """numpy scalar → Python value with the table's null conventions (for failure rows)."""
     if v is None:
         return None
     if isinstance(v, np.integer):
-        return None if v < 0 else int(v)
+        return None if sentinel_int and v < 0 else int(v)
     if isinstance(v, (float, np.floating)):
         return None if np.isnan(v) else float(v)
     if isinstance(v, np.bool_):

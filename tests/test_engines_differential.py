@@ -1,0 +1,78 @@
+"""The fast engine against the reference on randomised dense scenes (SPEC: identical NC/TTC/C
+decisions and first-violation facts; EP, ADE/FDE, PDMS within 1e-9)."""
+
+import numpy as np
+import pytest
+
+from metrics import DEFAULT
+from navsim_lite.engines import get_engine
+from tests.randomscenes import random_clip, random_predictions
+
+TOL_COLUMNS = {"ep", "pdms", "ade_speed", "fde_speed", "ade_path", "fde_path", "ep_progress_m",
+               "ep_reference_length_m"}
+
+
+def compare(clip, t0, path, speed, config=DEFAULT):
+    ref = get_engine("reference", config)
+    fast = get_engine("fast", config)
+    a, fa = ref.score_clip(clip, t0, path, speed, "m")
+    b, fb = fast.score_clip(clip, t0, path, speed, "m")
+    assert a.schema == b.schema
+    for name in a.schema.names:
+        x, y = a.column(name).to_pylist(), b.column(name).to_pylist()
+        for i, (u, v) in enumerate(zip(x, y)):
+            if name in TOL_COLUMNS and u is not None and v is not None:
+                assert abs(u - v) <= 1e-9, (clip.clip_id, name, i, u, v)
+            else:
+                assert u == v, (clip.clip_id, name, i, u, v)
+    assert len(fa) == len(fb)
+    for ra, rb in zip(fa, fb):
+        for k in ra:
+            u, v = ra[k], rb[k]
+            if isinstance(u, list) and u and isinstance(u[0], float):
+                np.testing.assert_allclose(u, v, rtol=0, atol=1e-9, err_msg=k)
+            elif isinstance(u, float):
+                assert abs(u - v) <= 1e-9, k
+            else:
+                assert u == v, k
+    return a
+
+
+def run_random(seed: int, n_clips: int, n_obs: int, n_tracks: int = 30):
+    rng = np.random.default_rng(seed)
+    totals = {"obs": 0, "nc0": 0, "ttc0": 0, "c0": 0, "contact": 0, "excluded": 0}
+    for c in range(n_clips):
+        clip = random_clip(rng, f"clip{c:03d}", n_tracks=n_tracks)
+        t0, path, speed = random_predictions(rng, clip, n_obs)
+        tab = compare(clip, t0, path, speed)
+        totals["obs"] += tab.num_rows
+        totals["nc0"] += sum(v == 0.0 for v in tab.column("nc").to_pylist())
+        totals["ttc0"] += sum(v == 0.0 for v in tab.column("ttc").to_pylist())
+        totals["c0"] += sum(v == 0.0 for v in tab.column("comfort").to_pylist())
+        totals["contact"] += sum(v is not None for v in tab.column("nc_contact_step").to_pylist())
+        totals["excluded"] += sum((v or 0) > 0 for v in tab.column("n_excluded_t0").to_pylist())
+    return totals
+
+
+def test_fast_matches_reference_on_random_dense_scenes():
+    totals = run_random(seed=7, n_clips=12, n_obs=80)
+    # The scene set must actually exercise the decisions it compares.
+    assert totals["obs"] >= 900
+    for key in ("nc0", "ttc0", "c0", "contact", "excluded"):
+        assert totals[key] >= 10, totals
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(5))
+def test_fast_matches_reference_large(seed):
+    run_random(seed=100 + seed, n_clips=30, n_obs=80, n_tracks=40)
+
+
+def test_fast_matches_reference_with_other_settings():
+    rng = np.random.default_rng(3)
+    cfg = DEFAULT.replace(ep_start="origin", max_accel_mps2=3.0, max_decel_mps2=6.0,
+                          max_steer_rad=0.5, num_speed=20, num_path=20)
+    for c in range(4):
+        clip = random_clip(rng, f"c{c}", n_tracks=20)
+        t0, path, speed = random_predictions(rng, clip, 40, np_=20, ns=20)
+        compare(clip, t0, path, speed, cfg)
