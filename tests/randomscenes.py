@@ -23,7 +23,6 @@ def random_clip(rng: np.random.Generator, clip_id: str, n_tracks: int = 30,
     v = np.clip(np.interp(t, knots, v_knots) + rng.normal(0, 0.2, t.size), 0, None)
     kappa = np.interp(t, knots, rng.normal(0, 0.03, 6))
     dt = np.diff(t, prepend=t[0])
-    s = np.cumsum(v * dt)
     yaw = np.cumsum(kappa * v * dt) + rng.uniform(-np.pi, np.pi)
     x = np.cumsum(v * np.cos(yaw) * dt) + rng.uniform(-100, 100)
     y = np.cumsum(v * np.sin(yaw) * dt) + rng.uniform(-100, 100)
