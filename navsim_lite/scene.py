@@ -121,16 +121,18 @@ def clip_tracks(clip: Clip) -> list[Track]:
     """Tracks in sorted track_id order. The label class is the track's most frequent class
     (ties: the alphabetically first)."""
     o = clip.obstacles
-    tracks = []
+    tracks: list[Track] = []
     if len(o) == 0:
         return tracks
     ids = o.track_id.astype(str)
-    for tid in sorted(set(ids.tolist())):
-        rows = np.flatnonzero(ids == tid)
-        rows = rows[np.argsort(o.t_us[rows], kind="stable")]
+    order = np.lexsort((o.t_us, ids))  # by track, then time
+    ids_sorted = ids[order]
+    starts = np.flatnonzero(np.concatenate([[True], ids_sorted[1:] != ids_sorted[:-1]]))
+    for a, b in zip(starts, np.append(starts[1:], len(order))):
+        rows = order[a:b]
         classes, counts = np.unique(o.label_class[rows].astype(str), return_counts=True)
-        tracks.append(Track(tid, str(classes[np.argmax(counts)]), o.t_us[rows], o.x[rows],
-                            o.y[rows], o.yaw[rows], o.length[rows], o.width[rows]))
+        tracks.append(Track(str(ids_sorted[a]), str(classes[np.argmax(counts)]), o.t_us[rows],
+                            o.x[rows], o.y[rows], o.yaw[rows], o.length[rows], o.width[rows]))
     return tracks
 
 

@@ -214,3 +214,70 @@ def write_synthetic_dataset(root, scenarios=SCENARIOS, repeats: int = 1, seed: i
                             duration_s: float = 12.0) -> int:
     """Generate and write a canonical dataset; returns the number of clips."""
     return write_dataset(root, generate_clips(scenarios, repeats, seed, duration_s))
+
+
+def dense_traffic_clip(clip_id: str, seed: int = 0, n_tracks: int = 40,
+                       duration_s: float = 20.0) -> Clip:
+    """A busy multi-lane road for benchmarks: the ego in lane 0 with a seeded speed profile, a
+    lead vehicle, traffic in both directions on four more lanes, parked cars on the shoulders
+    and pedestrians on the sidewalks; about ``n_tracks`` tracks, all present the whole clip,
+    sampled at 10 Hz (some staggered by 50 ms)."""
+    rng = np.random.default_rng(seed)
+    t_us = np.arange(-1_000_000, int(duration_s * 1e6) + 1, DT_US, dtype=np.int64)
+    t = t_us * 1e-6
+    v_ego = float(rng.uniform(6, 14))
+    knots = np.linspace(t[0], t[-1], 5)
+    v_prof = np.clip(v_ego + rng.normal(0, 1.5, 5), 1.0, None)
+    speed_fn = lambda tt: np.interp(tt, knots, v_prof)  # noqa: E731
+    ex, ey, eyaw, ev = _integrate(speed_fn, 0.0, t)
+    lanes = (-7.0, -3.5, 3.5, 7.0)
+    tracks: list[_Track] = [_lane_track("lead", "car", lambda tt: np.interp(tt, t, ex) + 18.0,
+                                        _const(0.0))]
+    kinds = rng.choice(["lane", "parked", "ped"], size=n_tracks - 1, p=[0.6, 0.25, 0.15])
+    for k, kind in enumerate(kinds):
+        x0 = float(rng.uniform(-60, 250))
+        if kind == "lane":
+            lane = float(rng.choice(lanes))
+            v = float(rng.uniform(4, 16)) * (1.0 if lane < 0 else -1.0)
+            tracks.append(_lane_track(f"veh{k:03d}", str(rng.choice(["car", "truck", "bus"])),
+                                      _pos_from_speed(x0, _const(v)), _const(lane),
+                                      yaw=0.0 if v > 0 else np.pi,
+                                      length=float(rng.uniform(4, 12)), width=2.0,
+                                      offset_us=int(rng.choice([0, 50_000]))))
+        elif kind == "parked":
+            tracks.append(_lane_track(f"park{k:03d}", "car", _const(x0),
+                                      _const(float(rng.choice([-10.5, 10.5]))),
+                                      length=4.5, width=1.9))
+        else:
+            side = float(rng.choice([-13.0, 13.0]))
+            tracks.append(_lane_track(f"ped{k:03d}", "pedestrian",
+                                      _pos_from_speed(x0, _const(float(rng.uniform(-1.5, 1.5)))),
+                                      _const(side), length=0.6, width=0.6))
+    th = rng.uniform(-np.pi, np.pi)
+    ox, oy = rng.uniform(-500, 500, size=2)
+    c, s = np.cos(th), np.sin(th)
+
+    def place(x, y, yaw):
+        return ox + c * x - s * y, oy + s * x + c * y, np.angle(np.exp(1j * (yaw + th)))
+
+    wx, wy, wyaw = place(ex, ey, eyaw)
+    ego = EgoPoses(t_us=t_us, x=wx, y=wy, yaw=wyaw, speed=ev)
+    parts: dict[str, list] = {k: [] for k in ("t", "tid", "cls", "x", "y", "yaw", "l", "w")}
+    for tr in tracks:
+        tt_us = t_us + tr.offset_us
+        tt_us = tt_us[tt_us <= t_us[-1]]
+        x, y, yaw = place(*tr.fn(tt_us * 1e-6))
+        n = len(tt_us)
+        parts["t"].append(tt_us)
+        parts["tid"] += [tr.tid] * n
+        parts["cls"] += [tr.cls] * n
+        for key, val in (("x", x), ("y", y), ("yaw", yaw), ("l", np.full(n, tr.length)),
+                         ("w", np.full(n, tr.width))):
+            parts[key].append(val)
+    obstacles = Obstacles(
+        t_us=np.concatenate(parts["t"]), track_id=np.array(parts["tid"], dtype=object),
+        label_class=np.array(parts["cls"], dtype=object), x=np.concatenate(parts["x"]),
+        y=np.concatenate(parts["y"]), yaw=np.concatenate(parts["yaw"]),
+        length=np.concatenate(parts["l"]), width=np.concatenate(parts["w"]))
+    return Clip(clip_id, "synthetic-dense", ego, obstacles, EGO, int(t_us[0]), int(t_us[-1]),
+                attrs={"scenario": "dense"})

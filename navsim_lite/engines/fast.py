@@ -16,7 +16,6 @@ import pyarrow as pa
 from data_adapters.canonical import Clip
 from metrics.comfort import CHECKS, comfort_channels
 from metrics.config import ProtocolConfig
-from metrics.displacement import path_ground_truth
 from metrics.geometry import boxes_intersect, wrap_angle
 from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
 from metrics.types import Boxes, Rollout
@@ -146,14 +145,10 @@ class FastEngine:
         cols["fde_speed"][rows] = np.where(has_h, err[:, -1], np.nan)
         cols["speed_de_reason"][rows] = np.where(has_h, None, EGO_SHORT_H)
 
-        polys = self._path_polylines(ego, t0, x0, y0, c0, s0, j)
-        ade_p = np.full(m, np.nan)
-        fde_p = np.full(m, np.nan)
-        for i, poly in enumerate(polys):
-            gt = path_ground_truth(poly, cfg.num_path, cfg.path_spacing_m)
-            if gt is not None:
-                e = np.hypot(path[i, :, 0] - gt[:, 0], path[i, :, 1] - gt[:, 1])
-                ade_p[i], fde_p[i] = e.mean(), e[-1]
+        gt_ok, gt_x, gt_y, polys = self._path_targets(ego, t0, x0, y0, c0, s0, j)
+        e = np.hypot(path[:, :, 0] - gt_x, path[:, :, 1] - gt_y)
+        ade_p = np.where(gt_ok, e.mean(axis=1), np.nan)
+        fde_p = np.where(gt_ok, e[:, -1], np.nan)
         cols["ade_path"][rows] = ade_p
         cols["fde_path"][rows] = fde_p
         cols["path_de_reason"][rows] = np.where(np.isnan(ade_p), EGO_SHORT_PATH, None)
@@ -179,7 +174,7 @@ class FastEngine:
         nc = np.full(m, np.nan)
         ttc = np.full(m, np.nan)
         tracks = clip_tracks(clip)
-        boxes = self._boxes(tracks, t0, x0, y0, yaw0, c0, s0)
+        boxes = self._world_boxes(tracks, t0)
         if not clip.has_labels:
             cols["nc_reason"][rows] = _NO_LABELS
             cols["ttc_reason"][rows] = _NO_LABELS
@@ -188,7 +183,7 @@ class FastEngine:
             hi = int(clip.label_t_max_us) - t0
             nc_ok = (lo <= 0) & (hi >= H_us)
             ttc_ok = (lo <= 0) & (hi >= H_us + max(cfg.ttc_offsets_us))
-            res = self._collisions(boxes, roll, veh, nc_ok, ttc_ok, tracks)
+            res = self._collisions(boxes, roll, veh, nc_ok, ttc_ok, x0, y0, yaw0, c0, s0)
             nc, ttc = res["nc"], res["ttc"]
             cols["nc_reason"][rows] = np.where(nc_ok, None, _NC_COVER)
             cols["ttc_reason"][rows] = np.where(ttc_ok, None, _TTC_COVER)
@@ -288,10 +283,11 @@ class FastEngine:
     def _steering(self, path, speed, x, y, yaw, v, L):
         cfg = self.config
         lookahead = np.maximum(cfg.min_lookahead_m, cfg.lookahead_time_s * v)
-        f1, a1, d1 = self._pursuit(path, x, y, yaw, lookahead)
-        f2, a2, d2 = self._pursuit(speed, x, y, yaw, lookahead)
-        alpha = np.where(f1, a1, a2)
-        d = np.where(f1, d1, d2)
+        f1, alpha, d = self._pursuit(path, x, y, yaw, lookahead)
+        f2 = f1.copy()
+        if not f1.all():  # fall back to the speed waypoints where the path has no usable point
+            r = np.flatnonzero(~f1)
+            f2[r], alpha[r], d[r] = self._pursuit(speed[r], x[r], y[r], yaw[r], lookahead[r])
         delta = np.arctan(2.0 * L * np.sin(alpha) / np.maximum(d, cfg.min_lookahead_m))
         delta = np.where(f1 | f2, delta, 0.0)
         if cfg.max_steer_rad is not None:
@@ -299,17 +295,33 @@ class FastEngine:
         return delta
 
     # ---------------------------------------------------------------------------------------
-    def _path_polylines(self, ego, t0, x0, y0, c0, s0, j):
-        """Per observation: the t0 position then every later sample, ego frame."""
-        out = []
+    def _path_targets(self, ego, t0, x0, y0, c0, s0, j):
+        """Path ground truth for all observations (``metrics.path_ground_truth`` batched): the
+        t0 position then every later sample in the ego frame, padded by repeating the last
+        sample (zero-length segments change neither the arc length nor the interpolation).
+        Returns (valid (m,), x (m, Np), y (m, Np), (padded polylines (m, L, 2), true lengths))."""
+        cfg = self.config
         n = len(ego)
-        for i in range(len(t0)):
-            start = int(j[i]) + 1  # first sample strictly after t0
-            xs = np.concatenate([[x0[i]], ego.x[start:n]])
-            ys = np.concatenate([[y0[i]], ego.y[start:n]])
-            px, py = _to_frame(xs, ys, x0[i], y0[i], c0[i], s0[i])
-            out.append(np.stack([px, py], axis=-1))
-        return out
+        start = j + 1  # first sample strictly after t0
+        L = int(n - start.min()) + 1
+        k = np.arange(L - 1)
+        idx = np.clip(start[:, None] + k[None, :], 0, n - 1)
+        wx = np.concatenate([x0[:, None], ego.x[idx]], axis=1)
+        wy = np.concatenate([y0[:, None], ego.y[idx]], axis=1)
+        px, py = _to_frame(wx, wy, x0[:, None], y0[:, None], c0[:, None], s0[:, None])
+        seg = np.hypot(np.diff(px, axis=1), np.diff(py, axis=1))
+        s = np.concatenate([np.zeros((len(t0), 1)), np.cumsum(seg, axis=1)], axis=1)
+        q = cfg.path_spacing_m * np.arange(1, cfg.num_path + 1, dtype=np.float64)
+        valid = s[:, -1] >= q[-1]
+        jq = np.count_nonzero(s[:, :, None] <= q[None, None, :], axis=1) - 1  # (m, Np)
+        end = jq >= L - 1
+        jq = np.minimum(jq, L - 2)
+        r = np.arange(len(t0))[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):  # w is unused where ``end``
+            w = (q[None, :] - s[r, jq]) / (s[r, jq + 1] - s[r, jq])
+            gx = np.where(end, px[:, -1:], px[r, jq] + w * (px[r, jq + 1] - px[r, jq]))
+            gy = np.where(end, py[:, -1:], py[r, jq] + w * (py[r, jq + 1] - py[r, jq]))
+        return valid, gx, gy, (np.stack([px, py], axis=-1), n - start + 1)
 
     def _ep_reference(self, ego, t0, x0, y0, c0, s0, has_h):
         """Padded (m, P, 2) reference polylines [t0, samples inside, t0+H] and their lengths."""
@@ -383,153 +395,184 @@ class FastEngine:
         return np.where(any_fail, 0.0, 1.0), facts
 
     # ---------------------------------------------------------------------------------------
-    def _boxes(self, tracks, t0, x0, y0, yaw0, c0, s0):
-        """Boxes of all tracks at every needed time of every observation, ego frames.
-
-        Interpolation happens once per unique absolute time (world frame), then each
-        observation gathers its times and transforms them."""
+    def _world_boxes(self, tracks, t0):
+        """Every track interpolated once per unique absolute time the observations need
+        (world frame): arrays (U, N), and ``inv`` (m, M) mapping (observation, offset) → row."""
         cfg = self.config
         offsets = box_time_offsets(cfg)
         m, M, N = len(t0), len(offsets), len(tracks)
-        q = t0[:, None] + offsets[None, :]
-        uniq, inv = np.unique(q, return_inverse=True)
-        inv = inv.reshape(m, M)
+        uniq, inv = np.unique(t0[:, None] + offsets[None, :], return_inverse=True)
         U = len(uniq)
         gap_us = int(round(cfg.max_track_gap_s * 1e6))
         W = {k: np.full((U, N), np.nan) for k in ("x", "y", "yaw", "length", "width", "speed")}
-        present = np.zeros((U, N), dtype=bool)
+        W["present"] = np.zeros((U, N), dtype=bool)
         for n_, tr in enumerate(tracks):
-            _track_at(tr, uniq, gap_us, present[:, n_], {k: a[:, n_] for k, a in W.items()})
-        P = present[inv]  # (m, M, N)
-        bx, by = _to_frame(W["x"][inv], W["y"][inv], x0[:, None, None], y0[:, None, None],
-                           c0[:, None, None], s0[:, None, None])
-        byaw = W["yaw"][inv] - yaw0[:, None, None]
-        return {"t_us": offsets, "present": P, "x": bx, "y": by, "yaw": byaw,
-                "c": np.cos(byaw), "s": np.sin(byaw), "length": W["length"][inv],
-                "width": W["width"][inv], "speed": W["speed"][inv],
-                "track_id": np.array([t.track_id for t in tracks], dtype=object),
-                "label_class": np.array([t.label_class for t in tracks], dtype=object)}
+            _track_at(tr, uniq, gap_us, W["present"][:, n_],
+                      {k: a[:, n_] for k, a in W.items() if k != "present"})
+        W["inv"] = inv.reshape(m, M)
+        W["t_us"] = offsets
+        W["track_id"] = np.array([t.track_id for t in tracks], dtype=object)
+        W["label_class"] = np.array([t.label_class for t in tracks], dtype=object)
+        return W
 
-    def _collisions(self, B, roll, veh, nc_ok, ttc_ok, tracks):
+    def _ego_frame(self, W, obs, trk, x0, y0, yaw0, c0, s0):
+        """Boxes of (observation, track) pairs at all offsets in each observation's ego frame:
+        arrays (P, M). Same operations as ``scene.boxes_for_observation``."""
+        rows = W["inv"][obs]  # (P, M)
+        col = trk[:, None]
+        wx, wy = W["x"][rows, col], W["y"][rows, col]
+        bx, by = _to_frame(wx, wy, x0[obs, None], y0[obs, None], c0[obs, None], s0[obs, None])
+        byaw = W["yaw"][rows, col] - yaw0[obs, None]
+        return {"present": W["present"][rows, col], "x": bx, "y": by, "yaw": byaw,
+                "c": np.cos(byaw), "s": np.sin(byaw), "length": W["length"][rows, col],
+                "width": W["width"][rows, col], "speed": W["speed"][rows, col]}
+
+    def _candidate_pairs(self, W, roll, veh, x0, y0, c0, s0):
+        """(observation, track) pairs whose boxes can come near the ego at all: world-frame
+        bounding boxes of the ego sweep (rollout and TTC projections) against each track's
+        positions over the observation's times, with a safety margin. A cheap broad phase only:
+        every pair that survives gets the exact test."""
+        cfg = self.config
+        rear_x, rear_y, yaw, cg_x, cg_y, v = roll
+        far = max(cfg.ttc_offsets_s)
+        ex = np.concatenate([cg_x, cg_x + v * far * np.cos(yaw)], axis=1)
+        ey = np.concatenate([cg_y, cg_y + v * far * np.sin(yaw)], axis=1)
+        wx = x0[:, None] + c0[:, None] * ex - s0[:, None] * ey
+        wy = y0[:, None] + s0[:, None] * ex + c0[:, None] * ey
+        r_ego = float(np.hypot(0.5 * veh.length, 0.5 * veh.width))
+        inv = W["inv"]
+        with np.errstate(invalid="ignore"):
+            r_obs = np.fmax.reduce(np.hypot(0.5 * W["length"], 0.5 * W["width"]), axis=0)
+            ox, oy = W["x"][inv], W["y"][inv]  # (m, M, N), NaN where absent
+            pad = (r_ego + r_obs)[None, :] * (1 + 1e-9) + 1e-6
+            keep = ((np.fmin.reduce(ox, axis=1) - pad <= wx.max(axis=1)[:, None])
+                    & (np.fmax.reduce(ox, axis=1) + pad >= wx.min(axis=1)[:, None])
+                    & (np.fmin.reduce(oy, axis=1) - pad <= wy.max(axis=1)[:, None])
+                    & (np.fmax.reduce(oy, axis=1) + pad >= wy.min(axis=1)[:, None]))
+        return np.nonzero(keep)
+
+    def _collisions(self, W, roll, veh, nc_ok, ttc_ok, x0, y0, yaw0, c0, s0):
+        """NC and TTC for all observations from the candidate (observation, track) pairs."""
         cfg = self.config
         rear_x, rear_y, yaw, cg_x, cg_y, v = roll
         m, K1 = yaw.shape
         K = K1 - 1
-        N = len(tracks)
+        N = len(W["track_id"])
+        D = len(cfg.ttc_offsets_s)
         L_e, W_e = veh.length, veh.width
-        row_of = {int(o): i for i, o in enumerate(B["t_us"])}
+        row_of = {int(o): i for i, o in enumerate(W["t_us"])}
+        pm, pn = self._candidate_pairs(W, roll, veh, x0, y0, c0, s0)
+        B = self._ego_frame(W, pm, pn, x0, y0, yaw0, c0, s0)
         ec_all, es_all = np.cos(yaw), np.sin(yaw)
-        r_ego = np.hypot(0.5 * L_e, 0.5 * W_e)
-        r_obs = np.hypot(0.5 * B["length"], 0.5 * B["width"])  # (m, M, N)
+
+        r_ego = float(np.hypot(0.5 * L_e, 0.5 * W_e))
+        r_obs = np.hypot(0.5 * B["length"], 0.5 * B["width"])
 
         def hits(ex, ey, ec, es, rows_):
-            """(m, R, N) SAT hits of ego boxes (m, R) against boxes at grid rows ``rows_``."""
-            P = B["present"][:, rows_]
+            """(P, R) closed-box hits of ego boxes (P, R) against the pairs' boxes at rows: a
+            centre-distance bound first (with a safety margin), then the exact test."""
             ox, oy = B["x"][:, rows_], B["y"][:, rows_]
-            d2 = (ox - ex[..., None]) ** 2 + (oy - ey[..., None]) ** 2
-            reach = r_ego + r_obs[:, rows_]
-            cand = P & (d2 <= reach * reach * (1 + 1e-9) + 1e-9)
+            reach = (r_ego + r_obs[:, rows_]) * (1 + 1e-9) + 1e-6
+            with np.errstate(invalid="ignore"):
+                cand = B["present"][:, rows_] & ((ox - ex) ** 2 + (oy - ey) ** 2 <= reach * reach)
             out = np.zeros(cand.shape, dtype=bool)
-            idx = np.nonzero(cand)
-            if idx[0].size:
-                i0, i1 = idx[0], idx[1]
-                out[idx] = boxes_intersect(
-                    ex[i0, i1], ey[i0, i1], ec[i0, i1], es[i0, i1], L_e, W_e,
-                    ox[idx], oy[idx], B["c"][:, rows_][idx], B["s"][:, rows_][idx],
-                    B["length"][:, rows_][idx], B["width"][:, rows_][idx])
+            i = np.nonzero(cand)
+            if i[0].size:
+                out[i] = boxes_intersect(ex[i], ey[i], ec[i], es[i], L_e, W_e, ox[i], oy[i],
+                                         B["c"][:, rows_][i], B["s"][:, rows_][i],
+                                         B["length"][:, rows_][i], B["width"][:, rows_][i])
             return out
 
-        # Exclusion at t0: ego box at (ℓr, 0), heading 0.
+        def ahead(rows_, ex, ey, ec, es):
+            return (B["x"][:, rows_] - ex) * ec + (B["y"][:, rows_] - ey) * es > 0.0
+
+        # Exclusion at t0: the ego box at (ℓr, 0), heading 0.
         r0 = [row_of[0]]
-        lr = veh.rear_axle_to_bbox_center
-        one = np.ones((m, 1))
-        excl = hits(np.full((m, 1), cg_x[0, 0] if m else lr), np.zeros((m, 1)),
-                    np.cos(np.zeros((m, 1))) * one, np.sin(np.zeros((m, 1))), r0)[:, 0, :]
-        step_rows = [row_of[k * cfg.dt_us] for k in range(1, K + 1)]
-        ex, ey = cg_x[:, 1:], cg_y[:, 1:]
-        ec, es = ec_all[:, 1:], es_all[:, 1:]
-        contact = hits(ex, ey, ec, es, step_rows) & ~excl[:, None, :]  # (m, K, N)
+        P = len(pm)
+        z = np.zeros((P, 1))
+        excl = hits(cg_x[pm, :1], z, np.cos(z), np.sin(z), r0)[:, 0]
+        steps = [row_of[k * cfg.dt_us] for k in range(1, K + 1)]
+        ex, ey = cg_x[pm, 1:], cg_y[pm, 1:]
+        ec, es = ec_all[pm, 1:], es_all[pm, 1:]
+        contact = hits(ex, ey, ec, es, steps) & ~excl[:, None]  # (P, K)
 
-        # NC ------------------------------------------------------------------------------
-        ox = B["x"][:, step_rows]
-        oy = B["y"][:, step_rows]
-        ahead = (ox - ex[..., None]) * ec[..., None] + (oy - ey[..., None]) * es[..., None] > 0.0
-        stopped = B["speed"][:, step_rows] < cfg.stopped_speed_mps
-        fault = ahead | stopped
-        has_c = contact.any(axis=1)  # (m, N)
-        k_first = np.argmax(contact, axis=1)  # first contact step index per track
-        mi = np.arange(m)[:, None]
-        ni = np.arange(N)[None, :]
-        fault_first = has_c & fault[mi, k_first, ni]
-        big = K + 1
-        kf = np.where(fault_first, k_first, big)
-        n_fault = np.argmin(kf, axis=1) if N else np.zeros(m, dtype=int)
-        k_fault = kf[np.arange(m), n_fault] if N else np.full(m, big)
-        nc_zero = k_fault < big
-        nc = np.where(nc_ok, np.where(nc_zero, 0.0, 1.0), np.nan)
-        flat = contact.reshape(m, K * N)
-        any_c = flat.any(axis=1)
-        first = np.argmax(flat, axis=1)
-        kc, nc_n = first // max(N, 1), first % max(N, 1)
-
-        tid, cls = B["track_id"], B["label_class"]
-        dt = cfg.speed_dt_s
-        c_ok = nc_ok & any_c
-        f_ok = nc_ok & nc_zero
-        colsd: dict[str, np.ndarray] = {}
-        colsd["n_excluded_t0"] = np.where(nc_ok, excl.sum(axis=1), -1)
-        colsd["nc_contact_step"] = np.where(c_ok, kc + 1, -1)
-        colsd["nc_contact_time_s"] = np.where(c_ok, (kc + 1) * dt, np.nan)
-        colsd["nc_contact_track"] = _pick(tid, nc_n, c_ok)
-        colsd["nc_contact_class"] = _pick(cls, nc_n, c_ok)
-        cf = np.zeros(m, dtype=object)
-        cf[:] = None
-        if N:
-            cf[c_ok] = fault[np.arange(m), kc, nc_n][c_ok]
-        colsd["nc_contact_at_fault"] = cf
-        colsd["nc_fault_step"] = np.where(f_ok, k_fault + 1, -1)
-        colsd["nc_fault_time_s"] = np.where(f_ok, (k_fault + 1) * dt, np.nan)
-        colsd["nc_fault_track"] = _pick(tid, n_fault, f_ok)
-        colsd["nc_fault_class"] = _pick(cls, n_fault, f_ok)
+        # NC: a pair's first contact decides whether that track is at fault or ignored.
+        has_c = contact.any(axis=1)
+        kf = np.argmax(contact, axis=1)
+        pr = np.arange(P)
+        ah = ahead(steps, ex, ey, ec, es)[pr, kf]
+        st = (B["speed"][:, steps] < cfg.stopped_speed_mps)[pr, kf]
+        at_fault = has_c & (ah | st)
+        big = (K + 1) * N + N
+        key_c = np.where(has_c, kf * N + pn, big)
+        key_f = np.where(at_fault, kf * N + pn, big)
+        best_c = np.full(m, big)
+        best_f = np.full(m, big)
+        np.minimum.at(best_c, pm, key_c)
+        np.minimum.at(best_f, pm, key_f)
+        n_excl = np.zeros(m, dtype=np.int64)
+        np.add.at(n_excl, pm, excl.astype(np.int64))
+        win_c = has_c & (key_c == best_c[pm])  # the pair holding each observation's first contact
+        win_f = at_fault & (key_f == best_f[pm])
+        c_fault = np.zeros(m, dtype=bool)
+        c_fault[pm[win_c]] = at_fault[win_c]
         kind = np.full(m, None, dtype=object)
-        if N:
-            kk = np.clip(k_fault, 0, K - 1)
-            a_ = ahead[np.arange(m), kk, n_fault]
-            s_ = stopped[np.arange(m), kk, n_fault]
-            kind_all = np.where(a_ & s_, "ahead+stopped", np.where(a_, "ahead", "stopped"))
-            kind[f_ok] = kind_all[f_ok]
-        colsd["nc_fault_kind"] = kind
+        kind[pm[win_f]] = np.where(ah[win_f] & st[win_f], "ahead+stopped",
+                                   np.where(ah[win_f], "ahead", "stopped"))
+        nc_zero = best_f < big
+        nc = np.where(nc_ok, np.where(nc_zero, 0.0, 1.0), np.nan)
 
-        # TTC -----------------------------------------------------------------------------
-        offs_s = cfg.ttc_offsets_s
-        D = len(offs_s)
-        touched = np.cumsum(contact, axis=1) > 0  # (m, K, N)
-        skipm = excl[:, None, :] | touched
-        moving = v[:, 1:] >= cfg.ttc_min_speed_mps  # (m, K)
-        viol = np.zeros((m, K, D, N), dtype=bool)
-        for d_, (dts, dtu) in enumerate(zip(offs_s, cfg.ttc_offsets_us)):
+        # TTC: projections along the heading; skip excluded and already-touched tracks.
+        skip = excl[:, None] | (np.cumsum(contact, axis=1) > 0)
+        live = (v[pm, 1:] >= cfg.ttc_min_speed_mps) & ~skip  # (P, K)
+        viol = np.zeros((P, K, D), dtype=bool)
+        for d_, (dts, dtu) in enumerate(zip(cfg.ttc_offsets_s, cfg.ttc_offsets_us)):
             rows_d = [row_of[k * cfg.dt_us + dtu] for k in range(1, K + 1)]
-            px = ex + v[:, 1:] * dts * ec
-            py = ey + v[:, 1:] * dts * es
-            hd = hits(px, py, ec, es, rows_d)
-            oxd, oyd = B["x"][:, rows_d], B["y"][:, rows_d]
-            ah = (oxd - ex[..., None]) * ec[..., None] + (oyd - ey[..., None]) * es[..., None] \
-                > 0.0
-            viol[:, :, d_, :] = hd & ah & ~skipm & moving[..., None]
-        vflat = viol.reshape(m, K * D * N)
-        any_v = vflat.any(axis=1)
-        fv = np.argmax(vflat, axis=1)
-        vk = fv // max(D * N, 1)
-        vd = (fv // max(N, 1)) % D
-        vn = fv % max(N, 1)
-        ttc = np.where(ttc_ok, np.where(any_v, 0.0, 1.0), np.nan)
-        t_ok = ttc_ok & any_v
-        colsd["ttc_step"] = np.where(t_ok, vk + 1, -1)
-        colsd["ttc_time_s"] = np.where(t_ok, (vk + 1) * dt, np.nan)
-        colsd["ttc_dt_s"] = np.where(t_ok, np.asarray(offs_s)[vd], np.nan)
-        colsd["ttc_track"] = _pick(tid, vn, t_ok)
-        colsd["ttc_class"] = _pick(cls, vn, t_ok)
-        return {"nc": nc, "ttc": ttc, "cols": colsd}
+            vk = v[pm, 1:]
+            px = ex + vk * dts * ec
+            py = ey + vk * dts * es
+            viol[:, :, d_] = live & hits(px, py, ec, es, rows_d) & ahead(rows_d, ex, ey, ec, es)
+        vflat = viol.reshape(P, K * D)
+        has_v = vflat.any(axis=1)
+        key_t = np.where(has_v, np.argmax(vflat, axis=1) * N + pn, big * D)
+        best_t = np.full(m, big * D)
+        np.minimum.at(best_t, pm, key_t)
+        ttc_zero = best_t < big * D
+        ttc = np.where(ttc_ok, np.where(ttc_zero, 0.0, 1.0), np.nan)
+
+        tid, cls = W["track_id"], W["label_class"]
+        dt = cfg.speed_dt_s
+        nN = max(N, 1)
+        c_ok = nc_ok & (best_c < big)
+        f_ok = nc_ok & nc_zero
+        t_ok = ttc_ok & ttc_zero
+        kc, nc_n = best_c // nN, best_c % nN
+        kfa, nf_n = best_f // nN, best_f % nN
+        kd, nt_n = best_t // nN, best_t % nN
+        vk_, vd = kd // D, kd % D
+        cf = np.full(m, None, dtype=object)
+        cf[c_ok] = c_fault[c_ok]
+        kind[~f_ok] = None
+        cols = {
+            "n_excluded_t0": np.where(nc_ok, n_excl, -1),
+            "nc_contact_step": np.where(c_ok, kc + 1, -1),
+            "nc_contact_time_s": np.where(c_ok, (kc + 1) * dt, np.nan),
+            "nc_contact_track": _pick(tid, nc_n, c_ok),
+            "nc_contact_class": _pick(cls, nc_n, c_ok),
+            "nc_contact_at_fault": cf,
+            "nc_fault_step": np.where(f_ok, kfa + 1, -1),
+            "nc_fault_time_s": np.where(f_ok, (kfa + 1) * dt, np.nan),
+            "nc_fault_track": _pick(tid, nf_n, f_ok),
+            "nc_fault_class": _pick(cls, nf_n, f_ok),
+            "nc_fault_kind": kind,
+            "ttc_step": np.where(t_ok, vk_ + 1, -1),
+            "ttc_time_s": np.where(t_ok, (vk_ + 1) * dt, np.nan),
+            "ttc_dt_s": np.where(t_ok, np.asarray(cfg.ttc_offsets_s)[np.clip(vd, 0, D - 1)],
+                                 np.nan),
+            "ttc_track": _pick(tid, nt_n, t_ok),
+            "ttc_class": _pick(cls, nt_n, t_ok),
+        }
+        return {"nc": nc, "ttc": ttc, "cols": cols}
 
     # ---------------------------------------------------------------------------------------
     def _failure(self, clip, row, i, cols, t0, x0, y0, yaw0, v0, roll, B, tracks, polys, ep_ref,
@@ -541,15 +584,18 @@ class FastEngine:
         r = Rollout(cfg.speed_dt_s, np.stack([rear_x[i], rear_y[i]], -1), yaw[i],
                     np.stack([cg_x[i], cg_y[i]], -1), v[i], nanv, nanv, clip.vehicle.length,
                     clip.vehicle.width)
-        boxes = Boxes(B["t_us"], B["track_id"], B["label_class"], B["present"][i], B["x"][i],
-                      B["y"][i], B["yaw"][i], B["length"][i], B["width"][i], B["speed"][i], None)
+        N = len(B["track_id"])
+        ob = self._ego_frame(B, np.full(N, i), np.arange(N), x0, y0, yaw0, np.cos(yaw0),
+                             np.sin(yaw0))
+        boxes = Boxes(B["t_us"], B["track_id"], B["label_class"], ob["present"].T, ob["x"].T,
+                      ob["y"].T, ob["yaw"].T, ob["length"].T, ob["width"].T, ob["speed"].T, None)
         ref = None
         if has_h[i]:  # drop the padding: [t0, the samples inside, t0+H]
             ref = np.concatenate([ep_ref[i, :ep_n[i] - 1], ep_ref[i, -1:]])
         scene = Scene(clip.clip_id, int(t0[i]), Pose(x0[i], y0[i], yaw0[i]), float(v0[i]),
                       clip.vehicle, boxes,
                       np.stack([exp_x[i], exp_y[i]], -1) if has_h[i] else None, None,
-                      polys[i], ref, None)
+                      polys[0][i, :polys[1][i]], ref, None)
         rowd = {k: _py(cols[k][row], k in _INT_COLS) for k in cols}
         return failure_row(scene, rowd, r, path[i], speed[i], cfg)
 
