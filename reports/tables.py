@@ -1,0 +1,365 @@
+"""The paper's tables, for one or many runs: terminal text, Markdown, LaTeX (booktabs), HTML.
+
+Two layouts (docs/reports.md):
+- ``main`` — the FIVE-VLA NVIDIA table: speed ADE/FDE over the speed horizon (3 s), path ADE/FDE
+  over the path length (30 m), NC-V and TTC-V in percent;
+- ``five`` — the NAVSIM-style appendix table: NC-V, TTC-V and the five-score suite NC, EP, TTC,
+  Comfort, PDMS on 0–100.
+
+One row per run, followed by a count row ``n`` giving the valid observations behind every mean.
+The best value of each column is bold (minimum for ↓, maximum for ↑), compared at the displayed
+precision so that ties are all bold; a null mean (no valid observation) prints ``n/a`` and never
+takes part. With a slicer, one block per slice value, best marked within each block.
+"""
+
+from __future__ import annotations
+
+import html as _html
+import textwrap
+from collections import Counter
+from dataclasses import dataclass, field
+
+from .loading import Metric, Run, metric
+from .slicing import Slicer
+
+MAIN = ("ade_speed", "fde_speed", "ade_path", "fde_path", "nc_v", "ttc_v")
+FIVE = ("nc_v", "ttc_v", "nc", "ep", "ttc", "comfort", "pdms")
+KINDS = ("main", "five")
+NA = "n/a"
+
+
+@dataclass
+class Cell:
+    value: float | None
+    n: int
+    decimals: int
+    bold: bool = False
+
+    @property
+    def text(self) -> str:
+        return NA if self.value is None else f"{self.value:.{self.decimals}f}"
+
+
+@dataclass
+class Row:
+    label: str
+    cells: list[Cell]
+    slice: str | None = None
+
+
+@dataclass
+class Table:
+    kind: str
+    title: str
+    caption: str
+    metrics: list[Metric]
+    groups: list[tuple[str, int]]
+    short: list[str]  # column header under its group (text / LaTeX)
+    flat: list[str]  # stand-alone column header (Markdown / HTML)
+    blocks: list[list[Row]] = field(default_factory=list)
+    slice_name: str | None = None
+
+
+def _horizons(runs: list[Run]) -> tuple[str, str]:
+    sp = {r.protocol_label("speed") for r in runs} - {None}
+    pa_ = {r.protocol_label("path") for r in runs} - {None}
+    speed = sp.pop() if len(sp) == 1 else ("3 s" if not sp else "mixed")
+    path = pa_.pop() if len(pa_) == 1 else ("30 m" if not pa_ else "mixed")
+    return speed, path
+
+
+def _layout(kind: str, runs: list[Run]):
+    speed, path = _horizons(runs)
+    if kind == "main":
+        keys = MAIN
+        groups = [(f"Speed ({speed})", 2), (f"Path ({path})", 2), ("Safety (%)", 2)]
+        short = ["ADE", "FDE", "ADE", "FDE", "NC-V", "TTC-V"]
+        flat = [f"Speed ADE ({speed})", f"Speed FDE ({speed})", f"Path ADE ({path})",
+                f"Path FDE ({path})", "NC-V (%)", "TTC-V (%)"]
+        title = "Main table: displacement errors (m) and safety violations (%)"
+        caption = (f"Speed waypoints over {speed}, path waypoints over {path} (errors in "
+                   "metres); NC-V/TTC-V: at-fault collision and time-to-collision violation "
+                   "percentages, non-reactive NAVSIM-style simulation.")
+    elif kind == "five":
+        keys = FIVE
+        groups = [("Safety violations (%)", 2), ("NAVSIM-style scores (0-100)", 5)]
+        short = ["NC-V", "TTC-V", "NC", "EP", "TTC", "Comfort", "PDMS"]
+        flat = ["NC-V (%)", "TTC-V (%)", "NC", "EP", "TTC", "Comfort", "PDMS"]
+        title = "NAVSIM-style evaluation: violations (%) and the five-score suite (0-100)"
+        caption = ("NC/TTC report compliance; PDMS = NC·(5·EP + 5·TTC + 2·C)/12 per "
+                   "observation, then averaged (not the official NAVSIM score: no map term).")
+    else:
+        raise ValueError(f"unknown table kind '{kind}'")
+    ms = [metric(k) for k in keys]
+    flat = [f"{f} {m.arrow}" for f, m in zip(flat, ms)]
+    return ms, groups, short, flat, title, caption
+
+
+def _mark_best(rows: list[Row], hib: list[bool]) -> None:
+    if not rows:
+        return
+    for j in range(len(rows[0].cells)):
+        cells = [r.cells[j] for r in rows]
+        shown = [float(c.text) if c.value is not None else None for c in cells]
+        vals = [v for v in shown if v is not None]
+        if not vals:
+            continue
+        best = max(vals) if hib[j] else min(vals)
+        for c, v in zip(cells, shown):
+            c.bold = v is not None and v == best
+
+
+def build_table(kind: str, runs: list[Run], slicer: Slicer | None = None) -> Table:
+    """Aggregate ``runs`` into a table of the given layout (``main`` or ``five``)."""
+    ms, groups, short, flat, title, caption = _layout(kind, runs)
+    hib = [m.higher_is_better for m in ms]
+
+    def make_row(run: Run, mask, label_slice=None) -> Row:
+        cells = []
+        for m in ms:
+            v, n = run.aggregate(m.key, mask)
+            cells.append(Cell(v, n, m.decimals))
+        return Row(run.name, cells, label_slice)
+
+    cap_best = "Bold: best per column"
+    table = Table(kind, title, caption, ms, groups, short, flat)
+    if slicer is None:
+        block = [make_row(r, None) for r in runs]
+        _mark_best(block, hib)
+        table.blocks = [block]
+    else:
+        labels = {id(r): slicer.labels(r) for r in runs}
+        present = set()
+        for lab in labels.values():
+            present.update(lab.tolist())
+        for value in slicer.order(present):
+            block = [make_row(r, labels[id(r)] == value, value) for r in runs]
+            _mark_best(block, hib)
+            table.blocks.append(block)
+        table.slice_name = slicer.by
+        table.title += f", by {slicer.by}"
+        cap_best += " within each slice"
+    table.caption += f" {cap_best} (ties all bold); n: valid observations behind each mean."
+    return table
+
+
+# ---------------------------------------------------------------------------------------------
+# Renderers
+
+def _pad(cells: list[str], widths: list[int], left: int) -> str:
+    out = []
+    for i, (c, w) in enumerate(zip(cells, widths)):
+        out.append(c.ljust(w) if i < left else c.rjust(w))
+    return "  ".join(out).rstrip()
+
+
+def render_text(table: Table, color: bool = False) -> str:
+    """Plain-text table for the terminal. Best values get ``*`` (or ANSI bold with color)."""
+    lead = ([table.slice_name] if table.slice_name else []) + ["Method"]
+    nl = len(lead)
+    header = lead + [f"{s} {m.arrow}" for s, m in zip(table.short, table.metrics)]
+    body: list[list[str] | None] = []
+    bold_at: list[list[bool]] = []
+    for bi, block in enumerate(table.blocks):
+        if bi:
+            body.append(None)
+            bold_at.append([])
+        for ri, row in enumerate(block):
+            first = ([row.slice or "" if ri == 0 else ""] if table.slice_name else []) + \
+                [row.label]
+            body.append(first + [c.text + ("*" if c.bold else " ") for c in row.cells])
+            bold_at.append([False] * nl + [c.bold for c in row.cells])
+            body.append([""] * (nl - 1) + ["  n"] + [f"{c.n} " for c in row.cells])
+            bold_at.append([])
+    widths = [len(h) for h in header]
+    for r in body:
+        if r is not None:
+            widths = [max(w, len(c)) for w, c in zip(widths, r)]
+    # group line
+    group_cells = []
+    gw = sum(widths[:nl]) + 2 * (nl - 1)
+    group_line = " " * gw
+    j = nl
+    for label, span in table.groups:
+        w = sum(widths[j:j + span]) + 2 * (span - 1)
+        group_cells.append(label.center(w))
+        j += span
+    group_line = (group_line + "  " + "  ".join(group_cells)).rstrip()
+    total = sum(widths) + 2 * (len(widths) - 1)
+    lines = [table.title, group_line, _pad(header, widths, nl), "-" * total]
+    for r, b in zip(body, bold_at):
+        if r is None:
+            lines.append("-" * total)
+            continue
+        if color and any(b):
+            cells = []
+            for i, (c, w) in enumerate(zip(r, widths)):
+                s = c.ljust(w) if i < nl else c.rjust(w)
+                if i < len(b) and b[i]:
+                    s = f"\x1b[1m{s}\x1b[0m"
+                cells.append(s)
+            lines.append("  ".join(cells).rstrip())
+        else:
+            lines.append(_pad(r, widths, nl))
+    lines.append("-" * total)
+    mark = "bold" if color else "*"
+    cap = table.caption.replace("Bold:", f"{mark}:").replace("ties all bold", "ties all marked")
+    lines.extend(textwrap.wrap(cap, 100))
+    return "\n".join(lines) + "\n"
+
+
+def _md_escape(s: str) -> str:
+    return s.replace("|", "\\|")
+
+
+def render_markdown(table: Table) -> str:
+    lead = ([table.slice_name] if table.slice_name else []) + ["Method"]
+    header = lead + table.flat
+    lines = [f"**{table.title}**", "",
+             "| " + " | ".join(_md_escape(h) for h in header) + " |",
+             "|" + "|".join([":--"] * len(lead) + ["--:"] * len(table.flat)) + "|"]
+    for block in table.blocks:
+        for ri, row in enumerate(block):
+            first = ([_md_escape(row.slice or "") if ri == 0 else ""] if table.slice_name
+                     else []) + [_md_escape(row.label)]
+            vals = [f"**{c.text}**" if c.bold else c.text for c in row.cells]
+            lines.append("| " + " | ".join(first + vals) + " |")
+            cnt = [""] * (len(lead) - 1) + ["*n*"] + [str(c.n) for c in row.cells]
+            lines.append("| " + " | ".join(cnt) + " |")
+    lines += ["", table.caption]
+    return "\n".join(lines) + "\n"
+
+
+_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
+                  "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
+                  "^": r"\textasciicircum{}"}
+
+
+def latex_escape(s: str) -> str:
+    s = "".join(_LATEX_SPECIAL.get(ch, ch) for ch in s)
+    return (s.replace("–", "--").replace("≥", r"$\geq$").replace("·", r"$\cdot$")
+            .replace("↑", r"$\uparrow$").replace("↓", r"$\downarrow$"))
+
+
+def render_latex(table: Table) -> str:
+    nl = 2 if table.slice_name else 1
+    spec = "@{}" + "l" * nl + "".join("|" + "c" * span for _, span in table.groups) + "@{}"
+    lines = [r"\begin{table}[t]", r"\centering",
+             r"\caption{\textbf{" + latex_escape(table.title) + ".} " +
+             latex_escape(table.caption).replace("Bold:", r"\textbf{Bold}:") + "}",
+             r"\label{tab:navsim_lite_" + table.kind +
+             (f"_by_{_label_id(table.slice_name)}" if table.slice_name else "") + "}",
+             r"\begin{tabular}{" + spec + "}", r"\toprule"]
+    group_cells = []
+    rules = []
+    col = nl + 1
+    for gi, (label, span) in enumerate(table.groups):
+        sep = "c|" if gi + 1 < len(table.groups) else "c"
+        group_cells.append(r"\multicolumn{" + str(span) + "}{" + sep + r"}{\textbf{" +
+                           latex_escape(label).replace(" s)", r"\,s)").replace(" m)", r"\,m)")
+                           + "}}")
+        rules.append(r"\cmidrule(lr){" + f"{col}-{col + span - 1}" + "}")
+        col += span
+    lines.append(" & ".join([""] * nl + group_cells) + r" \\")
+    lines.append("".join(rules))
+    lead = ([r"\textbf{" + latex_escape(table.slice_name) + "}"] if table.slice_name else []) \
+        + [r"\textbf{Method}"]
+    heads = [r"\textbf{" + latex_escape(s) + "} " + ("$\\uparrow$" if m.higher_is_better
+                                                        else "$\\downarrow$")
+             for s, m in zip(table.short, table.metrics)]
+    lines.append(" & ".join(lead + heads) + r" \\")
+    lines.append(r"\midrule")
+    for bi, block in enumerate(table.blocks):
+        if bi:
+            lines.append(r"\midrule")
+        for ri, row in enumerate(block):
+            first = ([latex_escape(row.slice or "") if ri == 0 else ""] if table.slice_name
+                     else []) + [latex_escape(row.label)]
+            vals = [r"\textbf{" + c.text + "}" if c.bold else c.text for c in row.cells]
+            lines.append(" & ".join(first + vals) + r" \\")
+            cnt = [""] * (nl - 1) + [r"\quad\footnotesize\textit{n}"] + \
+                [r"\footnotesize " + str(c.n) for c in row.cells]
+            lines.append(" & ".join(cnt) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
+def _label_id(s: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in s)
+
+
+def render_html(table: Table) -> str:
+    e = _html.escape
+    lead = ([table.slice_name] if table.slice_name else []) + ["Method"]
+    nl = len(lead)
+    out = [f'<table class="metrics"><caption><b>{e(table.title)}.</b> {e(table.caption)}'
+           "</caption>", "<thead><tr>" + "".join("<th></th>" for _ in range(nl))]
+    out[-1] += "".join(f'<th colspan="{span}" class="group">{e(label)}</th>'
+                       for label, span in table.groups) + "</tr>"
+    out.append("<tr>" + "".join(f"<th>{e(h)}</th>" for h in lead) +
+               "".join(f"<th>{e(s)} {m.arrow}</th>" for s, m in zip(table.short, table.metrics))
+               + "</tr></thead>")
+    for block in table.blocks:
+        out.append("<tbody>")
+        for ri, row in enumerate(block):
+            first = ([row.slice or "" if ri == 0 else ""] if table.slice_name else []) + \
+                [row.label]
+            tds = "".join(f'<td class="label">{e(v)}</td>' for v in first)
+            tds += "".join(f'<td class="num">{"<b>" + c.text + "</b>" if c.bold else c.text}'
+                           "</td>" for c in row.cells)
+            out.append(f"<tr>{tds}</tr>")
+            cnt = "".join('<td class="label"></td>' for _ in range(nl - 1))
+            cnt += '<td class="label count">n</td>'
+            cnt += "".join(f'<td class="num count">{c.n}</td>' for c in row.cells)
+            out.append(f'<tr class="count">{cnt}</tr>')
+        out.append("</tbody>")
+    out.append("</table>")
+    return "\n".join(out) + "\n"
+
+
+def render(table: Table, fmt: str, color: bool = False) -> str:
+    if fmt == "text":
+        return render_text(table, color=color)
+    if fmt == "md":
+        return render_markdown(table)
+    if fmt == "latex":
+        return render_latex(table)
+    if fmt == "html":
+        return render_html(table)
+    raise ValueError(f"unknown format '{fmt}'")
+
+
+def coverage_lines(runs: list[Run]) -> list[str]:
+    """One line per run: observations, scored, skipped with reasons."""
+    out = []
+    for r in runs:
+        n = len(r)
+        if r.has_column("skip_reason"):
+            reasons = Counter(v for v in r.column("skip_reason") if v is not None)
+        else:
+            reasons = Counter()
+        skipped = sum(reasons.values())
+        why = "; ".join(f"{k}: {v}" for k, v in sorted(reasons.items()))
+        line = f"{r.name}: {n} observations, {n - skipped} scored, {skipped} skipped"
+        out.append(line + (f" ({why})" if why else ""))
+    return out
+
+
+def render_tables(runs: list[Run], fmt: str, kinds=KINDS, slicer: Slicer | None = None,
+                  color: bool = False) -> str:
+    """Every requested layout, overall and (with a slicer) per slice, in one document."""
+    parts = []
+    for kind in kinds:
+        parts.append(render(build_table(kind, runs), fmt, color))
+        if slicer is not None:
+            parts.append(render(build_table(kind, runs, slicer), fmt, color))
+    cov = coverage_lines(runs)
+    if fmt == "latex":
+        parts.append("\n".join("% " + c for c in cov) + "\n")
+    elif fmt == "md":
+        parts.append("\n".join("- " + c for c in cov) + "\n")
+    elif fmt == "text":
+        parts.append("\n".join(cov) + "\n")
+    return "\n".join(parts)
+
+
