@@ -1,0 +1,82 @@
+"""``navsim-lite report DIR...``: the paper's tables, or a static HTML report, from result dirs."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from reports.gates import check_gates, parse_gates
+from reports.loading import load_runs
+from reports.slicing import Slicer, parse_edges, read_clip_attrs
+from reports.tables import render_tables
+
+_SUFFIX_FORMAT = {".html": "html", ".htm": "html", ".md": "md", ".tex": "latex"}
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "report", help="tables / HTML report from score result directories",
+        description="Read one or more `navsim-lite score --out DIR` result directories and print "
+                    "the paper's tables (main: speed/path ADE/FDE, NC-V, TTC-V; five-score: "
+                    "NC-V, TTC-V, NC, EP, TTC, Comfort, PDMS), or write a static HTML report. "
+                    "Never re-runs scoring.")
+    p.add_argument("runs", nargs="+", metavar="DIR", help="result directories (one row per run)")
+    p.add_argument("--format", choices=("text", "md", "latex", "html"), default=None,
+                   help="output format (default: from --out's suffix, else text)")
+    p.add_argument("--out", metavar="PATH", help="write here instead of stdout "
+                   "(html default: report.html)")
+    p.add_argument("--table", choices=("both", "main", "five"), default="both",
+                   help="which layout(s) to print (default both)")
+    p.add_argument("--by", metavar="COLUMN", help="add breakdowns by a scores column, a clips "
+                   "column of --data (e.g. scenario) or speed_bin")
+    p.add_argument("--data", metavar="DATA", help="canonical dataset, to slice by its clips "
+                   "columns")
+    p.add_argument("--speed-bins", metavar="EDGES", help="speed_bin edges in m/s, comma "
+                   "separated (default 0,2,5,10,15,20)")
+    p.add_argument("--top-k", type=int, default=12, metavar="K",
+                   help="html: failures shown per run in the gallery (default 12)")
+    p.add_argument("--fail-under", action="append", default=[], metavar="METRIC=VALUE",
+                   help="exit 1 if a run's higher-is-better figure (nc, ep, ttc, comfort, pdms; "
+                        "0-100) is below VALUE; repeatable")
+    p.add_argument("--fail-over", action="append", default=[], metavar="METRIC=VALUE",
+                   help="exit 1 if a run's lower-is-better figure (nc_v, ttc_v in %%; "
+                        "ade_speed, fde_speed, ade_path, fde_path in m) is above VALUE; "
+                        "repeatable")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    gates = parse_gates(args.fail_under, args.fail_over)
+    fmt = args.format
+    if fmt is None:
+        fmt = _SUFFIX_FORMAT.get(Path(args.out).suffix.lower(), "text") if args.out else "text"
+    runs = load_runs(args.runs)
+    for r in runs:
+        for msg in r.summary_mismatches():
+            print(f"navsim-lite report: warning: {r.path}: {msg}", file=sys.stderr)
+    clip_attrs = read_clip_attrs(args.data) if args.data else None
+    edges = parse_edges(args.speed_bins)
+    slicer = Slicer(args.by, clip_attrs, edges) if args.by else None
+    kinds = ("main", "five") if args.table == "both" else (args.table,)
+    if fmt == "html":
+        from reports.html import write_html_report
+
+        out = write_html_report(runs, args.out or "report.html", by=args.by,
+                                clip_attrs=clip_attrs, speed_edges=edges, top_k=args.top_k,
+                                kinds=kinds)
+        print(f"wrote {out}")
+    else:
+        color = args.out is None and fmt == "text" and sys.stdout.isatty()
+        text = render_tables(runs, fmt, kinds, slicer, color=color)
+        if args.out:
+            Path(args.out).write_text(text)
+            print(f"wrote {args.out}")
+        else:
+            sys.stdout.write(text)
+    failed = check_gates(runs, gates)
+    for msg in failed:
+        print(f"navsim-lite report: gate failed: {msg}", file=sys.stderr)
+    if gates and not failed:
+        print(f"navsim-lite report: {len(gates)} gate(s) passed for {len(runs)} run(s)",
+              file=sys.stderr)
+    return 1 if failed else 0

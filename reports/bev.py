@@ -1,0 +1,225 @@
+"""Bird's-eye-view pictures of one failure row (failures.parquet), like the paper's qualitative
+figure: ego footprints along the rollout, predicted path and speed waypoints, the recorded expert
+path, the obstacle boxes at the snapshot time (the first infraction), and the contact marked with
+a cross labelled with its time. Everything is in the ego frame of the observation; the picture
+shows x (forward) up and y (left) to the left. matplotlib with the Agg backend, PNG bytes out.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Polygon  # noqa: E402
+from matplotlib.ticker import FuncFormatter  # noqa: E402
+
+EGO = "#1f5fbf"
+PRED = "#2ca02c"
+SPEED = "#ff7f0e"
+EXPERT = "#222222"
+HIT = "#d62728"
+OTHER = "#8c8c8c"
+
+
+def box_corners(cx: float, cy: float, yaw: float, length: float, width: float) -> np.ndarray:
+    """Corners (4, 2) of an oriented box, counter-clockwise."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    hl, hw = length / 2.0, width / 2.0
+    local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+    rot = np.array([[c, -s], [s, c]])
+    return local @ rot.T + np.array([cx, cy])
+
+
+def _clip(poly: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Keep the part of ``poly`` left of the directed edge a→b (Sutherland–Hodgman step)."""
+    def side(p):
+        return (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
+
+    out = []
+    n = len(poly)
+    for i in range(n):
+        p, q = poly[i], poly[(i + 1) % n]
+        sp, sq = side(p), side(q)
+        if sp >= 0:
+            out.append(p)
+        if (sp >= 0) != (sq >= 0):
+            t = sp / (sp - sq)
+            out.append(p + t * (q - p))
+    return np.array(out) if out else np.zeros((0, 2))
+
+
+def convex_intersection(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Intersection polygon of two convex counter-clockwise polygons (may be empty)."""
+    out = np.asarray(p, dtype=float)
+    for i in range(len(q)):
+        if len(out) == 0:
+            break
+        out = _clip(out, q[i], q[(i + 1) % len(q)])
+    return out
+
+
+def polygon_area(p: np.ndarray) -> float:
+    if len(p) < 3:
+        return 0.0
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def contact_point(ego: np.ndarray, other: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre and area of the overlap of two boxes; for touching or disjoint boxes, the midpoint
+    of their closest corners and area 0."""
+    inter = convex_intersection(ego, other)
+    if len(inter) >= 3 and polygon_area(inter) > 1e-9:
+        return inter.mean(axis=0), polygon_area(inter)
+    if len(inter):
+        return inter.mean(axis=0), 0.0
+    d = np.linalg.norm(ego[:, None, :] - other[None, :, :], axis=2)
+    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    return (ego[i] + other[j]) / 2.0, 0.0
+
+
+def _arr(row: Mapping[str, Any], key: str) -> np.ndarray:
+    v = row.get(key)
+    if v is None:
+        return np.zeros(0)
+    return np.asarray([np.nan if x is None else x for x in v], dtype=float)
+
+
+def _f(row: Mapping[str, Any], key: str, default: float = math.nan) -> float:
+    v = row.get(key)
+    return default if v is None else float(v)
+
+
+def _uv(x, y):
+    """Ego frame → picture: forward up, left to the left."""
+    return -np.asarray(y), np.asarray(x)
+
+
+def _patch(ax, corners, **kw):
+    u, v = _uv(corners[:, 0], corners[:, 1])
+    ax.add_patch(Polygon(np.column_stack([u, v]), closed=True, **kw))
+
+
+def snapshot_geometry(row: Mapping[str, Any]) -> dict[str, Any]:
+    """Ego box at the snapshot, the highlighted box, and the contact point/area (or None)."""
+    L, W = _f(row, "ego_length", 4.5), _f(row, "ego_width", 1.9)
+    ego = box_corners(_f(row, "snapshot_ego_x", 0.0), _f(row, "snapshot_ego_y", 0.0),
+                      _f(row, "snapshot_ego_yaw", 0.0), L, W)
+    tracks = list(row.get("box_track") or [])
+    hi = row.get("highlight_track")
+    out: dict[str, Any] = {"ego": ego, "box": None, "contact": None, "area": None}
+    if hi is not None and hi in tracks:
+        j = tracks.index(hi)
+        box = box_corners(row["box_x"][j], row["box_y"][j], row["box_yaw"][j],
+                          row["box_length"][j], row["box_width"][j])
+        out["box"] = box
+        out["class"] = (row.get("box_class") or [None] * len(tracks))[j]
+        if np.all(np.isfinite(box)) and np.all(np.isfinite(ego)):
+            out["contact"], out["area"] = contact_point(ego, box)
+    return out
+
+
+def render_bev(row: Mapping[str, Any], title: str | None = None, size_in: float = 5.0,
+               dpi: int = 96) -> bytes:
+    """PNG bytes of the BEV picture of one failures.parquet row (a dict of its columns)."""
+    fig, ax = plt.subplots(figsize=(size_in, size_in * 1.1), dpi=dpi)
+    try:
+        _draw(ax, row)
+        if title:
+            ax.set_title(title, fontsize=8)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        return buf.getvalue()
+    finally:
+        plt.close(fig)
+
+
+def _draw(ax, row: Mapping[str, Any]) -> None:
+    L, W = _f(row, "ego_length", 4.5), _f(row, "ego_width", 1.9)
+    ra = _f(row, "ego_rear_axle_to_center", L / 4.0)
+    pts = [np.array([[0.0, 0.0]])]
+
+    ex, ey = _arr(row, "expert_x"), _arr(row, "expert_y")
+    if len(ex) and len(ex) == len(ey):
+        ax.plot(*_uv(ex, ey), "--", color=EXPERT, lw=1.3, label="recorded expert", zorder=3)
+        pts.append(np.column_stack([ex, ey]))
+    px, py = _arr(row, "pred_path_x"), _arr(row, "pred_path_y")
+    if len(px) and len(px) == len(py):
+        ax.plot(*_uv(px, py), "-", color=PRED, lw=1.5, marker=".", ms=3,
+                label="predicted path", zorder=4)
+        pts.append(np.column_stack([px, py]))
+    sx, sy = _arr(row, "pred_speed_x"), _arr(row, "pred_speed_y")
+    if len(sx) and len(sx) == len(sy):
+        ax.plot(*_uv(sx, sy), "o", color=SPEED, ms=2.5, label="speed waypoints", zorder=5)
+        pts.append(np.column_stack([sx, sy]))
+
+    # ego footprints along the rollout (t0, then every 0.5 s, the last at the horizon)
+    rx, ry = _arr(row, "rollout_x"), _arr(row, "rollout_y")
+    cx, cy, cyaw = _arr(row, "rollout_cg_x"), _arr(row, "rollout_cg_y"), _arr(row, "rollout_yaw")
+    _patch(ax, box_corners(ra, 0.0, 0.0, L, W), fill=True, fc=EGO, alpha=0.15, ec=EGO, lw=0.8,
+           zorder=2)
+    if len(rx) and len(rx) == len(ry):
+        ax.plot(*_uv(np.r_[0.0, rx], np.r_[0.0, ry]), "-", color=EGO, lw=1.6,
+                label="rollout (rear axle)", zorder=6)
+        pts.append(np.column_stack([rx, ry]))
+    n = len(cx)
+    if n and len(cy) == n and len(cyaw) == n:
+        steps = sorted(set(list(range(4, n, 5)) + [n - 1]))
+        for k in steps:
+            if not (np.isfinite(cx[k]) and np.isfinite(cy[k]) and np.isfinite(cyaw[k])):
+                continue
+            a = 0.25 + 0.6 * (k + 1) / n
+            _patch(ax, box_corners(cx[k], cy[k], cyaw[k], L, W), fill=False, ec=EGO, lw=0.8,
+                   alpha=a, zorder=6)
+
+    # obstacles at the snapshot time
+    geo = snapshot_geometry(row)
+    tracks = list(row.get("box_track") or [])
+    hi = row.get("highlight_track")
+    for j, tr in enumerate(tracks):
+        corners = box_corners(row["box_x"][j], row["box_y"][j], row["box_yaw"][j],
+                              row["box_length"][j], row["box_width"][j])
+        if tr == hi:
+            continue
+        _patch(ax, corners, fill=True, fc=OTHER, alpha=0.35, ec="#555555", lw=0.8, zorder=3)
+    if geo["box"] is not None:
+        _patch(ax, geo["box"], fill=True, fc=HIT, alpha=0.45, ec=HIT, lw=1.4, zorder=7,
+               label=f"track {hi}")
+        pts.append(geo["box"])
+        c = geo["box"].mean(axis=0)
+        u, v = _uv(c[0], c[1])
+        ax.annotate(f"{hi} ({geo.get('class') or '?'})", (u, v), xytext=(6, 6),
+                    textcoords="offset points", fontsize=7, color=HIT, zorder=9)
+    t_snap = _f(row, "snapshot_time_s")
+    _patch(ax, geo["ego"], fill=True, fc=EGO, alpha=0.35, ec=EGO, lw=1.6, zorder=8,
+           label=f"ego at +{t_snap:.1f} s" if math.isfinite(t_snap) else "ego at snapshot")
+    pts.append(geo["ego"])
+    if geo["contact"] is not None:
+        u, v = _uv(geo["contact"][0], geo["contact"][1])
+        ax.plot([u], [v], marker="x", color=HIT, ms=11, mew=2.5, zorder=10)
+        if math.isfinite(t_snap):
+            ax.annotate(f"+{t_snap:.1f} s", (u, v), xytext=(8, -12), textcoords="offset points",
+                        fontsize=9, color=HIT, fontweight="bold", zorder=10)
+
+    allp = np.vstack([p for p in pts if len(p)])
+    allp = allp[np.all(np.isfinite(allp), axis=1)]
+    lo, hi_ = allp.min(axis=0) - 4.0, allp.max(axis=0) + 4.0
+    span = max(float((hi_ - lo).max()), 16.0)
+    mid = (lo + hi_) / 2.0
+    ax.set_xlim(-(mid[1] + span / 2), -(mid[1] - span / 2))
+    ax.set_ylim(mid[0] - span / 2, mid[0] + span / 2)
+    ax.set_aspect("equal")
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda val, _: f"{-val:g}"))
+    ax.set_xlabel("y (m, left +)", fontsize=7)
+    ax.set_ylabel("x (m, forward)", fontsize=7)
+    ax.tick_params(labelsize=7)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(loc="lower right", fontsize=6, framealpha=0.85)

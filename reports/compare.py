@@ -1,0 +1,312 @@
+"""Paired comparison of runs on the same observations, with a clip-level bootstrap.
+
+Method (docs/reports.md, "Paired comparison"):
+1. Observations are matched by an inner join on ``(clip_id, t0_us)`` over *all* runs; rows that
+   are not in every run are dropped (and counted per run).
+2. For each candidate run B against the baseline A (the first run) and each metric, only the
+   matched observations valid in both A and B are used (n). Values are on the report scale
+   (NC-V = 100·(1 − NC) per observation, EP = 100·EP, metres for ADE/FDE), so the figure is a
+   plain mean and Δ = mean(B) − mean(A) over the same n observations.
+3. Consecutive frames of a clip are correlated, so the bootstrap resamples *clips*: each resample
+   draws as many clips as there are, with replacement, keeps all their observations, and
+   recomputes Δ as Σ(B − A)/n over the drawn observations (a ratio estimator, so clips with more
+   valid frames weigh more, exactly like the point estimate). The same clip draws are used for
+   every metric and candidate.
+4. The interval is the percentile interval of the resampled Δ (default 2000 resamples, 95 %,
+   seed 0: identical output for identical inputs). A difference is *significant* when the
+   interval excludes 0; the two-sided bootstrap p-value is 2·min(P(Δ* ≤ 0), P(Δ* ≥ 0)).
+   With fewer than two clips there is no interval and nothing is called significant.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from data_adapters.errors import InputError
+
+from .loading import SCORES_FILE, Run, metric
+from .tables import NA, latex_escape
+
+COMPARE_METRICS = ("ade_speed", "fde_speed", "ade_path", "fde_path", "nc_v", "ttc_v", "ep",
+                   "comfort", "pdms")
+
+
+@dataclass
+class MetricDelta:
+    metric: str
+    label: str
+    unit: str
+    higher_is_better: bool
+    n: int
+    n_clips: int
+    baseline: float | None
+    candidate: float | None
+    delta: float | None
+    ci_low: float | None
+    ci_high: float | None
+    p_value: float | None
+    significant: bool
+
+    @property
+    def verdict(self) -> str:
+        if self.delta is None:
+            return "n/a"
+        if not self.significant:
+            return "n.s."
+        better = (self.delta > 0) == self.higher_is_better
+        return "better" if better else "worse"
+
+
+@dataclass
+class Comparison:
+    baseline: str
+    candidate: str
+    deltas: list[MetricDelta]
+
+
+@dataclass
+class CompareResult:
+    runs: list[str]
+    n_matched: int
+    n_clips: int
+    rows: dict[str, int]
+    dropped: dict[str, int]
+    resamples: int
+    seed: int
+    confidence: float
+    comparisons: list[Comparison] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for c, comp in zip(d["comparisons"], self.comparisons):
+            for dd, md in zip(c["deltas"], comp.deltas):
+                dd["verdict"] = md.verdict
+        return d
+
+
+def match_observations(runs: list[Run]) -> tuple[list[np.ndarray], np.ndarray]:
+    """Row indices of the common observations in every run (sorted by key) and their clip ids."""
+    maps = []
+    for r in runs:
+        keys = list(zip(r.column("clip_id").tolist(), r.column("t0_us").tolist()))
+        m = {}
+        for i, k in enumerate(keys):
+            if k in m:
+                raise InputError(f"duplicate observation {k[0]} @ {k[1]}",
+                                 file=str(r.path / SCORES_FILE), row=i)
+            m[k] = i
+        maps.append(m)
+    common = set(maps[0])
+    for m in maps[1:]:
+        common &= set(m)
+    keys = sorted(common)
+    idx = [np.array([m[k] for k in keys], dtype=np.int64) for m in maps]
+    clips = np.array([k[0] for k in keys], dtype=object)
+    return idx, clips
+
+
+def _weights(n_clips: int, resamples: int, seed: int):
+    """Yield chunks of clip multiplicities (rows = resamples), deterministic for the seed."""
+    rng = np.random.default_rng(seed)
+    chunk = max(1, min(resamples, 2_000_000 // max(n_clips, 1)))
+    done = 0
+    p = np.full(n_clips, 1.0 / n_clips)
+    while done < resamples:
+        k = min(chunk, resamples - done)
+        yield rng.multinomial(n_clips, p, size=k).astype(np.float64)
+        done += k
+
+
+def paired_bootstrap(diffs: list[np.ndarray], clip_codes: np.ndarray, n_clips: int,
+                     resamples: int = 2000, seed: int = 0, confidence: float = 0.95):
+    """Clip-level paired bootstrap for several difference vectors at once.
+
+    ``diffs[j]`` holds per-observation differences B − A (NaN where not valid in both);
+    ``clip_codes`` maps observations to clips 0..n_clips−1. Returns per vector
+    ``(delta, ci_low, ci_high, p_value, n, n_clips_valid)``; the interval is None with fewer than
+    two clips."""
+    m = len(diffs)
+    S = np.zeros((n_clips, m))
+    N = np.zeros((n_clips, m))
+    for j, d in enumerate(diffs):
+        ok = np.isfinite(d)
+        S[:, j] = np.bincount(clip_codes[ok], weights=d[ok], minlength=n_clips)
+        N[:, j] = np.bincount(clip_codes[ok], minlength=n_clips)
+    boot = np.empty((resamples, m))
+    row = 0
+    if n_clips:
+        for W in _weights(n_clips, resamples, seed):
+            with np.errstate(invalid="ignore", divide="ignore"):
+                boot[row:row + len(W)] = (W @ S) / (W @ N)
+            row += len(W)
+    alpha = (1.0 - confidence) / 2.0
+    out = []
+    for j in range(m):
+        n = int(N[:, j].sum())
+        nc = int((N[:, j] > 0).sum())
+        if n == 0:
+            out.append((None, None, None, None, 0, 0))
+            continue
+        delta = float(S[:, j].sum() / n)
+        b = boot[:, j][np.isfinite(boot[:, j])] if n_clips else np.zeros(0)
+        if nc < 2 or b.size == 0:
+            out.append((delta, None, None, None, n, nc))
+            continue
+        lo, hi = np.quantile(b, [alpha, 1.0 - alpha])
+        p = float(min(1.0, 2.0 * min(np.mean(b <= 0.0), np.mean(b >= 0.0))))
+        out.append((delta, float(lo), float(hi), p, n, nc))
+    return out
+
+
+def compare_runs(runs: list[Run], metrics=COMPARE_METRICS, resamples: int = 2000,
+                 seed: int = 0, confidence: float = 0.95) -> CompareResult:
+    """Per-metric deltas of every run against the first, on the common observations."""
+    if len(runs) < 2:
+        raise InputError("compare needs at least two result directories")
+    if resamples < 1:
+        raise InputError("--resamples must be at least 1")
+    if not 0.0 < confidence < 1.0:
+        raise InputError("--confidence must be in (0, 1)")
+    ms = [metric(k) for k in metrics]
+    idx, clips = match_observations(runs)
+    uniq, codes = np.unique(clips.astype(str), return_inverse=True) if len(clips) else \
+        (np.zeros(0), np.zeros(0, dtype=np.int64))
+    res = CompareResult(
+        runs=[r.name for r in runs], n_matched=int(len(clips)), n_clips=int(len(uniq)),
+        rows={r.name: len(r) for r in runs},
+        dropped={r.name: len(r) - len(clips) for r in runs},
+        resamples=resamples, seed=seed, confidence=confidence)
+    base = runs[0]
+    base_vals = [base.values(m.key)[idx[0]] for m in ms]
+    for r, ri in zip(runs[1:], idx[1:]):
+        cand_vals = [r.values(m.key)[ri] for m in ms]
+        diffs, means = [], []
+        for a, b in zip(base_vals, cand_vals):
+            both = np.isfinite(a) & np.isfinite(b)
+            d = np.where(both, b - a, np.nan)
+            diffs.append(d)
+            means.append((float(a[both].mean()) if both.any() else None,
+                          float(b[both].mean()) if both.any() else None))
+        boot = paired_bootstrap(diffs, codes, len(uniq), resamples, seed, confidence)
+        deltas = []
+        for m, (ma, mb), (delta, lo, hi, p, n, nc) in zip(ms, means, boot):
+            sig = lo is not None and (lo > 0.0 or hi < 0.0)
+            deltas.append(MetricDelta(m.key, m.label, m.unit, m.higher_is_better, n, nc, ma, mb,
+                                      delta, lo, hi, p, bool(sig)))
+        res.comparisons.append(Comparison(base.name, r.name, deltas))
+    return res
+
+
+# ---------------------------------------------------------------------------------------------
+# Rendering
+
+def _f(v: float | None, dec: int, signed: bool = False) -> str:
+    if v is None:
+        return NA
+    s = f"{v:+.{dec}f}" if signed else f"{v:.{dec}f}"
+    return s.replace("-", "−") if signed else s
+
+
+def _dec(key: str) -> int:
+    return metric(key).decimals + (1 if metric(key).unit != "m" else 0)
+
+
+def _header_lines(res: CompareResult) -> list[str]:
+    pct = f"{100 * res.confidence:g} %"
+    lines = [f"Paired comparison vs '{res.runs[0]}' on the same observations",
+             f"matched {res.n_matched} observations in {res.n_clips} clips "
+             "(inner join on clip_id, t0_us over all runs)"]
+    for name in res.runs:
+        lines.append(f"  {name}: {res.rows[name]} rows, {res.dropped[name]} not in every run "
+                     "(dropped)")
+    lines.append(f"Paired bootstrap resampling clips: {res.resamples} resamples, seed {res.seed},"
+                 f" {pct} percentile interval; significant when it excludes 0. Means use the "
+                 "observations valid in both runs (n).")
+    return lines
+
+
+def render_compare_text(res: CompareResult) -> str:
+    lines = _header_lines(res)
+    pct = f"{100 * res.confidence:g}% CI"
+    for comp in res.comparisons:
+        lines += ["", f"{comp.candidate} vs {comp.baseline}"]
+        head = ["Metric", "n", "clips", comp.baseline, comp.candidate, "Δ", pct, "p", "verdict"]
+        rows = [head]
+        for d in comp.deltas:
+            k = _dec(d.metric)
+            unit = "(m)" if d.unit == "m" else ("(%)" if d.unit == "%" else "")
+            ci = NA if d.ci_low is None else f"[{_f(d.ci_low, k, True)}, {_f(d.ci_high, k, True)}]"
+            rows.append([f"{d.label} {unit}".strip() + f" {'↑' if d.higher_is_better else '↓'}",
+                         str(d.n), str(d.n_clips), _f(d.baseline, k), _f(d.candidate, k),
+                         _f(d.delta, k, True), ci, NA if d.p_value is None else
+                         f"{d.p_value:.3f}", d.verdict])
+        widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
+        for i, r in enumerate(rows):
+            lines.append("  ".join(c.ljust(w) if j in (0, 8) else c.rjust(w)
+                                   for j, (c, w) in enumerate(zip(r, widths))).rstrip())
+            if i == 0:
+                lines.append("-" * (sum(widths) + 2 * (len(widths) - 1)))
+    return "\n".join(lines) + "\n"
+
+
+def render_compare_markdown(res: CompareResult) -> str:
+    lines = [f"**{_header_lines(res)[0]}**", ""] + [
+        ("  - " if ln.startswith("  ") else "- ") + ln.strip() for ln in _header_lines(res)[1:]]
+    pct = f"{100 * res.confidence:g}% CI"
+    for comp in res.comparisons:
+        lines += ["", f"**{comp.candidate} vs {comp.baseline}**", "",
+                  f"| Metric | n | clips | {comp.baseline} | {comp.candidate} | Δ | {pct} | p | "
+                  "verdict |", "|:--|--:|--:|--:|--:|--:|--:|--:|:--|"]
+        for d in comp.deltas:
+            k = _dec(d.metric)
+            ci = NA if d.ci_low is None else f"[{_f(d.ci_low, k, True)}, {_f(d.ci_high, k, True)}]"
+            delta = _f(d.delta, k, True)
+            if d.significant:
+                delta = f"**{delta}**"
+            lines.append(f"| {d.label} ({d.unit}) {'↑' if d.higher_is_better else '↓'} | {d.n} "
+                         f"| {d.n_clips} | {_f(d.baseline, k)} | {_f(d.candidate, k)} | {delta} "
+                         f"| {ci} | {NA if d.p_value is None else f'{d.p_value:.3f}'} | "
+                         f"{d.verdict} |")
+    return "\n".join(lines) + "\n"
+
+
+def render_compare_latex(res: CompareResult) -> str:
+    lines = [r"\begin{table}[t]", r"\centering",
+             r"\caption{\textbf{Paired comparison.} " + latex_escape(
+                 f"Δ vs {res.runs[0]} on {res.n_matched} matched observations in "
+                 f"{res.n_clips} clips; {100 * res.confidence:g} % intervals from a paired "
+                 f"bootstrap over clips ({res.resamples} resamples, seed {res.seed}). Bold: "
+                 "interval excludes 0.").replace("Δ", r"$\Delta$") + "}",
+             r"\begin{tabular}{@{}llrrrrl@{}}", r"\toprule",
+             r"\textbf{Run} & \textbf{Metric} & \textbf{n} & \textbf{Base} & \textbf{Run} & "
+             r"$\boldsymbol{\Delta}$ & \textbf{CI} \\", r"\midrule"]
+    for ci_, comp in enumerate(res.comparisons):
+        if ci_:
+            lines.append(r"\midrule")
+        for i, d in enumerate(comp.deltas):
+            k = _dec(d.metric)
+            delta = _f(d.delta, k, True).replace("−", "-")
+            if d.significant:
+                delta = r"\textbf{" + delta + "}"
+            ci = NA if d.ci_low is None else (
+                f"[{_f(d.ci_low, k, True)}, {_f(d.ci_high, k, True)}]".replace("−", "-"))
+            lines.append(" & ".join([latex_escape(comp.candidate) if i == 0 else "",
+                                     latex_escape(d.label), str(d.n), _f(d.baseline, k),
+                                     _f(d.candidate, k), delta, ci]) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
+def render_compare(res: CompareResult, fmt: str) -> str:
+    if fmt == "text":
+        return render_compare_text(res)
+    if fmt == "md":
+        return render_compare_markdown(res)
+    if fmt == "latex":
+        return render_compare_latex(res)
+    if fmt == "json":
+        return json.dumps(res.to_dict(), indent=1) + "\n"
+    raise ValueError(f"unknown format '{fmt}'")

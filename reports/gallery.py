@@ -1,0 +1,149 @@
+"""The failure gallery: pick the worst observations of a run and explain each in words.
+
+Order (worst first): PDMS ascending, then NC ascending, then TTC ascending (nulls after every
+number), then clip_id and t0_us, so the choice is deterministic. Each item joins its
+failures.parquet row (the picture) with its scores.parquet row (the diagnostics) and turns them
+into sentences: which metric failed, against which track, when, and by how much.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .bev import snapshot_geometry
+from .loading import Run
+
+# SPEC A.5 comfort bounds (defaults), used to say by how much a channel was exceeded.
+A_LONG_MIN, A_LONG_MAX, A_LAT_MAX, YAW_RATE_MAX = -4.05, 2.40, 4.89, 0.95
+
+SCORE_DETAIL = ("nc_contact_step", "nc_contact_time_s", "nc_contact_track", "nc_contact_class",
+                "nc_contact_at_fault", "nc_fault_step", "nc_fault_time_s", "nc_fault_track",
+                "nc_fault_class", "nc_fault_kind", "ttc_step", "ttc_time_s", "ttc_dt_s",
+                "ttc_track", "ttc_class", "comfort_a_long_min", "comfort_a_long_max",
+                "comfort_a_lat_max_abs", "comfort_yaw_rate_max_abs", "comfort_failed",
+                "ep_progress_m", "ep_reference_length_m", "speed_t0", "n_excluded_t0")
+
+
+@dataclass
+class GalleryItem:
+    run: str
+    rank: int
+    failure: dict[str, Any]
+    score: dict[str, Any]
+    lines: list[str]
+
+
+def _key(v) -> float:
+    return math.inf if v is None or not math.isfinite(float(v)) else float(v)
+
+
+def worst_order(failures: list[dict[str, Any]]) -> list[int]:
+    """Indices of failure rows, worst first (pdms, nc, ttc ascending; nulls last)."""
+    return sorted(range(len(failures)), key=lambda i: (
+        _key(failures[i].get("pdms")), _key(failures[i].get("nc")), _key(failures[i].get("ttc")),
+        str(failures[i].get("clip_id")), int(failures[i].get("t0_us") or 0)))
+
+
+def _score_rows(run: Run, keys: list[tuple[str, int]]) -> list[dict[str, Any]]:
+    want = {k: None for k in keys}
+    cid, t0 = run.column("clip_id"), run.column("t0_us")
+    for i, k in enumerate(zip(cid.tolist(), t0.tolist())):
+        if k in want and want[k] is None:
+            want[k] = i
+    cols = [c for c in ("nc", "ttc", "ep", "comfort", "pdms", *SCORE_DETAIL) if run.has_column(c)]
+    out = []
+    for k in keys:
+        i = want[k]
+        if i is None:
+            out.append({})
+            continue
+        row = {}
+        for c in cols:
+            v = run.column(c)[i]
+            if isinstance(v, float | np.floating) and not math.isfinite(float(v)):
+                v = None
+            row[c] = v.item() if isinstance(v, np.generic) else v
+        out.append(row)
+    return out
+
+
+def worst_failures(run: Run, k: int = 12) -> list[GalleryItem]:
+    """The ``k`` worst observations of ``run`` that have a failures.parquet row."""
+    tbl = run.failures
+    if tbl.num_rows == 0 or k <= 0:
+        return []
+    light = tbl.select([c for c in ("clip_id", "t0_us", "pdms", "nc", "ttc")]).to_pylist()
+    order = worst_order(light)[:k]
+    rows = tbl.take(order).to_pylist()
+    scores = _score_rows(run, [(r["clip_id"], int(r["t0_us"])) for r in rows])
+    return [GalleryItem(run.name, i + 1, r, s, explain(r, s))
+            for i, (r, s) in enumerate(zip(rows, scores))]
+
+
+def _num(v, fmt: str = ".2f") -> str:
+    return "n/a" if v is None else format(float(v), fmt)
+
+
+def explain(f: dict[str, Any], s: dict[str, Any]) -> list[str]:
+    """Sentences for one failure: the scorer's explanation first, then one per failed metric."""
+    lines: list[str] = []
+    if f.get("explanation"):
+        lines.append(str(f["explanation"]).strip())
+    nc, ttc, comfort = f.get("nc"), f.get("ttc"), f.get("comfort")
+    geo = snapshot_geometry(f)
+    if nc == 0.0:
+        track = s.get("nc_fault_track") or f.get("highlight_track")
+        cls = s.get("nc_fault_class") or geo.get("class") or "object"
+        when = s.get("nc_fault_time_s")
+        step = s.get("nc_fault_step")
+        kind = s.get("nc_fault_kind")
+        why = {"ahead": "it is ahead of the ego", "stopped": "it is stopped",
+               "ahead+stopped": "it is ahead of the ego and stopped"}.get(kind, "at fault")
+        txt = (f"NC = 0: at-fault contact with {cls} {track} at +{_num(when, '.1f')} s"
+               + (f" (step {step})" if step is not None else "") + f", at fault because {why}")
+        if geo.get("area") and track == f.get("highlight_track"):
+            txt += f"; the boxes overlap by {geo['area']:.2f} m² at the snapshot"
+        lines.append(txt + ". PDMS is gated to 0.")
+    elif nc == 1.0 and s.get("nc_contact_track") is not None:
+        lines.append(f"NC = 1 although the ego touched {s.get('nc_contact_class') or 'object'} "
+                     f"{s['nc_contact_track']} at +{_num(s.get('nc_contact_time_s'), '.1f')} s: "
+                     "that contact was not at fault (moving, lateral or rear).")
+    if ttc == 0.0:
+        lines.append(
+            f"TTC = 0: at +{_num(s.get('ttc_time_s'), '.1f')} s (step {s.get('ttc_step')}) the ego "
+            f"box projected {_num(s.get('ttc_dt_s'), '.1f')} s ahead at constant velocity overlaps "
+            f"{s.get('ttc_class') or 'object'} {s.get('ttc_track')}, which is ahead of the ego.")
+    if comfort == 0.0:
+        parts = []
+        failed = [c for c in (s.get("comfort_failed") or "").split(",") if c]
+        if "a_long_lower" in failed and s.get("comfort_a_long_min") is not None:
+            v = s["comfort_a_long_min"]
+            parts.append(f"braking {v:.2f} m/s² below {A_LONG_MIN} (by {A_LONG_MIN - v:.2f})")
+        if "a_long_upper" in failed and s.get("comfort_a_long_max") is not None:
+            v = s["comfort_a_long_max"]
+            parts.append(f"acceleration {v:.2f} m/s² above {A_LONG_MAX} (by {v - A_LONG_MAX:.2f})")
+        if "a_lat" in failed and s.get("comfort_a_lat_max_abs") is not None:
+            v = s["comfort_a_lat_max_abs"]
+            parts.append(f"|lateral acceleration| {v:.2f} m/s² above {A_LAT_MAX} "
+                         f"(by {v - A_LAT_MAX:.2f})")
+        if "yaw_rate" in failed and s.get("comfort_yaw_rate_max_abs") is not None:
+            v = s["comfort_yaw_rate_max_abs"]
+            parts.append(f"|yaw rate| {v:.2f} rad/s above {YAW_RATE_MAX} "
+                         f"(by {v - YAW_RATE_MAX:.2f})")
+        if not parts and failed:
+            parts = [", ".join(failed)]
+        lines.append("Comfort = 0: " + ("; ".join(parts) if parts else "a comfort bound was "
+                                        "exceeded on more than one sample") + ".")
+    ep = f.get("ep")
+    if ep is not None:
+        prog, ref = s.get("ep_progress_m"), s.get("ep_reference_length_m")
+        extra = f" ({prog:.1f} m of the expert's {ref:.1f} m)" if prog is not None and \
+            ref is not None else ""
+        lines.append(f"EP = {ep:.2f}{extra}.")
+    if s.get("speed_t0") is not None:
+        lines.append(f"Recorded speed at t0: {s['speed_t0']:.1f} m/s.")
+    return lines

@@ -1,0 +1,71 @@
+"""``--fail-under`` / ``--fail-over`` regression gates for CI.
+
+``--fail-under METRIC=VALUE`` fails when a run's figure is *below* VALUE; it is accepted only for
+higher-is-better metrics (nc, ep, ttc, comfort, pdms: 0–100 scale). ``--fail-over METRIC=VALUE``
+fails when the figure is *above* VALUE; it is accepted only for lower-is-better metrics (nc_v,
+ttc_v in percent; ade_speed, fde_speed, ade_path, fde_path in metres). A gate in the wrong
+direction is a usage error rather than a silently inverted check. Figures are the unrounded
+overall means on the report scale. An unavailable figure (no valid observation) fails the gate:
+a gate that cannot be checked must not pass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from data_adapters.errors import InputError
+
+from .loading import METRICS, Run, metric
+
+
+@dataclass(frozen=True)
+class Gate:
+    key: str
+    threshold: float
+    over: bool  # True: fail when above (lower-is-better metrics)
+
+    @property
+    def flag(self) -> str:
+        return f"--fail-{'over' if self.over else 'under'} {self.key}={self.threshold:g}"
+
+
+def parse_gate(text: str, over: bool) -> Gate:
+    opt = "--fail-over" if over else "--fail-under"
+    key, sep, value = text.partition("=")
+    key = key.strip().lower()
+    if not sep or key not in METRICS:
+        raise InputError(f"{opt} expects METRIC=VALUE with METRIC one of "
+                         f"{', '.join(METRICS)}; got '{text}'")
+    try:
+        thr = float(value)
+    except ValueError:
+        raise InputError(f"{opt} {text}: '{value}' is not a number") from None
+    m = metric(key)
+    if over and m.higher_is_better:
+        raise InputError(f"--fail-over {text}: {key} is higher-is-better; use "
+                         f"--fail-under {key}={value} (fails when below)")
+    if not over and not m.higher_is_better:
+        raise InputError(f"--fail-under {text}: {key} is lower-is-better; use "
+                         f"--fail-over {key}={value} (fails when above)")
+    return Gate(key, thr, over)
+
+
+def parse_gates(under: list[str] | None, over: list[str] | None) -> list[Gate]:
+    return [parse_gate(t, False) for t in under or []] + [parse_gate(t, True) for t in over or []]
+
+
+def check_gates(runs: list[Run], gates: list[Gate]) -> list[str]:
+    """One message per failed (run, gate); empty when every run passes."""
+    failures = []
+    for r in runs:
+        for g in gates:
+            m = metric(g.key)
+            v, n = r.aggregate(g.key)
+            if v is None:
+                failures.append(f"run '{r.name}': {m.label} is n/a (no valid observation), "
+                                f"cannot pass {g.flag}")
+            elif (v > g.threshold) if g.over else (v < g.threshold):
+                rel = "above" if g.over else "below"
+                failures.append(f"run '{r.name}': {m.label} = {v:.{m.decimals + 2}f} is {rel} "
+                                f"{g.threshold:g} (n = {n}; {g.flag})")
+    return failures
