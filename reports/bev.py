@@ -199,14 +199,23 @@ def _draw(ax, row: Mapping[str, Any]) -> None:
         ax.annotate(f"{hi} ({geo.get('class') or '?'})", (u, v), xytext=(6, 6),
                     textcoords="offset points", fontsize=7, color=HIT, zorder=9)
     t_snap = _f(row, "snapshot_time_s")
+    # NC fault first, else TTC (the ego box is then the constant-velocity projection)
+    what = "NC" if row.get("nc") == 0.0 else ("TTC" if row.get("ttc") == 0.0 else "C")
+    if not math.isfinite(t_snap):
+        ego_label = "ego at snapshot"
+    elif what == "TTC":
+        ego_label = f"ego projected to +{t_snap:.1f} s"
+    else:
+        ego_label = f"ego at +{t_snap:.1f} s"
     _patch(ax, geo["ego"], fill=True, fc=EGO, alpha=0.35, ec=EGO, lw=1.6, zorder=8,
-           label=f"ego at +{t_snap:.1f} s" if math.isfinite(t_snap) else "ego at snapshot")
+           label=ego_label)
     pts.append(geo["ego"])
     if geo["contact"] is not None:
         u, v = _uv(geo["contact"][0], geo["contact"][1])
         ax.plot([u], [v], marker="x", color=HIT, ms=11, mew=2.5, zorder=10)
         if math.isfinite(t_snap):
-            ax.annotate(f"+{t_snap:.1f} s", (u, v), xytext=(8, -12), textcoords="offset points",
+            tag = {"NC": "", "TTC": "TTC ", "C": "comfort "}[what]
+            ax.annotate(f"{tag}+{t_snap:.1f} s", (u, v), xytext=(8, -12), textcoords="offset points",
                         fontsize=9, color=HIT, fontweight="bold", zorder=10)
 
     allp = np.vstack([p for p in pts if len(p)])
@@ -217,7 +226,7 @@ def _draw(ax, row: Mapping[str, Any]) -> None:
     ax.set_xlim(-(mid[1] + span / 2), -(mid[1] - span / 2))
     ax.set_ylim(mid[0] - span / 2, mid[0] + span / 2)
     ax.set_aspect("equal")
-    ax.xaxis.set_major_formatter(FuncFormatter(lambda val, _: f"{-val:g}"))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda val, _: f"{-val + 0.0:g}"))
     ax.set_xlabel("y (m, left +)", fontsize=7)
     ax.set_ylabel("x (m, forward)", fontsize=7)
     ax.tick_params(labelsize=7)

@@ -120,6 +120,11 @@ def _weights(n_clips: int, resamples: int, seed: int):
         done += k
 
 
+def _tol(delta: float) -> float:
+    """Float noise (e.g. −1e−17 from identical rows) must not count as excluding 0."""
+    return 1e-9 * max(1.0, abs(delta))
+
+
 def paired_bootstrap(diffs: list[np.ndarray], clip_codes: np.ndarray, n_clips: int,
                      resamples: int = 2000, seed: int = 0, confidence: float = 0.95):
     """Clip-level paired bootstrap for several difference vectors at once.
@@ -156,7 +161,8 @@ def paired_bootstrap(diffs: list[np.ndarray], clip_codes: np.ndarray, n_clips: i
             out.append((delta, None, None, None, n, nc))
             continue
         lo, hi = np.quantile(b, [alpha, 1.0 - alpha])
-        p = float(min(1.0, 2.0 * min(np.mean(b <= 0.0), np.mean(b >= 0.0))))
+        tol = _tol(delta)
+        p = float(min(1.0, 2.0 * min(np.mean(b <= tol), np.mean(b >= -tol))))
         out.append((delta, float(lo), float(hi), p, n, nc))
     return out
 
@@ -193,7 +199,7 @@ def compare_runs(runs: list[Run], metrics=COMPARE_METRICS, resamples: int = 2000
         boot = paired_bootstrap(diffs, codes, len(uniq), resamples, seed, confidence)
         deltas = []
         for m, (ma, mb), (delta, lo, hi, p, n, nc) in zip(ms, means, boot):
-            sig = lo is not None and (lo > 0.0 or hi < 0.0)
+            sig = lo is not None and (lo > _tol(delta) or hi < -_tol(delta))
             deltas.append(MetricDelta(m.key, m.label, m.unit, m.higher_is_better, n, nc, ma, mb,
                                       delta, lo, hi, p, bool(sig)))
         res.comparisons.append(Comparison(base.name, r.name, deltas))
@@ -206,6 +212,7 @@ def compare_runs(runs: list[Run], metrics=COMPARE_METRICS, resamples: int = 2000
 def _f(v: float | None, dec: int, signed: bool = False) -> str:
     if v is None:
         return NA
+    v = round(v, dec) + 0.0  # no "−0.000"
     s = f"{v:+.{dec}f}" if signed else f"{v:.{dec}f}"
     return s.replace("-", "−") if signed else s
 

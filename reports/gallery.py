@@ -34,7 +34,8 @@ class GalleryItem:
     rank: int
     failure: dict[str, Any]
     score: dict[str, Any]
-    lines: list[str]
+    headline: str  # the scorer's one-sentence explanation (failures.parquet)
+    lines: list[str]  # one sentence per failed metric, with track, time and amount
 
 
 def _key(v) -> float:
@@ -80,19 +81,32 @@ def worst_failures(run: Run, k: int = 12) -> list[GalleryItem]:
     order = worst_order(light)[:k]
     rows = tbl.take(order).to_pylist()
     scores = _score_rows(run, [(r["clip_id"], int(r["t0_us"])) for r in rows])
-    return [GalleryItem(run.name, i + 1, r, s, explain(r, s))
+    bounds = comfort_bounds(run.summary.get("protocol") or {})
+    return [GalleryItem(run.name, i + 1, r, s, str(r.get("explanation") or "").strip(),
+                        explain(r, s, bounds))
             for i, (r, s) in enumerate(zip(rows, scores))]
+
+
+def comfort_bounds(protocol: dict[str, Any]) -> tuple[float, float, float, float]:
+    """(a_long_min, a_long_max, a_lat_max, yaw_rate_max) from summary.json, SPEC defaults else."""
+    def g(k, d):
+        v = protocol.get(k)
+        return d if v is None else float(v)
+    return (g("comfort_a_long_min", A_LONG_MIN), g("comfort_a_long_max", A_LONG_MAX),
+            g("comfort_a_lat_max", A_LAT_MAX), g("comfort_yaw_rate_max", YAW_RATE_MAX))
 
 
 def _num(v, fmt: str = ".2f") -> str:
     return "n/a" if v is None else format(float(v), fmt)
 
 
-def explain(f: dict[str, Any], s: dict[str, Any]) -> list[str]:
-    """Sentences for one failure: the scorer's explanation first, then one per failed metric."""
+def explain(f: dict[str, Any], s: dict[str, Any],
+            bounds: tuple[float, float, float, float] = (A_LONG_MIN, A_LONG_MAX, A_LAT_MAX,
+                                                         YAW_RATE_MAX)) -> list[str]:
+    """One sentence per failed metric (which metric, which track, when, by how much), then EP
+    and the initial speed. The scorer's own sentence is kept separately (the headline)."""
+    a_long_min, a_long_max, a_lat_max, yaw_max = bounds
     lines: list[str] = []
-    if f.get("explanation"):
-        lines.append(str(f["explanation"]).strip())
     nc, ttc, comfort = f.get("nc"), f.get("ttc"), f.get("comfort")
     geo = snapshot_geometry(f)
     if nc == 0.0:
@@ -122,18 +136,18 @@ def explain(f: dict[str, Any], s: dict[str, Any]) -> list[str]:
         failed = [c for c in (s.get("comfort_failed") or "").split(",") if c]
         if "a_long_lower" in failed and s.get("comfort_a_long_min") is not None:
             v = s["comfort_a_long_min"]
-            parts.append(f"braking {v:.2f} m/s² below {A_LONG_MIN} (by {A_LONG_MIN - v:.2f})")
+            parts.append(f"braking {v:.2f} m/s² below {a_long_min} (by {a_long_min - v:.2f})")
         if "a_long_upper" in failed and s.get("comfort_a_long_max") is not None:
             v = s["comfort_a_long_max"]
-            parts.append(f"acceleration {v:.2f} m/s² above {A_LONG_MAX} (by {v - A_LONG_MAX:.2f})")
+            parts.append(f"acceleration {v:.2f} m/s² above {a_long_max} (by {v - a_long_max:.2f})")
         if "a_lat" in failed and s.get("comfort_a_lat_max_abs") is not None:
             v = s["comfort_a_lat_max_abs"]
-            parts.append(f"|lateral acceleration| {v:.2f} m/s² above {A_LAT_MAX} "
-                         f"(by {v - A_LAT_MAX:.2f})")
+            parts.append(f"|lateral acceleration| {v:.2f} m/s² above {a_lat_max} "
+                         f"(by {v - a_lat_max:.2f})")
         if "yaw_rate" in failed and s.get("comfort_yaw_rate_max_abs") is not None:
             v = s["comfort_yaw_rate_max_abs"]
-            parts.append(f"|yaw rate| {v:.2f} rad/s above {YAW_RATE_MAX} "
-                         f"(by {v - YAW_RATE_MAX:.2f})")
+            parts.append(f"|yaw rate| {v:.2f} rad/s above {yaw_max} "
+                         f"(by {v - yaw_max:.2f})")
         if not parts and failed:
             parts = [", ".join(failed)]
         lines.append("Comfort = 0: " + ("; ".join(parts) if parts else "a comfort bound was "

@@ -53,6 +53,7 @@ table.plain td:first-child,table.plain th:first-child{text-align:left}
 background:#fafafa}.card img{width:420px;height:auto;flex:none;background:#fff}
 .card ul{margin:6px 0;padding-left:18px;font-size:13px}.card h4{margin:2px 0 6px;font-size:14px}
 img.plot{max-width:100%;height:auto;display:block;margin:8px 0}
+.wide{overflow-x:auto}.why{font-weight:600;margin:6px 0;font-size:14px}
 code{background:#f2f2f2;padding:0 3px;border-radius:3px}
 """
 
@@ -172,6 +173,7 @@ def _compare_html(runs: list[Run], resamples: int, seed: int) -> str:
             def f(v, signed=False, k=k):
                 if v is None:
                     return NA
+                v = round(v, k) + 0.0
                 return (f"{v:+.{k}f}" if signed else f"{v:.{k}f}").replace("-", "−")
             ci = NA if d.ci_low is None else f"[{f(d.ci_low, True)}, {f(d.ci_high, True)}]"
             cls = f' class="sig {d.verdict}"' if d.significant else ""
@@ -219,8 +221,8 @@ def _clip_table(runs: list[Run], clip_attrs: dict[str, dict[str, object]] | None
     out = [f'<p class="note">{len(order)} clips, sorted by their worst mean PDMS over runs'
            + (f"; the first {MAX_CLIP_ROWS} are shown" if len(order) > MAX_CLIP_ROWS else "")
            + ". Cells give the clip mean and, after the slash, its valid count.</p>",
-           f'<table class="plain"><thead><tr><th>clip</th>{head}<th>obs</th>{sub}</tr></thead>'
-           "<tbody>"]
+           '<div class="wide"><table class="plain"><thead><tr><th>clip</th>'
+           f"{head}<th>obs</th>{sub}</tr></thead><tbody>"]
     for c in shown:
         attrs = "".join(f"<td>{e(str((clip_attrs or {}).get(a, {}).get(c)))}</td>"
                         for a in attr_cols)
@@ -233,7 +235,7 @@ def _clip_table(runs: list[Run], clip_attrs: dict[str, dict[str, object]] | None
                 cells.append(f"<td>{NA if not n else f'{v:.{dec}f}'}/{n}</td>")
         out.append(f"<tr><td><code>{e(c)}</code></td>{attrs}<td>{nobs}</td>{''.join(cells)}"
                    "</tr>")
-    out.append("</tbody></table>")
+    out.append("</tbody></table></div>")
     return "\n".join(out)
 
 
@@ -259,10 +261,12 @@ def _gallery(run: Run, top_k: int) -> str:
             f"{lab} {NA if f.get(k) is None else format(f[k], '.2f')}"
             for lab, k in (("NC", "nc"), ("TTC", "ttc"), ("C", "comfort"), ("EP", "ep"),
                            ("PDMS", "pdms")))
+        head = f"<p class=\"why\">{e(it.headline)}</p>" if it.headline else ""
         lis = "".join(f"<li>{e(s)}</li>" for s in it.lines)
         parts.append(
             f'<div class="card">{_img(png, "BEV of " + title, "bev")}<div>'
-            f"<h4>{e(title)}</h4><div class=\"note\">{e(scores)}</div><ul>{lis}</ul></div></div>")
+            f"<h4>{e(title)}</h4><div class=\"note\">{e(scores)}</div>{head}<ul>{lis}</ul>"
+            "</div></div>")
     return "\n".join(parts)
 
 

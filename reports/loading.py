@@ -179,12 +179,12 @@ class Run:
         if which == "speed":
             h = p.get("horizon_s")
             if h is None:
-                ns = p.get("n_speed") or p.get("ns")
+                ns = p.get("num_speed") or p.get("n_speed")
                 dt = p.get("speed_dt_s") or p.get("dt_s")
                 if ns is not None and dt is not None:
                     h = float(ns) * float(dt)
             return None if h is None else f"{float(h):g} s"
-        n = p.get("n_path") or p.get("np")
+        n = p.get("num_path") or p.get("n_path")
         sp = p.get("path_spacing_m") or 1.0
         return None if n is None else f"{float(n) * float(sp):g} m"
 

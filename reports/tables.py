@@ -167,7 +167,8 @@ def render_text(table: Table, color: bool = False) -> str:
         for ri, row in enumerate(block):
             first = ([row.slice or "" if ri == 0 else ""] if table.slice_name else []) + \
                 [row.label]
-            body.append(first + [c.text + ("*" if c.bold else " ") for c in row.cells])
+            body.append(first + [c.text + ("*" if c.bold and not color else " ")
+                                  for c in row.cells])
             bold_at.append([False] * nl + [c.bold for c in row.cells])
             body.append([""] * (nl - 1) + ["  n"] + [f"{c.n} " for c in row.cells])
             bold_at.append([])
@@ -202,8 +203,8 @@ def render_text(table: Table, color: bool = False) -> str:
         else:
             lines.append(_pad(r, widths, nl))
     lines.append("-" * total)
-    mark = "bold" if color else "*"
-    cap = table.caption.replace("Bold:", f"{mark}:").replace("ties all bold", "ties all marked")
+    cap = table.caption if color else table.caption.replace("Bold:", "*:").replace(
+        "ties all bold", "ties all marked")
     lines.extend(textwrap.wrap(cap, 100))
     return "\n".join(lines) + "\n"
 
