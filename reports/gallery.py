@@ -67,7 +67,10 @@ def _score_rows(run: Run, keys: list[tuple[str, int]]) -> list[dict[str, Any]]:
             v = run.column(c)[i]
             if isinstance(v, float | np.floating) and not math.isfinite(float(v)):
                 v = None
-            row[c] = v.item() if isinstance(v, np.generic) else v
+            v = v.item() if isinstance(v, np.generic) else v
+            if v is not None and (c.endswith("_step") or c == "n_excluded_t0"):
+                v = int(v)
+            row[c] = v
         out.append(row)
     return out
 
