@@ -26,6 +26,7 @@ SPEED = "#ff7f0e"
 EXPERT = "#222222"
 HIT = "#d62728"
 OTHER = "#8c8c8c"
+ASPECT = 0.75  # picture width / height (forward is up)
 
 
 def box_corners(cx: float, cy: float, yaw: float, length: float, width: float) -> np.ndarray:
@@ -129,7 +130,7 @@ def snapshot_geometry(row: Mapping[str, Any]) -> dict[str, Any]:
 def render_bev(row: Mapping[str, Any], title: str | None = None, size_in: float = 5.0,
                dpi: int = 96) -> bytes:
     """PNG bytes of the BEV picture of one failures.parquet row (a dict of its columns)."""
-    fig, ax = plt.subplots(figsize=(size_in, size_in * 1.1), dpi=dpi)
+    fig, ax = plt.subplots(figsize=(size_in * ASPECT, size_in * 1.08), dpi=dpi)
     try:
         _draw(ax, row)
         if title:
@@ -149,7 +150,7 @@ def _draw(ax, row: Mapping[str, Any]) -> None:
 
     ex, ey = _arr(row, "expert_x"), _arr(row, "expert_y")
     if len(ex) and len(ex) == len(ey):
-        ax.plot(*_uv(ex, ey), "--", color=EXPERT, lw=1.3, label="recorded expert", zorder=3)
+        ax.plot(*_uv(ex, ey), "--", color=EXPERT, lw=1.4, label="recorded expert", zorder=9)
         pts.append(np.column_stack([ex, ey]))
     px, py = _arr(row, "pred_path_x"), _arr(row, "pred_path_y")
     if len(px) and len(px) == len(py):
@@ -221,9 +222,11 @@ def _draw(ax, row: Mapping[str, Any]) -> None:
     allp = np.vstack([p for p in pts if len(p)])
     allp = allp[np.all(np.isfinite(allp), axis=1)]
     lo, hi_ = allp.min(axis=0) - 4.0, allp.max(axis=0) + 4.0
-    span = max(float((hi_ - lo).max()), 16.0)
+    # forward span (vertical) and lateral span (horizontal) in the picture's aspect ratio
+    span = max(float(hi_[0] - lo[0]), float(hi_[1] - lo[1]) / ASPECT, 16.0)
+    wspan = span * ASPECT
     mid = (lo + hi_) / 2.0
-    ax.set_xlim(-(mid[1] + span / 2), -(mid[1] - span / 2))
+    ax.set_xlim(-(mid[1] + wspan / 2), -(mid[1] - wspan / 2))
     ax.set_ylim(mid[0] - span / 2, mid[0] + span / 2)
     ax.set_aspect("equal")
     ax.xaxis.set_major_formatter(FuncFormatter(lambda val, _: f"{-val + 0.0:g}"))

@@ -122,9 +122,13 @@ _CHECK_JS = """JSON.stringify({
 
 
 def check_page(path: str | Path, *, screenshot: bool = False, width: int = 1280,
-               height: int = 900, full_page: bool = False, chromium: str | None = None,
-               timeout: float = 60.0) -> PageCheck:
-    """Load ``path`` in headless Chromium; collect console errors, image states, a screenshot."""
+               height: int = 900, full_page: bool = False, from_selector: str | None = None,
+               chromium: str | None = None, timeout: float = 60.0) -> PageCheck:
+    """Load ``path`` in headless Chromium; collect console errors, image states, a screenshot.
+
+    The screenshot is the first viewport (``width`` × ``height``), the whole page with
+    ``full_page`` (capped at 16000 px), or ``height`` pixels from the top of the first element
+    matching the CSS selector ``from_selector``."""
     exe = chromium or find_chromium()
     if exe is None:
         raise FileNotFoundError("chromium is not installed (apt-get install -y chromium)")
@@ -174,7 +178,17 @@ def check_page(path: str | Path, *, screenshot: bool = False, width: int = 1280,
         out.title, out.text_length, out.images = info["title"], info["text"], info["images"]
         if screenshot:
             params: dict = {"format": "png"}
-            if full_page:
+            if from_selector:
+                js = (f"(() => {{const e = document.querySelector({json.dumps(from_selector)});"
+                      " return e ? e.getBoundingClientRect().top + window.scrollY : -1;})()")
+                y = pipe.call("Runtime.evaluate", {"expression": js, "returnByValue": True},
+                              session=sid, timeout=timeout)["result"]["value"]
+                if y < 0:
+                    raise ValueError(f"no element matches {from_selector!r}")
+                params["captureBeyondViewport"] = True
+                params["clip"] = {"x": 0, "y": max(0.0, y - 12), "width": width,
+                                  "height": height, "scale": 1}
+            elif full_page:
                 params["captureBeyondViewport"] = True
                 m = pipe.call("Page.getLayoutMetrics", session=sid, timeout=timeout)
                 size = m.get("cssContentSize") or m["contentSize"]

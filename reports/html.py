@@ -45,15 +45,16 @@ th,td{padding:3px 9px}thead th{border-bottom:1px solid #333}th.group{border-bott
 table.metrics{border-top:2px solid #333;border-bottom:2px solid #333}
 tbody{border-top:1px solid #aaa}td.num{text-align:right;font-variant-numeric:tabular-nums}
 tr.count td{color:#777;font-size:11px;padding-top:0}td.label{text-align:left}
-table.plain td,table.plain th{border-bottom:1px solid #eee;text-align:right}
+table.plain td,table.plain th{border-bottom:1px solid #eee;text-align:right;
+white-space:nowrap}
 table.plain td:first-child,table.plain th:first-child{text-align:left}
 .sig{font-weight:bold}.better{color:#1a7f37}.worse{color:#c62828}
 .note{color:#555;font-size:13px}
 .card{display:flex;gap:16px;border:1px solid #ddd;border-radius:6px;padding:10px;margin:12px 0;
-background:#fafafa}.card img{width:420px;height:auto;flex:none;background:#fff}
+background:#fafafa}.card img{width:330px;height:auto;flex:none;background:#fff}
 .card ul{margin:6px 0;padding-left:18px;font-size:13px}.card h4{margin:2px 0 6px;font-size:14px}
 img.plot{max-width:100%;height:auto;display:block;margin:8px 0}
-.wide{overflow-x:auto}.why{font-weight:600;margin:6px 0;font-size:14px}
+.wide{overflow-x:auto}.toc{font-size:13px;margin:8px 0 0}.toc a{color:#1f5fbf}.why{font-weight:600;margin:6px 0;font-size:14px}
 code{background:#f2f2f2;padding:0 3px;border-radius:3px}
 """
 
@@ -270,6 +271,16 @@ def _gallery(run: Run, top_k: int) -> str:
     return "\n".join(parts)
 
 
+def _nav(slices: bool, compare: bool) -> str:
+    items = [("runs", "Runs"), ("tables", "Summary tables")]
+    items += [("slices", "Breakdown")] if slices else []
+    items += [("compare", "Paired comparison")] if compare else []
+    items += [("distributions", "Distributions"), ("clips", "Per-clip table"),
+              ("gallery", "Failure gallery")]
+    return '<nav class="toc">' + " · ".join(f'<a href="#{i}">{t}</a>' for i, t in items) + \
+        "</nav>"
+
+
 def build_html(runs: list[Run], *, by: str | None = None,
                clip_attrs: dict[str, dict[str, object]] | None = None,
                speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES, top_k: int = 12,
@@ -282,24 +293,26 @@ def build_html(runs: list[Run], *, by: str | None = None,
             '<p class="note">Open-loop, non-reactive NAVSIM-style evaluation (FIVE-VLA '
             "protocol). Every mean is over its own valid observations; n gives that count; "
             "n/a means no valid observation (never 0). Read-only view of the result files.</p>",
-            "<h2>Runs</h2>", _runs_table(runs), "<h2>Summary tables</h2>"]
+            _nav(by is not None, compare and len(runs) >= 2),
+            "<h2 id=\"runs\">Runs</h2>", _runs_table(runs),
+            "<h2 id=\"tables\">Summary tables</h2>"]
     for kind in kinds:
         body.append(render_html(build_table(kind, runs)))
     if slicer is not None:
-        body.append(f"<h2>Breakdown by {e(by)}</h2>")
+        body.append(f"<h2 id=\"slices\">Breakdown by {e(by)}</h2>")
         for kind in kinds:
             body.append(render_html(build_table(kind, runs, slicer)))
     if compare and len(runs) >= 2:
-        body += [f"<h2>Paired comparison vs {e(runs[0].name)}</h2>",
+        body += [f"<h2 id=\"compare\">Paired comparison vs {e(runs[0].name)}</h2>",
                  _compare_html(runs, resamples, seed)]
-    body.append("<h2>Distributions</h2>")
+    body.append("<h2 id=\"distributions\">Distributions</h2>")
     body.append(_img(violations_png(runs), "violation percentages"))
     for key in CONTINUOUS:
         body.append(_img(distribution_png(runs, key), f"{metric(key).label} distribution"))
-    body += ["<h2>Per-clip table</h2>", _clip_table(runs, clip_attrs)]
-    body.append("<h2>Failure gallery</h2>")
-    for r in runs:
-        body += [f"<h3>{e(r.name)}</h3>", _gallery(r, top_k)]
+    body += ["<h2 id=\"clips\">Per-clip table</h2>", _clip_table(runs, clip_attrs)]
+    body.append("<h2 id=\"gallery\">Failure gallery</h2>")
+    for i, r in enumerate(runs):
+        body += [f'<h3 id="gallery-{i}">{e(r.name)}</h3>', _gallery(r, top_k)]
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
             f"<title>{e(title)}</title><link rel=\"icon\" href=\"data:,\">"
