@@ -30,6 +30,8 @@ from data_adapters.errors import InputError
 from .loading import SCORES_FILE, Run, metric
 from .tables import NA, latex_escape
 
+FLIP_METRICS = ("nc", "ttc", "comfort")
+MAX_EXAMPLES = 10
 COMPARE_METRICS = ("ade_speed", "fde_speed", "ade_path", "fde_path", "nc_v", "ttc_v", "ep",
                    "comfort", "pdms")
 
@@ -65,6 +67,9 @@ class Comparison:
     baseline: str
     candidate: str
     deltas: list[MetricDelta]
+    # binary metrics: observations (valid in both) that pass in the baseline and fail in the
+    # candidate ("new") or the reverse ("fixed"), with up to MAX_EXAMPLES keys of each
+    flips: dict[str, dict] = field(default_factory=dict)
 
 
 @dataclass
@@ -202,8 +207,41 @@ def compare_runs(runs: list[Run], metrics=COMPARE_METRICS, resamples: int = 2000
             sig = lo is not None and (lo > _tol(delta) or hi < -_tol(delta))
             deltas.append(MetricDelta(m.key, m.label, m.unit, m.higher_is_better, n, nc, ma, mb,
                                       delta, lo, hi, p, bool(sig)))
-        res.comparisons.append(Comparison(base.name, r.name, deltas))
+        res.comparisons.append(Comparison(base.name, r.name, deltas,
+                                          _flips(base, r, idx[0], ri, clips)))
     return res
+
+
+def _flips(a: Run, b: Run, ia: np.ndarray, ib: np.ndarray, clips: np.ndarray) -> dict:
+    out = {}
+    t0 = a.column("t0_us")[ia]
+    for key in FLIP_METRICS:
+        if not (a.has_column(key) and b.has_column(key)):
+            continue
+        va, vb = a.column(key)[ia], b.column(key)[ib]
+        ok = np.isfinite(va) & np.isfinite(vb)
+        new = np.flatnonzero(ok & (va == 1.0) & (vb == 0.0))
+        fixed = np.flatnonzero(ok & (va == 0.0) & (vb == 1.0))
+        out[key] = {
+            "n": int(ok.sum()), "new": int(new.size), "fixed": int(fixed.size),
+            "new_examples": [[str(clips[i]), int(t0[i])] for i in new[:MAX_EXAMPLES]],
+            "fixed_examples": [[str(clips[i]), int(t0[i])] for i in fixed[:MAX_EXAMPLES]],
+        }
+    return out
+
+
+def flip_lines(comp: Comparison) -> list[str]:
+    """Plain sentences: how many observations each binary metric broke or fixed."""
+    names = {"nc": "NC", "ttc": "TTC", "comfort": "Comfort"}
+    lines = []
+    for key, f in comp.flips.items():
+        line = (f"{names[key]}: {f['new']} observations pass in {comp.baseline} but fail in "
+                f"{comp.candidate}, {f['fixed']} the reverse (of {f['n']} valid in both)")
+        if f["new_examples"]:
+            line += "; first new failures: " + ", ".join(
+                f"{c} @ {t}" for c, t in f["new_examples"][:3])
+        lines.append(line)
+    return lines
 
 
 # ---------------------------------------------------------------------------------------------
@@ -256,6 +294,7 @@ def render_compare_text(res: CompareResult) -> str:
                                    for j, (c, w) in enumerate(zip(r, widths))).rstrip())
             if i == 0:
                 lines.append("-" * (sum(widths) + 2 * (len(widths) - 1)))
+        lines += ["  " + ln for ln in flip_lines(comp)]
     return "\n".join(lines) + "\n"
 
 
@@ -277,6 +316,9 @@ def render_compare_markdown(res: CompareResult) -> str:
                          f"| {d.n_clips} | {_f(d.baseline, k)} | {_f(d.candidate, k)} | {delta} "
                          f"| {ci} | {NA if d.p_value is None else f'{d.p_value:.3f}'} | "
                          f"{d.verdict} |")
+        fl = flip_lines(comp)
+        if fl:
+            lines += [""] + [f"- {ln}" for ln in fl]
     return "\n".join(lines) + "\n"
 
 
@@ -289,7 +331,7 @@ def render_compare_latex(res: CompareResult) -> str:
                  "interval excludes 0.").replace("Δ", r"$\Delta$") + "}",
              r"\begin{tabular}{@{}llrrrrl@{}}", r"\toprule",
              r"\textbf{Run} & \textbf{Metric} & \textbf{n} & \textbf{Base} & \textbf{Run} & "
-             r"$\boldsymbol{\Delta}$ & \textbf{CI} \\", r"\midrule"]
+             r"\textbf{$\Delta$} & \textbf{CI} \\", r"\midrule"]
     for ci_, comp in enumerate(res.comparisons):
         if ci_:
             lines.append(r"\midrule")

@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .bev import render_bev  # noqa: E402
-from .compare import compare_runs  # noqa: E402
+from .compare import compare_runs, flip_lines  # noqa: E402
 from .gallery import worst_failures  # noqa: E402
 from .loading import Run, load_runs, metric  # noqa: E402
 from .slicing import DEFAULT_SPEED_EDGES, Slicer, read_clip_attrs  # noqa: E402
@@ -186,6 +186,9 @@ def _compare_html(runs: list[Run], resamples: int, seed: int) -> str:
                 f"<td>{NA if d.p_value is None else f'{d.p_value:.3f}'}</td>"
                 f"<td{cls}>{e(d.verdict)}</td></tr>")
         parts.append("</tbody></table>")
+        fl = flip_lines(comp)
+        if fl:
+            parts.append('<ul class="note">' + "".join(f"<li>{e(x)}</li>" for x in fl) + "</ul>")
     return "\n".join(parts)
 
 

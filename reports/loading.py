@@ -120,11 +120,11 @@ class Run:
                 raise InputError(f"no column '{name}'", file=str(self.path / SCORES_FILE))
             col = self.scores.column(name)
             t = col.type
-            if pa.types.is_floating(t) or pa.types.is_integer(t) and name != "t0_us":
+            if name == "t0_us":
+                arr = np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.int64)
+            elif pa.types.is_floating(t) or pa.types.is_integer(t):
                 arr = np.asarray(col.cast(pa.float64()).to_numpy(zero_copy_only=False),
                                  dtype=np.float64)
-            elif name == "t0_us":
-                arr = np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.int64)
             elif pa.types.is_boolean(t):
                 arr = np.array([None if v is None else bool(v) for v in col.to_pylist()],
                                dtype=object)

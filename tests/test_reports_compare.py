@@ -71,7 +71,8 @@ def two_runs(tmp_path, effect=-0.1, seed=0):
             a_rows.append(score_row(f"c{c:02d}", t0, "A", nc=1.0, ttc=1.0, ep=0.9, comfort=1.0,
                                     ade_speed=ade, fde_speed=2 * ade, ade_path=path,
                                     fde_path=path))
-            b_rows.append(score_row(f"c{c:02d}", t0, "B", nc=1.0, ttc=1.0, ep=0.9, comfort=1.0,
+            nc_b = 0.0 if (c, k) == (5, 2) else 1.0  # one new collision, in one clip
+            b_rows.append(score_row(f"c{c:02d}", t0, "B", nc=nc_b, ttc=1.0, ep=0.9, comfort=1.0,
                                     ade_speed=ade + effect + shift, fde_speed=2 * ade,
                                     ade_path=0.2, fde_path=0.2))
     b_rows = b_rows[3:] + [score_row("zz", 0, "B", nc=1.0), score_row("zz", 1, "B", nc=1.0)]
@@ -90,7 +91,12 @@ def test_compare_runs_known_effect(tmp_path):
     # means are over observations valid in both runs: A's k = 0 rows have no path error (24 matched)
     assert d["ade_path"].n == 197 - 24 and d["ade_path"].delta == pytest.approx(0.0)
     assert not d["fde_speed"].significant and d["fde_speed"].verdict == "n.s."
-    assert d["nc_v"].delta == 0.0 and not d["nc_v"].significant
+    # one collision in one of 25 clips: +0.51 points, and rightly not significant
+    assert d["nc_v"].delta == pytest.approx(100 / 197) and not d["nc_v"].significant
+    flips = res.comparisons[0].flips
+    assert flips["nc"] == {"n": 197, "new": 1, "fixed": 0, "new_examples": [["c05", 200_000]],
+                           "fixed_examples": []}
+    assert flips["ttc"]["new"] == flips["ttc"]["fixed"] == 0
     again = compare_runs(load_runs(list(two_runs(tmp_path))))
     assert again.to_dict() == res.to_dict()
 
@@ -102,6 +108,7 @@ def test_compare_cli(tmp_path, capsys):
     assert "matched 197 observations in 25 clips" in out
     assert "A: 200 rows, 3 not in every run (dropped)" in out
     assert "Speed ADE (m) ↓" in out and "better" in out
+    assert "NC: 1 observations pass in A but fail in B, 0 the reverse" in out
     assert main(["compare", str(a), str(b), "--format", "json", "--resamples", "300"]) == 0
     js = json.loads(capsys.readouterr().out)
     assert js["resamples"] == 300 and js["comparisons"][0]["candidate"] == "B"
