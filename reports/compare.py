@@ -235,8 +235,9 @@ def flip_lines(comp: Comparison) -> list[str]:
     names = {"nc": "NC", "ttc": "TTC", "comfort": "Comfort"}
     lines = []
     for key, f in comp.flips.items():
-        line = (f"{names[key]}: {f['new']} observations pass in {comp.baseline} but fail in "
-                f"{comp.candidate}, {f['fixed']} the reverse (of {f['n']} valid in both)")
+        line = (f"{names[key]}: {f['new']} new failure{'' if f['new'] == 1 else 's'} (pass in "
+                f"{comp.baseline}, fail in {comp.candidate}), {f['fixed']} fixed (the reverse), "
+                f"of {f['n']} observations valid in both")
         if f["new_examples"]:
             line += "; first new failures: " + ", ".join(
                 f"{c} @ {t}" for c, t in f["new_examples"][:3])

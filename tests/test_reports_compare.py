@@ -108,7 +108,7 @@ def test_compare_cli(tmp_path, capsys):
     assert "matched 197 observations in 25 clips" in out
     assert "A: 200 rows, 3 not in every run (dropped)" in out
     assert "Speed ADE (m) ↓" in out and "better" in out
-    assert "NC: 1 observations pass in A but fail in B, 0 the reverse" in out
+    assert "NC: 1 new failure (pass in A, fail in B), 0 fixed (the reverse)" in out
     assert main(["compare", str(a), str(b), "--format", "json", "--resamples", "300"]) == 0
     js = json.loads(capsys.readouterr().out)
     assert js["resamples"] == 300 and js["comparisons"][0]["candidate"] == "B"
