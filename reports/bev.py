@@ -135,7 +135,8 @@ def render_bev(row: Mapping[str, Any], title: str | None = None, size_in: float 
         _draw(ax, row)
         if title:
             ax.set_title(title, fontsize=8)
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.14, right=0.97, bottom=0.08, top=0.95)  # no tight_layout:
+        # it draws the figure once more, and the layout is fixed anyway
         buf = io.BytesIO()
         fig.savefig(buf, format="png")
         return buf.getvalue()
