@@ -1,1 +1,13 @@
-"""Tables, plots and HTML pages built from score outputs (reads results only)."""
+"""Tables, plots and HTML pages built from score outputs (reads results only; never re-scores).
+
+- :mod:`reports.loading` — open result directories (:func:`load_runs`), per-metric values.
+- :mod:`reports.tables` — the paper's main and five-score tables (text, md, latex, html).
+- :mod:`reports.slicing` — breakdowns by a scores column, a clips column or a speed bin.
+- :mod:`reports.compare` — paired comparison with a clip-level bootstrap.
+- :mod:`reports.gates` — ``--fail-under`` / ``--fail-over`` checks.
+- :mod:`reports.gallery`, :mod:`reports.bev` — worst failures, explained, as BEV PNGs.
+- :mod:`reports.html` — :func:`reports.html.write_html_report`, the static report.
+- :mod:`reports.browser` — headless-Chromium page check and screenshot (tests, docs).
+
+See docs/reports.md.
+"""
