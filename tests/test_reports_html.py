@@ -6,10 +6,12 @@ tests skip with that hint when it is missing.
 
 from __future__ import annotations
 
+import io
 import os
 import re
 import sys
 
+import matplotlib.image as mpimg
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -64,6 +66,12 @@ def test_report_renders_in_chromium(report, tmp_path):
     assert all(i["naturalWidth"] > 100 for i in res.images)
     assert res.text_length > 2000
     assert res.screenshot_png and res.screenshot_png[:4] == b"\x89PNG"
+    shot = mpimg.imread(io.BytesIO(res.screenshot_png))
+    assert shot.shape[:2] == (900, 1280) and shot[..., :3].std() > 0.05  # not blank
+    # the gallery section scrolled into a clip shows a BEV picture (red contact marks)
+    part = check_page(report, screenshot=True, from_selector="#gallery-0", height=700)
+    g = mpimg.imread(io.BytesIO(part.screenshot_png))[..., :3]
+    assert ((g[..., 0] > 0.75) & (g[..., 1] < 0.3) & (g[..., 2] < 0.3)).sum() > 30
 
 
 @needs_chromium
