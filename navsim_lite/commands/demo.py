@@ -20,7 +20,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                                             "(default: %(default)s)")
     p.add_argument("--repeats", type=int, default=2, help="clips per scenario (default: 2)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--engine", default="reference", help="scoring engine")
+    p.add_argument("--engine", default="fast", choices=("reference", "fast"),
+                   help="scoring engine (default: %(default)s)")
+    p.add_argument("--no-report", action="store_true", help="skip the HTML report")
     p.set_defaults(func=run)
 
 
@@ -40,4 +42,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {name}: {rows} observations scored → {out / 'runs' / name}")
     print()
     print(summary_table(summaries))
+    if not args.no_report:
+        from reports.html import write_html_report
+
+        html = write_html_report([out / "runs" / name for name in BASELINES],
+                                 out / "report.html", data=data, by="scenario")
+        print(f"\nreport: {html}  (open it in a browser)")
     return 0

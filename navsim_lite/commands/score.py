@@ -21,7 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data-format", default="auto",
                    help="auto (default), canonical, mcap, physical-ai-av")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--engine", choices=ENGINES, default="reference",
+    p.add_argument("--engine", choices=ENGINES, default="fast",
                    help="scoring engine (default: %(default)s)")
     p.add_argument("--ep-start", choices=("first_pose", "origin"), default="first_pose",
                    help="EP start point: first simulated pose (paper, default) or t0 origin")

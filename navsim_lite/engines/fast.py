@@ -33,6 +33,7 @@ from ..scene import (
     clip_tracks,
     sample_speeds,
 )
+from ..timing import StageTimer
 
 _NO_LABELS = "no obstacle labels"
 _NC_COVER = "labels do not cover [t0, t0+H]"
@@ -77,6 +78,7 @@ class FastEngine:
 
     def __init__(self, config: ProtocolConfig) -> None:
         self.config = config
+        self.timer = StageTimer()  # box preparation, rollout, collision+TTC, comfort/EP/ADE
 
     # ---------------------------------------------------------------------------------------
     def score_clip(self, clip: Clip, t0_us: np.ndarray, path_xy: np.ndarray,
@@ -112,6 +114,8 @@ class FastEngine:
     def _score(self, clip: Clip, rows: np.ndarray, t0: np.ndarray, path: np.ndarray,
                speed: np.ndarray, cols: dict, model) -> list[dict]:
         cfg = self.config
+        tm = self.timer
+        tm.start()
         ego, veh = clip.ego, clip.vehicle
         m, K = len(t0), cfg.num_speed
         dt_us = cfg.dt_us
@@ -135,8 +139,10 @@ class FastEngine:
         ex_w, ey_w = _lerp(ego.x, *jq), _lerp(ego.y, *jq)
         exp_x, exp_y = _to_frame(ex_w, ey_w, x0[:, None], y0[:, None], c0[:, None], s0[:, None])
 
+        tm.lap("comfort/EP/ADE")
         # Rollout ----------------------------------------------------------------------------
         roll = self._rollout(path, speed, v0, veh)
+        tm.lap("rollout")
         rear_x, rear_y, yaw, cg_x, cg_y, v = roll
 
         # ADE/FDE --------------------------------------------------------------------------
@@ -170,11 +176,13 @@ class FastEngine:
             for k_, val in c_facts.items():
                 cols[k_][rows] = val
 
+        tm.lap("comfort/EP/ADE")
         # Boxes, NC, TTC -----------------------------------------------------------------------
         nc = np.full(m, np.nan)
         ttc = np.full(m, np.nan)
         tracks = clip_tracks(clip)
         boxes = self._world_boxes(tracks, t0)
+        tm.lap("box preparation")
         if not clip.has_labels:
             cols["nc_reason"][rows] = _NO_LABELS
             cols["ttc_reason"][rows] = _NO_LABELS
@@ -191,6 +199,7 @@ class FastEngine:
                 cols[k_][rows] = val
         cols["nc"][rows] = nc
         cols["ttc"][rows] = ttc
+        tm.lap("collision+TTC")
 
         # PDMS ---------------------------------------------------------------------------------
         p = combine_pdms_arrays(nc, ep, ttc, c_val, cfg)
@@ -204,6 +213,7 @@ class FastEngine:
             out.append(self._failure(clip, rows[i], i, cols, t0, x0, y0, yaw0, v0, roll, boxes,
                                      tracks, polys, ep_ref, ep_n, has_h, exp_x, exp_y, path,
                                      speed, model))
+        tm.lap("comfort/EP/ADE")
         return out
 
     # ---------------------------------------------------------------------------------------

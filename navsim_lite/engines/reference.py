@@ -16,6 +16,7 @@ from metrics.pdms import pdms
 from ..results import SCORES_SCHEMA, failure_row, is_failure, score_row, skipped_row
 from ..rollout import simulate
 from ..scene import EGO_SHORT_PATH, ObservationSkipped, build_scene, clip_tracks, sample_speeds
+from ..timing import StageTimer
 
 
 class ReferenceEngine:
@@ -23,12 +24,15 @@ class ReferenceEngine:
 
     def __init__(self, config: ProtocolConfig) -> None:
         self.config = config
+        self.timer = StageTimer()
 
     def score_clip(self, clip: Clip, t0_us: np.ndarray, path_xy: np.ndarray,
                    speed_xy: np.ndarray, model: str | None) -> tuple[pa.Table, list[dict]]:
         """Score the observations of one clip. ``path_xy`` (n, Np, 2), ``speed_xy`` (n, Ns, 2),
         ego frame. Returns (scores table, failure detail rows), in the order of ``t0_us``."""
         cfg = self.config
+        tm = self.timer
+        tm.start()
         tracks = clip_tracks(clip)
         speeds = sample_speeds(clip.ego) if len(clip.ego) else np.zeros(0)
         rows, failures = [], []
@@ -38,9 +42,12 @@ class ReferenceEngine:
             except ObservationSkipped as skip:
                 rows.append(skipped_row(clip.clip_id, int(t0), model, skip.reason))
                 continue
+            tm.lap("box preparation")
             rollout = simulate(path_xy[i], speed_xy[i], scene.speed0, scene.vehicle, cfg)
+            tm.lap("rollout")
             res = pdms(rollout, scene.boxes, scene.ep_reference_xy, cfg,
                        reference_reason=scene.ep_reference_reason)
+            tm.lap("metrics (NC, TTC, EP, C)")
             ade_s, fde_s = displacement_errors(speed_xy[i], scene.expert_speed_xy,
                                                scene.expert_speed_reason)
             gt_path = path_ground_truth(scene.path_polyline_xy, cfg.num_path, cfg.path_spacing_m)
@@ -49,4 +56,5 @@ class ReferenceEngine:
             rows.append(row)
             if is_failure(row):
                 failures.append(failure_row(scene, row, rollout, path_xy[i], speed_xy[i], cfg))
+            tm.lap("ADE/FDE, rows")
         return pa.Table.from_pylist(rows, schema=SCORES_SCHEMA), failures
