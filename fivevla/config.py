@@ -1,0 +1,103 @@
+"""Configuration dataclasses for the FIVE-VLA model side.
+
+Every size the model needs lives here, so the real FastVLM-0.5B configuration and the tiny test
+configuration differ only in numbers, never in code paths. Units: metres, seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+
+@dataclass(frozen=True)
+class RAMConfig:
+    """Recurrent Action Memory: one self-attention block (encoder) and one cross-attention block
+    (decoder), each with an MLP of ``mlp_ratio * d_model`` hidden units."""
+
+    n_heads: int = 14
+    mlp_ratio: float = 4.0
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    """A stride-64 convolutional image encoder (FastViTHD layout): a stride-4 stem, then four
+    stride-2 stages; the last feature map is expanded to ``out_dim`` channels and flattened to
+    ``(H/64)·(W/64)`` tokens. ``image_hw`` is (height, width) in pixels."""
+
+    image_hw: tuple[int, int] = (448, 896)
+    stage_dims: tuple[int, ...] = (96, 192, 384, 768, 1536)
+    out_dim: int = 3072
+    stride: int = 64
+
+    @property
+    def n_tokens(self) -> int:
+        h, w = self.image_hw
+        return (h // self.stride) * (w // self.stride)
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    """The causal LLM. ``kind`` is ``"tiny"`` (pure-torch stand-in) or ``"qwen2"`` (HF Qwen2 via
+    ``transformers``, from ``local_dir`` when given, else randomly initialised from these sizes)."""
+
+    kind: str = "qwen2"
+    d_model: int = 896
+    n_layers: int = 24
+    n_heads: int = 14
+    n_kv_heads: int = 2
+    ffn_dim: int = 4864
+    vocab_size: int = 151936
+    max_positions: int = 4096
+    local_dir: str | None = None
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """FIVE-VLA sizes. ``n_path`` path waypoints at ``path_spacing_m`` arc-length spacing
+    (waypoint i at i·spacing, i = 1..n_path) and ``n_speed`` speed waypoints at
+    ``t0 + i·speed_dt_s``, all ego frame of the observation."""
+
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    ram: RAMConfig = field(default_factory=RAMConfig)
+    use_ram: bool = True
+    n_path: int = 30
+    n_speed: int = 30
+    path_spacing_m: float = 1.0
+    speed_dt_s: float = 0.1
+    path_hidden: tuple[int, ...] = (512, 256)
+    speed_hidden: tuple[int, ...] = (256,)
+    target_point_hidden: tuple[int, ...] = (256, 512)
+    query_init_std: float = 0.02
+
+    @property
+    def d_model(self) -> int:
+        return self.backbone.d_model
+
+    @property
+    def n_queries(self) -> int:
+        return self.n_path + self.n_speed
+
+    def with_(self, **kw) -> ModelConfig:
+        return replace(self, **kw)
+
+
+def fastvlm_05b_config(local_dir: str | None = None) -> ModelConfig:
+    """The paper's configuration: FastViTHD (98 tokens at 448×896, 3072 channels) and
+    Qwen2-0.5B (d_model 896). ``local_dir`` is a local HF directory of Qwen2 weights."""
+    return ModelConfig(backbone=BackboneConfig(kind="qwen2", local_dir=local_dir))
+
+
+def tiny_config(*, d_model: int = 32, n_layers: int = 2, n_heads: int = 4, kind: str = "tiny",
+                image_hw: tuple[int, int] = (64, 128), use_ram: bool = True, n_path: int = 30,
+                n_speed: int = 30) -> ModelConfig:
+    """A CPU-sized configuration with the same structure (stride-64 vision, RAM, two decoders)."""
+    return ModelConfig(
+        backbone=BackboneConfig(kind=kind, d_model=d_model, n_layers=n_layers, n_heads=n_heads,
+                                n_kv_heads=max(1, n_heads // 2), ffn_dim=4 * d_model,
+                                vocab_size=512, max_positions=512),
+        vision=VisionConfig(image_hw=image_hw, stage_dims=(8, 8, 16, 16, 32), out_dim=32),
+        ram=RAMConfig(n_heads=n_heads, mlp_ratio=2.0),
+        use_ram=use_ram, n_path=n_path, n_speed=n_speed,
+        path_hidden=(64, 32), speed_hidden=(32,), target_point_hidden=(32,),
+    )
