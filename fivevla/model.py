@@ -1,0 +1,134 @@
+"""The FIVE-VLA model: vision → projector, target-point adapter, action queries (through RAM),
+one causal LLM forward, and the path/speed decoders on the output action tokens.
+
+Efficient driving mode (default, :meth:`FiveVLA.forward`): the prompt ends with the fixed answer
+prefix ``Waypoints:`` followed by the N query slots, so the trajectory comes from exactly one
+backbone forward; ``generate`` is never called. Chain-of-thought mode (:meth:`FiveVLA.forward_cot`)
+generates text first and then runs the same single driving forward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .action import ActionQueries, WaypointDecoder, mlp
+from .backbone import LLMBackbone, build_backbone
+from .config import ModelConfig
+from .prompt import ANSWER_PREFIX, HashTokenizer, PromptLayout, Tokenizer, build_prompt, left_pad
+from .ram import RecurrentActionMemory
+from .vision import Projector, Stride64ConvEncoder, VisionEncoder
+
+
+@dataclass
+class FiveVLAOutput:
+    """``path`` (B, n_path, 2) and ``speed`` (B, n_speed, 2): ego frame, metres.
+    ``action_tokens`` (B, N, D): the LLM's output at the query slots (what RAM stores)."""
+
+    path: torch.Tensor
+    speed: torch.Tensor
+    action_tokens: torch.Tensor
+
+
+class FiveVLA(nn.Module):
+    def __init__(self, cfg: ModelConfig, backbone: LLMBackbone | None = None,
+                 vision: VisionEncoder | None = None, tokenizer: Tokenizer | None = None,
+                 pad_id: int = 0) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = backbone if backbone is not None else build_backbone(cfg.backbone)
+        d = self.backbone.d_model
+        if d != cfg.d_model:
+            raise ValueError(f"backbone width {d} != config d_model {cfg.d_model}")
+        self.vision = vision if vision is not None else Stride64ConvEncoder(cfg.vision)
+        self.projector = Projector(self.vision.out_dim, d)
+        self.target_adapter = mlp(2, cfg.target_point_hidden, d, act=nn.ReLU, last_bias=True)
+        self.queries = ActionQueries(cfg.n_queries, d, cfg.query_init_std)
+        self.ram = RecurrentActionMemory(d, cfg.ram) if cfg.use_ram else None
+        self.path_decoder = WaypointDecoder(d, cfg.path_hidden)
+        self.speed_decoder = WaypointDecoder(d, cfg.speed_hidden)
+        self.tokenizer = tokenizer if tokenizer is not None else HashTokenizer(
+            cfg.backbone.vocab_size)
+        self.pad_id = pad_id
+        self._layouts: dict[tuple[str, int, str], PromptLayout] = {}
+
+    # ------------------------------------------------------------------------------------
+    def action_inputs(self, batch_size: int, memory_tokens: torch.Tensor | None = None,
+                      has_memory: torch.Tensor | None = None) -> torch.Tensor:
+        """The action tokens fed to the LLM: RAM(Q, A^{t-1}), or Q when the memory is empty or
+        the model has no RAM. ``memory_tokens`` is detached here: gradients never cross steps."""
+        q = self.queries(batch_size)
+        if self.ram is None or memory_tokens is None:
+            return q
+        return self.ram.read(q, memory_tokens.detach(), has_memory)
+
+    def _layout(self, speed: float, n_image: int, mode: str) -> PromptLayout:
+        key = (f"{speed:.1f}", n_image, mode)
+        if key not in self._layouts:
+            self._layouts[key] = build_prompt(self.tokenizer, speed, n_image,
+                                              self.cfg.n_queries, mode)
+        return self._layouts[key]
+
+    def _prompt_embeds(self, images: torch.Tensor, speed_mps: torch.Tensor,
+                       target_points: torch.Tensor, mode: str
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+        b = images.shape[0]
+        n_image = self.vision.n_tokens(tuple(images.shape[-2:]))
+        layouts = [self._layout(float(v), n_image, mode) for v in speed_mps.reshape(-1)]
+        ids, mask, layouts = left_pad(layouts, self.pad_id)
+        ids, mask = ids.to(images.device), mask.to(images.device)
+        emb = self.backbone.embed(ids)
+        img = self.projector(self.vision(images)).to(emb.dtype)
+        tp = self.target_adapter(target_points.to(emb.dtype).reshape(b, 2, 2))
+        rows = torch.arange(b, device=emb.device)[:, None]
+        img_idx = torch.as_tensor([lay.image_slots for lay in layouts], device=emb.device)
+        tp_idx = torch.as_tensor([lay.target_slots for lay in layouts], device=emb.device)
+        emb = emb.index_put((rows.expand_as(img_idx), img_idx), img)
+        emb = emb.index_put((rows.expand_as(tp_idx), tp_idx), tp)
+        return emb, mask
+
+    def _decode(self, hidden: torch.Tensor) -> FiveVLAOutput:
+        tokens = hidden[:, -self.cfg.n_queries:]
+        return FiveVLAOutput(self.path_decoder(tokens[:, : self.cfg.n_path]),
+                             self.speed_decoder(tokens[:, self.cfg.n_path:]), tokens)
+
+    def forward(self, images: torch.Tensor, speed_mps: torch.Tensor,
+                target_points: torch.Tensor, memory_tokens: torch.Tensor | None = None,
+                has_memory: torch.Tensor | None = None) -> FiveVLAOutput:
+        """Efficient driving: one backbone forward.
+
+        ``images`` (B, 3, H, W) in [0, 1]; ``speed_mps`` (B,) recorded speed at t0 (written into
+        the prompt as text); ``target_points`` (B, 2, 2) ego frame, metres; ``memory_tokens``
+        (B, N, D) the retrieved previous output action tokens or ``None`` (empty memory);
+        ``has_memory`` optional (B,) bool for per-sample empty memories."""
+        emb, mask = self._prompt_embeds(images, speed_mps, target_points, "efficient")
+        n = self.cfg.n_queries
+        act = self.action_inputs(emb.shape[0], memory_tokens, has_memory).to(emb.dtype)
+        emb = torch.cat([emb[:, :-n], act], dim=1)
+        return self._decode(self.backbone(emb, mask))
+
+    def forward_cot(self, images: torch.Tensor, speed_mps: torch.Tensor,
+                    target_points: torch.Tensor, memory_tokens: torch.Tensor | None = None,
+                    has_memory: torch.Tensor | None = None, max_new_tokens: int = 32
+                    ) -> tuple[FiveVLAOutput, torch.Tensor]:
+        """Driving with chain-of-thought: generate up to ``max_new_tokens`` of text, append
+        ``Waypoints:`` and the query slots, run one driving forward. Returns (output, text ids)."""
+        emb, mask = self._prompt_embeds(images, speed_mps, target_points, "cot")
+        eos = getattr(self.tokenizer, "eos_id", None)
+        text = self.backbone.generate(emb, mask, max_new_tokens,
+                                      stop_ids=() if eos is None else (int(eos),))
+        prefix = torch.as_tensor(self.tokenizer.encode(ANSWER_PREFIX), device=emb.device)
+        tail_ids = torch.cat([text, prefix.expand(emb.shape[0], -1)], dim=1)
+        act = self.action_inputs(emb.shape[0], memory_tokens, has_memory).to(emb.dtype)
+        emb = torch.cat([emb, self.backbone.embed(tail_ids), act], dim=1)
+        mask = torch.cat([mask, torch.ones(mask.shape[0], tail_ids.shape[1] + act.shape[1],
+                                           dtype=mask.dtype, device=mask.device)], dim=1)
+        return self._decode(self.backbone(emb, mask)), text
+
+
+def build_model(cfg: ModelConfig, tokenizer: Tokenizer | None = None) -> FiveVLA:
+    """Model with the backbone named by ``cfg.backbone`` (local Qwen2 weights when
+    ``cfg.backbone.local_dir`` is set) and the stride-64 conv vision stand-in."""
+    return FiveVLA(cfg, tokenizer=tokenizer)

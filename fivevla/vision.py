@@ -1,0 +1,105 @@
+"""Image encoders (images → tokens) and the vision-language projector.
+
+FIVE-VLA uses FastViTHD: a stride-4 convolutional stem and five stages with a stride-2
+patch-embedding downsample between them (total stride 64), so a 448×896 image gives a 7×14 map,
+i.e. **98 tokens**, expanded to 3072 channels. :class:`Stride64ConvEncoder` is a plain-torch
+stand-in with the same geometry (stem ×4, four ×2 downsamples, 1×1 channel expansion); it is what
+the tests and the demo train from scratch. It is *not* FastViTHD (no RepMixer or attention
+mixers), so FastViTHD checkpoints do not load into it. Pretrained FastViTHD weights are read only
+from a local file by :class:`TimmFastViTHD` (needs ``timm``, which cannot be imported beside the
+pinned CPU torch in this environment, so that path is untested here).
+
+Images are (B, 3, H, W) float in [0, 1] (FastVLM's processor only rescales pixels).
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+from torch import nn
+
+from .config import VisionConfig
+
+
+class VisionEncoder(nn.Module):
+    """Interface: (B, 3, H, W) → (B, (H/stride)·(W/stride), out_dim), row-major token order."""
+
+    out_dim: int
+    stride: int
+
+    def n_tokens(self, hw: tuple[int, int]) -> int:
+        return (hw[0] // self.stride) * (hw[1] // self.stride)
+
+
+def _conv(c_in: int, c_out: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride, 1), nn.GroupNorm(1, c_out), nn.GELU())
+
+
+class Stride64ConvEncoder(VisionEncoder):
+    """Stem (two stride-2 convs) → 4 × (stride-2 conv + 3×3 conv) → 1×1 conv to ``out_dim``."""
+
+    def __init__(self, cfg: VisionConfig) -> None:
+        super().__init__()
+        if cfg.stride != 64 or len(cfg.stage_dims) != 5:
+            raise ValueError("Stride64ConvEncoder needs stride 64 and five stage widths")
+        d = cfg.stage_dims
+        self.stride = 64
+        self.out_dim = cfg.out_dim
+        self.stem = nn.Sequential(_conv(3, d[0], 2), _conv(d[0], d[0], 2))
+        self.stages = nn.ModuleList(
+            nn.Sequential(_conv(d[i], d[i + 1], 2), _conv(d[i + 1], d[i + 1], 1))
+            for i in range(4))
+        self.expand = nn.Conv2d(d[4], cfg.out_dim, 1)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        h, w = images.shape[-2:]
+        if h % 64 or w % 64:
+            raise ValueError(f"image size {h}×{w} is not a multiple of the stride 64")
+        x = self.stem(images)
+        for s in self.stages:
+            x = s(x)
+        return self.expand(x).flatten(2).transpose(1, 2)
+
+
+class TimmFastViTHD(VisionEncoder):
+    """FastViTHD (timm ``fastvit_mci3``, the MobileCLIP2 image tower) from a local checkpoint.
+
+    ``checkpoint`` is a local ``.pt``/``.safetensors`` state dict; nothing is downloaded.
+    Untested in this environment (timm does not import beside the pinned CPU torch)."""
+
+    def __init__(self, checkpoint: str | os.PathLike | None, arch: str = "fastvit_mci3") -> None:
+        super().__init__()
+        import timm
+
+        self.net = timm.create_model(arch, pretrained=False, num_classes=0, global_pool="")
+        if checkpoint is not None:
+            self.net.load_state_dict(load_state_dict(checkpoint), strict=False)
+        self.stride = 64
+        self.out_dim = int(self.net.num_features)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.net.forward_features(images).flatten(2).transpose(1, 2)
+
+
+def load_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
+    """Read a local state dict (``.safetensors`` or a torch pickle, weights only)."""
+    path = str(path)
+    if path.endswith(".safetensors"):
+        from safetensors.torch import load_file
+
+        return load_file(path)
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+class Projector(nn.Module):
+    """FastVLM ``mlp2x_gelu``: Linear(C → D) → GELU → Linear(D → D)."""
+
+    def __init__(self, c_in: int, d_model: int) -> None:
+        super().__init__()
+        self.linear_1 = nn.Linear(c_in, d_model)
+        self.act = nn.GELU()
+        self.linear_2 = nn.Linear(d_model, d_model)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.linear_2(self.act(self.linear_1(x)))
