@@ -1,0 +1,138 @@
+"""A bird's-eye-view raster of a clip at an observation time, used as the image input for clips
+without camera images (e.g. synthetic ones). Pure numpy.
+
+The raster is drawn in the ego frame of the observation: image rows run along x (forward is up,
+row 0 is farthest ahead), columns along y (column 0 is the far left, +y). Square pixels of
+``resolution_m``; the x extent is ``x_range_m`` and the y extent is centred on the ego.
+Channels (values in [0, 1]):
+
+0. obstacle boxes at t0, filled;
+1. obstacle boxes at t0 − ``motion_dt_s`` (a motion cue), filled;
+2. the ego box at t0 (filled, 1.0) and the ego's recorded past rear-axle positions over
+   ``history_s`` (value fading with age).
+
+Only the past and present are drawn: nothing after t0 enters the image. Obstacles are
+interpolated per track (centre linear, yaw on the shortest arc, size of the nearest observation)
+and absent outside their observations or across gaps longer than ``max_gap_s``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .targets import _wrap, interpolate_pose, world_to_ego
+
+
+@dataclass(frozen=True)
+class RasterConfig:
+    hw: tuple[int, int] = (64, 128)
+    x_range_m: tuple[float, float] = (-16.0, 48.0)
+    history_s: float = 2.0
+    motion_dt_s: float = 0.5
+    max_gap_s: float = 0.5
+
+    @property
+    def resolution_m(self) -> float:
+        return (self.x_range_m[1] - self.x_range_m[0]) / self.hw[0]
+
+
+class TrackIndex:
+    """Obstacles of one clip grouped by track for fast interpolation at arbitrary times."""
+
+    def __init__(self, obstacles) -> None:
+        n = len(obstacles)
+        order = np.lexsort((obstacles.t_us, obstacles.track_id.astype(str))) if n else \
+            np.zeros(0, dtype=np.int64)
+        self.t = obstacles.t_us[order]
+        self.x, self.y, self.yaw = obstacles.x[order], obstacles.y[order], obstacles.yaw[order]
+        self.length, self.width = obstacles.length[order], obstacles.width[order]
+        tracks = obstacles.track_id[order].astype(str)
+        starts = np.flatnonzero(np.r_[True, tracks[1:] != tracks[:-1]]) if n else np.zeros(0, int)
+        self.bounds = list(zip(starts, np.r_[starts[1:], n].astype(int)))
+
+    def at(self, t_us: int, max_gap_us: int) -> np.ndarray:
+        """(K, 5) boxes (x, y, yaw, length, width), world frame, of tracks present at t."""
+        rows = []
+        for a, b in self.bounds:
+            ts = self.t[a:b]
+            if t_us < ts[0] or t_us > ts[-1]:
+                continue
+            k = a + int(np.searchsorted(ts, t_us, side="right")) - 1
+            if self.t[k] == t_us or k + 1 >= b:
+                rows.append((self.x[k], self.y[k], self.yaw[k], self.length[k], self.width[k]))
+                continue
+            t0, t1 = self.t[k], self.t[k + 1]
+            if t1 - t0 > max_gap_us:
+                continue
+            w = (t_us - t0) / (t1 - t0)
+            near = k if w < 0.5 else k + 1
+            rows.append((self.x[k] + w * (self.x[k + 1] - self.x[k]),
+                         self.y[k] + w * (self.y[k + 1] - self.y[k]),
+                         self.yaw[k] + w * _wrap(self.yaw[k + 1] - self.yaw[k]),
+                         self.length[near], self.width[near]))
+        return np.asarray(rows, dtype=np.float64).reshape(-1, 5)
+
+
+def _fill_boxes(img: np.ndarray, boxes_ego: np.ndarray, cfg: RasterConfig,
+                value: float = 1.0) -> None:
+    """Fill oriented rectangles (K, 5) (ego-frame centre x, y, yaw, length, width) into the
+    (H, W) channel ``img``: a pixel is set when its centre lies inside (closed) the box."""
+    h, w = img.shape
+    res = cfg.resolution_m
+    x_top = cfg.x_range_m[1]
+    y_left = 0.5 * w * res
+    for cx, cy, yaw, length, width in boxes_ego:
+        rad = 0.5 * np.hypot(length, width)
+        r0 = max(int(np.floor((x_top - (cx + rad)) / res)), 0)
+        r1 = min(int(np.ceil((x_top - (cx - rad)) / res)), h)
+        c0 = max(int(np.floor((y_left - (cy + rad)) / res)), 0)
+        c1 = min(int(np.ceil((y_left - (cy - rad)) / res)), w)
+        if r0 >= r1 or c0 >= c1:
+            continue
+        px = x_top - (np.arange(r0, r1) + 0.5) * res
+        py = y_left - (np.arange(c0, c1) + 0.5) * res
+        dx, dy = px[:, None] - cx, py[None, :] - cy
+        c, s = np.cos(yaw), np.sin(yaw)
+        inside = (np.abs(c * dx + s * dy) <= 0.5 * length) & \
+                 (np.abs(-s * dx + c * dy) <= 0.5 * width)
+        view = img[r0:r1, c0:c1]
+        view[inside] = np.maximum(view[inside], value)
+
+
+def _boxes_to_ego(boxes: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    out = boxes.copy()
+    out[:, :2] = world_to_ego(boxes[:, :2], pose)
+    out[:, 2] = _wrap(boxes[:, 2] - pose[2])
+    return out
+
+
+def bev_raster(clip, t0_us: int, cfg: RasterConfig | None = None,
+               tracks: TrackIndex | None = None) -> np.ndarray:
+    """(3, H, W) float32 raster of ``clip`` in the ego frame at ``t0_us`` (see module doc)."""
+    cfg = cfg if cfg is not None else RasterConfig()
+    h, w = cfg.hw
+    img = np.zeros((3, h, w), dtype=np.float32)
+    pose = interpolate_pose(clip.ego, t0_us)
+    tracks = tracks if tracks is not None else TrackIndex(clip.obstacles)
+    gap = int(round(cfg.max_gap_s * 1e6))
+    _fill_boxes(img[0], _boxes_to_ego(tracks.at(int(t0_us), gap), pose), cfg)
+    t_prev = int(t0_us) - int(round(cfg.motion_dt_s * 1e6))
+    _fill_boxes(img[1], _boxes_to_ego(tracks.at(t_prev, gap), pose), cfg)
+    veh = clip.vehicle
+    length, width, lr = (veh.length, veh.width, veh.rear_axle_to_bbox_center) if veh else \
+        (4.5, 1.9, 1.4)
+    _fill_boxes(img[2], np.array([[lr, 0.0, 0.0, length, width]]), cfg)
+    ego = clip.ego
+    past = (ego.t_us < t0_us) & (ego.t_us >= t0_us - int(round(cfg.history_s * 1e6)))
+    if np.any(past):
+        xy = world_to_ego(np.stack([ego.x[past], ego.y[past]], -1), pose)
+        age = (t0_us - ego.t_us[past]) / max(cfg.history_s * 1e6, 1.0)
+        res = cfg.resolution_m
+        rows = np.floor((cfg.x_range_m[1] - xy[:, 0]) / res).astype(int)
+        cols = np.floor((0.5 * w * res - xy[:, 1]) / res).astype(int)
+        ok = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+        val = (1.0 - 0.75 * age).astype(np.float32)
+        np.maximum.at(img[2], (rows[ok], cols[ok]), val[ok])
+    return img

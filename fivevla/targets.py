@@ -1,0 +1,178 @@
+"""Ground-truth waypoints, navigation target points and observation times from a recorded clip.
+
+Pure numpy. Frames: world = the clip's world frame; ego frame of an observation at t0 = the
+rear-axle pose at t0 (x forward, y left), interpolated from the recorded egomotion (position
+linear in time, yaw on the shortest arc), never extrapolated. Times are int64 µs on the clip
+clock; distances in metres.
+
+* speed targets: ego-frame rear-axle positions at t0 + i·dt, i = 1..Ns (needs egomotion to
+  t0 + Ns·dt);
+* path targets: the polyline of the interpolated t0 position and every later recorded sample,
+  resampled at arc length i·spacing, i = 1..Np (needs Np·spacing metres of recorded path; never
+  padded — training masks the path loss of observations without it);
+* target points: two points on the recorded future path at fixed arc lengths (clamped to the end
+  of the recording), perturbed with Student's t noise to limit leakage of the expert trajectory.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """Target points at ``distances_m`` along the recorded future; Student's t noise with
+    ``df`` degrees of freedom and scale ``scale_m`` per coordinate, clipped to ±``clip_m``."""
+
+    distances_m: tuple[float, float] = (15.0, 40.0)
+    df: float = 3.0
+    scale_m: float = 1.5
+    clip_m: float = 8.0
+    perturb: bool = True
+
+
+def _wrap(a: np.ndarray | float) -> np.ndarray:
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def covers(t_us: np.ndarray, t_query_us: int) -> bool:
+    return len(t_us) > 0 and int(t_us[0]) <= int(t_query_us) <= int(t_us[-1])
+
+
+def interpolate_pose(ego, t_us: int | np.ndarray) -> np.ndarray:
+    """Rear-axle pose(s) (…, 3) = (x, y, yaw), world frame. Raises ValueError outside the
+    recorded egomotion."""
+    t = np.asarray(t_us, dtype=np.int64)
+    ts = ego.t_us
+    if len(ts) == 0 or np.any(t < ts[0]) or np.any(t > ts[-1]):
+        raise ValueError("egomotion does not cover the requested time")
+    i = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 1)
+    j = np.minimum(i + 1, len(ts) - 1)
+    span = (ts[j] - ts[i]).astype(np.float64)
+    w = np.where(span > 0, (t - ts[i]) / np.where(span > 0, span, 1.0), 0.0)
+    x = ego.x[i] + w * (ego.x[j] - ego.x[i])
+    y = ego.y[i] + w * (ego.y[j] - ego.y[i])
+    yaw = _wrap(ego.yaw[i] + w * _wrap(ego.yaw[j] - ego.yaw[i]))
+    return np.stack([x, y, yaw], axis=-1)
+
+
+def world_to_ego(xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """(…, 2) world points into the frame of ``pose`` = (x, y, yaw)."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    d = np.asarray(xy, dtype=np.float64) - pose[:2]
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def recorded_speed(ego, t0_us: int) -> float:
+    """Speed at t0 (m/s): linear interpolation of a per-sample speed — the ``speed`` column if
+    present, else |(vx, vy)|, else a central finite difference of positions."""
+    ts = ego.t_us
+    if ego.speed is not None and np.all(np.isfinite(ego.speed)):
+        per = ego.speed
+    elif ego.vx is not None and ego.vy is not None and np.all(np.isfinite(ego.vx)):
+        per = np.hypot(ego.vx, ego.vy)
+    elif len(ts) >= 2:
+        t = ts.astype(np.float64) * 1e-6
+        per = np.hypot(np.gradient(ego.x, t), np.gradient(ego.y, t))
+    else:
+        return 0.0
+    return float(np.interp(float(t0_us), ts.astype(np.float64), per))
+
+
+def future_polyline(ego, t0_us: int) -> np.ndarray:
+    """Ego-frame polyline (M, 2): the t0 position (origin), then every later recorded sample."""
+    pose = interpolate_pose(ego, t0_us)
+    later = ego.t_us > t0_us
+    pts = np.concatenate([pose[None, :2], np.stack([ego.x[later], ego.y[later]], -1)])
+    return world_to_ego(pts, pose)
+
+
+def _arc(poly: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+
+
+def sample_along(poly: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points at arc lengths ``s`` along ``poly`` (linear interpolation; clamped at the ends)."""
+    arc = _arc(poly)
+    keep = np.concatenate([[True], np.diff(arc) > 1e-9])  # drop zero-length segments
+    arc, poly = arc[keep], poly[keep]
+    if len(arc) == 1:
+        return np.repeat(poly[:1], len(s), axis=0)
+    return np.stack([np.interp(s, arc, poly[:, 0]), np.interp(s, arc, poly[:, 1])], -1)
+
+
+def path_targets(ego, t0_us: int, n: int = 30, spacing_m: float = 1.0) -> np.ndarray | None:
+    """(n, 2) path waypoints at i·spacing (i = 1..n), ego frame; ``None`` when less than
+    n·spacing metres of recorded path remain after t0."""
+    poly = future_polyline(ego, t0_us)
+    s = spacing_m * np.arange(1, n + 1)
+    if _arc(poly)[-1] < s[-1] - 1e-9:
+        return None
+    return sample_along(poly, s)
+
+
+def speed_targets(ego, t0_us: int, n: int = 30, dt_s: float = 0.1) -> np.ndarray | None:
+    """(n, 2) ego-frame rear-axle positions at t0 + i·dt (i = 1..n); ``None`` when egomotion
+    does not reach t0 + n·dt."""
+    times = int(t0_us) + np.round(np.arange(1, n + 1) * dt_s * 1e6).astype(np.int64)
+    if not (covers(ego.t_us, t0_us) and covers(ego.t_us, int(times[-1]))):
+        return None
+    pose = interpolate_pose(ego, t0_us)
+    return world_to_ego(interpolate_pose(ego, times)[:, :2], pose)
+
+
+def target_points(ego, t0_us: int, distances_m: tuple[float, float] = (15.0, 40.0)
+                  ) -> np.ndarray:
+    """(2, 2) ego-frame points on the recorded future path at ``distances_m`` of arc length,
+    clamped to the last recorded position (a short future gives the end point twice)."""
+    return sample_along(future_polyline(ego, t0_us), np.asarray(distances_m, dtype=np.float64))
+
+
+def perturb_target_points(tp: np.ndarray, rng: np.random.Generator, df: float = 3.0,
+                          scale_m: float = 1.5, clip_m: float = 8.0) -> np.ndarray:
+    """tp + clip(scale·t_df, ±clip) per coordinate, t_df Student's t with ``df`` d.o.f."""
+    noise = np.clip(scale_m * rng.standard_t(df, size=np.shape(tp)), -clip_m, clip_m)
+    return np.asarray(tp, dtype=np.float64) + noise
+
+
+def observation_rng(seed: int, clip_id: str, t0_us: int) -> np.random.Generator:
+    """A generator keyed by (seed, clip, t0): the same observation gets the same noise whatever
+    else is run, and in whatever order."""
+    return np.random.default_rng([int(seed), zlib.crc32(clip_id.encode()),
+                                  int(t0_us) & 0xFFFFFFFF, (int(t0_us) >> 32) & 0xFFFFFFFF])
+
+
+def navigation_input(ego, clip_id: str, t0_us: int, cfg: NavigationConfig, seed: int
+                     ) -> np.ndarray:
+    """The two (perturbed, when ``cfg.perturb``) target points of one observation, (2, 2)."""
+    tp = target_points(ego, t0_us, cfg.distances_m)
+    if not cfg.perturb:
+        return tp
+    return perturb_target_points(tp, observation_rng(seed, clip_id, t0_us), cfg.df,
+                                 cfg.scale_m, cfg.clip_m)
+
+
+def observation_times(ego, stride_s: float = 0.5, horizon_s: float = 3.0,
+                      history_s: float = 0.0) -> np.ndarray:
+    """Recorded ego sample times t0 (int64 µs) on a ``stride_s`` grid such that the egomotion
+    covers [t0 − history_s, t0 + horizon_s]. Greedy from the first eligible sample: the next t0
+    is the first sample at least ``stride_s`` later (a quarter of the median sample spacing is
+    tolerated, so jittered logs keep the stride)."""
+    ts = ego.t_us
+    if len(ts) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = ts[0] + int(round(history_s * 1e6))
+    hi = ts[-1] - int(round(horizon_s * 1e6))
+    cand = ts[(ts >= lo) & (ts <= hi)]
+    if len(cand) == 0:
+        return np.zeros(0, dtype=np.int64)
+    tol = int(0.25 * np.median(np.diff(ts))) if len(ts) > 1 else 0
+    stride = int(round(stride_s * 1e6))
+    out = [int(cand[0])]
+    for t in cand[1:]:
+        if t - out[-1] >= stride - tol:
+            out.append(int(t))
+    return np.asarray(out, dtype=np.int64)
