@@ -21,7 +21,7 @@ from data_adapters.predictions import write_predictions
 
 from .model import FiveVLA
 from .modes import RAMSchedule, StepPlan, make_schedule
-from .probes import Probe
+from .probes import Probe, WrongActionBank
 from .raster import RasterConfig
 from .targets import NavigationConfig, observation_times
 from .train import Observation, clip_observations
@@ -161,3 +161,12 @@ def _is_bypass(schedule: RAMSchedule) -> bool:
 
 def _replace_tokens(entry, tokens):
     return entry if tokens is entry.tokens else replace(entry, tokens=tokens)
+
+
+def bank_from_predictions(preds: Sequence[ClipPrediction], size: int, start: int = 0
+                          ) -> WrongActionBank:
+    """A wrong-action bank from a predictor run: the primary output action tokens of every
+    observation, described by the endpoint of its speed waypoints (x, y at the last step)."""
+    tokens = torch.stack([tok for p in preds for tok in p.action_tokens])
+    desc = np.concatenate([p.speed[:, -1] for p in preds])
+    return WrongActionBank.build(tokens, desc, size, start)
