@@ -11,7 +11,6 @@ the chain-of-thought mode; the efficient driving mode never calls it.
 
 from __future__ import annotations
 
-import math
 import os
 
 import torch
@@ -73,10 +72,10 @@ class _Block(nn.Module):
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         b, n, d = x.shape
-        q, k, v = self.qkv(self.norm1(x)).view(b, n, 3, self.n_heads, d // self.n_heads).unbind(2)
-        att = (q.transpose(1, 2) @ k.transpose(1, 2).transpose(-1, -2)) / math.sqrt(q.shape[-1])
-        att = att.masked_fill(~mask, float("-inf")).softmax(-1)
-        y = (att @ v.transpose(1, 2)).transpose(1, 2).reshape(b, n, d)
+        qkv = self.qkv(self.norm1(x)).view(b, n, 3, self.n_heads, d // self.n_heads)
+        q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, H, L, d_head)
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        y = y.transpose(1, 2).reshape(b, n, d)
         x = x + self.proj(y)
         return x + self.fc2(F.gelu(self.fc1(self.norm2(x))))
 

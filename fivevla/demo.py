@@ -29,7 +29,7 @@ MODEL_NAME_RAM = "fivevla-tiny+RAM (briefly trained)"
 
 
 def tiny_predictions(data_dir: str | os.PathLike, out_path: str | os.PathLike, *,
-                     use_ram: bool, seed: int = 0, train_steps: int = 80,
+                     use_ram: bool, seed: int = 0, train_steps: int = 150,
                      stride_s: float = 0.5) -> str:
     """Train a tiny FIVE-VLA on ``data_dir`` and write its ``preds.parquet`` to ``out_path``.
 
@@ -37,6 +37,17 @@ def tiny_predictions(data_dir: str | os.PathLike, out_path: str | os.PathLike, *
     ``use_ram``, ``train_steps // 2`` steps of stage 2 (4 streams of T = 4). Predicted t0 are
     recorded ego sample times every ``stride_s`` seconds where egomotion covers
     [t0, t0 + 3.0 s]. Returns ``str(out_path)``."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny tensors: one thread is faster than two on a shared host
+    try:
+        return _run(data_dir, out_path, use_ram=use_ram, seed=seed, train_steps=train_steps,
+                    stride_s=stride_s)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run(data_dir, out_path, *, use_ram: bool, seed: int, train_steps: int,
+         stride_s: float) -> str:
     torch.manual_seed(seed)
     cfg = tiny_config(d_model=32, n_layers=2, n_heads=4, image_hw=(64, 128), use_ram=True)
     pcfg = PredictorConfig(stride_s=stride_s, raster=RasterConfig(hw=cfg.vision.image_hw),
