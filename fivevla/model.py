@@ -9,17 +9,26 @@ generates text first and then runs the same single driving forward.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, replace
 
 import torch
 from torch import nn
 
 from .action import ActionQueries, WaypointDecoder, mlp
-from .backbone import LLMBackbone, build_backbone
-from .config import ModelConfig
-from .prompt import ANSWER_PREFIX, HashTokenizer, PromptLayout, Tokenizer, build_prompt, left_pad
+from .backbone import HFQwen2Backbone, LLMBackbone, build_backbone
+from .config import ModelConfig, fastvlm_05b_config
+from .prompt import (
+    ANSWER_PREFIX,
+    HashTokenizer,
+    HFTokenizer,
+    PromptLayout,
+    Tokenizer,
+    build_prompt,
+    left_pad,
+)
 from .ram import RecurrentActionMemory
-from .vision import Projector, Stride64ConvEncoder, VisionEncoder
+from .vision import Projector, Stride64ConvEncoder, VisionEncoder, load_state_dict
 
 
 @dataclass
@@ -128,7 +137,32 @@ class FiveVLA(nn.Module):
         return self._decode(self.backbone(emb, mask)), text
 
 
-def build_model(cfg: ModelConfig, tokenizer: Tokenizer | None = None) -> FiveVLA:
-    """Model with the backbone named by ``cfg.backbone`` (local Qwen2 weights when
-    ``cfg.backbone.local_dir`` is set) and the stride-64 conv vision stand-in."""
-    return FiveVLA(cfg, tokenizer=tokenizer)
+def load_local(llm_dir: str | os.PathLike, cfg: ModelConfig | None = None, *,
+               vision: VisionEncoder | None = None,
+               checkpoint: str | os.PathLike | None = None) -> FiveVLA:
+    """FIVE-VLA on a local Qwen2 directory (HF layout: config.json, safetensors, tokenizer
+    files); nothing is downloaded.
+
+    The tokenizer gets the ``<image>``/``<TARGET_POINT>``/``<ACTION>`` placeholders as special
+    tokens (the embedding matrix is resized when they are new). ``cfg`` defaults to the paper's
+    configuration; its backbone sizes are taken from the loaded LLM. ``vision`` defaults to the
+    stride-64 conv stand-in (pass e.g. :class:`~fivevla.vision.TimmFastViTHD` for pretrained
+    FastViTHD). ``checkpoint``: a local state dict of a whole FIVE-VLA saved by this package
+    (``torch.save(model.state_dict(), path)`` or safetensors)."""
+    tok = HFTokenizer(str(llm_dir))
+    backbone = HFQwen2Backbone.from_pretrained(llm_dir)
+    if len(tok.tok) > backbone.vocab_size:
+        backbone.lm.resize_token_embeddings(len(tok.tok))
+        backbone.vocab_size = len(tok.tok)
+    cfg = cfg if cfg is not None else fastvlm_05b_config()
+    lm_cfg = backbone.lm.config
+    cfg = replace(cfg, backbone=replace(cfg.backbone, kind="qwen2", local_dir=str(llm_dir),
+                                        d_model=backbone.d_model,
+                                        vocab_size=backbone.vocab_size,
+                                        n_layers=int(lm_cfg.num_hidden_layers),
+                                        n_heads=int(lm_cfg.num_attention_heads)))
+    pad = tok.tok.pad_token_id if tok.tok.pad_token_id is not None else tok.eos_id
+    model = FiveVLA(cfg, backbone=backbone, vision=vision, tokenizer=tok, pad_id=int(pad))
+    if checkpoint is not None:
+        model.load_state_dict(load_state_dict(checkpoint))
+    return model

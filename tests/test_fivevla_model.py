@@ -211,3 +211,37 @@ def test_qwen2_gradient_stop(tmp_path):
     out1 = m(img, v, tp, memory_tokens=out0.action_tokens)
     out1.speed.square().mean().backward()
     assert fired == [] and torch.count_nonzero(m.ram.decoder.attn.out_proj.weight.grad) > 0
+
+
+def test_load_local_qwen2_with_tokenizer(tmp_path):
+    pytest.importorskip("transformers")
+    from tokenizers import Tokenizer, models, pre_tokenizers
+    from transformers import PreTrainedTokenizerFast
+
+    from fivevla.model import load_local
+    from fivevla.prompt import driving_text
+
+    words = sorted(set(driving_text(1.0).replace("<|im_start|>", " ").replace("<|im_end|>", " ")
+                       .replace("<image>", " ").replace("<TARGET_POINT>", " ").split()))
+    vocab = {"[UNK]": 0, "<|im_start|>": 1, "<|im_end|>": 2}
+    vocab.update({w: i + 3 for i, w in enumerate(sorted(set(words) | set("0123456789.:")))})
+    core = Tokenizer(models.WordLevel(vocab=vocab, unk_token="[UNK]"))
+    core.pre_tokenizer = pre_tokenizers.Whitespace()
+    fast = PreTrainedTokenizerFast(tokenizer_object=core, unk_token="[UNK]",
+                                   additional_special_tokens=["<|im_start|>", "<|im_end|>"])
+    cfg = tiny_config(kind="qwen2", d_model=32)
+    torch.manual_seed(0)
+    bb = HFQwen2Backbone.from_config(replace(cfg.backbone, vocab_size=len(vocab)))
+    bb.lm.save_pretrained(tmp_path / "llm")
+    fast.save_pretrained(tmp_path / "llm")
+    m = load_local(tmp_path / "llm", cfg).eval()
+    tok = m.tokenizer
+    assert all(t in tok.tok.get_vocab() for t in ("<image>", "<TARGET_POINT>", "<ACTION>"))
+    assert m.backbone.vocab_size == len(tok.tok) > len(vocab)  # embeddings resized
+    lay = build_prompt(tok, 4.2, n_image=2, n_queries=60)
+    assert len(lay.image_slots) == 2 and len(lay.target_slots) == 2
+    out = m(*_inputs(2))
+    assert out.path.shape == (2, 30, 2)
+    torch.save(m.state_dict(), tmp_path / "fivevla.pt")
+    again = load_local(tmp_path / "llm", cfg, checkpoint=tmp_path / "fivevla.pt").eval()
+    assert torch.equal(again(*_inputs(2)).speed, out.speed)
