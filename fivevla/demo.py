@@ -66,4 +66,5 @@ def _run(data_dir, out_path, *, use_ram: bool, seed: int, train_steps: int,
             train_stage(model, streams, "ram", steps=max(train_steps // 2, 1), batch_streams=4,
                         lr=1e-3, seed=seed + 1)
     predictor = FiveVLAPredictor(model, Accumulation(4) if use_ram else Bypass(), config=pcfg)
-    return predictor.write(dataset, out_path, MODEL_NAME_RAM if use_ram else MODEL_NAME)
+    return predictor.write(dataset, out_path, MODEL_NAME_RAM if use_ram else MODEL_NAME,
+                           observations=obs)

@@ -12,7 +12,7 @@ from fivevla.config import tiny_config  # noqa: E402
 from fivevla.demo import MODEL_NAME, MODEL_NAME_RAM, tiny_predictions  # noqa: E402
 from fivevla.model import FiveVLA  # noqa: E402
 from fivevla.modes import Accumulation, Bypass, Unbounded  # noqa: E402
-from fivevla.predictor import FiveVLAPredictor, bank_from_predictions  # noqa: E402
+from fivevla.predictor import FiveVLAPredictor, PredictorConfig, bank_from_predictions  # noqa: E402
 from fivevla.probes import DroppedFrame, GaussianNoise, WrongAction  # noqa: E402
 from fivevla.targets import observation_times  # noqa: E402
 from fivevla.testing import synthetic_clips  # noqa: E402
@@ -96,7 +96,13 @@ def test_ram_state_is_reset_at_clip_boundaries(data_dir):
     p = FiveVLAPredictor(_model(), Unbounded(), probes=[GaussianNoise(0.5, seed=1)])
     full = p.predict_dataset(ds)
     last = p.predict_dataset(ds, clip_ids=[ds.clip_ids[-1]])
-    assert np.array_equal(full[-1].speed, last[0].speed)
+    # batch composition differs (3 clips in lockstep vs 1), so equal up to float rounding
+    np.testing.assert_allclose(full[-1].speed, last[0].speed, atol=1e-5)
+    one_by_one = FiveVLAPredictor(p.model, Unbounded(), probes=p.probes,
+                                  config=PredictorConfig(batch_clips=1)).predict_dataset(ds)
+    for a, b in zip(full, one_by_one):
+        np.testing.assert_allclose(a.speed, b.speed, atol=1e-5)
+        assert a.probe_counts == b.probe_counts == {"noise": len(a.t0_us) - 1}
 
 
 def test_accumulation_follows_its_schedule_end_to_end(data_dir):
@@ -123,7 +129,7 @@ def test_probes_change_only_steps_with_memory(data_dir):
     probe = WrongAction(bank, p=1.0, seed=0)
     wrong = FiveVLAPredictor(m, Unbounded(), probes=[probe]).predict_observations(clip.clip_id,
                                                                                   obs)
-    assert probe.n_applied == len(obs) - 1
+    assert wrong.probe_counts == {"wrong_action": len(obs) - 1}
     assert not np.allclose(wrong.speed[1:], clean.speed[1:])
 
 
