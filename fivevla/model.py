@@ -42,6 +42,11 @@ class FiveVLAOutput:
 
 
 class FiveVLA(nn.Module):
+    """FIVE-VLA around any :class:`~fivevla.backbone.LLMBackbone` and
+    :class:`~fivevla.vision.VisionEncoder`. ``cfg.use_ram=False`` builds the model without RAM
+    (every memory argument is then ignored). ``tokenizer`` defaults to the test
+    :class:`~fivevla.prompt.HashTokenizer`; ``pad_id`` is the id used for left padding."""
+
     def __init__(self, cfg: ModelConfig, backbone: LLMBackbone | None = None,
                  vision: VisionEncoder | None = None, tokenizer: Tokenizer | None = None,
                  pad_id: int = 0) -> None:

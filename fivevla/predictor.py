@@ -33,10 +33,11 @@ from .train import Observation, clip_observations
 class PredictorConfig:
     """Which observations to predict and how inputs are built. ``stride_s``: spacing of t0
     (recorded ego sample times) within a clip; t0 needs egomotion up to t0 + n_speed·dt.
-    ``batch_clips``: how many clips advance in lockstep (one forward per step)."""
+    ``batch_clips``: how many clips advance in lockstep (one forward per step). ``raster``
+    defaults to a BEV raster of the model's input size (``cfg.vision.image_hw``)."""
 
     stride_s: float = 0.5
-    raster: RasterConfig = field(default_factory=RasterConfig)
+    raster: RasterConfig | None = None
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     seed: int = 0
     batch_clips: int = 32
@@ -82,6 +83,8 @@ class FiveVLAPredictor:
             raise ValueError("a model without RAM can only run the bypass schedule")
         self.probes = list(probes)
         self.config = config or PredictorConfig()
+        if self.config.raster is None:
+            self.config = replace(self.config, raster=RasterConfig(hw=model.cfg.vision.image_hw))
 
     # --------------------------------------------------------------------------------------
     def observations(self, clip) -> list[Observation]:
