@@ -116,10 +116,12 @@ def main() -> None:
         nr, tr, sr = per_stage("reference", data, preds, args.ref_clips)
         print(f"\nsame {nr} observations ({args.ref_clips} clips), per stage, obs/s per core:")
         print(f"    {'stage':<26}{'reference':>12}{'fast':>12}")
+        def rate(d: dict, n: int, st: str) -> str:
+            return f"{n / d[st]:,.0f}" if d.get(st) else "-"
+
         for st in ("load clips",) + STAGES:
             if st in sf or st in sr:
-                rate = lambda d, n: f"{n / d[st]:,.0f}" if d.get(st) else "-"  # noqa: E731
-                print(f"    {st:<26}{rate(sr, nr):>12}{rate(sf, nf):>12}")
+                print(f"    {st:<26}{rate(sr, nr, st):>12}{rate(sf, nf, st):>12}")
         print(f"    {'total (scoring)':<26}{nr / tr:>12,.0f}{nf / tf:>12,.0f}")
         print(f"fast / reference = {tr / tf:.0f}x")
 
