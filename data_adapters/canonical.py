@@ -194,7 +194,9 @@ class _TableStream:
         self.path = path
         self.columns = columns
         self._dataset = ds.dataset(str(path), format="parquet")
-        self._batches = self._dataset.to_batches(columns=columns, batch_size=65536)
+        # Bounded read-ahead: memory stays bounded by the largest clip, not the dataset.
+        self._batches = self._dataset.to_batches(columns=columns, batch_size=65536,
+                                                 batch_readahead=1, fragment_readahead=1)
         self._pending: list[pa.Table] = []
         self._buffer: pa.Table | None = None
         self._row0 = 0  # global row index of the first row in _buffer

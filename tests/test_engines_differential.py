@@ -76,3 +76,17 @@ def test_fast_matches_reference_with_other_settings():
         clip = random_clip(rng, f"c{c}", n_tracks=20)
         t0, path, speed = random_predictions(rng, clip, 40, np_=20, ns=20)
         compare(clip, t0, path, speed, cfg)
+
+
+def test_batched_clips_equal_one_at_a_time():
+    rng = np.random.default_rng(11)
+    jobs = []
+    for c in range(4):
+        clip = random_clip(rng, f"b{c}", n_tracks=15)
+        jobs.append((clip, *random_predictions(rng, clip, 30)))
+    fast = get_engine("fast", DEFAULT)
+    together = fast.score_clips(jobs, "m")
+    for job, (tab, fails) in zip(jobs, together):
+        alone, fails_alone = fast.score_clip(*job, "m")
+        assert tab.equals(alone)
+        assert fails == fails_alone

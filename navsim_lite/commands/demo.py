@@ -14,8 +14,10 @@ from ..synthetic import write_synthetic_dataset
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="generate a synthetic dataset, score the baselines, compare",
                        description="The main job on an embedded default: writes a seeded "
-                                   "synthetic dataset, runs the baseline planners, scores each "
-                                   "and prints the comparison table.")
+                                   "synthetic dataset, runs the baseline planners and a tiny "
+                                   "FIVE-VLA (random init, briefly trained on the same data; "
+                                   "with and without RAM), scores each, prints the comparison "
+                                   "table and writes an HTML report.")
     p.add_argument("--out", default="navsim_lite_demo", help="output directory "
                                                             "(default: %(default)s)")
     p.add_argument("--repeats", type=int, default=2, help="clips per scenario (default: 2)")
@@ -23,6 +25,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--engine", default="fast", choices=("reference", "fast"),
                    help="scoring engine (default: %(default)s)")
     p.add_argument("--no-report", action="store_true", help="skip the HTML report")
+    p.add_argument("--no-model", action="store_true",
+                   help="skip the tiny FIVE-VLA rows (they need torch)")
     p.set_defaults(func=run)
 
 
@@ -33,19 +37,35 @@ def run(args: argparse.Namespace) -> int:
     print(f"synthetic dataset: {n} clips in {data}")
     dataset = open_dataset(data)
     summaries = []
+    runs = []
+    (out / "preds").mkdir(parents=True, exist_ok=True)
     for name in BASELINES:
         preds = out / "preds" / f"{name}.parquet"
-        preds.parent.mkdir(parents=True, exist_ok=True)
         rows = write_baseline(dataset, name, preds)
         res = score(preds, data, out / "runs" / name, engine=args.engine, command=args.argv)
         summaries.append((name, res.summary))
+        runs.append(out / "runs" / name)
         print(f"  {name}: {rows} observations scored → {out / 'runs' / name}")
+    for name, use_ram in (("fivevla-tiny", False), ("fivevla-tiny+RAM", True)):
+        if args.no_model:
+            break
+        try:
+            from fivevla.demo import tiny_predictions  # lazy: the only torch import
+        except ImportError as exc:
+            print(f"  FIVE-VLA rows skipped: {exc} (install the 'model' extra)")
+            break
+        preds = out / "preds" / f"{name}.parquet"
+        tiny_predictions(data, preds, use_ram=use_ram, seed=args.seed)
+        res = score(preds, data, out / "runs" / name, engine=args.engine, command=args.argv)
+        summaries.append((f"{name} (random init, briefly trained)", res.summary))
+        runs.append(out / "runs" / name)
+        print(f"  {name}: {res.summary['n_observations']} observations scored → "
+              f"{out / 'runs' / name}")
     print()
     print(summary_table(summaries))
     if not args.no_report:
         from reports.html import write_html_report
 
-        html = write_html_report([out / "runs" / name for name in BASELINES],
-                                 out / "report.html", data=data, by="scenario")
+        html = write_html_report(runs, out / "report.html", data=data, by="scenario")
         print(f"\nreport: {html}  (open it in a browser)")
     return 0

@@ -83,12 +83,42 @@ class FastEngine:
     # ---------------------------------------------------------------------------------------
     def score_clip(self, clip: Clip, t0_us: np.ndarray, path_xy: np.ndarray,
                    speed_xy: np.ndarray, model: str | None) -> tuple[pa.Table, list[dict]]:
+        return self.score_clips([(clip, t0_us, path_xy, speed_xy)], model)[0]
+
+    def score_clips(self, jobs, model: str | None) -> list[tuple[pa.Table, list[dict]]]:
+        """Score several clips together: per-clip preparation, then one rollout batched over
+        all their observations (the rollout costs per numpy call, not per element), then the
+        per-clip metrics. ``jobs``: (clip, t0_us, path_xy, speed_xy) tuples. Results are the
+        same as scoring each clip alone."""
+        states = []
+        requests = []
+        for clip, t0_us, path_xy, speed_xy in jobs:
+            cols, ok = self._columns(clip, np.asarray(t0_us, dtype=np.int64))
+            cols["model"][:] = model
+            gen = None
+            if ok.size:
+                gen = self._score(clip, ok, cols["t0_us"][ok], path_xy[ok], speed_xy[ok],
+                                  cols, model)
+                requests.append(next(gen))  # runs up to the rollout
+            states.append((cols, gen))
+        rolls = iter(self._rollout_many(requests))
+        out = []
+        for cols, gen in states:
+            failures: list[dict] = []
+            if gen is not None:
+                try:
+                    gen.send(next(rolls))
+                except StopIteration as done:
+                    failures = done.value
+            out.append((_to_table(cols), failures))
+        return out
+
+    def _columns(self, clip: Clip, t0_us: np.ndarray):
+        """Output columns with the skipped observations filled in; indices of the others."""
         n = len(t0_us)
-        t0_us = np.asarray(t0_us, dtype=np.int64)
         cols = _empty_columns(n)
         cols["clip_id"][:] = clip.clip_id
         cols["t0_us"] = t0_us
-        cols["model"][:] = model
         ego = clip.ego
         skip = np.full(n, None, dtype=object)
         if clip.vehicle is None:
@@ -104,15 +134,31 @@ class FastEngine:
             cols[f"{m_}_reason"] = skip.copy()
         cols["speed_de_reason"] = skip.copy()
         cols["path_de_reason"] = skip.copy()
-        ok = np.flatnonzero(skip == None)  # noqa: E711
-        failures: list[dict] = []
-        if ok.size:
-            failures = self._score(clip, ok, t0_us[ok], path_xy[ok], speed_xy[ok], cols, model)
-        return _to_table(cols), failures
+        return cols, np.flatnonzero(skip == None)  # noqa: E711
+
+    def _rollout_many(self, requests):
+        """One batched rollout for the requests (path, speed, v0, vehicle) of several clips."""
+        if not requests:
+            return []
+        tm = self.timer
+        tm.start()
+        sizes = [len(r[2]) for r in requests]
+        path = np.concatenate([r[0] for r in requests])
+        speed = np.concatenate([r[1] for r in requests])
+        v0 = np.concatenate([r[2] for r in requests])
+        L = np.concatenate([np.full(n, r[3].wheelbase) for r, n in zip(requests, sizes)])
+        lr = np.concatenate([np.full(n, r[3].rear_axle_to_bbox_center)
+                             for r, n in zip(requests, sizes)])
+        roll = self._rollout(path, speed, v0, L, lr)
+        bounds = np.cumsum([0] + sizes)
+        tm.lap("rollout")
+        return [tuple(a[lo:hi] for a in roll) for lo, hi in zip(bounds[:-1], bounds[1:])]
 
     # ---------------------------------------------------------------------------------------
     def _score(self, clip: Clip, rows: np.ndarray, t0: np.ndarray, path: np.ndarray,
-               speed: np.ndarray, cols: dict, model) -> list[dict]:
+               speed: np.ndarray, cols: dict, model):
+        """Generator: prepares the clip, yields its rollout request, receives the rollout and
+        finishes the metrics; returns the failure rows."""
         cfg = self.config
         tm = self.timer
         tm.start()
@@ -140,9 +186,9 @@ class FastEngine:
         exp_x, exp_y = _to_frame(ex_w, ey_w, x0[:, None], y0[:, None], c0[:, None], s0[:, None])
 
         tm.lap("comfort/EP/ADE")
-        # Rollout ----------------------------------------------------------------------------
-        roll = self._rollout(path, speed, v0, veh)
-        tm.lap("rollout")
+        # Rollout (batched across clips by score_clips) ------------------------------------------
+        roll = yield (path, speed, v0, veh)
+        tm.start()
         rear_x, rear_y, yaw, cg_x, cg_y, v = roll
 
         # ADE/FDE --------------------------------------------------------------------------
@@ -217,11 +263,11 @@ class FastEngine:
         return out
 
     # ---------------------------------------------------------------------------------------
-    def _rollout(self, path, speed, v0, veh):
-        """Batched copy of ``navsim_lite.rollout.simulate`` (same operation order)."""
+    def _rollout(self, path, speed, v0, L, lr):
+        """Batched copy of ``navsim_lite.rollout.simulate`` (same operation order); wheelbase
+        ``L`` and ℓr ``lr`` per observation."""
         cfg = self.config
         m, K = speed.shape[0], speed.shape[1]
-        L, lr = veh.wheelbase, veh.rear_axle_to_bbox_center
         h = cfg.speed_dt_s / cfg.substeps
         prev = np.concatenate([np.zeros((m, 1, 2)), speed[:, :-1]], axis=1)
         targets = np.hypot(speed[:, :, 0] - prev[:, :, 0], speed[:, :, 1] - prev[:, :, 1]) \
@@ -234,7 +280,7 @@ class FastEngine:
         vel = np.zeros((m, K + 1))
         psi = np.zeros(m)
         v = np.asarray(v0, dtype=np.float64).copy()
-        cgx = np.full(m, lr)
+        cgx = np.broadcast_to(lr, (m,)).astype(np.float64)
         cgy = np.zeros(m)
         cg_x[:, 0] = cgx
         vel[:, 0] = v
@@ -410,15 +456,10 @@ class FastEngine:
         (world frame): arrays (U, N), and ``inv`` (m, M) mapping (observation, offset) → row."""
         cfg = self.config
         offsets = box_time_offsets(cfg)
-        m, M, N = len(t0), len(offsets), len(tracks)
+        m, M = len(t0), len(offsets)
         uniq, inv = np.unique(t0[:, None] + offsets[None, :], return_inverse=True)
-        U = len(uniq)
         gap_us = int(round(cfg.max_track_gap_s * 1e6))
-        W = {k: np.full((U, N), np.nan) for k in ("x", "y", "yaw", "length", "width", "speed")}
-        W["present"] = np.zeros((U, N), dtype=bool)
-        for n_, tr in enumerate(tracks):
-            _track_at(tr, uniq, gap_us, W["present"][:, n_],
-                      {k: a[:, n_] for k, a in W.items() if k != "present"})
+        W = _tracks_at(tracks, uniq, gap_us)
         W["inv"] = inv.reshape(m, M)
         W["t_us"] = offsets
         W["track_id"] = np.array([t.track_id for t in tracks], dtype=object)
@@ -630,41 +671,51 @@ def _project(ref: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
     return s[r, k] + u[r, k] * seg[r, k]
 
 
-def _track_at(tr, q: np.ndarray, gap_us: int, present: np.ndarray, out: dict) -> None:
-    """Vectorised ``scene.track_state`` of one track at sorted times ``q`` (world frame)."""
-    t = tr.t_us
-    n = len(t)
-    j = np.searchsorted(t, q, side="right") - 1
-    inside = (j >= 0) & ~((j == n - 1) & (q > t[np.clip(j, 0, n - 1)]))
-    jc = np.clip(j, 0, n - 1)
-    exact = inside & (q == t[jc])
-    if n == 1:
-        speed = np.zeros(len(q))
-    else:
-        a = np.minimum(jc, n - 2)
-        speed = np.hypot(tr.x[a + 1] - tr.x[a], tr.y[a + 1] - tr.y[a]) / ((t[a + 1] - t[a]) * 1e-6)
-    between = inside & ~exact
-    if n > 1:
-        j1 = np.clip(jc + 1, 0, n - 1)
-        between &= (t[j1] - t[jc]) <= gap_us
-        with np.errstate(invalid="ignore", divide="ignore"):  # w is unused where j1 == jc
-            w = (q - t[jc]) / (t[j1] - t[jc])
-            ix = tr.x[jc] + w * (tr.x[j1] - tr.x[jc])
-            iy = tr.y[jc] + w * (tr.y[j1] - tr.y[jc])
-            iyaw = tr.yaw[jc] + w * wrap_angle(tr.yaw[j1] - tr.yaw[jc])
-        near = np.where((q - t[jc]) <= (t[j1] - q), jc, j1)
-    else:
-        between &= False
-        near = jc
-        ix, iy, iyaw = tr.x[jc], tr.y[jc], tr.yaw[jc]
+def _tracks_at(tracks, q: np.ndarray, gap_us: int) -> dict[str, np.ndarray]:
+    """Vectorised ``scene.track_state`` of every track at sorted times ``q`` (world frame):
+    arrays (U, N). One search over all tracks: each row is keyed by (track, time)."""
+    U, N = len(q), len(tracks)
+    W = {k: np.full((U, N), np.nan) for k in ("x", "y", "yaw", "length", "width", "speed")}
+    W["present"] = np.zeros((U, N), dtype=bool)
+    if N == 0:
+        return W
+    cat = lambda name: np.concatenate([getattr(tr, name) for tr in tracks])  # noqa: E731
+    T, X, Y, YAW, LEN, WID = (cat(k) for k in ("t_us", "x", "y", "yaw", "length", "width"))
+    cnt = np.array([len(tr.t_us) for tr in tracks], dtype=np.int64)
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    t_min = int(T.min())
+    span = 1 << 40  # relative times stay below 2**40 µs (≈ 12.7 days) per clip
+    trk = np.repeat(np.arange(N, dtype=np.int64), cnt)
+    key = trk * span + (T - t_min)
+    q_rel = np.clip(q.astype(np.int64) - t_min, -1, span // 2)
+    qkey = np.arange(N, dtype=np.int64)[None, :] * span + q_rel[:, None]
+    j = np.searchsorted(key, qkey, side="right") - 1 - start[None, :]  # index within track
+    n_ = cnt[None, :]
+    jc = np.clip(j, 0, n_ - 1)
+    gc = start[None, :] + jc
+    qq = q[:, None]
+    inside = (j >= 0) & ~((j == n_ - 1) & (qq > T[gc]))
+    exact = inside & (qq == T[gc])
+    ga = start[None, :] + np.clip(np.minimum(jc, n_ - 2), 0, None)
+    g1 = start[None, :] + np.minimum(jc + 1, n_ - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):  # unused where a track has 1 row
+        speed = np.hypot(X[ga + 1] - X[ga], Y[ga + 1] - Y[ga]) / ((T[ga + 1] - T[ga]) * 1e-6)
+        speed = np.where(n_ == 1, 0.0, speed)
+        between = inside & ~exact & ((T[g1] - T[gc]) <= gap_us)
+        w = (qq - T[gc]) / (T[g1] - T[gc])
+        ix = X[gc] + w * (X[g1] - X[gc])
+        iy = Y[gc] + w * (Y[g1] - Y[gc])
+        iyaw = YAW[gc] + w * wrap_angle(YAW[g1] - YAW[gc])
+    near = np.where((qq - T[gc]) <= (T[g1] - qq), gc, g1)
     keep = exact | between
-    present[:] = keep
-    out["x"][:] = np.where(exact, tr.x[jc], np.where(between, ix, np.nan))
-    out["y"][:] = np.where(exact, tr.y[jc], np.where(between, iy, np.nan))
-    out["yaw"][:] = np.where(exact, tr.yaw[jc], np.where(between, iyaw, np.nan))
-    out["length"][:] = np.where(exact, tr.length[jc], np.where(between, tr.length[near], np.nan))
-    out["width"][:] = np.where(exact, tr.width[jc], np.where(between, tr.width[near], np.nan))
-    out["speed"][:] = np.where(keep, speed, np.nan)
+    W["present"] = keep
+    W["x"] = np.where(exact, X[gc], np.where(between, ix, np.nan))
+    W["y"] = np.where(exact, Y[gc], np.where(between, iy, np.nan))
+    W["yaw"] = np.where(exact, YAW[gc], np.where(between, iyaw, np.nan))
+    W["length"] = np.where(exact, LEN[gc], np.where(between, LEN[near], np.nan))
+    W["width"] = np.where(exact, WID[gc], np.where(between, WID[near], np.nan))
+    W["speed"] = np.where(keep, speed, np.nan)
+    return W
 
 
 def _pick(values: np.ndarray, idx: np.ndarray, ok: np.ndarray) -> np.ndarray:
