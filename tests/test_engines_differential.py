@@ -90,3 +90,42 @@ def test_batched_clips_equal_one_at_a_time():
         alone, fails_alone = fast.score_clip(*job, "m")
         assert tab.equals(alone)
         assert fails == fails_alone
+
+
+def _touch_clip(box_y: float, box_x: float = 20.0):
+    """Ego at the world origin heading +x at t0 = 0 (so the ego frame equals the world frame
+    exactly), driving straight at 10 m/s; one stopped 4 × 2 m box centred at (box_x, box_y)."""
+    from data_adapters import Clip, EgoPoses, Obstacles, VehicleGeometry
+
+    t = np.arange(0, 5_000_001, 100_000, dtype=np.int64)
+    n = len(t)
+    ego = EgoPoses(t, 10.0 * t * 1e-6, np.zeros(n), np.zeros(n), speed=np.full(n, 10.0))
+    obs = Obstacles(t.copy(), np.array(["box"] * n, dtype=object),
+                    np.array(["car"] * n, dtype=object), np.full(n, box_x), np.full(n, box_y),
+                    np.zeros(n), np.full(n, 4.0), np.full(n, 2.0))
+    return Clip("touch", "test", ego, obs, VehicleGeometry(4.0, 2.0, 2.8, 1.5), 0, int(t[-1]))
+
+
+def _straight_preds():
+    i = np.arange(1, 31, dtype=float)
+    wp = np.stack([i, np.zeros(30)], -1)[None]  # 1 m per 0.1 s: 10 m/s, straight
+    return np.array([0], dtype=np.int64), wp, wp.copy()
+
+
+@pytest.mark.parametrize("engine", ["reference", "fast"])
+def test_touching_boxes_intersect_in_both_engines(engine):
+    eng = get_engine(engine, DEFAULT)
+    t0, path, speed = _straight_preds()
+    # Lateral touch: the ego's left side is y = 1, the stopped box's right side is y = 1.
+    # Straight driving keeps y = 0 and heading 0 exactly, so the boxes touch without rounding.
+    tab, _ = eng.score_clip(_touch_clip(2.0), t0, path, speed, "m")
+    assert tab.column("nc").to_pylist() == [0.0]
+    assert tab.column("nc_fault_kind").to_pylist() == ["ahead+stopped"]
+    apart, _ = eng.score_clip(_touch_clip(2.0 + 1e-9), t0, path, speed, "m")
+    assert apart.column("nc").to_pylist() == [1.0]
+    assert apart.column("nc_contact_step").to_pylist() == [None]
+    # Touching the ego box at t0 (ego front at x = 1.5 + 2 = 3.5; box rear face at 3.5):
+    # the track is excluded, so NC and TTC stay 1 although it is stopped right ahead.
+    tab0, _ = eng.score_clip(_touch_clip(0.0, box_x=5.5), t0, path, speed, "m")
+    assert tab0.column("n_excluded_t0").to_pylist() == [1]
+    assert tab0.column("nc").to_pylist() == [1.0] and tab0.column("ttc").to_pylist() == [1.0]
