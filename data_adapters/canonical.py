@@ -429,9 +429,10 @@ class CanonicalDataset:
                                  file=path, row=_row(row0, bad[0]), field=key)
         track = _str_col(tbl, "track_id", path, row0)
         cls = _str_col(tbl, "label_class", path, row0)
-        order = np.lexsort((cols["t_us"], track))
+        codes = track_codes(track)
+        order = np.lexsort((cols["t_us"], codes))
         ts, tr = cols["t_us"][order], track[order]
-        same = tr[1:] == tr[:-1]
+        same = codes[order][1:] == codes[order][:-1]
         bad = np.flatnonzero(same & (np.diff(ts) <= 0))
         if bad.size:
             raise InputError(
@@ -447,6 +448,15 @@ class CanonicalDataset:
                          y=cols["y"], yaw=cols["yaw"], length=cols["length"],
                          width=cols["width"], z=cols.get("z"), height=cols.get("height"),
                          source=src)
+
+
+def track_codes(track_id: np.ndarray) -> np.ndarray:
+    """Integer codes of track ids that sort like the ids themselves (int64, one per row)."""
+    enc = pa.array(track_id, type=pa.string()).dictionary_encode()
+    names = np.array(enc.dictionary.to_pylist(), dtype=object)
+    rank = np.empty(len(names), dtype=np.int64)
+    rank[np.argsort(names.astype(str), kind="stable")] = np.arange(len(names))
+    return rank[enc.indices.to_numpy(zero_copy_only=False)]
 
 
 def _row(row0: int, i: int) -> int | None:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from data_adapters.canonical import Clip, EgoPoses, VehicleGeometry
+from data_adapters.canonical import Clip, EgoPoses, VehicleGeometry, track_codes
 from metrics.config import DEFAULT, ProtocolConfig
 from metrics.geometry import lerp_angle, to_frame
 from metrics.types import Boxes
@@ -124,15 +124,16 @@ def clip_tracks(clip: Clip) -> list[Track]:
     tracks: list[Track] = []
     if len(o) == 0:
         return tracks
-    ids = o.track_id.astype(str)
-    order = np.lexsort((o.t_us, ids))  # by track, then time
-    ids_sorted = ids[order]
-    starts = np.flatnonzero(np.concatenate([[True], ids_sorted[1:] != ids_sorted[:-1]]))
+    codes = track_codes(o.track_id)
+    order = np.lexsort((o.t_us, codes))  # by track, then time
+    sorted_codes = codes[order]
+    starts = np.flatnonzero(np.concatenate([[True], sorted_codes[1:] != sorted_codes[:-1]]))
     for a, b in zip(starts, np.append(starts[1:], len(order))):
         rows = order[a:b]
         classes, counts = np.unique(o.label_class[rows].astype(str), return_counts=True)
-        tracks.append(Track(str(ids_sorted[a]), str(classes[np.argmax(counts)]), o.t_us[rows],
-                            o.x[rows], o.y[rows], o.yaw[rows], o.length[rows], o.width[rows]))
+        tracks.append(Track(str(o.track_id[rows[0]]), str(classes[np.argmax(counts)]),
+                            o.t_us[rows], o.x[rows], o.y[rows], o.yaw[rows], o.length[rows],
+                            o.width[rows]))
     return tracks
 
 

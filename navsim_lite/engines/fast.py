@@ -492,14 +492,18 @@ class FastEngine:
         wy = y0[:, None] + s0[:, None] * ex + c0[:, None] * ey
         r_ego = float(np.hypot(0.5 * veh.length, 0.5 * veh.width))
         inv = W["inv"]
+        # Each observation's times lie in the uniq rows [first, last] of its offsets; a range
+        # min/max over all of them is a (conservative) bound of where each track can be.
+        lo, hi = inv.min(axis=1), inv.max(axis=1)
         with np.errstate(invalid="ignore"):
             r_obs = np.fmax.reduce(np.hypot(0.5 * W["length"], 0.5 * W["width"]), axis=0)
-            ox, oy = W["x"][inv], W["y"][inv]  # (m, M, N), NaN where absent
+            xmin, xmax = _range_extremes(W["x"], lo, hi)
+            ymin, ymax = _range_extremes(W["y"], lo, hi)
             pad = (r_ego + r_obs)[None, :] * (1 + 1e-9) + 1e-6
-            keep = ((np.fmin.reduce(ox, axis=1) - pad <= wx.max(axis=1)[:, None])
-                    & (np.fmax.reduce(ox, axis=1) + pad >= wx.min(axis=1)[:, None])
-                    & (np.fmin.reduce(oy, axis=1) - pad <= wy.max(axis=1)[:, None])
-                    & (np.fmax.reduce(oy, axis=1) + pad >= wy.min(axis=1)[:, None]))
+            keep = ((xmin - pad <= wx.max(axis=1)[:, None])
+                    & (xmax + pad >= wx.min(axis=1)[:, None])
+                    & (ymin - pad <= wy.max(axis=1)[:, None])
+                    & (ymax + pad >= wy.min(axis=1)[:, None]))
         return np.nonzero(keep)
 
     def _collisions(self, W, roll, veh, nc_ok, ttc_ok, x0, y0, yaw0, c0, s0):
@@ -542,7 +546,7 @@ class FastEngine:
         P = len(pm)
         z = np.zeros((P, 1))
         excl = hits(cg_x[pm, :1], z, np.cos(z), np.sin(z), r0)[:, 0]
-        steps = [row_of[k * cfg.dt_us] for k in range(1, K + 1)]
+        steps = _as_slice([row_of[k * cfg.dt_us] for k in range(1, K + 1)])
         ex, ey = cg_x[pm, 1:], cg_y[pm, 1:]
         ec, es = ec_all[pm, 1:], es_all[pm, 1:]
         contact = hits(ex, ey, ec, es, steps) & ~excl[:, None]  # (P, K)
@@ -578,7 +582,7 @@ class FastEngine:
         live = (v[pm, 1:] >= cfg.ttc_min_speed_mps) & ~skip  # (P, K)
         viol = np.zeros((P, K, D), dtype=bool)
         for d_, (dts, dtu) in enumerate(zip(cfg.ttc_offsets_s, cfg.ttc_offsets_us)):
-            rows_d = [row_of[k * cfg.dt_us + dtu] for k in range(1, K + 1)]
+            rows_d = _as_slice([row_of[k * cfg.dt_us + dtu] for k in range(1, K + 1)])
             vk = v[pm, 1:]
             px = ex + vk * dts * ec
             py = ey + vk * dts * es
@@ -716,6 +720,36 @@ def _tracks_at(tracks, q: np.ndarray, gap_us: int) -> dict[str, np.ndarray]:
     W["width"] = np.where(exact, WID[gc], np.where(between, WID[near], np.nan))
     W["speed"] = np.where(keep, speed, np.nan)
     return W
+
+
+def _as_slice(rows: list[int]):
+    """A slice (a view, no copy) when the rows are consecutive, else the list itself."""
+    if rows and rows == list(range(rows[0], rows[0] + len(rows))):
+        return slice(rows[0], rows[0] + len(rows))
+    return rows
+
+
+def _range_extremes(a: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """NaN-ignoring min and max of ``a`` (U, N) over the row ranges [lo_i, hi_i] (inclusive),
+    for each i and column: (len(lo), N) each, by a sparse table (O(U·N·log U) to build)."""
+    mins, maxs = [a], [a]
+    span = 1
+    while 2 * span <= a.shape[0]:
+        mins.append(np.fmin(mins[-1][:-span], mins[-1][span:]))
+        maxs.append(np.fmax(maxs[-1][:-span], maxs[-1][span:]))
+        span *= 2
+    length = hi - lo + 1
+    k = np.floor(np.log2(length)).astype(int)
+    k = np.minimum(k, len(mins) - 1)
+    out_min = np.empty((len(lo), a.shape[1]))
+    out_max = np.empty_like(out_min)
+    for level in np.unique(k):
+        i = np.flatnonzero(k == level)
+        w = 1 << int(level)
+        tmin, tmax = mins[level], maxs[level]
+        out_min[i] = np.fmin(tmin[lo[i]], tmin[hi[i] - w + 1])
+        out_max[i] = np.fmax(tmax[lo[i]], tmax[hi[i] - w + 1])
+    return out_min, out_max
 
 
 def _pick(values: np.ndarray, idx: np.ndarray, ok: np.ndarray) -> np.ndarray:
