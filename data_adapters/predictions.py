@@ -9,7 +9,7 @@ One row per scored observation: ``clip_id``, ``t0_us`` and the ego-frame waypoin
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,25 +24,62 @@ PATH_SPACING_KEY = b"navsim_lite.path_spacing_m"
 DEFAULT_SPEED_DT_S = 0.1
 DEFAULT_PATH_SPACING_M = 1.0
 _LISTS = ("path_x", "path_y", "speed_x", "speed_y")
+ROW_GROUP_ROWS = 16_384  # unit of on-demand waypoint reads
 
 
 @dataclass
 class Predictions:
     """Validated predictions, row order as in the file.
 
-    ``path`` is (n, Np, 2) and ``speed`` is (n, Ns, 2), ego frame of each observation, metres."""
+    The keys are held in memory; the waypoints are read back from the file on demand, one
+    Parquet row group at a time (:meth:`waypoints`), so scoring memory does not grow with the
+    file. ``path`` / ``speed`` load everything: (n, Np, 2) and (n, Ns, 2), ego frame of each
+    observation, metres."""
 
     clip_id: np.ndarray  # object array of str
     t0_us: np.ndarray  # int64
-    path: np.ndarray
-    speed: np.ndarray
+    num_path: int
+    num_speed: int
     model: str | None
     speed_dt_s: float
     path_spacing_m: float
     file: str
+    _groups: np.ndarray = field(repr=False, default=None)  # first row of each row group
+    _cache: dict = field(repr=False, default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.t0_us.shape[0])
+
+    def waypoints(self, idx) -> tuple[np.ndarray, np.ndarray]:
+        """(path (k, Np, 2), speed (k, Ns, 2)) of the rows ``idx`` (any order)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        path = np.empty((len(idx), self.num_path, 2))
+        speed = np.empty((len(idx), self.num_speed, 2))
+        rg = np.searchsorted(self._groups, idx, side="right") - 1
+        for g in np.unique(rg):
+            sel = np.flatnonzero(rg == g)
+            gp, gs = self._group(int(g))
+            local = idx[sel] - self._groups[g]
+            path[sel], speed[sel] = gp[local], gs[local]
+        return path, speed
+
+    def _group(self, g: int) -> tuple[np.ndarray, np.ndarray]:
+        if g not in self._cache:
+            if len(self._cache) >= 2:  # sequential access needs one group; keep one spare
+                self._cache.pop(next(iter(self._cache)))
+            tbl = pq.ParquetFile(self.file).read_row_group(g, columns=list(_LISTS))
+            a = {n: _fixed_list(tbl.column(n), n, self.file) for n in _LISTS}
+            self._cache[g] = (np.stack([a["path_x"], a["path_y"]], -1),
+                              np.stack([a["speed_x"], a["speed_y"]], -1))
+        return self._cache[g]
+
+    @property
+    def path(self) -> np.ndarray:
+        return self.waypoints(np.arange(len(self)))[0]
+
+    @property
+    def speed(self) -> np.ndarray:
+        return self.waypoints(np.arange(len(self)))[1]
 
 
 def write_predictions(
@@ -77,7 +114,7 @@ def write_predictions(
     table = pa.table(cols).replace_schema_metadata(meta)
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, str(tmp))
+    pq.write_table(table, str(tmp), row_group_size=ROW_GROUP_ROWS)
     os.replace(tmp, path)
 
 
@@ -102,15 +139,18 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
         pf = pq.ParquetFile(str(path))
     except Exception as exc:  # pyarrow raises several types for a corrupt file
         raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
-    table = pf.read()
+    names = pf.schema_arrow.names
     for col in ("clip_id", "t0_us") + _LISTS:
-        if col not in table.schema.names:
+        if col not in names:
             raise InputError(f"missing required column '{col}'", file=f, field=col)
-    if table.num_rows == 0:
+    n_rows = pf.metadata.num_rows
+    if n_rows == 0:
         raise InputError("predictions file has no rows (a run over zero observations)", file=f)
-    meta = table.schema.metadata or {}
+    meta = pf.schema_arrow.metadata or {}
     dt = _meta_float(meta, SPEED_DT_KEY, DEFAULT_SPEED_DT_S, f)
     spacing = _meta_float(meta, PATH_SPACING_KEY, DEFAULT_PATH_SPACING_M, f)
+    keys_cols = ["clip_id", "t0_us"] + (["model"] if "model" in names else [])
+    table = pf.read(columns=keys_cols)
 
     cid_col = table.column("clip_id")
     if pa.types.is_dictionary(cid_col.type):
@@ -137,12 +177,25 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
         raise InputError(f"duplicate key (clip_id='{clip_id[b]}', t0_us={t0[b]}); first seen "
                          f"at row {a}", file=f, row=b, field="t0_us")
 
-    arrays = {}
-    for name in _LISTS:
-        arrays[name] = _fixed_list(table.column(name), name, f)
-    np_, ns = arrays["path_x"].shape[1], arrays["speed_x"].shape[1]
+    # Waypoints: validated one row group at a time, then dropped (read again on demand).
+    groups = np.cumsum([0] + [pf.metadata.row_group(i).num_rows
+                              for i in range(pf.num_row_groups)])[:-1]
+    lengths: dict[str, int] = {}
+    for g in range(pf.num_row_groups):
+        tbl = pf.read_row_group(g, columns=list(_LISTS))
+        for name in _LISTS:
+            try:
+                arr = _fixed_list(tbl.column(name), name, f)
+            except InputError as exc:  # re-anchor the row to the whole file
+                row = None if exc.row is None else int(exc.row + groups[g])
+                raise InputError(exc.detail, file=f, row=row, field=name) from None
+            k = arr.shape[1]
+            if lengths.setdefault(name, k) != k:
+                raise InputError(f"list has length {k}, row 0 has {lengths[name]}", file=f,
+                                 row=int(groups[g]), field=name)
+    np_, ns = lengths["path_x"], lengths["speed_x"]
     for a, b in (("path_x", "path_y"), ("speed_x", "speed_y")):
-        if arrays[a].shape != arrays[b].shape:
+        if lengths[a] != lengths[b]:
             raise InputError(f"{a} and {b} have different lengths", file=f, field=b)
     for name, want, got in (("path_x", expect_np, np_), ("speed_x", expect_ns, ns)):
         if want is not None and got != want:
@@ -151,12 +204,10 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
     if ns == 0:
         raise InputError("speed waypoint lists are empty", file=f, row=0, field="speed_x")
     model = None
-    if "model" in table.schema.names:
+    if "model" in names:
         models = set(table.column("model").to_pylist())
         model = ",".join(sorted(str(m) for m in models if m is not None)) or None
-    path_xy = np.stack([arrays["path_x"], arrays["path_y"]], axis=-1)
-    speed_xy = np.stack([arrays["speed_x"], arrays["speed_y"]], axis=-1)
-    return Predictions(clip_id, t0, path_xy, speed_xy, model, dt, spacing, f)
+    return Predictions(clip_id, t0, np_, ns, model, dt, spacing, f, _groups=groups)
 
 
 def _meta_float(meta: dict, key: bytes, default: float, f: str) -> float:
