@@ -140,6 +140,44 @@ def _scenario(name: str, rng: np.random.Generator):
     return speed, curv, tracks
 
 
+def _placement(rng: np.random.Generator):
+    """Seeded rigid placement of the road frame in the world: (place(x, y, yaw), θ)."""
+    th = rng.uniform(-np.pi, np.pi)
+    ox, oy = rng.uniform(-500, 500, size=2)
+    c, s = np.cos(th), np.sin(th)
+
+    def place(x, y, yaw):
+        return ox + c * x - s * y, oy + s * x + c * y, np.angle(np.exp(1j * (yaw + th)))
+
+    return place, th
+
+
+def _record(tracks: list[_Track], t_us: np.ndarray, place) -> Obstacles:
+    """Sample every track at the clip's 10 Hz times (plus its stagger), in the world frame."""
+    cols: dict[str, list] = {k: [] for k in ("t", "tid", "cls", "x", "y", "yaw", "l", "w")}
+    for tr in tracks:
+        tt_us = t_us + tr.offset_us
+        tt = tt_us * 1e-6
+        keep = (tt >= tr.t_from) & (tt <= tr.t_to) & (tt_us <= t_us[-1])
+        if tr.gap is not None:
+            keep &= ~((tt > tr.gap[0]) & (tt < tr.gap[1]))
+        x, y, yaw = place(*tr.fn(tt[keep]))
+        n = int(keep.sum())
+        cols["t"].append(tt_us[keep])
+        cols["tid"] += [tr.tid] * n
+        cols["cls"] += [tr.cls] * n
+        for key, val in (("x", x), ("y", y), ("yaw", yaw), ("l", np.full(n, tr.length)),
+                         ("w", np.full(n, tr.width))):
+            cols[key].append(val)
+    if not tracks:
+        return Obstacles.empty()
+    return Obstacles(
+        t_us=np.concatenate(cols["t"]), track_id=np.array(cols["tid"], dtype=object),
+        label_class=np.array(cols["cls"], dtype=object), x=np.concatenate(cols["x"]),
+        y=np.concatenate(cols["y"]), yaw=np.concatenate(cols["yaw"]),
+        length=np.concatenate(cols["l"]), width=np.concatenate(cols["w"]))
+
+
 def make_clip(name: str, clip_id: str, seed: int = 0, duration_s: float = 12.0,
               speed_source: str = "speed") -> Clip:
     """One scenario clip. ``speed_source``: which ego speed columns to record: ``speed``,
@@ -149,14 +187,7 @@ def make_clip(name: str, clip_id: str, seed: int = 0, duration_s: float = 12.0,
     t = t_us * 1e-6
     speed_fn, curv, tracks = _scenario(name, rng)
     ex, ey, eyaw, ev = _integrate(speed_fn, curv, t)
-    # Seeded rigid placement of the road frame in the world.
-    th = rng.uniform(-np.pi, np.pi)
-    ox, oy = rng.uniform(-500, 500, size=2)
-    c, s = np.cos(th), np.sin(th)
-
-    def place(x, y, yaw):
-        return ox + c * x - s * y, oy + s * x + c * y, np.angle(np.exp(1j * (yaw + th)))
-
+    place, th = _placement(rng)
     wx, wy, wyaw = place(ex, ey, eyaw)
     ego = EgoPoses(t_us=t_us, x=wx, y=wy, yaw=wyaw)
     if speed_source == "speed":
@@ -165,34 +196,8 @@ def make_clip(name: str, clip_id: str, seed: int = 0, duration_s: float = 12.0,
         ego.vx, ego.vy = ev * np.cos(eyaw + th), ev * np.sin(eyaw + th)
     elif speed_source != "none":
         raise ValueError(f"unknown speed_source {speed_source!r}")
-
-    cols: dict[str, list] = {k: [] for k in ("t", "tid", "cls", "x", "y", "yaw", "l", "w")}
-    for tr in tracks:
-        tt_us = t_us + tr.offset_us
-        tt = tt_us * 1e-6
-        keep = (tt >= tr.t_from) & (tt <= tr.t_to) & (tt_us <= t_us[-1])
-        if tr.gap is not None:
-            keep &= ~((tt > tr.gap[0]) & (tt < tr.gap[1]))
-        x, y, yaw = tr.fn(tt[keep])
-        x, y, yaw = place(x, y, yaw)
-        n = int(keep.sum())
-        cols["t"].append(tt_us[keep])
-        cols["tid"] += [tr.tid] * n
-        cols["cls"] += [tr.cls] * n
-        cols["x"].append(x)
-        cols["y"].append(y)
-        cols["yaw"].append(yaw)
-        cols["l"].append(np.full(n, tr.length))
-        cols["w"].append(np.full(n, tr.width))
     labels = name != "no_labels"
-    if labels and tracks:
-        obstacles = Obstacles(
-            t_us=np.concatenate(cols["t"]), track_id=np.array(cols["tid"], dtype=object),
-            label_class=np.array(cols["cls"], dtype=object), x=np.concatenate(cols["x"]),
-            y=np.concatenate(cols["y"]), yaw=np.concatenate(cols["yaw"]),
-            length=np.concatenate(cols["l"]), width=np.concatenate(cols["w"]))
-    else:
-        obstacles = Obstacles.empty()
+    obstacles = _record(tracks, t_us, place) if labels else Obstacles.empty()
     return Clip(clip_id=clip_id, source="synthetic", ego=ego, obstacles=obstacles,
                 vehicle=None if name == "no_vehicle" else EGO,
                 label_t_min_us=int(t_us[0]) if labels else None,
@@ -253,31 +258,9 @@ def dense_traffic_clip(clip_id: str, seed: int = 0, n_tracks: int = 40,
             tracks.append(_lane_track(f"ped{k:03d}", "pedestrian",
                                       _pos_from_speed(x0, _const(float(rng.uniform(-1.5, 1.5)))),
                                       _const(side), length=0.6, width=0.6))
-    th = rng.uniform(-np.pi, np.pi)
-    ox, oy = rng.uniform(-500, 500, size=2)
-    c, s = np.cos(th), np.sin(th)
-
-    def place(x, y, yaw):
-        return ox + c * x - s * y, oy + s * x + c * y, np.angle(np.exp(1j * (yaw + th)))
-
+    place, _ = _placement(rng)
     wx, wy, wyaw = place(ex, ey, eyaw)
     ego = EgoPoses(t_us=t_us, x=wx, y=wy, yaw=wyaw, speed=ev)
-    parts: dict[str, list] = {k: [] for k in ("t", "tid", "cls", "x", "y", "yaw", "l", "w")}
-    for tr in tracks:
-        tt_us = t_us + tr.offset_us
-        tt_us = tt_us[tt_us <= t_us[-1]]
-        x, y, yaw = place(*tr.fn(tt_us * 1e-6))
-        n = len(tt_us)
-        parts["t"].append(tt_us)
-        parts["tid"] += [tr.tid] * n
-        parts["cls"] += [tr.cls] * n
-        for key, val in (("x", x), ("y", y), ("yaw", yaw), ("l", np.full(n, tr.length)),
-                         ("w", np.full(n, tr.width))):
-            parts[key].append(val)
-    obstacles = Obstacles(
-        t_us=np.concatenate(parts["t"]), track_id=np.array(parts["tid"], dtype=object),
-        label_class=np.array(parts["cls"], dtype=object), x=np.concatenate(parts["x"]),
-        y=np.concatenate(parts["y"]), yaw=np.concatenate(parts["yaw"]),
-        length=np.concatenate(parts["l"]), width=np.concatenate(parts["w"]))
+    obstacles = _record(tracks, t_us, place)
     return Clip(clip_id, "synthetic-dense", ego, obstacles, EGO, int(t_us[0]), int(t_us[-1]),
                 attrs={"scenario": "dense"})
