@@ -365,10 +365,18 @@ class FastEngine:
         wx = np.concatenate([x0[:, None], ego.x[idx]], axis=1)
         wy = np.concatenate([y0[:, None], ego.y[idx]], axis=1)
         px, py = _to_frame(wx, wy, x0[:, None], y0[:, None], c0[:, None], s0[:, None])
+        wpx, wpy = px, py  # whole polylines (for the failure rows)
         seg = np.hypot(np.diff(px, axis=1), np.diff(py, axis=1))
         s = np.concatenate([np.zeros((len(t0), 1)), np.cumsum(seg, axis=1)], axis=1)
         q = cfg.path_spacing_m * np.arange(1, cfg.num_path + 1, dtype=np.float64)
         valid = s[:, -1] >= q[-1]
+        # Only the points up to the first one at arc length ≥ Np·spacing can matter.
+        reach = np.where(valid, np.argmax(s >= q[-1], axis=1), L - 1)
+        L = int(reach.max()) + 1 if len(t0) else L
+        s, px, py = s[:, :L], px[:, :L], py[:, :L]
+        if L < 2:  # every polyline is a single point: nothing is valid
+            z = np.full((len(t0), len(q)), np.nan)
+            return valid, z, z.copy(), (np.stack([wpx, wpy], axis=-1), n - start + 1)
         jq = np.count_nonzero(s[:, :, None] <= q[None, None, :], axis=1) - 1  # (m, Np)
         end = jq >= L - 1
         jq = np.minimum(jq, L - 2)
@@ -377,7 +385,7 @@ class FastEngine:
             w = (q[None, :] - s[r, jq]) / (s[r, jq + 1] - s[r, jq])
             gx = np.where(end, px[:, -1:], px[r, jq] + w * (px[r, jq + 1] - px[r, jq]))
             gy = np.where(end, py[:, -1:], py[r, jq] + w * (py[r, jq + 1] - py[r, jq]))
-        return valid, gx, gy, (np.stack([px, py], axis=-1), n - start + 1)
+        return valid, gx, gy, (np.stack([wpx, wpy], axis=-1), n - start + 1)
 
     def _ep_reference(self, ego, t0, x0, y0, c0, s0, has_h):
         """Padded (m, P, 2) reference polylines [t0, samples inside, t0+H] and their lengths."""
