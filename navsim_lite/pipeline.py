@@ -1,18 +1,24 @@
 """Scoring run: predictions + dataset → ``scores.parquet``, ``failures.parquet``,
-``summary.json`` (SPEC B.3). Streams the dataset clip by clip."""
+``summary.json`` (SPEC B.3, docs/runs.md).
+
+The coordinator streams the dataset clip by clip, groups clips into *parts* and hands each part
+to a backend (serial, process pool, Ray); a worker scores its part and writes it as files
+(``parts.py``). The final outputs are assembled from the part files in (clip_id, t0_us) order,
+so they are byte-identical for any backend, worker count, shard split and resume history."""
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
+import sys
 import time
+import traceback
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from data_adapters.errors import InputError
@@ -21,9 +27,31 @@ from metrics.config import DEFAULT, PROTOCOL_NAME, ProtocolConfig
 from metrics.pdms import aggregate
 
 from . import __version__
+from .backends import Backend, get_backend
 from .engines import get_engine
 from .errors import RunError
-from .results import FAILURES_SCHEMA, METRIC_COLUMNS
+from .parts import (
+    RUN_META,
+    Collected,
+    PartSpec,
+    assemble,
+    file_sha256,
+    part_is_done,
+    plan_parts,
+    run_key_id,
+    shard_of,
+    shard_tag,
+    write_json_atomic,
+    write_manifest,
+    write_part,
+)
+from .results import FAILURES_SCHEMA, METRIC_COLUMNS, SCORES_SCHEMA, skipped_row
+
+__all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
+           "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
+
+MISSING_REASON = "no prediction"  # skip_reason of a listed observation without a prediction
+DEFAULT_PART_OBS = 500  # observations per part (whole clips; a clip is never split)
 
 
 def open_dataset(path: str | os.PathLike, fmt: str = "auto"):
@@ -47,19 +75,24 @@ def config_for(preds: Predictions, base: ProtocolConfig = DEFAULT) -> ProtocolCo
                         path_spacing_m=float(preds.path_spacing_m))
 
 
-def file_sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+def config_from_dict(d: dict) -> ProtocolConfig:
+    """The ProtocolConfig recorded in a summary's ``protocol``."""
+    d = dict(d)
+    if "ttc_offsets_s" in d:
+        d["ttc_offsets_s"] = tuple(d["ttc_offsets_s"])
+    try:
+        return ProtocolConfig(**d)
+    except TypeError as exc:
+        raise RunError(f"protocol settings not understood by navsim-lite {__version__}: "
+                       f"{exc}") from None
 
 
 @dataclass
 class RunResult:
     out_dir: Path
-    summary: dict
-    scores: pa.Table
+    summary: dict | None  # None for one shard of a sharded run (merge assembles the outputs)
+    manifest: Path | None = None
+    stats: dict = field(default_factory=dict)
 
 
 def check_keys(preds: Predictions, clip_ids: list[str]) -> None:
@@ -71,79 +104,341 @@ def check_keys(preds: Predictions, clip_ids: list[str]) -> None:
                              field="clip_id")
 
 
+def _examples(items, k: int = 3) -> str:
+    items = sorted(items)
+    s = ", ".join(f"'{c}'" for c in items[:k])
+    return s + (", …" if len(items) > k else "")
+
+
+def check_coverage(preds: Predictions, clip_ids: list[str], data_path) -> None:
+    """A predictions file that names none of the dataset's clips is an error on its own (the
+    usual cause: the wrong dataset, or clip ids renamed by a converter)."""
+    have = {str(c) for c in preds.clip_id}
+    if not have & set(clip_ids):
+        raise RunError(f"predictions file {preds.file} covers none of the {len(clip_ids)} "
+                       f"clip(s) of {data_path}: it names {_examples(have)}, the dataset has "
+                       f"{_examples(clip_ids)}")
+
+
+# Observation lists ----------------------------------------------------------------------------
+@dataclass
+class ObservationList:
+    file: str
+    sha256: str
+    keys: dict[str, np.ndarray]  # clip_id -> sorted t0_us
+    n: int
+
+
+def read_observations(path: str | os.PathLike, clip_ids: list[str],
+                      data_fingerprint: str | None = None) -> ObservationList:
+    """Read an observation list (``navsim-lite observations``: columns clip_id, t0_us)."""
+    f = str(path)
+    if not Path(path).is_file():
+        raise InputError("observation list does not exist", file=f)
+    try:
+        t = pq.read_table(f)
+    except Exception as exc:  # pyarrow raises several types for a corrupt file
+        raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
+    for col in ("clip_id", "t0_us"):
+        if col not in t.schema.names:
+            raise InputError(f"missing required column '{col}'", file=f, field=col)
+    if t.num_rows == 0:
+        raise InputError("observation list has no rows (a run over zero observations)", file=f)
+    meta = (t.schema.metadata or {}).get(b"navsim_lite.observations")
+    if meta is not None and data_fingerprint is not None:
+        import json
+
+        fp = json.loads(meta).get("data_fingerprint")
+        if fp and fp != data_fingerprint:
+            print(f"navsim-lite: warning: {f} was listed from a dataset with another "
+                  f"fingerprint ({fp[:12]}… vs {data_fingerprint[:12]}…)", file=sys.stderr)
+    cid = np.array([str(c) for c in t.column("clip_id").to_pylist()], dtype=object)
+    t0 = t.column("t0_us").to_numpy().astype(np.int64)
+    order = np.lexsort((t0, cid.astype(str)))
+    cid, t0 = cid[order], t0[order]
+    dup = np.flatnonzero((cid[1:] == cid[:-1]) & (t0[1:] == t0[:-1]))
+    if dup.size:
+        raise InputError(f"duplicate observation (clip_id='{cid[dup[0]]}', "
+                         f"t0_us={t0[dup[0]]})", file=f, row=int(order[dup[0] + 1]),
+                         field="t0_us")
+    known = set(clip_ids)
+    keys: dict[str, np.ndarray] = {}
+    for a, b in _runs(cid):
+        c = str(cid[a])
+        if c not in known:
+            raise InputError(f"clip_id '{c}' is not in the dataset", file=f, row=int(order[a]),
+                             field="clip_id")
+        keys[c] = t0[a:b]
+    return ObservationList(f, file_sha256(path), keys, int(t0.size))
+
+
+def _runs(sorted_ids: np.ndarray):
+    if sorted_ids.size == 0:
+        return []
+    b = np.flatnonzero(np.concatenate([[True], sorted_ids[1:] != sorted_ids[:-1], [True]]))
+    return list(zip(b[:-1].tolist(), b[1:].tolist()))
+
+
+# Worker side ----------------------------------------------------------------------------------
+@dataclass
+class ClipWork:
+    clip: object  # data_adapters.canonical.Clip
+    t0_us: np.ndarray
+    path_xy: np.ndarray
+    speed_xy: np.ndarray
+    missing_t0_us: np.ndarray  # listed observations without a prediction
+
+
+@dataclass
+class PartTask:
+    spec: PartSpec
+    clips: list[ClipWork]
+    model: str | None
+    run_key: dict
+    fail_clip: str | None = None  # test hook: raise while scoring this clip
+
+
+_WORKER: dict = {}
+
+
+def init_worker(engine: str, config: ProtocolConfig) -> None:
+    """Once per worker: build the engine."""
+    _WORKER["engine"] = get_engine(engine, config)
+
+
+def score_part(task: PartTask) -> dict:
+    """Score one part and write its files; returns a small result record (errors as data, with
+    the clip being scored)."""
+    t = time.perf_counter()
+    cid = None
+    try:
+        eng = _WORKER["engine"]
+        tables: list[pa.Table] = []
+        failures: list[dict] = []
+        for w in task.clips:
+            cid = w.clip.clip_id
+            if task.fail_clip == cid:
+                raise RuntimeError(f"injected failure (NAVSIM_LITE_FAIL_CLIP={cid})")
+            if w.t0_us.size:
+                r, f = eng.score_clip(w.clip, w.t0_us, w.path_xy, w.speed_xy, task.model)
+                r = r.cast(SCORES_SCHEMA)
+                failures.extend(f)
+            else:
+                r = SCORES_SCHEMA.empty_table()
+            if w.missing_t0_us.size:
+                miss = pa.Table.from_pylist(
+                    [skipped_row(cid, int(t0), task.model, MISSING_REASON)
+                     for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
+                r = pa.concat_tables([r, miss]).sort_by("t0_us")
+            tables.append(r)
+        cid = None
+        scores = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
+        fails = pa.Table.from_pylist(failures, schema=FAILURES_SCHEMA)
+        dt = time.perf_counter() - t
+        write_part(task.spec, scores, fails, task.run_key, extra={"score_s": round(dt, 6)})
+        return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt, "error": None}
+    except Exception as exc:
+        msg = str(exc) if isinstance(exc, (InputError, RunError)) else \
+            f"{type(exc).__name__}: {exc}"
+        return {"part": task.spec.name, "n_rows": 0, "score_s": time.perf_counter() - t,
+                "error": msg, "clip_id": cid, "traceback": traceback.format_exc()}
+
+
+# Coordinator ----------------------------------------------------------------------------------
 def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
-          out_dir: str | os.PathLike, *, engine: str = "reference",
+          out_dir: str | os.PathLike, *, engine: str = "fast",
           base_config: ProtocolConfig = DEFAULT, data_format: str = "auto",
-          command: list[str] | None = None, progress=None) -> RunResult:
-    """Score a predictions file against a dataset and write the outputs atomically."""
+          command: list[str] | None = None, progress=None,
+          backend: str | Backend = "serial", workers: int | None = None,
+          ray_address: str | None = None, shard: tuple[int, int] = (0, 1),
+          part_obs: int = DEFAULT_PART_OBS,
+          observations: str | os.PathLike | None = None) -> RunResult:
+    """Score a predictions file against a dataset (or one shard of it) and write the outputs.
+
+    Resumable: parts already written by an earlier run with the same settings and inputs are
+    reused. With ``shard=(i, n)``, n > 1, only shard i's parts and its manifest are written;
+    ``merge`` assembles the outputs. ``progress``: a callable taking a count of observations,
+    optionally with ``start(total, initial)``."""
     timings: dict[str, float] = {}
     t = time.perf_counter()
     preds = read_predictions(preds_path)
     config = config_for(preds, base_config)
     data = open_dataset(data_path, data_format)
+    check_coverage(preds, data.clip_ids, data_path)
     check_keys(preds, data.clip_ids)
+    fingerprint = data.fingerprint()
+    preds_sha = file_sha256(preds_path)
+    obs = None if observations is None else read_observations(observations, data.clip_ids,
+                                                              fingerprint)
     timings["load_predictions_s"] = time.perf_counter() - t
 
-    eng = get_engine(engine, config)
+    # per clip: prediction rows (sorted by t0) and listed observations without one
     order = np.lexsort((preds.t0_us, preds.clip_id.astype(str)))
-    by_clip: dict[str, np.ndarray] = {}
     cids = preds.clip_id[order]
-    bounds = np.flatnonzero(np.concatenate([[True], cids[1:] != cids[:-1], [True]]))
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        by_clip[str(cids[a])] = order[a:b]
+    rows: dict[str, np.ndarray] = {str(cids[a]): order[a:b] for a, b in _runs(cids)}
+    missing: dict[str, np.ndarray] = {}
+    n_not_listed = 0
+    if obs is not None:
+        kept: dict[str, np.ndarray] = {}
+        for cid in sorted(set(rows) | set(obs.keys)):
+            idx = rows.get(cid, np.zeros(0, np.int64))
+            listed = obs.keys.get(cid, np.zeros(0, np.int64))
+            inlist = np.isin(preds.t0_us[idx], listed)
+            n_not_listed += int((~inlist).sum())
+            if inlist.any():
+                kept[cid] = idx[inlist]
+            m = np.setdiff1d(listed, preds.t0_us[idx])
+            if m.size:
+                missing[cid] = m
+        if not kept:
+            raise RunError(f"predictions file {preds.file} covers none of the {obs.n} "
+                           f"observation(s) listed in {obs.file}")
+        rows = kept
+    n_shards = shard[1]
+    wanted = [c for c in data.clip_ids
+              if (c in rows or c in missing) and shard_of(c, n_shards) == shard[0]]
 
-    tables: list[pa.Table] = []
-    failures: list[dict] = []
-    t_score = time.perf_counter()
-    t_read = 0.0
-    it = data.iter_clips(clip_ids=list(by_clip))
-    while True:
-        t1 = time.perf_counter()
-        clip = next(it, None)
-        t_read += time.perf_counter() - t1
-        if clip is None:
-            break
-        idx = by_clip[clip.clip_id]
-        r, f = eng.score_clip(clip, preds.t0_us[idx], preds.path[idx], preds.speed[idx],
-                              preds.model)
-        tables.append(r)
-        failures.extend(f)
-        if progress is not None:
-            progress(len(idx))
-    timings["read_clips_s"] = t_read
-    timings["score_s"] = time.perf_counter() - t_score - t_read
-    if not tables:
-        raise RunError("zero observations were scored")
-
-    t = time.perf_counter()
-    scores = pa.concat_tables(tables)
-    skips = Counter(r for r in scores.column("skip_reason").to_pylist() if r is not None)
-    if sum(skips.values()) == scores.num_rows:
-        why = ", ".join(f"{r}: {c}" for r, c in sorted(skips.items()))
-        raise RunError(f"zero observations could be scored: all {scores.num_rows} were "
-                       f"skipped ({why})")
-    fails = pa.Table.from_pylist(failures, schema=FAILURES_SCHEMA)
-    summary = summarize(scores, config)
-    summary.update({
-        "engine": engine,
-        "inputs": {"preds": {"path": str(preds_path), "sha256": file_sha256(preds_path)},
-                   "data": {"path": str(data_path), "fingerprint": data.fingerprint()}},
-        "command": command,
-        "model": preds.model,
-    })
+    run_key = {"toolkit_version": __version__, "protocol_hash": config.hash(),
+               "engine": engine, "preds_sha256": preds_sha, "data_fingerprint": fingerprint,
+               "observations_sha256": None if obs is None else obs.sha256}
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    _write_parquet_atomic(scores, out / "scores.parquet", summary)
-    _write_parquet_atomic(fails, out / "failures.parquet", summary)
-    timings["write_s"] = time.perf_counter() - t
-    summary["timings_s"] = {k: round(v, 6) for k, v in timings.items()}
+    pdir = out / "parts" / run_key_id(run_key)
+    empty = np.zeros(0, np.int64)
+    specs = plan_parts([(c, len(rows.get(c, empty)) + len(missing.get(c, empty)))
+                        for c in wanted], max(1, int(part_obs)), pdir, shard_tag(*shard))
+    done = [p for p in specs if part_is_done(p, run_key)]
+    done_names = {p.name for p in done}
+    todo = [p for p in specs if p.name not in done_names]
+    total = sum(p.n_obs for p in specs)
+    if progress is not None and hasattr(progress, "start"):
+        progress.start(total, sum(p.n_obs for p in done))
+    update = getattr(progress, "update", progress)
+
+    fail_clip = os.environ.get("NAVSIM_LITE_FAIL_CLIP") or None
+    read_s = [0.0]
+
+    def tasks():
+        part_of = {c: p for p in todo for c in p.clip_ids}
+        cur: list[ClipWork] = []
+        it = data.iter_clips(clip_ids=list(part_of))
+        while True:
+            t1 = time.perf_counter()
+            clip = next(it, None)
+            read_s[0] += time.perf_counter() - t1
+            if clip is None:
+                break
+            idx = rows.get(clip.clip_id, empty)
+            cur.append(ClipWork(clip, preds.t0_us[idx], preds.path[idx], preds.speed[idx],
+                                missing.get(clip.clip_id, empty)))
+            p = part_of[clip.clip_id]
+            if clip.clip_id == p.clip_ids[-1]:
+                yield PartTask(p, cur, preds.model, run_key, fail_clip)
+                cur = []
+
+    errors: list[dict] = []
+    score_cpu = 0.0
+    t_score = time.perf_counter()
+    be = backend if isinstance(backend, Backend) else get_backend(
+        backend, workers, ray_address=ray_address)
+    if todo:
+        pdir.mkdir(parents=True, exist_ok=True)
+        with be:
+            for res in be.map_unordered(score_part, tasks(), init_worker, (engine, config)):
+                score_cpu += res["score_s"]
+                if res["error"] is not None:
+                    errors.append(res)
+                elif update is not None:
+                    update(res["n_rows"])
+    timings["read_clips_s"] = read_s[0]
+    timings["score_s"] = time.perf_counter() - t_score  # wall, incl. reading clips
+    timings["score_cpu_s"] = score_cpu
+    if errors:
+        errors.sort(key=lambda e: e["part"])
+        e = errors[0]
+        where = f"clip '{e['clip_id']}'" if e.get("clip_id") else f"part {e['part']}"
+        raise RunError(f"{len(errors)} of {len(todo)} part(s) failed; first: {where}: "
+                       f"{e['error']}; the other parts are kept in {pdir}, rerun the same "
+                       f"command to resume")
+    stats = {"parts": len(specs), "parts_reused": len(done), "parts_scored": len(todo),
+             "observations": total, **be.describe()}
+    info = {"engine": engine, "model": preds.model,
+            "inputs": {"preds": {"path": str(preds_path), "sha256": preds_sha},
+                       "data": {"path": str(data_path), "fingerprint": fingerprint}},
+            "observations": None if obs is None else {
+                "path": obs.file, "sha256": obs.sha256, "n_listed": obs.n},
+            "n_not_listed": n_not_listed, "protocol": config.as_dict(),
+            "command": command, "stats": stats,
+            "timings_s": {k: round(v, 6) for k, v in timings.items()}}
+    manifest = write_manifest(pdir, shard[0], n_shards, run_key, specs, info)
+    if n_shards > 1:
+        return RunResult(out, None, manifest, stats)
+    t = time.perf_counter()
+    summary = finalize(Collected(run_key, 1, [info], specs), out, command=command,
+                       timings=timings)
+    summary["timings_s"]["assemble_s"] = round(time.perf_counter() - t, 6)
     write_json_atomic(out / "summary.json", summary)
-    return RunResult(out, summary, scores)
+    return RunResult(out, summary, manifest, stats)
+
+
+_SUMMARY_COLUMNS = ("skip_reason", *METRIC_COLUMNS, "nc_reason", "ttc_reason", "ep_reason",
+                    "comfort_reason", "pdms_reason", "speed_de_reason", "path_de_reason")
+
+
+def finalize(run: Collected, out: Path, *, command: list[str] | None,
+             timings: dict[str, float]) -> dict:
+    """Summary from the parts' rows (checked before anything is written), then the assembled
+    ``scores.parquet``/``failures.parquet``; returns the summary (caller writes it last)."""
+    first = run.manifests[0]
+    config = config_from_dict(first["protocol"])
+    if config.hash() != run.run_key["protocol_hash"]:
+        raise RunError("protocol settings in the manifest do not match its protocol hash")
+    cols = [pq.read_table(str(p.scores_path), columns=list(_SUMMARY_COLUMNS))
+            for p in run.parts]
+    if not cols or sum(c.num_rows for c in cols) == 0:
+        raise RunError("zero observations were scored")
+    table = pa.concat_tables(cols)
+    skips = Counter(r for r in table.column("skip_reason").to_pylist() if r is not None)
+    if sum(v for k, v in skips.items() if k != MISSING_REASON) == table.num_rows - \
+            skips.get(MISSING_REASON, 0):
+        why = ", ".join(f"{r}: {c}" for r, c in sorted(skips.items()))
+        raise RunError(f"zero observations could be scored: all {table.num_rows} were "
+                       f"skipped ({why})")
+    summary = summarize(table, config)
+    del table, cols
+    n_missing = skips.get(MISSING_REASON, 0)
+    obs = first.get("observations")
+    summary.update({
+        "engine": first["engine"],
+        "inputs": first["inputs"],
+        "observations": None if obs is None else {
+            **obs, "n_missing": n_missing,
+            "n_not_listed": sum(m.get("n_not_listed", 0) for m in run.manifests)},
+        "n_missing": n_missing,
+        "command": command,
+        "model": first["model"],
+    })
+    out.mkdir(parents=True, exist_ok=True)
+    import json
+
+    meta = {b"navsim_lite.version": __version__.encode(),
+            b"navsim_lite.protocol_hash": summary["protocol_hash"].encode(),
+            RUN_META: json.dumps(run.run_key, sort_keys=True).encode()}
+    t = time.perf_counter()
+    assemble(run.parts, out, meta)
+    timings = dict(timings)
+    timings["write_s"] = time.perf_counter() - t
+    n = summary["n_observations"]
+    wall = timings.get("score_s")
+    if wall:
+        timings["observations_per_s"] = n / wall
+    summary["timings_s"] = {k: (round(v, 6) if isinstance(v, float) else v)
+                            for k, v in timings.items()}
+    return summary
 
 
 def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
     """Dataset-level figures, valid counts and the unavailable/skip reasons of a scores table.
-    Pure function of the rows: ``verify`` and ``merge`` call it too."""
+    Pure function of the rows (in any order): ``verify`` and ``merge`` call it too."""
     cols = {m: _float_col(scores, m) for m in METRIC_COLUMNS}
     figures, counts = aggregate(cols)
     skip = scores.column("skip_reason").to_pylist()
@@ -179,22 +474,5 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
 
 
 def _float_col(t: pa.Table, name: str) -> np.ndarray:
-    return np.array([np.nan if v is None else v for v in t.column(name).to_pylist()],
-                    dtype=np.float64)
-
-
-def _write_parquet_atomic(table: pa.Table, path: Path, summary: dict) -> None:
-    meta = {b"navsim_lite.version": __version__.encode(),
-            b"navsim_lite.protocol_hash": summary["protocol_hash"].encode()}
-    table = table.replace_schema_metadata(meta)
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, str(tmp))
-    os.replace(tmp, path)
-
-
-def write_json_atomic(path: Path, obj: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as fh:
-        json.dump(obj, fh, indent=2, sort_keys=False)
-        fh.write("\n")
-    os.replace(tmp, path)
+    col = t.column(name).cast(pa.float64())
+    return np.asarray(pc.fill_null(col, np.nan).to_numpy(), dtype=np.float64)

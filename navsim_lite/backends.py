@@ -1,0 +1,248 @@
+"""Execution backends: one interface to run part tasks on this process, a local process pool or a
+Ray cluster (docs/runs.md).
+
+``with get_backend(name, workers=N) as b: for result in b.map_unordered(fn, tasks, init, args)``
+calls ``init(*args)`` once per worker (engine set-up), then ``fn(task)`` for each task, and yields
+the results in completion order (dynamic scheduling: a free worker takes the next task). At most
+``window`` tasks are in flight, so the task iterator (which reads clips) is consumed lazily and
+memory stays bounded. ``fn`` and ``init`` must be importable module-level functions; ``fn``
+should catch its own exceptions and return them as data (see ``pipeline.score_part``).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from .errors import RunError
+
+BACKENDS = ("serial", "process", "ray")
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                "NUMBA_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
+
+
+def default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def start_method() -> str:
+    """'forkserver' where available (Linux, macOS), else 'spawn'. Never 'fork': the parent holds
+    pyarrow and BLAS thread pools, and forking a multi-threaded process can deadlock the child
+    (Python 3.12 warns about it; 3.14 makes forkserver the Linux default). The fork server
+    preloads numpy/pyarrow/navsim_lite once, so each worker starts in milliseconds."""
+    return "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+
+
+def _worker_bootstrap(init: Callable, args: tuple) -> None:
+    try:
+        import pyarrow as pa
+
+        pa.set_cpu_count(1)  # one scoring process per core: no nested thread pools
+    except Exception:  # pragma: no cover - best effort
+        pass
+    init(*args)
+
+
+class Backend:
+    name = "base"
+
+    def __init__(self, workers: int) -> None:
+        self.workers = max(1, int(workers))
+
+    @property
+    def window(self) -> int:
+        return 2 * self.workers
+
+    def __enter__(self) -> Backend:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        pass
+
+    def map_unordered(self, fn: Callable[[Any], Any], tasks: Iterable[Any], init: Callable,
+                      init_args: tuple) -> Iterator[Any]:
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        return {"backend": self.name, "workers": self.workers}
+
+
+class SerialBackend(Backend):
+    """In this process, one task after the other: deterministic, for debugging and tiny runs."""
+
+    name = "serial"
+
+    def __init__(self, workers: int = 1) -> None:
+        super().__init__(1)
+
+    def map_unordered(self, fn, tasks, init, init_args):
+        init(*init_args)
+        for t in tasks:
+            yield fn(t)
+
+
+class ProcessBackend(Backend):
+    """A stdlib process pool (``ProcessPoolExecutor`` with an explicit start method, see
+    :func:`start_method`); a worker that dies (killed, out of memory, segfault) fails the run
+    loudly instead of hanging."""
+
+    name = "process"
+
+    def __init__(self, workers: int, method: str | None = None,
+                 max_tasks_per_child: int | None = None) -> None:
+        super().__init__(workers)
+        self.method = method or start_method()
+        self.max_tasks_per_child = max_tasks_per_child
+        self._pool: ProcessPoolExecutor | None = None
+
+    def map_unordered(self, fn, tasks, init, init_args):
+        for var in _THREAD_VARS:  # inherited by the workers (read when numpy/BLAS load)
+            os.environ.setdefault(var, "1")
+        ctx = mp.get_context(self.method)
+        if self.method == "forkserver":
+            ctx.set_forkserver_preload(["navsim_lite.pipeline"])
+        kw = {}
+        if self.max_tasks_per_child and sys.version_info >= (3, 11):
+            kw["max_tasks_per_child"] = self.max_tasks_per_child
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
+                                         initializer=_worker_bootstrap,
+                                         initargs=(init, init_args), **kw)
+        pending = set()
+        it = iter(tasks)
+        exhausted = False
+        try:
+            while True:
+                while not exhausted and len(pending) < self.window:
+                    t = next(it, None)
+                    if t is None:
+                        exhausted = True
+                        break
+                    pending.add(self._pool.submit(fn, t))
+                if not pending:
+                    return
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    try:
+                        yield f.result()
+                    except BrokenProcessPool:
+                        raise RunError("a worker process died (killed or out of memory?); "
+                                       "finished parts are kept, rerun to resume") from None
+        finally:
+            for f in pending:
+                f.cancel()
+            self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def describe(self) -> dict:
+        return {**super().describe(), "start_method": self.method}
+
+
+class RayBackend(Backend):
+    """Ray actors (one engine set-up each, ``num_cpus=1``), fed dynamically with ``ray.wait``.
+    ``address=None`` starts a local Ray bound to 127.0.0.1 without a dashboard; otherwise
+    ``ray.init(address=...)`` joins a cluster (``auto`` or ``ray://host:10001``); the data and
+    the output folder must then be on a file system every node sees."""
+
+    name = "ray"
+
+    def __init__(self, workers: int | None, address: str | None = None) -> None:
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise RunError("--backend ray needs Ray: pip install 'navsim-lite[ray]'") from None
+        super().__init__(workers or 1)
+        self._auto_workers = workers is None
+        self.address = address
+        self._started = False
+
+    def _init(self):
+        import ray
+
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        if not ray.is_initialized():
+            if self.address:
+                ray.init(address=self.address, log_to_driver=False)
+            else:
+                ray.init(address="local", num_cpus=self.workers, include_dashboard=False,
+                         _node_ip_address="127.0.0.1", object_store_memory=200 * 1024 ** 2,
+                         log_to_driver=False)
+            self._started = True
+        if self._auto_workers:
+            self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        return ray
+
+    def map_unordered(self, fn, tasks, init, init_args):
+        ray = self._init()
+
+        @ray.remote(num_cpus=1)
+        class _Worker:
+            def __init__(self, init, init_args):
+                _worker_bootstrap(init, init_args)
+
+            def run(self, fn, task):
+                return fn(task)
+
+        actors = [_Worker.remote(init, init_args) for _ in range(self.workers)]
+        free = list(actors)
+        busy: dict = {}
+        it = iter(tasks)
+        exhausted = False
+        try:
+            while True:
+                while not exhausted and free:
+                    t = next(it, None)
+                    if t is None:
+                        exhausted = True
+                        break
+                    a = free.pop()
+                    busy[a.run.remote(fn, t)] = a
+                if not busy:
+                    return
+                done, _ = ray.wait(list(busy), num_returns=1)
+                for ref in done:
+                    free.append(busy.pop(ref))
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayActorError as exc:
+                        raise RunError(f"a Ray worker died ({exc.__class__.__name__}); "
+                                       "finished parts are kept, rerun to resume") from None
+                    yield result
+        finally:
+            for a in actors:
+                ray.kill(a)
+
+    def close(self) -> None:
+        if self._started:
+            import ray
+
+            ray.shutdown()
+            self._started = False
+
+    def describe(self) -> dict:
+        return {**super().describe(), "address": self.address or "local"}
+
+
+def get_backend(name: str, workers: int | None = None, *,
+                ray_address: str | None = None) -> Backend:
+    if name == "serial":
+        return SerialBackend()
+    if name == "process":
+        return ProcessBackend(workers or default_workers())
+    if name == "ray":
+        return RayBackend(workers, ray_address)
+    raise RunError(f"unknown backend {name!r}; choose from {', '.join(BACKENDS)}")
