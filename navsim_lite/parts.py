@@ -51,12 +51,21 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def shard_of(clip_id: str, n: int) -> int:
-    """Shard (0..n-1) of a clip: the first 8 bytes of sha256(clip_id) modulo n. Depends on the
-    clip id alone, so every machine agrees without seeing the whole dataset."""
-    if n == 1:
-        return 0
-    return int.from_bytes(hashlib.sha256(clip_id.encode()).digest()[:8], "big") % n
+def assign_shards(clip_obs: list[tuple[str, int]], n: int) -> list[int]:
+    """Shard (0..n-1) of each clip of ``clip_obs`` ((clip_id, observations) in clip_id order):
+    contiguous runs of clips with about the same number of observations each. Clip i goes to
+    shard floor((2·before_i + k_i)·n / (2·total)), i.e. by where its middle observation falls.
+    It depends only on the predictions (and observation list) and the dataset's clip order,
+    which every machine of a run shares, and it keeps every shard a contiguous clip range, so
+    the merge is a concatenation."""
+    total = sum(k for _, k in clip_obs)
+    if n == 1 or total == 0:
+        return [0] * len(clip_obs)
+    out, before = [], 0
+    for _, k in clip_obs:
+        out.append(min(n - 1, (2 * before + k) * n // (2 * total)))
+        before += k
+    return out
 
 
 def parse_shard(text: str) -> tuple[int, int]:

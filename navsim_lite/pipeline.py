@@ -35,11 +35,11 @@ from .parts import (
     Collected,
     PartSpec,
     assemble,
+    assign_shards,
     file_sha256,
     part_is_done,
     plan_parts,
     run_key_id,
-    shard_of,
     shard_tag,
     write_json_atomic,
     write_manifest,
@@ -295,17 +295,18 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
                            f"observation(s) listed in {obs.file}")
         rows = kept
     n_shards = shard[1]
-    wanted = [c for c in data.clip_ids
-              if (c in rows or c in missing) and shard_of(c, n_shards) == shard[0]]
+    empty = np.zeros(0, np.int64)
+    clip_obs = [(c, len(rows.get(c, empty)) + len(missing.get(c, empty)))
+                for c in data.clip_ids if c in rows or c in missing]
+    clip_obs = [co for co, s in zip(clip_obs, assign_shards(clip_obs, n_shards))
+                if s == shard[0]]
 
     run_key = {"toolkit_version": __version__, "protocol_hash": config.hash(),
                "engine": engine, "preds_sha256": preds_sha, "data_fingerprint": fingerprint,
                "observations_sha256": None if obs is None else obs.sha256}
     out = Path(out_dir)
     pdir = out / "parts" / run_key_id(run_key)
-    empty = np.zeros(0, np.int64)
-    specs = plan_parts([(c, len(rows.get(c, empty)) + len(missing.get(c, empty)))
-                        for c in wanted], max(1, int(part_obs)), pdir, shard_tag(*shard))
+    specs = plan_parts(clip_obs, max(1, int(part_obs)), pdir, shard_tag(*shard))
     done = [p for p in specs if part_is_done(p, run_key)]
     done_names = {p.name for p in done}
     todo = [p for p in specs if p.name not in done_names]

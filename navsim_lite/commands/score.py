@@ -37,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="Ray cluster to join (e.g. auto, ray://head:10001); default: a "
                         "local Ray on 127.0.0.1")
     p.add_argument("--shard", default="0/1", metavar="I/N",
-                   help="score only shard I of N (clips assigned by a hash of clip_id); "
+                   help="score only shard I of N (contiguous clip ranges of about equal observation counts); "
                         "combine the shards with navsim-lite merge")
     p.add_argument("--part-size", type=int, default=DEFAULT_PART_OBS, metavar="OBS",
                    help="observations per part file (whole clips; default %(default)s)")

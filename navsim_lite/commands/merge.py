@@ -1,0 +1,46 @@
+"""``navsim-lite merge DIR... --out OUT``: assemble the outputs of a sharded run.
+
+Each DIR is the ``--out`` of one or more ``score --shard i/n`` runs (or their shared folder).
+The shard manifests must form one complete run (shards 0..n-1, same settings and inputs);
+anything else is refused with the reason. The result is byte-identical to a single run
+(apart from ``command`` and ``timings_s`` in summary.json)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from ..display import run_header, summary_table, unavailable_lines
+from ..parts import collect, write_json_atomic
+from ..pipeline import finalize
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("merge", help="merge the shards of a sharded run into one result",
+                       description="Check that the shard manifests under DIR... form one "
+                                   "complete run with identical settings and inputs, then "
+                                   "write scores.parquet, failures.parquet and summary.json.")
+    p.add_argument("dirs", nargs="+", metavar="DIR", help="output folders of the shard runs")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--quiet", action="store_true", help="no table")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    t = time.perf_counter()
+    run_ = collect(args.dirs)
+    timings = {"collect_s": time.perf_counter() - t}
+    out = Path(args.out)
+    summary = finalize(run_, out, command=args.argv, timings=timings)
+    write_json_atomic(out / "summary.json", summary)
+    if not args.quiet:
+        print(run_header(summary))
+        print(summary_table([(summary.get("model") or "run", summary)]))
+        extra = unavailable_lines(summary)
+        if extra:
+            print(extra)
+    print(f"merged {run_.n_shards} shard(s), {len(run_.parts)} part(s) → {out}/scores.parquet, "
+          f"failures.parquet, summary.json", file=sys.stderr)
+    return 0

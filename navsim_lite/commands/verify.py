@@ -1,0 +1,190 @@
+"""``navsim-lite verify DIR``: recompute every per-observation PDMS from its stored components
+and every aggregate from the rows; exit 1 naming the row/field when anything differs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from metrics.pdms import combine_pdms_arrays
+
+from ..errors import RunError
+from ..parts import file_sha256
+from ..pipeline import MISSING_REASON, _float_col, config_from_dict, summarize
+
+# Stored PDMS and the recomputed value may differ by float rounding only if an engine used an
+# algebraically equal but differently ordered formula; anything above this is a real change.
+PDMS_TOL = 1e-12
+SCORES = ("nc", "ttc", "ep", "comfort", "pdms")
+REASON = {"nc": "nc_reason", "ttc": "ttc_reason", "ep": "ep_reason",
+          "comfort": "comfort_reason", "pdms": "pdms_reason"}
+TIMING_KEYS = ("timings_s", "command")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("verify", help="recompute every score and aggregate of a run from its "
+                                      "rows",
+                       description="Check a run's outputs for self-consistency: per-row PDMS "
+                                   "from NC/EP/TTC/C, reasons vs nulls, row order, failures "
+                                   "rows, protocol hash, and every summary.json figure and "
+                                   "count from the rows. Exit 1 on any difference.")
+    p.add_argument("dir", metavar="DIR", help="output directory of score or merge")
+    p.add_argument("--inputs", action="store_true",
+                   help="also re-hash the predictions file and dataset named in summary.json")
+    p.add_argument("--max-problems", type=int, default=20, help="problems listed (default 20)")
+    p.set_defaults(func=run)
+
+
+def verify_dir(d: Path, check_inputs: bool = False) -> tuple[list[str], dict]:
+    """Problems found (empty when the run is consistent) and a few counts."""
+    for f in ("scores.parquet", "failures.parquet", "summary.json"):
+        if not (d / f).is_file():
+            raise RunError(f"{d / f} does not exist (not the output folder of a finished run)")
+    try:
+        summary = json.loads((d / "summary.json").read_text())
+    except ValueError as exc:
+        return [f"summary.json: not valid JSON ({exc})"], {}
+    problems: list[str] = []
+    config = config_from_dict(summary.get("protocol") or {})
+    if config.hash() != summary.get("protocol_hash"):
+        problems.append(f"summary.json: protocol_hash {summary.get('protocol_hash')} is not the "
+                        f"hash of its protocol settings ({config.hash()})")
+    scores = pq.read_table(str(d / "scores.parquet"))
+    meta = scores.schema.metadata or {}
+    h = meta.get(b"navsim_lite.protocol_hash", b"").decode()
+    if h != summary.get("protocol_hash"):
+        problems.append(f"scores.parquet: metadata protocol_hash {h or 'missing'} differs from "
+                        f"summary.json's {summary.get('protocol_hash')}")
+    cid = scores.column("clip_id").to_pylist()
+    t0 = scores.column("t0_us").to_pylist()
+
+    def where(i: int) -> str:
+        return f"scores.parquet row {i} (clip_id='{cid[i]}', t0_us={t0[i]})"
+
+    for i in range(1, len(cid)):
+        if (cid[i], t0[i]) <= (cid[i - 1], t0[i - 1]):
+            problems.append(f"{where(i)}: rows are not strictly sorted by (clip_id, t0_us)")
+            break
+    v = {m: _float_col(scores, m) for m in SCORES}
+    want = combine_pdms_arrays(v["nc"], v["ep"], v["ttc"], v["comfort"], config)
+    skip = scores.column("skip_reason").to_pylist()
+    reasons = {m: scores.column(REASON[m]).to_pylist() for m in SCORES}
+    for i in range(scores.num_rows):
+        got, w = v["pdms"][i], want[i]
+        if skip[i] is not None:
+            bad = [m for m in SCORES if not np.isnan(v[m][i])]
+            if bad:
+                problems.append(f"{where(i)}: skipped ({skip[i]}) but has {bad[0]} = "
+                                f"{v[bad[0]][i]!r}")
+            continue
+        if np.isnan(got) != np.isnan(w) or (not np.isnan(w) and abs(got - w) > PDMS_TOL):
+            problems.append(
+                f"{where(i)}: field pdms is {_fmt(got)} but NC·(5·EP+5·TTC+2·C)/12 of its stored "
+                f"components (nc={_fmt(v['nc'][i])}, ep={_fmt(v['ep'][i])}, "
+                f"ttc={_fmt(v['ttc'][i])}, comfort={_fmt(v['comfort'][i])}) is {_fmt(w)}")
+        for m in SCORES:
+            x = v[m][i]
+            if not np.isnan(x) and not 0.0 <= x <= 1.0:
+                problems.append(f"{where(i)}: field {m} = {x!r} is outside [0, 1]")
+            if np.isnan(x) == (reasons[m][i] is None):
+                problems.append(f"{where(i)}: field {m} is {_fmt(x)} but {REASON[m]} is "
+                                f"{reasons[m][i]!r} (a reason exactly when the value is null)")
+    # failures.parquet: exactly the failing rows, with the same scores
+    fails = pq.read_table(str(d / "failures.parquet"),
+                          columns=["clip_id", "t0_us", *SCORES]).to_pylist()
+    failing = {(cid[i], t0[i]): i for i in range(scores.num_rows)
+               if 0.0 in (v["nc"][i], v["ttc"][i], v["comfort"][i])}
+    seen = set()
+    for j, f in enumerate(fails):
+        k = (f["clip_id"], f["t0_us"])
+        seen.add(k)
+        if k not in failing:
+            problems.append(f"failures.parquet row {j} (clip_id='{k[0]}', t0_us={k[1]}): not a "
+                            f"failing observation in scores.parquet")
+            continue
+        i = failing[k]
+        for m in SCORES:
+            a = np.nan if f[m] is None else f[m]
+            if not (a == v[m][i] or (np.isnan(a) and np.isnan(v[m][i]))):
+                problems.append(f"failures.parquet row {j}: field {m} = {_fmt(a)} differs from "
+                                f"{where(i)} ({_fmt(v[m][i])})")
+    for k, i in failing.items():
+        if k not in seen:
+            problems.append(f"{where(i)}: failing observation has no failures.parquet row")
+    # aggregates
+    recomputed = json.loads(json.dumps(summarize(scores, config)))
+    for key, val in recomputed.items():
+        if key not in summary:
+            problems.append(f"summary.json: field {key} is missing")
+        elif not _same(summary[key], val):
+            problems.append(f"summary.json: field {key} is {json.dumps(summary[key])} but the "
+                            f"rows give {json.dumps(val)}")
+    n_missing = sum(1 for r in skip if r == MISSING_REASON)
+    if summary.get("n_missing", 0) != n_missing:
+        problems.append(f"summary.json: field n_missing is {summary.get('n_missing')} but "
+                        f"{n_missing} rows have skip_reason '{MISSING_REASON}'")
+    if check_inputs:
+        problems += _check_inputs(summary)
+    return problems, {"rows": scores.num_rows, "fields": len(recomputed),
+                      "failures": len(fails)}
+
+
+def _check_inputs(summary: dict) -> list[str]:
+    from ..pipeline import open_dataset
+
+    out = []
+    inp = summary.get("inputs") or {}
+    p = inp.get("preds") or {}
+    if p.get("path") and Path(p["path"]).is_file():
+        if file_sha256(p["path"]) != p.get("sha256"):
+            out.append(f"inputs: predictions file {p['path']} changed since the run (sha256 "
+                       f"differs)")
+    else:
+        out.append(f"inputs: predictions file {p.get('path')} not found")
+    dd = inp.get("data") or {}
+    try:
+        fp = open_dataset(dd.get("path")).fingerprint()
+        if fp != dd.get("fingerprint"):
+            out.append(f"inputs: dataset {dd.get('path')} changed since the run (fingerprint "
+                       f"differs)")
+    except Exception as exc:  # unreadable or moved data
+        out.append(f"inputs: dataset {dd.get('path')} could not be opened ({exc})")
+    return out
+
+
+def _fmt(x: float) -> str:
+    return "null" if x is None or (isinstance(x, float) and math.isnan(x)) else repr(float(x))
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return float(a) == float(b)
+    return a == b
+
+
+def run(args: argparse.Namespace) -> int:
+    d = Path(args.dir)
+    problems, counts = verify_dir(d, check_inputs=args.inputs)
+    if problems:
+        print(f"navsim-lite verify: {d}: {len(problems)} problem(s):", file=sys.stderr)
+        for p in problems[:args.max_problems]:
+            print(f"  {p}", file=sys.stderr)
+        if len(problems) > args.max_problems:
+            print(f"  … and {len(problems) - args.max_problems} more", file=sys.stderr)
+        return 1
+    print(f"verified {d}: PDMS of all {counts['rows']} row(s) recomputed from NC/EP/TTC/C, "
+          f"{counts['failures']} failure row(s) and {counts['fields']} summary field(s) "
+          f"recomputed from the rows: all match")
+    return 0
