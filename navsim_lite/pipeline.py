@@ -213,14 +213,22 @@ def score_part(task: PartTask) -> dict:
     cid = None
     try:
         eng = _WORKER["engine"]
+        timer = getattr(eng, "timer", None)
+        before = dict(timer.totals) if timer is not None else {}
+        for w in task.clips:
+            if task.fail_clip == w.clip.clip_id:
+                cid = w.clip.clip_id
+                raise RuntimeError(f"injected failure (NAVSIM_LITE_FAIL_CLIP={cid})")
+        jobs = [(w.clip, w.t0_us, w.path_xy, w.speed_xy) for w in task.clips if w.t0_us.size]
+        results = _score_jobs(eng, jobs, task.model)
         tables: list[pa.Table] = []
         failures: list[dict] = []
+        k = 0
         for w in task.clips:
             cid = w.clip.clip_id
-            if task.fail_clip == cid:
-                raise RuntimeError(f"injected failure (NAVSIM_LITE_FAIL_CLIP={cid})")
             if w.t0_us.size:
-                r, f = eng.score_clip(w.clip, w.t0_us, w.path_xy, w.speed_xy, task.model)
+                r, f = results[k]
+                k += 1
                 r = r.cast(SCORES_SCHEMA)
                 failures.extend(f)
             else:
@@ -235,13 +243,37 @@ def score_part(task: PartTask) -> dict:
         scores = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
         fails = pa.Table.from_pylist(failures, schema=FAILURES_SCHEMA)
         dt = time.perf_counter() - t
+        stages = {} if timer is None else {
+            k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
         write_part(task.spec, scores, fails, task.run_key, extra={"score_s": round(dt, 6)})
-        return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt, "error": None}
+        return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
+                "stages": stages, "error": None}
     except Exception as exc:
         msg = str(exc) if isinstance(exc, (InputError, RunError)) else \
             f"{type(exc).__name__}: {exc}"
         return {"part": task.spec.name, "n_rows": 0, "score_s": time.perf_counter() - t,
-                "error": msg, "clip_id": cid, "traceback": traceback.format_exc()}
+                "error": msg, "clip_id": cid or getattr(exc, "clip_id", None),
+                "traceback": traceback.format_exc()}
+
+
+def _score_jobs(eng, jobs, model):
+    """All clips of a part in one engine call where the engine batches (``score_clips``); if
+    that fails, clip by clip so the error names its clip."""
+    if not jobs:
+        return []
+    if hasattr(eng, "score_clips"):
+        try:
+            return eng.score_clips(jobs, model)
+        except Exception:
+            pass  # find the clip that fails
+    out = []
+    for clip, *arrays in jobs:
+        try:
+            out.append(eng.score_clip(clip, *arrays, model))
+        except Exception as exc:
+            exc.clip_id = clip.clip_id
+            raise
+    return out
 
 
 # Coordinator ----------------------------------------------------------------------------------
@@ -338,6 +370,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
 
     errors: list[dict] = []
     score_cpu = 0.0
+    stages: Counter[str] = Counter()
     t_score = time.perf_counter()
     be = backend if isinstance(backend, Backend) else get_backend(
         backend, workers, ray_address=ray_address)
@@ -346,6 +379,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
         with be:
             for res in be.map_unordered(score_part, tasks(), init_worker, (engine, config)):
                 score_cpu += res["score_s"]
+                stages.update(res.get("stages") or {})
                 if res["error"] is not None:
                     errors.append(res)
                 elif update is not None:
@@ -353,6 +387,8 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     timings["read_clips_s"] = read_s[0]
     timings["score_s"] = time.perf_counter() - t_score  # wall, incl. reading clips
     timings["score_cpu_s"] = score_cpu
+    if stages:
+        timings["engine_stages_s"] = {k: round(v, 6) for k, v in sorted(stages.items())}
     if errors:
         errors.sort(key=lambda e: e["part"])
         e = errors[0]
@@ -369,7 +405,8 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
                 "path": obs.file, "sha256": obs.sha256, "n_listed": obs.n},
             "n_not_listed": n_not_listed, "protocol": config.as_dict(),
             "command": command, "stats": stats,
-            "timings_s": {k: round(v, 6) for k, v in timings.items()}}
+            "timings_s": {k: (round(v, 6) if isinstance(v, float) else v)
+                          for k, v in timings.items()}}
     manifest = write_manifest(pdir, shard[0], n_shards, run_key, specs, info)
     if n_shards > 1:
         return RunResult(out, None, manifest, stats)
