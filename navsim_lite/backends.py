@@ -165,8 +165,8 @@ class RayBackend(Backend):
             import ray  # noqa: F401
         except ImportError:
             raise RunError("--backend ray needs Ray: pip install 'navsim-lite[ray]'") from None
-        super().__init__(workers or 1)
-        self._auto_workers = workers is None
+        super().__init__(workers or (1 if address else default_workers()))
+        self._auto_workers = workers is None and address is not None
         self.address = address
         self._started = False
 
