@@ -228,7 +228,8 @@ def collect(dirs: Iterable[str | os.PathLike]) -> Collected:
     for f, m in uniq[1:]:
         if m["run"] != m0["run"]:
             raise RunError(f"{f} and {f0} belong to different runs (settings or inputs differ: "
-                           f"{_describe_diff(m['run'], m0['run'])}); refusing to merge")
+                           f"{_describe_diff(m['run'], m0['run'])}); refusing to merge (a "
+                           f"stale run in the same folder? remove its parts/<run key> folder)")
         if m["shard"][1] != m0["shard"][1]:
             raise RunError(f"{f} is shard {m['shard'][0]}/{m['shard'][1]} but {f0} is shard "
                            f"{m0['shard'][0]}/{m0['shard'][1]}: shard counts differ")

@@ -71,6 +71,9 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     s = result.summary
     if s is None:
+        if not st["observations"]:
+            print(f"navsim-lite score: warning: no clip falls in shard {shard[0]}/{shard[1]} "
+                  f"(more shards than clips?)", file=sys.stderr)
         print(f"shard {shard[0]}/{shard[1]}: {st['observations']} observation(s) in "
               f"{st['parts']} part(s) under {result.manifest.parent}; when every shard is "
               f"done: navsim-lite merge DIR... --out OUT", file=sys.stderr)
