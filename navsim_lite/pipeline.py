@@ -70,7 +70,7 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto"):
 def config_for(preds: Predictions, base: ProtocolConfig = DEFAULT) -> ProtocolConfig:
     """Protocol settings for these predictions: Np, Ns, Δ and the path spacing come from the
     predictions file (per-dataset settings); everything else from ``base``."""
-    return base.replace(num_path=int(preds.path.shape[1]), num_speed=int(preds.speed.shape[1]),
+    return base.replace(num_path=int(preds.num_path), num_speed=int(preds.num_speed),
                         speed_dt_s=float(preds.speed_dt_s),
                         path_spacing_m=float(preds.path_spacing_m))
 
@@ -361,7 +361,8 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
             if clip is None:
                 break
             idx = rows.get(clip.clip_id, empty)
-            cur.append(ClipWork(clip, preds.t0_us[idx], preds.path[idx], preds.speed[idx],
+            path_xy, speed_xy = preds.waypoints(idx)  # read back one row group at a time
+            cur.append(ClipWork(clip, preds.t0_us[idx], path_xy, speed_xy,
                                 missing.get(clip.clip_id, empty)))
             p = part_of[clip.clip_id]
             if clip.clip_id == p.clip_ids[-1]:

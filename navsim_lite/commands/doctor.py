@@ -285,11 +285,12 @@ def check_preds(rep: Report, args, ds, sample: set, expert: dict) -> None:
     covered = len(set(pc) & known)
     rep.info(f"predictions cover {covered} of {len(known)} clip(s)")
     d, n_key = [], 0
+    speed = p.speed  # all rows (doctor checks a sample-sized file)
     for i, (c, t) in enumerate(zip(pc, p.t0_us.tolist())):
         e = expert.get((c, int(t)))
-        if e is not None and e.shape == p.speed[i].shape:
+        if e is not None and e.shape == speed[i].shape:
             n_key += 1
-            d.append(float(np.mean(np.hypot(*(p.speed[i] - e).T))))
+            d.append(float(np.mean(np.hypot(*(speed[i] - e).T))))
     in_sample = sum(1 for c in pc if c in sample)
     rep.check(n_key > 0 or in_sample == 0, "prediction t0s are observation times",
               f"{n_key} of {in_sample} rows on the checked clips match an expert observation "
