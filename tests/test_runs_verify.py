@@ -196,3 +196,12 @@ def test_doctor_flags_predictions_covering_nothing(env, tmp_path, capsys):
                "--workers", "1"])
     out = capsys.readouterr().out
     assert rc == 1 and "cover none" in out
+
+
+def test_observation_list_from_another_dataset(env, tmp_path, capsys):
+    obs = tmp_path / "obs.parquet"
+    pq.write_table(pa.table({"clip_id": ["ghost_000"], "t0_us": pa.array([0], pa.int64())}), obs)
+    rc = main(["score", str(env["preds"]), "--data", str(env["data"]), "--out",
+               str(tmp_path / "o"), "--observations", str(obs), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and str(obs) in err and "ghost_000" in err
