@@ -8,6 +8,7 @@ so they are byte-identical for any backend, worker count, shard split and resume
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -146,8 +147,6 @@ def read_observations(path: str | os.PathLike, clip_ids: list[str],
         raise InputError("observation list has no rows (a run over zero observations)", file=f)
     meta = (t.schema.metadata or {}).get(b"navsim_lite.observations")
     if meta is not None and data_fingerprint is not None:
-        import json
-
         fp = json.loads(meta).get("data_fingerprint")
         if fp and fp != data_fingerprint:
             print(f"navsim-lite: warning: {f} was listed from a dataset with another "
@@ -337,6 +336,8 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
                "engine": engine, "preds_sha256": preds_sha, "data_fingerprint": fingerprint,
                "observations_sha256": None if obs is None else obs.sha256}
     out = Path(out_dir)
+    if n_shards == 1:
+        clear_outputs(out)  # never leave an older run's results beside this run's parts
     pdir = out / "parts" / run_key_id(run_key)
     specs = plan_parts(clip_obs, max(1, int(part_obs)), pdir, shard_tag(*shard))
     done = [p for p in specs if part_is_done(p, run_key)]
@@ -419,6 +420,16 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     return RunResult(out, summary, manifest, stats)
 
 
+OUTPUT_FILES = ("summary.json", "scores.parquet", "failures.parquet")
+
+
+def clear_outputs(out: Path) -> None:
+    """Remove a previous run's final outputs (summary first: its presence marks a finished run),
+    so a failing rerun cannot leave them looking current. Parts are kept for resuming."""
+    for f in OUTPUT_FILES:
+        (out / f).unlink(missing_ok=True)
+
+
 _SUMMARY_COLUMNS = ("skip_reason", *METRIC_COLUMNS, "nc_reason", "ttc_reason", "ep_reason",
                     "comfort_reason", "pdms_reason", "speed_de_reason", "path_de_reason")
 
@@ -457,8 +468,6 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "model": first["model"],
     })
     out.mkdir(parents=True, exist_ok=True)
-    import json
-
     meta = {b"navsim_lite.version": __version__.encode(),
             b"navsim_lite.protocol_hash": summary["protocol_hash"].encode(),
             RUN_META: json.dumps(run.run_key, sort_keys=True).encode()}

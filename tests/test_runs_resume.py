@@ -212,3 +212,15 @@ def test_merge_of_an_unfinished_shard(env, tmp_path, capsys):
     d.mkdir()
     err = _merge_error(capsys, d, out=tmp_path / "m")
     assert "no shard manifest" in err
+
+
+def test_failed_rerun_leaves_no_stale_outputs(env, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "out"
+    argv = ["score", str(env["preds"]), "--data", str(env["data"]), "--out", str(out),
+            "--quiet", "--backend", "serial"]
+    assert main(argv) == 0
+    monkeypatch.setenv("NAVSIM_LITE_FAIL_CLIP", "straight_000")
+    assert main([*argv, "--ep-start", "origin"]) == 2
+    assert "clip 'straight_000'" in capsys.readouterr().err
+    for f in ("summary.json", "scores.parquet", "failures.parquet"):
+        assert not (out / f).exists(), f

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..display import run_header, summary_table, unavailable_lines
 from ..parts import collect, write_json_atomic
-from ..pipeline import finalize
+from ..pipeline import clear_outputs, finalize
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -33,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
     run_ = collect(args.dirs)
     timings = {"collect_s": time.perf_counter() - t}
     out = Path(args.out)
+    clear_outputs(out)
     summary = finalize(run_, out, command=args.argv, timings=timings)
     write_json_atomic(out / "summary.json", summary)
     if not args.quiet:
