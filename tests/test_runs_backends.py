@@ -35,7 +35,8 @@ def test_serial_backend():
     assert all(o[1] == os.getpid() and o[3] == "s" for o in out)
 
 
-def test_process_backend_sets_up_once_per_worker_and_schedules_dynamically():
+@pytest.mark.parametrize("method", ["default", "spawn"])
+def test_process_backend_sets_up_once_per_worker_and_schedules_dynamically(method):
     consumed = []
 
     def tasks():
@@ -45,6 +46,8 @@ def test_process_backend_sets_up_once_per_worker_and_schedules_dynamically():
 
     b = backends.get_backend("process", 2)
     assert b.method in ("forkserver", "spawn")
+    if method == "spawn":  # the platforms without forkserver (Windows)
+        b = backends.ProcessBackend(2, method="spawn")
     seen = []
     with b:
         for x, pid, inits, tag in b.map_unordered(_task, tasks(), _init, ("p",)):
