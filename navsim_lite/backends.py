@@ -175,15 +175,25 @@ class RayBackend(Backend):
 
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         if not ray.is_initialized():
-            if self.address:
-                ray.init(address=self.address, log_to_driver=False)
-            else:
-                ray.init(address="local", num_cpus=self.workers, include_dashboard=False,
-                         _node_ip_address="127.0.0.1", object_store_memory=200 * 1024 ** 2,
-                         log_to_driver=False)
+            try:
+                if self.address:
+                    ray.init(address=self.address, log_to_driver=False)
+                else:
+                    ray.init(address="local", num_cpus=self.workers, include_dashboard=False,
+                             _node_ip_address="127.0.0.1",
+                             object_store_memory=200 * 1024 ** 2, log_to_driver=False)
+            except Exception as exc:  # unreachable cluster, no shared memory, ...
+                where = self.address or "a local Ray on 127.0.0.1"
+                raise RunError(f"could not start or join {where}: "
+                               f"{type(exc).__name__}: {exc}") from None
             self._started = True
+        cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
         if self._auto_workers:
-            self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+            self.workers = cpus
+        elif self.workers > cpus:  # actors beyond the CPUs would wait forever with their parts
+            print(f"navsim-lite: warning: --workers {self.workers} > {cpus} CPUs in the Ray "
+                  f"cluster; using {cpus} actors", file=sys.stderr)
+            self.workers = cpus
         return ray
 
     def map_unordered(self, fn, tasks, init, init_args):
