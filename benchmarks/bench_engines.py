@@ -49,23 +49,29 @@ def make_dataset(root: Path, n_clips: int, tracks: int, duration_s: float) -> tu
 
 
 def per_stage(engine_name: str, data: Path, preds_path: Path, n_clips: int):
+    """Score the first ``n_clips`` clips with one engine, per stage (clips loaded first; the
+    fast engine gets them as one batch, as the pipeline's parts do). A warm-up call on the
+    first clip is not counted."""
     preds = read_predictions(preds_path)
     cfg = config_for(preds)
     eng = get_engine(engine_name, cfg)
     ds = CanonicalDataset(data)
-    n = 0
-    t_load = 0.0
     t = time.perf_counter()
-    it = ds.iter_clips(clip_ids=ds.clip_ids[:n_clips])
-    while True:
-        a = time.perf_counter()
-        clip = next(it, None)
-        t_load += time.perf_counter() - a
-        if clip is None:
-            break
+    clips = list(ds.iter_clips(clip_ids=ds.clip_ids[:n_clips]))
+    t_load = time.perf_counter() - t
+    jobs = []
+    for clip in clips:
         idx = np.flatnonzero(preds.clip_id == clip.clip_id)
-        eng.score_clip(clip, preds.t0_us[idx], preds.path[idx], preds.speed[idx], preds.model)
-        n += len(idx)
+        jobs.append((clip, preds.t0_us[idx], *preds.waypoints(idx)))
+    eng.score_clip(*jobs[0], preds.model)  # warm-up
+    eng.timer.totals.clear()
+    n = sum(len(j[1]) for j in jobs)
+    t = time.perf_counter()
+    if hasattr(eng, "score_clips"):
+        eng.score_clips(jobs, preds.model)
+    else:
+        for job in jobs:
+            eng.score_clip(*job, preds.model)
     total = time.perf_counter() - t
     stages = dict(eng.timer.totals)
     stages["load clips"] = t_load
@@ -110,7 +116,8 @@ def main() -> None:
         print(f"fast engine end to end (load + score + write): {e2e['n']} obs in "
               f"{e2e['wall_s']:.2f} s = {e2e['obs_per_s']:,.0f} obs/s per core")
         for k, v in e2e["timings"].items():
-            print(f"    {k:<22} {v:8.3f} s")
+            if k.endswith("_s") and isinstance(v, float):
+                print(f"    {k:<22} {v:8.3f} s")
 
         nf, tf, sf = per_stage("fast", data, preds, args.ref_clips)
         nr, tr, sr = per_stage("reference", data, preds, args.ref_clips)

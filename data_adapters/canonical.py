@@ -185,6 +185,15 @@ def _check_type(name: str, path: Path, col: str, got: pa.DataType, want: pa.Data
                          file=str(path), field=col)
 
 
+def _stream_batches(path: Path, columns: list[str], batch_size: int = 65536):
+    """Record batches of a table file or directory of parts, in file order, one row group at a
+    time (no whole-file pre-buffering), so memory stays bounded by the largest clip."""
+    files = [path] if path.is_file() else sorted(path.rglob("*.parquet"))
+    for f in files:
+        yield from pq.ParquetFile(str(f), pre_buffer=False).iter_batches(
+            batch_size=batch_size, columns=columns)
+
+
 class _TableStream:
     """Sequential reader of one table that yields ``(clip_id, pyarrow.Table)`` groups in file
     order, checking that rows are grouped and sorted by clip_id."""
@@ -193,10 +202,7 @@ class _TableStream:
         self.name = name
         self.path = path
         self.columns = columns
-        self._dataset = ds.dataset(str(path), format="parquet")
-        # Bounded read-ahead: memory stays bounded by the largest clip, not the dataset.
-        self._batches = self._dataset.to_batches(columns=columns, batch_size=65536,
-                                                 batch_readahead=1, fragment_readahead=1)
+        self._batches = _stream_batches(path, columns)
         self._pending: list[pa.Table] = []
         self._buffer: pa.Table | None = None
         self._row0 = 0  # global row index of the first row in _buffer

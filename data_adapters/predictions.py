@@ -24,7 +24,7 @@ PATH_SPACING_KEY = b"navsim_lite.path_spacing_m"
 DEFAULT_SPEED_DT_S = 0.1
 DEFAULT_PATH_SPACING_M = 1.0
 _LISTS = ("path_x", "path_y", "speed_x", "speed_y")
-ROW_GROUP_ROWS = 16_384  # unit of on-demand waypoint reads
+ROW_GROUP_ROWS = 4_096  # unit of on-demand waypoint reads (≈ 4 MB of waypoints)
 
 
 @dataclass

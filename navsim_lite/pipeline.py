@@ -489,25 +489,24 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
     Pure function of the rows (in any order): ``verify`` and ``merge`` call it too."""
     cols = {m: _float_col(scores, m) for m in METRIC_COLUMNS}
     figures, counts = aggregate(cols)
-    skip = scores.column("skip_reason").to_pylist()
-    skipped = Counter(r for r in skip if r is not None)
-    scored = [r is None for r in skip]
+    skip_col = scores.column("skip_reason")
+    skipped = _value_counts(skip_col.filter(pc.is_valid(skip_col)))
+    scored = pc.is_null(skip_col)
     unavailable: dict[str, dict[str, int]] = {}
     reason_col = {"nc": "nc_reason", "ttc": "ttc_reason", "ep": "ep_reason",
                   "comfort": "comfort_reason", "pdms": "pdms_reason",
                   "ade_speed": "speed_de_reason", "fde_speed": "speed_de_reason",
                   "ade_path": "path_de_reason", "fde_path": "path_de_reason"}
     for m, rc in reason_col.items():
-        reasons = scores.column(rc).to_pylist()
-        c = Counter(r for r, ok, v in zip(reasons, scored, cols[m]) if ok and np.isnan(v))
-        unavailable[m] = dict(sorted(c.items()))
+        missing = pc.and_(scored, pa.array(np.isnan(cols[m])))
+        unavailable[m] = _value_counts(scores.column(rc).filter(missing))
     summary = {
         "toolkit": {"name": "navsim-lite", "version": __version__},
         "protocol_name": PROTOCOL_NAME,
         "protocol": config.as_dict(),
         "protocol_hash": config.hash(),
         "n_observations": scores.num_rows,
-        "n_scored": int(sum(scored)),
+        "n_scored": int(pc.sum(scored.cast(pa.int64())).as_py() or 0),
         "n_skipped": int(sum(skipped.values())),
         "skipped": dict(sorted(skipped.items())),
     }
@@ -519,6 +518,15 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
                                                   "fde_path")}
     summary["unavailable"] = unavailable
     return summary
+
+
+def _value_counts(values: pa.ChunkedArray) -> dict[str, int]:
+    """{value: count}, sorted by value (nulls counted under "null")."""
+    out: dict[str, int] = {}
+    for item in pc.value_counts(values).to_pylist():
+        key = "null" if item["values"] is None else item["values"]
+        out[key] = out.get(key, 0) + int(item["counts"])
+    return dict(sorted(out.items()))
 
 
 def _float_col(t: pa.Table, name: str) -> np.ndarray:

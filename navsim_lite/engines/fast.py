@@ -477,14 +477,15 @@ class FastEngine:
     def _ego_frame(self, W, obs, trk, x0, y0, yaw0, c0, s0):
         """Boxes of (observation, track) pairs at all offsets in each observation's ego frame:
         arrays (P, M). Same operations as ``scene.boxes_for_observation``."""
-        rows = W["inv"][obs]  # (P, M)
-        col = trk[:, None]
-        wx, wy = W["x"][rows, col], W["y"][rows, col]
-        bx, by = _to_frame(wx, wy, x0[obs, None], y0[obs, None], c0[obs, None], s0[obs, None])
-        byaw = W["yaw"][rows, col] - yaw0[obs, None]
-        return {"present": W["present"][rows, col], "x": bx, "y": by, "yaw": byaw,
-                "c": np.cos(byaw), "s": np.sin(byaw), "length": W["length"][rows, col],
-                "width": W["width"][rows, col], "speed": W["speed"][rows, col]}
+        N = W["x"].shape[1]
+        flat = W["inv"][obs] * N + trk[:, None]  # (P, M) indices into the (U, N) arrays
+        take = lambda k: W[k].ravel().take(flat)  # noqa: E731
+        bx, by = _to_frame(take("x"), take("y"), x0[obs, None], y0[obs, None], c0[obs, None],
+                           s0[obs, None])
+        byaw = take("yaw") - yaw0[obs, None]
+        return {"present": take("present"), "x": bx, "y": by, "yaw": byaw,
+                "c": np.cos(byaw), "s": np.sin(byaw), "length": take("length"),
+                "width": take("width"), "speed": take("speed")}
 
     def _candidate_pairs(self, W, roll, veh, x0, y0, c0, s0):
         """(observation, track) pairs whose boxes can come near the ego at all: world-frame
