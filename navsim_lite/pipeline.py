@@ -55,17 +55,17 @@ MISSING_REASON = "no prediction"  # skip_reason of a listed observation without 
 DEFAULT_PART_OBS = 500  # observations per part (whole clips; a clip is never split)
 
 
-def open_dataset(path: str | os.PathLike, fmt: str = "auto"):
-    """Open a dataset for reading clips (canonical Parquet, or any adapter's source)."""
-    try:
-        from data_adapters.sources import open_dataset as _open
-    except ImportError:  # adapters for other sources not installed in this build
-        from data_adapters.canonical import CanonicalDataset
+def open_dataset(path: str | os.PathLike, fmt: str = "auto", options: dict | None = None):
+    """Open a dataset for reading clips (canonical Parquet, MCAP or Physical AI AV), with the
+    adapter's reader ``options`` (see docs/adapters.md)."""
+    from data_adapters.sources import open_dataset as _open
 
-        if fmt not in ("auto", "canonical"):
-            raise RunError(f"data format {fmt!r} is not supported by this build") from None
-        return CanonicalDataset(path)
-    return _open(path, fmt)
+    try:
+        return _open(path, fmt, **(options or {}))
+    except InputError:
+        raise
+    except (TypeError, ValueError) as exc:  # an option or format the reader does not know
+        raise RunError(f"bad reader option or format for {path}: {exc}") from exc
 
 
 def config_for(preds: Predictions, base: ProtocolConfig = DEFAULT) -> ProtocolConfig:
@@ -279,7 +279,7 @@ def _score_jobs(eng, jobs, model):
 def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
           out_dir: str | os.PathLike, *, engine: str = "fast",
           base_config: ProtocolConfig = DEFAULT, data_format: str = "auto",
-          command: list[str] | None = None, progress=None,
+          data_options: dict | None = None, command: list[str] | None = None, progress=None,
           backend: str | Backend = "serial", workers: int | None = None,
           ray_address: str | None = None, shard: tuple[int, int] = (0, 1),
           part_obs: int = DEFAULT_PART_OBS,
@@ -294,7 +294,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     t = time.perf_counter()
     preds = read_predictions(preds_path)
     config = config_for(preds, base_config)
-    data = open_dataset(data_path, data_format)
+    data = open_dataset(data_path, data_format, data_options)
     check_coverage(preds, data.clip_ids, data_path)
     check_keys(preds, data.clip_ids)
     fingerprint = data.fingerprint()

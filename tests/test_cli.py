@@ -397,3 +397,13 @@ def test_demo(tmp_path, capsys):
         assert s["model"] == name
         assert s["pdms"] == pytest.approx(float(table[name][cols.index("PDMS↑")]), abs=0.006)
     assert np.isclose(float(table["expert"][cols.index("NC↑")]), 100.0)
+
+
+def test_error_unknown_reader_option(env, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(["score", str(env["preds"]), "--data", str(env["data"]), "--out", str(out),
+               "-o", "pose_topic=/x", "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 2 and "Traceback" not in cap.err
+    assert "pose_topic" in cap.err and len(cap.err.strip().splitlines()) == 1
+    assert not (out / "summary.json").exists()

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from data_adapters.canonical import write_dataset
 from data_adapters.errors import InputError
-from data_adapters.sources import FORMATS, open_dataset, parse_options
+from data_adapters.sources import FORMATS, parse_options
 
 from ..errors import RunError
 
@@ -44,13 +44,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def open_source(path: str, fmt: str, option_pairs: list[str] | None):
     """open_dataset with command-line reader options; bad options are one clear line."""
-    options = parse_options(option_pairs)
-    try:
-        return open_dataset(path, fmt, **options)
-    except InputError:
-        raise
-    except (TypeError, ValueError) as exc:
-        raise RunError(f"bad reader option for {path}: {exc}") from exc
+    from ..pipeline import open_dataset as open_with_options
+
+    return open_with_options(path, fmt, parse_options(option_pairs))
 
 
 def _progress(it, total: int, desc: str):

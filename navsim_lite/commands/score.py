@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from data_adapters.sources import parse_options
+
 from ..backends import BACKENDS
 from ..display import run_header, summary_table, unavailable_lines
 from ..engines import ENGINES
@@ -24,6 +26,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                                  "an adapter reads)")
     p.add_argument("--data-format", default="auto",
                    help="auto (default), canonical, mcap, physical-ai-av")
+    p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
+                   help="reader option for the data source, repeatable (see navsim-lite "
+                        "convert --help and docs/adapters.md)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--engine", choices=ENGINES, default="fast",
                    help="scoring engine (default: %(default)s; 'reference' is the readable "
@@ -61,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     base = DEFAULT.replace(ep_start=args.ep_start)
     with Progress(enabled=not args.quiet) as bar:
         result = score(args.preds, args.data, args.out, engine=args.engine, base_config=base,
-                       data_format=args.data_format, command=args.argv, progress=bar,
+                       data_format=args.data_format,
+                       data_options=parse_options(args.option), command=args.argv, progress=bar,
                        backend=args.backend, workers=args.workers,
                        ray_address=args.ray_address, shard=shard, part_obs=args.part_size,
                        observations=args.observations)
