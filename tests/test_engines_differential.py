@@ -68,13 +68,18 @@ def test_fast_matches_reference_large(seed):
     run_random(seed=100 + seed, n_clips=30, n_obs=80, n_tracks=40)
 
 
-def test_fast_matches_reference_with_other_settings():
+@pytest.mark.parametrize("cfg", [
+    DEFAULT.replace(ep_start="origin", max_accel_mps2=3.0, max_decel_mps2=6.0,
+                    max_steer_rad=0.5, num_speed=20, num_path=20),
+    # Δ = 0.25 s: the TTC offsets fall between rollout steps (a non-uniform box time grid)
+    DEFAULT.replace(speed_dt_s=0.25, num_speed=12, num_path=25, path_spacing_m=1.5),
+], ids=["limits-origin-short", "dt0.25"])
+def test_fast_matches_reference_with_other_settings(cfg):
     rng = np.random.default_rng(3)
-    cfg = DEFAULT.replace(ep_start="origin", max_accel_mps2=3.0, max_decel_mps2=6.0,
-                          max_steer_rad=0.5, num_speed=20, num_path=20)
     for c in range(4):
         clip = random_clip(rng, f"c{c}", n_tracks=20)
-        t0, path, speed = random_predictions(rng, clip, 40, np_=20, ns=20)
+        t0, path, speed = random_predictions(rng, clip, 40, np_=cfg.num_path,
+                                             ns=cfg.num_speed)
         compare(clip, t0, path, speed, cfg)
 
 
