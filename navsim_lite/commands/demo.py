@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..baselines import BASELINES, write_baseline
-from ..display import summary_table
+from ..display import result_tables
 from ..pipeline import open_dataset, score
 from ..synthetic import write_synthetic_dataset
 
@@ -45,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
         res = score(preds, data, out / "runs" / name, engine=args.engine, command=args.argv)
         summaries.append((name, res.summary))
         runs.append(out / "runs" / name)
-        print(f"  {name}: {rows} observations scored → {out / 'runs' / name}")
+        print(f"  {name}: {rows} observations, {res.summary['n_scored']} scored → "
+              f"{out / 'runs' / name}")
     for name, use_ram in (("fivevla-tiny", False), ("fivevla-tiny+RAM", True)):
         if args.no_model:
             break
@@ -59,10 +60,10 @@ def run(args: argparse.Namespace) -> int:
         res = score(preds, data, out / "runs" / name, engine=args.engine, command=args.argv)
         summaries.append((f"{name} (random init, briefly trained)", res.summary))
         runs.append(out / "runs" / name)
-        print(f"  {name}: {res.summary['n_observations']} observations scored → "
-              f"{out / 'runs' / name}")
+        print(f"  {name}: {res.summary['n_observations']} observations, "
+              f"{res.summary['n_scored']} scored → {out / 'runs' / name}")
     print()
-    print(summary_table(summaries))
+    print(result_tables(runs, [name for name, _ in summaries]))
     if not args.no_report:
         from reports.html import write_html_report
 

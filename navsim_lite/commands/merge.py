@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..display import run_header, summary_table, unavailable_lines
+from ..display import result_tables, run_header, unavailable_lines
 from ..parts import collect, write_json_atomic
 from ..pipeline import clear_outputs, finalize
 
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     write_json_atomic(out / "summary.json", summary)
     if not args.quiet:
         print(run_header(summary))
-        print(summary_table([(summary.get("model") or "run", summary)]))
+        print(result_tables([out], [summary.get("model") or out.name]))
         extra = unavailable_lines(summary)
         if extra:
             print(extra)

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from data_adapters.sources import parse_options
 
 from ..backends import BACKENDS
-from ..display import run_header, summary_table, unavailable_lines
+from ..display import result_tables, run_header, unavailable_lines
 from ..engines import ENGINES
 from ..parts import parse_shard
 from ..pipeline import DEFAULT_PART_OBS, MISSING_REASON, score
@@ -94,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
               f"{obs['path']} and were not scored", file=sys.stderr)
     if not args.quiet:
         print(run_header(s))
-        print(summary_table([(s.get("model") or "run", s)]))
+        print(result_tables([args.out], [s.get("model") or Path(args.out).name]))
         extra = unavailable_lines(s)
         if extra:
             print(extra)
