@@ -8,7 +8,6 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -376,27 +375,38 @@ def test_error_non_numeric_waypoints(env, tmp_path, capsys):
 # demo
 
 
+def _table_rows(text: str, title: str, names: tuple[str, ...]) -> dict[str, list[float]]:
+    """Rows of one printed table (values without the best-marker '*')."""
+    block = text.split(title, 1)[1].split("\n\n", 1)[0]
+    rows = {}
+    for ln in block.splitlines():
+        parts = ln.split()
+        if parts and parts[0] in names:
+            rows[parts[0]] = [float(v.rstrip("*")) for v in parts[1:]]
+    return rows
+
+
 def test_demo(tmp_path, capsys):
     out = tmp_path / "demo"
     rc = main(["demo", "--out", str(out), "--repeats", "1"])
     cap = capsys.readouterr()
     assert rc == 0
-    lines = cap.out.splitlines()
-    header = [ln for ln in lines if ln.startswith("run") and "PDMS" in ln]
-    assert len(header) == 1
-    table = {ln.split()[0]: ln.split()[1:] for ln in lines
-             if ln.split() and ln.split()[0] in ("expert", "constant_velocity", "never_brakes")
-             and len(ln.split()) == 12}
-    assert set(table) == {"expert", "constant_velocity", "never_brakes"}
-    cols = header[0].split()[1:]
-    ade = cols.index("ADE-s↓")
-    assert float(table["expert"][ade]) == 0.0
-    assert float(table["constant_velocity"][ade]) > 0.0
-    for name in table:
+    names = ("expert", "constant_velocity", "never_brakes")
+    main_t = _table_rows(cap.out, "Main table", names)
+    five = _table_rows(cap.out, "NAVSIM-style evaluation", names)
+    assert set(main_t) == set(five) == set(names)
+    # main table: ADE-s FDE-s ADE-p FDE-p NC-V TTC-V; five: NC-V TTC-V NC EP TTC C PDMS
+    assert main_t["expert"][0] == 0.0 and main_t["constant_velocity"][0] > 0.0
+    for name in names:
         s = json.loads((out / "runs" / name / "summary.json").read_text())
         assert s["model"] == name
-        assert s["pdms"] == pytest.approx(float(table[name][cols.index("PDMS↑")]), abs=0.006)
-    assert np.isclose(float(table["expert"][cols.index("NC↑")]), 100.0)
+        assert s["pdms"] == pytest.approx(five[name][6], abs=0.006)
+        assert s["nc_v"] == pytest.approx(five[name][0], abs=0.006)
+    assert five["expert"][2] == 100.0
+    # the tiny FIVE-VLA rows (with and without RAM) and the HTML report
+    assert "fivevla-tiny (random init" in cap.out and "fivevla-tiny+RAM" in cap.out
+    assert (out / "runs" / "fivevla-tiny+RAM" / "summary.json").exists()
+    assert (out / "report.html").stat().st_size > 10_000
 
 
 def test_error_unknown_reader_option(env, tmp_path, capsys):
