@@ -1,6 +1,7 @@
 """Ground-truth waypoints, navigation target points and observation times from a recorded clip.
 
-Pure numpy. Frames: world = the clip's world frame; ego frame of an observation at t0 = the
+Pure numpy; the ground truth is the scorer's own (``navsim_lite.scene``, ``metrics``), so the
+model trains on exactly the targets it is scored against. Frames: world = the clip's world frame; ego frame of an observation at t0 = the
 rear-axle pose at t0 (x forward, y left), interpolated from the recorded egomotion (position
 linear in time, yaw on the shortest arc), never extrapolated. Times are int64 µs on the clip
 clock; distances in metres.
@@ -20,6 +21,10 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
+
+from metrics.config import DEFAULT
+from metrics.displacement import path_ground_truth
+from navsim_lite.scene import ego_future, interp_scalar, sample_speeds
 
 
 @dataclass(frozen=True)
@@ -67,27 +72,20 @@ def world_to_ego(xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def recorded_speed(ego, t0_us: int) -> float:
-    """Speed at t0 (m/s): linear interpolation of a per-sample speed — the ``speed`` column if
-    present, else |(vx, vy)|, else a central finite difference of positions."""
-    ts = ego.t_us
-    if ego.speed is not None and np.all(np.isfinite(ego.speed)):
-        per = ego.speed
-    elif ego.vx is not None and ego.vy is not None and np.all(np.isfinite(ego.vx)):
-        per = np.hypot(ego.vx, ego.vy)
-    elif len(ts) >= 2:
-        t = ts.astype(np.float64) * 1e-6
-        per = np.hypot(np.gradient(ego.x, t), np.gradient(ego.y, t))
-    else:
-        return 0.0
-    return float(np.interp(float(t0_us), ts.astype(np.float64), per))
+    """Speed at t0 (m/s), exactly as the scorer computes it (``navsim_lite.scene``). A model
+    input only: 0.0 where a single-sample clip gives no speed at all."""
+    v = interp_scalar(ego.t_us, sample_speeds(ego), int(t0_us))
+    return v if np.isfinite(v) else 0.0
+
+
+def _future(ego, t0_us: int, n: int = 30, dt_s: float = 0.1):
+    return ego_future(ego, int(t0_us), sample_speeds(ego),
+                      DEFAULT.replace(num_speed=n, speed_dt_s=dt_s))
 
 
 def future_polyline(ego, t0_us: int) -> np.ndarray:
     """Ego-frame polyline (M, 2): the t0 position (origin), then every later recorded sample."""
-    pose = interpolate_pose(ego, t0_us)
-    later = ego.t_us > t0_us
-    pts = np.concatenate([pose[None, :2], np.stack([ego.x[later], ego.y[later]], -1)])
-    return world_to_ego(pts, pose)
+    return _future(ego, t0_us).path_polyline_xy
 
 
 def _arc(poly: np.ndarray) -> np.ndarray:
@@ -105,23 +103,17 @@ def sample_along(poly: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 def path_targets(ego, t0_us: int, n: int = 30, spacing_m: float = 1.0) -> np.ndarray | None:
-    """(n, 2) path waypoints at i·spacing (i = 1..n), ego frame; ``None`` when less than
-    n·spacing metres of recorded path remain after t0."""
-    poly = future_polyline(ego, t0_us)
-    s = spacing_m * np.arange(1, n + 1)
-    if _arc(poly)[-1] < s[-1] - 1e-9:
-        return None
-    return sample_along(poly, s)
+    """(n, 2) path waypoints at i·spacing (i = 1..n), ego frame: the scorer's own ground truth
+    (``metrics.path_ground_truth``); ``None`` when less than n·spacing metres remain."""
+    return path_ground_truth(future_polyline(ego, t0_us), n, spacing_m)
 
 
 def speed_targets(ego, t0_us: int, n: int = 30, dt_s: float = 0.1) -> np.ndarray | None:
-    """(n, 2) ego-frame rear-axle positions at t0 + i·dt (i = 1..n); ``None`` when egomotion
-    does not reach t0 + n·dt."""
-    times = int(t0_us) + np.round(np.arange(1, n + 1) * dt_s * 1e6).astype(np.int64)
-    if not (covers(ego.t_us, t0_us) and covers(ego.t_us, int(times[-1]))):
+    """(n, 2) ego-frame rear-axle positions at t0 + i·dt (i = 1..n), as the scorer computes
+    them; ``None`` when egomotion does not reach t0 + n·dt."""
+    if not covers(ego.t_us, t0_us):
         return None
-    pose = interpolate_pose(ego, t0_us)
-    return world_to_ego(interpolate_pose(ego, times)[:, :2], pose)
+    return _future(ego, t0_us, n, dt_s).expert_speed_xy
 
 
 def target_points(ego, t0_us: int, distances_m: tuple[float, float] = (15.0, 40.0)
