@@ -185,29 +185,47 @@ def _check_type(name: str, path: Path, col: str, got: pa.DataType, want: pa.Data
                          file=str(path), field=col)
 
 
-def _stream_batches(path: Path, columns: list[str], batch_size: int = 65536):
-    """Record batches of a table file or directory of parts, in file order, one row group at a
-    time (no whole-file pre-buffering), so memory stays bounded by the largest clip."""
-    files = [path] if path.is_file() else sorted(path.rglob("*.parquet"))
-    for f in files:
-        yield from pq.ParquetFile(str(f), pre_buffer=False).iter_batches(
-            batch_size=batch_size, columns=columns)
-
-
 class _TableStream:
     """Sequential reader of one table that yields ``(clip_id, pyarrow.Table)`` groups in file
     order, checking that rows are grouped and sorted by clip_id."""
 
-    def __init__(self, name: str, path: Path, columns: list[str]) -> None:
+    def __init__(self, name: str, path: Path, columns: list[str],
+                 start_clip: str | None = None) -> None:
         self.name = name
         self.path = path
         self.columns = columns
-        self._batches = _stream_batches(path, columns)
+        self.start_clip = start_clip
+        self._batches = self._stream()
         self._pending: list[pa.Table] = []
         self._buffer: pa.Table | None = None
         self._row0 = 0  # global row index of the first row in _buffer
         self._last_clip: str | None = None
         self._exhausted = False
+
+    def _stream(self, batch_size: int = 65536):
+        """Record batches in file order, one row group at a time (no whole-file
+        pre-buffering, so memory stays bounded by the largest clip). With ``start_clip``, a
+        leading run of row groups whose clip_id statistics end before it is skipped unread."""
+        files = [self.path] if self.path.is_file() else sorted(self.path.rglob("*.parquet"))
+        skipping = self.start_clip is not None
+        for f in files:
+            pf = pq.ParquetFile(str(f), pre_buffer=False)
+            first = 0
+            if skipping:
+                col = pf.schema_arrow.get_field_index("clip_id")
+                while first < pf.num_row_groups:
+                    rg = pf.metadata.row_group(first)
+                    st = rg.column(col).statistics
+                    if st is None or not st.has_min_max or not isinstance(st.max, str) \
+                            or st.max >= self.start_clip:
+                        skipping = False
+                        break
+                    self._row0 += rg.num_rows
+                    first += 1
+                if first == pf.num_row_groups:
+                    continue
+            yield from pf.iter_batches(batch_size=batch_size, columns=self.columns,
+                                       row_groups=list(range(first, pf.num_row_groups)))
 
     def _fill(self) -> bool:
         while self._buffer is None or self._buffer.num_rows == 0:
@@ -319,9 +337,15 @@ class CanonicalDataset:
 
         ``clip_ids``, when given, restricts which clips are built (others are read past)."""
         wanted = None if clip_ids is None else set(clip_ids)
-        streams = {n: _TableStream(n, self.paths[n], self._columns(n)) for n in TABLES}
+        start = min(wanted) if wanted else None
+        streams = {n: _TableStream(n, self.paths[n], self._columns(n), start) for n in TABLES}
         known = set(self.clip_ids)
         for cid in self.clip_ids:
+            if start is not None and cid < start:  # before the wanted range: rows may remain
+                for st in streams.values():  # in a partly skipped row group; read past them
+                    if st.peek() == cid:
+                        st.take()
+                continue
             groups: dict[str, tuple[pa.Table, int] | None] = {}
             for name in TABLES:
                 st = streams[name]
@@ -339,6 +363,10 @@ class CanonicalDataset:
             if wanted is not None and cid not in wanted:
                 continue
             yield self._build(cid, groups)
+            if wanted is not None:
+                wanted.discard(cid)
+                if not wanted:
+                    return  # nothing more to build: the rest is not read
         for name in ("vehicle", "ego_poses", "obstacles"):
             head = streams[name].peek()
             if head is not None:

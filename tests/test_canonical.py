@@ -539,3 +539,32 @@ def test_label_coverage_reversed(good):
     with pytest.raises(InputError) as exc:
         load_all(good)
     check_error(exc, p, row=0, field="label_t_max_us")
+
+
+def test_subset_reads_skip_leading_row_groups(tmp_path):
+    """A subset read skips the row groups before its first clip (statistics) and gives the
+    same clips, and the same error rows, as a full read."""
+    from navsim_lite.synthetic import write_synthetic_dataset
+
+    root = tmp_path / "d"
+    write_synthetic_dataset(root, scenarios=("straight", "curve", "oncoming"), repeats=2,
+                            duration_s=5.0)
+    ds = CanonicalDataset(root)
+    full = {c.clip_id: c for c in ds.iter_clips()}
+    wanted = ds.clip_ids[3:5]
+    part = list(ds.iter_clips(clip_ids=wanted))
+    assert [c.clip_id for c in part] == wanted
+    for c in part:
+        ref = full[c.clip_id]
+        np.testing.assert_array_equal(c.obstacles.x, ref.obstacles.x)
+        np.testing.assert_array_equal(c.ego.t_us, ref.ego.t_us)
+    # rows skipped unread still count in error messages: corrupt a later clip's box
+    t = pq.read_table(root / "obstacles.parquet")
+    rows = [i for i, v in enumerate(t.column("clip_id").to_pylist()) if v == wanted[1]]
+    lengths = t.column("length").to_pylist()
+    lengths[rows[2]] = -1.0
+    t = t.set_column(t.schema.get_field_index("length"), "length", pa.array(lengths))
+    pq.write_table(t, root / "obstacles.parquet", row_group_size=50)
+    with pytest.raises(InputError) as exc:
+        list(CanonicalDataset(root).iter_clips(clip_ids=[wanted[1]]))
+    assert exc.value.row == rows[2] and exc.value.field == "length"
