@@ -16,6 +16,7 @@ import hashlib
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -140,6 +141,7 @@ class Clip:
     label_t_min_us: int | None = None
     label_t_max_us: int | None = None
     attrs: dict[str, Any] = field(default_factory=dict)
+    vehicle_issue: str | None = None  # why ``vehicle`` is None although a row exists
 
     @property
     def has_labels(self) -> bool:
@@ -185,6 +187,43 @@ def _check_type(name: str, path: Path, col: str, got: pa.DataType, want: pa.Data
                          file=str(path), field=col)
 
 
+def _parquet_file(path: Path) -> pq.ParquetFile:
+    """Open each file once per process (parsing a footer costs ~2 ms and parts reread often);
+    keyed by size and modification time, so a rewritten file is opened afresh."""
+    st = os.stat(path)
+    return _open_parquet(str(path), st.st_mtime_ns, st.st_size)
+
+
+@lru_cache(maxsize=64)
+def _open_parquet(path: str, mtime_ns: int, size: int) -> pq.ParquetFile:
+    return pq.ParquetFile(path, pre_buffer=False)
+
+
+def _row_group_index(path: Path):
+    files = [path] if path.is_file() else sorted(path.rglob("*.parquet"))
+    return _row_group_index_of(tuple((f, os.stat(f).st_mtime_ns, os.stat(f).st_size)
+                                     for f in files))
+
+
+@lru_cache(maxsize=64)
+def _row_group_index_of(files: tuple) -> tuple[tuple[Path, tuple, tuple], ...]:
+    """Per Parquet file of a table: the max clip_id of each row group (None without
+    statistics) and the row counts, read once from the footers."""
+    out = []
+    for f, _, _ in files:
+        md = _parquet_file(f).metadata
+        col = md.schema.to_arrow_schema().get_field_index("clip_id")
+        maxes, sizes = [], []
+        for g in range(md.num_row_groups):
+            rg = md.row_group(g)
+            st = rg.column(col).statistics
+            ok = st is not None and st.has_min_max and isinstance(st.max, str)
+            maxes.append(st.max if ok else None)
+            sizes.append(rg.num_rows)
+        out.append((f, tuple(maxes), tuple(sizes)))
+    return tuple(out)
+
+
 class _TableStream:
     """Sequential reader of one table that yields ``(clip_id, pyarrow.Table)`` groups in file
     order, checking that rows are grouped and sorted by clip_id."""
@@ -204,28 +243,26 @@ class _TableStream:
 
     def _stream(self, batch_size: int = 65536):
         """Record batches in file order, one row group at a time (no whole-file
-        pre-buffering, so memory stays bounded by the largest clip). With ``start_clip``, a
-        leading run of row groups whose clip_id statistics end before it is skipped unread."""
-        files = [self.path] if self.path.is_file() else sorted(self.path.rglob("*.parquet"))
+        pre-buffering, so memory stays bounded by the largest clip). With ``start_clip``, the
+        leading row groups whose clip_id statistics end before it are skipped unread."""
         skipping = self.start_clip is not None
-        for f in files:
-            pf = pq.ParquetFile(str(f), pre_buffer=False)
+        for f, maxes, sizes in _row_group_index(self.path):
             first = 0
             if skipping:
-                col = pf.schema_arrow.get_field_index("clip_id")
-                while first < pf.num_row_groups:
-                    rg = pf.metadata.row_group(first)
-                    st = rg.column(col).statistics
-                    if st is None or not st.has_min_max or not isinstance(st.max, str) \
-                            or st.max >= self.start_clip:
-                        skipping = False
-                        break
-                    self._row0 += rg.num_rows
+                # leading groups known to end before start_clip (None: no statistics)
+                while first < len(maxes) and maxes[first] is not None \
+                        and maxes[first] < self.start_clip:
+                    self._row0 += sizes[first]
                     first += 1
-                if first == pf.num_row_groups:
+                if first == len(maxes):
                     continue
-            yield from pf.iter_batches(batch_size=batch_size, columns=self.columns,
-                                       row_groups=list(range(first, pf.num_row_groups)))
+                skipping = False
+            pf = _parquet_file(f)
+            if self.start_clip is None:  # a full pass: pyarrow's own batched reader
+                yield from pf.iter_batches(batch_size=batch_size, columns=self.columns)
+                continue
+            for g in range(first, len(maxes)):  # a subset: group by group, so stopping early
+                yield from pf.read_row_group(g, columns=self.columns).to_batches(batch_size)
 
     def _fill(self) -> bool:
         while self._buffer is None or self._buffer.num_rows == 0:
@@ -405,32 +442,22 @@ class CanonicalDataset:
             raise InputError("null value in a required column", file=str(self.paths["clips"]),
                              row=crow, field="source")
         attrs = {c: crow_d.get(c) for c in self.clip_attr_columns}
-        vehicle = self._vehicle(cid, groups["vehicle"])
+        vehicle, vehicle_issue = self._vehicle(cid, groups["vehicle"])
         ego = self._ego(cid, groups["ego_poses"])
         obstacles = self._obstacles(cid, groups["obstacles"])
         return Clip(clip_id=cid, source=str(crow_d["source"]), ego=ego, obstacles=obstacles,
-                    vehicle=vehicle, label_t_min_us=lo, label_t_max_us=hi, attrs=attrs)
+                    vehicle=vehicle, label_t_min_us=lo, label_t_max_us=hi, attrs=attrs,
+                    vehicle_issue=vehicle_issue)
 
-    def _vehicle(self, cid: str, group) -> VehicleGeometry | None:
+    def _vehicle(self, cid: str, group) -> tuple[VehicleGeometry | None, str | None]:
         if group is None:
-            return None
+            return None, None
         tbl, row0 = group
         path = str(self.paths["vehicle"])
         if tbl.num_rows != 1:
             raise InputError(f"clip '{cid}' has {tbl.num_rows} vehicle rows", file=path,
                              row=row0, field="clip_id")
-        d = tbl.to_pylist()[0]
-        for key in ("length", "width", "wheelbase"):
-            v = d[key]
-            if v is None or not np.isfinite(v) or v <= 0:
-                raise InputError(f"vehicle {key} must be a positive finite number, got {v}",
-                                 file=path, row=row0, field=key)
-        lr = d["rear_axle_to_bbox_center"]
-        if lr is None or not np.isfinite(lr):
-            raise InputError(f"rear_axle_to_bbox_center must be finite, got {lr}", file=path,
-                             row=row0, field="rear_axle_to_bbox_center")
-        return VehicleGeometry(float(d["length"]), float(d["width"]), float(d["wheelbase"]),
-                               float(lr), None if d.get("height") is None else float(d["height"]))
+        return vehicle_from_row(tbl.to_pylist()[0], path, None if row0 < 0 else row0)
 
     def _ego(self, cid: str, group) -> EgoPoses:
         path = str(self.paths["ego_poses"])
@@ -482,6 +509,34 @@ class CanonicalDataset:
                          y=cols["y"], yaw=cols["yaw"], length=cols["length"],
                          width=cols["width"], z=cols.get("z"), height=cols.get("height"),
                          source=src)
+
+
+VEHICLE_FIELDS = ("length", "width", "wheelbase", "rear_axle_to_bbox_center")
+
+
+def vehicle_from_row(d: dict, file: str, row: int | None
+                     ) -> tuple[VehicleGeometry | None, str | None]:
+    """Vehicle geometry from one metadata row (any source).
+
+    A required field that is null or NaN means the clip has no usable vehicle metadata: the
+    result is ``(None, reason)`` and the scorer skips the clip with that reason (SPEC A.3).
+    A present but impossible value (infinite, or a non-positive length, width or wheelbase) is
+    bad input: :class:`InputError` naming the file, row and field."""
+    missing = [k for k in VEHICLE_FIELDS
+               if d.get(k) is None or (isinstance(d[k], float) and np.isnan(d[k]))]
+    if missing:
+        return None, f"{', '.join(missing)} missing"
+    for key in VEHICLE_FIELDS:
+        v = float(d[key])
+        positive = key != "rear_axle_to_bbox_center"
+        if not np.isfinite(v) or (positive and v <= 0):
+            what = "a positive finite number" if positive else "finite"
+            raise InputError(f"vehicle {key} must be {what}, got {v}", file=file, row=row,
+                             field=key)
+    h = d.get("height")
+    return VehicleGeometry(float(d["length"]), float(d["width"]), float(d["wheelbase"]),
+                           float(d["rear_axle_to_bbox_center"]),
+                           None if h is None or not np.isfinite(h) else float(h)), None
 
 
 def track_codes(track_id: np.ndarray) -> np.ndarray:

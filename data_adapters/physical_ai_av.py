@@ -44,7 +44,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from . import _rigid
-from .canonical import Clip, EgoPoses, Obstacles, VehicleGeometry
+from .canonical import Clip, EgoPoses, Obstacles, VehicleGeometry, vehicle_from_row
 from .errors import InputError
 
 SOURCE = "physical-ai-av"
@@ -251,10 +251,11 @@ class PhysicalAIAVDataset:
         if self.options["labels"]:
             obstacles, span = self._read_obstacles(clip_id, chunk, track)
         attrs = {"chunk": int(chunk), "velocity_frame": frame_note}
+        vehicle, issue = self._vehicle(clip_id, chunk)
         return Clip(clip_id=clip_id, source=SOURCE, ego=ego, obstacles=obstacles,
-                    vehicle=self._vehicle(clip_id, chunk),
-                    label_t_min_us=None if span is None else span[0],
-                    label_t_max_us=None if span is None else span[1], attrs=attrs)
+                    vehicle=vehicle, label_t_min_us=None if span is None else span[0],
+                    label_t_max_us=None if span is None else span[1], attrs=attrs,
+                    vehicle_issue=issue)
 
     # ---------------------------------------------------------------------------------------
     def _open_member(self, feature: str, clip_id: str, chunk: int,
@@ -368,7 +369,7 @@ class PhysicalAIAVDataset:
                         z=c[:, 2], height=f["size_z"], source=source)
         return obs, (int(t.min()), int(t.max()))
 
-    def _vehicle(self, clip_id: str, chunk: int) -> VehicleGeometry | None:
+    def _vehicle(self, clip_id: str, chunk: int) -> tuple[VehicleGeometry | None, str | None]:
         rows = self._vehicle_cache.get(chunk)
         path = self._chunk_file("vehicle_dimensions", chunk)
         if rows is None:
@@ -394,20 +395,8 @@ class PhysicalAIAVDataset:
                 self._vehicle_cache.popitem(last=False)
         r = rows.get(clip_id)
         if r is None:
-            return None  # the scorer skips the clip and says why
-        for key in VEHICLE_REQUIRED:
-            val = r[key]
-            ok = val is not None and np.isfinite(val) and (
-                val > 0 or key == "rear_axle_to_bbox_center")
-            if not ok:
-                what = "finite number" if key == "rear_axle_to_bbox_center" else \
-                    "positive finite number"
-                raise InputError(f"vehicle {key} must be a {what}, got {val}", file=str(path),
-                                 row=r["_row"], field=key)
-        h = r.get("height")
-        return VehicleGeometry(float(r["length"]), float(r["width"]), float(r["wheelbase"]),
-                               float(r["rear_axle_to_bbox_center"]),
-                               None if h is None else float(h))
+            return None, None  # the scorer skips the clip and says why
+        return vehicle_from_row(r, str(path), r["_row"])
 
     # ---------------------------------------------------------------------------------------
     def fingerprint(self) -> str:

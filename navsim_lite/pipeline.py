@@ -181,7 +181,7 @@ def _runs(sorted_ids: np.ndarray):
 # Worker side ----------------------------------------------------------------------------------
 @dataclass
 class ClipWork:
-    clip: object  # data_adapters.canonical.Clip
+    clip_id: str  # the worker reads the clip itself
     t0_us: np.ndarray
     path_xy: np.ndarray
     speed_xy: np.ndarray
@@ -200,9 +200,13 @@ class PartTask:
 _WORKER: dict = {}
 
 
-def init_worker(engine: str, config: ProtocolConfig) -> None:
-    """Once per worker: build the engine."""
+def init_worker(engine: str, config: ProtocolConfig, data: tuple | None = None) -> None:
+    """Once per worker: build the engine and open the dataset ``data`` = (path, format,
+    reader options); each worker reads the clips of its own parts, so reading scales with the
+    workers instead of being one coordinator's serial pass."""
     _WORKER["engine"] = get_engine(engine, config)
+    if data is not None:
+        _WORKER["data"] = open_dataset(*data)
 
 
 def score_part(task: PartTask) -> dict:
@@ -214,17 +218,24 @@ def score_part(task: PartTask) -> dict:
         eng = _WORKER["engine"]
         timer = getattr(eng, "timer", None)
         before = dict(timer.totals) if timer is not None else {}
+        t_read = time.perf_counter()
+        clips = {c.clip_id: c for c in _WORKER["data"].iter_clips(
+            clip_ids=[w.clip_id for w in task.clips])}
+        read_s = time.perf_counter() - t_read
         for w in task.clips:
-            if task.fail_clip == w.clip.clip_id:
-                cid = w.clip.clip_id
+            if w.clip_id not in clips:
+                raise RunError(f"clip '{w.clip_id}' could not be read from the dataset")
+            if task.fail_clip == w.clip_id:
+                cid = w.clip_id
                 raise RuntimeError(f"injected failure (NAVSIM_LITE_FAIL_CLIP={cid})")
-        jobs = [(w.clip, w.t0_us, w.path_xy, w.speed_xy) for w in task.clips if w.t0_us.size]
+        jobs = [(clips[w.clip_id], w.t0_us, w.path_xy, w.speed_xy) for w in task.clips
+                if w.t0_us.size]
         results = _score_jobs(eng, jobs, task.model)
         tables: list[pa.Table] = []
         failures: list[dict] = []
         k = 0
         for w in task.clips:
-            cid = w.clip.clip_id
+            cid = w.clip_id
             if w.t0_us.size:
                 r, f = results[k]
                 k += 1
@@ -246,7 +257,7 @@ def score_part(task: PartTask) -> dict:
             k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
         write_part(task.spec, scores, fails, task.run_key, extra={"score_s": round(dt, 6)})
         return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
-                "stages": stages, "error": None}
+                "read_s": read_s, "stages": stages, "error": None}
     except Exception as exc:
         msg = str(exc) if isinstance(exc, (InputError, RunError)) else \
             f"{type(exc).__name__}: {exc}"
@@ -352,23 +363,14 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     read_s = [0.0]
 
     def tasks():
-        part_of = {c: p for p in todo for c in p.clip_ids}
-        cur: list[ClipWork] = []
-        it = data.iter_clips(clip_ids=list(part_of))
-        while True:
-            t1 = time.perf_counter()
-            clip = next(it, None)
-            read_s[0] += time.perf_counter() - t1
-            if clip is None:
-                break
-            idx = rows.get(clip.clip_id, empty)
-            path_xy, speed_xy = preds.waypoints(idx)  # read back one row group at a time
-            cur.append(ClipWork(clip, preds.t0_us[idx], path_xy, speed_xy,
-                                missing.get(clip.clip_id, empty)))
-            p = part_of[clip.clip_id]
-            if clip.clip_id == p.clip_ids[-1]:
-                yield PartTask(p, cur, preds.model, run_key, fail_clip)
-                cur = []
+        for p in todo:
+            work = []
+            for cid in p.clip_ids:
+                idx = rows.get(cid, empty)
+                path_xy, speed_xy = preds.waypoints(idx)  # read back one row group at a time
+                work.append(ClipWork(cid, preds.t0_us[idx], path_xy, speed_xy,
+                                     missing.get(cid, empty)))
+            yield PartTask(p, work, preds.model, run_key, fail_clip)
 
     errors: list[dict] = []
     score_cpu = 0.0
@@ -379,14 +381,17 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     if todo:
         pdir.mkdir(parents=True, exist_ok=True)
         with be:
-            for res in be.map_unordered(score_part, tasks(), init_worker, (engine, config)):
+            data_spec = (str(data_path), data_format, data_options)
+            for res in be.map_unordered(score_part, tasks(), init_worker,
+                                        (engine, config, data_spec)):
                 score_cpu += res["score_s"]
+                read_s[0] += res.get("read_s", 0.0)
                 stages.update(res.get("stages") or {})
                 if res["error"] is not None:
                     errors.append(res)
                 elif update is not None:
                     update(res["n_rows"])
-    timings["read_clips_s"] = read_s[0]
+    timings["read_clips_s"] = read_s[0]  # summed over workers
     timings["score_s"] = time.perf_counter() - t_score  # wall, incl. reading clips
     timings["score_cpu_s"] = score_cpu
     if stages:

@@ -16,8 +16,15 @@ from metrics.geometry import lerp_angle, to_frame
 from metrics.types import Boxes
 
 SKIP_NO_VEHICLE = "no vehicle metadata"
+
+
+def vehicle_skip_reason(clip: Clip) -> str:
+    """Why a clip without usable vehicle geometry is skipped."""
+    if clip.vehicle_issue:
+        return f"incomplete vehicle metadata ({clip.vehicle_issue})"
+    return SKIP_NO_VEHICLE
 SKIP_NO_EGO_T0 = "egomotion does not cover t0"
-SKIP_NO_SPEED = "cannot derive a speed at t0 (single egomotion sample)"
+SKIP_NO_SPEED = "cannot derive a speed at t0 (one egomotion sample, no speed or velocity)"
 EGO_SHORT_H = "egomotion does not reach t0+H"
 EGO_SHORT_PATH = "recorded path shorter than Np·spacing"
 
@@ -219,10 +226,10 @@ def ego_future(ego: EgoPoses, t0_us: int, speeds: np.ndarray,
     :class:`ObservationSkipped` when egomotion does not cover t0."""
     if not covers(ego, t0_us):
         raise ObservationSkipped(SKIP_NO_EGO_T0)
-    if len(ego) < 2:
-        raise ObservationSkipped(SKIP_NO_SPEED)
     pose0 = interp_pose(ego, t0_us)
     speed0 = interp_scalar(ego.t_us, speeds, t0_us)
+    if not np.isfinite(speed0):  # only possible with a single sample and no speed columns
+        raise ObservationSkipped(SKIP_NO_SPEED)
     t_end = t0_us + config.num_speed * config.dt_us
 
     def ego_xy(xw, yw):
@@ -249,7 +256,7 @@ def build_scene(clip: Clip, tracks: list[Track], t0_us: int, speeds: np.ndarray,
                 config: ProtocolConfig = DEFAULT) -> Scene:
     """Ego-frame scene of the observation at ``t0_us``; raises :class:`ObservationSkipped`."""
     if clip.vehicle is None:
-        raise ObservationSkipped(SKIP_NO_VEHICLE)
+        raise ObservationSkipped(vehicle_skip_reason(clip))
     fut = ego_future(clip.ego, t0_us, speeds, config)
     boxes = boxes_for_observation(clip, tracks, t0_us, fut.pose0, config)
     return Scene(clip.clip_id, t0_us, fut.pose0, fut.speed0, clip.vehicle, boxes,

@@ -474,7 +474,6 @@ def test_table_rows_not_grouped_by_clip_message(good):
     ("obstacles", "yaw", 5),
     ("obstacles", "track_id", 2),
     ("obstacles", "label_class", 6),
-    ("vehicle", "rear_axle_to_bbox_center", 1),
 ])
 def test_null_in_required_column(good, name, col, row):
     p = rewrite(good, name, lambda t: set_value(t, col, row, None))
@@ -568,3 +567,18 @@ def test_subset_reads_skip_leading_row_groups(tmp_path):
     with pytest.raises(InputError) as exc:
         list(CanonicalDataset(root).iter_clips(clip_ids=[wanted[1]]))
     assert exc.value.row == rows[2] and exc.value.field == "length"
+
+
+@pytest.mark.parametrize("col", ["wheelbase", "rear_axle_to_bbox_center"])
+@pytest.mark.parametrize("value", [None, float("nan")])
+def test_vehicle_row_with_a_missing_field_skips_the_clip(good, col, value):
+    """SPEC A.3: clips without the geometry are skipped with the reason, never an error that
+    stops the run and never scored with made-up numbers."""
+    rewrite(good, "vehicle", lambda t: set_value(t, col, 1, value))
+    ds = CanonicalDataset(good)
+    vrow = pq.read_table(good / "vehicle.parquet").column("clip_id").to_pylist()[1]
+    clip = next(c for c in ds.iter_clips() if c.clip_id == vrow)
+    assert clip.vehicle is None and clip.vehicle_issue == f"{col} missing"
+    from navsim_lite.scene import vehicle_skip_reason
+
+    assert vehicle_skip_reason(clip) == f"incomplete vehicle metadata ({col} missing)"

@@ -134,3 +134,23 @@ def test_touching_boxes_intersect_in_both_engines(engine):
     tab0, _ = eng.score_clip(_touch_clip(0.0, box_x=5.5), t0, path, speed, "m")
     assert tab0.column("n_excluded_t0").to_pylist() == [1]
     assert tab0.column("nc").to_pylist() == [1.0] and tab0.column("ttc").to_pylist() == [1.0]
+
+
+@pytest.mark.parametrize("speed", [5.0, None])
+def test_single_egomotion_sample(speed):
+    """One egomotion sample: scored when its speed is recorded (NC, TTC, C; EP and ADE
+    unavailable), skipped with the reason when no speed can be derived; both engines."""
+    from data_adapters import EgoPoses
+
+    clip = _touch_clip(10.0)
+    clip.ego = EgoPoses(np.array([0]), np.zeros(1), np.zeros(1), np.zeros(1),
+                        speed=None if speed is None else np.array([speed]))
+    t0, path, spd = _straight_preds()
+    tab = compare(clip, t0, path, spd)
+    row = tab.to_pylist()[0]
+    if speed is None:
+        assert row["skip_reason"].startswith("cannot derive a speed at t0")
+    else:
+        assert row["skip_reason"] is None and row["speed_t0"] == 5.0
+        assert row["nc"] == 1.0 and row["ttc"] == 1.0 and row["comfort"] is not None
+        assert row["ep"] is None and row["ade_speed"] is None and row["ade_path"] is None

@@ -26,12 +26,12 @@ from ..scene import (
     EGO_SHORT_PATH,
     SKIP_NO_EGO_T0,
     SKIP_NO_SPEED,
-    SKIP_NO_VEHICLE,
     Pose,
     Scene,
     box_time_offsets,
     clip_tracks,
     sample_speeds,
+    vehicle_skip_reason,
 )
 from ..timing import StageTimer
 
@@ -122,12 +122,12 @@ class FastEngine:
         ego = clip.ego
         skip = np.full(n, None, dtype=object)
         if clip.vehicle is None:
-            skip[:] = SKIP_NO_VEHICLE
+            skip[:] = vehicle_skip_reason(clip)
         else:
             covered = (len(ego) > 0) & (t0_us >= (ego.t_us[0] if len(ego) else 0)) & \
                 (t0_us <= (ego.t_us[-1] if len(ego) else -1))
             skip[~covered] = SKIP_NO_EGO_T0
-            if len(ego) < 2:
+            if len(ego) == 1 and not np.isfinite(sample_speeds(ego)[0]):
                 skip[covered] = SKIP_NO_SPEED
         cols["skip_reason"] = skip
         for m_ in ("nc", "ttc", "ep", "comfort", "pdms"):
