@@ -207,20 +207,21 @@ def _row_group_index(path: Path):
 
 @lru_cache(maxsize=64)
 def _row_group_index_of(files: tuple) -> tuple[tuple[Path, tuple, tuple], ...]:
-    """Per Parquet file of a table: the max clip_id of each row group (None without
+    """Per Parquet file of a table: the min and max clip_id of each row group (None without
     statistics) and the row counts, read once from the footers."""
     out = []
     for f, _, _ in files:
         md = _parquet_file(f).metadata
         col = md.schema.to_arrow_schema().get_field_index("clip_id")
-        maxes, sizes = [], []
+        mins, maxes, sizes = [], [], []
         for g in range(md.num_row_groups):
             rg = md.row_group(g)
             st = rg.column(col).statistics
             ok = st is not None and st.has_min_max and isinstance(st.max, str)
+            mins.append(st.min if ok else None)
             maxes.append(st.max if ok else None)
             sizes.append(rg.num_rows)
-        out.append((f, tuple(maxes), tuple(sizes)))
+        out.append((f, tuple(mins), tuple(maxes), tuple(sizes)))
     return tuple(out)
 
 
@@ -229,11 +230,12 @@ class _TableStream:
     order, checking that rows are grouped and sorted by clip_id."""
 
     def __init__(self, name: str, path: Path, columns: list[str],
-                 start_clip: str | None = None) -> None:
+                 start_clip: str | None = None, end_clip: str | None = None) -> None:
         self.name = name
         self.path = path
         self.columns = columns
         self.start_clip = start_clip
+        self.end_clip = end_clip
         self._batches = self._stream()
         self._pending: list[pa.Table] = []
         self._buffer: pa.Table | None = None
@@ -243,26 +245,25 @@ class _TableStream:
 
     def _stream(self, batch_size: int = 65536):
         """Record batches in file order, one row group at a time (no whole-file
-        pre-buffering, so memory stays bounded by the largest clip). With ``start_clip``, the
-        leading row groups whose clip_id statistics end before it are skipped unread."""
-        skipping = self.start_clip is not None
-        for f, maxes, sizes in _row_group_index(self.path):
-            first = 0
-            if skipping:
-                # leading groups known to end before start_clip (None: no statistics)
-                while first < len(maxes) and maxes[first] is not None \
-                        and maxes[first] < self.start_clip:
-                    self._row0 += sizes[first]
-                    first += 1
-                if first == len(maxes):
-                    continue
-                skipping = False
+        pre-buffering, so memory stays bounded by the largest clip). With ``start_clip`` (and
+        ``end_clip``), only the row groups whose clip_id statistics overlap that range are
+        read, in one call per file."""
+        for f, mins, maxes, sizes in _row_group_index(self.path):
             pf = _parquet_file(f)
             if self.start_clip is None:  # a full pass: pyarrow's own batched reader
                 yield from pf.iter_batches(batch_size=batch_size, columns=self.columns)
                 continue
-            for g in range(first, len(maxes)):  # a subset: group by group, so stopping early
-                yield from pf.read_row_group(g, columns=self.columns).to_batches(batch_size)
+            groups = []
+            for g, (lo, hi, n) in enumerate(zip(mins, maxes, sizes)):
+                if hi is not None and hi < self.start_clip and not groups:
+                    self._row0 += n  # skipped unread, still counted for error rows
+                    continue
+                if lo is not None and self.end_clip is not None and lo > self.end_clip:
+                    break
+                groups.append(g)
+            if groups:
+                yield from pf.read_row_groups(groups, columns=self.columns).to_batches(
+                    batch_size)
 
     def _fill(self) -> bool:
         while self._buffer is None or self._buffer.num_rows == 0:
@@ -375,7 +376,9 @@ class CanonicalDataset:
         ``clip_ids``, when given, restricts which clips are built (others are read past)."""
         wanted = None if clip_ids is None else set(clip_ids)
         start = min(wanted) if wanted else None
-        streams = {n: _TableStream(n, self.paths[n], self._columns(n), start) for n in TABLES}
+        end = max(wanted) if wanted else None
+        streams = {n: _TableStream(n, self.paths[n], self._columns(n), start, end)
+                   for n in TABLES}
         known = set(self.clip_ids)
         for cid in self.clip_ids:
             if start is not None and cid < start:  # before the wanted range: rows may remain
