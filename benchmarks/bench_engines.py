@@ -116,7 +116,7 @@ def main() -> None:
         print(f"fast engine end to end (load + score + write): {e2e['n']} obs in "
               f"{e2e['wall_s']:.2f} s = {e2e['obs_per_s']:,.0f} obs/s per core")
         for k, v in e2e["timings"].items():
-            if k.endswith("_s") and isinstance(v, float):
+            if k.endswith("_s") and k != "observations_per_s" and isinstance(v, float):
                 print(f"    {k:<22} {v:8.3f} s")
 
         nf, tf, sf = per_stage("fast", data, preds, args.ref_clips)
