@@ -52,7 +52,8 @@ __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
 
 MISSING_REASON = "no prediction"  # skip_reason of a listed observation without a prediction
-DEFAULT_PART_OBS = 500  # observations per part (whole clips; a clip is never split)
+DEFAULT_PART_OBS = 1000  # observations per part (whole clips; a clip is never split); the fast
+# engine batches a part's clips, and 1,000 is where the batching stops paying (~15 % over 500)
 
 
 def open_dataset(path: str | os.PathLike, fmt: str = "auto", options: dict | None = None):
