@@ -195,8 +195,8 @@ def _parquet_file(path: Path) -> pq.ParquetFile:
 
 
 @lru_cache(maxsize=64)
-def _open_parquet(path: str, mtime_ns: int, size: int) -> pq.ParquetFile:
-    return pq.ParquetFile(path, pre_buffer=False)
+def _open_parquet(path: str, mtime_ns: int, size: int) -> pq.ParquetFile:  # noqa: ARG001
+    return pq.ParquetFile(path, pre_buffer=False)  # (mtime, size) only key the cache
 
 
 def _row_group_index(path: Path):

@@ -257,8 +257,7 @@ class FastEngine:
         out = []
         for i in np.flatnonzero(fail):
             out.append(self._failure(clip, rows[i], i, cols, t0, x0, y0, yaw0, v0, roll, boxes,
-                                     tracks, polys, ep_ref, ep_n, has_h, exp_x, exp_y, path,
-                                     speed, model))
+                                     polys, ep_ref, ep_n, has_h, exp_x, exp_y, path, speed))
         tm.lap("comfort/EP/ADE")
         return out
 
@@ -639,8 +638,8 @@ class FastEngine:
         return {"nc": nc, "ttc": ttc, "cols": cols}
 
     # ---------------------------------------------------------------------------------------
-    def _failure(self, clip, row, i, cols, t0, x0, y0, yaw0, v0, roll, B, tracks, polys, ep_ref,
-                 ep_n, has_h, exp_x, exp_y, path, speed, model) -> dict:
+    def _failure(self, clip, row, i, cols, t0, x0, y0, yaw0, v0, roll, B, polys, ep_ref, ep_n,
+                 has_h, exp_x, exp_y, path, speed) -> dict:
         """Failure detail row through the shared ``results.failure_row``."""
         cfg = self.config
         rear_x, rear_y, yaw, cg_x, cg_y, v = roll
