@@ -285,9 +285,11 @@ class FastEngine:
         vel[:, 0] = v
         errors: list[np.ndarray] = []
         win = cfg.integral_window
+        path_w, speed_w = self._waypoints(path), self._waypoints(speed)
         for i in range(K):
-            rx, ry = cgx - lr * np.cos(psi), cgy - lr * np.sin(psi)
-            delta = self._steering(path, speed, rx, ry, psi, v, L)
+            cp, sp = np.cos(psi), np.sin(psi)
+            rx, ry = cgx - lr * cp, cgy - lr * sp
+            delta = self._steering(path_w, speed_w, rx, ry, cp, sp, v, L)
             tan_d = np.tan(delta)
             beta = np.arctan(lr * tan_d / L)
             cos_b = np.cos(beta)
@@ -317,32 +319,45 @@ class FastEngine:
             vel[:, i + 1] = v
         return rear_x, rear_y, yaw, cg_x, cg_y, vel
 
-    def _pursuit(self, wps, x, y, yaw, lookahead):
-        """Batched ``pure_pursuit_target``: (found, alpha, d)."""
-        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-        dx = wps[:, :, 0] - x[:, None]
-        dy = wps[:, :, 1] - y[:, None]
-        lx = c * dx + s * dy
-        ly = -s * dx + c * dy
-        usable = np.isfinite(lx) & np.isfinite(ly) & (lx > 0.0)
+    @staticmethod
+    def _waypoints(wps: np.ndarray):
+        """(x, y, finite) as contiguous (m, K) arrays, prepared once per rollout."""
+        wx = np.ascontiguousarray(wps[:, :, 0])
+        wy = np.ascontiguousarray(wps[:, :, 1])
+        return wx, wy, np.isfinite(wx) & np.isfinite(wy)
+
+    @staticmethod
+    def _pursuit(wps, x, y, c, s, lookahead):
+        """Batched ``pure_pursuit_target`` for rear axles (x, y) with heading (cos, sin) = (c, s):
+        (found, alpha, d). Same arithmetic as the reference (``c·dy − s·dx`` equals
+        ``−s·dx + c·dy`` exactly); a finite waypoint gives a finite vehicle-frame point."""
+        wx, wy, finite = wps
+        dx = wx - x[:, None]
+        dy = wy - y[:, None]
+        cc, ss = c[:, None], s[:, None]
+        lx = cc * dx + ss * dy
+        ly = cc * dy - ss * dx
+        usable = finite & (lx > 0.0)
         dist = np.hypot(lx, ly)
         reach = usable & (dist >= lookahead[:, None])
-        any_reach = reach.any(axis=1)
-        j_reach = np.argmax(reach, axis=1)
-        j_far = np.argmax(np.where(usable, dist, -np.inf), axis=1)
-        jsel = np.where(any_reach, j_reach, j_far)
-        r = np.arange(wps.shape[0])
+        r = np.arange(wx.shape[0])
+        jsel = np.argmax(reach, axis=1)
+        far = ~reach[r, jsel]  # nothing reaches the lookahead: the farthest usable one
+        if far.any():
+            jf = np.argmax(np.where(usable[far], dist[far], -np.inf), axis=1)
+            jsel[far] = jf
         alpha = np.arctan2(ly[r, jsel], lx[r, jsel])
         return usable.any(axis=1), alpha, dist[r, jsel]
 
-    def _steering(self, path, speed, x, y, yaw, v, L):
+    def _steering(self, path, speed, x, y, c, s, v, L):
         cfg = self.config
         lookahead = np.maximum(cfg.min_lookahead_m, cfg.lookahead_time_s * v)
-        f1, alpha, d = self._pursuit(path, x, y, yaw, lookahead)
+        f1, alpha, d = self._pursuit(path, x, y, c, s, lookahead)
         f2 = f1.copy()
         if not f1.all():  # fall back to the speed waypoints where the path has no usable point
             r = np.flatnonzero(~f1)
-            f2[r], alpha[r], d[r] = self._pursuit(speed[r], x[r], y[r], yaw[r], lookahead[r])
+            sub = tuple(a[r] for a in speed)
+            f2[r], alpha[r], d[r] = self._pursuit(sub, x[r], y[r], c[r], s[r], lookahead[r])
         delta = np.arctan(2.0 * L * np.sin(alpha) / np.maximum(d, cfg.min_lookahead_m))
         delta = np.where(f1 | f2, delta, 0.0)
         if cfg.max_steer_rad is not None:
