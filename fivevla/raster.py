@@ -22,7 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .targets import _wrap, interpolate_pose, world_to_ego
+from metrics.geometry import wrap_angle
+
+from .targets import interpolate_pose, world_to_ego
 
 
 @dataclass(frozen=True)
@@ -70,7 +72,7 @@ class TrackIndex:
             near = k if w < 0.5 else k + 1
             rows.append((self.x[k] + w * (self.x[k + 1] - self.x[k]),
                          self.y[k] + w * (self.y[k + 1] - self.y[k]),
-                         self.yaw[k] + w * _wrap(self.yaw[k + 1] - self.yaw[k]),
+                         self.yaw[k] + w * wrap_angle(self.yaw[k + 1] - self.yaw[k]),
                          self.length[near], self.width[near]))
         return np.asarray(rows, dtype=np.float64).reshape(-1, 5)
 
@@ -104,7 +106,7 @@ def _fill_boxes(img: np.ndarray, boxes_ego: np.ndarray, cfg: RasterConfig,
 def _boxes_to_ego(boxes: np.ndarray, pose: np.ndarray) -> np.ndarray:
     out = boxes.copy()
     out[:, :2] = world_to_ego(boxes[:, :2], pose)
-    out[:, 2] = _wrap(boxes[:, 2] - pose[2])
+    out[:, 2] = wrap_angle(boxes[:, 2] - pose[2])
     return out
 
 

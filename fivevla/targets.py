@@ -24,6 +24,7 @@ import numpy as np
 
 from metrics.config import DEFAULT
 from metrics.displacement import path_ground_truth
+from metrics.geometry import wrap_angle
 from navsim_lite.scene import ego_future, interp_scalar, sample_speeds
 
 
@@ -37,10 +38,6 @@ class NavigationConfig:
     scale_m: float = 1.5
     clip_m: float = 8.0
     perturb: bool = True
-
-
-def _wrap(a: np.ndarray | float) -> np.ndarray:
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def covers(t_us: np.ndarray, t_query_us: int) -> bool:
@@ -60,7 +57,7 @@ def interpolate_pose(ego, t_us: int | np.ndarray) -> np.ndarray:
     w = np.where(span > 0, (t - ts[i]) / np.where(span > 0, span, 1.0), 0.0)
     x = ego.x[i] + w * (ego.x[j] - ego.x[i])
     y = ego.y[i] + w * (ego.y[j] - ego.y[i])
-    yaw = _wrap(ego.yaw[i] + w * _wrap(ego.yaw[j] - ego.yaw[i]))
+    yaw = wrap_angle(ego.yaw[i] + w * wrap_angle(ego.yaw[j] - ego.yaw[i]))
     return np.stack([x, y, yaw], axis=-1)
 
 

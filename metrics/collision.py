@@ -29,10 +29,12 @@ def excluded_at_t0(rollout: Rollout, boxes: Boxes) -> np.ndarray:
     return _track_hits(ex, ey, ec, es, rollout, boxes, boxes.row(0))
 
 
-def contacts(rollout: Rollout, boxes: Boxes, config: ProtocolConfig = DEFAULT) -> np.ndarray:
+def contacts(rollout: Rollout, boxes: Boxes, config: ProtocolConfig = DEFAULT,
+             excluded: np.ndarray | None = None) -> np.ndarray:
     """(Ns+1, N) bool: raw ego/obstacle intersections at each rollout step k = 1..Ns
-    (row 0 is all False), for tracks not excluded at t0."""
-    excluded = excluded_at_t0(rollout, boxes)
+    (row 0 is all False), for tracks not excluded at t0 (``excluded``, computed when None)."""
+    if excluded is None:
+        excluded = excluded_at_t0(rollout, boxes)
     out = np.zeros((rollout.num_steps + 1, boxes.num_tracks), dtype=bool)
     for k in range(1, rollout.num_steps + 1):
         ex, ey, ec, es = _ego_box_at(rollout, k)

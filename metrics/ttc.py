@@ -25,7 +25,7 @@ def time_to_collision(rollout: Rollout, boxes: Boxes,
     if not boxes.covers(0, horizon_us + max(config.ttc_offsets_us)):
         return MetricResult.unavailable("labels do not cover [t0, t0+H+0.9 s]")
     excluded = excluded_at_t0(rollout, boxes)
-    touched = np.cumsum(contacts(rollout, boxes, config), axis=0) > 0  # at or before step k
+    touched = np.cumsum(contacts(rollout, boxes, config, excluded), axis=0) > 0  # at or before step k
     for k in range(1, rollout.num_steps + 1):
         v = rollout.speed[k]
         if v < config.ttc_min_speed_mps:

@@ -46,7 +46,7 @@ from .parts import (
     write_manifest,
     write_part,
 )
-from .results import FAILURES_SCHEMA, METRIC_COLUMNS, SCORES_SCHEMA, skipped_row
+from .results import FAILURES_SCHEMA, METRIC_COLUMNS, REASON_COLUMNS, SCORES_SCHEMA, skipped_row
 
 __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
@@ -499,11 +499,7 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
     skipped = _value_counts(skip_col.filter(pc.is_valid(skip_col)))
     scored = pc.is_null(skip_col)
     unavailable: dict[str, dict[str, int]] = {}
-    reason_col = {"nc": "nc_reason", "ttc": "ttc_reason", "ep": "ep_reason",
-                  "comfort": "comfort_reason", "pdms": "pdms_reason",
-                  "ade_speed": "speed_de_reason", "fde_speed": "speed_de_reason",
-                  "ade_path": "path_de_reason", "fde_path": "path_de_reason"}
-    for m, rc in reason_col.items():
+    for m, rc in REASON_COLUMNS.items():
         missing = pc.and_(scored, pa.array(np.isnan(cols[m])))
         unavailable[m] = _value_counts(scores.column(rc).filter(missing))
     summary = {

@@ -51,6 +51,11 @@ FAILURES_SCHEMA = pa.schema([
 
 METRIC_COLUMNS = ("nc", "ttc", "ep", "comfort", "pdms", "ade_speed", "fde_speed", "ade_path",
                   "fde_path")
+# The column that says why each metric is null (ADE and FDE share one).
+REASON_COLUMNS = {"nc": "nc_reason", "ttc": "ttc_reason", "ep": "ep_reason",
+                  "comfort": "comfort_reason", "pdms": "pdms_reason",
+                  "ade_speed": "speed_de_reason", "fde_speed": "speed_de_reason",
+                  "ade_path": "path_de_reason", "fde_path": "path_de_reason"}
 
 
 def skipped_row(clip_id: str, t0_us: int, model: str | None, reason: str) -> dict[str, Any]:

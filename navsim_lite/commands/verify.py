@@ -17,13 +17,13 @@ from metrics.pdms import combine_pdms_arrays
 from ..errors import RunError
 from ..parts import file_sha256
 from ..pipeline import MISSING_REASON, _float_col, config_from_dict, summarize
+from ..results import REASON_COLUMNS
 
 # Stored PDMS and the recomputed value may differ by float rounding only if an engine used an
 # algebraically equal but differently ordered formula; anything above this is a real change.
 PDMS_TOL = 1e-12
 SCORES = ("nc", "ttc", "ep", "comfort", "pdms")
-REASON = {"nc": "nc_reason", "ttc": "ttc_reason", "ep": "ep_reason",
-          "comfort": "comfort_reason", "pdms": "pdms_reason"}
+REASON = REASON_COLUMNS
 TIMING_KEYS = ("timings_s", "command")
 
 
