@@ -62,7 +62,7 @@ OPTIONAL: dict[str, list[tuple[str, pa.DataType]]] = {
     "clips": [("label_t_min_us", _I64), ("label_t_max_us", _I64)],
     "vehicle": [("height", _F64)],
     "ego_poses": [("z", _F64), ("vx", _F64), ("vy", _F64), ("speed", _F64)],
-    "obstacles": [("z", _F64), ("height", _F64), ("source", _STR)],
+    "obstacles": [("z", _F64), ("height", _F64), ("vx", _F64), ("vy", _F64), ("source", _STR)],
 }
 
 
@@ -110,6 +110,8 @@ class Obstacles:
     width: np.ndarray
     z: np.ndarray | None = None
     height: np.ndarray | None = None
+    vx: np.ndarray | None = None  # recorded world-frame velocity, m/s (NaN where null)
+    vy: np.ndarray | None = None
     source: np.ndarray | None = None
 
     def __len__(self) -> int:
@@ -511,7 +513,7 @@ class CanonicalDataset:
         return Obstacles(t_us=cols["t_us"], track_id=track, label_class=cls, x=cols["x"],
                          y=cols["y"], yaw=cols["yaw"], length=cols["length"],
                          width=cols["width"], z=cols.get("z"), height=cols.get("height"),
-                         source=src)
+                         vx=cols.get("vx"), vy=cols.get("vy"), source=src)
 
 
 VEHICLE_FIELDS = ("length", "width", "wheelbase", "rear_axle_to_bbox_center")
@@ -629,7 +631,7 @@ def write_dataset(root: str | os.PathLike, clips: Iterable[Clip]) -> int:
                     "clips": _schema("clips", ["label_t_min_us", "label_t_max_us"], extra),
                     "vehicle": _schema("vehicle", ["height"]),
                     "ego_poses": _schema("ego_poses", ["z", "vx", "vy", "speed"]),
-                    "obstacles": _schema("obstacles", ["z", "height", "source"]),
+                    "obstacles": _schema("obstacles", ["z", "height", "vx", "vy", "source"]),
                 }
                 for name in TABLES:
                     writers[name] = pq.ParquetWriter(str(tmp[name]), schemas[name])
@@ -685,6 +687,8 @@ def _clip_tables(c: Clip) -> dict[str, dict[str, list]]:
             "length": o.length[order], "width": o.width[order],
             "z": _opt(None if o.z is None else o.z[order], no),
             "height": _opt(None if o.height is None else o.height[order], no),
+            "vx": _opt(None if o.vx is None else o.vx[order], no),
+            "vy": _opt(None if o.vy is None else o.vy[order], no),
             "source": [None] * no if o.source is None else [
                 None if s is None else str(s) for s in o.source[order]]}
     return {"clips": clips, "vehicle": vehicle, "ego_poses": ego, "obstacles": obst}

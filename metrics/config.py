@@ -7,6 +7,8 @@ import hashlib
 import json
 from dataclasses import dataclass
 
+import numpy as np
+
 PROTOCOL_NAME = "navsim-lite adapted PDMS (FIVE-VLA NAVSIM-style, non-reactive)"
 
 
@@ -31,8 +33,14 @@ class ProtocolConfig:
     max_decel_mps2: float | None = None
     max_steer_rad: float | None = None
     # A.4 boxes
-    max_track_gap_s: float = 0.5
+    max_track_gap_s: float | None = None  # None: adaptive per clip (see track_gap_limit)
+    track_gap_min_s: float = 0.5  # adaptive limit g = max(min, factor × median interval)
+    track_gap_factor: float = 1.5
     stopped_speed_mps: float = 0.005
+    # A.4 ego self-detections removed before scoring
+    self_detection_min_obs: int = 3
+    self_detection_radius_m: float = 1.0
+    self_detection_share: float = 0.5  # removed when strictly more than this share is close
     # A.5 metrics
     ttc_offsets_s: tuple[float, ...] = (0.0, 0.3, 0.6, 0.9)
     ttc_min_speed_mps: float = 0.005
@@ -59,6 +67,8 @@ class ProtocolConfig:
         for name in ("num_speed", "substeps", "integral_window"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
+        if self.max_track_gap_s is not None and not self.max_track_gap_s > 0:
+            raise ValueError(f"max_track_gap_s must be > 0 (or None), got {self.max_track_gap_s}")
 
     @property
     def horizon_s(self) -> float:
@@ -67,6 +77,19 @@ class ProtocolConfig:
     @property
     def dt_us(self) -> int:
         return int(round(self.speed_dt_s * 1e6))
+
+    def track_gap_limit_us(self, intervals_us) -> float:
+        """Gap limit (µs) of a clip whose same-track observation intervals are
+        ``intervals_us``: the explicit ``max_track_gap_s`` when set, else
+        max(track_gap_min_s, track_gap_factor × median interval) (the minimum when no track
+        has two observations). A float: compared as ``interval > limit``."""
+        if self.max_track_gap_s is not None:
+            return float(round(self.max_track_gap_s * 1e6))
+        floor = float(round(self.track_gap_min_s * 1e6))
+        if len(intervals_us) == 0:
+            return floor
+        median = float(np.median(np.asarray(intervals_us, dtype=np.float64)))
+        return max(floor, self.track_gap_factor * median)
 
     @property
     def ttc_offsets_us(self) -> tuple[int, ...]:

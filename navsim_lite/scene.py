@@ -122,6 +122,8 @@ class Track:
     yaw: np.ndarray
     length: np.ndarray
     width: np.ndarray
+    vx: np.ndarray  # recorded world-frame velocity (m/s); NaN where not recorded
+    vy: np.ndarray
 
 
 def clip_tracks(clip: Clip) -> list[Track]:
@@ -135,33 +137,60 @@ def clip_tracks(clip: Clip) -> list[Track]:
     order = np.lexsort((o.t_us, codes))  # by track, then time
     sorted_codes = codes[order]
     starts = np.flatnonzero(np.concatenate([[True], sorted_codes[1:] != sorted_codes[:-1]]))
+    nan = np.full(len(o), np.nan)
+    vx = nan if o.vx is None else o.vx
+    vy = nan if o.vy is None else o.vy
     for a, b in zip(starts, np.append(starts[1:], len(order))):
         rows = order[a:b]
         classes, counts = np.unique(o.label_class[rows].astype(str), return_counts=True)
         tracks.append(Track(str(o.track_id[rows[0]]), str(classes[np.argmax(counts)]),
                             o.t_us[rows], o.x[rows], o.y[rows], o.yaw[rows], o.length[rows],
-                            o.width[rows]))
+                            o.width[rows], vx[rows], vy[rows]))
     return tracks
 
 
-def track_state(tr: Track, t_us: int, max_gap_us: int):
-    """World-frame box of a track at ``t_us`` and its speed, or None when absent.
+def track_gap_limit_us(tracks: list[Track], config: ProtocolConfig = DEFAULT) -> float:
+    """The clip's track gap limit in µs (docs/protocol.md, "Recorded traffic"): the explicit
+    ``max_track_gap_s`` when set, else max(0.5 s, 1.5 × the median interval between consecutive
+    observations of the same track, pooled over all tracks of the clip)."""
+    intervals = [np.diff(tr.t_us) for tr in tracks if len(tr.t_us) > 1]
+    pooled = np.concatenate(intervals) if intervals else np.zeros(0, dtype=np.int64)
+    return config.track_gap_limit_us(pooled)
+
+
+def track_speed(tr: Track, t_us: int, j: int) -> float:
+    """Obstacle speed (m/s) at ``t_us`` for the "stopped" rule, with ``j`` the index of the last
+    observation at or before ``t_us``. Over the consecutive observations t_a ≤ t < t_b (the last
+    pair at the final observation): the norm of the linearly interpolated recorded velocity when
+    vx and vy are finite at both ends, else |c(t_b) − c(t_a)| / (t_b − t_a). A single
+    observation: the norm of its recorded velocity when finite, else 0."""
+    t = tr.t_us
+    if len(t) == 1:
+        v = float(np.hypot(tr.vx[0], tr.vy[0]))
+        return v if np.isfinite(v) else 0.0
+    a = min(j, len(t) - 2)
+    if np.isfinite(tr.vx[a]) and np.isfinite(tr.vy[a]) and np.isfinite(tr.vx[a + 1]) \
+            and np.isfinite(tr.vy[a + 1]):
+        w = (t_us - t[a]) / (t[a + 1] - t[a])
+        return float(np.hypot(tr.vx[a] + w * (tr.vx[a + 1] - tr.vx[a]),
+                              tr.vy[a] + w * (tr.vy[a + 1] - tr.vy[a])))
+    return float(np.hypot(tr.x[a + 1] - tr.x[a], tr.y[a + 1] - tr.y[a])
+                 / ((t[a + 1] - t[a]) * 1e-6))
+
+
+def track_state(tr: Track, t_us: int, max_gap_us: float):
+    """World-frame box of a track at ``t_us`` and its speed (:func:`track_speed`), or None when
+    absent.
 
     Centre linear, yaw on the shortest arc, size from the nearest observation (the earlier one
     on a tie). Absent before the first and after the last observation, and strictly between two
-    observations more than ``max_gap_us`` apart. Speed is |Δcentre|/Δt over the consecutive
-    observations t_a ≤ t < t_b (the last pair at the final observation; 0 for a single one)."""
+    observations more than ``max_gap_us`` apart."""
     t = tr.t_us
     n = len(t)
     j = int(np.searchsorted(t, t_us, side="right")) - 1
     if j < 0 or (j == n - 1 and t_us > t[j]):
         return None
-    if n == 1:
-        speed = 0.0
-    else:
-        a = min(j, n - 2)
-        speed = float(np.hypot(tr.x[a + 1] - tr.x[a], tr.y[a + 1] - tr.y[a])
-                      / ((t[a + 1] - t[a]) * 1e-6))
+    speed = track_speed(tr, t_us, j)
     if t_us == t[j]:
         return tr.x[j], tr.y[j], tr.yaw[j], tr.length[j], tr.width[j], speed
     if t[j + 1] - t[j] > max_gap_us:
@@ -190,7 +219,7 @@ def boxes_for_observation(clip: Clip, tracks: list[Track], t0_us: int, pose0: Po
     m, n = len(offsets), len(tracks)
     present = np.zeros((m, n), dtype=bool)
     arrs = {k: np.full((m, n), np.nan) for k in ("x", "y", "yaw", "length", "width", "speed")}
-    gap_us = int(round(config.max_track_gap_s * 1e6))
+    gap_us = track_gap_limit_us(tracks, config)
     for jn, tr in enumerate(tracks):
         for i, off in enumerate(offsets):
             st = track_state(tr, t0_us + int(off), gap_us)

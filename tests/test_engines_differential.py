@@ -154,3 +154,39 @@ def test_single_egomotion_sample(speed):
         assert row["skip_reason"] is None and row["speed_t0"] == 5.0
         assert row["nc"] == 1.0 and row["ttc"] == 1.0 and row["comfort"] is not None
         assert row["ep"] is None and row["ade_speed"] is None and row["ade_path"] is None
+
+
+@pytest.mark.parametrize("position", ["first", "middle", "last"])
+def test_single_observation_track_anywhere_in_the_track_order(position):
+    """A track seen once (a cone, a flicker) first, in the middle or last in track order, with
+    and without a recorded velocity: both engines agree (the fast engine used to index past
+    the end of its track arrays when the last track had one row)."""
+    from data_adapters import Obstacles
+
+    clip = _touch_clip(10.0)
+    o = clip.obstacles
+    name = {"first": "a", "middle": "bm", "last": "z"}[position]
+    others = [("b", 20.0, 3.0), ("c", 30.0, -3.0)]
+    t, ids, xs, ys = [], [], [], []
+    for tid, x0, y0 in others:
+        t.append(o.t_us)
+        ids += [tid] * len(o.t_us)
+        xs.append(np.full(len(o.t_us), x0))
+        ys.append(np.full(len(o.t_us), y0))
+    t.append(np.array([300_000]))
+    ids.append(name)
+    xs.append(np.array([12.0]))
+    ys.append(np.array([0.0]))
+    tt = np.concatenate(t)
+    order = np.argsort(tt, kind="stable")
+    n = len(tt)
+    vx = np.where(np.array(ids) == name, 0.001, np.nan)
+    clip.obstacles = Obstacles(tt[order], np.array(ids, dtype=object)[order],
+                               np.array(["car"] * n, dtype=object), np.concatenate(xs)[order],
+                               np.concatenate(ys)[order], np.zeros(n), np.full(n, 4.0),
+                               np.full(n, 2.0), vx=vx[order], vy=np.zeros(n))
+    i = np.arange(1, 31, dtype=float)
+    wp = np.stack([i, np.zeros(30)], -1)
+    t0 = np.array([0, 100_000, 200_000], dtype=np.int64)
+    tab = compare(clip, t0, np.repeat(wp[None], 3, 0), np.repeat(wp[None], 3, 0))
+    assert tab.num_rows == 3

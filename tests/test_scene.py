@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from data_adapters import Clip, EgoPoses, Obstacles, VehicleGeometry
+from metrics import DEFAULT
 from navsim_lite.scene import (
     SKIP_NO_EGO_T0,
     SKIP_NO_VEHICLE,
@@ -13,18 +14,21 @@ from navsim_lite.scene import (
     clip_tracks,
     interp_pose,
     sample_speeds,
+    track_gap_limit_us,
     track_state,
 )
 
 CAR = VehicleGeometry(4.8, 1.9, 2.9, 1.4)
 
 
-def tr(t_s, x, y=None, yaw=None, length=None):
+def tr(t_s, x, y=None, yaw=None, length=None, vx=None, vy=None):
     t = np.asarray(np.round(np.asarray(t_s) * 1e6), dtype=np.int64)
     n = len(t)
     return Track("a", "car", t, np.asarray(x, float), np.zeros(n) if y is None else np.asarray(y),
                  np.zeros(n) if yaw is None else np.asarray(yaw, float),
-                 np.full(n, 4.0) if length is None else np.asarray(length, float), np.full(n, 2.0))
+                 np.full(n, 4.0) if length is None else np.asarray(length, float), np.full(n, 2.0),
+                 np.full(n, np.nan) if vx is None else np.asarray(vx, float),
+                 np.full(n, np.nan) if vy is None else np.asarray(vy, float))
 
 
 GAP = 500_000
@@ -66,6 +70,39 @@ def test_size_from_the_nearest_observation():
 def test_single_observation_track_has_zero_speed():
     st = track_state(tr([1.0], [5.0]), 1_000_000, GAP)
     assert st[5] == 0.0 and track_state(tr([1.0], [5.0]), 1_100_000, GAP) is None
+
+
+def test_recorded_velocity_is_interpolated_for_the_speed():
+    # Centres 2 m apart in 0.4 s (5 m/s by positions) but the recorded velocity says 1 → 3 m/s
+    # along x and 0 → 4 along y: at 0.1 s (w = 1/4) v = (1.5, 1.0), speed = hypot(1.5, 1).
+    t = tr([0.0, 0.4], [0.0, 2.0], vx=[1.0, 3.0], vy=[0.0, 4.0])
+    assert track_state(t, 100_000, GAP)[5] == pytest.approx(np.hypot(1.5, 1.0), abs=1e-15)
+    assert track_state(t, 400_000, GAP)[5] == pytest.approx(5.0)  # last pair at its end: v_b
+    # A null at either end of the pair falls back to the positions (5 m/s).
+    half = tr([0.0, 0.4], [0.0, 2.0], vx=[1.0, np.nan], vy=[0.0, 4.0])
+    assert track_state(half, 100_000, GAP)[5] == pytest.approx(5.0)
+
+
+def test_single_observation_speed_from_its_recorded_velocity():
+    assert track_state(tr([1.0], [5.0], vx=[0.003], vy=[0.004]), 1_000_000, GAP)[5] == \
+        pytest.approx(0.005)
+    assert track_state(tr([1.0], [5.0], vx=[np.nan], vy=[0.004]), 1_000_000, GAP)[5] == 0.0
+
+
+def test_adaptive_gap_limit():
+    cfg = DEFAULT
+    ten_hz = [tr(np.arange(0, 3.01, 0.1), np.zeros(31))]
+    assert track_gap_limit_us(ten_hz, cfg) == 500_000.0  # 1.5 × 0.1 s < 0.5 s floor
+    # 2 Hz keyframes with jitter: intervals 0.45, 0.50, 0.55, 0.50 s → median 0.5 → g = 0.75 s.
+    key = [tr([0.0, 0.45, 0.95, 1.50, 2.00], np.zeros(5)), tr([7.0], [1.0])]
+    assert track_gap_limit_us(key, cfg) == 750_000.0
+    assert track_state(key[0], 1_200_000, track_gap_limit_us(key, cfg)) is not None
+    assert track_state(key[0], 1_200_000, GAP) is None  # the fixed 0.5 s limit drops it
+    # Pooled over tracks: intervals 0.1 ×3 and 1.0 ×2 → median 0.1 → floor 0.5 s.
+    pooled = [tr([0.0, 0.1, 0.2, 0.3], np.zeros(4)), tr([0.0, 1.0, 2.0], np.zeros(3))]
+    assert track_gap_limit_us(pooled, cfg) == 500_000.0
+    assert track_gap_limit_us([tr([1.0], [0.0])], cfg) == 500_000.0  # no pair: the floor
+    assert track_gap_limit_us(key, cfg.replace(max_track_gap_s=0.3)) == 300_000.0  # explicit
 
 
 def ego(t_s, x, yaw=None, **kw):

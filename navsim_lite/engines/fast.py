@@ -31,6 +31,7 @@ from ..scene import (
     box_time_offsets,
     clip_tracks,
     sample_speeds,
+    track_gap_limit_us,
     vehicle_skip_reason,
 )
 from ..timing import StageTimer
@@ -480,8 +481,7 @@ class FastEngine:
         offsets = box_time_offsets(cfg)
         m, M = len(t0), len(offsets)
         uniq, inv = np.unique(t0[:, None] + offsets[None, :], return_inverse=True)
-        gap_us = int(round(cfg.max_track_gap_s * 1e6))
-        W = _tracks_at(tracks, uniq, gap_us)
+        W = _tracks_at(tracks, uniq, track_gap_limit_us(tracks, cfg))
         W["inv"] = inv.reshape(m, M)
         W["t_us"] = offsets
         W["track_id"] = np.array([t.track_id for t in tracks], dtype=object)
@@ -698,7 +698,7 @@ def _project(ref: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
     return s[r, k] + u[r, k] * seg[r, k]
 
 
-def _tracks_at(tracks, q: np.ndarray, gap_us: int) -> dict[str, np.ndarray]:
+def _tracks_at(tracks, q: np.ndarray, gap_us: float) -> dict[str, np.ndarray]:
     """Vectorised ``scene.track_state`` of every track at sorted times ``q`` (world frame):
     arrays (U, N). One search over all tracks: each row is keyed by (track, time)."""
     U, N = len(q), len(tracks)
@@ -707,7 +707,8 @@ def _tracks_at(tracks, q: np.ndarray, gap_us: int) -> dict[str, np.ndarray]:
     if N == 0:
         return W
     cat = lambda name: np.concatenate([getattr(tr, name) for tr in tracks])  # noqa: E731
-    T, X, Y, YAW, LEN, WID = (cat(k) for k in ("t_us", "x", "y", "yaw", "length", "width"))
+    T, X, Y, YAW, LEN, WID, VX, VY = (cat(k) for k in ("t_us", "x", "y", "yaw", "length",
+                                                       "width", "vx", "vy"))
     cnt = np.array([len(tr.t_us) for tr in tracks], dtype=np.int64)
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
     t_min = int(T.min())
@@ -724,10 +725,17 @@ def _tracks_at(tracks, q: np.ndarray, gap_us: int) -> dict[str, np.ndarray]:
     inside = (j >= 0) & ~((j == n_ - 1) & (qq > T[gc]))
     exact = inside & (qq == T[gc])
     ga = start[None, :] + np.clip(np.minimum(jc, n_ - 2), 0, None)
+    gb = start[None, :] + np.minimum(ga - start[None, :] + 1, n_ - 1)  # = ga for 1-row tracks
     g1 = start[None, :] + np.minimum(jc + 1, n_ - 1)
     with np.errstate(invalid="ignore", divide="ignore"):  # unused where a track has 1 row
-        speed = np.hypot(X[ga + 1] - X[ga], Y[ga + 1] - Y[ga]) / ((T[ga + 1] - T[ga]) * 1e-6)
-        speed = np.where(n_ == 1, 0.0, speed)
+        pos_speed = np.hypot(X[gb] - X[ga], Y[gb] - Y[ga]) / ((T[gb] - T[ga]) * 1e-6)
+        wv = (qq - T[ga]) / (T[gb] - T[ga])
+        vel_speed = np.hypot(VX[ga] + wv * (VX[gb] - VX[ga]), VY[ga] + wv * (VY[gb] - VY[ga]))
+        has_v = np.isfinite(VX[ga]) & np.isfinite(VY[ga]) & np.isfinite(VX[gb]) \
+            & np.isfinite(VY[gb])
+        speed = np.where(has_v, vel_speed, pos_speed)
+        single = np.hypot(VX[ga], VY[ga])
+        speed = np.where(n_ == 1, np.where(np.isfinite(single), single, 0.0), speed)
         between = inside & ~exact & ((T[g1] - T[gc]) <= gap_us)
         w = (qq - T[gc]) / (T[g1] - T[gc])
         ix = X[gc] + w * (X[g1] - X[gc])
