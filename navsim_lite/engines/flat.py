@@ -1,0 +1,133 @@
+"""The clips of one engine call as flat arrays for the kernels: egomotion of all clips
+concatenated (clip c owns rows ``ego_lo[c]:ego_hi[c]``), tracks of all clips concatenated in
+each clip's track order (``scene.clip_tracks``: sorted track id, rows by time), per-clip
+vehicle, label coverage and track gap limit (``scene.track_gap_limit_us``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from data_adapters.canonical import Clip, track_codes
+from metrics.config import ProtocolConfig
+
+from ..scene import sample_speeds, vehicle_skip_reason
+
+_I64 = np.int64
+
+
+class FlatClips:
+    def __init__(self, clips: list[Clip], config: ProtocolConfig) -> None:
+        self.config = config
+        nc = len(clips)
+        self.clip_ids = np.array([c.clip_id for c in clips], dtype=object)
+        self.has_vehicle = np.array([c.vehicle is not None for c in clips], dtype=bool)
+        self.vehicle_reason = np.array([None if c.vehicle is not None else
+                                        vehicle_skip_reason(c) for c in clips], dtype=object)
+        veh = [c.vehicle for c in clips]
+        self.wheelbase = np.array([v.wheelbase if v else np.nan for v in veh], dtype=float)
+        self.lr = np.array([v.rear_axle_to_bbox_center if v else np.nan for v in veh],
+                           dtype=float)
+        self.length = np.array([v.length if v else np.nan for v in veh], dtype=float)
+        self.width = np.array([v.width if v else np.nan for v in veh], dtype=float)
+        self.has_labels = np.array([c.has_labels for c in clips], dtype=bool)
+        self.label_lo = np.array([int(c.label_t_min_us) if c.has_labels else 0 for c in clips],
+                                 dtype=_I64)
+        self.label_hi = np.array([int(c.label_t_max_us) if c.has_labels else 0 for c in clips],
+                                 dtype=_I64)
+        # Egomotion
+        n_ego = np.array([len(c.ego) for c in clips], dtype=_I64)
+        self.ego_lo = np.concatenate([[0], np.cumsum(n_ego)[:-1]]).astype(_I64) if nc else \
+            np.zeros(0, _I64)
+        self.ego_hi = self.ego_lo + n_ego
+
+        def cat(arrs, dtype=np.float64):
+            return np.ascontiguousarray(np.concatenate(arrs) if arrs else np.zeros(0), dtype)
+
+        self.E_t = cat([c.ego.t_us for c in clips], _I64)
+        self.E_x = cat([c.ego.x for c in clips])
+        self.E_y = cat([c.ego.y for c in clips])
+        self.E_yaw = cat([c.ego.yaw for c in clips])
+        self.E_v = cat([sample_speeds(c.ego) if len(c.ego) else np.zeros(0) for c in clips])
+        # Tracks
+        parts = [_clip_tracks(c) for c in clips]
+        n_tr = np.array([len(p["cnt"]) for p in parts], dtype=_I64)
+        self.track_lo = np.concatenate([[0], np.cumsum(n_tr)[:-1]]).astype(_I64) if nc else \
+            np.zeros(0, _I64)
+        self.track_hi = self.track_lo + n_tr
+        rows = np.array([len(p["T"]) for p in parts], dtype=_I64)
+        row0 = np.concatenate([[0], np.cumsum(rows)[:-1]]).astype(_I64) if nc else rows
+        for k in ("T", "X", "Y", "YAW", "LEN", "WID", "VX", "VY"):
+            setattr(self, k, cat([p[k] for p in parts], _I64 if k == "T" else np.float64))
+        self.cnt = cat([p["cnt"] for p in parts], _I64)
+        self.start = cat([p["start"] + r for p, r in zip(parts, row0)], _I64)
+        self.t_first = self.T[self.start] if len(self.cnt) else np.zeros(0, _I64)
+        self.t_last = self.T[self.start + self.cnt - 1] if len(self.cnt) else np.zeros(0, _I64)
+        self.track_id = np.concatenate([p["track_id"] for p in parts]) if nc else \
+            np.zeros(0, object)
+        self.label_class = np.concatenate([p["label_class"] for p in parts]) if nc else \
+            np.zeros(0, object)
+        self.gap_us = np.array([config.track_gap_limit_us(p["intervals"]) for p in parts],
+                               dtype=np.float64)
+        self._track_clip = np.repeat(np.arange(nc, dtype=_I64), n_tr)
+
+    def clip_of_track(self, tracks: np.ndarray) -> int:
+        """The clip index of tracks (all of one clip); 0 when there are none."""
+        return int(self._track_clip[tracks[0]]) if len(tracks) else 0
+
+    def alive_tracks(self, obs_clip: np.ndarray, t0: np.ndarray, t_max: int):
+        """Tracks alive in a window of observations, per clip of the window: first observation
+        ≤ the clip's last t0 + ``t_max`` and last ≥ its first t0. Returns (tracks in track
+        order per clip, and per observation the range [lo, hi) of its clip's tracks)."""
+        a_lo = np.zeros(len(t0), dtype=_I64)
+        a_hi = np.zeros(len(t0), dtype=_I64)
+        pieces = []
+        pos = 0
+        for c in np.unique(obs_clip):
+            sel = obs_clip == c
+            lo_t, hi_t = int(t0[sel].min()), int(t0[sel].max()) + t_max
+            tr = np.arange(self.track_lo[c], self.track_hi[c], dtype=_I64)
+            tr = tr[(self.t_first[tr] <= hi_t) & (self.t_last[tr] >= lo_t)]
+            pieces.append(tr)
+            a_lo[sel], a_hi[sel] = pos, pos + len(tr)
+            pos += len(tr)
+        alive = np.concatenate(pieces) if pieces else np.zeros(0, _I64)
+        return np.ascontiguousarray(alive, dtype=_I64), a_lo, a_hi
+
+
+def _clip_tracks(clip: Clip) -> dict:
+    """``scene.clip_tracks`` as flat arrays: tracks in sorted track-id order, each track's rows
+    by time; the class is the track's most frequent one (ties: alphabetically first)."""
+    o = clip.obstacles
+    n = len(o)
+    if n == 0:
+        z = np.zeros(0)
+        return {"T": np.zeros(0, _I64), "X": z, "Y": z, "YAW": z, "LEN": z, "WID": z, "VX": z,
+                "VY": z, "cnt": np.zeros(0, _I64), "start": np.zeros(0, _I64),
+                "track_id": np.zeros(0, object), "label_class": np.zeros(0, object),
+                "intervals": np.zeros(0, _I64)}
+    codes = track_codes(o.track_id)
+    order = np.lexsort((o.t_us, codes))
+    sc = codes[order]
+    first = np.concatenate([[True], sc[1:] != sc[:-1]])
+    starts = np.flatnonzero(first).astype(_I64)
+    cnt = np.diff(np.append(starts, n)).astype(_I64)
+    trk = np.cumsum(first) - 1  # track number of each sorted row
+    classes, cls_code = np.unique(np.asarray(o.label_class, dtype=object).astype(str),
+                                  return_inverse=True)
+    pair = trk * len(classes) + cls_code[order]
+    up, counts = np.unique(pair, return_counts=True)
+    ut, uc = up // len(classes), up % len(classes)
+    best = np.lexsort((uc, -counts, ut))  # per track: most frequent, then the first class
+    keep = np.concatenate([[True], ut[best][1:] != ut[best][:-1]])
+    label = classes[uc[best][keep]].astype(object)
+    nan = np.full(n, np.nan)
+    T = np.asarray(o.t_us, dtype=_I64)[order]
+    d = np.diff(T)
+    intervals = d[~first[1:]]
+    return {"T": T, "X": o.x[order], "Y": o.y[order], "YAW": o.yaw[order],
+            "LEN": o.length[order], "WID": o.width[order],
+            "VX": (nan if o.vx is None else o.vx)[order],
+            "VY": (nan if o.vy is None else o.vy)[order], "cnt": cnt, "start": starts,
+            "track_id": np.array([str(t) for t in o.track_id[order[starts]]], dtype=object),
+            "label_class": np.array([str(c) for c in label], dtype=object),
+            "intervals": intervals}

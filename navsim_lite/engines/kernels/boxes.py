@@ -1,0 +1,131 @@
+"""Obstacle boxes at the times the metrics need (docs/protocol.md, "Recorded traffic"), the
+kernel form of ``scene.track_state`` / ``scene.track_speed`` / ``scene.boxes_for_observation``.
+
+Tracks are flat arrays (all observations of all tracks, each track's rows contiguous and sorted
+by time): ``T`` (µs), ``X``, ``Y``, ``YAW`` (world frame, box centre), ``LEN``, ``WID``, recorded
+velocity ``VX``, ``VY`` (NaN where absent); track n is rows ``start[n] : start[n] + cnt[n]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+TWO_PI = 2.0 * np.pi
+
+
+@njit(cache=True)
+def wrap(a):
+    """``metrics.geometry.wrap_angle``: radians to [-π, π)."""
+    return (a + np.pi) % TWO_PI - np.pi
+
+
+@njit(cache=True)
+def search_right(t, lo, hi, q):
+    """First index i in [lo, hi) with t[i] > q (``np.searchsorted(..., side="right")``)."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if t[mid] <= q:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
+def search_left(t, lo, hi, q):
+    """First index i in [lo, hi) with t[i] >= q (``side="left"``)."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if t[mid] < q:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
+def track_speed(T, X, Y, VX, VY, a0, n, q, j):
+    """Obstacle speed (m/s) at ``q`` for the "stopped" rule; track rows a0 .. a0 + n − 1, ``j``
+    the row (local index) of the last observation at or before q."""
+    if n == 1:
+        v = math.hypot(VX[a0], VY[a0])
+        return v if math.isfinite(v) else 0.0
+    a = a0 + (j if j < n - 2 else n - 2)
+    if math.isfinite(VX[a]) and math.isfinite(VY[a]) and math.isfinite(VX[a + 1]) \
+            and math.isfinite(VY[a + 1]):
+        w = (q - T[a]) / (T[a + 1] - T[a])
+        return math.hypot(VX[a] + w * (VX[a + 1] - VX[a]), VY[a] + w * (VY[a + 1] - VY[a]))
+    return math.hypot(X[a + 1] - X[a], Y[a + 1] - Y[a]) / ((T[a + 1] - T[a]) * 1e-6)
+
+
+@njit(cache=True)
+def track_state(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, q, gap_us, out):
+    """World-frame box of the track at ``q`` into ``out`` = (x, y, yaw, length, width, speed);
+    False when absent (before the first, after the last observation, or strictly inside a gap
+    longer than ``gap_us``). Centre linear, yaw on the shortest arc, size from the nearest
+    observation (the earlier on a tie)."""
+    j = search_right(T, a0, a0 + n, q) - 1 - a0
+    if j < 0 or (j == n - 1 and q > T[a0 + j]):
+        return False
+    g = a0 + j
+    speed = track_speed(T, X, Y, VX, VY, a0, n, q, j)
+    if q == T[g]:
+        out[0], out[1], out[2], out[3], out[4], out[5] = X[g], Y[g], YAW[g], LEN[g], WID[g], speed
+        return True
+    if T[g + 1] - T[g] > gap_us:
+        return False
+    w = (q - T[g]) / (T[g + 1] - T[g])
+    near = g if (q - T[g]) <= (T[g + 1] - q) else g + 1
+    out[0] = X[g] + w * (X[g + 1] - X[g])
+    out[1] = Y[g] + w * (Y[g + 1] - Y[g])
+    out[2] = YAW[g] + w * wrap(YAW[g + 1] - YAW[g])
+    out[3], out[4], out[5] = LEN[near], WID[near], speed
+    return True
+
+
+@njit(cache=True)
+def ego_frame_states(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, t0, offsets, gap_us, x0, y0, yaw0,
+                     c0, s0, present, bx, by, byaw, bc, bs, bl, bw, bv):
+    """One track's boxes at t0 + each offset, in the ego frame of the pose (x0, y0, yaw0) with
+    (c0, s0) = (cos yaw0, sin yaw0): rows of the output arrays (one per offset); also the
+    box heading's cos/sin as the SAT test uses them."""
+    st = np.empty(6)
+    for i in range(offsets.shape[0]):
+        if not track_state(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, t0 + offsets[i], gap_us, st):
+            present[i] = False
+            continue
+        dx = st[0] - x0
+        dy = st[1] - y0
+        present[i] = True
+        bx[i] = c0 * dx + s0 * dy
+        by[i] = -s0 * dx + c0 * dy
+        yw = st[2] - yaw0
+        byaw[i] = yw
+        bc[i] = math.cos(yw)
+        bs[i] = math.sin(yw)
+        bl[i], bw[i], bv[i] = st[3], st[4], st[5]
+
+
+@njit(cache=True)
+def boxes_at(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, tracks, q, gap_us, x0, y0, yaw0):
+    """Boxes of ``tracks`` at the one time ``q`` in the ego frame of (x0, y0, yaw0) (for the
+    failure details): present (N,), x, y, yaw, length, width (N,) (NaN where absent)."""
+    N = tracks.shape[0]
+    present = np.zeros(N, dtype=np.bool_)
+    out = np.full((5, N), np.nan)
+    c0, s0 = math.cos(yaw0), math.sin(yaw0)
+    st = np.empty(6)
+    for i in range(N):
+        n = tracks[i]
+        if track_state(T, X, Y, YAW, LEN, WID, VX, VY, start[n], cnt[n], q, gap_us, st):
+            dx = st[0] - x0
+            dy = st[1] - y0
+            present[i] = True
+            out[0, i] = c0 * dx + s0 * dy
+            out[1, i] = -s0 * dx + c0 * dy
+            out[2, i] = st[2] - yaw0
+            out[3, i], out[4, i] = st[3], st[4]
+    return present, out

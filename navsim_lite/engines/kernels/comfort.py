@@ -1,0 +1,95 @@
+"""Comfort (docs/protocol.md, "C"): Savitzky–Golay kinematics of the simulated speed and
+unwrapped heading and the four checks, one observation at a time. The filter taps are
+``metrics.savgol_coefficients`` (passed in), applied tap by tap in the order of
+``metrics.comfort.savgol_apply``; the heading is unwrapped as ``np.unwrap`` does."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+TWO_PI = 2.0 * np.pi
+# bits of the failed checks, in metrics.comfort.CHECKS order
+A_LONG_LOWER, A_LONG_UPPER, A_LAT, YAW_RATE = 1, 2, 4, 8
+
+
+@njit(cache=True)
+def unwrap(p):
+    """``np.unwrap`` (period 2π, discontinuity π) of a 1-D series."""
+    n = p.shape[0]
+    up = p.copy()
+    cum = 0.0
+    for i in range(1, n):
+        dd = p[i] - p[i - 1]
+        ddmod = (dd - (-np.pi)) % TWO_PI + (-np.pi)
+        if ddmod == -np.pi and dd > 0:
+            ddmod = np.pi
+        corr = ddmod - dd
+        if abs(dd) < np.pi:
+            corr = 0.0
+        cum += corr
+        up[i] = p[i] + cum
+    return up
+
+
+@njit(cache=True)
+def _apply(series, taps, j):
+    """Centre-sample estimate at window start j: taps summed one by one."""
+    acc = taps[0] * series[j]
+    for q in range(1, taps.shape[0]):
+        acc = acc + taps[q] * series[j + q]
+    return acc
+
+
+@njit(cache=True)
+def comfort(active, yaw, v, taps_s, taps_d, a_long_min, a_long_max, a_lat_max, yaw_rate_max,
+            yaw_rate_min_speed, max_violations, out_val, out_failed, out_facts):
+    """C for each ``active`` observation from its Ns simulated samples (rollout columns 1..Ns).
+    Writes ``out_val`` (1/0), ``out_failed`` (bits of the failed checks) and ``out_facts`` =
+    (min a_long, max a_long, max |a_lat|, max checked |yaw rate| (NaN: none checked))."""
+    ns = v.shape[1] - 1
+    w = taps_s.shape[0]
+    n = ns - w + 1
+    for o in prange(v.shape[0]):
+        if not active[o]:
+            continue
+        spd = v[o, 1:].copy()
+        hd = unwrap(yaw[o, 1:].copy())
+        n_lo = n_hi = n_lat = n_yaw = 0
+        lmin, lmax, latmax, ymax = np.inf, -np.inf, -np.inf, -np.inf
+        any_yaw = False
+        for j in range(n):
+            vs = _apply(spd, taps_s, j)
+            al = _apply(spd, taps_d, j)
+            yr = _apply(hd, taps_d, j)
+            lat = vs * yr
+            if al < a_long_min:
+                n_lo += 1
+            if al > a_long_max:
+                n_hi += 1
+            if abs(lat) > a_lat_max:
+                n_lat += 1
+            gated = vs > yaw_rate_min_speed
+            if gated and abs(yr) > yaw_rate_max:
+                n_yaw += 1
+            lmin = al if j == 0 or al < lmin or math.isnan(al) else lmin
+            lmax = al if j == 0 or al > lmax or math.isnan(al) else lmax
+            latmax = abs(lat) if j == 0 or abs(lat) > latmax or math.isnan(lat) else latmax
+            if gated:
+                ymax = abs(yr) if not any_yaw or abs(yr) > ymax or math.isnan(yr) else ymax
+                any_yaw = True
+        failed = 0
+        if n_lo > max_violations:
+            failed |= A_LONG_LOWER
+        if n_hi > max_violations:
+            failed |= A_LONG_UPPER
+        if n_lat > max_violations:
+            failed |= A_LAT
+        if n_yaw > max_violations:
+            failed |= YAW_RATE
+        out_val[o] = 0.0 if failed else 1.0
+        out_failed[o] = failed
+        out_facts[o, 0], out_facts[o, 1], out_facts[o, 2] = lmin, lmax, latmax
+        out_facts[o, 3] = ymax if any_yaw else np.nan

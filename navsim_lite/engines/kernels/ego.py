@@ -1,0 +1,210 @@
+"""The recorded ego around each observation (docs/protocol.md, "Frames", "ADE/FDE", "EP"): the
+pose and speed at t0, the expert speed waypoints and the path ground truth with their ADE/FDE,
+and EP's projection onto the recorded path. Kernel forms of ``scene.interp_pose``,
+``scene.ego_future``, ``metrics.displacement`` and ``metrics.progress``, one observation at a
+time.
+
+Egomotion is flat arrays ``t`` (µs), ``x``, ``y``, ``yaw`` (world, rear axle) and the per-sample
+speed ``spd`` (``scene.sample_speeds``); an observation's clip owns rows ``lo[o] : hi[o]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .boxes import search_left, search_right, wrap
+
+OK, NO_EGO_T0, NO_SPEED = 0, 1, 2  # ego_at_t0 codes
+EP_OK, EP_SHORT_H, EP_STILL = 0, 1, 2  # ego_progress codes
+
+
+@njit(cache=True)
+def interp_pose(t, x, y, yaw, lo, hi, q):
+    """Rear-axle pose at q (t[lo] ≤ q ≤ t[hi − 1]): position linear, yaw on the shortest arc."""
+    j = search_right(t, lo, hi, q) - 1
+    if j == hi - 1:
+        return x[j], y[j], yaw[j]
+    w = (q - t[j]) / (t[j + 1] - t[j])
+    return (x[j] + w * (x[j + 1] - x[j]), y[j] + w * (y[j + 1] - y[j]),
+            yaw[j] + w * wrap(yaw[j + 1] - yaw[j]))
+
+
+@njit(cache=True)
+def ego_at_t0(t, x, y, yaw, spd, lo, hi, t0, out_pose, out_code):
+    """Pose (x0, y0, yaw0) and recorded speed at t0 for each observation into ``out_pose``
+    (m, 4); ``out_code``: OK, NO_EGO_T0 (egomotion does not cover t0) or NO_SPEED."""
+    for o in prange(t0.shape[0]):
+        a, b, q = lo[o], hi[o], t0[o]
+        if b <= a or q < t[a] or q > t[b - 1]:
+            out_code[o] = NO_EGO_T0
+            continue
+        px, py, pyaw = interp_pose(t, x, y, yaw, a, b, q)
+        j = search_right(t, a, b, q) - 1
+        if j == b - 1:
+            v = spd[j]
+        else:
+            w = (q - t[j]) / (t[j + 1] - t[j])
+            v = spd[j] + w * (spd[j + 1] - spd[j])
+        out_pose[o, 0], out_pose[o, 1], out_pose[o, 2], out_pose[o, 3] = px, py, pyaw, v
+        out_code[o] = OK if math.isfinite(v) else NO_SPEED
+
+
+@njit(cache=True)
+def _to_ego(px, py, x0, y0, c0, s0):
+    dx = px - x0
+    dy = py - y0
+    return c0 * dx + s0 * dy, -s0 * dx + c0 * dy
+
+
+@njit(cache=True)
+def displacement(t, x, y, yaw, lo, hi, active, t0, pose, dt_us, speed_wps, path_wps,
+                 num_path, spacing_m, out):
+    """ADE/FDE of the speed waypoints against the recorded rear axle at t0 + iΔ (NaN when the
+    egomotion does not reach t0 + H) and of the path waypoints against the path ground truth:
+    the polyline of the t0 position and every later sample, repeated positions dropped,
+    interpolated at i·spacing (NaN when shorter than Np·spacing). ``out`` (m, 4)."""
+    ns = speed_wps.shape[1]
+    need = num_path * spacing_m
+    for o in prange(t0.shape[0]):
+        out[o, :] = np.nan
+        if not active[o]:
+            continue
+        a, b = lo[o], hi[o]
+        x0, y0, yaw0 = pose[o, 0], pose[o, 1], pose[o, 2]
+        c0, s0 = math.cos(yaw0), math.sin(yaw0)
+        if t0[o] + ns * dt_us <= t[b - 1]:
+            acc = 0.0
+            err = 0.0
+            for i in range(1, ns + 1):
+                px, py, _ = interp_pose(t, x, y, yaw, a, b, t0[o] + i * dt_us)
+                ex, ey = _to_ego(px, py, x0, y0, c0, s0)
+                err = math.hypot(speed_wps[o, i - 1, 0] - ex, speed_wps[o, i - 1, 1] - ey)
+                acc += err
+            out[o, 0], out[o, 1] = acc / ns, err
+        # Path ground truth: arc length along [t0 position, later samples] up to Np·spacing.
+        first = search_right(t, a, b, t0[o])
+        cap = b - first + 1
+        sx, sy, ss = np.empty(cap), np.empty(cap), np.empty(cap)
+        px, py = _to_ego(x0, y0, x0, y0, c0, s0)
+        sx[0], sy[0], ss[0] = px, py, 0.0
+        nk = 1
+        s = 0.0
+        lx, ly = px, py
+        for g in range(first, b):
+            if s >= need:
+                break
+            qx, qy = _to_ego(x[g], y[g], x0, y0, c0, s0)
+            s_new = s + math.hypot(qx - lx, qy - ly)
+            lx, ly = qx, qy
+            if s_new > s:  # drop repeated positions (no arc length gained)
+                sx[nk], sy[nk], ss[nk] = qx, qy, s_new
+                nk += 1
+            s = s_new
+        if s < need:
+            continue
+        acc = 0.0
+        err = 0.0
+        for i in range(1, num_path + 1):
+            qs = spacing_m * i
+            j = search_right(ss, 0, nk, qs) - 1
+            if j == nk - 1 or ss[j] == qs:
+                gx, gy = sx[j], sy[j]
+            else:
+                gx = _interp(ss, sx, j, qs)
+                gy = _interp(ss, sy, j, qs)
+            err = math.hypot(path_wps[o, i - 1, 0] - gx, path_wps[o, i - 1, 1] - gy)
+            acc += err
+        out[o, 2], out[o, 3] = acc / num_path, err
+
+
+@njit(cache=True)
+def _interp(xp, fp, j, q):
+    """``np.interp`` between samples j and j + 1."""
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    r = slope * (q - xp[j]) + fp[j]
+    if math.isnan(r):
+        r = slope * (q - xp[j + 1]) + fp[j + 1]
+        if math.isnan(r) and fp[j] == fp[j + 1]:
+            r = fp[j]
+    return r
+
+
+@njit(cache=True)
+def _project(px_, py_, n, p0, p1):
+    """``metrics.geometry.project_to_polyline``: arc length of the nearest point (first
+    minimum) of the polyline (px_, py_)[:n] to (p0, p1)."""
+    best = np.inf
+    kbest = 0
+    s = 0.0
+    s_best = 0.0
+    u_best = 0.0
+    seg_best = 0.0
+    for k in range(n - 1):
+        abx = px_[k + 1] - px_[k]
+        aby = py_[k + 1] - py_[k]
+        denom = abx * abx + aby * aby
+        apx = p0 - px_[k]
+        apy = p1 - py_[k]
+        u = (apx * abx + apy * aby) / denom if denom > 0 else 0.0
+        if u < 0.0:
+            u = 0.0
+        elif u > 1.0:
+            u = 1.0
+        qx = px_[k] + u * abx
+        qy = py_[k] + u * aby
+        d2 = (qx - p0) * (qx - p0) + (qy - p1) * (qy - p1)
+        if k == 0 or d2 < best or (math.isnan(d2) and not math.isnan(best)):
+            best, kbest, s_best, u_best, seg_best = d2, k, s, u, denom
+        s = s + math.hypot(abx, aby)
+    _ = kbest
+    return s_best + u_best * math.sqrt(seg_best)
+
+
+@njit(cache=True)
+def ego_progress(t, x, y, yaw, lo, hi, active, t0, pose, horizon_us, rear_x, rear_y, first,
+                 min_length, out_code, out):
+    """EP per observation: the recorded rear-axle polyline [t0, samples strictly inside,
+    t0 + H] (ego frame), the projections of the rollout's rear axle at step ``first`` (1: the
+    paper, 0: the origin) and at the last step; ``out`` (m, 3) = (EP, progress m, reference
+    length m); ``out_code``: EP_OK, EP_SHORT_H or EP_STILL (length < ``min_length``)."""
+    K = rear_x.shape[1] - 1
+    for o in prange(t0.shape[0]):
+        out[o, :] = np.nan
+        if not active[o]:
+            continue
+        a, b = lo[o], hi[o]
+        t_end = t0[o] + horizon_us
+        if t_end > t[b - 1]:
+            out_code[o] = EP_SHORT_H
+            continue
+        x0, y0, yaw0 = pose[o, 0], pose[o, 1], pose[o, 2]
+        c0, s0 = math.cos(yaw0), math.sin(yaw0)
+        g0 = search_right(t, a, b, t0[o])
+        g1 = search_left(t, a, b, t_end)
+        n = max(g1 - g0, 0) + 2
+        px_, py_ = np.empty(n), np.empty(n)
+        px, py, _ = interp_pose(t, x, y, yaw, a, b, t0[o])
+        px_[0], py_[0] = _to_ego(px, py, x0, y0, c0, s0)
+        for g in range(g0, g1):
+            px_[g - g0 + 1], py_[g - g0 + 1] = _to_ego(x[g], y[g], x0, y0, c0, s0)
+        px, py, _ = interp_pose(t, x, y, yaw, a, b, t_end)
+        px_[n - 1], py_[n - 1] = _to_ego(px, py, x0, y0, c0, s0)
+        length = 0.0
+        for k in range(n - 1):
+            length = length + math.hypot(px_[k + 1] - px_[k], py_[k + 1] - py_[k])
+        out[o, 2] = length
+        if length < min_length:
+            out_code[o] = EP_STILL
+            continue
+        s0_ = _project(px_, py_, n, rear_x[o, first], rear_y[o, first])
+        s1_ = _project(px_, py_, n, rear_x[o, K], rear_y[o, K])
+        d = s1_ - s0_
+        progress = d if d > 0.0 else 0.0
+        r = progress / length
+        r = r if r > 0.0 else 0.0
+        out[o, 0] = r if r < 1.0 else 1.0
+        out[o, 1] = progress
+        out_code[o] = EP_OK
