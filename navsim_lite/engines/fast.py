@@ -41,7 +41,7 @@ from .kernels import contacts as kn
 from .kernels import ego as ke
 from .kernels.rollout import simulate_batch
 
-DEFAULT_WINDOW_OBS = 256  # observations per window: bounds the per-window arrays
+DEFAULT_WINDOW_OBS = 1024  # observations per window: bounds the per-window arrays
 _NO_LABELS = "no obstacle labels"
 _NC_COVER = "labels do not cover [t0, t0+H]"
 _TTC_COVER = "labels do not cover [t0, t0+H+0.9 s]"
@@ -207,12 +207,11 @@ class FastEngine:
         ttc_ok = nc_ok & (lab_hi >= H_us + max(cfg.ttc_offsets_us))
         alive, a_lo, a_hi = fc.alive_tracks(sc, st0, int(self._offsets[-1]))
         res = np.empty((m, 12), dtype=np.int64)
-        spare = np.empty((m, 1))
         kn.nc_ttc(fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY, fc.start, fc.cnt,
-                  fc.t_first, fc.t_last, fc.gap_us[sc], alive, a_lo, a_hi, nc_ok, st0,
+                  fc.t_first, fc.t_last, fc.r_track, fc.gap_us[sc], alive, a_lo, a_hi, nc_ok, st0,
                   spose[:, 0], spose[:, 1], spose[:, 2], cg_x, cg_y, yaw, v, fc.length[sc],
                   fc.width[sc], self._offsets, self._step_row, self._ttc_row, self._ttc_dt,
-                  cfg.stopped_speed_mps, cfg.ttc_min_speed_mps, res, spare)
+                  cfg.stopped_speed_mps, cfg.ttc_min_speed_mps, res)
         nc = np.where(nc_ok, res[:, 1].astype(np.float64), np.nan)
         ttc = np.where(ttc_ok, res[:, 8].astype(np.float64), np.nan)
         cols.set_float("nc", rows, nc, nc_ok)

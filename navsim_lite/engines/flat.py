@@ -6,6 +6,7 @@ vehicle, label coverage and track gap limit (``scene.track_gap_limit_us``)."""
 from __future__ import annotations
 
 import numpy as np
+import pyarrow as pa
 
 from data_adapters.canonical import Clip, track_codes
 from metrics.config import ProtocolConfig
@@ -62,6 +63,9 @@ class FlatClips:
         self.start = cat([p["start"] + r for p, r in zip(parts, row0)], _I64)
         self.t_first = self.T[self.start] if len(self.cnt) else np.zeros(0, _I64)
         self.t_last = self.T[self.start + self.cnt - 1] if len(self.cnt) else np.zeros(0, _I64)
+        half_diag = np.hypot(0.5 * self.LEN, 0.5 * self.WID)
+        self.r_track = np.maximum.reduceat(half_diag, self.start) if len(self.cnt) else \
+            np.zeros(0)
         self.track_id = np.concatenate([p["track_id"] for p in parts]) if nc else \
             np.zeros(0, object)
         self.label_class = np.concatenate([p["label_class"] for p in parts]) if nc else \
@@ -105,15 +109,14 @@ def _clip_tracks(clip: Clip) -> dict:
                 "VY": z, "cnt": np.zeros(0, _I64), "start": np.zeros(0, _I64),
                 "track_id": np.zeros(0, object), "label_class": np.zeros(0, object),
                 "intervals": np.zeros(0, _I64)}
-    codes = track_codes(o.track_id)
+    codes = track_codes(o.track_id)  # the order scene.clip_tracks uses
     order = np.lexsort((o.t_us, codes))
     sc = codes[order]
     first = np.concatenate([[True], sc[1:] != sc[:-1]])
     starts = np.flatnonzero(first).astype(_I64)
     cnt = np.diff(np.append(starts, n)).astype(_I64)
     trk = np.cumsum(first) - 1  # track number of each sorted row
-    classes, cls_code = np.unique(np.asarray(o.label_class, dtype=object).astype(str),
-                                  return_inverse=True)
+    classes, cls_code = _sorted_codes(o.label_class)
     pair = trk * len(classes) + cls_code[order]
     up, counts = np.unique(pair, return_counts=True)
     ut, uc = up // len(classes), up % len(classes)
@@ -131,3 +134,13 @@ def _clip_tracks(clip: Clip) -> dict:
             "track_id": np.array([str(t) for t in o.track_id[order[starts]]], dtype=object),
             "label_class": np.array([str(c) for c in label], dtype=object),
             "intervals": intervals}
+
+
+def _sorted_codes(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted distinct strings, code of each value in them), by one dictionary encoding."""
+    enc = pa.array(values, type=pa.string()).dictionary_encode()
+    names = np.array(enc.dictionary.to_pylist(), dtype=object)
+    order = np.argsort(names.astype(str), kind="stable")
+    rank = np.empty(len(names), dtype=_I64)
+    rank[order] = np.arange(len(names))
+    return names[order], rank[enc.indices.to_numpy(zero_copy_only=False)]

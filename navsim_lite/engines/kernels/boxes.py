@@ -87,29 +87,6 @@ def track_state(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, q, gap_us, out):
 
 
 @njit(cache=True)
-def ego_frame_states(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, t0, offsets, gap_us, x0, y0, yaw0,
-                     c0, s0, present, bx, by, byaw, bc, bs, bl, bw, bv):
-    """One track's boxes at t0 + each offset, in the ego frame of the pose (x0, y0, yaw0) with
-    (c0, s0) = (cos yaw0, sin yaw0): rows of the output arrays (one per offset); also the
-    box heading's cos/sin as the SAT test uses them."""
-    st = np.empty(6)
-    for i in range(offsets.shape[0]):
-        if not track_state(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, t0 + offsets[i], gap_us, st):
-            present[i] = False
-            continue
-        dx = st[0] - x0
-        dy = st[1] - y0
-        present[i] = True
-        bx[i] = c0 * dx + s0 * dy
-        by[i] = -s0 * dx + c0 * dy
-        yw = st[2] - yaw0
-        byaw[i] = yw
-        bc[i] = math.cos(yw)
-        bs[i] = math.sin(yw)
-        bl[i], bw[i], bv[i] = st[3], st[4], st[5]
-
-
-@njit(cache=True)
 def boxes_at(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, tracks, q, gap_us, x0, y0, yaw0):
     """Boxes of ``tracks`` at the one time ``q`` in the ego frame of (x0, y0, yaw0) (for the
     failure details): present (N,), x, y, yaw, length, width (N,) (NaN where absent)."""

@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .boxes import ego_frame_states, search_left, search_right
+from .boxes import search_left, search_right, track_speed, wrap
 
 KIND_AHEAD = 1
 KIND_STOPPED = 2  # a fault kind is the bit set: 3 = ahead+stopped
@@ -40,17 +40,17 @@ def boxes_intersect(ax, ay, ac, as_, al, aw, bx, by, bc, bs, bl, bw):
 
 
 @njit(cache=True)
-def _near_sweep(T, X, Y, LEN, WID, a0, n, t_lo, t_hi, x0, y0, c0, s0, sx0, sx1, sy0, sy1,
-                r_ego):
-    """Broad phase for one track: can any of its boxes over [t_lo, t_hi] reach the ego sweep's
-    hull [sx0, sx1] × [sy0, sy1] (ego frame)?"""
+def _near_sweep(T, X, Y, a0, n, r_obs, t_lo, t_hi, x0, y0, c0, s0, sx0, sx1, sy0, sy1, r_ego):
+    """Broad phase for one track: can any of its boxes over [t_lo, t_hi] (half-diagonal at most
+    ``r_obs``) reach the ego sweep's hull [sx0, sx1] × [sy0, sy1] (ego frame)? Returns the
+    bracketing row range (j0, j1), or (−1, −1) when not."""
     j0 = search_right(T, a0, a0 + n, t_lo) - 1
     if j0 < a0:
         j0 = a0
     j1 = search_left(T, a0, a0 + n, t_hi)
     if j1 > a0 + n - 1:
         j1 = a0 + n - 1
-    xmin, xmax, ymin, ymax, r = np.inf, -np.inf, np.inf, -np.inf, 0.0
+    xmin, xmax, ymin, ymax = np.inf, -np.inf, np.inf, -np.inf
     for g in range(j0, j1 + 1):
         dx = X[g] - x0
         dy = Y[g] - y0
@@ -60,23 +60,72 @@ def _near_sweep(T, X, Y, LEN, WID, a0, n, t_lo, t_hi, x0, y0, c0, s0, sx0, sx1, 
         xmax = max(xmax, ex)
         ymin = min(ymin, ey)
         ymax = max(ymax, ey)
-        r = max(r, math.hypot(0.5 * LEN[g], 0.5 * WID[g]))
-    pad = (r_ego + r) * (1.0 + 1e-9) + 1e-6
-    return xmin - pad <= sx1 and xmax + pad >= sx0 and ymin - pad <= sy1 and ymax + pad >= sy0
+    pad = (r_ego + r_obs) * (1.0 + 1e-9) + 1e-6
+    if xmin - pad <= sx1 and xmax + pad >= sx0 and ymin - pad <= sy1 and ymax + pad >= sy0:
+        return j0, j1
+    return -1, -1
+
+
+@njit(cache=True)
+def _position(T, X, Y, j0, j1, q, gap_us, x0, y0, c0, s0, c, i, st, G, WT, bx, by):
+    """The box centre of candidate c at grid row i (time q) in the ego frame, as
+    ``boxes.track_state`` computes it; the track's rows that matter are j0..j1. Sets st[c, i]
+    to 1 (absent) or 2 (centre known; G: the row at or before q, WT: the weight, −1 if q is
+    an observation time)."""
+    j = search_right(T, j0, j1 + 1, q) - 1
+    if j < j0 or (j == j1 and q > T[j]) or (j < j1 and q != T[j] and T[j + 1] - T[j] > gap_us):
+        st[c, i] = 1
+        return
+    if q == T[j]:
+        wx, wy = X[j], Y[j]
+        WT[c, i] = -1.0
+    else:
+        w = (q - T[j]) / (T[j + 1] - T[j])
+        wx = X[j] + w * (X[j + 1] - X[j])
+        wy = Y[j] + w * (Y[j + 1] - Y[j])
+        WT[c, i] = w
+    G[c, i] = j
+    dx = wx - x0
+    dy = wy - y0
+    bx[c, i] = c0 * dx + s0 * dy
+    by[c, i] = -s0 * dx + c0 * dy
+    st[c, i] = 2
+
+
+@njit(cache=True)
+def _details(T, YAW, LEN, WID, q, yaw0, c, i, st, G, WT, bc, bs, bl, bw):
+    """Heading (as cos, sin), length and width of candidate c at row i (st[c, i] becomes 3)."""
+    j = G[c, i]
+    w = WT[c, i]
+    if w < 0.0:
+        yw = YAW[j]
+        bl[c, i], bw[c, i] = LEN[j], WID[j]
+    else:
+        yw = YAW[j] + w * wrap(YAW[j + 1] - YAW[j])
+        near = j if (q - T[j]) <= (T[j + 1] - q) else j + 1
+        bl[c, i], bw[c, i] = LEN[near], WID[near]
+    yw = yw - yaw0
+    bc[c, i] = math.cos(yw)
+    bs[c, i] = math.sin(yw)
+    st[c, i] = 3
 
 
 @njit(cache=True, parallel=False)
-def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, gap_us,
+def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track, gap_us,
            alive, alive_lo, alive_hi, active, t0, x0, y0, yaw0, cg_x, cg_y, yaw, v,
            ego_len, ego_wid, offsets, step_row, ttc_row, ttc_dt, stopped_speed, ttc_min_speed,
-           out_i, out_f):
+           out_i):
     """NC and TTC of each ``active`` observation o (rollout row o; tracks ``alive[alive_lo[o]:
-    alive_hi[o]]`` in track order; ``gap_us``, ``ego_len``, ``ego_wid`` per observation).
+    alive_hi[o]]`` in track order; ``gap_us``, ``ego_len``, ``ego_wid`` per observation;
+    ``r_track``: each track's largest half-diagonal).
 
     ``offsets``: the box time grid (µs from t0); ``step_row[k]``: its row at step k;
     ``ttc_row[k, d]``: at step k + Δt_d. Writes ``out_i[o]`` = (n_excluded_t0, NC, contact step,
     contact track, contact at fault, fault step, fault track, fault kind, TTC, TTC step, TTC
-    Δt index, TTC track) with −1 for "none"; ``out_f`` is unused spare room."""
+    Δt index, TTC track) with −1 for "none".
+
+    A box is interpolated lazily: its centre when a test needs it, its heading and size only
+    when the centres are within both half-diagonals (plus a margin) of each other."""
     K = step_row.shape[0] - 1
     D = ttc_dt.shape[0]
     M = offsets.shape[0]
@@ -97,87 +146,110 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, gap_us,
             sx1 = max(sx1, max(ex, px))
             sy0 = min(sy0, min(ey, py))
             sy1 = max(sy1, max(ey, py))
-        r_ego = math.hypot(0.5 * ego_len[o], 0.5 * ego_wid[o])
+        L, W = ego_len[o], ego_wid[o]
+        r_ego = math.hypot(0.5 * L, 0.5 * W)
         lo, hi = alive_lo[o], alive_hi[o]
         cand = np.empty(hi - lo, dtype=np.int64)
+        cj0 = np.empty(hi - lo, dtype=np.int64)
+        cj1 = np.empty(hi - lo, dtype=np.int64)
         C = 0
         for a in range(lo, hi):
             n = alive[a]
             if t_first[n] > t0[o] + t_max or t_last[n] < t0[o]:
                 continue
-            if _near_sweep(T, X, Y, LEN, WID, start[n], cnt[n], t0[o], t0[o] + t_max,
-                           x0[o], y0[o], c0, s0, sx0, sx1, sy0, sy1, r_ego):
-                cand[C] = a
+            j0, j1 = _near_sweep(T, X, Y, start[n], cnt[n], r_track[n], t0[o], t0[o] + t_max,
+                                 x0[o], y0[o], c0, s0, sx0, sx1, sy0, sy1, r_ego)
+            if j0 >= 0:
+                cand[C], cj0[C], cj1[C] = n, j0, j1
                 C += 1
-        pres = np.zeros((C, M), dtype=np.bool_)
-        bx, by, byaw = np.empty((C, M)), np.empty((C, M)), np.empty((C, M))
-        bc, bs, bl = np.empty((C, M)), np.empty((C, M)), np.empty((C, M))
-        bw, bv = np.empty((C, M)), np.empty((C, M))
+        st = np.zeros((C, M), dtype=np.int8)
+        G = np.empty((C, M), dtype=np.int64)
+        WT = np.empty((C, M))
+        bx, by = np.empty((C, M)), np.empty((C, M))
+        bc, bs, bl, bw = np.empty((C, M)), np.empty((C, M)), np.empty((C, M)), np.empty((C, M))
+        reach = np.empty(C)
         for c in range(C):
-            n = alive[cand[c]]
-            ego_frame_states(T, X, Y, YAW, LEN, WID, VX, VY, start[n], cnt[n], t0[o], offsets,
-                             gap_us[o], x0[o], y0[o], yaw0[o], c0, s0, pres[c], bx[c], by[c],
-                             byaw[c], bc[c], bs[c], bl[c], bw[c], bv[c])
-        L, W = ego_len[o], ego_wid[o]
-        # Tracks touching or overlapping the ego box at t0 are excluded from NC and TTC.
+            rr = (r_ego + r_track[cand[c]]) * (1.0 + 1e-9) + 1e-6
+            reach[c] = rr * rr
+        gap = gap_us[o]
         excluded = np.zeros(C, dtype=np.bool_)
         ignored = np.zeros(C, dtype=np.bool_)
         touched = np.zeros(C, dtype=np.bool_)
-        i0 = step_row[0]
-        ec, es = math.cos(yaw[o, 0]), math.sin(yaw[o, 0])
         n_excl = 0
-        for c in range(C):
-            if pres[c, i0] and boxes_intersect(cg_x[o, 0], cg_y[o, 0], ec, es, L, W, bx[c, i0],
-                                               by[c, i0], bc[c, i0], bs[c, i0], bl[c, i0],
-                                               bw[c, i0]):
-                excluded[c] = True
-                ignored[c] = True
-                n_excl += 1
         nc = 1
         c_step = c_track = c_fault = f_step = f_track = f_kind = -1
         ttc = 1
         t_step = t_d = t_track = -1
-        for k in range(1, K + 1):
+        for k in range(K + 1):
             i = step_row[k]
+            q = t0[o] + offsets[i]
             ex, ey = cg_x[o, k], cg_y[o, k]
             ec, es = math.cos(yaw[o, k]), math.sin(yaw[o, k])
-            # NC: contacts at step k in track order
+            # k = 0: tracks touching or overlapping the ego box at t0 are excluded;
+            # k ≥ 1: NC contacts in track order.
             for c in range(C):
-                if excluded[c] or not pres[c, i]:
+                if excluded[c]:
                     continue
+                if st[c, i] == 0:
+                    _position(T, X, Y, cj0[c], cj1[c], q, gap, x0[o], y0[o], c0, s0, c, i, st,
+                              G, WT, bx, by)
+                if st[c, i] == 1:
+                    continue
+                ddx, ddy = bx[c, i] - ex, by[c, i] - ey
+                if ddx * ddx + ddy * ddy > reach[c]:
+                    continue
+                if st[c, i] == 2:
+                    _details(T, YAW, LEN, WID, q, yaw0[o], c, i, st, G, WT, bc, bs, bl, bw)
                 if not boxes_intersect(ex, ey, ec, es, L, W, bx[c, i], by[c, i], bc[c, i],
                                        bs[c, i], bl[c, i], bw[c, i]):
                     continue
+                if k == 0:
+                    excluded[c] = True
+                    n_excl += 1
+                    continue
                 touched[c] = True
+                n = cand[c]
                 ahead = (bx[c, i] - ex) * ec + (by[c, i] - ey) * es > 0.0
-                stopped = bv[c, i] < stopped_speed
+                stopped = track_speed(T, X, Y, VX, VY, start[n], cnt[n], q,
+                                      G[c, i] - start[n]) < stopped_speed
                 at_fault = ahead or stopped
                 if c_step < 0:
-                    c_step, c_track, c_fault = k, alive[cand[c]], 1 if at_fault else 0
+                    c_step, c_track, c_fault = k, n, 1 if at_fault else 0
                 if ignored[c]:
                     continue
                 if at_fault and nc == 1:
                     nc = 0
-                    f_step, f_track = k, alive[cand[c]]
+                    f_step, f_track = k, n
                     f_kind = (KIND_AHEAD if ahead else 0) + (KIND_STOPPED if stopped else 0)
                 elif not at_fault:
                     ignored[c] = True
             # TTC: projections along the heading at the current speed
             vk = v[o, k]
-            if ttc == 0 or vk < ttc_min_speed:
+            if k == 0 or ttc == 0 or vk < ttc_min_speed:
                 continue
             for d in range(D):
                 if ttc == 0:
                     break
                 j = ttc_row[k, d]
+                qd = t0[o] + offsets[j]
                 px, py = ex + vk * ttc_dt[d] * ec, ey + vk * ttc_dt[d] * es
                 for c in range(C):
-                    if excluded[c] or touched[c] or not pres[c, j]:
+                    if excluded[c] or touched[c]:
                         continue
+                    if st[c, j] == 0:
+                        _position(T, X, Y, cj0[c], cj1[c], qd, gap, x0[o], y0[o], c0, s0, c, j,
+                                  st, G, WT, bx, by)
+                    if st[c, j] == 1:
+                        continue
+                    ddx, ddy = bx[c, j] - px, by[c, j] - py
+                    if ddx * ddx + ddy * ddy > reach[c]:
+                        continue
+                    if st[c, j] == 2:
+                        _details(T, YAW, LEN, WID, qd, yaw0[o], c, j, st, G, WT, bc, bs, bl, bw)
                     if boxes_intersect(px, py, ec, es, L, W, bx[c, j], by[c, j], bc[c, j],
                                        bs[c, j], bl[c, j], bw[c, j]) \
                             and (bx[c, j] - ex) * ec + (by[c, j] - ey) * es > 0.0:
-                        ttc, t_step, t_d, t_track = 0, k, d, alive[cand[c]]
+                        ttc, t_step, t_d, t_track = 0, k, d, cand[c]
                         break
         r = out_i[o]
         r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7] = (n_excl, nc, c_step, c_track, c_fault,
