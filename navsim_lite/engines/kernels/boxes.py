@@ -16,13 +16,13 @@ from numba import njit
 TWO_PI = 2.0 * np.pi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def wrap(a):
     """``metrics.geometry.wrap_angle``: radians to [-π, π)."""
     return (a + np.pi) % TWO_PI - np.pi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def search_right(t, lo, hi, q):
     """First index i in [lo, hi) with t[i] > q (``np.searchsorted(..., side="right")``)."""
     while lo < hi:
@@ -34,7 +34,7 @@ def search_right(t, lo, hi, q):
     return lo
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def search_left(t, lo, hi, q):
     """First index i in [lo, hi) with t[i] >= q (``side="left"``)."""
     while lo < hi:
@@ -46,7 +46,7 @@ def search_left(t, lo, hi, q):
     return lo
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def track_speed(T, X, Y, VX, VY, a0, n, q, j):
     """Obstacle speed (m/s) at ``q`` for the "stopped" rule; track rows a0 .. a0 + n − 1, ``j``
     the row (local index) of the last observation at or before q."""
@@ -61,7 +61,7 @@ def track_speed(T, X, Y, VX, VY, a0, n, q, j):
     return math.hypot(X[a + 1] - X[a], Y[a + 1] - Y[a]) / ((T[a + 1] - T[a]) * 1e-6)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def track_state(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, q, gap_us, out):
     """World-frame box of the track at ``q`` into ``out`` = (x, y, yaw, length, width, speed);
     False when absent (before the first, after the last observation, or strictly inside a gap
@@ -86,7 +86,7 @@ def track_state(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, q, gap_us, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def boxes_at(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, tracks, q, gap_us, x0, y0, yaw0):
     """Boxes of ``tracks`` at the one time ``q`` in the ego frame of (x0, y0, yaw0) (for the
     failure details): present (N,), x, y, yaw, length, width (N,) (NaN where absent)."""

@@ -15,7 +15,7 @@ TWO_PI = 2.0 * np.pi
 A_LONG_LOWER, A_LONG_UPPER, A_LAT, YAW_RATE = 1, 2, 4, 8
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def unwrap(p):
     """``np.unwrap`` (period 2π, discontinuity π) of a 1-D series."""
     n = p.shape[0]
@@ -34,7 +34,7 @@ def unwrap(p):
     return up
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _apply(series, taps, j):
     """Centre-sample estimate at window start j: taps summed one by one."""
     acc = taps[0] * series[j]
@@ -43,7 +43,7 @@ def _apply(series, taps, j):
     return acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def comfort(active, yaw, v, taps_s, taps_d, a_long_min, a_long_max, a_lat_max, yaw_rate_max,
             yaw_rate_min_speed, max_violations, out_val, out_failed, out_facts):
     """C for each ``active`` observation from its Ns simulated samples (rollout columns 1..Ns).

@@ -21,7 +21,7 @@ KIND_AHEAD = 1
 KIND_STOPPED = 2  # a fault kind is the bit set: 3 = ahead+stopped
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def boxes_intersect(ax, ay, ac, as_, al, aw, bx, by, bc, bs, bl, bw):
     """``metrics.geometry.boxes_intersect`` for one pair (closed sets: touching intersects)."""
     dx = bx - ax
@@ -39,7 +39,7 @@ def boxes_intersect(ax, ay, ac, as_, al, aw, bx, by, bc, bs, bl, bw):
     return abs(-dx * bs + dy * bc) <= bhw + ahl * cs + ahw * cc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _near_sweep(T, X, Y, a0, n, r_obs, t_lo, t_hi, x0, y0, c0, s0, sx0, sx1, sy0, sy1, r_ego):
     """Broad phase for one track: can any of its boxes over [t_lo, t_hi] (half-diagonal at most
     ``r_obs``) reach the ego sweep's hull [sx0, sx1] × [sy0, sy1] (ego frame)? Returns the
@@ -66,33 +66,38 @@ def _near_sweep(T, X, Y, a0, n, r_obs, t_lo, t_hi, x0, y0, c0, s0, sx0, sx1, sy0
     return -1, -1
 
 
-@njit(cache=True)
-def _position(T, X, Y, j0, j1, q, gap_us, x0, y0, c0, s0, c, i, st, G, WT, bx, by):
-    """The box centre of candidate c at grid row i (time q) in the ego frame, as
-    ``boxes.track_state`` computes it; the track's rows that matter are j0..j1. Sets st[c, i]
-    to 1 (absent) or 2 (centre known; G: the row at or before q, WT: the weight, −1 if q is
-    an observation time)."""
-    j = search_right(T, j0, j1 + 1, q) - 1
-    if j < j0 or (j == j1 and q > T[j]) or (j < j1 and q != T[j] and T[j + 1] - T[j] > gap_us):
-        st[c, i] = 1
-        return
-    if q == T[j]:
-        wx, wy = X[j], Y[j]
-        WT[c, i] = -1.0
-    else:
-        w = (q - T[j]) / (T[j + 1] - T[j])
-        wx = X[j] + w * (X[j + 1] - X[j])
-        wy = Y[j] + w * (Y[j + 1] - Y[j])
-        WT[c, i] = w
-    G[c, i] = j
-    dx = wx - x0
-    dy = wy - y0
-    bx[c, i] = c0 * dx + s0 * dy
-    by[c, i] = -s0 * dx + c0 * dy
-    st[c, i] = 2
+@njit(cache=True, error_model="numpy")
+def _positions(T, X, Y, j0, j1, t0, offsets, gap_us, x0, y0, c0, s0, c, st, G, WT, bx, by):
+    """Box centres of candidate c at every grid time t0 + offsets[i] in the ego frame, as
+    ``boxes.track_state`` computes them, by one merge walk over the track's rows j0..j1 (those
+    bracketing the horizon). st[c, i] becomes 1 (absent) or 2 (centre known; G: the row at or
+    before the time, WT: the weight, −1 at an observation time)."""
+    j = j0
+    for i in range(offsets.shape[0]):
+        q = t0 + offsets[i]
+        while j < j1 and T[j + 1] <= q:
+            j += 1
+        if T[j] > q or (j == j1 and q > T[j]) or \
+                (q != T[j] and T[j + 1] - T[j] > gap_us):
+            st[c, i] = 1
+            continue
+        if q == T[j]:
+            wx, wy = X[j], Y[j]
+            WT[c, i] = -1.0
+        else:
+            w = (q - T[j]) / (T[j + 1] - T[j])
+            wx = X[j] + w * (X[j + 1] - X[j])
+            wy = Y[j] + w * (Y[j + 1] - Y[j])
+            WT[c, i] = w
+        G[c, i] = j
+        dx = wx - x0
+        dy = wy - y0
+        bx[c, i] = c0 * dx + s0 * dy
+        by[c, i] = -s0 * dx + c0 * dy
+        st[c, i] = 2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _details(T, YAW, LEN, WID, q, yaw0, c, i, st, G, WT, bc, bs, bl, bw):
     """Heading (as cos, sin), length and width of candidate c at row i (st[c, i] becomes 3)."""
     j = G[c, i]
@@ -110,7 +115,7 @@ def _details(T, YAW, LEN, WID, q, yaw0, c, i, st, G, WT, bc, bs, bl, bw):
     st[c, i] = 3
 
 
-@njit(cache=True, parallel=False)
+@njit(cache=True, error_model="numpy")
 def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track, gap_us,
            alive, alive_lo, alive_hi, active, t0, x0, y0, yaw0, cg_x, cg_y, yaw, v,
            ego_len, ego_wid, offsets, step_row, ttc_row, ttc_dt, stopped_speed, ttc_min_speed,
@@ -124,8 +129,8 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
     contact track, contact at fault, fault step, fault track, fault kind, TTC, TTC step, TTC
     Δt index, TTC track) with −1 for "none".
 
-    A box is interpolated lazily: its centre when a test needs it, its heading and size only
-    when the centres are within both half-diagonals (plus a margin) of each other."""
+    A candidate's box centres are interpolated at all grid times at once; its heading and size
+    only where a test finds the centres within both half-diagonals (plus a margin)."""
     K = step_row.shape[0] - 1
     D = ttc_dt.shape[0]
     M = offsets.shape[0]
@@ -171,7 +176,9 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
         for c in range(C):
             rr = (r_ego + r_track[cand[c]]) * (1.0 + 1e-9) + 1e-6
             reach[c] = rr * rr
-        gap = gap_us[o]
+        for c in range(C):
+            _positions(T, X, Y, cj0[c], cj1[c], t0[o], offsets, gap_us[o], x0[o], y0[o], c0, s0,
+                       c, st, G, WT, bx, by)
         excluded = np.zeros(C, dtype=np.bool_)
         ignored = np.zeros(C, dtype=np.bool_)
         touched = np.zeros(C, dtype=np.bool_)
@@ -190,9 +197,6 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
             for c in range(C):
                 if excluded[c]:
                     continue
-                if st[c, i] == 0:
-                    _position(T, X, Y, cj0[c], cj1[c], q, gap, x0[o], y0[o], c0, s0, c, i, st,
-                              G, WT, bx, by)
                 if st[c, i] == 1:
                     continue
                 ddx, ddy = bx[c, i] - ex, by[c, i] - ey
@@ -236,9 +240,6 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
                 for c in range(C):
                     if excluded[c] or touched[c]:
                         continue
-                    if st[c, j] == 0:
-                        _position(T, X, Y, cj0[c], cj1[c], qd, gap, x0[o], y0[o], c0, s0, c, j,
-                                  st, G, WT, bx, by)
                     if st[c, j] == 1:
                         continue
                     ddx, ddy = bx[c, j] - px, by[c, j] - py

@@ -21,7 +21,7 @@ OK, NO_EGO_T0, NO_SPEED = 0, 1, 2  # ego_at_t0 codes
 EP_OK, EP_SHORT_H, EP_STILL = 0, 1, 2  # ego_progress codes
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def interp_pose(t, x, y, yaw, lo, hi, q):
     """Rear-axle pose at q (t[lo] ≤ q ≤ t[hi − 1]): position linear, yaw on the shortest arc."""
     j = search_right(t, lo, hi, q) - 1
@@ -32,7 +32,7 @@ def interp_pose(t, x, y, yaw, lo, hi, q):
             yaw[j] + w * wrap(yaw[j + 1] - yaw[j]))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ego_at_t0(t, x, y, yaw, spd, lo, hi, t0, out_pose, out_code):
     """Pose (x0, y0, yaw0) and recorded speed at t0 for each observation into ``out_pose``
     (m, 4); ``out_code``: OK, NO_EGO_T0 (egomotion does not cover t0) or NO_SPEED."""
@@ -52,14 +52,14 @@ def ego_at_t0(t, x, y, yaw, spd, lo, hi, t0, out_pose, out_code):
         out_code[o] = OK if math.isfinite(v) else NO_SPEED
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _to_ego(px, py, x0, y0, c0, s0):
     dx = px - x0
     dy = py - y0
     return c0 * dx + s0 * dy, -s0 * dx + c0 * dy
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def displacement(t, x, y, yaw, lo, hi, active, t0, pose, dt_us, speed_wps, path_wps,
                  num_path, spacing_m, out):
     """ADE/FDE of the speed waypoints against the recorded rear axle at t0 + iΔ (NaN when the
@@ -120,7 +120,7 @@ def displacement(t, x, y, yaw, lo, hi, active, t0, pose, dt_us, speed_wps, path_
         out[o, 2], out[o, 3] = acc / num_path, err
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _interp(xp, fp, j, q):
     """``np.interp`` between samples j and j + 1."""
     slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
@@ -132,7 +132,7 @@ def _interp(xp, fp, j, q):
     return r
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _project(px_, py_, n, p0, p1):
     """``metrics.geometry.project_to_polyline``: arc length of the nearest point (first
     minimum) of the polyline (px_, py_)[:n] to (p0, p1)."""
@@ -163,7 +163,7 @@ def _project(px_, py_, n, p0, p1):
     return s_best + u_best * math.sqrt(seg_best)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ego_progress(t, x, y, yaw, lo, hi, active, t0, pose, horizon_us, rear_x, rear_y, first,
                  min_length, out_code, out):
     """EP per observation: the recorded rear-axle polyline [t0, samples strictly inside,

@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit, prange
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _target(wps, x, y, c, s, lookahead):
     """``rollout.pure_pursuit_target`` for one waypoint array (M, 2): (found, lx, ly, d) of the
     first usable waypoint (finite, x > 0 in the vehicle frame) at distance ≥ lookahead, else the
@@ -41,7 +41,7 @@ def _target(wps, x, y, c, s, lookahead):
     return 1, far_x, far_y, far_d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def pursuit_targets(path, speed, cgx, cgy, psi, v, lr, min_lookahead, lookahead_time,
                     found, tx, ty, td):
     """Per observation o: the rear axle from the CG state, the lookahead max(Ld_min, t·v), and
@@ -62,7 +62,7 @@ def pursuit_targets(path, speed, cgx, cgy, psi, v, lr, min_lookahead, lookahead_
         found[o], tx[o], ty[o], td[o] = f, lx, ly, d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def advance_interval(k, targets, tan_d, beta, cos_b, wheelbase, lr, h, substeps, kp, ki, kd,
                      window, max_accel, max_decel, errors, n_err,
                      cgx, cgy, psi, v, rear_x, rear_y, yaw_out, v_out, acc_out, cg_x, cg_y):
@@ -109,7 +109,7 @@ def advance_interval(k, targets, tan_d, beta, cos_b, wheelbase, lr, h, substeps,
         acc_out[o, k + 1] = a
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def target_speeds(speed, dt_s):
     """v*_i = ‖S_i − S_{i−1}‖ / Δ with S_0 = origin (m, Ns)."""
     m, ns = speed.shape[0], speed.shape[1]

@@ -1,0 +1,153 @@
+"""Synthetic datasets for the engine benchmark, one per data kind of docs/runs.md:
+
+- ``dense``: the 10 Hz 40-track benchmark (``synthetic.dense_traffic_clip``);
+- ``irregular``: the same roads with egomotion resampled at irregular 20–50 Hz stamps, scored
+  with several models (baselines) in one predictions file;
+- ``reallog``: real-log density: ~200 Hz egomotion with some stamps 1 µs apart, ~130 tracks of
+  limited lifetime (a share seen once), observations every 0.1 s;
+- ``long``/``many``: memory probes: one clip with many observations, or with many tracks.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from data_adapters import CanonicalDataset, Clip, EgoPoses, Obstacles, write_dataset
+from data_adapters.predictions import PATH_SPACING_KEY, ROW_GROUP_ROWS, SPEED_DT_KEY
+from data_adapters.predictions import read_predictions as _read
+from navsim_lite.baselines import predict_clip, write_baseline
+from navsim_lite.observations import observation_times
+from navsim_lite.synthetic import dense_traffic_clip
+
+KINDS = ("dense", "irregular", "reallog")
+
+
+def _resample_ego(ego: EgoPoses, t_new: np.ndarray) -> EgoPoses:
+    """Egomotion at new stamps (linear in x, y, unwrapped yaw and speed)."""
+    t = ego.t_us.astype(np.float64)
+    q = t_new.astype(np.float64)
+    yaw = np.interp(q, t, np.unwrap(ego.yaw))
+    return EgoPoses(t_new, np.interp(q, t, ego.x), np.interp(q, t, ego.y),
+                    np.angle(np.exp(1j * yaw)), speed=np.interp(q, t, ego.speed))
+
+
+def irregular_clip(clip_id: str, seed: int, duration_s: float) -> Clip:
+    clip = dense_traffic_clip(clip_id, seed=seed, duration_s=duration_s)
+    rng = np.random.default_rng(seed + 7)
+    t0, t1 = int(clip.ego.t_us[0]), int(clip.ego.t_us[-1])
+    steps = rng.integers(20_000, 50_001, size=int((t1 - t0) / 20_000) + 2)
+    t = t0 + np.concatenate([[0], np.cumsum(steps)])
+    clip.ego = _resample_ego(clip.ego, t[t <= t1].astype(np.int64))
+    return clip
+
+
+def reallog_clip(clip_id: str, seed: int, duration_s: float, n_tracks: int = 130) -> Clip:
+    """~200 Hz egomotion (5 ms ± jitter; every 50th stamp followed by one 1 µs later), tracks at
+    10 Hz living a few seconds to the whole clip, ~8 % of them seen once."""
+    clip = dense_traffic_clip(clip_id, seed=seed, n_tracks=n_tracks, duration_s=duration_s)
+    rng = np.random.default_rng(seed + 11)
+    t0, t1 = int(clip.ego.t_us[0]), int(clip.ego.t_us[-1])
+    base = np.arange(t0, t1 + 1, 5_000, dtype=np.int64)
+    base[1:-1] += rng.integers(-500, 501, size=len(base) - 2)
+    near = base[::50][:-1] + 1
+    t = np.unique(np.concatenate([base, near]))
+    clip.ego = _resample_ego(clip.ego, t[(t >= t0) & (t <= t1)])
+    o = clip.obstacles
+    codes, inv = np.unique(o.track_id.astype(str), return_inverse=True)
+    life = rng.uniform(2.0, duration_s + 1, size=len(codes))
+    start = rng.uniform(-1.0, duration_s, size=len(codes))
+    single = rng.random(len(codes)) < 0.08
+    tt = o.t_us * 1e-6
+    keep = (tt >= start[inv]) & (tt <= start[inv] + life[inv])
+    first = np.full(len(codes), -1)
+    for i in np.flatnonzero(keep):
+        if single[inv[i]] and first[inv[i]] < 0:
+            first[inv[i]] = i
+    keep &= ~single[inv] | (np.arange(len(o)) == first[inv])
+    clip.obstacles = Obstacles(o.t_us[keep], o.track_id[keep], o.label_class[keep], o.x[keep],
+                               o.y[keep], o.yaw[keep], o.length[keep], o.width[keep])
+    return clip
+
+
+def long_clip(clip_id: str, n_obs: int, n_tracks: int, seed: int = 0) -> Clip:
+    """A clip of ``n_obs`` observations at 10 Hz (+ the horizon), ``n_tracks`` tracks."""
+    return dense_traffic_clip(clip_id, seed=seed, n_tracks=n_tracks,
+                              duration_s=(n_obs + 40) / 10.0)
+
+
+def write_kind(root: Path, kind: str, n_clips: int, duration_s: float) -> tuple[Path, Path]:
+    """Write the dataset and predictions of one data kind under ``root``."""
+    data = root / "data"
+    make = {"dense": lambda i: dense_traffic_clip(f"dense_{i:05d}", seed=i,
+                                                  duration_s=duration_s),
+            "irregular": lambda i: irregular_clip(f"irr_{i:05d}", i, duration_s),
+            "reallog": lambda i: reallog_clip(f"log_{i:05d}", i, duration_s)}[kind]
+    write_dataset(data, (make(i) for i in range(n_clips)))
+    preds = root / "preds.parquet"
+    if kind == "irregular":
+        write_mixed_models(CanonicalDataset(data), preds,
+                           ("expert", "constant_velocity", "never_brakes"))
+    else:
+        write_baseline(CanonicalDataset(data), "never_brakes", preds, stride_s=0.1)
+    return data, preds
+
+
+def write_mixed_models(ds: CanonicalDataset, out: Path, models, stride_s: float = 0.1) -> int:
+    """Predictions of several baselines in one file: observation i by model i mod len(models)
+    (keys stay unique), with a per-row ``model`` column."""
+    rows = {k: [] for k in ("clip_id", "t0_us", "model", "path", "speed")}
+    for clip in ds.iter_clips():
+        t0s, _ = observation_times(clip, stride_us=int(stride_s * 1e6), horizon_us=3_000_000,
+                                   labels="ignore")
+        for j, name in enumerate(models):
+            t, p, s = predict_clip(clip, name, t0s[j::len(models)])
+            rows["clip_id"] += [clip.clip_id] * len(t)
+            rows["t0_us"].append(t)
+            rows["model"] += [name] * len(t)
+            rows["path"].append(p)
+            rows["speed"].append(s)
+    t0 = np.concatenate(rows["t0_us"])
+    cid = np.array(rows["clip_id"], dtype=object)
+    order = np.lexsort((t0, cid.astype(str)))
+    path = np.concatenate(rows["path"])[order]
+    speed = np.concatenate(rows["speed"])[order]
+
+    def lst(a):
+        n, k = a.shape
+        return pa.ListArray.from_arrays(pa.array(np.arange(0, n * k + 1, k, dtype=np.int32)),
+                                        pa.array(a.reshape(-1)))
+
+    table = pa.table({"clip_id": pa.array(cid[order].tolist(), pa.string()),
+                      "t0_us": pa.array(t0[order]),
+                      "path_x": lst(path[..., 0]), "path_y": lst(path[..., 1]),
+                      "speed_x": lst(speed[..., 0]), "speed_y": lst(speed[..., 1]),
+                      "model": pa.array(np.array(rows["model"], dtype=object)[order].tolist(),
+                                        pa.string())})
+    table = table.replace_schema_metadata({SPEED_DT_KEY: b"0.1", PATH_SPACING_KEY: b"1.0"})
+    pq.write_table(table, str(out), row_group_size=ROW_GROUP_ROWS)
+    return len(_read(out))
+
+
+def write_straight(ds: CanonicalDataset, out: Path, stride_s: float = 0.1) -> int:
+    """Cheap predictions for the memory probes: straight ahead at the recorded t0 speed."""
+    from data_adapters.predictions import write_predictions
+    from navsim_lite.scene import interp_scalar, sample_speeds
+
+    cids, ts, vs = [], [], []
+    for clip in ds.iter_clips():
+        t0s, _ = observation_times(clip, stride_us=int(stride_s * 1e6), horizon_us=3_000_000,
+                                   labels="ignore")
+        sp = sample_speeds(clip.ego)
+        cids += [clip.clip_id] * len(t0s)
+        ts.append(t0s)
+        vs.append(np.array([interp_scalar(clip.ego.t_us, sp, int(t)) for t in t0s]))
+    t0, v = np.concatenate(ts), np.concatenate(vs)
+    i = np.arange(1, 31, dtype=float)
+    path = np.stack([np.broadcast_to(i, (len(t0), 30)), np.zeros((len(t0), 30))], -1)
+    speed = np.stack([v[:, None] * 0.1 * i[None], np.zeros((len(t0), 30))], -1)
+    write_predictions(out, cids, t0, path, speed, model="straight")
+    return len(t0)
