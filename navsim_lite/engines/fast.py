@@ -154,7 +154,7 @@ class FastEngine:
         m = len(ok)
         act = np.ones(m, dtype=np.bool_)
         de = np.empty((m, 4))
-        ke.displacement(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, ego_lo, ego_hi, act, st0, spose,
+        ke.displacement(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, fc.E_arc, ego_lo, ego_hi, act, st0, spose,
                         cfg.dt_us, np.ascontiguousarray(speed[ok]),
                         np.ascontiguousarray(path[ok]), cfg.num_path, cfg.path_spacing_m, de)
         has_h = ~np.isnan(de[:, 0])

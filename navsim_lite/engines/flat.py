@@ -48,6 +48,7 @@ class FlatClips:
         self.E_x = cat([c.ego.x for c in clips])
         self.E_y = cat([c.ego.y for c in clips])
         self.E_yaw = cat([c.ego.yaw for c in clips])
+        self.E_arc = cat([_arclength(c.ego.x, c.ego.y) for c in clips])
         self.E_v = cat([sample_speeds(c.ego) if len(c.ego) else np.zeros(0) for c in clips])
         # Tracks
         parts = [_clip_tracks(c) for c in clips]
@@ -144,3 +145,10 @@ def _sorted_codes(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rank = np.empty(len(names), dtype=_I64)
     rank[order] = np.arange(len(names))
     return names[order], rank[enc.indices.to_numpy(zero_copy_only=False)]
+
+
+def _arclength(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Cumulative world-frame arc length along the egomotion samples (0 at the first)."""
+    if len(x) == 0:
+        return np.zeros(0)
+    return np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])

@@ -60,14 +60,14 @@ def _to_ego(px, py, x0, y0, c0, s0):
 
 
 @njit(cache=True, error_model="numpy")
-def displacement(t, x, y, yaw, lo, hi, active, t0, pose, dt_us, speed_wps, path_wps,
+def displacement(t, x, y, yaw, arc, lo, hi, active, t0, pose, dt_us, speed_wps, path_wps,
                  num_path, spacing_m, out):
     """ADE/FDE of the speed waypoints against the recorded rear axle at t0 + iΔ (NaN when the
     egomotion does not reach t0 + H) and of the path waypoints against the path ground truth:
     the polyline of the t0 position and every later sample, repeated positions dropped,
-    interpolated at i·spacing (NaN when shorter than Np·spacing). ``out`` (m, 4)."""
+    interpolated at i·spacing (NaN when shorter than Np·spacing). ``arc``: cumulative
+    world-frame arc length of the egomotion samples. ``out`` (m, 4)."""
     ns = speed_wps.shape[1]
-    need = num_path * spacing_m
     for o in prange(t0.shape[0]):
         out[o, :] = np.nan
         if not active[o]:
@@ -84,40 +84,91 @@ def displacement(t, x, y, yaw, lo, hi, active, t0, pose, dt_us, speed_wps, path_
                 err = math.hypot(speed_wps[o, i - 1, 0] - ex, speed_wps[o, i - 1, 1] - ey)
                 acc += err
             out[o, 0], out[o, 1] = acc / ns, err
-        # Path ground truth: arc length along [t0 position, later samples] up to Np·spacing.
         first = search_right(t, a, b, t0[o])
-        cap = b - first + 1
-        sx, sy, ss = np.empty(cap), np.empty(cap), np.empty(cap)
-        px, py = _to_ego(x0, y0, x0, y0, c0, s0)
-        sx[0], sy[0], ss[0] = px, py, 0.0
-        nk = 1
-        s = 0.0
-        lx, ly = px, py
-        for g in range(first, b):
-            if s >= need:
-                break
-            qx, qy = _to_ego(x[g], y[g], x0, y0, c0, s0)
-            s_new = s + math.hypot(qx - lx, qy - ly)
-            lx, ly = qx, qy
-            if s_new > s:  # drop repeated positions (no arc length gained)
-                sx[nk], sy[nk], ss[nk] = qx, qy, s_new
-                nk += 1
-            s = s_new
-        if s < need:
-            continue
-        acc = 0.0
-        err = 0.0
-        for i in range(1, num_path + 1):
-            qs = spacing_m * i
-            j = search_right(ss, 0, nk, qs) - 1
-            if j == nk - 1 or ss[j] == qs:
-                gx, gy = sx[j], sy[j]
+        if not _path_fast(x, y, arc, first, b, x0, y0, c0, s0, num_path, spacing_m,
+                          path_wps[o], out[o]):
+            _path_exact(x, y, first, b, x0, y0, c0, s0, num_path, spacing_m, path_wps[o],
+                        out[o])
+
+
+@njit(cache=True, error_model="numpy")
+def _path_exact(x, y, first, b, x0, y0, c0, s0, num_path, spacing_m, wps, out):
+    """``metrics.path_ground_truth`` + ADE/FDE exactly as written: arc length along [t0
+    position, later samples] in the ego frame (repeated positions dropped), up to Np·spacing."""
+    need = num_path * spacing_m
+    cap = b - first + 1
+    sx, sy, ss = np.empty(cap), np.empty(cap), np.empty(cap)
+    px, py = _to_ego(x0, y0, x0, y0, c0, s0)
+    sx[0], sy[0], ss[0] = px, py, 0.0
+    nk = 1
+    s = 0.0
+    lx, ly = px, py
+    for g in range(first, b):
+        if s >= need:
+            break
+        qx, qy = _to_ego(x[g], y[g], x0, y0, c0, s0)
+        s_new = s + math.hypot(qx - lx, qy - ly)
+        lx, ly = qx, qy
+        if s_new > s:  # drop repeated positions (no arc length gained)
+            sx[nk], sy[nk], ss[nk] = qx, qy, s_new
+            nk += 1
+        s = s_new
+    if s < need:
+        return
+    acc = 0.0
+    err = 0.0
+    for i in range(1, num_path + 1):
+        qs = spacing_m * i
+        j = search_right(ss, 0, nk, qs) - 1
+        if j == nk - 1 or ss[j] == qs:
+            gx, gy = sx[j], sy[j]
+        else:
+            gx = _interp(ss, sx, j, qs)
+            gy = _interp(ss, sy, j, qs)
+        err = math.hypot(wps[i - 1, 0] - gx, wps[i - 1, 1] - gy)
+        acc += err
+    out[2], out[3] = acc / num_path, err
+
+
+@njit(cache=True, error_model="numpy")
+def _path_fast(x, y, arc, first, b, x0, y0, c0, s0, num_path, spacing_m, wps, out):
+    """The path ground truth from the clip's cumulative world-frame arc length ``arc`` (a rigid
+    transform keeps lengths; the values agree with :func:`_path_exact` to ~1e-12 m): binary
+    searches instead of a walk over every later sample. Returns False, leaving the work to
+    the exact walk, when the recorded path's length is within 1e-6 m of Np·spacing (so the
+    validity decision is always the exact one)."""
+    need = num_path * spacing_m
+    if first >= b:
+        return False
+    fx, fy = _to_ego(x[first], y[first], x0, y0, c0, s0)
+    s_first = math.hypot(fx, fy)
+    total = s_first + (arc[b - 1] - arc[first])
+    if abs(total - need) <= 1e-6:
+        return False
+    if total < need:
+        return True
+    acc = 0.0
+    err = 0.0
+    for i in range(1, num_path + 1):
+        qs = spacing_m * i
+        if qs < s_first:  # on the first segment, from the t0 position
+            w = qs / s_first
+            gx, gy = w * fx, w * fy
+        else:
+            key = arc[first] + (qs - s_first)
+            g = search_right(arc, first, b, key) - 1
+            if g >= b - 1:
+                gx, gy = _to_ego(x[b - 1], y[b - 1], x0, y0, c0, s0)
             else:
-                gx = _interp(ss, sx, j, qs)
-                gy = _interp(ss, sy, j, qs)
-            err = math.hypot(path_wps[o, i - 1, 0] - gx, path_wps[o, i - 1, 1] - gy)
-            acc += err
-        out[o, 2], out[o, 3] = acc / num_path, err
+                d = arc[g + 1] - arc[g]
+                w = (key - arc[g]) / d if d > 0 else 0.0
+                ax, ay = _to_ego(x[g], y[g], x0, y0, c0, s0)
+                bx, by = _to_ego(x[g + 1], y[g + 1], x0, y0, c0, s0)
+                gx, gy = ax + w * (bx - ax), ay + w * (by - ay)
+        err = math.hypot(wps[i - 1, 0] - gx, wps[i - 1, 1] - gy)
+        acc += err
+    out[2], out[3] = acc / num_path, err
+    return True
 
 
 @njit(cache=True, error_model="numpy")
@@ -133,12 +184,10 @@ def _interp(xp, fp, j, q):
 
 
 @njit(cache=True, error_model="numpy")
-def _project(px_, py_, n, p0, p1):
+def _project(px_, py_, cum, n, p0, p1):
     """``metrics.geometry.project_to_polyline``: arc length of the nearest point (first
-    minimum) of the polyline (px_, py_)[:n] to (p0, p1)."""
+    minimum) of the polyline (px_, py_)[:n], cumulative arc length ``cum``, to (p0, p1)."""
     best = np.inf
-    kbest = 0
-    s = 0.0
     s_best = 0.0
     u_best = 0.0
     seg_best = 0.0
@@ -157,9 +206,7 @@ def _project(px_, py_, n, p0, p1):
         qy = py_[k] + u * aby
         d2 = (qx - p0) * (qx - p0) + (qy - p1) * (qy - p1)
         if k == 0 or d2 < best or (math.isnan(d2) and not math.isnan(best)):
-            best, kbest, s_best, u_best, seg_best = d2, k, s, u, denom
-        s = s + math.hypot(abx, aby)
-    _ = kbest
+            best, s_best, u_best, seg_best = d2, cum[k], u, denom
     return s_best + u_best * math.sqrt(seg_best)
 
 
@@ -192,15 +239,17 @@ def ego_progress(t, x, y, yaw, lo, hi, active, t0, pose, horizon_us, rear_x, rea
             px_[g - g0 + 1], py_[g - g0 + 1] = _to_ego(x[g], y[g], x0, y0, c0, s0)
         px, py, _ = interp_pose(t, x, y, yaw, a, b, t_end)
         px_[n - 1], py_[n - 1] = _to_ego(px, py, x0, y0, c0, s0)
-        length = 0.0
+        cum = np.empty(n)  # polyline_arclength: cumulative sum of the segment lengths
+        cum[0] = 0.0
         for k in range(n - 1):
-            length = length + math.hypot(px_[k + 1] - px_[k], py_[k + 1] - py_[k])
+            cum[k + 1] = cum[k] + math.hypot(px_[k + 1] - px_[k], py_[k + 1] - py_[k])
+        length = cum[n - 1]
         out[o, 2] = length
         if length < min_length:
             out_code[o] = EP_STILL
             continue
-        s0_ = _project(px_, py_, n, rear_x[o, first], rear_y[o, first])
-        s1_ = _project(px_, py_, n, rear_x[o, K], rear_y[o, K])
+        s0_ = _project(px_, py_, cum, n, rear_x[o, first], rear_y[o, first])
+        s1_ = _project(px_, py_, cum, n, rear_x[o, K], rear_y[o, K])
         d = s1_ - s0_
         progress = d if d > 0.0 else 0.0
         r = progress / length
