@@ -30,6 +30,7 @@ from metrics.pdms import aggregate
 from . import __version__
 from .backends import Backend, get_backend
 from .engines import get_engine
+from .engines.columns import skipped_table
 from .errors import RunError
 from .parts import (
     RUN_META,
@@ -46,7 +47,7 @@ from .parts import (
     write_manifest,
     write_part,
 )
-from .results import FAILURES_SCHEMA, METRIC_COLUMNS, REASON_COLUMNS, SCORES_SCHEMA, skipped_row
+from .results import FAILURES_SCHEMA, METRIC_COLUMNS, REASON_COLUMNS, SCORES_SCHEMA
 
 __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
@@ -245,9 +246,7 @@ def score_part(task: PartTask) -> dict:
             else:
                 r = SCORES_SCHEMA.empty_table()
             if w.missing_t0_us.size:
-                miss = pa.Table.from_pylist(
-                    [skipped_row(cid, int(t0), task.model, MISSING_REASON)
-                     for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
+                miss = skipped_table(cid, w.missing_t0_us, task.model, MISSING_REASON)
                 r = pa.concat_tables([r, miss]).sort_by("t0_us")
             tables.append(r)
         cid = None

@@ -64,9 +64,10 @@ class FlatClips:
         self.start = cat([p["start"] + r for p, r in zip(parts, row0)], _I64)
         self.t_first = self.T[self.start] if len(self.cnt) else np.zeros(0, _I64)
         self.t_last = self.T[self.start + self.cnt - 1] if len(self.cnt) else np.zeros(0, _I64)
-        half_diag = np.hypot(0.5 * self.LEN, 0.5 * self.WID)
-        self.r_track = np.maximum.reduceat(half_diag, self.start) if len(self.cnt) else \
-            np.zeros(0)
+        # largest half-diagonal per track (the broad phase pads it by a relative margin)
+        sq = self.LEN * self.LEN + self.WID * self.WID
+        self.r_track = 0.5 * np.sqrt(np.maximum.reduceat(sq, self.start)) if len(self.cnt) \
+            else np.zeros(0)
         self.track_id = np.concatenate([p["track_id"] for p in parts]) if nc else \
             np.zeros(0, object)
         self.label_class = np.concatenate([p["label_class"] for p in parts]) if nc else \

@@ -1,0 +1,144 @@
+"""The compiled fast engine's own machinery: windows of observations, the alive-track
+selection, the exact path-length boundary, columnar skipped rows and the compile cache."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from metrics import DEFAULT
+from navsim_lite.engines import get_engine
+from navsim_lite.engines.columns import skipped_table
+from navsim_lite.engines.fast import FastEngine
+from navsim_lite.results import SCORES_SCHEMA, skipped_row
+from tests.randomscenes import random_clip, random_predictions
+from tests.test_engines_differential import _straight_preds, _touch_clip, compare
+
+
+def test_windows_of_any_size_give_the_same_rows():
+    """Scoring in windows of 7 observations (windows cut through clips, alive tracks chosen per
+    window) gives exactly the rows and failure details of one window over everything."""
+    rng = np.random.default_rng(5)
+    jobs = []
+    for c in range(3):
+        clip = random_clip(rng, f"w{c}", n_tracks=25)
+        jobs.append((clip, *random_predictions(rng, clip, 40)))
+    one = FastEngine(DEFAULT, window_obs=10_000).score_clips(jobs, "m")
+    small = FastEngine(DEFAULT, window_obs=7).score_clips(jobs, "m")
+    n_fail = 0
+    for (a, fa), (b, fb) in zip(one, small):
+        assert a.equals(b)
+        assert fa == fb
+        n_fail += len(fa)
+    assert n_fail > 0  # the comparison covers failure details too
+
+
+def test_alive_tracks_are_those_overlapping_the_window():
+    """A window sees only the tracks whose [first, last] observation overlaps
+    [first t0, last t0 + H + max Δt]."""
+    from data_adapters import Obstacles
+
+    clip = _touch_clip(10.0)
+    t = np.array([0, 100_000, 5_000_000, 5_100_000], dtype=np.int64)
+    ids = np.array(["early", "early", "late", "late"], dtype=object)
+    n = len(t)
+    clip.obstacles = Obstacles(t, ids, np.array(["car"] * n, dtype=object), np.zeros(n),
+                               np.full(n, 10.0), np.zeros(n), np.full(n, 4.0), np.full(n, 2.0))
+    from navsim_lite.engines.flat import FlatClips
+
+    fc = FlatClips([clip], DEFAULT)
+    horizon = 3_900_000  # H + 0.9 s
+    alive, lo, hi = fc.alive_tracks(np.array([0]), np.array([200_000]), horizon)
+    assert list(fc.track_id[alive[lo[0]:hi[0]]]) == []  # "early" ends at 0.1 s, "late" at 5 s
+    alive, lo, hi = fc.alive_tracks(np.array([0]), np.array([1_100_000]), horizon)
+    assert list(fc.track_id[alive[lo[0]:hi[0]]]) == ["late"]  # 1.1 + 3.9 = 5.0 s
+    alive, lo, hi = fc.alive_tracks(np.array([0, 0]), np.array([100_000, 1_100_000]), horizon)
+    assert list(fc.track_id[alive]) == ["early", "late"]
+
+
+def test_path_ground_truth_at_exactly_np_metres_left():
+    """The ego drives 1 m per 0.1 s sample to x = 50 m: at t0 = 2.0 s exactly 30 m of recorded
+    path remain (valid), at t0 = 2.05 s 29.5 m (not valid). The fast engine's arc-length search
+    hands these to the exact walk and agrees with the reference."""
+    clip = _touch_clip(10.0)
+    _, path, speed = _straight_preds()
+    t0 = np.array([1_950_000, 2_000_000, 2_050_000], dtype=np.int64)
+    tab = compare(clip, t0, np.repeat(path, 3, 0), np.repeat(speed, 3, 0))
+    ade = tab.column("ade_path").to_pylist()
+    assert ade[0] is not None and ade[1] is not None and ade[2] is None
+    assert tab.column("path_de_reason").to_pylist()[2].startswith("recorded path shorter")
+
+
+def test_skipped_table_equals_skipped_rows():
+    t0 = np.array([5, 7, 11], dtype=np.int64)
+    want = pa.Table.from_pylist([skipped_row("c", int(t), "m", "no prediction") for t in t0],
+                                schema=SCORES_SCHEMA)
+    assert skipped_table("c", t0, "m", "no prediction").equals(want)
+    assert skipped_table("c", t0[:0], None, "x").num_rows == 0
+
+
+def test_engine_interface():
+    eng = get_engine("fast", DEFAULT)
+    assert eng.name == "fast" and hasattr(eng, "score_clips") and hasattr(eng, "timer")
+    rng = np.random.default_rng(1)
+    clip = random_clip(rng, "i", n_tracks=5)
+    t0, path, speed = random_predictions(rng, clip, 10)
+    tab, fails = eng.score_clip(clip, t0, path, speed, None)
+    assert tab.schema == SCORES_SCHEMA and tab.num_rows == len(t0)
+    assert set(eng.timer.totals) >= {"rollout", "collision+TTC", "comfort/EP/ADE"}
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores directory permissions")
+def test_read_only_install_uses_the_user_cache(tmp_path):
+    """With the kernels' directory not writable and no NUMBA_CACHE_DIR, compiled code goes to
+    $XDG_CACHE_HOME/navsim-lite/numba."""
+    _run_cache_probe(tmp_path, read_only=True)
+
+
+def test_cache_dir_choice(tmp_path, monkeypatch):
+    """The choice itself (works as root too): an unwritable kernels directory selects the user
+    cache dir; a user's NUMBA_CACHE_DIR is left alone."""
+    import navsim_lite.engines.kernels as K
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setattr(K.os, "access", lambda *a, **k: False)
+    from numba.core import config
+
+    old = config.CACHE_DIR
+    try:
+        K._choose_cache_dir()
+        assert os.environ["NUMBA_CACHE_DIR"] == str(tmp_path / "navsim-lite" / "numba")
+        assert config.CACHE_DIR == os.environ["NUMBA_CACHE_DIR"]
+        monkeypatch.setenv("NUMBA_CACHE_DIR", "/somewhere/else")
+        K._choose_cache_dir()
+        assert os.environ["NUMBA_CACHE_DIR"] == "/somewhere/else"
+    finally:
+        config.CACHE_DIR = old
+
+
+def _run_cache_probe(tmp_path: Path, read_only: bool) -> None:
+    import shutil
+
+    repo = Path(__file__).resolve().parents[1]
+    copy = tmp_path / "pkg"
+    shutil.copytree(repo / "navsim_lite", copy / "navsim_lite",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    for d in ("metrics", "data_adapters"):
+        shutil.copytree(repo / d, copy / d, ignore=shutil.ignore_patterns("__pycache__"))
+    kdir = copy / "navsim_lite" / "engines" / "kernels"
+    if read_only:
+        kdir.chmod(0o555)
+    env = {**os.environ, "PYTHONPATH": str(copy), "XDG_CACHE_HOME": str(tmp_path / "xdg")}
+    env.pop("NUMBA_CACHE_DIR", None)
+    code = ("import os, navsim_lite.engines.kernels.boxes as b; "
+            "print(b.wrap(4.0)); print(os.environ.get('NUMBA_CACHE_DIR'))")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out[1] == str(tmp_path / "xdg" / "navsim-lite" / "numba")
+    assert any((tmp_path / "xdg" / "navsim-lite" / "numba").rglob("*.nbi"))
+    kdir.chmod(0o755)
