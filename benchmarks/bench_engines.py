@@ -1,16 +1,19 @@
-"""Engine benchmark: fast vs reference, measured in the same run.
+"""Engine benchmark: throughput per data kind, fast vs reference, cold start and peak RSS, in one
+run (docs/runs.md, "Throughput").
 
-Generates a dense-traffic dataset (20 s clips at 10 Hz, ~40 tracks present the whole clip, one
-observation every 0.1 s), writes never-brakes predictions, then
+1. cold start: a fresh process scores a small dataset with an empty kernel cache (compilation
+   included), then again with the cache filled (a normal first run after the first one);
+2. end to end per data kind (Parquet load → scoring → outputs written) through
+   ``pipeline.score``, single process, serial backend, kernels already loaded: (a) ``dense``
+   10 Hz 40-track clips, (b) ``irregular`` 20–50 Hz egomotion with three models in one
+   predictions file, (c) ``reallog`` ~200 Hz egomotion (some stamps 1 µs apart), ~130 tracks
+   of limited lifetime incl. single-observation tracks; obs/s from wall time and from the
+   process's CPU time (the two differ when other processes share the cores), per stage;
+3. fast / reference on the same observations of (a), per stage;
+4. with ``--rss``: peak RSS of fresh end-to-end runs at 1× and 4× (a), of one clip with 16,000
+   observations and 40 tracks, and of one clip with 5,000 tracks over 800 observations.
 
-1. scores the whole dataset end to end with the fast engine through ``pipeline.score``
-   (Parquet load, scoring, Parquet write), single process;
-2. scores the first ``--ref-clips`` clips with both engines, per stage, and prints the
-   fast/reference ratio on exactly those observations;
-3. with ``--rss``, runs the fast end-to-end scoring on 1× and 10× the dataset in fresh processes
-   and prints their peak RSS (memory must not grow with the number of clips).
-
-    python benchmarks/bench_engines.py [--clips 20] [--ref-clips 2] [--rss]
+    python benchmarks/bench_engines.py [--clips 20] [--duration-s 20] [--ref-clips 2] [--rss]
 """
 
 from __future__ import annotations
@@ -28,33 +31,39 @@ from pathlib import Path
 
 import numpy as np
 
-from data_adapters import CanonicalDataset, write_dataset
-from data_adapters.predictions import read_predictions
-from navsim_lite.baselines import write_baseline
-from navsim_lite.engines import get_engine
-from navsim_lite.pipeline import config_for, score
-from navsim_lite.synthetic import dense_traffic_clip
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-STAGES = ("box preparation", "rollout", "collision+TTC", "comfort/EP/ADE",
+import datasets as D  # noqa: E402
+
+from data_adapters import CanonicalDataset, Obstacles, write_dataset  # noqa: E402
+from data_adapters.predictions import read_predictions  # noqa: E402
+from navsim_lite.engines import get_engine  # noqa: E402
+from navsim_lite.pipeline import config_for, score  # noqa: E402
+
+STAGES = ("load clips", "box preparation", "rollout", "collision+TTC", "comfort/EP/ADE", "rows",
           "metrics (NC, TTC, EP, C)", "ADE/FDE, rows")
+LABELS = {"dense": "(a) dense 10 Hz, 40 tracks",
+          "irregular": "(b) 20–50 Hz ego, 3 models",
+          "reallog": "(c) real-log density"}
 
 
-def make_dataset(root: Path, n_clips: int, tracks: int, duration_s: float) -> tuple[Path, Path]:
-    data = root / "data"
-    write_dataset(data, (dense_traffic_clip(f"dense_{i:05d}", seed=i, n_tracks=tracks,
-                                            duration_s=duration_s) for i in range(n_clips)))
-    preds = root / "preds.parquet"
-    write_baseline(CanonicalDataset(data), "never_brakes", preds, stride_s=0.1)
-    return data, preds
+def end_to_end(data: Path, preds: Path, engine: str = "fast") -> dict:
+    """One scoring run in this process: wall and CPU seconds, per-stage timings, peak RSS."""
+    with tempfile.TemporaryDirectory() as out:
+        t, c = time.perf_counter(), time.process_time()
+        res = score(preds, data, out, engine=engine)
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+    n = res.summary["n_observations"]
+    return {"n": n, "wall_s": wall, "cpu_s": cpu, "obs_per_s": n / wall,
+            "obs_per_cpu_s": n / cpu, "timings": res.summary.get("timings_s", {}),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
 def per_stage(engine_name: str, data: Path, preds_path: Path, n_clips: int):
-    """Score the first ``n_clips`` clips with one engine, per stage (clips loaded first; the
-    fast engine gets them as one batch, as the pipeline's parts do). A warm-up call on the
-    first clip is not counted."""
+    """Score the first ``n_clips`` clips with one engine, per stage (clips loaded first, given
+    as one batch as the pipeline's parts do); a warm-up call on the first clip is not counted."""
     preds = read_predictions(preds_path)
-    cfg = config_for(preds)
-    eng = get_engine(engine_name, cfg)
+    eng = get_engine(engine_name, config_for(preds))
     ds = CanonicalDataset(data)
     t = time.perf_counter()
     clips = list(ds.iter_clips(clip_ids=ds.clip_ids[:n_clips]))
@@ -78,70 +87,124 @@ def per_stage(engine_name: str, data: Path, preds_path: Path, n_clips: int):
     return n, total, stages
 
 
-def end_to_end(data: Path, preds: Path) -> dict:
-    with tempfile.TemporaryDirectory() as out:
+def _child(args: list[str], env: dict | None = None) -> dict:
+    out = subprocess.run([sys.executable, __file__, "--child", *args], check=True,
+                         capture_output=True, text=True, env=env).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def cold_start(root: Path) -> None:
+    """Fresh processes on a small dense dataset: empty kernel cache, then the filled cache."""
+    data, preds = D.write_kind(root / "cold", "dense", 1, 5.0)
+    cache = root / "numba-cache"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    print("cold start (fresh process, import + compile/load kernels + score "
+          f"{len(read_predictions(preds))} obs):")
+    for what in ("empty kernel cache (first run after install)", "kernel cache filled"):
         t = time.perf_counter()
-        res = score(preds, data, out, engine="fast")
-        wall = time.perf_counter() - t
-    n = res.summary["n_observations"]
-    return {"n": n, "wall_s": wall, "obs_per_s": n / wall,
-            "timings": res.summary.get("timings_s", {}),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+        r = _child([str(data), str(preds)], env)
+        print(f"    {what:<46} {time.perf_counter() - t:6.2f} s process, "
+              f"{r['wall_s']:6.2f} s in score()")
+
+
+def _print_e2e(kind: str, e: dict) -> None:
+    print(f"  {LABELS[kind]:<30} {e['n']:>7} obs  {e['obs_per_s']:>8,.0f} obs/s wall  "
+          f"{e['obs_per_cpu_s']:>8,.0f} obs/s CPU")
+    tm = e["timings"]
+    parts = [("load predictions", tm.get("load_predictions_s")),
+             ("read clips", tm.get("read_clips_s"))]
+    parts += [(k, v) for k, v in (tm.get("engine_stages_s") or {}).items()]
+    parts += [("assemble outputs", (tm.get("write_s") or 0) + (tm.get("assemble_s") or 0))]
+    print("      " + ", ".join(f"{k} {1e6 * v / e['n']:.1f}" for k, v in parts if v)
+          + "  (µs/obs, wall)")
+
+
+def memory_probes(root: Path, args) -> None:
+    print("\npeak RSS of a fresh end-to-end fast run (default part size):")
+    data, preds = root / "dense" / "data", root / "dense" / "preds.parquet"
+    probes = [("(a) 1×", data, preds)]
+    d4, p4 = D.write_kind(root / "dense4", "dense", 4 * args.clips, args.duration_s)
+    probes.append(("(a) 4×", d4, p4))
+    d, p = root / "long" / "data", root / "long" / "preds.parquet"
+    write_dataset(d, [D.long_clip("long_00000", args.long_obs, 40)])
+    D.write_straight(CanonicalDataset(d), p)
+    probes.append((f"one clip, {args.long_obs:,} obs, 40 tracks", d, p))
+    d, p = root / "many" / "data", root / "many" / "preds.parquet"
+    write_dataset(d, [_many_tracks_clip(args.many_tracks, 800)])
+    D.write_straight(CanonicalDataset(d), p)
+    probes.append((f"one clip, {args.many_tracks:,} tracks, 800 obs", d, p))
+    for name, d, p in probes:
+        r = _child([str(d), str(p)])
+        print(f"    {name:<34} {r['n']:>7} obs  {r['obs_per_s']:>8,.0f} obs/s  "
+              f"peak RSS {r['peak_rss_mb']:,.0f} MB")
+
+
+def _many_tracks_clip(n_tracks: int, n_obs: int):
+    """One clip with ``n_tracks`` tracks, each observed for 3–10 s somewhere in the clip."""
+    clip = D.long_clip("many_00000", n_obs, n_tracks, seed=3)
+    o = clip.obstacles
+    rng = np.random.default_rng(3)
+    names, inv = np.unique(o.track_id.astype(str), return_inverse=True)
+    dur = (n_obs + 40) / 10.0
+    start = rng.uniform(-1.0, dur, size=len(names))
+    life = rng.uniform(3.0, 10.0, size=len(names))
+    tt = o.t_us * 1e-6
+    keep = (tt >= start[inv]) & (tt <= start[inv] + life[inv])
+    clip.obstacles = Obstacles(o.t_us[keep], o.track_id[keep], o.label_class[keep], o.x[keep],
+                               o.y[keep], o.yaw[keep], o.length[keep], o.width[keep])
+    return clip
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--clips", type=int, default=20)
-    ap.add_argument("--tracks", type=int, default=40)
+    ap.add_argument("--clips", type=int, default=20, help="clips per data kind")
     ap.add_argument("--duration-s", type=float, default=20.0)
     ap.add_argument("--ref-clips", type=int, default=2)
-    ap.add_argument("--rss", action="store_true", help="peak RSS at 1x and 10x the dataset")
+    ap.add_argument("--rss", action="store_true", help="peak RSS probes (fresh processes)")
+    ap.add_argument("--long-obs", type=int, default=16_000)
+    ap.add_argument("--many-tracks", type=int, default=5_000)
     ap.add_argument("--child", nargs=2, metavar=("DATA", "PREDS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         print(json.dumps(end_to_end(Path(args.child[0]), Path(args.child[1]))))
         return
 
+    import numba
+
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"Python {platform.python_version()}, numpy {np.__version__}; single process")
+          f"Python {platform.python_version()}, numpy {np.__version__}, numba "
+          f"{numba.__version__}; single process, serial backend")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
+        cold_start(root)
+        built = {}
         t = time.perf_counter()
-        data, preds = make_dataset(root / "x1", args.clips, args.tracks, args.duration_s)
-        n_obs = len(read_predictions(preds))
-        print(f"dataset: {args.clips} clips × {args.duration_s:.0f} s, {args.tracks} tracks, "
-              f"{n_obs} observations (generated in {time.perf_counter() - t:.1f} s)\n")
+        for kind in D.KINDS:
+            n_clips = args.clips if kind != "reallog" else max(1, args.clips // 2)
+            built[kind] = D.write_kind(root / kind, kind, n_clips, args.duration_s)
+        print(f"\ndatasets generated in {time.perf_counter() - t:.1f} s; {args.clips} clips × "
+              f"{args.duration_s:.0f} s for (a) and (b), half as many for (c)")
+        end_to_end(root / "cold" / "data", root / "cold" / "preds.parquet")  # load kernels
+        print("\nend to end (load + score + write), per core:")
+        for kind in D.KINDS:
+            _print_e2e(kind, end_to_end(*built[kind]))
 
-        e2e = end_to_end(data, preds)
-        print(f"fast engine end to end (load + score + write): {e2e['n']} obs in "
-              f"{e2e['wall_s']:.2f} s = {e2e['obs_per_s']:,.0f} obs/s per core")
-        for k, v in e2e["timings"].items():
-            if k.endswith("_s") and k != "observations_per_s" and isinstance(v, float):
-                print(f"    {k:<22} {v:8.3f} s")
-
+        data, preds = built["dense"]
         nf, tf, sf = per_stage("fast", data, preds, args.ref_clips)
         nr, tr, sr = per_stage("reference", data, preds, args.ref_clips)
-        print(f"\nsame {nr} observations ({args.ref_clips} clips), per stage, obs/s per core:")
+        print(f"\nsame {nr} observations of (a) ({args.ref_clips} clips), per stage, obs/s:")
         print(f"    {'stage':<26}{'reference':>12}{'fast':>12}")
+
         def rate(d: dict, n: int, st: str) -> str:
             return f"{n / d[st]:,.0f}" if d.get(st) else "-"
 
-        for st in ("load clips",) + STAGES:
+        for st in STAGES:
             if st in sf or st in sr:
                 print(f"    {st:<26}{rate(sr, nr, st):>12}{rate(sf, nf, st):>12}")
         print(f"    {'total (scoring)':<26}{nr / tr:>12,.0f}{nf / tf:>12,.0f}")
         print(f"fast / reference = {tr / tf:.0f}x")
-
         if args.rss:
-            print("\npeak RSS of a fresh end-to-end fast run:")
-            for mult in (1, 10):
-                d, p = (data, preds) if mult == 1 else make_dataset(
-                    root / "x10", args.clips * 10, args.tracks, args.duration_s)
-                out = subprocess.run([sys.executable, __file__, "--child", str(d), str(p)],
-                                     check=True, capture_output=True, text=True).stdout
-                r = json.loads(out.strip().splitlines()[-1])
-                print(f"    {mult:>3}× dataset: {r['n']:>7} obs, {r['obs_per_s']:,.0f} obs/s, "
-                      f"peak RSS {r['peak_rss_mb']:.0f} MB")
+            memory_probes(root, args)
 
 
 if __name__ == "__main__":

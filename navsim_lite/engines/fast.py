@@ -21,7 +21,12 @@ from metrics.config import ProtocolConfig
 from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
 from metrics.types import Boxes, Rollout
 
-from ..results import failure_row
+try:  # the non-finite-rollout rule (docs/protocol.md, "Ego rollout")
+    from metrics.types import ROLLOUT_NOT_FINITE, rollout_states_finite
+except ImportError:  # metrics without the rule: rollouts are scored whatever their values
+    ROLLOUT_NOT_FINITE, rollout_states_finite = None, None
+
+from ..results import SCORES_SCHEMA, failure_row
 from ..scene import (
     EGO_SHORT_H,
     EGO_SHORT_PATH,
@@ -146,8 +151,11 @@ class FastEngine:
         tm.lap("comfort/EP/ADE")
 
         # Rollout ------------------------------------------------------------------------------
-        roll = simulate_batch(path[ok], speed[ok], spose[:, 3], fc.wheelbase[sc], fc.lr[sc], cfg)
+        roll = simulate_batch(path[ok], speed[ok], spose[:, 3], fc.wheelbase[sc], fc.lr[sc], cfg,
+                              keep_nan=ROLLOUT_NOT_FINITE is not None)
         rear_x, rear_y, yaw, cg_x, cg_y, v, accel, steer = roll
+        finite = np.ones(len(ok), dtype=bool) if rollout_states_finite is None else \
+            rollout_states_finite(rear_x, rear_y, yaw, cg_x, cg_y, v)
         tm.lap("rollout")
 
         # ADE/FDE, EP, comfort ---------------------------------------------------------------
@@ -222,10 +230,15 @@ class FastEngine:
         self._contact_facts(cols, rows, res, nc_ok, ttc_ok, fc)
         tm.lap("collision+TTC")
 
+        if not finite.all():
+            nc, ep, ttc, c_val = _void_rollouts(cols, rows[~finite], ~finite, nc, ep, ttc,
+                                                c_val)
+
         # PDMS and failure details -----------------------------------------------------------
         p = combine_pdms_arrays(nc, ep, ttc, c_val, cfg)
         cols.set_float("pdms", rows, p, ~np.isnan(p))
-        cols["pdms_reason"][rows] = np.where(np.isnan(p), NO_ADDITIVE, None)
+        cols["pdms_reason"][rows] = np.where(~finite, ROLLOUT_NOT_FINITE,
+                                             np.where(np.isnan(p), NO_ADDITIVE, None))
         fail = np.flatnonzero((nc == 0.0) | (ttc == 0.0) | (c_val == 0.0))
         for i in fail:
             c = int(sc[i])
@@ -297,6 +310,32 @@ class FastEngine:
         scene = Scene(clip.clip_id, t0, Pose(x0, y0, yaw0), float(pose[i, 3]), clip.vehicle,
                       boxes, None, None, np.zeros((1, 2)), ref, None)
         return failure_row(scene, rd, r, path_xy, speed_xy, cfg)
+
+
+# Every column computed from the rollout: null, with the reason, when a rollout is not finite.
+_ROLLOUT_FACTS = tuple(n for n in SCORES_SCHEMA.names if n.startswith(
+    ("nc_contact_", "nc_fault_", "n_excluded_", "ttc_", "comfort_", "ep_"))
+    and not n.endswith("_reason"))
+
+
+def _void_rollouts(cols: Columns, bad_rows, bad, nc, ep, ttc, c_val):
+    """NC, TTC, EP, C unavailable (``rollout not finite``) at ``bad_rows`` (``bad``: the same
+    as a mask over the window's scored observations), their diagnostics null; returns the four
+    value arrays."""
+    for name in _ROLLOUT_FACTS:
+        a = cols[name]
+        if name in cols.valid:
+            cols.valid[name][bad_rows] = False
+        elif a.dtype == object:
+            a[bad_rows] = None
+        else:
+            a[bad_rows] = -1
+    out = []
+    for name, val in (("nc", nc), ("ep", ep), ("ttc", ttc), ("comfort", c_val)):
+        cols.valid[name][bad_rows] = False
+        cols[f"{name}_reason"][bad_rows] = ROLLOUT_NOT_FINITE
+        out.append(np.where(bad, np.nan, val))
+    return out
 
 
 def _ep_reference(clip: Clip, t0: int, cfg: ProtocolConfig):

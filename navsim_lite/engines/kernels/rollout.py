@@ -64,7 +64,7 @@ def pursuit_targets(path, speed, cgx, cgy, psi, v, lr, min_lookahead, lookahead_
 
 @njit(cache=True, error_model="numpy")
 def advance_interval(k, targets, tan_d, beta, cos_b, wheelbase, lr, h, substeps, kp, ki, kd,
-                     window, max_accel, max_decel, errors, n_err,
+                     window, max_accel, max_decel, keep_nan, errors, n_err,
                      cgx, cgy, psi, v, rear_x, rear_y, yaw_out, v_out, acc_out, cg_x, cg_y):
     """Integrate interval k (steering held) in ``substeps`` forward-Euler substeps of ``h`` for
     each observation, the PID updating at every substep; record step k + 1.
@@ -72,7 +72,9 @@ def advance_interval(k, targets, tan_d, beta, cos_b, wheelbase, lr, h, substeps,
     PID: e = v* − v; a = K_P·e + K_I·mean(last ≤ ``window`` errors) + K_D·(e − e_prev) (0 at the
     first update); optional limits ``max_accel``/``max_decel`` (NaN = off). Per substep the CG
     advances h·v·(cos(ψ+β), sin(ψ+β)), ψ by h·v·cos β·tan δ / L, then v ← max(0, v + a·h).
-    ``errors`` (m, window) is a ring of the last errors, ``n_err`` the count so far."""
+    ``errors`` (m, window) is a ring of the last errors, ``n_err`` the count so far.
+    ``keep_nan``: the clamp lets a NaN speed through (``if v < 0: v = 0``, the protocol with the
+    non-finite-rollout rule) instead of Python's ``max(0.0, v)``, which turns NaN into 0."""
     for o in prange(cgx.shape[0]):
         L = wheelbase[o]
         a = 0.0
@@ -99,7 +101,10 @@ def advance_interval(k, targets, tan_d, beta, cos_b, wheelbase, lr, h, substeps,
             cgy[o] = cgy[o] + h * v[o] * math.sin(heading)
             psi[o] = psi[o] + h * v[o] * cos_b[o] * tan_d[o] / L
             nv = v[o] + a * h
-            v[o] = nv if nv > 0.0 else 0.0  # Python's max(0, v + a·h)
+            if keep_nan:
+                v[o] = 0.0 if nv < 0.0 else nv
+            else:
+                v[o] = nv if nv > 0.0 else 0.0  # Python's max(0, v + a·h)
         rear_x[o, k + 1] = cgx[o] - lr[o] * math.cos(psi[o])
         rear_y[o, k + 1] = cgy[o] - lr[o] * math.sin(psi[o])
         cg_x[o, k + 1] = cgx[o]
@@ -122,7 +127,7 @@ def target_speeds(speed, dt_s):
     return out
 
 
-def simulate_batch(path, speed, v0, wheelbase, lr, config):
+def simulate_batch(path, speed, v0, wheelbase, lr, config, keep_nan=False):
     """``navsim_lite.rollout.simulate`` for a batch of observations: path (m, Np, 2), speed
     (m, Ns, 2) ego frame, initial speed ``v0`` (m,), wheelbase and ℓr per observation.
 
@@ -156,19 +161,22 @@ def simulate_batch(path, speed, v0, wheelbase, lr, config):
     nan = float("nan")
     max_a = nan if cfg.max_accel_mps2 is None else float(cfg.max_accel_mps2)
     max_d = nan if cfg.max_decel_mps2 is None else float(cfg.max_decel_mps2)
-    for k in range(ns):
-        pursuit_targets(path, speed, cgx, cgy, psi, v, lr, cfg.min_lookahead_m,
-                        cfg.lookahead_time_s, found, tx, ty, td)
-        alpha = np.arctan2(ty, tx)
-        delta = np.arctan(2.0 * wheelbase * np.sin(alpha) / np.maximum(td, cfg.min_lookahead_m))
-        delta = np.where(found > 0, delta, 0.0)
-        if cfg.max_steer_rad is not None:
-            delta = np.minimum(np.maximum(delta, -cfg.max_steer_rad), cfg.max_steer_rad)
-        tan_d = np.tan(delta)
-        beta = np.arctan(lr * tan_d / wheelbase)
-        cos_b = np.cos(beta)
-        advance_interval(k, targets, tan_d, beta, cos_b, wheelbase, lr, h, cfg.substeps,
-                         cfg.kp, cfg.ki, cfg.kd, win, max_a, max_d, errors, n_err,
-                         cgx, cgy, psi, v, rear_x, rear_y, yaw, vel, accel, cg_x, cg_y)
-        steer[:, k + 1] = delta
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd inputs: non-finite rollouts
+        for k in range(ns):
+            pursuit_targets(path, speed, cgx, cgy, psi, v, lr, cfg.min_lookahead_m,
+                            cfg.lookahead_time_s, found, tx, ty, td)
+            alpha = np.arctan2(ty, tx)
+            delta = np.arctan(2.0 * wheelbase * np.sin(alpha)
+                              / np.maximum(td, cfg.min_lookahead_m))
+            delta = np.where(found > 0, delta, 0.0)
+            if cfg.max_steer_rad is not None:
+                delta = np.minimum(np.maximum(delta, -cfg.max_steer_rad), cfg.max_steer_rad)
+            tan_d = np.tan(delta)
+            beta = np.arctan(lr * tan_d / wheelbase)
+            cos_b = np.cos(beta)
+            advance_interval(k, targets, tan_d, beta, cos_b, wheelbase, lr, h, cfg.substeps,
+                             cfg.kp, cfg.ki, cfg.kd, win, max_a, max_d, keep_nan, errors,
+                             n_err, cgx, cgy, psi, v, rear_x, rear_y, yaw, vel, accel, cg_x,
+                             cg_y)
+            steer[:, k + 1] = delta
     return rear_x, rear_y, yaw, cg_x, cg_y, vel, accel, steer
