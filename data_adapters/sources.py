@@ -17,8 +17,9 @@ from typing import Any
 from .canonical import CanonicalDataset
 from .errors import InputError
 
-FORMATS = ("canonical", "mcap", "physical-ai-av")
-_ALIASES = {"pai": "physical-ai-av", "physical_ai_av": "physical-ai-av", "parquet": "canonical"}
+FORMATS = ("canonical", "mcap", "physical-ai-av", "av2")
+_ALIASES = {"pai": "physical-ai-av", "physical_ai_av": "physical-ai-av", "parquet": "canonical",
+            "argoverse2": "av2"}
 
 
 def detect_format(path: str | os.PathLike) -> str:
@@ -36,10 +37,15 @@ def detect_format(path: str | os.PathLike) -> str:
         return "canonical"
     if (p / "clip_index.parquet").is_file():
         return "physical-ai-av"
+    from .av2 import looks_like_av2  # Argoverse 2: <root>/<split>/<log>/*.feather
+
+    if looks_like_av2(p):
+        return "av2"
     if next(p.rglob("*.mcap"), None) is not None:
         return "mcap"
     raise InputError("cannot tell the data format of this directory: no clips.parquet "
-                     "(canonical), clip_index.parquet (Physical AI AV) or *.mcap files",
+                     "(canonical), clip_index.parquet (Physical AI AV), *.mcap files or "
+                     "Argoverse 2 logs (<split>/<log_id>/city_SE3_egovehicle.feather)",
                      file=str(p))
 
 
@@ -61,6 +67,9 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto", **options: Any):
     if name == "physical-ai-av":
         from .physical_ai_av import PhysicalAIAVDataset
         return PhysicalAIAVDataset(path, **options)
+    if name == "av2":
+        from .av2 import AV2Dataset
+        return AV2Dataset(path, **options)
     raise ValueError(f"unknown data format {fmt!r} (choose auto, {', '.join(FORMATS)})")
 
 

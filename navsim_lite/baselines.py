@@ -80,18 +80,30 @@ def predict_clip(clip: Clip, name: str, t0s: np.ndarray,
 
 
 def write_baseline(dataset, name: str, out_path: str | os.PathLike, stride_s: float = 0.5,
-                   config: ProtocolConfig = DEFAULT) -> int:
-    """Run a baseline over every clip of an opened dataset; returns the number of rows."""
+                   config: ProtocolConfig = DEFAULT, *, t0_by_clip: dict | None = None,
+                   **observation_options) -> int:
+    """Run a baseline over every clip of an opened dataset; returns the number of rows.
+
+    Observation times: ``t0_by_clip`` ({clip_id: t0_us array}, e.g. a list written by
+    ``navsim-lite observations``) when given, else :func:`observation_times` on a
+    ``stride_s`` grid with ``observation_options`` (default ``labels="ignore"``)."""
+    opts = {"labels": "ignore", **observation_options}
     cids, ts, ps, ss = [], [], [], []
-    for clip in dataset.iter_clips():
-        t0s, _ = observation_times(clip, stride_us=int(round(stride_s * 1e6)),
-                                   horizon_us=config.num_speed * config.dt_us, labels="ignore")
+    wanted = None if t0_by_clip is None else sorted(t0_by_clip)
+    for clip in dataset.iter_clips(clip_ids=wanted):
+        if t0_by_clip is not None:
+            t0s = np.asarray(t0_by_clip[clip.clip_id], dtype=np.int64)
+        else:
+            t0s, _ = observation_times(clip, stride_us=int(round(stride_s * 1e6)),
+                                       horizon_us=config.num_speed * config.dt_us, **opts)
         t, p, s = predict_clip(clip, name, t0s, config)
         cids += [clip.clip_id] * len(t)
         ts.append(t)
         ps.append(p)
         ss.append(s)
-    t0 = np.concatenate(ts)
+    t0 = np.concatenate(ts) if ts else np.zeros(0, np.int64)
+    if t0.size == 0:
+        return 0
     write_predictions(out_path, cids, t0, np.concatenate(ps), np.concatenate(ss), model=name,
                       speed_dt_s=config.speed_dt_s, path_spacing_m=config.path_spacing_m)
     return len(t0)

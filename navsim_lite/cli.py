@@ -11,8 +11,8 @@ from . import __version__
 from .errors import USER_ERRORS
 
 # Order shown in --help.
-COMMANDS = ("score", "demo", "convert", "observations", "report", "compare", "merge", "verify",
-            "doctor")
+COMMANDS = ("score", "demo", "convert", "observations", "baseline", "report", "compare", "merge",
+            "verify", "doctor")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -408,7 +408,8 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
              "observations": total, **be.describe()}
     info = {"engine": engine, "model": preds.model,
             "inputs": {"preds": {"path": str(preds_path), "sha256": preds_sha},
-                       "data": {"path": str(data_path), "fingerprint": fingerprint}},
+                       "data": {"path": str(data_path), "fingerprint": fingerprint,
+                                **_reader_notes(data)}},
             "observations": None if obs is None else {
                 "path": obs.file, "sha256": obs.sha256, "n_listed": obs.n},
             "n_not_listed": n_not_listed, "protocol": config.as_dict(),
@@ -424,6 +425,13 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     summary["timings_s"]["assemble_s"] = round(time.perf_counter() - t, 6)
     write_json_atomic(out / "summary.json", summary)
     return RunResult(out, summary, manifest, stats)
+
+
+def _reader_notes(data) -> dict:
+    """What the data adapter assumed (e.g. Argoverse 2: the vehicle default, skipped logs), for
+    the summary's ``inputs.data.reader``; empty for sources that assume nothing."""
+    describe = getattr(data, "describe", None)
+    return {"reader": describe()} if describe is not None else {}
 
 
 OUTPUT_FILES = ("summary.json", "scores.parquet", "failures.parquet")

@@ -1,5 +1,5 @@
-"""``navsim-lite convert``: MCAP logs or a Physical AI AV copy → canonical dataset (or canonical
-→ MCAP), clip by clip, so memory is bounded by the largest clip."""
+"""``navsim-lite convert``: MCAP logs, a Physical AI AV copy or Argoverse 2 logs → canonical
+dataset (or canonical → MCAP), clip by clip, so memory is bounded by the largest clip."""
 
 from __future__ import annotations
 
@@ -17,11 +17,13 @@ from ..errors import RunError
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "convert", help="convert MCAP logs or a Physical AI AV copy to a canonical dataset",
+        "convert", help="convert MCAP logs, a Physical AI AV copy or Argoverse 2 logs to a "
+                        "canonical dataset",
         description="Convert a clip source to the canonical Parquet dataset (default) or to one "
                     "MCAP file per clip (--to mcap). Streams clip by clip.")
     p.add_argument("src", metavar="SRC", help="source: .mcap file or folder, Physical AI AV "
-                                               "root, or canonical dataset directory")
+                                               "root, Argoverse 2 dataset root / split / log "
+                                               "folder, or canonical dataset directory")
     p.add_argument("--from", dest="src_format", default="auto",
                    choices=("auto", *FORMATS, "pai"), help="source format (default: detect)")
     p.add_argument("--to", dest="dst_format", default="canonical",
@@ -33,7 +35,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="reader option, repeatable (MCAP: pose_topic, state_topic, tf_topic, "
                         "obstacles_topic, world_frame, rig_frame, allow_truncated, vehicle, "
                         "clip_defaults; Physical AI AV: egomotion, labels, velocity_frame, "
-                        "split). Values are JSON when they parse.")
+                        "split; Argoverse 2: vehicle=L,W,WB,LR). Values are JSON when they "
+                        "parse.")
+    p.add_argument("--strict", action="store_true",
+                   help="Argoverse 2: a log missing a file is an error (default: skipped, "
+                        "with the reason)")
     p.add_argument("--mcap-encoding", choices=("json", "protobuf"), default="json",
                    help="--to mcap: message encoding (default json)")
     p.add_argument("--box-frame", choices=("world", "rig"), default="world",
@@ -56,8 +62,21 @@ def _progress(it, total: int, desc: str):
                 file=sys.stderr)
 
 
+def print_source_report(src, command: str) -> None:
+    """What an adapter assumed, skipped and dropped (Argoverse 2: vehicle default, skipped logs,
+    duplicate egomotion stamps), on stderr; nothing for sources without a report."""
+    report = getattr(src, "conversion_report", None)
+    if report is None:
+        return
+    for line in report():
+        print(f"navsim-lite {command}: {line}", file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
-    src = open_source(args.src, args.src_format, args.option)
+    options = list(args.option or [])
+    if args.strict:
+        options.append("strict=true")
+    src = open_source(args.src, args.src_format, options)
     ids = list(src.clip_ids)
     if args.clips:
         unknown = sorted(set(args.clips) - set(ids))
@@ -78,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         n = write_dataset(out, _uniform_attrs(clips))
     else:
         n = _write_mcap(clips, out, args)
+    print_source_report(src, "convert")
     print(f"wrote {n} clip(s) as {args.dst_format} to {out}")
     return 0
 

@@ -26,7 +26,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, help="dataset (canonical directory, or a source "
                                                  "an adapter reads)")
     p.add_argument("--data-format", default="auto",
-                   help="auto (default), canonical, mcap, physical-ai-av")
+                   help="auto (default), canonical, mcap, physical-ai-av, av2")
     p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
                    help="reader option for the data source, repeatable (see navsim-lite "
                         "convert --help and docs/adapters.md)")
@@ -93,6 +93,14 @@ def run(args: argparse.Namespace) -> int:
     if obs and obs.get("n_not_listed"):
         print(f"navsim-lite score: warning: {obs['n_not_listed']} prediction row(s) are not in "
               f"{obs['path']} and were not scored", file=sys.stderr)
+    reader = ((s.get("inputs") or {}).get("data") or {}).get("reader") or {}
+    if reader.get("vehicle"):
+        v = reader["vehicle"]
+        print(f"vehicle: {v['source']} (length {v['length']} m, width {v['width']} m, "
+              f"wheelbase {v['wheelbase']} m, rear axle to bbox centre "
+              f"{v['rear_axle_to_bbox_center']} m)", file=sys.stderr)
+    for log_id, why in (reader.get("skipped_logs") or {}).items():
+        print(f"navsim-lite score: warning: skipped log '{log_id}': {why}", file=sys.stderr)
     if not args.quiet:
         print(run_header(s))
         print(result_tables([args.out], [s.get("model") or Path(args.out).name]))
