@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     reader = ((s.get("inputs") or {}).get("data") or {}).get("reader") or {}
     if reader.get("vehicle"):
         v = reader["vehicle"]
-        print(f"vehicle: {v['source']} (length {v['length']} m, width {v['width']} m, "
+        print(f"navsim-lite score: vehicle: {v['source']} (length {v['length']} m, width {v['width']} m, "
               f"wheelbase {v['wheelbase']} m, rear axle to bbox centre "
               f"{v['rear_axle_to_bbox_center']} m)", file=sys.stderr)
     for log_id, why in (reader.get("skipped_logs") or {}).items():
