@@ -311,6 +311,9 @@ def run(args: argparse.Namespace) -> int:
         raise RunError("--skip-self-test needs --data")
     if args.data:
         check_data(rep, args)
+        from .doctor_labels import check_labels  # label rules on real data: own section
+
+        check_labels(rep, args)
     verdict = "FAILED" if rep.failed else "passed"
     print(f"doctor {verdict}: {rep.failed} failure(s), {rep.warned} warning(s)")
     sys.stdout.flush()
