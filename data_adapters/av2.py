@@ -89,9 +89,11 @@ def find_logs(root: Path) -> list[tuple[str, Path, str]]:
 
 
 def looks_like_av2(path: str | os.PathLike) -> bool:
-    """True when ``path`` holds at least one Argoverse 2 log (format auto-detection)."""
+    """True when ``path`` holds at least one Argoverse 2 log with one of its feather files
+    (format auto-detection; a folder that merely has a ``map/`` sub-folder is not enough)."""
     p = Path(path)
-    return p.is_dir() and bool(find_logs(p))
+    return p.is_dir() and any((folder / f).is_file() for _, folder, _ in find_logs(p)
+                              for f in (EGO_FILE, *ANNOTATION_FILES))
 
 
 def parse_vehicle(value) -> VehicleGeometry:

@@ -304,6 +304,26 @@ def test_cli_convert_baseline_score(tmp_path, capsys):
         pq.read_table(tmp_path / "run2" / "scores.parquet"))
 
 
+def test_cli_input_errors_are_one_line(tmp_path, capsys):
+    log = tmp_path / "val" / "log"
+    _ego_with_pair(log, dx=0.5, dyaw=0.0)
+    write_boxes(log, [{"timestamp_ns": T0_NS, "track_uuid": "a", "category": "BUS",
+                       "tx_m": 5.0, "ty_m": 0.0}])
+    assert main(["convert", str(tmp_path), "--out", str(tmp_path / "data")]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert "city_SE3_egovehicle.feather, row 5, field 'timestamp_ns': rows 4 and 5" in err
+    assert main(["baseline", "expert", "--data", str(tmp_path), "--out",
+                 str(tmp_path / "e.parquet"), "-o", "vehicle=4.5,1.8"]) == 2
+    assert "L,W,WB,LR" in capsys.readouterr().err
+
+
+def test_a_folder_with_only_a_map_folder_is_not_av2(tmp_path):
+    (tmp_path / "logs" / "map").mkdir(parents=True)
+    with pytest.raises(InputError, match="cannot tell the data format"):
+        detect_format(tmp_path / "logs")
+
+
 def test_cli_baseline_names_and_observation_list(tmp_path, capsys):
     straight_log(tmp_path / "val" / "log-a")
     obs = tmp_path / "obs.parquet"

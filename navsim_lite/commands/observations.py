@@ -34,8 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("observations", help="list the scored observations of a dataset",
                        description="Write the scored-observation list (clip_id, t0_us at "
                                    "recorded ego sample times) of a dataset.")
-    p.add_argument("data", metavar="DATA", help="canonical dataset, MCAP file/folder or "
-                                                 "Physical AI AV root")
+    p.add_argument("data", metavar="DATA", help="canonical dataset, MCAP file/folder, "
+                                                 "Physical AI AV root or Argoverse 2 logs")
     p.add_argument("--out", required=True, metavar="FILE", help="output .parquet")
     p.add_argument("--data-format", default="auto", choices=("auto", *FORMATS, "pai"))
     p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
