@@ -251,17 +251,27 @@ def _vehicle_tuple(v: VehicleGeometry) -> tuple:
 
 
 def _read(path: Path, columns: tuple[str, ...]) -> pa.Table:
+    """Only ``columns`` of a feather file; a missing column or an unreadable file is an
+    InputError naming the file (and the column)."""
     try:
-        names = _feather_columns(path)
+        names = _feather_columns(path)  # the schema alone (Arrow IPC footer)
+    except (pa.ArrowInvalid, OSError):
+        names = None  # not an IPC file (feather v1?): let the feather reader try
+    try:
+        if names is not None:
+            _require(path, names, columns)
+            return feather.read_table(str(path), columns=list(columns))
+        tbl = feather.read_table(str(path))
     except (pa.ArrowInvalid, OSError) as exc:
         raise InputError(f"cannot read feather file ({exc})", file=str(path)) from exc
+    _require(path, tbl.column_names, columns)
+    return tbl.select(list(columns))
+
+
+def _require(path: Path, names: list[str], columns: tuple[str, ...]) -> None:
     for col in columns:
         if col not in names:
             raise InputError(f"missing column '{col}'", file=str(path), field=col)
-    try:
-        return feather.read_table(str(path), columns=list(columns))
-    except (pa.ArrowInvalid, OSError) as exc:
-        raise InputError(f"cannot read feather file ({exc})", file=str(path)) from exc
 
 
 def _feather_columns(path: Path) -> list[str]:

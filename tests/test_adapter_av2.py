@@ -318,6 +318,15 @@ def test_cli_input_errors_are_one_line(tmp_path, capsys):
     assert "L,W,WB,LR" in capsys.readouterr().err
 
 
+def test_corrupt_feather_file_is_an_input_error(tmp_path):
+    log = tmp_path / "log"
+    straight_log(log)
+    (log / "annotations.feather").write_bytes(b"not a feather file")
+    with pytest.raises(InputError, match="cannot read feather file") as exc:
+        AV2Dataset(log).read_clip("log")
+    assert exc.value.file.endswith("annotations.feather")
+
+
 def test_a_folder_with_only_a_map_folder_is_not_av2(tmp_path):
     (tmp_path / "logs" / "map").mkdir(parents=True)
     with pytest.raises(InputError, match="cannot tell the data format"):
