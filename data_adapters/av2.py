@@ -103,6 +103,8 @@ def parse_vehicle(value) -> VehicleGeometry:
     where = "vehicle option"
     if isinstance(value, VehicleGeometry):
         return value
+    if isinstance(value, (list, tuple)):  # -o 'vehicle=[4.869, 2.127, 2.85, 1.339]'
+        value = ",".join(str(v) for v in value)
     if isinstance(value, str):
         parts = [s.strip() for s in value.split(",")]
         if len(parts) not in (4, 5):

@@ -263,6 +263,7 @@ def test_vehicle_default_and_override(tmp_path):
     d = AV2Dataset(log, vehicle={"length": 5, "width": 2, "wheelbase": 3,
                                  "rear_axle_to_bbox_center": 1.5}).read_clip("log").vehicle
     assert (d.length, d.rear_axle_to_bbox_center) == (5.0, 1.5)
+    assert AV2Dataset(log, vehicle=[4.5, 1.8, 2.7, 1.3]).vehicle == v.vehicle
     assert AV2Dataset(log).fingerprint() != AV2Dataset(log, vehicle="4.5,1.8,2.7,1.3") \
         .fingerprint()
     for bad in ("4.5,1.8", "4.5,x,2.7,1.3", "4.5,-1.8,2.7,1.3", {"length": 4.5}):
