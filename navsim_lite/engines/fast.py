@@ -39,7 +39,7 @@ from ..scene import (
 )
 from ..timing import StageTimer
 from .columns import Columns
-from .flat import FlatClips
+from .flat import BLOCK, FlatClips
 from .kernels import boxes as kb
 from .kernels import comfort as kc
 from .kernels import contacts as kn
@@ -216,7 +216,8 @@ class FastEngine:
         alive, a_lo, a_hi = fc.alive_tracks(sc, st0, int(self._offsets[-1]))
         res = np.empty((m, 12), dtype=np.int64)
         kn.nc_ttc(fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY, fc.start, fc.cnt,
-                  fc.t_first, fc.t_last, fc.r_track, fc.gap_us[sc], alive, a_lo, a_hi, nc_ok, st0,
+                  fc.t_first, fc.t_last, fc.r_track, fc.blk_start, fc.BX0, fc.BX1, fc.BY0,
+                  fc.BY1, BLOCK, fc.gap_us[sc], alive, a_lo, a_hi, nc_ok, st0,
                   spose[:, 0], spose[:, 1], spose[:, 2], cg_x, cg_y, yaw, v, fc.length[sc],
                   fc.width[sc], self._offsets, self._step_row, self._ttc_row, self._ttc_dt,
                   cfg.stopped_speed_mps, cfg.ttc_min_speed_mps, res)

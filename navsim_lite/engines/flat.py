@@ -14,6 +14,7 @@ from metrics.config import ProtocolConfig
 from ..scene import sample_speeds, vehicle_skip_reason
 
 _I64 = np.int64
+BLOCK = 8  # track rows per broad-phase block
 
 
 class FlatClips:
@@ -68,6 +69,7 @@ class FlatClips:
         sq = self.LEN * self.LEN + self.WID * self.WID
         self.r_track = 0.5 * np.sqrt(np.maximum.reduceat(sq, self.start)) if len(self.cnt) \
             else np.zeros(0)
+        self._blocks()
         self.track_id = np.concatenate([p["track_id"] for p in parts]) if nc else \
             np.zeros(0, object)
         self.label_class = np.concatenate([p["label_class"] for p in parts]) if nc else \
@@ -75,6 +77,28 @@ class FlatClips:
         self.gap_us = np.array([config.track_gap_limit_us(p["intervals"]) for p in parts],
                                dtype=np.float64)
         self._track_clip = np.repeat(np.arange(nc, dtype=_I64), n_tr)
+
+    def _blocks(self) -> None:
+        """World-frame bounding boxes of each track's rows in blocks of ``BLOCK`` rows, each
+        block also holding the next block's first row (so a block covers every interpolated
+        centre between its rows and the next): ``blk_start[n]`` is track n's first block."""
+        nb = (self.cnt + BLOCK - 1) // BLOCK
+        self.blk_start = np.concatenate([[0], np.cumsum(nb)[:-1]]).astype(_I64) if len(nb) \
+            else np.zeros(0, _I64)
+        if len(nb) == 0:
+            self.BX0 = self.BX1 = self.BY0 = self.BY1 = np.zeros(0)
+            return
+        trk = np.repeat(np.arange(len(nb)), nb)
+        first = self.start[trk] + BLOCK * (np.arange(nb.sum()) - self.blk_start[trk])
+        out = []
+        for a, fn in ((self.X, np.minimum), (self.X, np.maximum), (self.Y, np.minimum),
+                      (self.Y, np.maximum)):
+            r = fn.reduceat(a, first)
+            nxt = first + BLOCK
+            has = nxt < self.start[trk] + self.cnt[trk]
+            r[has] = fn(r[has], a[nxt[has]])
+            out.append(np.ascontiguousarray(r))
+        self.BX0, self.BX1, self.BY0, self.BY1 = out
 
     def clip_of_track(self, tracks: np.ndarray) -> int:
         """The clip index of tracks (all of one clip); 0 when there are none."""
@@ -117,14 +141,18 @@ def _clip_tracks(clip: Clip) -> dict:
     first = np.concatenate([[True], sc[1:] != sc[:-1]])
     starts = np.flatnonzero(first).astype(_I64)
     cnt = np.diff(np.append(starts, n)).astype(_I64)
-    trk = np.cumsum(first) - 1  # track number of each sorted row
-    classes, cls_code = _sorted_codes(o.label_class)
-    pair = trk * len(classes) + cls_code[order]
-    up, counts = np.unique(pair, return_counts=True)
-    ut, uc = up // len(classes), up % len(classes)
-    best = np.lexsort((uc, -counts, ut))  # per track: most frequent, then the first class
-    keep = np.concatenate([[True], ut[best][1:] != ut[best][:-1]])
-    label = classes[uc[best][keep]].astype(object)
+    lc = np.asarray(o.label_class, dtype=object)[order]
+    if n < 2 or bool(np.all((lc[1:] == lc[:-1]) | first[1:])):  # one class per track
+        label = lc[starts]
+    else:
+        classes, cls_code = _sorted_codes(o.label_class)
+        trk = np.repeat(np.arange(len(starts), dtype=_I64), cnt)  # track of each sorted row
+        pair = trk * len(classes) + cls_code[order]
+        up, counts = np.unique(pair, return_counts=True)
+        ut, uc = up // len(classes), up % len(classes)
+        best = np.lexsort((uc, -counts, ut))  # per track: most frequent, then the first class
+        keep = np.concatenate([[True], ut[best][1:] != ut[best][:-1]])
+        label = classes[uc[best][keep]].astype(object)
     nan = np.full(n, np.nan)
     T = np.asarray(o.t_us, dtype=_I64)[order]
     d = np.diff(T)

@@ -40,6 +40,16 @@ def boxes_intersect(ax, ay, ac, as_, al, aw, bx, by, bc, bs, bl, bw):
 
 
 @njit(cache=True, error_model="numpy")
+def _blocks_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
+    """Does any world-frame block bbox b0..b1, padded, overlap [wx0, wx1] × [wy0, wy1]?"""
+    for b in range(b0, b1 + 1):
+        if BX0[b] - pad <= wx1 and BX1[b] + pad >= wx0 and BY0[b] - pad <= wy1 \
+                and BY1[b] + pad >= wy0:
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy")
 def _near_sweep(T, X, Y, a0, n, r_obs, t_lo, t_hi, x0, y0, c0, s0, sx0, sx1, sy0, sy1, r_ego):
     """Broad phase for one track: can any of its boxes over [t_lo, t_hi] (half-diagonal at most
     ``r_obs``) reach the ego sweep's hull [sx0, sx1] × [sy0, sy1] (ego frame)? Returns the
@@ -116,7 +126,8 @@ def _details(T, YAW, LEN, WID, q, yaw0, c, i, st, G, WT, bc, bs, bl, bw):
 
 
 @njit(cache=True, error_model="numpy")
-def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track, gap_us,
+def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
+           blk_start, BX0, BX1, BY0, BY1, block, gap_us,
            alive, alive_lo, alive_hi, active, t0, x0, y0, yaw0, cg_x, cg_y, yaw, v,
            ego_len, ego_wid, offsets, step_row, ttc_row, ttc_dt, stopped_speed, ttc_min_speed,
            out_i):
@@ -153,6 +164,15 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
             sy1 = max(sy1, max(ey, py))
         L, W = ego_len[o], ego_wid[o]
         r_ego = math.hypot(0.5 * L, 0.5 * W)
+        # the hull in the world frame (its corners' bbox) for the blocks' first test
+        wx0, wx1, wy0, wy1 = np.inf, -np.inf, np.inf, -np.inf
+        for hx in (sx0, sx1):
+            for hy in (sy0, sy1):
+                wx = x0[o] + c0 * hx - s0 * hy
+                wy = y0[o] + s0 * hx + c0 * hy
+                wx0, wx1 = min(wx0, wx), max(wx1, wx)
+                wy0, wy1 = min(wy0, wy), max(wy1, wy)
+        slack = 1e-9 * (abs(x0[o]) + abs(y0[o]) + (sx1 - sx0) + (sy1 - sy0)) + 1e-6
         lo, hi = alive_lo[o], alive_hi[o]
         cand = np.empty(hi - lo, dtype=np.int64)
         cj0 = np.empty(hi - lo, dtype=np.int64)
@@ -161,6 +181,14 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
         for a in range(lo, hi):
             n = alive[a]
             if t_first[n] > t0[o] + t_max or t_last[n] < t0[o]:
+                continue
+            a0 = start[n]
+            j0 = search_right(T, a0, a0 + cnt[n], t0[o]) - 1
+            j1 = search_left(T, a0, a0 + cnt[n], t0[o] + t_max)
+            b0 = blk_start[n] + (max(j0, a0) - a0) // block
+            b1 = blk_start[n] + (min(j1, a0 + cnt[n] - 1) - a0) // block
+            pad = (r_ego + r_track[n]) * (1.0 + 1e-9) + slack
+            if not _blocks_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
                 continue
             j0, j1 = _near_sweep(T, X, Y, start[n], cnt[n], r_track[n], t0[o], t0[o] + t_max,
                                  x0[o], y0[o], c0, s0, sx0, sx1, sy0, sy1, r_ego)
