@@ -56,7 +56,19 @@ def end_to_end(data: Path, preds: Path, engine: str = "fast") -> dict:
     n = res.summary["n_observations"]
     return {"n": n, "wall_s": wall, "cpu_s": cpu, "obs_per_s": n / wall,
             "obs_per_cpu_s": n / cpu, "timings": res.summary.get("timings_s", {}),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            "peak_rss_mb": peak_rss_mb()}
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set (MB): VmHWM, which starts afresh at exec (unlike
+    ``ru_maxrss``, which on Linux keeps the parent's peak across fork + exec)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def per_stage(engine_name: str, data: Path, preds_path: Path, n_clips: int):

@@ -173,7 +173,7 @@ class FastEngine:
 
         ep_code = np.zeros(m, dtype=np.int64)
         ep_out = np.empty((m, 3))
-        ke.ego_progress(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, ego_lo, ego_hi, act, st0, spose,
+        ke.ego_progress(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, fc.E_arc, ego_lo, ego_hi, act, st0, spose,
                         cfg.num_speed * cfg.dt_us, rear_x, rear_y,
                         0 if cfg.ep_start == "origin" else 1, cfg.ep_min_reference_m, ep_code,
                         ep_out)

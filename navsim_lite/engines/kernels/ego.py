@@ -211,12 +211,13 @@ def _project(px_, py_, cum, n, p0, p1):
 
 
 @njit(cache=True, error_model="numpy")
-def ego_progress(t, x, y, yaw, lo, hi, active, t0, pose, horizon_us, rear_x, rear_y, first,
-                 min_length, out_code, out):
+def ego_progress(t, x, y, yaw, arc, lo, hi, active, t0, pose, horizon_us, rear_x, rear_y,
+                 first, min_length, out_code, out):
     """EP per observation: the recorded rear-axle polyline [t0, samples strictly inside,
     t0 + H] (ego frame), the projections of the rollout's rear axle at step ``first`` (1: the
     paper, 0: the origin) and at the last step; ``out`` (m, 3) = (EP, progress m, reference
-    length m); ``out_code``: EP_OK, EP_SHORT_H or EP_STILL (length < ``min_length``)."""
+    length m); ``out_code``: EP_OK, EP_SHORT_H or EP_STILL (length < ``min_length``).
+    ``arc``: cumulative world-frame arc length of the egomotion samples."""
     K = rear_x.shape[1] - 1
     for o in prange(t0.shape[0]):
         out[o, :] = np.nan
@@ -239,11 +240,20 @@ def ego_progress(t, x, y, yaw, lo, hi, active, t0, pose, horizon_us, rear_x, rea
             px_[g - g0 + 1], py_[g - g0 + 1] = _to_ego(x[g], y[g], x0, y0, c0, s0)
         px, py, _ = interp_pose(t, x, y, yaw, a, b, t_end)
         px_[n - 1], py_[n - 1] = _to_ego(px, py, x0, y0, c0, s0)
-        cum = np.empty(n)  # polyline_arclength: cumulative sum of the segment lengths
+        # Cumulative arc length: the end pieces exactly, the recorded samples between them
+        # from the clip's world-frame arc length (a rigid transform keeps lengths; ~1e-12 m).
+        cum = np.empty(n)
         cum[0] = 0.0
         for k in range(n - 1):
-            cum[k + 1] = cum[k] + math.hypot(px_[k + 1] - px_[k], py_[k + 1] - py_[k])
+            if 1 <= k < n - 2:
+                cum[k + 1] = cum[1] + (arc[g0 + k] - arc[g0])
+            else:
+                cum[k + 1] = cum[k] + math.hypot(px_[k + 1] - px_[k], py_[k + 1] - py_[k])
         length = cum[n - 1]
+        if abs(length - min_length) <= 1e-6:  # decide "did not move" exactly as written
+            for k in range(n - 1):
+                cum[k + 1] = cum[k] + math.hypot(px_[k + 1] - px_[k], py_[k + 1] - py_[k])
+            length = cum[n - 1]
         out[o, 2] = length
         if length < min_length:
             out_code[o] = EP_STILL
