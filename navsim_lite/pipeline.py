@@ -234,7 +234,7 @@ def score_part(task: PartTask) -> dict:
                 if w.t0_us.size]
         results = _score_jobs(eng, jobs, task.model)
         tables: list[pa.Table] = []
-        failures: list[dict] = []
+        failures: list[pa.Table] = []
         k = 0
         for w in task.clips:
             cid = w.clip_id
@@ -242,7 +242,8 @@ def score_part(task: PartTask) -> dict:
                 r, f = results[k]
                 k += 1
                 r = r.cast(SCORES_SCHEMA)
-                failures.extend(f)
+                failures.append(f.table if hasattr(f, "table")  # fast engine: already Arrow
+                                else pa.Table.from_pylist(list(f), schema=FAILURES_SCHEMA))
             else:
                 r = SCORES_SCHEMA.empty_table()
             if w.missing_t0_us.size:
@@ -251,7 +252,7 @@ def score_part(task: PartTask) -> dict:
             tables.append(r)
         cid = None
         scores = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
-        fails = pa.Table.from_pylist(failures, schema=FAILURES_SCHEMA)
+        fails = pa.concat_tables(failures) if failures else FAILURES_SCHEMA.empty_table()
         dt = time.perf_counter() - t
         stages = {} if timer is None else {
             k: v - before.get(k, 0.0) for k, v in timer.totals.items()}

@@ -6,10 +6,12 @@ boolean columns are object arrays with None for null."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pyarrow as pa
 
-from ..results import SCORES_SCHEMA
+from ..results import FAILURES_SCHEMA, SCORES_SCHEMA
 
 INT_COLS = ("nc_contact_step", "nc_fault_step", "n_excluded_t0", "ttc_step")
 OBJ_COLS = tuple(f.name for f in SCORES_SCHEMA if pa.types.is_string(f.type)
@@ -75,3 +77,37 @@ def fill_skipped(cols: Columns, rows, clip_id, t0_us, model, reason) -> None:
     for name in ("nc_reason", "ttc_reason", "ep_reason", "comfort_reason", "pdms_reason",
                  "speed_de_reason", "path_de_reason"):
         cols[name][rows] = reason
+
+
+class FailureRows(Sequence):
+    """Failure detail rows held as Arrow tables (8 bytes a float instead of a Python object),
+    one per window: a sequence of row dicts (``results.failure_row``) for whoever iterates it,
+    and :attr:`table` for the pipeline."""
+
+    def __init__(self) -> None:
+        self._tables: list[pa.Table] = []
+        self._rows: list[dict] | None = None
+
+    def add(self, rows: list[dict]) -> None:
+        if rows:
+            self._tables.append(pa.Table.from_pylist(rows, schema=FAILURES_SCHEMA))
+            self._rows = None
+
+    @property
+    def table(self) -> pa.Table:
+        return pa.concat_tables(self._tables) if self._tables else FAILURES_SCHEMA.empty_table()
+
+    def __len__(self) -> int:
+        return sum(t.num_rows for t in self._tables)
+
+    def __getitem__(self, i):
+        if self._rows is None:
+            self._rows = self.table.to_pylist()
+        return self._rows[i]
+
+    def __eq__(self, other) -> bool:
+        if isinstance(other, FailureRows):
+            return self.table.equals(other.table)
+        return list(self) == list(other)
+
+    __hash__ = None

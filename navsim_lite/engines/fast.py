@@ -38,7 +38,7 @@ from ..scene import (
     interp_pose,
 )
 from ..timing import StageTimer
-from .columns import Columns
+from .columns import Columns, FailureRows
 from .flat import BLOCK, FlatClips
 from .kernels import boxes as kb
 from .kernels import comfort as kc
@@ -79,12 +79,13 @@ class FastEngine:
 
     # ---------------------------------------------------------------------------------------
     def score_clip(self, clip: Clip, t0_us: np.ndarray, path_xy: np.ndarray,
-                   speed_xy: np.ndarray, model: str | None) -> tuple[pa.Table, list[dict]]:
+                   speed_xy: np.ndarray, model: str | None) -> tuple[pa.Table, FailureRows]:
         """Score the observations of one clip (``path_xy`` (n, Np, 2), ``speed_xy`` (n, Ns, 2),
-        ego frame): (scores table in the order of ``t0_us``, failure detail rows)."""
+        ego frame): (scores table in the order of ``t0_us``, failure detail rows — a sequence
+        of ``results.failure_row`` dicts, held as Arrow, with ``.table``)."""
         return self.score_clips([(clip, t0_us, path_xy, speed_xy)], model)[0]
 
-    def score_clips(self, jobs, model: str | None) -> list[tuple[pa.Table, list[dict]]]:
+    def score_clips(self, jobs, model: str | None) -> list[tuple[pa.Table, FailureRows]]:
         """Score several clips ((clip, t0_us, path_xy, speed_xy) tuples) in one pass of windows;
         results are the same as scoring each clip alone."""
         tm = self.timer
@@ -100,7 +101,7 @@ class FastEngine:
         cols["t0_us"][:] = t0
         cols["clip_id"][:] = fc.clip_ids[obs_clip]
         cols["model"][:] = model
-        failures: list[list[dict]] = [[] for _ in jobs]
+        failures = [FailureRows() for _ in jobs]
         tm.lap("box preparation")
         for lo in range(0, n, self.window_obs):
             hi = min(n, lo + self.window_obs)
@@ -241,11 +242,14 @@ class FastEngine:
         cols["pdms_reason"][rows] = np.where(~finite, ROLLOUT_NOT_FINITE,
                                              np.where(np.isnan(p), NO_ADDITIVE, None))
         fail = np.flatnonzero((nc == 0.0) | (ttc == 0.0) | (c_val == 0.0))
+        details: dict[int, list[dict]] = {}
         for i in fail:
             c = int(sc[i])
-            failures[c].append(self._failure(fc, jobs[c][0], cols, int(rows[i]), i, spose, roll,
-                                             path[ok][i], speed[ok][i], alive, a_lo, a_hi,
-                                             int(st0[i])))
+            details.setdefault(c, []).append(self._failure(
+                fc, jobs[c][0], cols, int(rows[i]), i, spose, roll, path[ok][i], speed[ok][i],
+                alive, a_lo, a_hi, int(st0[i])))
+        for c, rows_c in details.items():  # to Arrow per window: no Python floats pile up
+            failures[c].add(rows_c)
         tm.lap("rows")
 
     @staticmethod
