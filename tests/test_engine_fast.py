@@ -142,3 +142,28 @@ def _run_cache_probe(tmp_path: Path, read_only: bool) -> None:
     assert out[1] == str(tmp_path / "xdg" / "navsim-lite" / "numba")
     assert any((tmp_path / "xdg" / "navsim-lite" / "numba").rglob("*.nbi"))
     kdir.chmod(0o755)
+
+
+def test_longest_horizon_matches_the_reference():
+    """Ns = 600 at Δ = 0.1 s (the 60 s bound of docs/protocol.md): one straight 70 s clip with
+    a stopped box 300 m ahead and a slower car in the lane; both engines agree, NC fires."""
+    from data_adapters import Clip, EgoPoses, Obstacles, VehicleGeometry
+
+    cfg = DEFAULT.replace(num_speed=600)
+    t = np.arange(0, 70_000_001, 100_000, dtype=np.int64)
+    n = len(t)
+    ego = EgoPoses(t, 10.0 * t * 1e-6, np.zeros(n), np.zeros(n), speed=np.full(n, 10.0))
+    ts = np.concatenate([t, t])
+    order = np.argsort(ts, kind="stable")
+    obs = Obstacles(ts[order], np.array(["stop"] * n + ["slow"] * n, dtype=object)[order],
+                    np.array(["car"] * (2 * n), dtype=object),
+                    np.concatenate([np.full(n, 300.0), 40.0 + 8.0 * t * 1e-6])[order],
+                    np.zeros(2 * n), np.zeros(2 * n), np.full(2 * n, 4.0), np.full(2 * n, 2.0))
+    clip = Clip("h", "test", ego, obs, VehicleGeometry(4.0, 2.0, 2.8, 1.5), 0, int(t[-1]))
+    i = np.arange(1, 601, dtype=float)
+    speed = np.stack([i, np.zeros(600)], -1)[None]
+    path = np.stack([np.arange(1, 31, dtype=float), np.zeros(30)], -1)[None]
+    t0 = np.array([0, 1_000_000], dtype=np.int64)
+    tab = compare(clip, t0, np.repeat(path, 2, 0), np.repeat(speed, 2, 0), cfg)
+    assert tab.column("nc").to_pylist() == [0.0, 0.0]
+    assert tab.column("nc_fault_track").to_pylist() == ["slow", "slow"]
