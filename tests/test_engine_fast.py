@@ -52,11 +52,11 @@ def test_alive_tracks_are_those_overlapping_the_window():
 
     fc = FlatClips([clip], DEFAULT)
     horizon = 3_900_000  # H + 0.9 s
-    alive, lo, hi = fc.alive_tracks(np.array([0]), np.array([200_000]), horizon)
+    alive, lo, hi = fc.alive_tracks(np.array([0]), np.array([200_000]), 0, horizon)
     assert list(fc.track_id[alive[lo[0]:hi[0]]]) == []  # "early" ends at 0.1 s, "late" at 5 s
-    alive, lo, hi = fc.alive_tracks(np.array([0]), np.array([1_100_000]), horizon)
+    alive, lo, hi = fc.alive_tracks(np.array([0]), np.array([1_100_000]), 0, horizon)
     assert list(fc.track_id[alive[lo[0]:hi[0]]]) == ["late"]  # 1.1 + 3.9 = 5.0 s
-    alive, lo, hi = fc.alive_tracks(np.array([0, 0]), np.array([100_000, 1_100_000]), horizon)
+    alive, lo, hi = fc.alive_tracks(np.array([0, 0]), np.array([100_000, 1_100_000]), 0, horizon)
     assert list(fc.track_id[alive]) == ["early", "late"]
 
 
@@ -71,6 +71,18 @@ def test_path_ground_truth_at_exactly_np_metres_left():
     ade = tab.column("ade_path").to_pylist()
     assert ade[0] is not None and ade[1] is not None and ade[2] is None
     assert tab.column("path_de_reason").to_pylist()[2].startswith("recorded path shorter")
+
+
+def test_unsorted_ttc_offsets_match_the_reference():
+    """The broad phase does not assume the TTC offsets are sorted."""
+    cfg = DEFAULT.replace(ttc_offsets_s=(0.9, 0.0, 0.3, 0.6))
+    rng = np.random.default_rng(9)
+    n_ttc0 = 0
+    for c in range(3):
+        clip = random_clip(rng, f"u{c}", n_tracks=25)
+        tab = compare(clip, *random_predictions(rng, clip, 30), cfg)
+        n_ttc0 += sum(v == 0.0 for v in tab.column("ttc").to_pylist())
+    assert n_ttc0 > 0
 
 
 def test_skipped_table_equals_skipped_rows():

@@ -214,7 +214,8 @@ class FastEngine:
         lab_hi = fc.label_hi[sc] - st0
         nc_ok = has_lab & (lab_lo <= 0) & (lab_hi >= H_us)
         ttc_ok = nc_ok & (lab_hi >= H_us + max(cfg.ttc_offsets_us))
-        alive, a_lo, a_hi = fc.alive_tracks(sc, st0, int(self._offsets[-1]))
+        alive, a_lo, a_hi = fc.alive_tracks(sc, st0, int(self._offsets[0]),
+                                             int(self._offsets[-1]))
         res = np.empty((m, 12), dtype=np.int64)
         kn.nc_ttc(fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY, fc.start, fc.cnt,
                   fc.t_first, fc.t_last, fc.r_track, fc.blk_start, fc.BX0, fc.BX1, fc.BY0,

@@ -104,17 +104,18 @@ class FlatClips:
         """The clip index of tracks (all of one clip); 0 when there are none."""
         return int(self._track_clip[tracks[0]]) if len(tracks) else 0
 
-    def alive_tracks(self, obs_clip: np.ndarray, t0: np.ndarray, t_max: int):
+    def alive_tracks(self, obs_clip: np.ndarray, t0: np.ndarray, t_min: int, t_max: int):
         """Tracks alive in a window of observations, per clip of the window: first observation
-        ≤ the clip's last t0 + ``t_max`` and last ≥ its first t0. Returns (tracks in track
-        order per clip, and per observation the range [lo, hi) of its clip's tracks)."""
+        ≤ the clip's last t0 + ``t_max`` and last ≥ its first t0 + ``t_min`` (the box grid's
+        first and last offsets). Returns (tracks in track order per clip, and per observation
+        the range [lo, hi) of its clip's tracks)."""
         a_lo = np.zeros(len(t0), dtype=_I64)
         a_hi = np.zeros(len(t0), dtype=_I64)
         pieces = []
         pos = 0
         for c in np.unique(obs_clip):
             sel = obs_clip == c
-            lo_t, hi_t = int(t0[sel].min()), int(t0[sel].max()) + t_max
+            lo_t, hi_t = int(t0[sel].min()) + t_min, int(t0[sel].max()) + t_max
             tr = np.arange(self.track_lo[c], self.track_hi[c], dtype=_I64)
             tr = tr[(self.t_first[tr] <= hi_t) & (self.t_last[tr] >= lo_t)]
             pieces.append(tr)

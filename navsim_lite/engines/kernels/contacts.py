@@ -145,7 +145,11 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
     K = step_row.shape[0] - 1
     D = ttc_dt.shape[0]
     M = offsets.shape[0]
-    t_max = offsets[M - 1]
+    t_min, t_max = offsets[0], offsets[M - 1]  # the grid is sorted and holds 0
+    dt_lo, dt_hi = 0.0, 0.0
+    for d in range(D):
+        dt_lo = min(dt_lo, ttc_dt[d])
+        dt_hi = max(dt_hi, ttc_dt[d])
     for o in prange(t0.shape[0]):
         out_i[o, :] = -1
         if not active[o]:
@@ -153,15 +157,16 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
         c0, s0 = math.cos(yaw0[o]), math.sin(yaw0[o])
         # Hull of the ego CG over the steps and the longest TTC projection (ego frame).
         sx0, sx1, sy0, sy1 = np.inf, -np.inf, np.inf, -np.inf
-        far = ttc_dt[D - 1] if D else 0.0
         for k in range(K + 1):
             ex, ey = cg_x[o, k], cg_y[o, k]
-            px = ex + v[o, k] * far * math.cos(yaw[o, k])
-            py = ey + v[o, k] * far * math.sin(yaw[o, k])
-            sx0 = min(sx0, min(ex, px))
-            sx1 = max(sx1, max(ex, px))
-            sy0 = min(sy0, min(ey, py))
-            sy1 = max(sy1, max(ey, py))
+            ck, sk = math.cos(yaw[o, k]), math.sin(yaw[o, k])
+            for dt in (dt_lo, dt_hi):  # the projections lie between these two
+                px = ex + v[o, k] * dt * ck
+                py = ey + v[o, k] * dt * sk
+                sx0 = min(sx0, min(ex, px))
+                sx1 = max(sx1, max(ex, px))
+                sy0 = min(sy0, min(ey, py))
+                sy1 = max(sy1, max(ey, py))
         L, W = ego_len[o], ego_wid[o]
         r_ego = math.hypot(0.5 * L, 0.5 * W)
         # the hull in the world frame (its corners' bbox) for the blocks' first test
@@ -180,17 +185,18 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
         C = 0
         for a in range(lo, hi):
             n = alive[a]
-            if t_first[n] > t0[o] + t_max or t_last[n] < t0[o]:
+            if t_first[n] > t0[o] + t_max or t_last[n] < t0[o] + t_min:
                 continue
             a0 = start[n]
-            j0 = search_right(T, a0, a0 + cnt[n], t0[o]) - 1
+            j0 = search_right(T, a0, a0 + cnt[n], t0[o] + t_min) - 1
             j1 = search_left(T, a0, a0 + cnt[n], t0[o] + t_max)
             b0 = blk_start[n] + (max(j0, a0) - a0) // block
             b1 = blk_start[n] + (min(j1, a0 + cnt[n] - 1) - a0) // block
             pad = (r_ego + r_track[n]) * (1.0 + 1e-9) + slack
             if not _blocks_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
                 continue
-            j0, j1 = _near_sweep(T, X, Y, start[n], cnt[n], r_track[n], t0[o], t0[o] + t_max,
+            j0, j1 = _near_sweep(T, X, Y, start[n], cnt[n], r_track[n], t0[o] + t_min,
+                                 t0[o] + t_max,
                                  x0[o], y0[o], c0, s0, sx0, sx1, sy0, sy1, r_ego)
             if j0 >= 0:
                 cand[C], cj0[C], cj1[C] = n, j0, j1
