@@ -63,6 +63,7 @@ class FastEngine:
     def __init__(self, config: ProtocolConfig, window_obs: int = DEFAULT_WINDOW_OBS) -> None:
         self.config = config
         self.window_obs = max(1, int(window_obs))
+        self._buffers: dict = {}  # FlatClips' track arrays, reused from call to call
         self.timer = StageTimer()  # box preparation, rollout, collision+TTC, comfort/EP/ADE, rows
         cfg = config
         self._offsets = box_time_offsets(cfg).astype(np.int64)
@@ -90,7 +91,7 @@ class FastEngine:
         results are the same as scoring each clip alone."""
         tm = self.timer
         tm.start()
-        fc = FlatClips([j[0] for j in jobs], self.config)
+        fc = FlatClips([j[0] for j in jobs], self.config, self._buffers)
         sizes = [len(j[1]) for j in jobs]
         bounds = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         n = int(bounds[-1])

@@ -18,7 +18,10 @@ BLOCK = 8  # track rows per broad-phase block
 
 
 class FlatClips:
-    def __init__(self, clips: list[Clip], config: ProtocolConfig) -> None:
+    def __init__(self, clips: list[Clip], config: ProtocolConfig,
+                 buffers: dict | None = None) -> None:
+        """``buffers``: a dict the flat track arrays are taken from and kept in, reused across
+        calls (fresh memory costs page faults); the arrays are valid until the next call."""
         self.config = config
         nc = len(clips)
         self.clip_ids = np.array([c.clip_id for c in clips], dtype=object)
@@ -51,16 +54,31 @@ class FlatClips:
         self.E_yaw = cat([c.ego.yaw for c in clips])
         self.E_arc = cat([_arclength(c.ego.x, c.ego.y) for c in clips])
         self.E_v = cat([sample_speeds(c.ego) if len(c.ego) else np.zeros(0) for c in clips])
-        # Tracks
+        # Tracks: each clip's rows gathered in track order straight into the flat arrays
         parts = [_clip_tracks(c) for c in clips]
         n_tr = np.array([len(p["cnt"]) for p in parts], dtype=_I64)
         self.track_lo = np.concatenate([[0], np.cumsum(n_tr)[:-1]]).astype(_I64) if nc else \
             np.zeros(0, _I64)
         self.track_hi = self.track_lo + n_tr
-        rows = np.array([len(p["T"]) for p in parts], dtype=_I64)
+        rows = np.array([len(p["order"]) for p in parts], dtype=_I64)
         row0 = np.concatenate([[0], np.cumsum(rows)[:-1]]).astype(_I64) if nc else rows
-        for k in ("T", "X", "Y", "YAW", "LEN", "WID", "VX", "VY"):
-            setattr(self, k, cat([p[k] for p in parts], _I64 if k == "T" else np.float64))
+        total = int(rows.sum())
+        pool = buffers if buffers is not None else {}
+        for k, src in (("T", "t_us"), ("X", "x"), ("Y", "y"), ("YAW", "yaw"),
+                       ("LEN", "length"), ("WID", "width"), ("VX", "vx"), ("VY", "vy")):
+            dtype = _I64 if k == "T" else np.float64
+            buf = pool.get(k)
+            if buf is None or len(buf) < total:
+                buf = pool[k] = np.empty(max(total, 1024), dtype=dtype)
+            out = buf[:total]
+            for c, p, r in zip(clips, parts, row0):
+                col = getattr(c.obstacles, src)
+                dst = out[r:r + len(p["order"])]
+                if col is None:
+                    dst[:] = np.nan
+                else:
+                    np.take(np.asarray(col, dtype=dtype), p["order"], out=dst)
+            setattr(self, k, out)
         self.cnt = cat([p["cnt"] for p in parts], _I64)
         self.start = cat([p["start"] + r for p, r in zip(parts, row0)], _I64)
         self.t_first = self.T[self.start] if len(self.cnt) else np.zeros(0, _I64)
@@ -126,14 +144,14 @@ class FlatClips:
 
 
 def _clip_tracks(clip: Clip) -> dict:
-    """``scene.clip_tracks`` as flat arrays: tracks in sorted track-id order, each track's rows
-    by time; the class is the track's most frequent one (ties: alphabetically first)."""
+    """``scene.clip_tracks`` as an ordering: ``order`` puts the clip's obstacle rows in sorted
+    track-id order, each track's rows by time; per track its first row (``start``), row count,
+    id and class (the most frequent, ties: alphabetically first); the same-track intervals."""
     o = clip.obstacles
     n = len(o)
     if n == 0:
-        z = np.zeros(0)
-        return {"T": np.zeros(0, _I64), "X": z, "Y": z, "YAW": z, "LEN": z, "WID": z, "VX": z,
-                "VY": z, "cnt": np.zeros(0, _I64), "start": np.zeros(0, _I64),
+        return {"order": np.zeros(0, _I64), "cnt": np.zeros(0, _I64),
+                "start": np.zeros(0, _I64),
                 "track_id": np.zeros(0, object), "label_class": np.zeros(0, object),
                 "intervals": np.zeros(0, _I64)}
     codes = track_codes(o.track_id)  # the order scene.clip_tracks uses
@@ -154,14 +172,10 @@ def _clip_tracks(clip: Clip) -> dict:
         best = np.lexsort((uc, -counts, ut))  # per track: most frequent, then the first class
         keep = np.concatenate([[True], ut[best][1:] != ut[best][:-1]])
         label = classes[uc[best][keep]].astype(object)
-    nan = np.full(n, np.nan)
     T = np.asarray(o.t_us, dtype=_I64)[order]
     d = np.diff(T)
     intervals = d[~first[1:]]
-    return {"T": T, "X": o.x[order], "Y": o.y[order], "YAW": o.yaw[order],
-            "LEN": o.length[order], "WID": o.width[order],
-            "VX": (nan if o.vx is None else o.vx)[order],
-            "VY": (nan if o.vy is None else o.vy)[order], "cnt": cnt, "start": starts,
+    return {"order": order, "cnt": cnt, "start": starts,
             "track_id": np.array([str(t) for t in o.track_id[order[starts]]], dtype=object),
             "label_class": np.array([str(c) for c in label], dtype=object),
             "intervals": intervals}
