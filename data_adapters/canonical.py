@@ -27,6 +27,7 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from .errors import InputError
+from .table_files import check_order, check_unique_columns, discover, open_parquet
 
 SCHEMA_VERSION = "1"
 SCHEMA_VERSION_KEY = b"navsim_lite.schema_version"
@@ -64,6 +65,10 @@ OPTIONAL: dict[str, list[tuple[str, pa.DataType]]] = {
     "ego_poses": [("z", _F64), ("vx", _F64), ("vy", _F64), ("speed", _F64)],
     "obstacles": [("z", _F64), ("height", _F64), ("vx", _F64), ("vy", _F64), ("source", _STR)],
 }
+# A recorded ego `speed` is a magnitude (m/s): outside [-EGO_SPEED_NOISE_MPS, MAX_EGO_SPEED_MPS]
+# it is bad input (sensor noise around standstill may dip just below 0).
+MAX_EGO_SPEED_MPS = 150.0
+EGO_SPEED_NOISE_MPS = 0.1
 
 
 @dataclass(frozen=True)
@@ -198,11 +203,10 @@ def _parquet_file(path: Path) -> pq.ParquetFile:
 
 @lru_cache(maxsize=64)
 def _open_parquet(path: str, mtime_ns: int, size: int) -> pq.ParquetFile:  # noqa: ARG001
-    return pq.ParquetFile(path, pre_buffer=False)  # (mtime, size) only key the cache
+    return open_parquet(Path(path))  # (mtime, size) only key the cache
 
 
-def _row_group_index(path: Path):
-    files = [path] if path.is_file() else sorted(path.rglob("*.parquet"))
+def _row_group_index(files: list[Path]):
     return _row_group_index_of(tuple((f, os.stat(f).st_mtime_ns, os.stat(f).st_size)
                                      for f in files))
 
@@ -229,20 +233,23 @@ def _row_group_index_of(files: tuple) -> tuple[tuple[Path, tuple, tuple], ...]:
 
 class _TableStream:
     """Sequential reader of one table that yields ``(clip_id, pyarrow.Table)`` groups in file
-    order, checking that rows are grouped and sorted by clip_id."""
+    order (the parts in content order, see ``table_files``), checking that rows are grouped and
+    sorted by clip_id."""
 
-    def __init__(self, name: str, path: Path, columns: list[str],
+    def __init__(self, name: str, files: list[Path], columns: list[str],
                  start_clip: str | None = None, end_clip: str | None = None) -> None:
         self.name = name
-        self.path = path
+        self.files = files
+        self.path = files[0]  # the file of the first row of _buffer (for error messages)
         self.columns = columns
         self.start_clip = start_clip
         self.end_clip = end_clip
         self._batches = self._stream()
         self._pending: list[pa.Table] = []
         self._buffer: pa.Table | None = None
-        self._row0 = 0  # global row index of the first row in _buffer
+        self._row0 = 0  # row index, within self.path, of the first row in _buffer
         self._last_clip: str | None = None
+        self._last_id: str | None = None  # last clip_id of the previous batch
         self._exhausted = False
 
     def _stream(self, batch_size: int = 65536):
@@ -250,39 +257,61 @@ class _TableStream:
         pre-buffering, so memory stays bounded by the largest clip). With ``start_clip`` (and
         ``end_clip``), only the row groups whose clip_id statistics overlap that range are
         read, in one call per file."""
-        for f, mins, maxes, sizes in _row_group_index(self.path):
+        for f, mins, maxes, sizes in _row_group_index(self.files):
             pf = _parquet_file(f)
-            if self.start_clip is None:  # a full pass: pyarrow's own batched reader
-                yield from pf.iter_batches(batch_size=batch_size, columns=self.columns)
-                continue
-            groups = []
-            for g, (lo, hi, n) in enumerate(zip(mins, maxes, sizes)):
-                if hi is not None and hi < self.start_clip and not groups:
-                    self._row0 += n  # skipped unread, still counted for error rows
+            row = 0
+            try:
+                if self.start_clip is None:  # a full pass: pyarrow's own batched reader
+                    for b in pf.iter_batches(batch_size=batch_size, columns=self.columns):
+                        yield f, row, b
+                        row += b.num_rows
                     continue
-                if lo is not None and self.end_clip is not None and lo > self.end_clip:
-                    break
-                groups.append(g)
-            if groups:
-                yield from pf.read_row_groups(groups, columns=self.columns).to_batches(
-                    batch_size)
+                groups = []
+                for g, (lo, hi, n) in enumerate(zip(mins, maxes, sizes)):
+                    if hi is not None and hi < self.start_clip and not groups:
+                        row += n  # skipped unread, still counted for error rows
+                        continue
+                    if lo is not None and self.end_clip is not None and lo > self.end_clip:
+                        break
+                    groups.append(g)
+                if groups:
+                    for b in pf.read_row_groups(groups, columns=self.columns).to_batches(
+                            batch_size):
+                        yield f, row, b
+                        row += b.num_rows
+            except (OSError, pa.ArrowException) as exc:
+                raise InputError(f"not a readable Parquet file ({exc})", file=str(f)) from None
 
     def _fill(self) -> bool:
         while self._buffer is None or self._buffer.num_rows == 0:
             try:
-                batch = next(self._batches)
+                f, row, batch = next(self._batches)
             except StopIteration:
                 self._exhausted = True
                 return False
             tbl = pa.Table.from_batches([batch])
             col = tbl.column("clip_id")
             if pa.types.is_dictionary(col.type):
-                tbl = tbl.set_column(0, "clip_id", col.cast(pa.string()))
+                col = col.cast(pa.string())
+                tbl = tbl.set_column(0, "clip_id", col)
+            self.path, self._row0 = f, row
             if col.null_count:
                 i = pc.index(pc.is_null(col), True).as_py()
-                rows_before = self._row0 + (0 if self._buffer is None else self._buffer.num_rows)
-                raise InputError("null clip_id", file=str(self.path), row=rows_before + i,
-                                 field="clip_id")
+                raise InputError("null clip_id", file=str(f), row=row + i, field="clip_id")
+            n = tbl.num_rows
+            if n:  # rows out of clip_id order would be read past: an error, never a skip
+                first = col[0].as_py()
+                if self._last_id is not None and first < self._last_id:
+                    raise InputError(f"rows are not sorted by clip_id (clip '{first}' follows "
+                                     f"'{self._last_id}')", file=str(f), row=row,
+                                     field="clip_id")
+                down = pc.less(col.slice(1), col.slice(0, n - 1)) if n > 1 else None
+                if down is not None and pc.any(down).as_py():
+                    i = pc.index(down, True).as_py() + 1
+                    raise InputError(f"rows are not sorted by clip_id (clip "
+                                     f"'{col[i].as_py()}' follows '{col[i - 1].as_py()}')",
+                                     file=str(f), row=row + i, field="clip_id")
+                self._last_id = col[n - 1].as_py()
             self._buffer = tbl
         return True
 
@@ -291,8 +320,8 @@ class _TableStream:
             return None
         return self._buffer.column("clip_id")[0].as_py()
 
-    def take(self) -> tuple[str, pa.Table, int]:
-        """Return the next clip's rows and the global index of its first row."""
+    def take(self) -> tuple[str, pa.Table, int, Path]:
+        """Return the next clip's rows, the index of its first row and the file it starts in."""
         assert self._fill()
         cid = self._buffer.column("clip_id")[0].as_py()
         if self._last_clip is not None and cid <= self._last_clip:
@@ -300,7 +329,7 @@ class _TableStream:
                 f"rows are not sorted by clip_id (clip '{cid}' follows '{self._last_clip}')",
                 file=str(self.path), row=self._row0, field="clip_id")
         parts = []
-        start_row = self._row0
+        start_row, start_file = self._row0, self.path
         while self._fill():
             ids = self._buffer.column("clip_id")
             same = pc.equal(ids, cid)
@@ -314,7 +343,7 @@ class _TableStream:
             if k < n:
                 break
         self._last_clip = cid
-        return cid, pa.concat_tables(parts), start_row
+        return cid, pa.concat_tables(parts), start_row, start_file
 
 
 class CanonicalDataset:
@@ -325,41 +354,65 @@ class CanonicalDataset:
         if not self.root.is_dir():
             raise InputError("dataset directory does not exist", file=str(self.root))
         self.paths: dict[str, Path] = {}
+        self.files: dict[str, list[Path]] = {}  # the parts of each table, in content order
         self.optional: dict[str, list[str]] = {}
         for name in TABLES:
             p = _table_path(self.root, name)
             if p is None:
                 raise InputError(f"missing table '{name}' ({name}.parquet or {name}/)",
                                  file=str(self.root))
-            schema = ds.dataset(str(p), format="parquet").schema
-            self.optional[name] = _check_schema(name, p, schema)
+            files = discover(p)
+            present = None
+            for f in files:  # every part must have the table's columns and types
+                schema = _parquet_file(f).schema_arrow
+                check_unique_columns(f, schema)
+                opt = _check_schema(name, f, schema)
+                if present is not None and opt != present:
+                    raise InputError(f"optional columns {opt} differ from those of "
+                                     f"{files[0]} ({present})", file=str(f))
+                present = opt
+            self.optional[name] = present
             self.paths[name] = p
-        clips_schema = ds.dataset(str(self.paths["clips"]), format="parquet").schema
+            self.files[name] = files
+        clips_schema = _parquet_file(self.files["clips"][0]).schema_arrow
         known = {c for c, _ in REQUIRED["clips"] + OPTIONAL["clips"]}
         self.clip_attr_columns = [c for c in clips_schema.names if c not in known]
-        clips_tbl = ds.dataset(str(self.paths["clips"]), format="parquet").to_table(
-            columns=["clip_id"])
-        self.clip_ids: list[str] = [str(c) for c in clips_tbl.column("clip_id").to_pylist()]
-        for i, cid in enumerate(self.clip_ids):
-            if cid is None or cid == "None":
-                raise InputError("null clip_id", file=str(self.paths["clips"]), row=i,
-                                 field="clip_id")
-            if i and cid <= self.clip_ids[i - 1]:
-                raise InputError(
-                    f"clips are not sorted by clip_id or repeat ('{cid}' after "
-                    f"'{self.clip_ids[i - 1]}')", file=str(self.paths["clips"]), row=i,
-                    field="clip_id")
+        self.clip_ids: list[str] = []
+        for f in self.files["clips"]:
+            try:
+                col = _parquet_file(f).read(columns=["clip_id"]).column("clip_id")
+            except (OSError, pa.ArrowException) as exc:
+                raise InputError(f"not a readable Parquet file ({exc})", file=str(f)) from None
+            ids = col.to_pylist()
+            for i, cid in enumerate(ids):
+                if cid is None:
+                    raise InputError("null clip_id", file=str(f), row=i, field="clip_id")
+                if self.clip_ids and cid <= self.clip_ids[-1]:
+                    raise InputError(
+                        f"clips are not sorted by clip_id or repeat ('{cid}' after "
+                        f"'{self.clip_ids[-1]}')", file=str(f), row=i, field="clip_id")
+                self.clip_ids.append(str(cid))
 
     def __len__(self) -> int:
         return len(self.clip_ids)
+
+    def check_rows(self) -> None:
+        """One streaming pass over the ``clip_id`` column of every table: rows grouped and
+        sorted by clip_id across all parts, every clip listed in ``clips``. Raises
+        :class:`InputError` naming the file and row; memory is one record batch."""
+        known = pa.array(self.clip_ids, pa.string())
+        for name in ("vehicle", "ego_poses", "obstacles"):
+            check_order(self.files[name], known, name)
+
+    def input_files(self) -> list[Path]:
+        """Every file this dataset reads (for pinning a run's inputs)."""
+        return [f for name in TABLES for f in self.files[name]]
 
     def fingerprint(self) -> str:
         """sha256 over every Parquet file's relative path, size and content."""
         h = hashlib.sha256()
         for name in TABLES:
-            p = self.paths[name]
-            files = [p] if p.is_file() else sorted(f for f in p.rglob("*.parquet"))
-            for f in files:
+            for f in self.files[name]:
                 h.update(str(f.relative_to(self.root)).encode())
                 with open(f, "rb") as fh:
                     for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -379,7 +432,7 @@ class CanonicalDataset:
         wanted = None if clip_ids is None else set(clip_ids)
         start = min(wanted) if wanted else None
         end = max(wanted) if wanted else None
-        streams = {n: _TableStream(n, self.paths[n], self._columns(n), start, end)
+        streams = {n: _TableStream(n, self.files[n], self._columns(n), start, end)
                    for n in TABLES}
         known = set(self.clip_ids)
         for cid in self.clip_ids:
@@ -398,8 +451,8 @@ class CanonicalDataset:
                     raise InputError(f"clip '{head}' {what}", file=str(st.path), row=st._row0,
                                      field="clip_id")
                 if head == cid:
-                    _, tbl, row0 = st.take()
-                    groups[name] = (tbl, row0)
+                    _, tbl, row0, f = st.take()
+                    groups[name] = (tbl, row0, f)
                 else:
                     groups[name] = None
             if wanted is not None and cid not in wanted:
@@ -423,28 +476,29 @@ class CanonicalDataset:
             raise InputError(f"unknown clip '{clip_id}'", file=str(self.root), field="clip_id")
         groups = {}
         for name in TABLES:
-            dset = ds.dataset(str(self.paths[name]), format="parquet")
+            dset = ds.dataset([str(f) for f in self.files[name]], format="parquet")
             tbl = dset.to_table(columns=self._columns(name),
                                 filter=pc.field("clip_id") == clip_id)
-            groups[name] = (tbl, -1) if tbl.num_rows else None
+            groups[name] = (tbl, -1, self.paths[name]) if tbl.num_rows else None
         return self._build(clip_id, groups)
 
     # ----------------------------------------------------------------------------------------
-    def _build(self, cid: str, groups: dict[str, tuple[pa.Table, int] | None]) -> Clip:
-        clips_tbl, crow = groups["clips"]
+    def _build(self, cid: str, groups: dict[str, tuple[pa.Table, int, Path] | None]) -> Clip:
+        clips_tbl, crow, cfile = groups["clips"]
+        cfile = str(cfile)
         if clips_tbl.num_rows != 1:
             raise InputError(f"clip '{cid}' appears {clips_tbl.num_rows} times",
-                             file=str(self.paths["clips"]), row=crow, field="clip_id")
+                             file=cfile, row=crow, field="clip_id")
         crow_d = clips_tbl.to_pylist()[0]
         lo, hi = crow_d.get("label_t_min_us"), crow_d.get("label_t_max_us")
         if (lo is None) != (hi is None):
             raise InputError("label_t_min_us and label_t_max_us must both be set or both null",
-                             file=str(self.paths["clips"]), row=crow, field="label_t_min_us")
+                             file=cfile, row=crow, field="label_t_min_us")
         if lo is not None and hi < lo:
             raise InputError("label_t_max_us < label_t_min_us",
-                             file=str(self.paths["clips"]), row=crow, field="label_t_max_us")
+                             file=cfile, row=crow, field="label_t_max_us")
         if crow_d["source"] is None:
-            raise InputError("null value in a required column", file=str(self.paths["clips"]),
+            raise InputError("null value in a required column", file=cfile,
                              row=crow, field="source")
         attrs = {c: crow_d.get(c) for c in self.clip_attr_columns}
         vehicle, vehicle_issue = self._vehicle(cid, groups["vehicle"])
@@ -457,19 +511,19 @@ class CanonicalDataset:
     def _vehicle(self, cid: str, group) -> tuple[VehicleGeometry | None, str | None]:
         if group is None:
             return None, None
-        tbl, row0 = group
-        path = str(self.paths["vehicle"])
+        tbl, row0, path = group
+        path = str(path)
         if tbl.num_rows != 1:
             raise InputError(f"clip '{cid}' has {tbl.num_rows} vehicle rows", file=path,
                              row=row0, field="clip_id")
         return vehicle_from_row(tbl.to_pylist()[0], path, None if row0 < 0 else row0)
 
     def _ego(self, cid: str, group) -> EgoPoses:
-        path = str(self.paths["ego_poses"])
         if group is None:
             f = np.zeros(0)
             return EgoPoses(np.zeros(0, dtype=np.int64), f, f.copy(), f.copy())
-        tbl, row0 = group
+        tbl, row0, path = group
+        path = str(path)
         cols = {c: _np(tbl, c, path, row0, required=(c in ("t_us", "x", "y", "yaw")))
                 for c in ["t_us", "x", "y", "yaw"] + self.optional["ego_poses"]}
         t = cols["t_us"]
@@ -477,14 +531,23 @@ class CanonicalDataset:
         if bad.size:
             raise InputError("egomotion time stamps are not strictly increasing",
                              file=path, row=_row(row0, bad[0] + 1), field="t_us")
+        sp = cols.get("speed")
+        if sp is not None:  # a magnitude; NaN (null) means "not recorded"
+            ok = (sp >= -EGO_SPEED_NOISE_MPS) & (sp <= MAX_EGO_SPEED_MPS)
+            bad = np.flatnonzero(~np.isnan(sp) & ~ok)
+            if bad.size:
+                raise InputError(f"ego speed {float(sp[bad[0]])!r} m/s is outside "
+                                 f"[-{EGO_SPEED_NOISE_MPS:g}, {MAX_EGO_SPEED_MPS:g}] (a speed "
+                                 f"magnitude, docs/adapters.md)", file=path,
+                                 row=_row(row0, bad[0]), field="speed")
         return EgoPoses(t_us=t, x=cols["x"], y=cols["y"], yaw=cols["yaw"], z=cols.get("z"),
                         vx=cols.get("vx"), vy=cols.get("vy"), speed=cols.get("speed"))
 
     def _obstacles(self, cid: str, group) -> Obstacles:
         if group is None:
             return Obstacles.empty()
-        tbl, row0 = group
-        path = str(self.paths["obstacles"])
+        tbl, row0, path = group
+        path = str(path)
         req = ["t_us", "x", "y", "yaw", "length", "width"]
         cols = {c: _np(tbl, c, path, row0, required=c in req)
                 for c in req + [c for c in self.optional["obstacles"] if c != "source"]}

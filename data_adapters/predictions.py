@@ -46,6 +46,7 @@ class Predictions:
     file: str
     _groups: np.ndarray = field(repr=False, default=None)  # first row of each row group
     _cache: dict = field(repr=False, default_factory=dict)
+    identity: tuple | None = None  # (size, mtime_ns, inode) of the file when it was read
 
     def __len__(self) -> int:
         return int(self.t0_us.shape[0])
@@ -67,11 +68,25 @@ class Predictions:
         if g not in self._cache:
             if len(self._cache) >= 2:  # sequential access needs one group; keep one spare
                 self._cache.pop(next(iter(self._cache)))
-            tbl = pq.ParquetFile(self.file).read_row_group(g, columns=list(_LISTS))
+            self.check_unchanged()
+            try:
+                tbl = pq.ParquetFile(self.file).read_row_group(g, columns=list(_LISTS))
+            except (OSError, pa.ArrowException) as exc:
+                raise InputError(f"not a readable Parquet file ({exc})", file=self.file) \
+                    from None
             a = {n: _fixed_list(tbl.column(n), n, self.file) for n in _LISTS}
             self._cache[g] = (np.stack([a["path_x"], a["path_y"]], -1),
                               np.stack([a["speed_x"], a["speed_y"]], -1))
         return self._cache[g]
+
+    def check_unchanged(self) -> None:
+        """Raise :class:`InputError` when the file is no longer the one that was validated
+        (size, modification time or inode differ): waypoints are read back on demand, and
+        they must come from the file whose keys were read and whose hash was taken."""
+        if self.identity is not None and _identity(self.file) != self.identity:
+            raise InputError("predictions file changed during the run (size, modification "
+                             "time or inode differ from when it was validated); rerun once it "
+                             "is final", file=self.file)
 
     @property
     def path(self) -> np.ndarray:
@@ -133,13 +148,40 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
     (or from ``expect_np``/``expect_ns``), and non-finite waypoint values."""
     path = Path(path)
     f = str(path)
-    if not path.exists():
-        raise InputError("predictions file does not exist", file=f)
+    if not path.is_file():
+        raise InputError("predictions file does not exist" if not path.exists() else
+                         "predictions path is not a file", file=f)
+    ident = _identity(f)
     try:
         pf = pq.ParquetFile(str(path))
     except Exception as exc:  # pyarrow raises several types for a corrupt file
         raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
+    try:
+        preds = _read(pf, f, expect_np, expect_ns)
+    except (OSError, pa.ArrowException) as exc:  # a corrupt page (e.g. "Corrupt snappy")
+        raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
+    if _identity(f) != ident:
+        raise InputError("predictions file changed while it was being read", file=f)
+    preds.identity = ident
+    return preds
+
+
+def _identity(f: str) -> tuple:
+    try:
+        st = os.stat(f)
+    except FileNotFoundError:
+        raise InputError("predictions file disappeared during the run", file=f) from None
+    return (st.st_size, st.st_mtime_ns, st.st_ino)
+
+
+def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
+          expect_ns: int | None) -> Predictions:
     names = pf.schema_arrow.names
+    seen = set()
+    for col in names:
+        if col in seen:
+            raise InputError(f"column '{col}' appears twice", file=f, field=col)
+        seen.add(col)
     for col in ("clip_id", "t0_us") + _LISTS:
         if col not in names:
             raise InputError(f"missing required column '{col}'", file=f, field=col)
@@ -203,11 +245,38 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
                              field=name)
     if ns == 0:
         raise InputError("speed waypoint lists are empty", file=f, row=0, field="speed_x")
-    model = None
-    if "model" in names:
-        models = set(table.column("model").to_pylist())
-        model = ",".join(sorted(str(m) for m in models if m is not None)) or None
+    if np_ == 0:
+        raise InputError("path waypoint lists are empty (Np = 0)", file=f, row=0,
+                         field="path_x")
+    model = _model(table, f) if "model" in names else None
     return Predictions(clip_id, t0, np_, ns, model, dt, spacing, f, _groups=groups)
+
+
+def _model(table: pa.Table, f: str) -> str | None:
+    """The one model name of the file (docs/outputs.md: one model per predictions file). A
+    non-string column, or two different names, is an error; nulls mean "unnamed" only when
+    every row is null."""
+    col = table.column("model")
+    if pa.types.is_dictionary(col.type):
+        col = col.cast(col.type.value_type)
+    if not (pa.types.is_string(col.type) or pa.types.is_large_string(col.type)
+            or pa.types.is_null(col.type)):
+        raise InputError(f"model must be a string column, got {col.type}", file=f,
+                         field="model")
+    if col.null_count == len(col):
+        return None
+    if col.null_count:
+        raise InputError("model is null on some rows and set on others (one model per "
+                         "predictions file, docs/outputs.md)", file=f,
+                         row=pc.index(pc.is_null(col), True).as_py(), field="model")
+    first = col[0].as_py()
+    other = pc.not_equal(col, first)
+    if pc.any(other).as_py():
+        i = pc.index(other, True).as_py()
+        raise InputError(f"two models in one predictions file ('{first}' on row 0, "
+                         f"'{col[i].as_py()}' here): score each model's file separately "
+                         f"(docs/outputs.md)", file=f, row=i, field="model")
+    return first
 
 
 def _meta_float(meta: dict, key: bytes, default: float, f: str) -> float:

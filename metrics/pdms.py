@@ -91,6 +91,8 @@ def aggregate(columns: Mapping[str, np.ndarray]) -> tuple[dict[str, float | None
         counts[name] = int(ok.sum())
         # math.fsum: order-independent, exactly rounded sum (same bytes for any shard split)
         mean = None if not ok.any() else _exact_mean(v[ok])
+        if mean is not None and not math.isfinite(mean):
+            mean = None  # an infinite value among the valid ones: no honest mean
         figures[name] = None if mean is None else (100.0 * mean if name in SCALED else mean)
     for name, src in (("nc_v", "nc"), ("ttc_v", "ttc")):
         if src in counts:
@@ -103,4 +105,17 @@ def aggregate(columns: Mapping[str, np.ndarray]) -> tuple[dict[str, float | None
 
 
 def _exact_mean(v: np.ndarray) -> float:
-    return math.fsum(v.tolist()) / v.shape[0]
+    """Mean of finite float64 values: ``fsum(v) / n`` (exactly rounded sum, order-independent).
+    When that sum overflows (finite values near the float64 limit), ``fsum(v / n)`` instead,
+    which cannot overflow for finite inputs; also order-independent. NaN when a value is
+    infinite (the caller reports it as unavailable)."""
+    n = v.shape[0]
+    try:
+        s = math.fsum(v.tolist())
+    except (OverflowError, ValueError):  # intermediate overflow, or inf + -inf
+        s = math.inf
+    if math.isfinite(s):
+        return s / n
+    if not np.isfinite(v).all():
+        return math.nan
+    return math.fsum((v / n).tolist())

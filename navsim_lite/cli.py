@@ -39,11 +39,29 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except USER_ERRORS as exc:
-        print(f"navsim-lite {args.command}: error: {exc}", file=sys.stderr)
+        print(f"navsim-lite {args.command}: error: {one_line(str(exc))}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # read-only or full disk, a file where a folder belongs, ...
+        print(f"navsim-lite {args.command}: error: {one_line(os_error_text(exc))}",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"navsim-lite {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def one_line(text: str) -> str:
+    """``text`` with control characters (newline, NUL, ...) escaped, so an error is always one
+    line whatever a clip id or file name holds."""
+    return "".join(c if c.isprintable() or c == " " else
+                   c.encode("unicode_escape").decode("ascii") for c in text)
+
+
+def os_error_text(exc: OSError) -> str:
+    """``<file>: <what went wrong>`` for an operating-system error (no traceback)."""
+    what = exc.strerror or str(exc) or type(exc).__name__
+    files = [f for f in (exc.filename, getattr(exc, "filename2", None)) if f is not None]
+    return f"{' -> '.join(str(f) for f in files)}: {what}" if files else what
 
 
 if __name__ == "__main__":

@@ -4,11 +4,14 @@ A run is split into *parts*, each a group of consecutive clips (clip_id order) o
 A worker scores a part and writes two files atomically (temp + rename)::
 
     OUT/parts/<run key>/<shard tag>-<k>.failures.parquet   (written first)
-    OUT/parts/<run key>/<shard tag>-<k>.scores.parquet     (written last: marks the part done)
+    OUT/parts/<run key>/<shard tag>-<k>.scores.parquet
+    OUT/parts/<run key>/<shard tag>-<k>.done.json          (written last: marks the part done)
 
 The scores part carries, in its Parquet key-value metadata (``navsim_lite.part``), the run key
-(toolkit version, protocol hash, engine, input fingerprints), its clip list and the sha256 of
-its failures file. A rerun skips every part whose files exist and match; ``merge`` refuses
+(toolkit version, protocol hash, engine, input fingerprints) and its clip list; the done marker
+repeats them with the sha256 and size of both part files and what the part read (the inputs'
+size/mtime digest). A rerun skips every part whose marker matches and whose files still hash
+to it (a corrupted or edited part is rescored); ``merge`` refuses
 parts or shard manifests whose run key differs. The final ``scores.parquet`` and
 ``failures.parquet`` are streamed from the parts in (clip_id, t0_us) order with a fixed
 row-group size, so their bytes do not depend on how the run was split.
@@ -101,6 +104,10 @@ class PartSpec:
     def failures_path(self) -> Path:
         return self.directory / f"{self.name}.failures.parquet"
 
+    @property
+    def done_path(self) -> Path:
+        return self.directory / f"{self.name}.done.json"
+
 
 def plan_parts(clip_obs: list[tuple[str, int]], part_obs: int, directory: Path,
                tag: str) -> list[PartSpec]:
@@ -122,22 +129,30 @@ def plan_parts(clip_obs: list[tuple[str, int]], part_obs: int, directory: Path,
 
 def _atomic_parquet(table: pa.Table, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    pq.write_table(table, str(tmp))
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        pq.write_table(table, str(tmp))
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def write_part(spec: PartSpec, scores: pa.Table, failures: pa.Table, run_key: dict,
                extra: dict | None = None) -> None:
-    """Write a part: failures first, then the scores file that marks it complete."""
+    """Write a part: failures, scores, then the done marker with both files' hashes."""
     spec.directory.mkdir(parents=True, exist_ok=True)
+    spec.done_path.unlink(missing_ok=True)  # a part being rewritten is not done
     _atomic_parquet(failures.replace_schema_metadata({}), spec.failures_path)
     meta = {"run": run_key, "part": spec.name, "clip_ids": spec.clip_ids,
             "n_rows": scores.num_rows, "n_failures": failures.num_rows,
             "failures_sha256": file_sha256(spec.failures_path), **(extra or {})}
     scores = scores.replace_schema_metadata({PART_META: json.dumps(meta).encode()})
     _atomic_parquet(scores, spec.scores_path)
+    done = {**meta, "files": {p.name: {"sha256": file_sha256(p), "size": p.stat().st_size}
+                              for p in (spec.scores_path, spec.failures_path)}}
+    write_json_atomic(spec.done_path, done, fsync=True)
 
 
 def read_part_meta(path: Path) -> dict | None:
@@ -149,14 +164,36 @@ def read_part_meta(path: Path) -> dict | None:
         return None
 
 
-def part_is_done(spec: PartSpec, run_key: dict) -> bool:
-    """True when the part's files exist, belong to this run and hold exactly its clips."""
+def part_problem(spec: PartSpec, run_key: dict) -> str | None:
+    """Why the part is not a finished part of this run (None when it is): its done marker
+    must exist, belong to this run, list exactly its clips, and both part files must still
+    have the size and sha256 it records (a corrupted or edited part file does not match)."""
+    try:
+        done = json.loads(spec.done_path.read_text())
+    except FileNotFoundError:
+        return "not finished (no done marker)"
+    except (OSError, ValueError) as exc:
+        return f"unreadable done marker ({exc})"
+    if not isinstance(done, dict) or done.get("run") != run_key:
+        return "done marker of another run"
+    if done.get("clip_ids") != spec.clip_ids:
+        return "done marker lists other clips"
+    files = done.get("files") if isinstance(done.get("files"), dict) else {}
+    for p in (spec.scores_path, spec.failures_path):
+        want = files.get(p.name)
+        if not isinstance(want, dict) or not p.is_file():
+            return f"{p.name} missing"
+        if p.stat().st_size != want.get("size") or file_sha256(p) != want.get("sha256"):
+            return f"{p.name} does not match the sha256 in its done marker (corrupted?)"
     meta = read_part_meta(spec.scores_path)
     if meta is None or meta.get("run") != run_key or meta.get("clip_ids") != spec.clip_ids:
-        return False
-    if not spec.failures_path.is_file():
-        return False
-    return file_sha256(spec.failures_path) == meta.get("failures_sha256")
+        return f"{spec.scores_path.name} metadata differs from its done marker"
+    return None
+
+
+def part_is_done(spec: PartSpec, run_key: dict) -> bool:
+    """True when :func:`part_problem` finds nothing: the part can be reused as it is."""
+    return part_problem(spec, run_key) is None
 
 
 # Shard manifests ------------------------------------------------------------------------------
@@ -175,12 +212,22 @@ def write_manifest(directory: Path, i: int, n: int, run_key: dict, parts: list[P
     return path
 
 
-def write_json_atomic(path: Path, obj: dict) -> None:
+def write_json_atomic(path: Path, obj: dict, fsync: bool = False) -> None:
+    """Strict JSON (no NaN/Infinity: a non-finite float is an error here; callers write null
+    with a reason), written to a temp file and renamed; the temp file never survives a
+    failure."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as fh:
-        json.dump(obj, fh, indent=2, sort_keys=False)
-        fh.write("\n")
-    os.replace(tmp, path)
+    try:
+        text = json.dumps(obj, indent=2, sort_keys=False, allow_nan=False)
+        with open(tmp, "w") as fh:
+            fh.write(text + "\n")
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 @dataclass
@@ -214,7 +261,7 @@ def collect(dirs: Iterable[str | os.PathLike]) -> Collected:
                            f"--out {d}, and did it finish?)")
         for f in files:
             try:
-                found.append((f, json.loads(f.read_text())))
+                found.append((f, _check_manifest(f, json.loads(f.read_text()))))
             except (OSError, ValueError) as exc:
                 raise RunError(f"{f}: unreadable shard manifest ({exc})") from None
     seen: dict[str, Path] = {}
@@ -257,9 +304,11 @@ def collect(dirs: Iterable[str | os.PathLike]) -> Collected:
                 raise RunError(f"{spec.scores_path}: part was scored with different settings "
                                f"or inputs ({_describe_diff(meta.get('run') or {}, m0['run'])});"
                                f" refusing to merge")
-            if meta.get("clip_ids") != spec.clip_ids or not part_is_done(spec, m0["run"]):
+            why = "clips differ" if meta.get("clip_ids") != spec.clip_ids else \
+                part_problem(spec, m0["run"])
+            if why:
                 raise RunError(f"{spec.scores_path}: part does not match its manifest {f} "
-                               f"(clips or failures file differ)")
+                               f"({why}); rerun that shard to rescore it")
             for cid in spec.clip_ids:
                 if cid in owner:
                     raise RunError(f"clip '{cid}' is in two parts ({owner[cid]} and "
@@ -268,6 +317,30 @@ def collect(dirs: Iterable[str | os.PathLike]) -> Collected:
             out.parts.append(spec)
     out.parts.sort(key=lambda p: p.clip_ids[0])
     return out
+
+
+def _check_manifest(f: Path, m) -> dict:
+    """The fields ``merge`` relies on, with their types; else a one-line RunError."""
+    def bad(what: str) -> RunError:
+        return RunError(f"{f}: not a shard manifest of navsim-lite ({what}); was it edited? "
+                        f"rerun that shard to rewrite it")
+
+    if not isinstance(m, dict):
+        raise bad(f"a JSON {type(m).__name__}, expected an object")
+    for key, typ in (("shard", list), ("run", dict), ("parts", list), ("protocol", dict),
+                     ("inputs", dict), ("engine", str)):
+        if not isinstance(m.get(key), typ):
+            raise bad(f"field '{key}' missing or not a {typ.__name__}")
+    sh = m["shard"]
+    if len(sh) != 2 or not all(isinstance(x, int) and not isinstance(x, bool) for x in sh) \
+            or not 0 <= sh[0] < sh[1]:
+        raise bad(f"field 'shard' is {sh!r}, expected [i, n] with 0 <= i < n")
+    for j, p in enumerate(m["parts"]):
+        if not (isinstance(p, dict) and isinstance(p.get("name"), str)
+                and "/" not in p["name"] and isinstance(p.get("clip_ids"), list)
+                and p["clip_ids"] and isinstance(p.get("n_rows"), int)):
+            raise bad(f"parts[{j}] lacks name, clip_ids or n_rows")
+    return m
 
 
 # Assembly -------------------------------------------------------------------------------------
@@ -296,14 +369,23 @@ class _FixedRowGroupWriter:
             self.buf, self.n = ([rest] if rest.num_rows else []), rest.num_rows
 
     def close(self) -> None:
+        """Finish the temp file (the caller renames it with :meth:`commit`)."""
         if self.n:
             t = pa.concat_tables(self.buf).combine_chunks()
             self.writer.write_table(t, row_group_size=self.rows)
-        self.writer.close()
+            self.buf, self.n = [], 0
+        w, self.writer = self.writer, None
+        w.close()
+
+    def commit(self) -> None:
         os.replace(self.tmp, self.path)
 
     def abort(self) -> None:
-        self.writer.close()
+        try:
+            if self.writer is not None:
+                self.writer.close()
+        except Exception:  # noqa: S110 - disk full again: the temp file goes anyway
+            pass
         self.tmp.unlink(missing_ok=True)
 
 
@@ -319,10 +401,12 @@ def assemble(parts: list[PartSpec], out_dir: Path, file_meta: dict[bytes, bytes]
     Returns the number of score rows."""
     n_rows = 0
     last: tuple[str, int] | None = None
-    for which, schema in (("scores", SCORES_SCHEMA), ("failures", FAILURES_SCHEMA)):
-        w = _FixedRowGroupWriter(out_dir / f"{which}.parquet", schema.with_metadata(file_meta),
-                                 ROW_GROUP_ROWS)
-        try:
+    writers: list[_FixedRowGroupWriter] = []
+    try:
+        for which, schema in (("scores", SCORES_SCHEMA), ("failures", FAILURES_SCHEMA)):
+            w = _FixedRowGroupWriter(out_dir / f"{which}.parquet",
+                                     schema.with_metadata(file_meta), ROW_GROUP_ROWS)
+            writers.append(w)
             for p, t in zip(parts, iter_part_tables(parts, which)):
                 if which == "scores":
                     if t.num_rows != p.n_obs:
@@ -337,8 +421,17 @@ def assemble(parts: list[PartSpec], out_dir: Path, file_meta: dict[bytes, bytes]
                     last = keys[-1] if keys else last
                     n_rows += t.num_rows
                 w.write(t.select(schema.names).cast(schema))
-        except BaseException:
+            w.close()
+    except OSError as exc:  # disk full, read-only folder: no output file is left half-written
+        for w in writers:
             w.abort()
-            raise
-        w.close()
+        raise RunError(f"could not write the outputs in {out_dir}: "
+                       f"{exc.strerror or exc} ({exc.filename or 'Parquet writer'}); nothing "
+                       f"was written, the parts are kept: free space and rerun") from None
+    except BaseException:
+        for w in writers:
+            w.abort()
+        raise
+    for w in writers:  # both complete: rename them (the summary is written after these)
+        w.commit()
     return n_rows

@@ -8,6 +8,7 @@ so they are byte-identical for any backend, worker count, shard split and resume
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sys
@@ -27,10 +28,11 @@ from data_adapters.predictions import Predictions, read_predictions
 from metrics.config import DEFAULT, PROTOCOL_NAME, ProtocolConfig
 from metrics.pdms import aggregate
 
-from . import __version__
+from . import __version__, inputs
 from .backends import Backend, get_backend
 from .engines import get_engine
 from .errors import RunError
+from .outlock import OutLock
 from .parts import (
     RUN_META,
     Collected,
@@ -52,6 +54,8 @@ __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
 
 MISSING_REASON = "no prediction"  # skip_reason of a listed observation without a prediction
+# why a summary figure with valid values is null (docs/outputs.md)
+NON_FINITE_REASON = "an infinite value among the valid rows: the mean is not a finite number"
 DEFAULT_PART_OBS = 1000  # observations per part (whole clips; a clip is never split); the fast
 # engine batches a part's clips, and 1,000 is where the batching stops paying (~15 % over 500)
 
@@ -65,6 +69,9 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto", options: dict | Non
         return _open(path, fmt, **(options or {}))
     except InputError:
         raise
+    except (OSError, pa.ArrowException) as exc:  # a corrupt or unreadable file
+        raise InputError(f"unreadable dataset ({type(exc).__name__}: {exc})",
+                         file=str(getattr(exc, "filename", None) or path)) from None
     except (TypeError, ValueError) as exc:  # an option or format the reader does not know
         raise RunError(f"bad reader option or format for {path}: {exc}") from exc
 
@@ -137,11 +144,14 @@ def read_observations(path: str | os.PathLike, clip_ids: list[str],
     f = str(path)
     if not Path(path).is_file():
         raise InputError("observation list does not exist", file=f)
+    blob = Path(path).read_bytes()  # one snapshot: the rows read are the bytes hashed
     try:
-        t = pq.read_table(f)
+        t = pq.read_table(pa.BufferReader(blob))
     except Exception as exc:  # pyarrow raises several types for a corrupt file
         raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
     for col in ("clip_id", "t0_us"):
+        if t.schema.names.count(col) > 1:
+            raise InputError(f"column '{col}' appears twice", file=f, field=col)
         if col not in t.schema.names:
             raise InputError(f"missing required column '{col}'", file=f, field=col)
     if t.num_rows == 0:
@@ -152,8 +162,7 @@ def read_observations(path: str | os.PathLike, clip_ids: list[str],
         if fp and fp != data_fingerprint:
             print(f"navsim-lite: warning: {f} was listed from a dataset with another "
                   f"fingerprint ({fp[:12]}… vs {data_fingerprint[:12]}…)", file=sys.stderr)
-    cid = np.array([str(c) for c in t.column("clip_id").to_pylist()], dtype=object)
-    t0 = t.column("t0_us").to_numpy().astype(np.int64)
+    cid, t0 = _observation_keys(t, f)
     order = np.lexsort((t0, cid.astype(str)))
     cid, t0 = cid[order], t0[order]
     dup = np.flatnonzero((cid[1:] == cid[:-1]) & (t0[1:] == t0[:-1]))
@@ -169,7 +178,33 @@ def read_observations(path: str | os.PathLike, clip_ids: list[str],
             raise InputError(f"clip_id '{c}' is not in the dataset", file=f, row=int(order[a]),
                              field="clip_id")
         keys[c] = t0[a:b]
-    return ObservationList(f, file_sha256(path), keys, int(t0.size))
+    return ObservationList(f, hashlib.sha256(blob).hexdigest(), keys, int(t0.size))
+
+
+def _observation_keys(t: pa.Table, f: str) -> tuple[np.ndarray, np.ndarray]:
+    """clip_id (object array of str) and t0_us (int64) of an observation list: a string
+    clip_id and an integer t0_us that fits int64, no nulls; else InputError naming the row."""
+    c, tc = t.column("clip_id"), t.column("t0_us")
+    if pa.types.is_dictionary(c.type):
+        c = c.cast(c.type.value_type)
+    if not (pa.types.is_string(c.type) or pa.types.is_large_string(c.type)):
+        raise InputError(f"clip_id must be a string column, got {c.type}", file=f,
+                         field="clip_id")
+    if not pa.types.is_integer(tc.type):
+        raise InputError(f"t0_us must be an integer column (µs on the clip clock), got "
+                         f"{tc.type}", file=f, field="t0_us")
+    for name, col in (("clip_id", c), ("t0_us", tc)):
+        if col.null_count:
+            raise InputError("null value", file=f, row=pc.index(pc.is_null(col), True).as_py(),
+                             field=name)
+    if pa.types.is_uint64(tc.type):
+        over = pc.greater(tc, pa.scalar(2 ** 63 - 1, pa.uint64()))
+        if pc.any(over).as_py():
+            i = pc.index(over, True).as_py()
+            raise InputError(f"t0_us {tc[i].as_py()} does not fit int64 µs", file=f, row=i,
+                             field="t0_us")
+    return (np.array(c.to_pylist(), dtype=object),
+            tc.cast(pa.int64()).to_numpy().astype(np.int64))
 
 
 def _runs(sorted_ids: np.ndarray):
@@ -207,7 +242,8 @@ def init_worker(engine: str, config: ProtocolConfig, data: tuple | None = None) 
     workers instead of being one coordinator's serial pass."""
     _WORKER["engine"] = get_engine(engine, config)
     if data is not None:
-        _WORKER["data"] = open_dataset(*data)
+        _WORKER["data"] = open_dataset(*data[:3])
+        _WORKER["pins"] = data[3] if len(data) > 3 else None
 
 
 def score_part(task: PartTask) -> dict:
@@ -222,6 +258,9 @@ def score_part(task: PartTask) -> dict:
         t_read = time.perf_counter()
         clips = {c.clip_id: c for c in _WORKER["data"].iter_clips(
             clip_ids=[w.clip_id for w in task.clips])}
+        pins = _WORKER.get("pins")
+        if pins:  # the clips must come from the files the coordinator hashed
+            inputs.check_snapshot(pins, "during the run")
         read_s = time.perf_counter() - t_read
         for w in task.clips:
             if w.clip_id not in clips:
@@ -256,7 +295,9 @@ def score_part(task: PartTask) -> dict:
         dt = time.perf_counter() - t
         stages = {} if timer is None else {
             k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
-        write_part(task.spec, scores, fails, task.run_key, extra={"score_s": round(dt, 6)})
+        extra = {"score_s": round(dt, 6),
+                 "inputs_read": None if not pins else inputs.digest(pins)}
+        write_part(task.spec, scores, fails, task.run_key, extra=extra)
         return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
                 "read_s": read_s, "stages": stages, "error": None}
     except Exception as exc:
@@ -264,6 +305,7 @@ def score_part(task: PartTask) -> dict:
             f"{type(exc).__name__}: {exc}"
         return {"part": task.spec.name, "n_rows": 0, "score_s": time.perf_counter() - t,
                 "error": msg, "clip_id": cid or getattr(exc, "clip_id", None),
+                "input_error": isinstance(exc, InputError),
                 "traceback": traceback.format_exc()}
 
 
@@ -301,16 +343,42 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     Resumable: parts already written by an earlier run with the same settings and inputs are
     reused. With ``shard=(i, n)``, n > 1, only shard i's parts and its manifest are written;
     ``merge`` assembles the outputs. ``progress``: a callable taking a count of observations,
-    optionally with ``start(total, initial)``."""
+    optionally with ``start(total, initial)``.
+
+    One run per ``out_dir`` at a time (``outlock``); the inputs are pinned (``inputs``)."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out {out} is a file, not a folder")
+    tag = None if shard[1] == 1 else shard_tag(*shard)
+    with OutLock(out, tag, command):
+        return _score(preds_path, data_path, out, engine=engine, base_config=base_config,
+                      data_format=data_format, data_options=data_options, command=command,
+                      progress=progress, backend=backend, workers=workers,
+                      ray_address=ray_address, shard=shard, part_obs=part_obs,
+                      observations=observations)
+
+
+def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format,
+           data_options, command, progress, backend, workers, ray_address, shard, part_obs,
+           observations) -> RunResult:
+    # never leave an older run's results beside this run's parts (a shard run too: a
+    # summary in OUT must not look current once OUT holds other parts)
+    clear_outputs(out)
     timings: dict[str, float] = {}
     t = time.perf_counter()
     preds = read_predictions(preds_path)
     config = config_for(preds, base_config)
     data = open_dataset(data_path, data_format, data_options)
+    check_rows = getattr(data, "check_rows", None)
+    if check_rows is not None:  # rows out of order or orphan rows: an error, never a skip
+        check_rows()
     check_coverage(preds, data.clip_ids, data_path)
     check_keys(preds, data.clip_ids)
+    pins = inputs.snapshot(inputs.input_files(data, data_path))
     fingerprint = data.fingerprint()
+    inputs.check_snapshot(pins, "while it was being hashed")
     preds_sha = file_sha256(preds_path)
+    preds.check_unchanged()
     obs = None if observations is None else read_observations(observations, data.clip_ids,
                                                               fingerprint)
     timings["load_predictions_s"] = time.perf_counter() - t
@@ -347,9 +415,6 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     run_key = {"toolkit_version": __version__, "protocol_hash": config.hash(),
                "engine": engine, "preds_sha256": preds_sha, "data_fingerprint": fingerprint,
                "observations_sha256": None if obs is None else obs.sha256}
-    out = Path(out_dir)
-    if n_shards == 1:
-        clear_outputs(out)  # never leave an older run's results beside this run's parts
     pdir = out / "parts" / run_key_id(run_key)
     specs = plan_parts(clip_obs, max(1, int(part_obs)), pdir, shard_tag(*shard))
     done = [p for p in specs if part_is_done(p, run_key)]
@@ -382,7 +447,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     if todo:
         pdir.mkdir(parents=True, exist_ok=True)
         with be:
-            data_spec = (str(data_path), data_format, data_options)
+            data_spec = (str(data_path), data_format, data_options, pins)
             for res in be.map_unordered(score_part, tasks(), init_worker,
                                         (engine, config, data_spec)):
                 score_cpu += res["score_s"]
@@ -401,13 +466,19 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
         errors.sort(key=lambda e: e["part"])
         e = errors[0]
         where = f"clip '{e['clip_id']}'" if e.get("clip_id") else f"part {e['part']}"
+        then = ("fix that input, then rerun the same command (the finished parts are reused "
+                "where the inputs did not change)" if e.get("input_error") else
+                "rerun the same command to resume")
         raise RunError(f"{len(errors)} of {len(todo)} part(s) failed; first: {where}: "
-                       f"{e['error']}; the other parts are kept in {pdir}, rerun the same "
-                       f"command to resume")
+                       f"{e['error']}; the other parts are kept in {pdir}; {then}")
+    # the outputs are assembled from parts scored from exactly the hashed inputs
+    inputs.check_snapshot(pins, "during the run")
+    preds.check_unchanged()
     stats = {"parts": len(specs), "parts_reused": len(done), "parts_scored": len(todo),
              "observations": total, **be.describe()}
     info = {"engine": engine, "model": preds.model,
-            "inputs": {"preds": {"path": str(preds_path), "sha256": preds_sha},
+            "inputs": {"preds": {"path": str(preds_path), "sha256": preds_sha,
+                                 "n_rows": len(preds)},
                        "data": {"path": str(data_path), "fingerprint": fingerprint}},
             "observations": None if obs is None else {
                 "path": obs.file, "sha256": obs.sha256, "n_listed": obs.n},
@@ -415,6 +486,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
             "command": command, "stats": stats,
             "timings_s": {k: (round(v, 6) if isinstance(v, float) else v)
                           for k, v in timings.items()}}
+    pdir.mkdir(parents=True, exist_ok=True)  # an empty shard writes its manifest too
     manifest = write_manifest(pdir, shard[0], n_shards, run_key, specs, info)
     if n_shards > 1:
         return RunResult(out, None, manifest, stats)
@@ -463,6 +535,10 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
     del table, cols
     n_missing = skips.get(MISSING_REASON, 0)
     obs = first.get("observations")
+    expected = expected_rows(first)
+    if expected is not None and summary["n_observations"] != expected:
+        raise RunError(f"the parts hold {summary['n_observations']} rows but the run has "
+                       f"{expected} observations: a part is missing or was edited")
     summary.update({
         "engine": first["engine"],
         "inputs": first["inputs"],
@@ -476,7 +552,8 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"navsim_lite.version": __version__.encode(),
             b"navsim_lite.protocol_hash": summary["protocol_hash"].encode(),
-            RUN_META: json.dumps(run.run_key, sort_keys=True).encode()}
+            RUN_META: json.dumps(run.run_key, sort_keys=True).encode(),
+            EXPECTED_ROWS_META: str(summary["n_observations"]).encode()}
     t = time.perf_counter()
     assemble(run.parts, out, meta)
     timings = dict(timings)
@@ -488,6 +565,20 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
     summary["timings_s"] = {k: (round(v, 6) if isinstance(v, float) else v)
                             for k, v in timings.items()}
     return summary
+
+
+EXPECTED_ROWS_META = b"navsim_lite.n_observations"
+
+
+def expected_rows(info: dict) -> int | None:
+    """Rows a run must have: the listed observations with ``--observations``, else the rows of
+    the predictions file (None for outputs written before the count was recorded)."""
+    obs = info.get("observations")
+    if isinstance(obs, dict) and isinstance(obs.get("n_listed"), int):
+        return obs["n_listed"]
+    p = (info.get("inputs") or {}).get("preds") if isinstance(info.get("inputs"), dict) else None
+    n = p.get("n_rows") if isinstance(p, dict) else None
+    return n if isinstance(n, int) else None
 
 
 def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
@@ -512,9 +603,14 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
         "n_skipped": int(sum(skipped.values())),
         "skipped": dict(sorted(skipped.items())),
     }
+    notes = {}
     for k in ("nc", "ep", "ttc", "comfort", "pdms", "nc_v", "ttc_v", "ade_speed", "fde_speed",
               "ade_path", "fde_path"):
         summary[k] = figures[k]
+        if figures[k] is None and counts[k]:  # valid values, but no finite mean
+            notes[k] = NON_FINITE_REASON
+    if notes:
+        summary["figure_reasons"] = notes
     summary["n_valid"] = {k: counts[k] for k in ("nc", "ep", "ttc", "comfort", "pdms", "nc_v",
                                                   "ttc_v", "ade_speed", "fde_speed", "ade_path",
                                                   "fde_path")}

@@ -32,7 +32,7 @@ def read_clip_attrs(data: str | Path) -> dict[str, dict[str, object]]:
     cols = list(dset.clip_attr_columns)
     if not cols:
         return {}
-    tbl = pads.dataset(str(dset.paths["clips"]), format="parquet").to_table(
+    tbl = pads.dataset([str(f) for f in dset.files["clips"]], format="parquet").to_table(
         columns=["clip_id", *cols])
     ids = [str(c) for c in tbl.column("clip_id").to_pylist()]
     return {c: dict(zip(ids, tbl.column(c).to_pylist())) for c in cols}

@@ -1,0 +1,130 @@
+"""The files of one canonical table (SPEC B.1: a Parquet file or a folder of Parquet parts).
+
+Discovery follows ``pyarrow.dataset``: every file under the folder, recursively, except those
+whose name (or a folder on the way) starts with ``.`` or ``_`` (hidden files, ``_SUCCESS``,
+``_metadata``, temp files). The parts are put in the order of their *content* — the
+``(clip_id, t_us)`` key of their first row — never their names (``part-10`` sorts before
+``part-2`` by name). :func:`check_order` then scans the ``clip_id`` column of every part in that
+order, one record batch at a time, and raises :class:`InputError` naming the file and row of the
+first row out of order or naming a clip missing from ``clips``: a row is never skipped.
+"""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from .errors import InputError
+
+IGNORE_PREFIXES = (".", "_")  # pyarrow.dataset's default selector_ignore_prefixes
+
+
+def discover(path: Path) -> list[Path]:
+    """The data files of a table (a file, or a folder walked like ``pyarrow.dataset``), in
+    content order (see :func:`content_key`)."""
+    if path.is_file():
+        return [path]
+    files = []
+    for dirpath, dirnames, filenames in os.walk(path):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith(IGNORE_PREFIXES))
+        files += [Path(dirpath) / f for f in sorted(filenames)
+                  if not f.startswith(IGNORE_PREFIXES)]
+    if not files:
+        raise InputError("table folder holds no data files (names starting with '.' or '_' "
+                         "are ignored, as pyarrow.dataset does)", file=str(path))
+    return sorted(files, key=lambda f: (content_key(f), str(f)))
+
+
+def _stat_key(f: Path) -> tuple[str, int, int]:
+    st = os.stat(f)
+    return str(f), st.st_mtime_ns, st.st_size
+
+
+def content_key(f: Path) -> tuple:
+    """(0, clip_id, t_us) of the file's first row ((1,) for an empty file: it sorts last and
+    holds nothing)."""
+    return _content_key(*_stat_key(f))
+
+
+@lru_cache(maxsize=1024)
+def _content_key(f: str, mtime_ns: int, size: int) -> tuple:  # noqa: ARG001 (cache key)
+    pf = open_parquet(Path(f))
+    names = pf.schema_arrow.names
+    cols = [c for c in ("clip_id", "t_us") if c in names]
+    for g in range(pf.metadata.num_row_groups):
+        if pf.metadata.row_group(g).num_rows:
+            try:
+                first = pf.read_row_group(g, columns=cols).slice(0, 1).to_pylist()[0]
+            except (OSError, pa.ArrowException) as exc:
+                raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
+            cid, t = first.get("clip_id"), first.get("t_us")
+            return (0, "" if cid is None else str(cid), -(2 ** 63) if t is None else int(t))
+    return (1,)
+
+
+def open_parquet(f: Path) -> pq.ParquetFile:
+    """Open a Parquet file, or raise :class:`InputError` naming it (corrupt, not Parquet)."""
+    try:
+        return pq.ParquetFile(str(f), pre_buffer=False)
+    except (OSError, pa.ArrowException) as exc:
+        raise InputError(f"not a readable Parquet file ({exc})", file=str(f)) from None
+
+
+def check_unique_columns(f: Path, schema: pa.Schema) -> None:
+    seen = set()
+    for name in schema.names:
+        if name in seen:
+            raise InputError(f"column '{name}' appears twice", file=str(f), field=name)
+        seen.add(name)
+
+
+def check_order(files: list[Path], known: set[str] | pa.Array, table: str) -> None:
+    """Scan the ``clip_id`` column of ``files`` (in this order) batch by batch: rows must be
+    grouped and sorted by clip_id across the whole table, and every clip_id must be listed in
+    ``clips``. Raises :class:`InputError` naming the file and row (0-based within the file)."""
+    value_set = known if isinstance(known, pa.Array) else pa.array(sorted(known), pa.string())
+    prev: tuple[str, Path, int] | None = None  # last clip_id seen, its file and row
+    for f in files:
+        pf = open_parquet(f)
+        row0 = 0
+        try:
+            batches = pf.iter_batches(batch_size=65536, columns=["clip_id"])
+            for batch in batches:
+                ids = batch.column(0)
+                if pa.types.is_dictionary(ids.type):
+                    ids = ids.cast(pa.string())
+                n = len(ids)
+                if n == 0:
+                    continue
+                if ids.null_count:
+                    i = pc.index(pc.is_null(ids), True).as_py()
+                    raise InputError("null clip_id", file=str(f), row=row0 + i, field="clip_id")
+                first = ids[0].as_py()
+                if prev is not None and first < prev[0]:
+                    raise InputError(
+                        f"rows are not sorted by clip_id: clip '{first}' follows '{prev[0]}' "
+                        f"(row {prev[2]} of {prev[1]}) in table '{table}'", file=str(f),
+                        row=row0, field="clip_id")
+                if n > 1:
+                    down = pc.less(ids.slice(1), ids.slice(0, n - 1))
+                    if pc.any(down).as_py():
+                        i = pc.index(down, True).as_py() + 1
+                        raise InputError(
+                            f"rows are not sorted by clip_id: clip '{ids[i].as_py()}' follows "
+                            f"'{ids[i - 1].as_py()}' in table '{table}'", file=str(f),
+                            row=row0 + i, field="clip_id")
+                listed = pc.is_in(ids, value_set=value_set)
+                if not pc.all(listed).as_py():
+                    i = pc.index(listed, False).as_py()
+                    raise InputError(f"clip '{ids[i].as_py()}' of table '{table}' is not "
+                                     f"listed in the clips table", file=str(f), row=row0 + i,
+                                     field="clip_id")
+                prev = (ids[n - 1].as_py(), f, row0 + n - 1)
+                row0 += n
+        except (OSError, pa.ArrowException) as exc:
+            raise InputError(f"not a readable Parquet file ({exc})", file=str(f)) from None

@@ -1,0 +1,60 @@
+"""Pinning a run's inputs (docs/runs.md, "Inputs are pinned").
+
+The coordinator hashes the predictions file and the dataset once, at the start; the waypoints
+and the clips are read again later (by the coordinator and by every worker). So that no part is
+ever scored from a file other than the one that was hashed, each input file's identity — size,
+modification time (ns) and inode — is recorded *before* it is hashed and checked again after
+hashing, before every later read of the predictions, after every part's clip reads, and
+before the outputs are assembled. A file that changed is an :class:`InputError` naming it;
+nothing is scored from it. Each part records the digest of the identities it read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from data_adapters.errors import InputError
+
+
+def input_files(data, data_path: str | os.PathLike) -> list[Path]:
+    """The files a dataset reads: its own list where the reader has one
+    (``input_files()``), else every file under ``data_path``."""
+    files = getattr(data, "input_files", None)
+    if callable(files):
+        return [Path(f) for f in files()]
+    p = Path(data_path)
+    if p.is_file():
+        return [p]
+    return sorted(f for f in p.rglob("*") if f.is_file())
+
+
+def identity(path: str | os.PathLike) -> list[int]:
+    """[size, mtime_ns, inode] of a file (raises InputError when it is gone)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise InputError("input file disappeared during the run", file=str(path)) from None
+    return [st.st_size, st.st_mtime_ns, st.st_ino]
+
+
+def snapshot(files) -> dict[str, list[int]]:
+    return {str(f): identity(f) for f in files}
+
+
+def check_snapshot(snap: dict[str, list[int]], when: str) -> None:
+    """Raise :class:`InputError` naming the first file whose identity differs from ``snap``."""
+    for f, want in snap.items():
+        got = identity(f)
+        if got != want:
+            what = "size" if got[0] != want[0] else (
+                "modification time" if got[1] != want[1] else "inode (replaced)")
+            raise InputError(f"input file changed {when} ({what} differs from when it was "
+                             f"hashed); nothing was scored from the changed file: rerun once "
+                             f"the inputs are final", file=f)
+
+
+def digest(snap: dict[str, list[int]]) -> str:
+    return hashlib.sha256(json.dumps(snap, sort_keys=True).encode()).hexdigest()
