@@ -48,6 +48,7 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto", **options: Any):
     ``canonical``, ``mcap`` or ``physical-ai-av`` (alias ``pai``). ``options`` go to the
     format's reader (see McapDataset / PhysicalAIAVDataset); options of another format, or any
     option for a canonical dataset, raise TypeError."""
+    options = {k: parse_bool(k, v) if k in BOOL_OPTIONS else v for k, v in options.items()}
     name = _ALIASES.get(fmt, fmt)
     if name == "auto":
         name = detect_format(path)
@@ -62,6 +63,25 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto", **options: Any):
         from .physical_ai_av import PhysicalAIAVDataset
         return PhysicalAIAVDataset(path, **options)
     raise ValueError(f"unknown data format {fmt!r} (choose auto, {', '.join(FORMATS)})")
+
+
+# Reader options that are booleans (any reader); parsed strictly by :func:`parse_bool`.
+BOOL_OPTIONS = ("allow_truncated", "labels")
+_TRUE = ("true", "1", "yes")
+_FALSE = ("false", "0", "no")
+
+
+def parse_bool(key: str, value: Any) -> bool:
+    """A boolean option: ``True``/``False``, 1/0, or (any case) true/false, 1/0, yes/no; anything
+    else is an :class:`InputError` (``"False"`` must never turn an option on)."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int) and value in (0, 1):
+        return bool(value)
+    if isinstance(value, str) and value.strip().lower() in _TRUE + _FALSE:
+        return value.strip().lower() in _TRUE
+    raise InputError(f"reader option {key}={value!r} is not a boolean (use true/false, 1/0 or "
+                     f"yes/no)", field="--option")
 
 
 def parse_options(pairs: list[str] | None) -> dict[str, Any]:
@@ -79,5 +99,7 @@ def parse_options(pairs: list[str] | None) -> dict[str, Any]:
             val = json.loads(raw)
         except ValueError:
             val = raw
-        out[key.strip()] = val
+        key = key.strip()
+        out[key] = parse_bool(key, raw if isinstance(val, str) else val) \
+            if key in BOOL_OPTIONS else val
     return out

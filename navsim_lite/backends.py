@@ -14,6 +14,8 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import sys
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -41,7 +43,47 @@ def start_method() -> str:
     return "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
 
 
-def _worker_bootstrap(init: Callable, args: tuple) -> None:
+WATCHDOG_INTERVAL_S = 0.5
+
+
+def _proc_start(pid: int) -> str | None:
+    """The start time of process ``pid`` (clock ticks since boot, from /proc), None where
+    /proc is not available; "" when the process is gone or a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+    except FileNotFoundError:
+        return ""
+    except OSError:
+        return None
+    return "" if fields[0] in ("Z", "X") else fields[19]
+
+
+def _alive(pid: int, start: str | None) -> bool:
+    if start is not None:
+        return _proc_start(pid) == start  # same pid and start time: not a recycled pid
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _watch_coordinator(pid: int, start: str | None) -> None:
+    """Worker-side thread: exit the worker as soon as the coordinator is gone (killed with
+    SIGKILL, it cannot shut its pool down), so no idle worker — and, once they are all gone,
+    no resource tracker — outlives it."""
+    while _alive(pid, start):
+        time.sleep(WATCHDOG_INTERVAL_S)
+    os._exit(3)
+
+
+def _worker_bootstrap(init: Callable, args: tuple, coordinator: tuple | None = None) -> None:
+    if coordinator is not None:
+        threading.Thread(target=_watch_coordinator, args=coordinator, daemon=True,
+                         name="navsim-lite-watchdog").start()
     try:
         import pyarrow as pa
 
@@ -110,6 +152,7 @@ class ProcessBackend(Backend):
         for var in _THREAD_VARS:  # inherited by the workers (read when numpy/BLAS load)
             os.environ.setdefault(var, "1")
         ctx = mp.get_context(self.method)
+        coordinator = (os.getpid(), _proc_start(os.getpid()) or None)
         if self.method == "forkserver":
             ctx.set_forkserver_preload(["navsim_lite.pipeline"])
         kw = {}
@@ -117,7 +160,7 @@ class ProcessBackend(Backend):
             kw["max_tasks_per_child"] = self.max_tasks_per_child
         self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
                                          initializer=_worker_bootstrap,
-                                         initargs=(init, init_args), **kw)
+                                         initargs=(init, init_args, coordinator), **kw)
         pending = set()
         it = iter(tasks)
         exhausted = False

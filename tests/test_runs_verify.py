@@ -98,7 +98,9 @@ def test_verify_catches_changed_inputs(env, tmp_path, capsys):
     s = json.loads((d / "summary.json").read_text())
     s["inputs"]["preds"]["sha256"] = "0" * 64
     (d / "summary.json").write_text(json.dumps(s))
-    assert _verify(d, capsys)[0] == 0  # rows and aggregates are still consistent
+    # the rows were scored with another predictions hash (the run key in their metadata)
+    rc, text = _verify(d, capsys)
+    assert rc == 1 and "field inputs.preds.sha256" in text
     rc, text = _verify(d, capsys, "--inputs")
     assert rc == 1 and "changed since the run" in text
 

@@ -304,6 +304,10 @@ def check_preds(rep: Report, args, ds, sample: set, expert: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.max_clips < 0:
+        raise RunError(f"--max-clips must be 0 (all) or a positive count, got {args.max_clips}")
+    if args.workers < 1:
+        raise RunError(f"--workers must be at least 1, got {args.workers}")
     rep = Report()
     if not args.skip_self_test:
         self_test(rep, args.workers)

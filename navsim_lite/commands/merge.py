@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 
 from ..display import result_tables, run_header, unavailable_lines
+from ..errors import RunError
+from ..outlock import OutLock
 from ..parts import collect, write_json_atomic
 from ..pipeline import clear_outputs, finalize
 
@@ -30,12 +32,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     t = time.perf_counter()
-    run_ = collect(args.dirs)
-    timings = {"collect_s": time.perf_counter() - t}
     out = Path(args.out)
-    clear_outputs(out)
-    summary = finalize(run_, out, command=args.argv, timings=timings)
-    write_json_atomic(out / "summary.json", summary)
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out {out} is a file, not a folder")
+    with OutLock(out, None, args.argv):
+        # first: a refused merge must not leave older outputs in OUT looking current
+        clear_outputs(out)
+        run_ = collect(args.dirs)
+        timings = {"collect_s": time.perf_counter() - t}
+        summary = finalize(run_, out, command=args.argv, timings=timings)
+        write_json_atomic(out / "summary.json", summary)
     if not args.quiet:
         print(run_header(summary))
         print(result_tables([out], [summary.get("model") or out.name]))

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 from collections import Counter
 from pathlib import Path
 
@@ -40,7 +42,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data-format", default="auto", choices=("auto", *FORMATS, "pai"))
     p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
                    help="reader option (see navsim-lite convert --help)")
-    p.add_argument("--stride-s", type=float, default=0.5, help="grid spacing (default 0.5)")
+    p.add_argument("--stride-s", type=float, default=0.5,
+                   help="grid spacing (default 0.5; at least 0.001)")
     p.add_argument("--horizon-s", type=float, default=3.0,
                    help="egomotion (and labels) needed after t0 (default 3.0 = Ns·Δ)")
     p.add_argument("--history-s", type=float, default=0.0,
@@ -60,9 +63,29 @@ def _us(s: float) -> int:
     return int(round(s * 1e6))
 
 
+MIN_STRIDE_S = 0.001  # a finer grid is not a sampling of µs time stamps anyone means
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    for name in ("stride_s", "horizon_s", "history_s", "label_margin_s", "max_ego_gap_s"):
+        v = getattr(args, name)
+        if not math.isfinite(v):
+            raise RunError(f"--{name.replace('_', '-')} must be a finite number of seconds, "
+                           f"got {v}")
+    if args.stride_s < MIN_STRIDE_S:
+        raise RunError(f"--stride-s must be at least {MIN_STRIDE_S} s, got {args.stride_s}")
+    if args.horizon_s <= 0 or args.history_s < 0 or args.label_margin_s < 0 \
+            or args.max_ego_gap_s <= 0:
+        raise RunError("--horizon-s and --max-ego-gap-s must be positive, --history-s and "
+                       "--label-margin-s >= 0")
+    out = Path(args.out)
+    if out.is_dir():
+        raise RunError(f"--out {out} is a folder; give the observation list's file name "
+                       f"(e.g. {out / 'observations.parquet'})")
+
+
 def run(args: argparse.Namespace) -> int:
-    if args.stride_s <= 0 or args.horizon_s <= 0 or args.history_s < 0:
-        raise RunError("--stride-s and --horizon-s must be positive, --history-s >= 0")
+    _check_args(args)
     ds = open_source(args.data, args.data_format, args.option)
     settings = {"stride_us": _us(args.stride_s), "horizon_us": _us(args.horizon_s),
                 "history_us": _us(args.history_s), "labels": args.labels,
@@ -91,7 +114,12 @@ def run(args: argparse.Namespace) -> int:
     schema = pa.schema([("clip_id", pa.string()), ("t0_us", pa.int64())], metadata=meta)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_pydict({"clip_id": ids, "t0_us": t0}, schema=schema), out)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")  # no half-written list on failure
+    try:
+        pq.write_table(pa.Table.from_pydict({"clip_id": ids, "t0_us": t0}, schema=schema), tmp)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
     msg = f"wrote {t0.size} observation(s) from {n_used} of {n_clips} clip(s) to {out}"
     if reasons:
         msg += f"; clips without observations: {why_none}"

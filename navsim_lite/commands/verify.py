@@ -10,14 +10,22 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from metrics.pdms import combine_pdms_arrays
 
 from ..errors import RunError
-from ..parts import file_sha256
-from ..pipeline import MISSING_REASON, _float_col, config_from_dict, summarize
-from ..results import REASON_COLUMNS
+from ..parts import RUN_META, file_sha256
+from ..pipeline import (
+    EXPECTED_ROWS_META,
+    MISSING_REASON,
+    _float_col,
+    config_from_dict,
+    expected_rows,
+    summarize,
+)
+from ..results import FAILURES_SCHEMA, REASON_COLUMNS, SCORES_SCHEMA
 
 # Stored PDMS and the recomputed value may differ by float rounding only if an engine used an
 # algebraically equal but differently ordered formula; anything above this is a real change.
@@ -47,20 +55,35 @@ def verify_dir(d: Path, check_inputs: bool = False) -> tuple[list[str], dict]:
         if not (d / f).is_file():
             raise RunError(f"{d / f} does not exist (not the output folder of a finished run)")
     try:
-        summary = json.loads((d / "summary.json").read_text())
+        summary = json.loads((d / "summary.json").read_text(), parse_constant=_no_constant)
     except ValueError as exc:
-        return [f"summary.json: not valid JSON ({exc})"], {}
+        return [f"summary.json: not valid (strict) JSON ({exc})"], {}
+    if not isinstance(summary, dict):
+        return [f"summary.json: a JSON {type(summary).__name__}, expected an object"], {}
+    if not isinstance(summary.get("protocol"), dict):
+        return [f"summary.json: field protocol is {json.dumps(summary.get('protocol'))}, "
+                f"expected an object of protocol settings"], {}
     problems: list[str] = []
-    config = config_from_dict(summary.get("protocol") or {})
-    if config.hash() != summary.get("protocol_hash"):
+    try:
+        config = config_from_dict(summary["protocol"])
+        config_hash = config.hash()
+    except (RunError, TypeError, ValueError) as exc:
+        return [f"summary.json: field protocol is not valid protocol settings ({exc})"], {}
+    if config_hash != summary.get("protocol_hash"):
         problems.append(f"summary.json: protocol_hash {summary.get('protocol_hash')} is not the "
-                        f"hash of its protocol settings ({config.hash()})")
-    scores = pq.read_table(str(d / "scores.parquet"))
+                        f"hash of its protocol settings ({config_hash})")
+    scores, bad = _read(d / "scores.parquet", SCORES_SCHEMA)
+    if bad:
+        return problems + [bad], {}
+    fails_tbl, bad = _read(d / "failures.parquet", FAILURES_SCHEMA)
+    if bad:
+        return problems + [bad], {}
     meta = scores.schema.metadata or {}
     h = meta.get(b"navsim_lite.protocol_hash", b"").decode()
     if h != summary.get("protocol_hash"):
         problems.append(f"scores.parquet: metadata protocol_hash {h or 'missing'} differs from "
                         f"summary.json's {summary.get('protocol_hash')}")
+    problems += _check_run_key(meta, summary, scores.num_rows)
     cid = scores.column("clip_id").to_pylist()
     t0 = scores.column("t0_us").to_pylist()
 
@@ -96,14 +119,17 @@ def verify_dir(d: Path, check_inputs: bool = False) -> tuple[list[str], dict]:
                 problems.append(f"{where(i)}: field {m} is {_fmt(x)} but {REASON[m]} is "
                                 f"{reasons[m][i]!r} (a reason exactly when the value is null)")
     # failures.parquet: exactly the failing rows, with the same scores
-    fails = pq.read_table(str(d / "failures.parquet"),
-                          columns=["clip_id", "t0_us", *SCORES]).to_pylist()
+    fails = fails_tbl.select(["clip_id", "t0_us", *SCORES]).to_pylist()
     failing = {(cid[i], t0[i]): i for i in range(scores.num_rows)
                if 0.0 in (v["nc"][i], v["ttc"][i], v["comfort"][i])}
-    seen = set()
+    seen: dict = {}
     for j, f in enumerate(fails):
         k = (f["clip_id"], f["t0_us"])
-        seen.add(k)
+        if k in seen:
+            problems.append(f"failures.parquet row {j} (clip_id='{k[0]}', t0_us={k[1]}): "
+                            f"duplicate of row {seen[k]}")
+            continue
+        seen[k] = j
         if k not in failing:
             problems.append(f"failures.parquet row {j} (clip_id='{k[0]}', t0_us={k[1]}): not a "
                             f"failing observation in scores.parquet")
@@ -131,8 +157,71 @@ def verify_dir(d: Path, check_inputs: bool = False) -> tuple[list[str], dict]:
                         f"{n_missing} rows have skip_reason '{MISSING_REASON}'")
     if check_inputs:
         problems += _check_inputs(summary)
+    if scores.num_rows == 0:
+        problems.append("scores.parquet: no rows (a run over zero observations is not a "
+                        "result)")
     return problems, {"rows": scores.num_rows, "fields": len(recomputed),
                       "failures": len(fails)}
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not JSON (a non-finite number)")
+
+
+def _read(path: Path, schema: pa.Schema) -> tuple[pa.Table | None, str | None]:
+    """The table, or a problem line: not Parquet, or a column of ``schema`` missing."""
+    try:
+        t = pq.read_table(str(path))
+    except (OSError, pa.ArrowException) as exc:
+        return None, f"{path.name}: not a readable Parquet file ({exc})"
+    names = t.schema.names
+    missing = [c for c in schema.names if c not in names]
+    if missing:
+        return None, f"{path.name}: column(s) {', '.join(missing)} missing"
+    dup = sorted({c for c in names if names.count(c) > 1})
+    if dup:
+        return None, f"{path.name}: column(s) {', '.join(dup)} appear twice"
+    return t, None
+
+
+def _check_run_key(meta: dict, summary: dict, n_rows: int) -> list[str]:
+    """The run key in the scores metadata (what the rows were scored with) against the
+    provenance fields of summary.json, and the row count against the run's observations."""
+    out = []
+    try:
+        run = json.loads(meta[RUN_META])
+        assert isinstance(run, dict)
+    except (KeyError, ValueError, AssertionError):
+        return ["scores.parquet: metadata navsim_lite.run (the run key) missing or unreadable"]
+    inp = summary.get("inputs") if isinstance(summary.get("inputs"), dict) else {}
+    preds = inp.get("preds") if isinstance(inp.get("preds"), dict) else {}
+    data = inp.get("data") if isinstance(inp.get("data"), dict) else {}
+    obs = summary.get("observations") if isinstance(summary.get("observations"), dict) else {}
+    toolkit = summary.get("toolkit") if isinstance(summary.get("toolkit"), dict) else {}
+    for key, field, got in (
+            ("engine", "engine", summary.get("engine")),
+            ("protocol_hash", "protocol_hash", summary.get("protocol_hash")),
+            ("toolkit_version", "toolkit.version", toolkit.get("version")),
+            ("preds_sha256", "inputs.preds.sha256", preds.get("sha256")),
+            ("data_fingerprint", "inputs.data.fingerprint", data.get("fingerprint")),
+            ("observations_sha256", "observations.sha256", obs.get("sha256"))):
+        if run.get(key) != got:
+            out.append(f"summary.json: field {field} is {json.dumps(got)} but scores.parquet "
+                       f"was scored with {key} {json.dumps(run.get(key))} (its run key): "
+                       f"outputs and summary of different runs, or an edited summary")
+    want = expected_rows(summary)
+    if want is None:
+        out.append("summary.json: the run's observation count (inputs.preds.n_rows or "
+                   "observations.n_listed) is missing")
+    elif want != n_rows:
+        out.append(f"scores.parquet: {n_rows} rows, but the run has {want} observations "
+                   f"(inputs.preds.n_rows / observations.n_listed): rows were dropped or "
+                   f"added")
+    stored = meta.get(EXPECTED_ROWS_META)
+    if stored is None or stored.decode() != str(n_rows):
+        out.append(f"scores.parquet: {n_rows} rows, but its metadata records "
+                   f"{None if stored is None else stored.decode()} observations")
+    return out
 
 
 def _check_inputs(summary: dict) -> list[str]:
@@ -145,6 +234,14 @@ def _check_inputs(summary: dict) -> list[str]:
         if file_sha256(p["path"]) != p.get("sha256"):
             out.append(f"inputs: predictions file {p['path']} changed since the run (sha256 "
                        f"differs)")
+        elif not summary.get("observations"):
+            try:
+                n = pq.ParquetFile(p["path"]).metadata.num_rows
+            except (OSError, pa.ArrowException) as exc:
+                n = f"unreadable ({exc})"
+            if n != p.get("n_rows"):
+                out.append(f"inputs: predictions file {p['path']} has {n} rows, summary.json "
+                           f"records {p.get('n_rows')}")
     else:
         out.append(f"inputs: predictions file {p.get('path')} not found")
     dd = inp.get("data") or {}
