@@ -209,8 +209,25 @@ def render_text(table: Table, color: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
+_MD_HTML = {"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}
+_MD_PUNCT = set("\\`*[]|")  # emphasis, code, links and cell breaks
+
+
 def _md_escape(s: str) -> str:
-    return s.replace("|", "\\|")
+    """Text for a Markdown table cell: HTML special characters as entities (a model name or
+    clip id is never raw HTML), Markdown punctuation backslash-escaped (no links, emphasis or
+    cell breaks), line breaks and other control characters as spaces."""
+    out = []
+    for ch in s:
+        if ch in _MD_HTML:
+            out.append(_MD_HTML[ch])
+        elif ch in _MD_PUNCT:
+            out.append("\\" + ch)
+        elif not ch.isprintable():
+            out.append(" ")
+        else:
+            out.append(ch)
+    return "".join(out)
 
 
 def render_markdown(table: Table) -> str:
@@ -358,7 +375,7 @@ def render_tables(runs: list[Run], fmt: str, kinds=KINDS, slicer: Slicer | None 
     if fmt == "latex":
         parts.append("\n".join("% " + c for c in cov) + "\n")
     elif fmt == "md":
-        parts.append("\n".join("- " + c for c in cov) + "\n")
+        parts.append("\n".join("- " + _md_escape(c) for c in cov) + "\n")
     elif fmt == "text":
         parts.append("\n".join(cov) + "\n")
     return "\n".join(parts)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from data_adapters.errors import InputError
 from reports.gates import check_gates, parse_gates
 from reports.loading import load_runs
 from reports.slicing import Slicer, parse_edges, read_clip_attrs
@@ -45,6 +46,26 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _check_slice_coverage(runs, by: str, values: dict, data: str) -> None:
+    """``--by COLUMN`` of ``--data``'s clips table: a run none of whose clips is in that
+    dataset is an error (every row would fall in "(none)"); a partial match is a warning."""
+    for r in runs:
+        if r.has_column(by):  # a scores column: sliced by the run's own values
+            continue
+        ids = list(r.column("clip_id"))
+        if not ids:
+            continue
+        missing = sum(1 for c in ids if c not in values)
+        if missing == len(ids):
+            raise InputError(f"--by {by}: none of the {len(ids)} observations of {r.path} is "
+                             f"on a clip of --data {data} (wrong dataset?); every row would "
+                             f"fall in the slice '(none)'", file=data, field=by)
+        if missing:
+            print(f"navsim-lite report: warning: --by {by}: {missing} of {len(ids)} "
+                  f"observations of {r.path} are on clips that --data {data} does not list; "
+                  f"they fall in the slice '(none)'", file=sys.stderr)
+
+
 def run(args) -> int:
     gates = parse_gates(args.fail_under, args.fail_over)
     fmt = args.format
@@ -57,6 +78,13 @@ def run(args) -> int:
     clip_attrs = read_clip_attrs(args.data) if args.data else None
     edges = parse_edges(args.speed_bins)
     slicer = Slicer(args.by, clip_attrs, edges) if args.by else None
+    if slicer is not None and clip_attrs and args.by in clip_attrs:
+        _check_slice_coverage(runs, args.by, clip_attrs[args.by], args.data)
+    if fmt == "html":
+        for r in runs:
+            if r.failures_path is None:
+                print(f"navsim-lite report: warning: {r.path}: no failures.parquet, so the "
+                      f"report has no failure gallery for {r.name}", file=sys.stderr)
     kinds = ("main", "five") if args.table == "both" else (args.table,)
     if fmt == "html":
         from reports.html import write_html_report
