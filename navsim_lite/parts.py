@@ -36,6 +36,10 @@ PART_META = b"navsim_lite.part"
 RUN_META = b"navsim_lite.run"
 # Rows per row group of the assembled outputs: fixed, so the bytes are the same for any split.
 ROW_GROUP_ROWS = 65536
+# Failure rows carry the rollout, the prediction, the expert and every box (~0.5k floats, a few
+# KB each): written in groups of 1,024 rows, so assembling buffers a few MB of them, not
+# 65,536 rows (hundreds of MB).
+FAILURES_ROW_GROUP_ROWS = 1024
 RUN_KEY_FIELDS = ("toolkit_version", "protocol_hash", "engine", "preds_sha256",
                   "data_fingerprint", "observations_sha256")
 
@@ -405,7 +409,9 @@ def assemble(parts: list[PartSpec], out_dir: Path, file_meta: dict[bytes, bytes]
     try:
         for which, schema in (("scores", SCORES_SCHEMA), ("failures", FAILURES_SCHEMA)):
             w = _FixedRowGroupWriter(out_dir / f"{which}.parquet",
-                                     schema.with_metadata(file_meta), ROW_GROUP_ROWS)
+                                     schema.with_metadata(file_meta),
+                                     ROW_GROUP_ROWS if which == "scores"
+                                     else FAILURES_ROW_GROUP_ROWS)
             writers.append(w)
             for p, t in zip(parts, iter_part_tables(parts, which)):
                 if which == "scores":
