@@ -24,6 +24,14 @@ PATH_SPACING_KEY = b"navsim_lite.path_spacing_m"
 DEFAULT_SPEED_DT_S = 0.1
 DEFAULT_PATH_SPACING_M = 1.0
 _LISTS = ("path_x", "path_y", "speed_x", "speed_y")
+# What can be scored (docs/protocol.md, "Predictions"); the same bounds as metrics.config, which
+# this layer does not import (a test keeps them equal).
+MAX_WAYPOINT_ABS_M = 1e5  # an ego-frame waypoint 100 km away is not a trajectory
+MAX_NUM_SPEED = 600  # Ns
+MAX_HORIZON_S = 60.0  # Ns·Δ
+MAX_NUM_PATH = 1000  # Np
+SPEED_DT_RANGE_S = (0.01, 1.0)  # Δ
+PATH_SPACING_RANGE_M = (0.01, 10.0)
 ROW_GROUP_ROWS = 4_096  # unit of on-demand waypoint reads (≈ 4 MB of waypoints)
 
 
@@ -130,7 +138,10 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
 
     Raises :class:`InputError` naming file, row and field for: a missing file or column, an empty
     file, a null key, duplicate ``(clip_id, t0_us)`` keys, list lengths that differ between rows
-    (or from ``expect_np``/``expect_ns``), and non-finite waypoint values."""
+    (or from ``expect_np``/``expect_ns``), non-finite waypoint values or values farther than
+    ``MAX_WAYPOINT_ABS_M`` from the ego, a horizon or Δ or path spacing outside the scored
+    bounds (``MAX_NUM_SPEED``, ``MAX_HORIZON_S``, ``MAX_NUM_PATH``, ``SPEED_DT_RANGE_S``,
+    ``PATH_SPACING_RANGE_M``)."""
     path = Path(path)
     f = str(path)
     if not path.exists():
@@ -147,8 +158,9 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
     if n_rows == 0:
         raise InputError("predictions file has no rows (a run over zero observations)", file=f)
     meta = pf.schema_arrow.metadata or {}
-    dt = _meta_float(meta, SPEED_DT_KEY, DEFAULT_SPEED_DT_S, f)
-    spacing = _meta_float(meta, PATH_SPACING_KEY, DEFAULT_PATH_SPACING_M, f)
+    dt = _meta_float(meta, SPEED_DT_KEY, DEFAULT_SPEED_DT_S, f, SPEED_DT_RANGE_S, "s")
+    spacing = _meta_float(meta, PATH_SPACING_KEY, DEFAULT_PATH_SPACING_M, f,
+                          PATH_SPACING_RANGE_M, "m")
     keys_cols = ["clip_id", "t0_us"] + (["model"] if "model" in names else [])
     table = pf.read(columns=keys_cols)
 
@@ -203,6 +215,17 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
                              field=name)
     if ns == 0:
         raise InputError("speed waypoint lists are empty", file=f, row=0, field="speed_x")
+    if ns > MAX_NUM_SPEED:
+        raise InputError(f"speed waypoint lists have length {ns}; at most {MAX_NUM_SPEED} can "
+                         "be scored (docs/protocol.md, Predictions)", file=f, row=0,
+                         field="speed_x")
+    if ns * round(dt * 1e6) > round(MAX_HORIZON_S * 1e6):
+        raise InputError(f"horizon Ns·Δ = {ns} × {dt} s exceeds {MAX_HORIZON_S:g} s "
+                         "(docs/protocol.md, Predictions)", file=f, row=0, field="speed_x")
+    if np_ > MAX_NUM_PATH:
+        raise InputError(f"path waypoint lists have length {np_}; at most {MAX_NUM_PATH} can "
+                         "be scored (docs/protocol.md, Predictions)", file=f, row=0,
+                         field="path_x")
     model = None
     if "model" in names:
         models = set(table.column("model").to_pylist())
@@ -210,7 +233,8 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
     return Predictions(clip_id, t0, np_, ns, model, dt, spacing, f, _groups=groups)
 
 
-def _meta_float(meta: dict, key: bytes, default: float, f: str) -> float:
+def _meta_float(meta: dict, key: bytes, default: float, f: str, bounds: tuple[float, float],
+                unit: str) -> float:
     if key not in meta:
         return default
     try:
@@ -218,8 +242,10 @@ def _meta_float(meta: dict, key: bytes, default: float, f: str) -> float:
     except ValueError:
         raise InputError(f"metadata {key.decode()} is not a number: {meta[key]!r}",
                          file=f) from None
-    if not (np.isfinite(v) and v > 0):
-        raise InputError(f"metadata {key.decode()} must be positive, got {v}", file=f)
+    lo, hi = bounds
+    if not lo <= v <= hi:  # NaN fails too
+        raise InputError(f"metadata {key.decode()} must lie in [{lo}, {hi}] {unit}, got {v!r} "
+                         "(docs/protocol.md, Predictions)", file=f)
     return v
 
 
@@ -253,4 +279,10 @@ def _fixed_list(col: pa.ChunkedArray, name: str, f: str) -> np.ndarray:
         r, i = bad[0]
         raise InputError(f"non-finite waypoint value {out[r, i]} at index {i}", file=f,
                          row=int(r), field=name)
+    bad = np.argwhere(np.abs(out) > MAX_WAYPOINT_ABS_M)
+    if bad.size:
+        r, i = bad[0]
+        raise InputError(f"waypoint value {out[r, i]!r} at index {i} is more than "
+                         f"{MAX_WAYPOINT_ABS_M:g} m from the ego: not an ego-frame trajectory",
+                         file=f, row=int(r), field=name)
     return out

@@ -11,10 +11,11 @@ from .displacement import displacement_errors, path_ground_truth
 from .pdms import PDMSResult, aggregate, combine_pdms, combine_pdms_arrays, pdms
 from .progress import ego_progress
 from .ttc import time_to_collision
-from .types import Boxes, MetricResult, Rollout
+from .types import ROLLOUT_NOT_FINITE, Boxes, MetricResult, Rollout, rollout_states_finite
 
 __all__ = [
     "DEFAULT",
+    "ROLLOUT_NOT_FINITE",
     "Boxes",
     "MetricResult",
     "PDMSResult",
@@ -32,6 +33,7 @@ __all__ = [
     "no_at_fault_collision",
     "path_ground_truth",
     "pdms",
+    "rollout_states_finite",
     "savgol_apply",
     "savgol_coefficients",
     "time_to_collision",

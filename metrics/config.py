@@ -5,11 +5,22 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 PROTOCOL_NAME = "navsim-lite adapted PDMS (FIVE-VLA NAVSIM-style, non-reactive)"
+
+# Bounds of the model output that can be scored (docs/protocol.md, "Predictions"). The rollout
+# costs Ns × substeps steps per observation and the box grid grows with Ns, so an absurd horizon
+# (Ns = 20,000) is refused instead of running for minutes. ``data_adapters.predictions`` holds
+# the same numbers (it imports nothing of ours); a test keeps the two equal.
+MAX_NUM_SPEED = 600  # Ns
+MAX_HORIZON_S = 60.0  # Ns·Δ
+MAX_NUM_PATH = 1000  # Np
+SPEED_DT_RANGE_S = (0.01, 1.0)  # Δ
+PATH_SPACING_RANGE_M = (0.01, 10.0)
 
 
 @dataclass(frozen=True)
@@ -67,8 +78,31 @@ class ProtocolConfig:
         for name in ("num_speed", "substeps", "integral_window"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
-        if self.max_track_gap_s is not None and not self.max_track_gap_s > 0:
+        if self.max_track_gap_s is not None and not 0 < self.max_track_gap_s < math.inf:
             raise ValueError(f"max_track_gap_s must be > 0 (or None), got {self.max_track_gap_s}")
+        for name in ("track_gap_min_s", "track_gap_factor"):
+            if not 0 < getattr(self, name) < math.inf:
+                raise ValueError(f"{name} must be a positive finite number, got "
+                                 f"{getattr(self, name)}")
+        self._check_horizon()
+
+    def _check_horizon(self) -> None:
+        """The bounds of the scored horizon (module constants above)."""
+        lo, hi = SPEED_DT_RANGE_S
+        if not lo <= self.speed_dt_s <= hi:
+            raise ValueError(f"speed_dt_s (Δ) must lie in [{lo}, {hi}] s, got {self.speed_dt_s}")
+        if self.num_speed > MAX_NUM_SPEED:
+            raise ValueError(f"num_speed (Ns) must be <= {MAX_NUM_SPEED}, got {self.num_speed}")
+        if self.num_speed * self.dt_us > round(MAX_HORIZON_S * 1e6):
+            raise ValueError(f"the horizon Ns·Δ must be <= {MAX_HORIZON_S:g} s, got "
+                             f"{self.num_speed} × {self.speed_dt_s} s")
+        if not 0 <= self.num_path <= MAX_NUM_PATH:
+            raise ValueError(f"num_path (Np) must lie in [0, {MAX_NUM_PATH}], got "
+                             f"{self.num_path}")
+        lo, hi = PATH_SPACING_RANGE_M
+        if not lo <= self.path_spacing_m <= hi:
+            raise ValueError(f"path_spacing_m must lie in [{lo}, {hi}] m, got "
+                             f"{self.path_spacing_m}")
 
     @property
     def horizon_s(self) -> float:

@@ -13,7 +13,7 @@ from .comfort import comfort
 from .config import DEFAULT, ProtocolConfig
 from .progress import ego_progress
 from .ttc import time_to_collision
-from .types import Boxes, MetricResult, Rollout
+from .types import ROLLOUT_NOT_FINITE, Boxes, MetricResult, Rollout
 
 NO_ADDITIVE = "no additive component (EP, TTC, C) available"
 
@@ -61,7 +61,11 @@ def pdms(rollout: Rollout, boxes: Boxes, reference_xy: np.ndarray | None = None,
     """Score one rollout against boxes already aligned to it (the one-call entry point).
 
     ``reference_xy`` is the recorded expert rear-axle path over [t0, t0+H] in the ego frame for
-    EP (None makes EP unavailable with ``reference_reason``)."""
+    EP (None makes EP unavailable with ``reference_reason``). A rollout with any non-finite
+    state makes all five unavailable with the reason ``rollout not finite``."""
+    if not rollout.finite:
+        u = MetricResult.unavailable(ROLLOUT_NOT_FINITE)
+        return PDMSResult(u, u, u, u, u)
     nc = no_at_fault_collision(rollout, boxes, config)
     ttc = time_to_collision(rollout, boxes, config)
     ep = ego_progress(rollout, reference_xy, config, reason=reference_reason)

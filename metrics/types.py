@@ -28,6 +28,20 @@ class MetricResult:
         return MetricResult(None, reason, facts)
 
 
+ROLLOUT_NOT_FINITE = "rollout not finite"
+
+
+def rollout_states_finite(rear_x, rear_y, yaw, cg_x, cg_y, speed) -> np.ndarray:
+    """True per rollout where every simulated state is finite: rear-axle x, y, heading, CG x, y
+    and speed at every step (arrays (..., Ns+1); the result has shape ``...``). A rollout that
+    is not finite scores no NC, TTC, EP, C or PDMS (reason :data:`ROLLOUT_NOT_FINITE`): NaN
+    compares false everywhere, so it would otherwise pass every check."""
+    ok = np.isfinite(rear_x).all(axis=-1)
+    for a in (rear_y, yaw, cg_x, cg_y, speed):
+        ok = ok & np.isfinite(a).all(axis=-1)
+    return ok
+
+
 @dataclass(frozen=True)
 class Rollout:
     """Simulated ego states at t0 + k·dt_s, k = 0..Ns; index 0 is the initial (t0) state.
@@ -52,6 +66,12 @@ class Rollout:
     @property
     def num_steps(self) -> int:
         return int(self.yaw.shape[0] - 1)
+
+    @property
+    def finite(self) -> bool:
+        """Every state finite (:func:`rollout_states_finite`)."""
+        return bool(rollout_states_finite(self.rear_xy[:, 0], self.rear_xy[:, 1], self.yaw,
+                                          self.cg_xy[:, 0], self.cg_xy[:, 1], self.speed))
 
 
 @dataclass(frozen=True)

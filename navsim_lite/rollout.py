@@ -94,7 +94,8 @@ def simulate(path_xy: np.ndarray, speed_xy: np.ndarray, v0: float, vehicle: Vehi
     Steering is computed at the start of each interval and held; the PID updates at every
     substep. Per substep h: β = atan(ℓr·tan δ / L); the CG advances h·v·(cos(ψ+β), sin(ψ+β)),
     ψ advances h·v·cos β·tan δ / L (v, ψ, β from the start of the substep), then
-    v ← max(0, v + a·h); the rear axle is CG − ℓr·(cos ψ, sin ψ)."""
+    v ← max(0, v + a·h); the rear axle is CG − ℓr·(cos ψ, sin ψ). Non-finite values propagate
+    (never clamped away), so :func:`metrics.rollout_states_finite` sees them."""
     ns = speed_xy.shape[0]
     L, lr = vehicle.wheelbase, vehicle.rear_axle_to_bbox_center
     h = config.speed_dt_s / config.substeps
@@ -112,25 +113,28 @@ def simulate(path_xy: np.ndarray, speed_xy: np.ndarray, v0: float, vehicle: Vehi
     cgx, cgy = lr, 0.0
     cg[0] = (cgx, cgy)
     v_out[0] = v
-    for i in range(ns):
-        rx, ry = cgx - lr * np.cos(psi), cgy - lr * np.sin(psi)
-        delta = steering_angle(path_xy, speed_xy, rx, ry, psi, v, L, config)
-        tan_d = np.tan(delta)
-        beta = np.arctan(lr * tan_d / L)
-        cos_b = np.cos(beta)
-        a = 0.0
-        for _ in range(config.substeps):
-            a = pid.command(targets[i], v)
-            heading = psi + beta
-            cgx = cgx + h * v * np.cos(heading)
-            cgy = cgy + h * v * np.sin(heading)
-            psi = psi + h * v * cos_b * tan_d / L
-            v = max(0.0, v + a * h)
-        rear[i + 1] = (cgx - lr * np.cos(psi), cgy - lr * np.sin(psi))
-        cg[i + 1] = (cgx, cgy)
-        yaw_out[i + 1] = psi
-        v_out[i + 1] = v
-        accel[i + 1] = a
-        steer[i + 1] = delta
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd inputs: rollout_states_finite
+        for i in range(ns):
+            rx, ry = cgx - lr * np.cos(psi), cgy - lr * np.sin(psi)
+            delta = steering_angle(path_xy, speed_xy, rx, ry, psi, v, L, config)
+            tan_d = np.tan(delta)
+            beta = np.arctan(lr * tan_d / L)
+            cos_b = np.cos(beta)
+            a = 0.0
+            for _ in range(config.substeps):
+                a = pid.command(targets[i], v)
+                heading = psi + beta
+                cgx = cgx + h * v * np.cos(heading)
+                cgy = cgy + h * v * np.sin(heading)
+                psi = psi + h * v * cos_b * tan_d / L
+                v = v + a * h
+                if v < 0.0:  # v ← max(0, v); NaN stays NaN (``max(0.0, nan)`` would give 0)
+                    v = 0.0
+            rear[i + 1] = (cgx - lr * np.cos(psi), cgy - lr * np.sin(psi))
+            cg[i + 1] = (cgx, cgy)
+            yaw_out[i + 1] = psi
+            v_out[i + 1] = v
+            accel[i + 1] = a
+            steer[i + 1] = delta
     return Rollout(dt_s=config.speed_dt_s, rear_xy=rear, yaw=yaw_out, cg_xy=cg, speed=v_out,
                    accel=accel, steer=steer, length=vehicle.length, width=vehicle.width)

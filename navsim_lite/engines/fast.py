@@ -18,7 +18,7 @@ from metrics.comfort import CHECKS, comfort_channels
 from metrics.config import ProtocolConfig
 from metrics.geometry import boxes_intersect, wrap_angle
 from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
-from metrics.types import Boxes, Rollout
+from metrics.types import ROLLOUT_NOT_FINITE, Boxes, Rollout, rollout_states_finite
 
 from ..results import SCORES_SCHEMA, failure_row
 from ..scene import (
@@ -150,7 +150,8 @@ class FastEngine:
         L = np.concatenate([np.full(n, r[3].wheelbase) for r, n in zip(requests, sizes)])
         lr = np.concatenate([np.full(n, r[3].rear_axle_to_bbox_center)
                              for r, n in zip(requests, sizes)])
-        roll = self._rollout(path, speed, v0, L, lr)
+        with np.errstate(over="ignore", invalid="ignore"):  # absurd inputs: see _void_rollouts
+            roll = self._rollout(path, speed, v0, L, lr)
         bounds = np.cumsum([0] + sizes)
         tm.lap("rollout")
         return [tuple(a[lo:hi] for a in roll) for lo, hi in zip(bounds[:-1], bounds[1:])]
@@ -190,6 +191,9 @@ class FastEngine:
         # Rollout (batched across clips by score_clips) ------------------------------------------
         roll = yield (path, speed, v0, veh)
         tm.start()
+        finite = rollout_states_finite(*roll)
+        if not finite.all():  # scored as unavailable below; zeros keep the batch arithmetic quiet
+            roll = tuple(np.where(finite[:, None], a, 0.0) for a in roll)
         rear_x, rear_y, yaw, cg_x, cg_y, v = roll
 
         # ADE/FDE --------------------------------------------------------------------------
@@ -248,10 +252,14 @@ class FastEngine:
         cols["ttc"][rows] = ttc
         tm.lap("collision+TTC")
 
+        if not finite.all():
+            nc, ep, ttc, c_val = _void_rollouts(cols, rows, ~finite, nc, ep, ttc, c_val)
+
         # PDMS ---------------------------------------------------------------------------------
         p = combine_pdms_arrays(nc, ep, ttc, c_val, cfg)
         cols["pdms"][rows] = p
-        cols["pdms_reason"][rows] = np.where(np.isnan(p), NO_ADDITIVE, None)
+        cols["pdms_reason"][rows] = np.where(~finite, ROLLOUT_NOT_FINITE,
+                                             np.where(np.isnan(p), NO_ADDITIVE, None))
 
         # Failure details: per failing observation, from the batch arrays -------------------------
         fail = (nc == 0.0) | (ttc == 0.0) | (c_val == 0.0)
@@ -751,6 +759,28 @@ def _tracks_at(tracks, q: np.ndarray, gap_us: float) -> dict[str, np.ndarray]:
     W["width"] = np.where(exact, WID[gc], np.where(between, WID[near], np.nan))
     W["speed"] = np.where(keep, speed, np.nan)
     return W
+
+
+# Every column computed from the rollout: null, with the reason, when a rollout is not finite.
+_ROLLOUT_FACTS = tuple(n for n in SCORES_SCHEMA.names if n.startswith(
+    ("nc_contact_", "nc_fault_", "n_excluded_", "ttc_", "comfort_", "ep_"))
+    and not n.endswith("_reason"))
+
+
+def _void_rollouts(cols: dict, rows: np.ndarray, bad: np.ndarray, nc, ep, ttc, c_val):
+    """NC, TTC, EP, C unavailable (``rollout not finite``) for the observations ``bad`` (a mask
+    over ``rows``), with their diagnostics null; returns the four value arrays."""
+    r = rows[bad]
+    for name in _ROLLOUT_FACTS:
+        a = cols[name]
+        a[r] = -1 if name in _INT_COLS else (None if a.dtype == object else np.nan)
+    out = []
+    for name, val in (("nc", nc), ("ep", ep), ("ttc", ttc), ("comfort", c_val)):
+        val = np.where(bad, np.nan, val)
+        cols[name][rows] = val
+        cols[f"{name}_reason"][r] = ROLLOUT_NOT_FINITE
+        out.append(val)
+    return out
 
 
 def _as_slice(rows: list[int]):
