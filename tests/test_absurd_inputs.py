@@ -248,3 +248,26 @@ def test_extreme_finite_waypoints_inside_the_bound_score_finite_and_agree(scale)
         assert row["comfort"] == 0.0  # absurd but finite: scored, and uncomfortable
     sim = pa.array([r["pdms"] for r in tab])
     assert sim.null_count == 0
+
+
+def test_cli_reports_an_absurd_waypoint_as_one_line_and_exit_2(tmp_path, capsys):
+    from data_adapters.canonical import CanonicalDataset
+    from navsim_lite.baselines import write_baseline
+    from navsim_lite.cli import main
+    from navsim_lite.synthetic import write_synthetic_dataset
+
+    data = tmp_path / "data"
+    write_synthetic_dataset(data, scenarios=("straight",), duration_s=5.0)
+    preds = tmp_path / "expert.parquet"
+    assert write_baseline(CanonicalDataset(data), "expert", preds) > 1
+    t = pq.read_table(preds)
+    sx = t.column("speed_x").to_pylist()
+    sx[1][0] = 1e307
+    i = t.schema.get_field_index("speed_x")
+    bad = t.set_column(i, t.schema.field(i), pa.array(sx, t.schema.field(i).type))
+    pq.write_table(bad.replace_schema_metadata(t.schema.metadata), preds)
+    rc = main(["score", str(preds), "--data", str(data), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert "row 1" in err[0] and "'speed_x'" in err[0] and "index 0" in err[0]
+    assert "not an ego-frame trajectory" in err[0]
