@@ -44,7 +44,7 @@ class ProtocolConfig:
     max_decel_mps2: float | None = None
     max_steer_rad: float | None = None
     # A.4 boxes
-    max_track_gap_s: float | None = None  # None: adaptive per clip (see track_gap_limit)
+    max_track_gap_s: float | None = None  # None: adaptive per clip (see track_gap_limit_us)
     track_gap_min_s: float = 0.5  # adaptive limit g = max(min, factor × median interval)
     track_gap_factor: float = 1.5
     stopped_speed_mps: float = 0.005

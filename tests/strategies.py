@@ -52,7 +52,9 @@ EGO_YAW = (0.0, 1.2, -2.9, np.pi - 1e-3)
 VEHICLES = (VehicleGeometry(4.0, 2.0, 2.8, 1.5), VehicleGeometry(5.2, 1.9, 3.1, 1.3), None)
 COVERAGE = ("full", "until 3.2 s", "from 1 s", "none")
 CONFIGS = (DEFAULT, DEFAULT.replace(max_track_gap_s=0.5),
-           DEFAULT.replace(speed_dt_s=0.25, num_speed=12, num_path=25, path_spacing_m=1.5))
+           DEFAULT.replace(speed_dt_s=0.25, num_speed=12, num_path=25, path_spacing_m=1.5),
+           DEFAULT.replace(ep_start="origin", max_accel_mps2=3.0, max_decel_mps2=6.0,
+                           max_steer_rad=0.5))
 
 # Tracks: stamp pattern (µs intervals, cycled), placement relative to the ego at the anchor
 # time, motion.
@@ -133,7 +135,7 @@ def clip_specs(max_tracks: int = 6, copies=(1,), max_obs: int = 5) -> st.SearchS
         ClipSpec, clock=_i(CLOCKS), world=_i(WORLD), ego_rate=_i(EGO_RATES),
         ego_motion=_i(EGO_MOTIONS, 3, 2, 1, 2, 2), ego_yaw=_i(EGO_YAW),
         ego_speed=st.integers(0, 2), vehicle=_i(VEHICLES, 6, 3, 1),
-        coverage=_i(COVERAGE, 6, 2, 1, 1), config=_i(CONFIGS, 6, 2, 2),
+        coverage=_i(COVERAGE, 6, 2, 1, 1), config=_i(CONFIGS, 6, 2, 2, 1),
         tracks=st.lists(track_specs(), max_size=max_tracks).map(tuple),
         copies=st.sampled_from(copies),
         obs=st.lists(obs, min_size=1, max_size=max_obs, unique_by=lambda o: o[0]).map(tuple))
