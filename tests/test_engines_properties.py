@@ -9,7 +9,7 @@ The quick profile (deterministic) runs in the normal suite; the long one is ``-m
 from __future__ import annotations
 
 import pytest
-from hypothesis import example, given, settings
+from hypothesis import event, example, given, settings
 
 from tests.engine_compare import compare
 from tests.strategies import LONG, QUICK, ClipSpec, TrackSpec, build, clip_specs
@@ -51,7 +51,15 @@ EXAMPLES = {
 
 def _check(spec: ClipSpec) -> None:
     clip, t0, path, speed, cfg = build(spec)
-    compare(clip, t0, path, speed, cfg)
+    tab = compare(clip, t0, path, speed, cfg)
+    # What the clips exercised (pytest --hypothesis-show-statistics).
+    for name in ("nc", "ttc", "comfort"):
+        for v in tab.column(name).to_pylist():
+            event(f"{name}={v}")
+    for v in tab.column("nc_fault_kind").to_pylist():
+        event(f"fault={v}")
+    for v in tab.column("skip_reason").to_pylist():
+        event(f"skip={v}")
 
 
 def _with_examples(fn):
