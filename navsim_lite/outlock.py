@@ -53,26 +53,37 @@ class OutLock:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, (fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH) | fcntl.LOCK_NB)
-        except BlockingIOError:
+        except BlockingIOError:  # held by another process: say who
             os.close(fd)
-            held = _holder(path)
-            if not exclusive:  # a full run or merge holds it exclusively
-                raise RunError(f"{self.out} is in use by another navsim-lite run ({held}); "
-                               f"one run per --out folder: wait for it, or use another "
-                               f"--out") from None
-            shards = sorted(self.out.glob(".navsim-lite.s*.lock"))
-            busy = [f"{p.name[len('.navsim-lite.'):-len('.lock')]}: {_holder(p)}"
-                    for p in shards if _held(p)]
-            who = "; ".join(busy) if busy and path.name == LOCK_NAME else held
-            raise RunError(f"{self.out} is in use by another navsim-lite {what} ({who}); one "
-                           f"run per --out folder: wait for it, or use another --out") from None
+            raise self._refusal(path, exclusive, what) from None
+        except OSError as exc:  # a file system without flock (some network mounts)
+            os.close(fd)
+            print(f"navsim-lite: warning: cannot lock {path} ({exc.strerror or exc}); "
+                  f"make sure no other run writes into {self.out}", file=sys.stderr)
+            return
+        self._fds.append(self._holding(fd, exclusive))
+
+    def _refusal(self, path: Path, exclusive: bool, what: str) -> RunError:
+        held = _holder(path)
+        if not exclusive:  # a full run or merge holds it exclusively
+            return RunError(f"{self.out} is in use by another navsim-lite run ({held}); one "
+                            f"run per --out folder: wait for it, or use another --out")
+        shards = sorted(self.out.glob(".navsim-lite.s*.lock"))
+        busy = [f"{p.name[len('.navsim-lite.'):-len('.lock')]}: {_holder(p)}"
+                for p in shards if _held(p)]
+        who = "; ".join(busy) if busy and path.name == LOCK_NAME else held
+        return RunError(f"{self.out} is in use by another navsim-lite {what} ({who}); one "
+                        f"run per --out folder: wait for it, or use another --out")
+
+    def _holding(self, fd: int, exclusive: bool) -> int:
+        """Write who holds the lock into its file (exclusive holders only)."""
         if exclusive:
             info = {"pid": os.getpid(), "host": socket.gethostname(),
                     "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                     "command": self.command or sys.argv}
             os.ftruncate(fd, 0)
-            os.write(fd, json.dumps(info).encode())
-        self._fds.append(fd)
+            os.pwrite(fd, json.dumps(info).encode(), 0)
+        return fd
 
     def __enter__(self) -> OutLock:
         if fcntl is None:

@@ -226,3 +226,30 @@ def test_lock_left_by_a_dead_process_is_taken_over(env, tmp_path, capsys):
     assert rc == 0, err
     info = json.loads((out / ".navsim-lite.lock").read_text())
     assert info["pid"] == os.getpid()
+
+
+_SHARD_HOLDER = """
+import sys, time
+from pathlib import Path
+from navsim_lite.outlock import OutLock
+with OutLock(Path(sys.argv[1]), "s0001of0002", ["navsim-lite", "score", "shard"]):
+    print("locked", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_full_run_while_a_shard_runs_is_refused_naming_the_shard(env, tmp_path, capsys):
+    out = tmp_path / "out"
+    pyenv = {**os.environ, "PYTHONPATH": str(REPO)}
+    holder = subprocess.Popen([sys.executable, "-c", _SHARD_HOLDER, str(out)], env=pyenv,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        rc, err = score(capsys, env["preds"], env["data"], out)
+        assert rc == 2 and "s0001of0002" in err and f"pid {holder.pid}" in err
+        # another shard of the same run may run beside it
+        rc, err = score(capsys, env["preds"], env["data"], out, "--shard", "0/2")
+        assert rc == 0, err
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
