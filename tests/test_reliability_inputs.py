@@ -53,10 +53,11 @@ def test_predictions_replaced_during_a_run_is_an_error_naming_it(env, tmp_path):
     preds = tmp_path / "p.parquet"
     shutil.copy(env["preds"], preds)
     other = _other_preds(env, tmp_path / "other.parquet")
-    with pytest.raises(InputError) as exc:
+    # caught by the next part's check (a worker) or the next waypoint read (the coordinator)
+    with pytest.raises((InputError, pipeline.RunError)) as exc:
         pipeline.score(preds, env["data"], tmp_path / "out", part_obs=5,
                        progress=_ChangeAfterFirstPart(lambda: os.replace(other, preds)))
-    assert exc.value.file == str(preds) and "changed during the run" in str(exc.value)
+    assert f"{preds}: " in str(exc.value) and "changed during the run" in str(exc.value)
     assert not (tmp_path / "out" / "summary.json").exists()
     # the rerun scores the new file only: same rows as a fresh run of it elsewhere
     fresh = tmp_path / "fresh"
@@ -83,6 +84,18 @@ def test_data_file_changed_during_a_run_is_an_error_naming_it(env, tmp_path):
     assert str(target) in msg and "changed during the run" in msg
     assert "fix that input" in msg  # an input problem, not "rerun to resume"
     assert not (tmp_path / "out" / "summary.json").exists()
+
+
+def test_predictions_rewritten_between_waypoint_reads_is_an_error(env, tmp_path):
+    preds = tmp_path / "p.parquet"
+    shutil.copy(env["preds"], preds)
+    p = read_predictions(preds)
+    p.waypoints([0])
+    os.utime(preds, ns=(p.identity[1] + 10**9, p.identity[1] + 10**9))
+    p._cache.clear()
+    with pytest.raises(InputError, match="changed during the run") as exc:
+        p.waypoints([0])
+    assert exc.value.file == str(preds)
 
 
 def test_each_part_records_what_it_read(env, tmp_path):
@@ -199,3 +212,21 @@ def test_duplicate_column_in_predictions_is_an_input_error(env, tmp_path, capsys
     rc, err = run_cli(capsys, "doctor", "--skip-self-test", "--data", env["data"], "--preds", p,
                       "--max-clips", "2")
     assert rc == 2 and "column 't0_us' appears twice" in err
+
+
+def test_predictions_changed_between_a_run_and_its_rerun_reuse_nothing(env, tmp_path, capsys,
+                                                                       monkeypatch):
+    preds = tmp_path / "p.parquet"
+    shutil.copy(env["preds"], preds)
+    out = tmp_path / "out"
+    first = read_predictions(preds).clip_id[0]
+    monkeypatch.setenv("NAVSIM_LITE_FAIL_CLIP", str(first))
+    rc, err = score(capsys, preds, env["data"], out, "--part-size", "5")
+    assert rc == 2 and "to resume" in err  # an injected failure: the other parts are kept
+    monkeypatch.delenv("NAVSIM_LITE_FAIL_CLIP")
+    _other_preds(env, preds)  # the file changes before the rerun
+    rc, err = score(capsys, preds, env["data"], out, "--part-size", "5")
+    assert rc == 0 and "resumed" not in err, err
+    fresh = tmp_path / "fresh"
+    assert score(capsys, preds, env["data"], fresh, "--part-size", "5")[0] == 0
+    assert rows(out) == rows(fresh)
