@@ -410,7 +410,7 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     summary = finalize(Collected(run_key, 1, [info], specs), out, command=command,
                        timings=timings)
     summary["timings_s"]["assemble_s"] = round(time.perf_counter() - t, 6)
-    write_json_atomic(out / "summary.json", summary)
+    write_summary(out, summary)
     return RunResult(out, summary, manifest, stats)
 
 
@@ -422,6 +422,18 @@ def _reader_notes(data) -> dict:
 
 
 OUTPUT_FILES = ("summary.json", "scores.parquet", "failures.parquet")
+
+
+def write_summary(out: Path, summary: dict) -> None:
+    """Write ``summary.json`` last (its presence marks a finished run). When that fails (disk
+    full), the assembled Parquet files go too: no scores.parquet without its summary."""
+    try:
+        write_json_atomic(out / "summary.json", summary)
+    except OSError as exc:
+        clear_outputs(out)
+        raise RunError(f"could not write {out / 'summary.json'}: {exc.strerror or exc}; the "
+                       f"outputs were removed, the parts are kept: free space and rerun") \
+            from None
 
 
 def clear_outputs(out: Path) -> None:

@@ -253,3 +253,23 @@ def test_full_run_while_a_shard_runs_is_refused_naming_the_shard(env, tmp_path, 
     finally:
         holder.send_signal(signal.SIGKILL)
         holder.wait()
+
+
+def test_disk_full_writing_the_summary_leaves_no_scores_without_it(env, tmp_path, capsys,
+                                                                   monkeypatch):
+    out = tmp_path / "out"
+    real = parts_mod.write_json_atomic
+
+    def full(path, obj, fsync=False):
+        if path.name == "summary.json":
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, obj, fsync)
+
+    monkeypatch.setattr(pipeline, "write_json_atomic", full)
+    rc, err = score(capsys, env["preds"], env["data"], out, "--part-size", "10")
+    assert rc == 2 and "No space left on device" in err
+    assert not any((out / f).exists() for f in
+                   ("summary.json", "scores.parquet", "failures.parquet"))
+    monkeypatch.setattr(pipeline, "write_json_atomic", real)
+    assert score(capsys, env["preds"], env["data"], out, "--part-size", "10")[0] == 0
+    assert rows(out) == rows(env["ref"])

@@ -15,8 +15,8 @@ from pathlib import Path
 from ..display import result_tables, run_header, unavailable_lines
 from ..errors import RunError
 from ..outlock import OutLock
-from ..parts import collect, write_json_atomic
-from ..pipeline import clear_outputs, finalize
+from ..parts import collect
+from ..pipeline import clear_outputs, finalize, write_summary
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
         run_ = collect(args.dirs)
         timings = {"collect_s": time.perf_counter() - t}
         summary = finalize(run_, out, command=args.argv, timings=timings)
-        write_json_atomic(out / "summary.json", summary)
+        write_summary(out, summary)
     if not args.quiet:
         print(run_header(summary))
         print(result_tables([out], [summary.get("model") or out.name]))
