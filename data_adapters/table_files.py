@@ -88,10 +88,25 @@ def check_order(files: list[Path], known: set[str] | pa.Array, table: str) -> No
     grouped and sorted by clip_id across the whole table, and every clip_id must be listed in
     ``clips``. Raises :class:`InputError` naming the file and row (0-based within the file)."""
     value_set = known if isinstance(known, pa.Array) else pa.array(sorted(known), pa.string())
+    known_ids = set(value_set.to_pylist())
     prev: tuple[str, Path, int] | None = None  # last clip_id seen, its file and row
     for f in files:
         pf = open_parquet(f)
         row0 = 0
+        single = _single_clip_groups(pf)
+        if single is not None:  # one clip per row group (write_dataset): statistics suffice
+            for cid, n in single:
+                if prev is not None and cid < prev[0]:
+                    raise InputError(
+                        f"rows are not sorted by clip_id: clip '{cid}' follows '{prev[0]}' "
+                        f"(row {prev[2]} of {prev[1]}) in table '{table}'", file=str(f),
+                        row=row0, field="clip_id")
+                if cid not in known_ids:
+                    raise InputError(f"clip '{cid}' of table '{table}' is not listed in the "
+                                     f"clips table", file=str(f), row=row0, field="clip_id")
+                prev = (cid, f, row0 + n - 1)
+                row0 += n
+            continue
         try:
             batches = pf.iter_batches(batch_size=65536, columns=["clip_id"])
             for batch in batches:
@@ -128,3 +143,25 @@ def check_order(files: list[Path], known: set[str] | pa.Array, table: str) -> No
                 row0 += n
         except (OSError, pa.ArrowException) as exc:
             raise InputError(f"not a readable Parquet file ({exc})", file=str(f)) from None
+
+
+def _single_clip_groups(pf: pq.ParquetFile) -> list[tuple[str, int]] | None:
+    """[(clip_id, rows)] per non-empty row group when the footer statistics show a single
+    clip_id in every row group (min == max, no nulls), else None (scan the column)."""
+    md = pf.metadata
+    try:
+        col = md.schema.to_arrow_schema().get_field_index("clip_id")
+    except (OSError, pa.ArrowException):
+        return None
+    out = []
+    for g in range(md.num_row_groups):
+        rg = md.row_group(g)
+        if rg.num_rows == 0:
+            continue
+        st = rg.column(col).statistics
+        if (st is None or not st.has_min_max or not isinstance(st.min, str)
+                or st.min != st.max or (st.has_null_count and st.null_count)
+                or not st.has_null_count):
+            return None
+        out.append((st.min, rg.num_rows))
+    return out
