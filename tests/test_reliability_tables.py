@@ -163,3 +163,31 @@ def test_corrupt_table_is_named_not_a_reader_option(env, tmp_path, capsys):
     rc, err = score(capsys, env["preds"], data, tmp_path / "out")
     assert rc == 2
     assert str(data / "obstacles.parquet") in err and "bad reader option" not in err
+
+
+@pytest.mark.parametrize("fault", ["swapped", "orphan"])
+def test_one_clip_per_row_group_is_checked_from_the_footer(env, tmp_path, capsys, fault):
+    """write_dataset's layout (one row group per clip): the footer statistics are checked
+    without reading the column, with the same errors."""
+    data = _copy(env, tmp_path)
+    t = pq.read_table(data / "ego_poses.parquet")
+    ids = sorted(set(t.column("clip_id").to_pylist()))
+    groups = [t.filter(pa.compute.equal(t.column("clip_id"), c)) for c in ids]
+    if fault == "swapped":
+        groups[3], groups[4] = groups[4], groups[3]
+        bad_row = sum(g.num_rows for g in groups[:4])
+        want = f"clip '{ids[3]}' follows '{ids[4]}'"
+    else:
+        orphan = groups[5].set_column(0, "clip_id", pa.array([ids[5] + "~x"] * groups[5].num_rows))
+        groups.insert(6, orphan)
+        bad_row = sum(g.num_rows for g in groups[:6])
+        want = f"clip '{ids[5]}~x' of table 'ego_poses' is not listed"
+    with pq.ParquetWriter(data / "ego_poses.parquet", t.schema) as w:
+        for g in groups:
+            w.write_table(g)
+    md = pq.ParquetFile(data / "ego_poses.parquet").metadata
+    assert md.num_row_groups == len(groups)
+    with pytest.raises(InputError) as exc:
+        CanonicalDataset(data).check_rows()
+    assert want in str(exc.value) and exc.value.row == bad_row
+    assert exc.value.file == str(data / "ego_poses.parquet")
