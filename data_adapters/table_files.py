@@ -58,6 +58,9 @@ def _content_key(f: str, mtime_ns: int, size: int) -> tuple:  # noqa: ARG001 (ca
     cols = [c for c in ("clip_id", "t_us") if c in names]
     for g in range(pf.metadata.num_row_groups):
         if pf.metadata.row_group(g).num_rows:
+            fast = _key_from_statistics(pf, g, cols)
+            if fast is not None:
+                return fast
             try:
                 first = pf.read_row_group(g, columns=cols).slice(0, 1).to_pylist()[0]
             except (OSError, pa.ArrowException) as exc:
@@ -65,6 +68,25 @@ def _content_key(f: str, mtime_ns: int, size: int) -> tuple:  # noqa: ARG001 (ca
             cid, t = first.get("clip_id"), first.get("t_us")
             return (0, "" if cid is None else str(cid), -(2 ** 63) if t is None else int(t))
     return (1,)
+
+
+def _key_from_statistics(pf: pq.ParquetFile, g: int, cols: list[str]) -> tuple | None:
+    """The first row's key from the footer, when row group ``g`` holds a single clip_id (its
+    first t_us is then the group's minimum t_us in a valid, sorted table); else None."""
+    md = pf.metadata
+    schema = md.schema.to_arrow_schema()
+    stats = []
+    for c in cols:
+        st = md.row_group(g).column(schema.get_field_index(c)).statistics
+        if st is None or not st.has_min_max:
+            return None
+        stats.append(st)
+    cid = stats[0]
+    if not isinstance(cid.min, str) or cid.min != cid.max:
+        return None
+    if len(stats) == 1:
+        return (0, cid.min, -(2 ** 63))
+    return (0, cid.min, int(stats[1].min)) if isinstance(stats[1].min, int) else None
 
 
 def open_parquet(f: Path) -> pq.ParquetFile:

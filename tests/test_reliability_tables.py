@@ -191,3 +191,27 @@ def test_one_clip_per_row_group_is_checked_from_the_footer(env, tmp_path, capsys
         CanonicalDataset(data).check_rows()
     assert want in str(exc.value) and exc.value.row == bad_row
     assert exc.value.file == str(data / "ego_poses.parquet")
+
+
+def test_a_clip_split_across_two_parts_is_read_whole(env, tmp_path, capsys):
+    """Parts ordered by their first (clip_id, t_us): the second half of a clip in a file whose
+    name sorts first still comes after the first half."""
+    data = _copy(env, tmp_path)
+    t = pq.read_table(data / "obstacles.parquet")
+    ids = t.column("clip_id").to_pylist()
+    mid_clip = ids[len(ids) // 2]
+    first = ids.index(mid_clip)
+    cut = first + ids.count(mid_clip) // 2  # inside mid_clip's rows
+    (data / "obstacles.parquet").unlink()
+    (data / "obstacles").mkdir()
+    # c: the clips before mid_clip; b: the first half of mid_clip (one clip: ordered from the
+    # footer statistics); a: the rest (several clips: ordered from its first row). a and b
+    # both start with mid_clip: their first t_us decides.
+    pq.write_table(t.slice(cut), data / "obstacles" / "a.parquet")
+    pq.write_table(t.slice(first, cut - first), data / "obstacles" / "b.parquet")
+    pq.write_table(t.slice(0, first), data / "obstacles" / "c.parquet")
+    assert [f.name for f in CanonicalDataset(data).files["obstacles"]] == [
+        "c.parquet", "b.parquet", "a.parquet"]
+    rc, err = score(capsys, env["preds"], data, tmp_path / "out", "--part-size", "13")
+    assert rc == 0, err
+    assert rows(tmp_path / "out") == rows(env["ref"])
