@@ -19,16 +19,25 @@ from pathlib import Path
 from data_adapters.errors import InputError
 
 
-def input_files(data, data_path: str | os.PathLike) -> list[Path]:
+def input_files(data, data_path: str | os.PathLike,
+                exclude: str | os.PathLike | None = None) -> list[Path]:
     """The files a dataset reads: its own list where the reader has one
-    (``input_files()``), else every file under ``data_path``."""
+    (``input_files()``), else every file under ``data_path`` except hidden ones (names
+    starting with ``.``, e.g. a download cache) and those under ``exclude`` (a run's own
+    ``--out`` inside the data folder)."""
     files = getattr(data, "input_files", None)
     if callable(files):
         return [Path(f) for f in files()]
     p = Path(data_path)
     if p.is_file():
         return [p]
-    return sorted(f for f in p.rglob("*") if f.is_file())
+    skip = None if exclude is None else os.path.realpath(exclude)
+    out = []
+    for dirpath, dirnames, filenames in os.walk(p):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith(".") and (
+            skip is None or os.path.realpath(os.path.join(dirpath, d)) != skip))
+        out += [Path(dirpath) / f for f in sorted(filenames) if not f.startswith(".")]
+    return out
 
 
 def identity(path: str | os.PathLike) -> list[int]:

@@ -288,7 +288,7 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
         check_rows()
     check_coverage(preds, data.clip_ids, data_path)
     check_keys(preds, data.clip_ids)
-    pins = inputs.snapshot(inputs.input_files(data, data_path))
+    pins = inputs.snapshot(inputs.input_files(data, data_path, exclude=out))
     pins[preds.file] = list(preds.identity)  # checked by every part like the data files
     fingerprint = data.fingerprint()
     inputs.check_snapshot(pins, "while it was being hashed")
