@@ -145,3 +145,8 @@ def test_report_without_failures_file_says_the_gallery_is_missing(env, tmp_path,
     (d / "failures.parquet").unlink()
     rc, err = run_cli(capsys, "report", d, "--out", tmp_path / "r.html")
     assert rc == 0 and "no failures.parquet" in err and "gallery" in err
+
+
+def test_part_size_below_one_is_an_error(env, tmp_path, capsys):
+    rc, err = score(capsys, env["preds"], env["data"], tmp_path / "out", "--part-size", "0")
+    assert rc == 2 and "--part-size must be at least 1" in err

@@ -63,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise RunError("--workers must be at least 1")
+    if args.part_size < 1:
+        raise RunError(f"--part-size must be at least 1 observation, got {args.part_size}")
     shard = parse_shard(args.shard)
     base = DEFAULT.replace(ep_start=args.ep_start)
     with Progress(enabled=not args.quiet) as bar:
