@@ -29,6 +29,7 @@ SCORES_SCHEMA = pa.schema([
     ("nc_contact_class", _S), ("nc_contact_at_fault", _B),
     ("nc_fault_step", _I), ("nc_fault_time_s", _F), ("nc_fault_track", _S),
     ("nc_fault_class", _S), ("nc_fault_kind", _S), ("n_excluded_t0", _I),
+    ("self_detections_removed", _I),
     ("ttc_step", _I), ("ttc_time_s", _F), ("ttc_dt_s", _F), ("ttc_track", _S), ("ttc_class", _S),
     ("comfort_a_long_min", _F), ("comfort_a_long_max", _F), ("comfort_a_lat_max_abs", _F),
     ("comfort_yaw_rate_max_abs", _F), ("comfort_failed", _S),
@@ -48,6 +49,10 @@ FAILURES_SCHEMA = pa.schema([
     ("box_track", _LS), ("box_class", _LS), ("box_x", _LF), ("box_y", _LF), ("box_yaw", _LF),
     ("box_length", _LF), ("box_width", _LF), ("highlight_track", _S), ("explanation", _S),
 ])
+
+# Filled by the pipeline, not the engines: the clip's number of ego self-detection tracks
+# removed before scoring (docs/protocol.md), null when the rule was not applied.
+SELF_DETECTIONS_COLUMN = "self_detections_removed"
 
 METRIC_COLUMNS = ("nc", "ttc", "ep", "comfort", "pdms", "ade_speed", "fde_speed", "ade_path",
                   "fde_path")

@@ -1,0 +1,194 @@
+"""Ego self-detections (docs/protocol.md, "Ego self-detections"): the shared rule on
+hand-built clips, and the rule applied by the pipeline before either engine scores a clip.
+
+Ego of the micro-scenes: drives +x at 10 m/s from the origin, yaw 0, egomotion 0..12 s at
+10 Hz; length 4.4 m, width 1.9 m, ℓr = 1.4 m, so its box centre at time t is (10·t + 1.4, 0).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from data_adapters.canonical import Clip, EgoPoses, Obstacles, VehicleGeometry, write_dataset
+from data_adapters.predictions import write_predictions
+from metrics.config import DEFAULT
+from navsim_lite.baselines import predict_clip
+from navsim_lite.pipeline import score
+from navsim_lite.scene import interp_pose
+from navsim_lite.selfdetect import interp_poses, remove_self_detections, self_detection_tracks
+
+LR = 1.4
+V = 10.0
+VEH = VehicleGeometry(length=4.4, width=1.9, wheelbase=2.8, rear_axle_to_bbox_center=LR)
+EGO_T = np.arange(0, 12_000_001, 100_000, dtype=np.int64)
+
+
+def ego(t_us=EGO_T, v=V) -> EgoPoses:
+    return EgoPoses(t_us=t_us, x=v * t_us * 1e-6, y=np.zeros(t_us.size),
+                    yaw=np.zeros(t_us.size))
+
+
+def obstacles(tracks: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Obstacles:
+    """{track id: (t_us, x, y)} → Obstacles (yaw 0, 4.5 × 1.9 m, automobile)."""
+    t, tid, x, y = [], [], [], []
+    for k, (tt, xx, yy) in tracks.items():
+        t.append(tt)
+        x.append(np.broadcast_to(xx, tt.shape))
+        y.append(np.broadcast_to(yy, tt.shape))
+        tid += [k] * tt.size
+    t = np.concatenate(t)
+    n = t.size
+    return Obstacles(t_us=t, track_id=np.array(tid, dtype=object),
+                     label_class=np.array(["automobile"] * n, dtype=object),
+                     x=np.concatenate(x).astype(float), y=np.concatenate(y).astype(float),
+                     yaw=np.zeros(n), length=np.full(n, 4.5), width=np.full(n, 1.9))
+
+
+def centre(t_us):
+    """Ego box centre x at t (y = 0)."""
+    return V * t_us * 1e-6 + LR
+
+
+def scene_tracks():
+    ghost_t = np.arange(2_000_000, 12_000_001, 100_000, dtype=np.int64)  # from mid-clip
+    lead_t = EGO_T
+    short_t = np.array([9_000_000, 9_100_000], dtype=np.int64)
+    half_t = np.array([9_000_000, 9_100_000, 9_200_000, 9_300_000], dtype=np.int64)
+    return {
+        # 0.5 m ahead of the ego box centre: on the ego at every observation → removed
+        "ego_ghost": (ghost_t, centre(ghost_t) + 0.5, 0.0),
+        # 1.2 m ahead of the ego box centre: more than 1.0 m → stays (a real close lead)
+        "lead": (lead_t, centre(lead_t) + 1.2, 0.0),
+        # on the ego, but only 2 observations (< 3) → stays
+        "short": (short_t, centre(short_t), 0.0),
+        # 4 observations, exactly 2 on the ego (not more than half) → stays
+        "half": (half_t, centre(half_t) + np.array([0.0, 0.0, 30.0, 30.0]), 0.0),
+    }
+
+
+def make_clip(tracks=None, vehicle=VEH, clip_id="c1") -> Clip:
+    obs = obstacles(scene_tracks() if tracks is None else tracks)
+    return Clip(clip_id=clip_id, source="test", ego=ego(), obstacles=obs, vehicle=vehicle,
+                label_t_min_us=int(obs.t_us.min()), label_t_max_us=int(obs.t_us.max()))
+
+
+def test_rule_on_the_micro_scene():
+    clip = make_clip()
+    assert self_detection_tracks(clip) == ["ego_ghost"]
+    clean, removed = remove_self_detections(clip, DEFAULT)
+    assert removed == ["ego_ghost"]
+    assert sorted(set(clean.obstacles.track_id)) == ["half", "lead", "short"]
+    assert len(clean.obstacles) == len(clip.obstacles) - 101  # every ghost row
+    # coverage unchanged, input untouched
+    assert (clean.label_t_min_us, clean.label_t_max_us) == (clip.label_t_min_us,
+                                                            clip.label_t_max_us)
+    assert "ego_ghost" in set(clip.obstacles.track_id)
+
+
+def test_tie_at_exactly_the_radius_counts_as_close():
+    # static ego at the origin, ℓr = 1.5: box centre (1.5, 0); a box at (2.5, 0) is exactly
+    # 1.0 m away (all values exact in binary floating point)
+    veh = VehicleGeometry(4.0, 2.0, 2.5, 1.5)
+    t = np.array([0, 100_000, 200_000], dtype=np.int64)
+    still = EgoPoses(t_us=t, x=np.zeros(3), y=np.zeros(3), yaw=np.zeros(3))
+    for x, expect in ((2.5, ["t"]), (np.nextafter(2.5, 3.0), [])):
+        clip = Clip("c", "test", still, obstacles({"t": (t, x, 0.0)}), veh, 0, 200_000)
+        assert self_detection_tracks(clip) == expect
+    # the threshold is the configured one
+    clip = Clip("c", "test", still, obstacles({"t": (t, 2.9, 0.0)}), veh, 0, 200_000)
+    assert self_detection_tracks(clip) == []
+    assert self_detection_tracks(clip, DEFAULT.replace(self_detection_radius_m=1.5)) == ["t"]
+
+
+def test_only_observations_inside_the_egomotion_span_count():
+    inside = np.array([1_000_000, 1_100_000, 1_200_000], dtype=np.int64)
+    outside = np.arange(12_100_000, 13_000_000, 100_000, dtype=np.int64)  # after the ego ends
+    t = np.concatenate([inside, outside])
+    # 3 close inside, 9 far outside: 3/3 close → removed
+    far_out = np.concatenate([centre(inside), np.full(outside.size, 500.0)])
+    # 2 close inside, 9 close-looking outside: only 2 count → stays
+    t2 = np.concatenate([inside[:2], outside])
+    clip = make_clip({"a": (t, far_out, 0.0), "b": (t2, centre(t2), 0.0)})
+    assert self_detection_tracks(clip) == ["a"]
+
+
+def test_heading_and_interpolation_between_ego_samples():
+    # ego turned to yaw = π/2 (driving +y): the box centre is ℓr along +y of the rear axle;
+    # box times fall between 10 Hz ego samples (interpolated, not the nearest sample)
+    t = EGO_T
+    turned = EgoPoses(t_us=t, x=np.zeros(t.size), y=V * t * 1e-6,
+                      yaw=np.full(t.size, np.pi / 2))
+    tb = np.array([1_050_000, 1_150_000, 1_250_000], dtype=np.int64)
+    on = (tb, 0.0, V * tb * 1e-6 + LR)
+    side = (tb, LR, V * tb * 1e-6)  # ℓr along +x instead: 1.4·√2 ≈ 1.98 m away
+    clip = Clip("c", "test", turned, obstacles({"on": on, "side": side}), VEH, 0, 2_000_000)
+    assert self_detection_tracks(clip) == ["on"]
+    x, y, yaw = interp_poses(turned, tb)
+    for i, tq in enumerate(tb):
+        p = interp_pose(turned, int(tq))
+        assert (x[i], y[i], yaw[i]) == (p.x, p.y, p.yaw)
+
+
+def test_no_vehicle_geometry_is_not_checked():
+    clip = make_clip(vehicle=None)
+    assert self_detection_tracks(clip) is None
+    same, removed = remove_self_detections(clip)
+    assert same is clip and removed is None
+
+
+def _run(tmp_path, engine: str, name: str, base=DEFAULT):
+    """Score expert replay of the micro-scene (plus a clip without vehicle geometry) at
+    t0 = 0, 0.5, 1.0 s through the pipeline."""
+    data = tmp_path / "data"
+    if not data.exists():
+        write_dataset(data, [make_clip(), make_clip(vehicle=None, clip_id="c2")])
+    preds = tmp_path / "expert.parquet"
+    if not preds.exists():
+        t, p, s = predict_clip(make_clip(), "expert",
+                               np.array([0, 500_000, 1_000_000], dtype=np.int64), DEFAULT)
+        write_predictions(preds, ["c1"] * 3 + ["c2"] * 3, np.concatenate([t, t]),
+                          np.concatenate([p, p]), np.concatenate([s, s]), model="expert")
+    res = score(preds, data, tmp_path / name, engine=engine, base_config=base)
+    return res.summary, pq.read_table(tmp_path / name / "scores.parquet").to_pylist()
+
+
+@pytest.mark.parametrize("engine", ["reference", "fast"])
+def test_pipeline_removes_self_detections_before_either_engine(tmp_path, engine):
+    summary, rows = _run(tmp_path, engine, engine)
+    c1 = [r for r in rows if r["clip_id"] == "c1"]
+    c2 = [r for r in rows if r["clip_id"] == "c2"]
+    assert [r["self_detections_removed"] for r in c1] == [1, 1, 1]
+    assert [r["self_detections_removed"] for r in c2] == [None] * 3  # not checked: skipped
+    assert all(r["skip_reason"] == "no vehicle metadata" for r in c2)
+    # the ghost is gone: the expert never hits it; the lead overlaps the ego at t0 and is
+    # excluded there (the t0 exclusion comes after the removal and does not see the ghost)
+    assert [r["nc"] for r in c1] == [1.0, 1.0, 1.0]
+    assert [r["n_excluded_t0"] for r in c1] == [1, 1, 1]
+    assert summary["self_detections"] == {"tracks_removed": 1, "clips_affected": 1,
+                                          "clips_checked": 1}
+    assert summary["self_detection_tracks"] == {"c1": ["ego_ghost"]}
+    # with the rule switched off the ghost, appearing at 2.0 s, is an at-fault contact of
+    # the expert itself for every observation whose rollout reaches 2.0 s
+    off = DEFAULT.replace(self_detection_min_obs=10**9)
+    s_off, rows_off = _run(tmp_path, engine, engine + "-off", off)
+    c1 = [r for r in rows_off if r["clip_id"] == "c1"]
+    assert [r["nc"] for r in c1] == [0.0, 0.0, 0.0]
+    assert {r["nc_fault_track"] for r in c1} == {"ego_ghost"}
+    assert [r["self_detections_removed"] for r in c1] == [0, 0, 0]
+    assert s_off["self_detections"]["tracks_removed"] == 0
+    assert s_off["self_detection_tracks"] == {}
+
+
+def test_both_engines_get_the_same_cleaned_clip(tmp_path):
+    _, ref = _run(tmp_path, "reference", "r")
+    _, fast = _run(tmp_path, "fast", "f")
+    for a, b in zip(ref, fast):
+        for k in ("nc", "ttc", "comfort", "self_detections_removed", "n_excluded_t0",
+                  "nc_contact_track", "ttc_track", "skip_reason"):
+            assert a[k] == b[k], (a["clip_id"], a["t0_us"], k)
+    s = json.loads((tmp_path / "f" / "summary.json").read_text())
+    assert s["self_detections"]["tracks_removed"] == 1
