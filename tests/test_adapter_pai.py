@@ -191,7 +191,9 @@ def test_converted_dataset_keeps_no_labels_apart_from_empty_road(pai_root, tmp_p
     no_obs = "0a1b2c3d-0000-4000-8000-000000000003"
     assert clips[no_obs].label_t_min_us is None and not clips[no_obs].has_labels
     assert all(clips[c].has_labels for c in clips if c != no_obs)
-    assert clips[no_obs].attrs == {"chunk": 7, "velocity_frame": "world"}
+    assert clips[no_obs].attrs == {"chunk": 7, "egomotion": "egomotion",
+                                   "velocity_frame": "world", "labels_dropped": 0,
+                                   "labels_dropped_reason": None}
 
 
 def test_velocity_frame_check():
@@ -231,9 +233,13 @@ def test_zip_without_the_member(tmp_path):
 def test_obstacle_rows_in_an_unknown_frame(tmp_path):
     cid = "0a1b2c3d-0000-4000-8000-000000000001"
     root = build_pai_tree(tmp_path / "t", bad_frame_clip=cid)
+    clip = PhysicalAIAVDataset(root).read_clip(cid)  # the row is dropped, the clip goes on
+    assert len(clip.obstacles) == 3 * BOX_T.size - 1
+    assert clip.attrs["labels_dropped"] == 1
+    assert clip.attrs["labels_dropped_reason"] == "reference_frame is not 'rig': 1"
     with pytest.raises(InputError, match="unknown reference_frame 'camera_front_wide_120fov'") \
             as e:
-        PhysicalAIAVDataset(root).read_clip(cid)
+        PhysicalAIAVDataset(root, strict=True).read_clip(cid)
     msg = str(e.value)
     assert f"obstacle.offline.chunk_0000.zip!{cid}.obstacle.offline.parquet" in msg
     assert "row 17" in msg and "field 'reference_frame'" in msg
