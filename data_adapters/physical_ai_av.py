@@ -139,6 +139,8 @@ class PhysicalAIAVDataset:
             if not isinstance(val, bool):
                 raise ValueError(f"{name} must be true or false, got {val!r}")
         clips_file = None if clips is None else str(Path(clips))
+        split = None if split is None else str(split)
+        splits = None if splits is None else str(splits)
         self.options = {"egomotion": egomotion, "labels": labels,
                         "velocity_frame": velocity_frame, "split": split, "splits": splits,
                         "clips": clips_file, "include_invalid": include_invalid,
@@ -150,7 +152,7 @@ class PhysicalAIAVDataset:
         self.index_path = index_path
         self.features = read_features(self.root)
         chunk_of, self.selection = select_clips(
-            self.root, index_path, split=split, splits=None if splits is None else str(splits),
+            self.root, index_path, split=split, splits=splits,
             clips=clips_file, include_invalid=include_invalid)
         self._ego_features = ("egomotion.offline", "egomotion") if egomotion == "auto" \
             else (egomotion,)

@@ -196,7 +196,9 @@ def check_data(rep: Report, args: argparse.Namespace) -> None:
     why_none_labels: Counter[str] = Counter()
     n_labels = n_obs = n_obs_labels = 0
     cids, ts, ps, ss = [], [], [], []
+    self_dets: dict[str, list[tuple[str, str, int]] | None] = {}
     for clip in ds.iter_clips(clip_ids=sample):
+        self_dets[clip.clip_id] = found_self_detections(clip, cfg)
         n_labels += bool(clip.has_labels)
         t_ign, why = observation_times(clip, horizon_us=h_us, labels="ignore")
         if why:
@@ -223,6 +225,7 @@ def check_data(rep: Report, args: argparse.Namespace) -> None:
               + ("; clips short of it: " + ", ".join(f"{w} ({n})" for w, n in
                                                     why_none_labels.most_common())
                  if why_none_labels else ""), warn=True)
+    self_detection_section(rep, self_dets)
     t0 = np.concatenate(ts) if ts else np.zeros(0, np.int64)
     if t0.size == 0:
         rep.check(False, "expert replay has observations to score",
@@ -261,6 +264,39 @@ def check_data(rep: Report, args: argparse.Namespace) -> None:
                                             f"stamps or poses are inconsistent)")
         if args.preds:
             check_preds(rep, args, ds, set(sample), dict_expert(cids, t0, np.concatenate(ss)))
+
+
+def found_self_detections(clip, cfg) -> list[tuple[str, str, int]] | None:
+    """(track id, class, rows) of each self-detection track of the clip (None: not checked)."""
+    from ..selfdetect import self_detection_tracks
+
+    ids = self_detection_tracks(clip, cfg)
+    if not ids:
+        return ids
+    o = clip.obstacles
+    out = []
+    for tid in ids:
+        rows = o.track_id.astype(str) == tid
+        classes, counts = np.unique(o.label_class[rows].astype(str), return_counts=True)
+        out.append((tid, str(classes[np.argmax(counts)]), int(rows.sum())))
+    return out
+
+
+def self_detection_section(rep: Report, found: dict, show: int = 10) -> None:
+    """Tracks that the scorer removes as the ego's own box (docs/protocol.md, "Ego
+    self-detections"), by clip."""
+    print("ego self-detections (removed before scoring; docs/protocol.md)")
+    checked = {c: v for c, v in found.items() if v is not None}
+    hit = {c: v for c, v in checked.items() if v}
+    n = sum(len(v) for v in hit.values())
+    rep.check(True, "tracks on the ego's own box",
+              f"{n} track(s) removed on {len(hit)} of {len(checked)} clip(s)"
+              + (f"; {len(found) - len(checked)} clip(s) without vehicle geometry not "
+                 f"checked (the scorer skips them)" if len(checked) < len(found) else ""))
+    for c in sorted(hit)[:show]:
+        rep.info(f"{c}: " + ", ".join(f"{t} ({cls}, {k} rows)" for t, cls, k in hit[c]))
+    if len(hit) > show:
+        rep.info(f"… and {len(hit) - show} more clip(s)")
 
 
 def dict_expert(cids, t0, speed) -> dict:
