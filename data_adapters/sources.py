@@ -38,6 +38,14 @@ def detect_format(path: str | os.PathLike) -> str:
         return "physical-ai-av"
     if next(p.rglob("*.mcap"), None) is not None:
         return "mcap"
+    loose = next((f for pat in ("*.egomotion*.parquet", "*/*.egomotion*.parquet",
+                                "*.obstacle.offline.parquet", "*/*.obstacle.offline.parquet")
+                  for f in p.glob(pat)), None)
+    if loose is not None:
+        raise InputError("this looks like per-clip Physical AI AV files (e.g. "
+                         f"{loose.name}; unpacked clips or NVIDIA's NCore per-clip layout), "
+                         "which are not read: point at the root of the repository copy, with "
+                         "clip_index.parquet and the chunk zips (docs/adapters.md)", file=str(p))
     raise InputError("cannot tell the data format of this directory: no clips.parquet "
                      "(canonical), clip_index.parquet (Physical AI AV) or *.mcap files",
                      file=str(p))

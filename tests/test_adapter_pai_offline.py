@@ -217,6 +217,11 @@ def test_scores_with_no_options_and_removes_the_ego_self_detection(tree, convert
         rows = pq.read_table(out / "scores.parquet").to_pylist()
         assert {r["self_detections_removed"] for r in rows if r["clip_id"] == A} == {1}
         assert {r["self_detections_removed"] for r in rows if r["clip_id"] == D} == {0}
+    capsys.readouterr()  # slicing by a data_collection attribute
+    assert main(["report", str(tmp_path / "canon"), "--by", "country", "--data",
+                 str(converted), "--table", "five"]) == 0
+    text = capsys.readouterr().out
+    assert "US" in text and "FR" in text
     a, b = (pq.read_table(tmp_path / n / "scores.parquet").replace_schema_metadata(None)
             for n in ("canon", "pai"))
     assert a.equals(b)
@@ -310,3 +315,13 @@ def test_fill_template():
     assert fill_template("a/b.chunk_{chunk_id:04d}.zip", chunk_id=7) == "a/b.chunk_0007.zip"
     assert fill_template("{chunk_id}-{{x}}", chunk_id=12) == "12-{x}"
     assert fill_template("{clip_id}.egomotion.parquet", clip_id="u-1") == "u-1.egomotion.parquet"
+
+
+def test_per_clip_files_are_reported_as_not_read(tmp_path):
+    from data_adapters.sources import detect_format
+
+    d = tmp_path / "ncore" / f"pai_{A}"
+    d.mkdir(parents=True)
+    pq.write_table(offline_ego(), d / f"{A}.egomotion.offline.parquet")
+    with pytest.raises(InputError, match="per-clip Physical AI AV files .* not read"):
+        detect_format(tmp_path / "ncore")
