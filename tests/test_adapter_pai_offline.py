@@ -217,6 +217,7 @@ def test_scores_with_no_options_and_removes_the_ego_self_detection(tree, convert
         rows = pq.read_table(out / "scores.parquet").to_pylist()
         assert {r["self_detections_removed"] for r in rows if r["clip_id"] == A} == {1}
         assert {r["self_detections_removed"] for r in rows if r["clip_id"] == D} == {0}
+        assert main(["verify", str(out), "--inputs"]) == 0  # the counts recompute from rows
     capsys.readouterr()  # slicing by a data_collection attribute
     assert main(["report", str(tmp_path / "canon"), "--by", "country", "--data",
                  str(converted), "--table", "five"]) == 0

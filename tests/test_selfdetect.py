@@ -192,3 +192,24 @@ def test_both_engines_get_the_same_cleaned_clip(tmp_path):
             assert a[k] == b[k], (a["clip_id"], a["t0_us"], k)
     s = json.loads((tmp_path / "f" / "summary.json").read_text())
     assert s["self_detections"]["tracks_removed"] == 1
+
+
+def test_shards_merge_and_verify_keep_the_report(tmp_path):
+    from navsim_lite.cli import main
+    from navsim_lite.commands.verify import verify_dir
+
+    single, rows = _run(tmp_path, "fast", "single")
+    for i in range(2):
+        score(tmp_path / "expert.parquet", tmp_path / "data", tmp_path / f"s{i}",
+              shard=(i, 2), part_obs=3)
+    assert main(["merge", str(tmp_path / "s0"), str(tmp_path / "s1"), "--out",
+                 str(tmp_path / "merged"), "--quiet"]) == 0
+    merged = json.loads((tmp_path / "merged" / "summary.json").read_text())
+    for k in ("self_detections", "self_detection_tracks"):
+        assert merged[k] == single[k]
+    assert verify_dir(tmp_path / "merged")[0] == []
+    # an edited count no longer matches the rows
+    merged["self_detections"]["tracks_removed"] = 0
+    (tmp_path / "merged" / "summary.json").write_text(json.dumps(merged))
+    problems, _ = verify_dir(tmp_path / "merged")
+    assert any("self_detections" in p for p in problems)
