@@ -35,7 +35,7 @@ import hashlib
 import io
 import os
 import zipfile
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -180,6 +180,8 @@ class PhysicalAIAVDataset:
         self.clip_ids: list[str] = sorted(self.chunk_of)
         self.collection = read_data_collection(self.root)
         self._vehicle_cache: OrderedDict[int, dict[str, dict]] = OrderedDict()
+        self._read_stats: dict[str, Counter] = {"egomotion": Counter(), "dropped": Counter(),
+                                                "clips_with_drops": Counter()}
 
     # ---------------------------------------------------------------------------------------
     def _chunk_file(self, feature: str, chunk: int) -> Path:
@@ -233,6 +235,9 @@ class PhysicalAIAVDataset:
                  or None}
         if self.collection is not None:
             attrs.update(self.collection.get(clip_id) or dict.fromkeys(DATA_COLLECTION_ATTRS))
+        self._read_stats["egomotion"][ego_feature] += 1
+        self._read_stats["dropped"].update(dropped)
+        self._read_stats["clips_with_drops"]["n"] += bool(dropped)
         vehicle, issue = self._vehicle(clip_id, chunk)
         return Clip(clip_id=clip_id, source=SOURCE, ego=ego, obstacles=obstacles,
                     vehicle=vehicle, label_t_min_us=None if span is None else span[0],
@@ -339,6 +344,23 @@ class PhysicalAIAVDataset:
         if r is None:
             return None, None  # the scorer skips the clip and says why
         return vehicle_from_row(r, str(path), r["_row"])
+
+    def conversion_report(self) -> list[str]:
+        """One-line notes on what was selected and read so far (for ``convert``): clips left
+        out by each filter, the egomotion feature used, label rows dropped by reason."""
+        sel = {k: v for k, v in self.selection.items() if k != "in_index" and v}
+        lines = [f"{len(self.clip_ids)} of {self.selection['in_index']} clip(s) of the index "
+                 f"selected" + (f" (left out: {_describe(sel)})" if sel else "")]
+        st = self._read_stats
+        if st["egomotion"]:
+            lines.append("egomotion read: " + ", ".join(
+                f"{f} ({n} clip(s))" for f, n in sorted(st["egomotion"].items())))
+        if st["dropped"]:
+            lines.append(f"{sum(st['dropped'].values())} label row(s) dropped in "
+                         f"{st['clips_with_drops']['n']} clip(s): "
+                         + ", ".join(f"{r} ({n})" for r, n in sorted(st["dropped"].items()))
+                         + " (per clip: clips columns labels_dropped, labels_dropped_reason)")
+        return lines
 
     # ---------------------------------------------------------------------------------------
     def fingerprint(self) -> str:

@@ -146,6 +146,7 @@ def converted(tree, tmp_path_factory) -> Path:
 
 
 def test_default_conversion_of_an_offline_download(tree, converted):
+    """No options: offline egomotion, invalid and absent clips counted, the bad row dropped."""
     ds = PhysicalAIAVDataset(tree)
     # C is not valid, E's chunk is not here: both counted
     assert ds.clip_ids == [A, B, D]
@@ -243,7 +244,7 @@ def test_scores_with_no_options_and_removes_the_ego_self_detection(tree, convert
     assert "1 track(s) removed on 1 of 3 clip(s)" in out and "ego-17" in out
 
 
-def test_subsets(tree, tmp_path):
+def test_subsets(tree, tmp_path, capsys):
     assert PhysicalAIAVDataset(tree, split="test").clip_ids == [A, B]  # C invalid, E absent
     ds = PhysicalAIAVDataset(tree, split="test")
     assert ds.selection["not_in_split"] == 1 and ds.selection["invalid"] == 1
@@ -269,6 +270,10 @@ def test_subsets(tree, tmp_path):
     out = tmp_path / "sub"
     assert main(["convert", str(tree), "--out", str(out), "-o", f"clips={txt}"]) == 0
     assert CanonicalDataset(out).clip_ids == [B]
+    err = capsys.readouterr().err  # the conversion report
+    assert ("1 of 5 clip(s) of the index selected (left out: invalid: 1, not in clip list: 2, "
+            "missing chunk: 1)") in err
+    assert "egomotion read: egomotion.offline (1 clip(s))" in err
     assert main(["convert", str(tree), "--out", str(tmp_path / "x"), "-o",
                  "include_invalid=yes"]) == 2  # booleans are parsed strictly
 

@@ -33,7 +33,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="reader option, repeatable (MCAP: pose_topic, state_topic, tf_topic, "
                         "obstacles_topic, world_frame, rig_frame, allow_truncated, vehicle, "
                         "clip_defaults; Physical AI AV: egomotion, labels, velocity_frame, "
-                        "split). Values are JSON when they parse.")
+                        "split, splits, clips, include_invalid, strict). Values are JSON when "
+                        "they parse.")
     p.add_argument("--mcap-encoding", choices=("json", "protobuf"), default="json",
                    help="--to mcap: message encoding (default json)")
     p.add_argument("--box-frame", choices=("world", "rig"), default="world",
@@ -78,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
         n = write_dataset(out, _uniform_attrs(clips))
     else:
         n = _write_mcap(clips, out, args)
+    for line in getattr(src, "conversion_report", lambda: [])():
+        print(f"navsim-lite convert: {line}", file=sys.stderr)
     print(f"wrote {n} clip(s) as {args.dst_format} to {out}")
     return 0
 
