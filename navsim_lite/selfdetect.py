@@ -16,9 +16,9 @@ import dataclasses
 
 import numpy as np
 
-from data_adapters.canonical import Clip, EgoPoses, Obstacles, track_codes
+from data_adapters.canonical import Clip, EgoPoses, Obstacles
 from metrics.config import DEFAULT, ProtocolConfig
-from metrics.geometry import lerp_angle
+from metrics.geometry import lerp_angle, wrap_angle
 
 __all__ = ["interp_poses", "remove_self_detections", "self_detection_tracks"]
 
@@ -30,26 +30,60 @@ def interp_poses(ego: EgoPoses, t_us: np.ndarray) -> tuple[np.ndarray, np.ndarra
     t = ego.t_us
     q = np.asarray(t_us, dtype=np.int64)
     n = len(t)
+    if n == 1:
+        return (np.full(q.size, float(ego.x[0])), np.full(q.size, float(ego.y[0])),
+                np.full(q.size, float(ego.yaw[0])))
     j = np.searchsorted(t, q, side="right") - 1
+    a = np.minimum(j, n - 2)
+    w = (q - t[a]) / (t[a + 1] - t[a])
+    x0, y0, yaw0 = ego.x[a], ego.y[a], ego.yaw[a]
+    x = x0 + w * (ego.x[a + 1] - x0)
+    y = y0 + w * (ego.y[a + 1] - y0)
+    yaw = lerp_angle(yaw0, ego.yaw[a + 1], w)
     last = j == n - 1
-    jj = np.minimum(j, max(n - 2, 0))
-    x = ego.x[j].astype(np.float64)
-    y = ego.y[j].astype(np.float64)
-    yaw = ego.yaw[j].astype(np.float64)
-    mid = ~last
-    if n >= 2 and mid.any():
-        a, b = jj[mid], jj[mid] + 1
-        w = (q[mid] - t[a]) / (t[b] - t[a])
-        x[mid] = ego.x[a] + w * (ego.x[b] - ego.x[a])
-        y[mid] = ego.y[a] + w * (ego.y[b] - ego.y[a])
-        yaw[mid] = lerp_angle(ego.yaw[a], ego.yaw[b], w)
+    if last.any():
+        x[last], y[last], yaw[last] = ego.x[-1], ego.y[-1], ego.yaw[-1]
     return x, y, yaw
+
+
+def _close_rows(ego: EgoPoses, lr: float, t_us: np.ndarray, x: np.ndarray, y: np.ndarray,
+                radius: float) -> np.ndarray:
+    """Which boxes (centres x, y at ``t_us``, all inside the egomotion span) lie within
+    ``radius`` of the ego box centre interpolated at their time (:func:`interp_poses`).
+
+    A cheap bound first: between two ego samples the interpolated box centre stays within
+    |Δp| + ℓr·|Δyaw| of the centre at the earlier sample, so a box farther than that (plus
+    ``radius``) from it cannot be close; only the remaining few rows are interpolated."""
+    t = ego.t_us
+    n = len(t)
+    cxs = ego.x + lr * np.cos(ego.yaw)
+    cys = ego.y + lr * np.sin(ego.yaw)
+    reach = np.zeros(n)
+    if n > 1:
+        reach[:-1] = np.hypot(np.diff(ego.x), np.diff(ego.y)) + \
+            lr * np.abs(wrap_angle(np.diff(ego.yaw)))
+    a = np.clip(np.searchsorted(t, t_us, side="right") - 1, 0, n - 1)
+    bound = radius + reach[a] + 1e-6  # slack for rounding; the exact test decides
+    dx, dy = x - cxs[a], y - cys[a]
+    cand = np.flatnonzero(dx * dx + dy * dy <= bound * bound)
+    close = np.zeros(t_us.size, dtype=bool)
+    if cand.size:
+        ex, ey, eyaw = interp_poses(ego, t_us[cand])
+        close[cand] = np.hypot(x[cand] - (ex + lr * np.cos(eyaw)),
+                               y[cand] - (ey + lr * np.sin(eyaw))) <= radius
+    return close
 
 
 def self_detection_tracks(clip: Clip, config: ProtocolConfig = DEFAULT) -> list[str] | None:
     """Sorted ids of the clip's self-detection tracks, or None when the rule cannot be applied
     (no vehicle geometry: the scorer skips every observation of such a clip anyway; or no
     egomotion)."""
+    ids = _self_detection_ids(clip, config)
+    return None if ids is None else [str(t) for t in ids]
+
+
+def _self_detection_ids(clip: Clip, config: ProtocolConfig) -> list | None:
+    """:func:`self_detection_tracks` with the ids as stored in the clip."""
     if clip.vehicle is None or len(clip.ego) == 0:
         return None
     o = clip.obstacles
@@ -57,22 +91,23 @@ def self_detection_tracks(clip: Clip, config: ProtocolConfig = DEFAULT) -> list[
         return []
     t0, t1 = int(clip.ego.t_us[0]), int(clip.ego.t_us[-1])
     inside = (o.t_us >= t0) & (o.t_us <= t1)
-    if not inside.any():
+    rows = slice(None) if inside.all() else np.flatnonzero(inside)
+    t_in = o.t_us[rows]
+    if t_in.size == 0:
         return []
-    rows = np.flatnonzero(inside)
-    ex, ey, eyaw = interp_poses(clip.ego, o.t_us[rows])
-    lr = float(clip.vehicle.rear_axle_to_bbox_center)
-    cx, cy = ex + lr * np.cos(eyaw), ey + lr * np.sin(eyaw)
-    close = np.hypot(o.x[rows] - cx, o.y[rows] - cy) <= config.self_detection_radius_m
-    codes = track_codes(o.track_id)[rows]
-    n_in = np.bincount(codes, minlength=0)
-    n_close = np.bincount(codes, weights=close.astype(np.float64), minlength=n_in.size)
-    hit = (n_in >= config.self_detection_min_obs) & \
-        (n_close > config.self_detection_share * n_in)
-    if not hit.any():
+    close = _close_rows(clip.ego, float(clip.vehicle.rear_axle_to_bbox_center), t_in,
+                        o.x[rows], o.y[rows], config.self_detection_radius_m)
+    if not close.any():  # the usual case: no box centre near the ego at all
         return []
-    names = {int(c): str(tid) for c, tid in zip(codes, o.track_id[rows])}
-    return sorted(names[int(c)] for c in np.flatnonzero(hit))
+    ids = o.track_id[rows]
+    out = []
+    for tid in set(ids[close].tolist()):  # only tracks with a close observation
+        mine = ids == tid
+        n_in = int(mine.sum())
+        if n_in >= config.self_detection_min_obs and \
+                int((close & mine).sum()) > config.self_detection_share * n_in:
+            out.append(tid)
+    return sorted(out, key=str)
 
 
 def remove_self_detections(clip: Clip, config: ProtocolConfig = DEFAULT
@@ -81,12 +116,14 @@ def remove_self_detections(clip: Clip, config: ProtocolConfig = DEFAULT
     outside the egomotion span), and the removed track ids (sorted; None when the rule was not
     applied, see :func:`self_detection_tracks`). The label coverage is unchanged: the clip was
     labelled there, the ego's own box is simply not traffic. The input clip is not modified."""
-    removed = self_detection_tracks(clip, config)
-    if not removed:
-        return clip, removed
+    found = _self_detection_ids(clip, config)
+    if not found:
+        return clip, found
     o = clip.obstacles
-    keep = ~np.isin(o.track_id.astype(str), np.array(removed, dtype=str))
+    keep = np.ones(len(o), dtype=bool)
+    for tid in found:
+        keep &= o.track_id != tid
     kept = Obstacles(**{f.name: (None if getattr(o, f.name) is None
                                  else getattr(o, f.name)[keep])
                         for f in dataclasses.fields(Obstacles)})
-    return dataclasses.replace(clip, obstacles=kept), removed
+    return dataclasses.replace(clip, obstacles=kept), [str(t) for t in found]

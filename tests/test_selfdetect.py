@@ -213,3 +213,28 @@ def test_shards_merge_and_verify_keep_the_report(tmp_path):
     (tmp_path / "merged" / "summary.json").write_text(json.dumps(merged))
     problems, _ = verify_dir(tmp_path / "merged")
     assert any("self_detections" in p for p in problems)
+
+
+def test_the_cheap_bound_never_hides_a_close_box():
+    """_close_rows prefilters with a bound; it must agree with the exact per-row test
+    (scene.interp_pose at each box time) on a curving, accelerating ego with irregular
+    samples and boxes scattered around it."""
+    from navsim_lite.selfdetect import _close_rows
+
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        t = np.cumsum(rng.integers(5_000, 200_000, 80)).astype(np.int64)
+        yaw = np.cumsum(rng.normal(0, 0.3, t.size))
+        step = rng.uniform(0, 3.0, t.size)
+        e = EgoPoses(t_us=t, x=np.cumsum(step * np.cos(yaw)), y=np.cumsum(step * np.sin(yaw)),
+                     yaw=yaw)
+        tb = rng.integers(t[0], t[-1] + 1, 600)
+        ref = [interp_pose(e, int(q)) for q in tb]
+        cx = np.array([p.x + LR * np.cos(p.yaw) for p in ref])
+        cy = np.array([p.y + LR * np.sin(p.yaw) for p in ref])
+        r = rng.uniform(0, 2.5, tb.size)
+        ang = rng.uniform(-np.pi, np.pi, tb.size)
+        bx, by = cx + r * np.cos(ang), cy + r * np.sin(ang)
+        exact = np.hypot(bx - cx, by - cy) <= 1.0
+        np.testing.assert_array_equal(_close_rows(e, LR, tb, bx, by, 1.0), exact)
+        assert exact.any() and not exact.all()
