@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from . import _rigid
 from .canonical import Obstacles
@@ -53,12 +54,20 @@ def float_column(tbl: pa.Table, col: str, where: str, required: bool) -> np.ndar
     return out
 
 
+def _plain(arr):
+    return arr.cast(arr.type.value_type) if pa.types.is_dictionary(arr.type) else arr
+
+
+def _is_null(tbl: pa.Table, col: str) -> np.ndarray:
+    return np.asarray(pc.is_null(tbl.column(col)).to_numpy(zero_copy_only=False), dtype=bool)
+
+
 def str_column(tbl: pa.Table, col: str) -> np.ndarray:
     """A column as an object array of str (None where null; integer ids are cast)."""
-    arr = tbl.column(col)
-    if pa.types.is_dictionary(arr.type):
-        arr = arr.cast(arr.type.value_type)
-    return np.array([None if v is None else str(v) for v in arr.to_pylist()], dtype=object)
+    arr = _plain(tbl.column(col))
+    if not pa.types.is_string(arr.type):
+        arr = arr.cast(pa.string())
+    return np.array(arr.to_pylist(), dtype=object)
 
 
 def read_obstacle_table(tbl: pa.Table, where: str, track: _rigid.PoseTrack, *,
@@ -93,12 +102,13 @@ def read_obstacle_table(tbl: pa.Table, where: str, track: _rigid.PoseTrack, *,
 
     for col, ok in (("timestamp_us", t_ok), ("reference_frame_timestamp_us", ref_ok)):
         flag(0, ~ok, col, lambda i: "null value")
-    for col, arr in (("track_id", track_id), ("label_class", label), ("reference_frame", frames)):
-        flag(0, np.array([v is None for v in arr], dtype=bool), col, lambda i: "null value")
+    for col in ("track_id", "label_class", "reference_frame"):
+        flag(0, _is_null(tbl, col), col, lambda i: "null value")
     for col in _FLOATS:
         flag(0, ~np.isfinite(f[col]), col,
              lambda i, c=col: f"missing or non-finite value {f[c][i]}")
-    flag(1, np.array([v is not None and v != "rig" for v in frames], dtype=bool),
+    not_rig = pc.fill_null(pc.not_equal(_plain(tbl.column("reference_frame")), "rig"), False)
+    flag(1, np.asarray(not_rig.to_numpy(zero_copy_only=False), dtype=bool),
          "reference_frame", lambda i: f"unknown reference_frame '{frames[i]}' (only 'rig', "
                                       f"the capture-time rig frame, is supported)")
     flag(2, ~track.covers(t_ref), "reference_frame_timestamp_us",

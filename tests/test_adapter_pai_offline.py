@@ -331,3 +331,36 @@ def test_per_clip_files_are_reported_as_not_read(tmp_path):
     pq.write_table(offline_ego(), d / f"{A}.egomotion.offline.parquet")
     with pytest.raises(InputError, match="per-clip Physical AI AV files .* not read"):
         detect_format(tmp_path / "ncore")
+
+
+def test_each_unusable_row_is_dropped_under_its_reason():
+    from data_adapters import _rigid
+    from data_adapters.pai_obstacles import (
+        DUPLICATE,
+        FRAME,
+        NULL,
+        SIZE,
+        ZERO_QUAT,
+        read_obstacle_table,
+    )
+
+    tbl = obstacle_table(ghost=False)
+    cols = {k: tbl.column(k).to_pylist() for k in tbl.column_names}
+    cols["track_id"][0] = None                     # null
+    cols["center_y"][1] = float("nan")             # non-finite
+    cols["reference_frame"][2] = "lidar"           # other frame
+    for k in "xyzw":
+        cols[f"orientation_{k}"][3] = 0.0          # zero quaternion
+    cols["size_y"][4] = -1.0                       # non-positive size
+    cols["size_x"][5] = float("nan")               # null/non-finite wins over size
+    for k in cols:                                 # row 7 repeats row 6
+        cols[k][7] = cols[k][6]
+    bad = pa.table({k: pa.array(v, type=tbl.schema.field(k).type) for k, v in cols.items()})
+    track = _rigid.PoseTrack(EGO_T, np.stack([V * EGO_T * 1e-6, 0 * EGO_T, 0 * EGO_T], 1),
+                             np.tile([0.0, 0.0, 0.0, 1.0], (EGO_T.size, 1)))
+    obs, span, dropped = read_obstacle_table(bad, "x.parquet", track)
+    assert dropped == {NULL: 3, FRAME: 1, ZERO_QUAT: 1, SIZE: 1, DUPLICATE: 1, OUTSIDE: 1}
+    assert len(obs) == tbl.num_rows - 8
+    with pytest.raises(InputError, match="null value") as e:
+        read_obstacle_table(bad, "x.parquet", track, strict=True)
+    assert "row 0" in str(e.value) and "field 'track_id'" in str(e.value)
