@@ -345,6 +345,13 @@ class PhysicalAIAVDataset:
             return None, None  # the scorer skips the clip and says why
         return vehicle_from_row(r, str(path), r["_row"])
 
+    def describe(self) -> dict:
+        """The clip selection, for the run summary's ``inputs.data.reader``: the egomotion
+        option and how many clips of the index each filter left out."""
+        return {"format": SOURCE, "egomotion": self.options["egomotion"],
+                "selected": len(self.clip_ids),
+                **self.selection}
+
     def conversion_report(self) -> list[str]:
         """One-line notes on what was selected and read so far (for ``convert``): clips left
         out by each filter, the egomotion feature used, label rows dropped by reason."""

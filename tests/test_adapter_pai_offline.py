@@ -214,6 +214,11 @@ def test_scores_with_no_options_and_removes_the_ego_self_detection(tree, convert
         assert s["self_detections"] == {"tracks_removed": 1, "clips_affected": 1,
                                         "clips_checked": 2}
         assert s["self_detection_tracks"] == {A: ["ego-17"]}
+        if name == "pai":  # the selection is in the summary
+            assert s["inputs"]["data"]["reader"] == {
+                "format": "physical-ai-av", "egomotion": "auto", "selected": 3,
+                "in_index": 5, "invalid": 1,
+                "not_in_split": 0, "not_in_clip_list": 0, "missing_chunk": 1}
         assert s["nc"] == 100.0 and s["ttc"] == 100.0
         rows = pq.read_table(out / "scores.parquet").to_pylist()
         assert {r["self_detections_removed"] for r in rows if r["clip_id"] == A} == {1}
