@@ -8,6 +8,8 @@ Ego of the micro-scenes: drives +x at 10 m/s from the origin, yaw 0, egomotion 0
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -238,3 +240,23 @@ def test_the_cheap_bound_never_hides_a_close_box():
         exact = np.hypot(bx - cx, by - cy) <= 1.0
         np.testing.assert_array_equal(_close_rows(e, LR, tb, bx, by, 1.0), exact)
         assert exact.any() and not exact.all()
+
+
+REALDATA = Path(os.environ.get("NAVSIM_LITE_REALDATA")
+                or Path(__file__).resolve().parents[1].parent / "shared" / "realdata")
+
+
+def test_no_real_traffic_is_removed_on_the_argoverse_logs():
+    """Real labels (Argoverse 2 test logs, EGO_VEHICLE rows dropped by the adapter): no track
+    comes near the ego box centre, so the rule removes nothing."""
+    if not (REALDATA / "av2").is_dir():
+        pytest.skip(f"real logs not available ({REALDATA / 'av2'} is absent)")
+    from data_adapters.sources import open_dataset
+
+    clips = list(open_dataset(REALDATA / "av2").iter_clips())
+    assert len(clips) == 2
+    for clip in clips:
+        assert len(clip.obstacles) > 10_000
+        assert self_detection_tracks(clip) == []
+        # widened to 2 m it still finds nothing: the margin is real
+        assert self_detection_tracks(clip, DEFAULT.replace(self_detection_radius_m=2.0)) == []
