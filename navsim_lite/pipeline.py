@@ -40,6 +40,7 @@ from .parts import (
     file_sha256,
     part_is_done,
     plan_parts,
+    read_part_meta,
     run_key_id,
     shard_tag,
     write_json_atomic,
@@ -54,7 +55,7 @@ from .results import (
     SELF_DETECTIONS_COLUMN,
     skipped_row,
 )
-from .selfdetect import remove_self_detections
+from .selfdetect import count_removed, remove_self_detections, removed_by_clip, set_removed_column
 
 __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
@@ -262,7 +263,7 @@ def score_part(task: PartTask) -> dict:
                     [skipped_row(cid, int(t0), task.model, MISSING_REASON)
                      for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
                 r = pa.concat_tables([r, miss]).sort_by("t0_us")
-            tables.append(_set_self_detections(r, removed.get(cid)))
+            tables.append(set_removed_column(r, removed.get(cid)))
         cid = None
         scores = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
         fails = pa.Table.from_pylist(failures, schema=FAILURES_SCHEMA)
@@ -280,13 +281,6 @@ def score_part(task: PartTask) -> dict:
         return {"part": task.spec.name, "n_rows": 0, "score_s": time.perf_counter() - t,
                 "error": msg, "clip_id": cid or getattr(exc, "clip_id", None),
                 "traceback": traceback.format_exc()}
-
-
-def _set_self_detections(table: pa.Table, removed: list[str] | None) -> pa.Table:
-    """Fill the clip's ``self_detections_removed`` column (null: the rule was not applied)."""
-    i = table.schema.get_field_index(SELF_DETECTIONS_COLUMN)
-    col = pa.array([None if removed is None else len(removed)] * table.num_rows, pa.int64())
-    return table.set_column(i, SELF_DETECTIONS_COLUMN, col)
 
 
 def _score_jobs(eng, jobs, model):
@@ -466,8 +460,9 @@ def clear_outputs(out: Path) -> None:
         (out / f).unlink(missing_ok=True)
 
 
-_SUMMARY_COLUMNS = ("clip_id", SELF_DETECTIONS_COLUMN, "skip_reason", *METRIC_COLUMNS, "nc_reason", "ttc_reason", "ep_reason",
-                    "comfort_reason", "pdms_reason", "speed_de_reason", "path_de_reason")
+_SUMMARY_COLUMNS = ("clip_id", SELF_DETECTIONS_COLUMN, "skip_reason", *METRIC_COLUMNS,
+                    "nc_reason", "ttc_reason", "ep_reason", "comfort_reason", "pdms_reason",
+                    "speed_de_reason", "path_de_reason")
 
 
 def finalize(run: Collected, out: Path, *, command: list[str] | None,
@@ -502,7 +497,8 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "n_missing": n_missing,
         "command": command,
         "model": first["model"],
-        "self_detection_tracks": _self_detection_tracks(run),
+        "self_detection_tracks": removed_by_clip(read_part_meta(p.scores_path)
+                                                 for p in run.parts),
     })
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"navsim_lite.version": __version__.encode(),
@@ -550,35 +546,8 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
                                                   "ttc_v", "ade_speed", "fde_speed", "ade_path",
                                                   "fde_path")}
     summary["unavailable"] = unavailable
-    summary["self_detections"] = _self_detection_counts(scores)
+    summary["self_detections"] = count_removed(scores)
     return summary
-
-
-SELF_DETECTION_LIST_MAX = 50  # clips listed with their removed track ids in summary.json
-
-
-def _self_detection_counts(scores: pa.Table) -> dict[str, int] | None:
-    """Removed self-detection tracks over the scored clips (each clip counted once): tracks
-    removed, clips affected, clips the rule was applied to (null: outputs without the column)."""
-    if SELF_DETECTIONS_COLUMN not in scores.column_names or "clip_id" not in \
-            scores.column_names:
-        return None
-    per_clip = scores.select(["clip_id", SELF_DETECTIONS_COLUMN]).group_by("clip_id").aggregate(
-        [(SELF_DETECTIONS_COLUMN, "max")]).column(f"{SELF_DETECTIONS_COLUMN}_max")
-    n = np.asarray(pc.fill_null(per_clip, -1).to_numpy(), dtype=np.int64)
-    return {"tracks_removed": int(n[n > 0].sum()), "clips_affected": int((n > 0).sum()),
-            "clips_checked": int((n >= 0).sum())}
-
-
-def _self_detection_tracks(run: Collected) -> dict[str, list[str]] | None:
-    """{clip_id: removed track ids} from the parts' metadata, in clip_id order, for at most
-    SELF_DETECTION_LIST_MAX clips (the counts in ``self_detections`` are complete)."""
-    from .parts import read_part_meta
-
-    found: dict[str, list[str]] = {}
-    for p in run.parts:
-        found.update((read_part_meta(p.scores_path) or {}).get("self_detections") or {})
-    return {c: found[c] for c in sorted(found)[:SELF_DETECTION_LIST_MAX]}
 
 
 def _value_counts(values: pa.ChunkedArray) -> dict[str, int]:

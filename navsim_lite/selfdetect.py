@@ -13,14 +13,22 @@ the same arithmetic) moved ℓr forward along its heading. World frame, metres, 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from data_adapters.canonical import Clip, EgoPoses, Obstacles
 from metrics.config import DEFAULT, ProtocolConfig
 from metrics.geometry import lerp_angle, wrap_angle
 
-__all__ = ["interp_poses", "remove_self_detections", "self_detection_tracks"]
+from .results import SELF_DETECTIONS_COLUMN
+
+__all__ = ["interp_poses", "remove_self_detections", "self_detection_tracks",
+           "set_removed_column", "count_removed", "removed_by_clip", "LIST_MAX"]
+
+LIST_MAX = 50  # clips listed with their removed track ids in summary.json
 
 
 def interp_poses(ego: EgoPoses, t_us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,3 +135,35 @@ def remove_self_detections(clip: Clip, config: ProtocolConfig = DEFAULT
                                  else getattr(o, f.name)[keep])
                         for f in dataclasses.fields(Obstacles)})
     return dataclasses.replace(clip, obstacles=kept), [str(t) for t in found]
+
+
+# Reporting (scores column, summary.json) -------------------------------------------------------
+def set_removed_column(table: pa.Table, removed: list[str] | None) -> pa.Table:
+    """Fill a clip's scores rows' ``self_detections_removed`` (null: rule not applied)."""
+    i = table.schema.get_field_index(SELF_DETECTIONS_COLUMN)
+    col = pa.array([None if removed is None else len(removed)] * table.num_rows, pa.int64())
+    return table.set_column(i, SELF_DETECTIONS_COLUMN, col)
+
+
+def count_removed(scores: pa.Table) -> dict[str, int] | None:
+    """Removed self-detection tracks over the clips of a scores table (each clip counted
+    once): tracks removed, clips affected, clips the rule was applied to. A pure function of
+    the rows (``verify`` recomputes it); None for outputs without the column."""
+    if SELF_DETECTIONS_COLUMN not in scores.column_names or "clip_id" not in \
+            scores.column_names:
+        return None
+    per_clip = scores.select(["clip_id", SELF_DETECTIONS_COLUMN]).group_by("clip_id").aggregate(
+        [(SELF_DETECTIONS_COLUMN, "max")]).column(f"{SELF_DETECTIONS_COLUMN}_max")
+    n = np.asarray(pc.fill_null(per_clip, -1).to_numpy(), dtype=np.int64)
+    return {"tracks_removed": int(n[n > 0].sum()), "clips_affected": int((n > 0).sum()),
+            "clips_checked": int((n >= 0).sum())}
+
+
+def removed_by_clip(part_metas: Iterable[dict | None]) -> dict[str, list[str]]:
+    """{clip_id: removed track ids} from the scored parts' metadata (``self_detections``), in
+    clip_id order, for at most LIST_MAX clips (the counts of :func:`count_removed` are
+    complete)."""
+    found: dict[str, list[str]] = {}
+    for meta in part_metas:
+        found.update((meta or {}).get("self_detections") or {})
+    return {c: found[c] for c in sorted(found)[:LIST_MAX]}
