@@ -247,6 +247,8 @@ def test_scores_with_no_options_and_removes_the_ego_self_detection(tree, convert
     out = capsys.readouterr().out
     assert "ego self-detections" in out
     assert "1 track(s) removed on 1 of 3 clip(s)" in out and "ego-17" in out
+    assert (f"label rows dropped by the reader: in 2 of 3 clip(s), e.g. {A}: reference time "
+            f"outside the egomotion span: 1") in out
 
 
 def test_subsets(tree, tmp_path, capsys):

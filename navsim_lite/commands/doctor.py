@@ -197,8 +197,10 @@ def check_data(rep: Report, args: argparse.Namespace) -> None:
     n_labels = n_obs = n_obs_labels = 0
     cids, ts, ps, ss = [], [], [], []
     self_dets: dict[str, list[tuple[str, str, int]] | None] = {}
+    drops: dict[str, str | None] = {}  # label rows the reader dropped (Physical AI AV)
     for clip in ds.iter_clips(clip_ids=sample):
         self_dets[clip.clip_id] = found_self_detections(clip, cfg)
+        drops[clip.clip_id] = clip.attrs.get("labels_dropped_reason")
         n_labels += bool(clip.has_labels)
         t_ign, why = observation_times(clip, horizon_us=h_us, labels="ignore")
         if why:
@@ -225,6 +227,10 @@ def check_data(rep: Report, args: argparse.Namespace) -> None:
               + ("; clips short of it: " + ", ".join(f"{w} ({n})" for w, n in
                                                     why_none_labels.most_common())
                  if why_none_labels else ""), warn=True)
+    hit = {c: why for c, why in drops.items() if why}
+    if hit:
+        rep.check(False, "label rows dropped by the reader", f"in {len(hit)} of {len(drops)} "
+                  f"clip(s), e.g. {min(hit)}: {hit[min(hit)]} (docs/adapters.md)", warn=True)
     self_detection_section(rep, self_dets)
     t0 = np.concatenate(ts) if ts else np.zeros(0, np.int64)
     if t0.size == 0:
