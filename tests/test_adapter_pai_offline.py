@@ -177,13 +177,16 @@ def test_default_conversion_of_an_offline_download(tree, converted):
     assert (clips[D].attrs["country"], clips[B].attrs["platform_class"]) == ("FR", "hyperion_8")
 
 
-def test_strict_makes_the_bad_row_an_error(tree):
+def test_strict_makes_the_bad_row_an_error(tree, tmp_path, capsys):
     with pytest.raises(InputError) as e:
         PhysicalAIAVDataset(tree, strict=True).read_clip(A)
     msg = str(e.value)
     assert f"obstacle.offline.chunk_0345.zip!{A}.obstacle.offline.parquet" in msg
     assert "field 'reference_frame_timestamp_us'" in msg and f"{PAST_END_US}" in msg
     assert "outside the egomotion span [0, 20000000]" in msg
+    assert main(["convert", str(tree), "--out", str(tmp_path / "c"), "--strict"]) == 2
+    assert "field 'reference_frame_timestamp_us'" in capsys.readouterr().err
+    assert not (tmp_path / "c" / "clips.parquet").exists()
 
 
 def test_scores_with_no_options_and_removes_the_ego_self_detection(tree, converted, tmp_path,
