@@ -273,14 +273,21 @@ class PhysicalAIAVDataset:
         """The egomotion member to read: with ``egomotion=auto`` the offline one where its
         chunk zip holds the clip, else the online one."""
         feats = self._ego_features
-        for k, feature in enumerate(feats):
-            last = k == len(feats) - 1
-            if not last and not self._chunk_file(feature, chunk).is_file():
+        if len(feats) == 1:  # forced: that feature or an error
+            tbl, where = self._open_member(feats[0], clip_id, chunk, required=True)
+            return tbl, where, feats[0]
+        tried = []
+        for feature in feats:
+            zpath = self._chunk_file(feature, chunk)
+            if not zpath.is_file():
+                tried.append(f"{zpath} is not here")
                 continue
-            tbl, where = self._open_member(feature, clip_id, chunk, required=last)
+            tbl, where = self._open_member(feature, clip_id, chunk, required=False)
             if tbl is not None:
                 return tbl, where, feature
-        raise AssertionError("unreachable")  # the last feature is required
+            tried.append(f"{zpath}: zip has no member '{self._member(feature, clip_id)}'")
+        raise InputError(f"no egomotion for clip '{clip_id}': " + "; ".join(tried),
+                         file=str(self.root))
 
     def _read_ego(self, clip_id: str, chunk: int):
         tbl, where, feature = self._ego_table(clip_id, chunk)
