@@ -374,3 +374,19 @@ def test_each_unusable_row_is_dropped_under_its_reason():
     with pytest.raises(InputError, match="null value") as e:
         read_obstacle_table(bad, "x.parquet", track, strict=True)
     assert "row 0" in str(e.value) and "field 'track_id'" in str(e.value)
+
+
+def test_clip_in_neither_egomotion_zip_names_both(tmp_path):
+    root = build_offline_tree(tmp_path / "t")
+    z = root / f"labels/egomotion.offline/egomotion.offline.chunk_{CHUNK:04d}.zip"
+    with zipfile.ZipFile(z) as src:
+        members = {n: src.read(n) for n in src.namelist() if not n.startswith(D)}
+    with zipfile.ZipFile(z, "w", zipfile.ZIP_STORED) as dst:
+        for n, data in members.items():
+            dst.writestr(n, data)
+    with pytest.raises(InputError) as e:
+        PhysicalAIAVDataset(root).read_clip(D)
+    msg = str(e.value)
+    assert f"no egomotion for clip '{D}'" in msg
+    assert f"zip has no member '{D}.egomotion.offline.parquet'" in msg
+    assert "egomotion.chunk_0345.zip is not here" in msg
