@@ -11,11 +11,15 @@ from dataclasses import dataclass, field, replace
 
 @dataclass(frozen=True)
 class RAMConfig:
-    """Recurrent Action Memory: one self-attention block (encoder) and one cross-attention block
-    (decoder), each with an MLP of ``mlp_ratio * d_model`` hidden units."""
+    """Recurrent Action Memory: a standard pre-LN encoder block (self-attention, FFN) and a
+    standard pre-LN decoder block (query self-attention, cross-attention, FFN), each FFN with
+    ``ffn_dim`` hidden units (PyTorch's default 2048; ``None``: ``2 * d_model``)."""
 
     n_heads: int = 14
-    mlp_ratio: float = 4.0
+    ffn_dim: int | None = 2048
+
+    def ffn_dim_for(self, d_model: int) -> int:
+        return int(self.ffn_dim) if self.ffn_dim is not None else 2 * d_model
 
 
 @dataclass(frozen=True)
@@ -90,14 +94,19 @@ def fastvlm_05b_config(local_dir: str | None = None) -> ModelConfig:
 
 def tiny_config(*, d_model: int = 32, n_layers: int = 2, n_heads: int = 4, kind: str = "tiny",
                 image_hw: tuple[int, int] = (64, 128), use_ram: bool = True, n_path: int = 30,
-                n_speed: int = 30) -> ModelConfig:
-    """A CPU-sized configuration with the same structure (stride-64 vision, RAM, two decoders)."""
+                n_speed: int = 30, vision_stride: int = 16) -> ModelConfig:
+    """A CPU-sized configuration with the same structure (conv vision, RAM, two decoders).
+
+    The vision stride defaults to 16, so the 64×128 BEV raster gives 4×8 = **32 vision tokens**
+    (each 16 m × 16 m at the raster's 1 m pixels); at the paper's stride 64 it would give only
+    2, too few to see a scene."""
     return ModelConfig(
         backbone=BackboneConfig(kind=kind, d_model=d_model, n_layers=n_layers, n_heads=n_heads,
                                 n_kv_heads=max(1, n_heads // 2), ffn_dim=4 * d_model,
                                 vocab_size=512, max_positions=512),
-        vision=VisionConfig(image_hw=image_hw, stage_dims=(8, 8, 16, 16, 32), out_dim=32),
-        ram=RAMConfig(n_heads=n_heads, mlp_ratio=2.0),
+        vision=VisionConfig(image_hw=image_hw, stage_dims=(8, 8, 16, 16, 32), out_dim=32,
+                            stride=vision_stride),
+        ram=RAMConfig(n_heads=n_heads, ffn_dim=2 * d_model),
         use_ram=use_ram, n_path=n_path, n_speed=n_speed,
         path_hidden=(64, 32), speed_hidden=(32,), target_point_hidden=(32,),
     )

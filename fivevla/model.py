@@ -2,9 +2,10 @@
 one causal LLM forward, and the path/speed decoders on the output action tokens.
 
 Efficient driving mode (default, :meth:`FiveVLA.forward`): the prompt ends with the fixed answer
-prefix ``Waypoints:`` followed by the N query slots, so the trajectory comes from exactly one
+``Waypoints:`` + EOS (the paper's four tokens) followed by the N query slots, so the trajectory comes from exactly one
 backbone forward; ``generate`` is never called. Chain-of-thought mode (:meth:`FiveVLA.forward_cot`)
-generates text first and then runs the same single driving forward.
+generates text first and then runs the same single driving forward; ``Waypoints:`` is
+appended only when the model did not end its answer with EOS itself.
 """
 
 from __future__ import annotations
@@ -25,10 +26,11 @@ from .prompt import (
     PromptLayout,
     Tokenizer,
     build_prompt,
+    cot_answer_tail,
     left_pad,
 )
 from .ram import RecurrentActionMemory
-from .vision import Projector, Stride64ConvEncoder, VisionEncoder, load_state_dict
+from .vision import Projector, StridedConvEncoder, VisionEncoder, load_state_dict
 
 
 @dataclass
@@ -56,7 +58,7 @@ class FiveVLA(nn.Module):
         d = self.backbone.d_model
         if d != cfg.d_model:
             raise ValueError(f"backbone width {d} != config d_model {cfg.d_model}")
-        self.vision = vision if vision is not None else Stride64ConvEncoder(cfg.vision)
+        self.vision = vision if vision is not None else StridedConvEncoder(cfg.vision)
         self.projector = Projector(self.vision.out_dim, d)
         self.target_adapter = mlp(2, cfg.target_point_hidden, d, act=nn.ReLU, last_bias=True)
         self.queries = ActionQueries(cfg.n_queries, d, cfg.query_init_std)
@@ -127,18 +129,25 @@ class FiveVLA(nn.Module):
                     target_points: torch.Tensor, memory_tokens: torch.Tensor | None = None,
                     has_memory: torch.Tensor | None = None, max_new_tokens: int = 32
                     ) -> tuple[FiveVLAOutput, torch.Tensor]:
-        """Driving with chain-of-thought: generate up to ``max_new_tokens`` of text, append
-        ``Waypoints:`` and the query slots, run one driving forward. Returns (output, text ids)."""
+        """Driving with chain-of-thought: generate up to ``max_new_tokens`` of text, then
+        (per sample, :func:`~fivevla.prompt.cot_answer_tail`) keep it up to the EOS the model
+        generated, or append ``Waypoints:`` + EOS when it ran out of tokens; then the query slots
+        and one driving forward. Returns (output, generated ids (B, ≤max_new_tokens))."""
         emb, mask = self._prompt_embeds(images, speed_mps, target_points, "cot")
-        eos = getattr(self.tokenizer, "eos_id", None)
-        text = self.backbone.generate(emb, mask, max_new_tokens,
-                                      stop_ids=() if eos is None else (int(eos),))
-        prefix = torch.as_tensor(self.tokenizer.encode(ANSWER_PREFIX), device=emb.device)
-        tail_ids = torch.cat([text, prefix.expand(emb.shape[0], -1)], dim=1)
+        eos = int(self.tokenizer.eos_id)
+        text = self.backbone.generate(emb, mask, max_new_tokens, stop_ids=(eos,))
+        prefix = self.tokenizer.encode(ANSWER_PREFIX)
+        tails = [cot_answer_tail(row.tolist(), prefix, eos) for row in text]
         act = self.action_inputs(emb.shape[0], memory_tokens, has_memory).to(emb.dtype)
-        emb = torch.cat([emb, self.backbone.embed(tail_ids), act], dim=1)
-        mask = torch.cat([mask, torch.ones(mask.shape[0], tail_ids.shape[1] + act.shape[1],
-                                           dtype=mask.dtype, device=mask.device)], dim=1)
+        rows, masks = [], []
+        for b, tail in enumerate(tails):
+            ids = torch.as_tensor(tail, dtype=torch.long, device=emb.device)
+            rows.append(torch.cat([emb[b], self.backbone.embed(ids[None])[0].to(emb.dtype),
+                                   act[b]]))
+            masks.append(torch.cat([mask[b], mask.new_ones(len(tail) + act.shape[1])]))
+        n = max(len(r) for r in rows)  # left-pad again: the queries stay the last N positions
+        emb = torch.stack([torch.cat([r.new_zeros(n - len(r), r.shape[1]), r]) for r in rows])
+        mask = torch.stack([torch.cat([m.new_zeros(n - len(m)), m]) for m in masks])
         return self._decode(self.backbone(emb, mask)), text
 
 

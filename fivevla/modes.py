@@ -19,8 +19,9 @@ Schedules (t counts steps from the start of a clip; ``tok_t`` are the tokens wri
   tokens; at every t > 0 with t % (T/2) == 0 the secondary's chain becomes the primary's and the
   secondary restarts empty. After warm-up the primary's memory depth cycles T/2 … T-1 and never
   cold-starts. Two model passes per step.
-* :class:`FpsAligned` (k, optional reset period) — read_t = tok_{t-k} (empty while t < k): k
-  interleaved chains, so a model trained at f Hz can run at k·f Hz.
+* :class:`FpsAligned` (k, reset period) — read_t = tok_{t-k} (empty while t < k): k
+  interleaved chains, so a model trained at f Hz can run at k·f Hz; the FIFO is cleared every
+  reset period (default the paper's fps-aligned reset: k = 5, period 20).
 """
 
 from __future__ import annotations
@@ -186,12 +187,15 @@ class Accumulation(RAMSchedule):
 
 
 class FpsAligned(RAMSchedule):
-    """read_t = tok_{t-lag}; with ``reset_period`` the FIFO is cleared at t % reset_period == 0
-    (the paper's "fps-aligned reset": T training steps ↔ T·lag inference steps)."""
+    """read_t = tok_{t-lag}; with ``reset_period`` the FIFO is cleared at t % reset_period == 0.
+
+    The defaults are the paper's "fps-aligned reset": lag 5 (20 fps inference, 4 fps training)
+    and a reset every T·lag = 4·5 = 20 steps (T = 4 training steps ↔ 20 inference steps).
+    ``reset_period=None`` never resets (the FIFO runs forever)."""
 
     name = "fps_aligned"
 
-    def __init__(self, lag: int = 5, reset_period: int | None = None) -> None:
+    def __init__(self, lag: int = 5, reset_period: int | None = 20) -> None:
         if lag < 1:
             raise ValueError(f"lag must be >= 1, got {lag}")
         if reset_period is not None and reset_period < 1:
@@ -218,8 +222,9 @@ class FpsAligned(RAMSchedule):
 
 
 def make_schedule(mode: str, *, period: int = 4, lag: int = 5,
-                  reset_period: int | None = None) -> RAMSchedule:
-    """``mode``: bypass | unbounded | reset | accumulation | fps_aligned."""
+                  reset_period: int | None = 20) -> RAMSchedule:
+    """``mode``: bypass | unbounded | reset | accumulation | fps_aligned (the paper's
+    fps-aligned reset by default: lag 5, reset every 20 steps; ``reset_period=None``: none)."""
     if mode == "bypass":
         return Bypass()
     if mode == "unbounded":

@@ -6,10 +6,12 @@ The prompt follows FastVLM's ``qwen_2`` chat template with SimLingo's driving te
     Current speed: {v:.1f} m/s. Target waypoint: <TARGET_POINT><TARGET_POINT>. Predict the
     waypoints.<|im_end|>\\n<|im_start|>assistant\\n
 
-The efficient driving mode appends the fixed answer prefix ``Waypoints:`` and then the N
-action-query slots, so one forward pass yields the trajectory. The chain-of-thought mode ends the
-prompt at the assistant header (question "What should the ego do next?"); the model generates
-text, then ``Waypoints:`` and the query slots are appended.
+The efficient driving mode appends the fixed answer SimLingo would generate, the paper's four
+tokens ``Way``, ``points``, ``:`` and EOS (``Waypoints:`` then the tokenizer's end-of-turn id),
+and then the N action-query slots, so one forward pass yields the trajectory. The
+chain-of-thought mode ends the prompt at the assistant header (question "What should the ego do
+next?"); the model generates text, and :func:`cot_answer_tail` decides what follows it before the
+query slots: nothing when the model ended its answer with EOS, else ``Waypoints:`` + EOS.
 
 Slots: the ``<image>`` placeholder expands to ``n_image`` slots (98 for 448×896 at stride 64),
 ``<TARGET_POINT>`` marks each of the two target points, and the query slots come last.
@@ -39,6 +41,9 @@ class Tokenizer(Protocol):
     def encode(self, text: str) -> list[int]: ...
 
     def special_id(self, token: str) -> int: ...
+
+    @property
+    def eos_id(self) -> int: ...
 
 
 class HashTokenizer:
@@ -86,12 +91,54 @@ class HFTokenizer:
         if missing:
             self.tok.add_special_tokens({"additional_special_tokens": missing})
         self.eos_id = self.tok.convert_tokens_to_ids("<|im_end|>")
+        check_tokenizer(self, local_dir)
 
     def encode(self, text: str) -> list[int]:
         return list(self.tok.encode(text, add_special_tokens=False))
 
     def special_id(self, token: str) -> int:
         return int(self.tok.convert_tokens_to_ids(token))
+
+
+MIN_VOCAB = 16
+
+
+def check_tokenizer(tok: HFTokenizer, where: str) -> None:
+    """Raise ValueError unless ``tok`` can carry the driving prompt: a vocabulary of at least
+    ``MIN_VOCAB`` entries, ``<|im_start|>``/``<|im_end|>`` encoded as one known id each, and the
+    speed text surviving encoding (5.3 and 7.1 m/s give different ids). A directory with weights
+    but no tokenizer files otherwise yields a near-empty vocabulary that silently drops the
+    prompt."""
+    hint = ("; put the LLM's tokenizer files (tokenizer.json, or vocab.json + merges.txt, and "
+            "tokenizer_config.json) in that directory (docs/fivevla.md, 'Loading local weights')")
+    n = len(tok.tok)
+    if n < MIN_VOCAB:
+        raise ValueError(f"{where}: tokenizer has a vocabulary of {n} tokens{hint}")
+    unk = tok.tok.unk_token_id
+    for marker in ("<|im_start|>", "<|im_end|>"):
+        ids = tok.encode(marker)
+        if len(ids) != 1 or (unk is not None and ids[0] == unk):
+            raise ValueError(f"{where}: tokenizer encodes the chat marker {marker!r} as {ids}, "
+                             f"not as one known token{hint}")
+    a, b = (tok.encode(f"Current speed: {v} m/s.") for v in ("5.3", "7.1"))
+    if not a or a == b:
+        raise ValueError(f"{where}: tokenizer loses the speed text (5.3 and 7.1 m/s encode to "
+                         f"{a} and {b}){hint}")
+
+
+def cot_answer_tail(generated: list[int], prefix: list[int], eos: int) -> list[int]:
+    """The CoT answer up to the action queries, from one sample's generated ids.
+
+    When the model generated EOS, its answer ends there: the ids up to and including the first
+    EOS, with nothing forced after it. Otherwise (the token budget ran out) ``prefix``
+    (``Waypoints:``) is appended unless the text already ends with it, then EOS, so the
+    queries always follow the same ``Waypoints:`` + EOS suffix as in efficient mode."""
+    ids = [int(i) for i in generated]
+    if eos in ids:
+        return ids[:ids.index(eos) + 1]
+    if len(prefix) and ids[-len(prefix):] == list(prefix):
+        return ids + [eos]
+    return ids + list(prefix) + [eos]
 
 
 def driving_text(speed_mps: float, mode: str = "efficient") -> str:
@@ -117,9 +164,11 @@ class PromptLayout:
 def build_prompt(tok: Tokenizer, speed_mps: float, n_image: int, n_queries: int,
                  mode: str = "efficient") -> PromptLayout:
     """Ids of the driving prompt with ``<image>`` expanded to ``n_image`` slots; in efficient
-    mode ``Waypoints:`` and ``n_queries`` action slots end the sequence (CoT: no query slots,
-    they are appended after generation)."""
+    mode ``Waypoints:``, EOS and ``n_queries`` action slots end the sequence (CoT: no query
+    slots, they are appended after generation)."""
     raw = tok.encode(driving_text(speed_mps, mode))
+    if mode == "efficient":
+        raw = raw + [int(tok.eos_id)]
     img, tp, act = tok.special_id(IMAGE), tok.special_id(TARGET_POINT), tok.special_id(ACTION)
     ids: list[int] = []
     for i in raw:

@@ -7,10 +7,14 @@ row 0 is farthest ahead), columns along y (column 0 is the far left, +y). Square
 Channels (values in [0, 1]):
 
 0. obstacle boxes at t0, filled;
-1. obstacle boxes at t0 − ``motion_dt_s`` (a motion cue), filled;
-2. the ego box at t0 (filled, 1.0) and the ego's recorded past rear-axle positions over
-   ``history_s`` (value fading with age).
+1. with ``history_s > 0`` only: obstacle boxes at t0 − ``motion_dt_s`` (a motion cue), filled;
+   all zero by default;
+2. the ego box at t0 (filled, 1.0); with ``history_s > 0`` also the ego's recorded past
+   rear-axle positions over ``history_s`` (value fading with age).
 
+By default (``history_s = 0``) the raster is the **current frame only**, like the paper's
+no-memory model, which sees no motion history (its action-history baseline is a separate row).
+``history_s > 0`` is an explicit ablation; :meth:`RasterConfig.label` names it in run labels.
 Only the past and present are drawn: nothing after t0 enters the image. Obstacles are
 interpolated per track (centre linear, yaw on the shortest arc, size of the nearest observation)
 and absent outside their observations or across gaps longer than ``max_gap_s``.
@@ -31,9 +35,14 @@ from .targets import interpolate_pose, world_to_ego
 class RasterConfig:
     hw: tuple[int, int] = (64, 128)
     x_range_m: tuple[float, float] = (-16.0, 48.0)
-    history_s: float = 2.0
+    history_s: float = 0.0
     motion_dt_s: float = 0.5
     max_gap_s: float = 0.5
+
+    @property
+    def label(self) -> str:
+        """Run-label suffix: ``""`` for the current frame only, else e.g. ``"+history 2s"``."""
+        return "" if self.history_s <= 0 else f"+history {self.history_s:g}s"
 
     @property
     def resolution_m(self) -> float:
@@ -120,15 +129,16 @@ def bev_raster(clip, t0_us: int, cfg: RasterConfig | None = None,
     tracks = tracks if tracks is not None else TrackIndex(clip.obstacles)
     gap = int(round(cfg.max_gap_s * 1e6))
     _fill_boxes(img[0], _boxes_to_ego(tracks.at(int(t0_us), gap), pose), cfg)
-    t_prev = int(t0_us) - int(round(cfg.motion_dt_s * 1e6))
-    _fill_boxes(img[1], _boxes_to_ego(tracks.at(t_prev, gap), pose), cfg)
+    if cfg.history_s > 0:
+        t_prev = int(t0_us) - int(round(cfg.motion_dt_s * 1e6))
+        _fill_boxes(img[1], _boxes_to_ego(tracks.at(t_prev, gap), pose), cfg)
     veh = clip.vehicle
     length, width, lr = (veh.length, veh.width, veh.rear_axle_to_bbox_center) if veh else \
         (4.5, 1.9, 1.4)
     _fill_boxes(img[2], np.array([[lr, 0.0, 0.0, length, width]]), cfg)
     ego = clip.ego
     past = (ego.t_us < t0_us) & (ego.t_us >= t0_us - int(round(cfg.history_s * 1e6)))
-    if np.any(past):
+    if cfg.history_s > 0 and np.any(past):
         xy = world_to_ego(np.stack([ego.x[past], ego.y[past]], -1), pose)
         age = (t0_us - ego.t_us[past]) / max(cfg.history_s * 1e6, 1.0)
         res = cfg.resolution_m

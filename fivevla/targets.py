@@ -11,8 +11,11 @@ clock; distances in metres.
 * path targets: the polyline of the interpolated t0 position and every later recorded sample,
   resampled at arc length i·spacing, i = 1..Np (needs Np·spacing metres of recorded path; never
   padded — training masks the path loss of observations without it);
-* target points: two points on the recorded future path at fixed arc lengths (clamped to the end
-  of the recording), perturbed with Student's t noise to limit leakage of the expert trajectory.
+* target points: two points on the route at fixed arc lengths far beyond the 3 s horizon
+  (40 m and 80 m), perturbed with Student's t noise. The route is the recorded path (route
+  geometry only, no timing) continued past the end of the log along the road (the last
+  recorded heading and curvature), so a point is never clamped to where the ego stopped and its
+  position does not encode the future speed profile.
 """
 
 from __future__ import annotations
@@ -30,10 +33,11 @@ from navsim_lite.scene import ego_future, interp_scalar, sample_speeds
 
 @dataclass(frozen=True)
 class NavigationConfig:
-    """Target points at ``distances_m`` along the recorded future; Student's t noise with
-    ``df`` degrees of freedom and scale ``scale_m`` per coordinate, clipped to ±``clip_m``."""
+    """Target points at ``distances_m`` along the route (:func:`route_polyline`); Student's t
+    noise with ``df`` degrees of freedom and scale ``scale_m`` per coordinate, clipped to
+    ±``clip_m``."""
 
-    distances_m: tuple[float, float] = (15.0, 40.0)
+    distances_m: tuple[float, float] = (40.0, 80.0)
     df: float = 3.0
     scale_m: float = 1.5
     clip_m: float = 8.0
@@ -113,11 +117,54 @@ def speed_targets(ego, t0_us: int, n: int = 30, dt_s: float = 0.1) -> np.ndarray
     return _future(ego, t0_us, n, dt_s).expert_speed_xy
 
 
-def target_points(ego, t0_us: int, distances_m: tuple[float, float] = (15.0, 40.0)
+def _log_curvature(ego, fit_m: float) -> float:
+    """Signed curvature (1/m) of the last ``fit_m`` metres travelled in the log: recorded yaw
+    change over arc length (0 when the log travels less than 1 m), clipped to ±0.2 1/m."""
+    xy = np.stack([ego.x, ego.y], -1).astype(np.float64)
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    if arc[-1] < 1.0:
+        return 0.0
+    i = int(np.searchsorted(arc, arc[-1] - fit_m, side="right")) - 1
+    i = max(i, 0)
+    dyaw = float(np.sum(wrap_angle(np.diff(np.asarray(ego.yaw, np.float64)[i:]))))
+    return float(np.clip(dyaw / max(arc[-1] - arc[i], 1e-9), -0.2, 0.2))
+
+
+def route_polyline(ego, t0_us: int, min_length_m: float, fit_m: float = 10.0,
+                   step_m: float = 1.0) -> np.ndarray:
+    """Ego-frame route (M, 2) from t0: the recorded future path (the t0 position, then every
+    later recorded sample), continued beyond the end of the log along the road until it is at
+    least ``min_length_m`` long.
+
+    The continuation starts at the last recorded position with the last recorded heading and
+    follows a constant-curvature arc (the curvature of the log's last ``fit_m`` metres of
+    travel), sampled every ``step_m``. Only geometry enters: where (or whether) the ego stopped
+    changes nothing, because stationary samples add no length and the route continues past
+    them along the road."""
+    poly = future_polyline(ego, t0_us)
+    have = float(_arc(poly)[-1])
+    if have >= min_length_m:
+        return poly
+    pose0 = interpolate_pose(ego, t0_us)
+    yaw = float(wrap_angle(float(ego.yaw[-1]) - pose0[2]))
+    k = _log_curvature(ego, fit_m)
+    s = np.arange(1, int(np.ceil((min_length_m - have) / step_m)) + 1) * step_m
+    if abs(k) < 1e-9:
+        dx, dy = s, np.zeros_like(s)
+    else:
+        dx, dy = np.sin(k * s) / k, (1.0 - np.cos(k * s)) / k
+    c, sn = np.cos(yaw), np.sin(yaw)
+    ext = poly[-1] + np.stack([c * dx - sn * dy, sn * dx + c * dy], -1)
+    return np.concatenate([poly, ext])
+
+
+def target_points(ego, t0_us: int, distances_m: tuple[float, float] = (40.0, 80.0)
                   ) -> np.ndarray:
-    """(2, 2) ego-frame points on the recorded future path at ``distances_m`` of arc length,
-    clamped to the last recorded position (a short future gives the end point twice)."""
-    return sample_along(future_polyline(ego, t0_us), np.asarray(distances_m, dtype=np.float64))
+    """(2, 2) ego-frame points on the route (:func:`route_polyline`) at ``distances_m`` of arc
+    length from the t0 position; never clamped to the end of the recording."""
+    d = np.asarray(distances_m, dtype=np.float64)
+    return sample_along(route_polyline(ego, t0_us, float(d.max()) + 1.0), d)
 
 
 def perturb_target_points(tp: np.ndarray, rng: np.random.Generator, df: float = 3.0,

@@ -2,7 +2,7 @@
 
 FIVE-VLA uses FastViTHD: a stride-4 convolutional stem and five stages with a stride-2
 patch-embedding downsample between them (total stride 64), so a 448×896 image gives a 7×14 map,
-i.e. **98 tokens**, expanded to 3072 channels. :class:`Stride64ConvEncoder` is a plain-torch
+i.e. **98 tokens**, expanded to 3072 channels. :class:`StridedConvEncoder` is a plain-torch
 stand-in with the same geometry (stem ×4, four ×2 downsamples, 1×1 channel expansion); it is what
 the tests and the demo train from scratch. It is *not* FastViTHD (no RepMixer or attention
 mixers), so FastViTHD checkpoints do not load into it. Pretrained FastViTHD weights are read only
@@ -36,30 +36,39 @@ def _conv(c_in: int, c_out: int, stride: int) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride, 1), nn.GroupNorm(1, c_out), nn.GELU())
 
 
-class Stride64ConvEncoder(VisionEncoder):
-    """Stem (two stride-2 convs) → 4 × (stride-2 conv + 3×3 conv) → 1×1 conv to ``out_dim``."""
+class StridedConvEncoder(VisionEncoder):
+    """Stem (two stride-2 convs) → 4 × (conv + 3×3 conv) → 1×1 conv to ``out_dim``.
+
+    With ``cfg.stride`` 64 all four stages downsample by 2 (FastViTHD's geometry: 98 tokens at
+    448×896). A smaller stride (8, 16 or 32) keeps the later stages at stride 1, so a small
+    image still gives enough tokens (the tiny configuration: 64×128 at stride 16 → 32 tokens)."""
 
     def __init__(self, cfg: VisionConfig) -> None:
         super().__init__()
-        if cfg.stride != 64 or len(cfg.stage_dims) != 5:
-            raise ValueError("Stride64ConvEncoder needs stride 64 and five stage widths")
+        if cfg.stride not in (8, 16, 32, 64) or len(cfg.stage_dims) != 5:
+            raise ValueError("the conv encoder needs stride 8, 16, 32 or 64 and five stage widths")
         d = cfg.stage_dims
-        self.stride = 64
+        self.stride = int(cfg.stride)
+        n_down = {8: 1, 16: 2, 32: 3, 64: 4}[self.stride]
         self.out_dim = cfg.out_dim
         self.stem = nn.Sequential(_conv(3, d[0], 2), _conv(d[0], d[0], 2))
         self.stages = nn.ModuleList(
-            nn.Sequential(_conv(d[i], d[i + 1], 2), _conv(d[i + 1], d[i + 1], 1))
+            nn.Sequential(_conv(d[i], d[i + 1], 2 if i < n_down else 1),
+                          _conv(d[i + 1], d[i + 1], 1))
             for i in range(4))
         self.expand = nn.Conv2d(d[4], cfg.out_dim, 1)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         h, w = images.shape[-2:]
-        if h % 64 or w % 64:
-            raise ValueError(f"image size {h}×{w} is not a multiple of the stride 64")
+        if h % self.stride or w % self.stride:
+            raise ValueError(f"image size {h}×{w} is not a multiple of the stride {self.stride}")
         x = self.stem(images)
         for s in self.stages:
             x = s(x)
         return self.expand(x).flatten(2).transpose(1, 2)
+
+
+Stride64ConvEncoder = StridedConvEncoder  # the name used before other strides were allowed
 
 
 class TimmFastViTHD(VisionEncoder):

@@ -16,6 +16,7 @@ from fivevla.prompt import (  # noqa: E402
     TARGET_POINT,
     HashTokenizer,
     build_prompt,
+    cot_answer_tail,
     driving_text,
 )
 from fivevla.train import StreamBatch, stage_parameters, stream_step  # noqa: E402
@@ -69,9 +70,23 @@ def test_prompt_text_and_slots():
     assert [lay.ids[i] for i in lay.target_slots] == [tok.special_id(TARGET_POINT)] * 2
     assert lay.query_slots == list(range(len(lay.ids) - 60, len(lay.ids)))
     assert all(lay.ids[i] == tok.special_id(ACTION) for i in lay.query_slots)
-    # "Waypoints:" sits right before the queries, after the assistant header
-    prefix = tok.encode("<|im_start|>assistant\nWaypoints:")
+    # "Waypoints:" and EOS sit right before the queries, after the assistant header
+    prefix = tok.encode("<|im_start|>assistant\nWaypoints:") + [tok.eos_id]
     assert lay.ids[lay.query_slots[0] - len(prefix):lay.query_slots[0]] == prefix
+    assert tok.encode("Waypoints:") == [tok.encode("Waypoints")[0], tok.encode(":")[0]]
+    # CoT prompts stop at the assistant header: no answer, no EOS, no queries
+    cot = build_prompt(tok, 5.26, n_image=98, n_queries=60, mode="cot")
+    header = tok.encode("<|im_start|>assistant\n")
+    assert cot.query_slots == [] and cot.ids[-len(header):] == header
+
+
+def test_cot_answer_tail_keeps_a_generated_eos():
+    wp, eos = [35054, 7706, 25], 9
+    assert cot_answer_tail([4, 5, eos, 7, 7], wp, eos) == [4, 5, eos]  # nothing forced
+    assert cot_answer_tail([4, *wp, eos, 0], wp, eos) == [4, *wp, eos]
+    assert cot_answer_tail([4, 5], wp, eos) == [4, 5, *wp, eos]  # budget ran out
+    assert cot_answer_tail([4, *wp], wp, eos) == [4, *wp, eos]
+    assert cot_answer_tail([], wp, eos) == [*wp, eos]
 
 
 def test_efficient_mode_is_one_forward_and_never_generates():
@@ -93,6 +108,17 @@ def test_cot_mode_generates_then_drives():
     out, text = m.forward_cot(*_inputs(2), max_new_tokens=4)
     assert bb.n_generate == 1 and text.shape[0] == 2 and 1 <= text.shape[1] <= 4
     assert out.path.shape == (2, 30, 2)
+    # a sample that generated EOS drives exactly as if that answer had been in its prompt
+    eos = m.tokenizer.eos_id
+    bb.generate = lambda *a, **k: torch.tensor([[11, eos, 12, 13], [11, 14, 15, 16]])
+    out, _ = m.forward_cot(*_inputs(2), max_new_tokens=4)
+    emb, mask = m._prompt_embeds(*_inputs(2), "cot")
+    wp = m.tokenizer.encode("Waypoints:")
+    for b, tail in enumerate(([11, eos], [11, 14, 15, 16, *wp, eos])):
+        ids = torch.tensor([tail])
+        e = torch.cat([emb[b:b + 1, mask[b].bool()], m.backbone.embed(ids), m.queries(1)], 1)
+        ref = m._decode(m.backbone(e, torch.ones(1, e.shape[1], dtype=torch.long)))
+        torch.testing.assert_close(out.speed[b], ref.speed[0], rtol=1e-5, atol=1e-6)
 
 
 def test_left_padding_does_not_change_a_sample():
@@ -210,7 +236,7 @@ def test_qwen2_gradient_stop(tmp_path):
     out0.action_tokens.register_hook(lambda g: fired.append(1))
     out1 = m(img, v, tp, memory_tokens=out0.action_tokens)
     out1.speed.square().mean().backward()
-    assert fired == [] and torch.count_nonzero(m.ram.decoder.attn.out_proj.weight.grad) > 0
+    assert fired == [] and torch.count_nonzero(m.ram.decoder.cross_attn.out_proj.weight.grad) > 0
 
 
 def test_load_local_qwen2_with_tokenizer(tmp_path):
@@ -245,3 +271,15 @@ def test_load_local_qwen2_with_tokenizer(tmp_path):
     torch.save(m.state_dict(), tmp_path / "fivevla.pt")
     again = load_local(tmp_path / "llm", cfg, checkpoint=tmp_path / "fivevla.pt").eval()
     assert torch.equal(again(*_inputs(2)).speed, out.speed)
+
+
+def test_load_local_without_tokenizer_files_fails_clearly(tmp_path):
+    pytest.importorskip("transformers")
+    from fivevla.model import load_local
+
+    cfg = tiny_config(kind="qwen2", d_model=32)
+    torch.manual_seed(0)
+    HFQwen2Backbone.from_config(cfg.backbone).lm.save_pretrained(tmp_path / "weights-only")
+    with pytest.raises(ValueError, match=r"weights-only: tokenizer has a vocabulary of \d+ "
+                                         r"tokens.*tokenizer files"):
+        load_local(tmp_path / "weights-only", cfg)

@@ -77,13 +77,22 @@ def test_accumulation_rejects_odd_or_small_period(bad):
 
 
 def test_fps_aligned_reads_t_minus_k():
-    s = FpsAligned(lag=5)
+    s = FpsAligned(lag=5, reset_period=None)
     plans = run(s, 12)
     assert primary_reads(plans) == [None] * 5 + [0, 1, 2, 3, 4, 5, 6]
     # k interleaved chains: depth grows by one every k steps
     assert primary_ages(plans) == [0] * 5 + [1] * 5 + [2, 2]
     s.reset()
     assert primary_reads(run(s, 6)) == [None] * 5 + [0]
+
+
+def test_fps_aligned_defaults_are_the_papers_fps_aligned_reset():
+    for s in (FpsAligned(), make_schedule("fps_aligned")):
+        assert (s.lag, s.reset_period) == (5, 20)
+        reads = primary_reads(run(s, 45))
+        # t-5 within each 20-step window; cleared at t = 20 and 40, refilled after 5 steps
+        window = [None] * 5 + list(range(15))
+        assert reads == window + [None if r is None else r + 20 for r in window] + [None] * 5
 
 
 def test_fps_aligned_reset_period():

@@ -1,5 +1,6 @@
-"""RAM: identity initialisation, zero parameters, first-step gradients, empty memory, gradient
-stop across steps and batch independence."""
+"""RAM: block structure and parameter count, identity initialisation, zero parameters,
+first-step gradients, empty memory, gradient stop across steps, batch independence and
+permutation equivariance, the LayerNorm before the memory cross-attention."""
 
 import pytest
 
@@ -32,13 +33,28 @@ def _randomise(module, seed=1):
             p.copy_(torch.randn(p.shape, generator=g) * 0.3)
 
 
+def test_ram_parameter_count_at_d896_is_pytorchs_encoder_plus_decoder_layer():
+    from torch import nn
+
+    ram = RecurrentActionMemory(896, RAMConfig())  # the paper's sizes: 14 heads, FFN 2048
+    n = sum(p.numel() for p in ram.parameters())
+    # hand count: attention 4·896² + 4·896 = 3,214,848; FFN 2·896·2048 + 2048 + 896 = 3,672,960;
+    # LayerNorm 2·896. Encoder: 1 attention + FFN + 2 LN; decoder: 2 attentions + FFN + 3 LN.
+    att, ffn, ln = 4 * 896 ** 2 + 4 * 896, 2 * 896 * 2048 + 2048 + 896, 2 * 896
+    assert n == (att + ffn + 2 * ln) + (2 * att + ffn + 3 * ln) == 16_999_424
+    ref = (nn.TransformerEncoderLayer(896, 14, 2048), nn.TransformerDecoderLayer(896, 14, 2048))
+    assert n == sum(p.numel() for m in ref for p in m.parameters())
+    assert sum(p.numel() for p in ram.encoder.parameters()) == 6_891_392
+    assert sum(p.numel() for p in ram.decoder.parameters()) == 10_108_032
+
+
 def test_ram_module_identity_at_init_bit_exact():
     torch.manual_seed(0)
-    ram = RecurrentActionMemory(D, RAMConfig(n_heads=4, mlp_ratio=2.0))
+    ram = RecurrentActionMemory(D, RAMConfig(n_heads=4, ffn_dim=64))
     q = torch.randn(3, N, D) * 0.02
     prev = torch.randn(3, N, D) * 5
-    assert torch.equal(ram.encoder(prev), prev)
-    assert torch.equal(ram.read(q, prev), q)
+    assert not torch.allclose(ram.encoder(prev), prev)  # the encoder is not zeroed...
+    assert torch.equal(ram.read(q, prev), q)  # ...the decoder alone makes RAM the identity
 
 
 def test_model_identity_at_init_bit_exact():
@@ -54,11 +70,12 @@ def test_model_identity_at_init_bit_exact():
 def test_exactly_the_intended_parameters_are_zero():
     m = _model()
     zero = {f"ram.{n}" for n in RecurrentActionMemory.zero_init_names()}
-    assert len(zero) == 8
+    assert len(zero) == 6 and all(".decoder." in n for n in zero)
     params = dict(m.named_parameters())
     assert zero <= set(params)
     # biases that PyTorch itself initialises to zero (LayerNorm, attention input projection)
-    default_zero = ("norm1.bias", "norm2.bias", "norm_q.bias", "in_proj_bias")
+    default_zero = ("norm1.bias", "norm2.bias", "norm_q.bias", "in_proj_bias",
+                    "out_proj.bias")  # the encoder's attention out_proj bias: PyTorch's zero
     for name, p in params.items():
         if name in zero:
             assert torch.count_nonzero(p) == 0, name
@@ -68,7 +85,8 @@ def test_exactly_the_intended_parameters_are_zero():
             assert torch.count_nonzero(p) > 0, name
     # LayerNorm scales stay at one, input projections random
     assert torch.equal(m.ram.decoder.norm_q.weight, torch.ones(D))
-    assert m.ram.decoder.attn.in_proj_weight.std() > 0
+    assert m.ram.decoder.cross_attn.in_proj_weight.std() > 0
+    assert m.ram.encoder.attn.out_proj.weight.std() > 0 and m.ram.encoder.mlp.fc2.weight.std() > 0
 
 
 def test_gradients_reach_ram_on_first_step():
@@ -77,11 +95,12 @@ def test_gradients_reach_ram_on_first_step():
     out = m(img, v, tp, memory_tokens=torch.randn(2, N, D))
     (out.path.square().mean() + out.speed.square().mean()).backward()
     dec = m.ram.decoder
-    assert torch.count_nonzero(dec.attn.out_proj.weight.grad) > 0
-    assert torch.count_nonzero(dec.mlp.fc2.weight.grad) > 0
+    for lin in (dec.self_attn.out_proj, dec.cross_attn.out_proj, dec.mlp.fc2):
+        assert torch.count_nonzero(lin.weight.grad) > 0
     # behind the zeroed projections nothing moves yet on this first step
-    assert torch.count_nonzero(dec.attn.in_proj_weight.grad) == 0
-    assert torch.count_nonzero(m.ram.encoder.attn.in_proj_weight.grad) == 0
+    for w in (dec.self_attn.in_proj_weight, dec.cross_attn.in_proj_weight, dec.mlp.fc1.weight):
+        assert torch.count_nonzero(w.grad) == 0
+    assert all(torch.count_nonzero(p.grad) == 0 for p in m.ram.encoder.parameters())
     opt = torch.optim.SGD(m.ram.parameters(), lr=0.1)
     opt.step()
     q = torch.randn(2, N, D)
@@ -101,8 +120,8 @@ def test_empty_memory_equals_bypass_with_trained_weights():
     assert not torch.equal(m(img, v, tp, memory_tokens=mem).path, a.path)
     # ...and the explicit branch is needed: zero-length memory through attention is not identity
     with torch.no_grad():
-        x = q + m.ram.decoder.attn(m.ram.decoder.norm_q(q), mem[:, :0], mem[:, :0],
-                                   need_weights=False)[0]
+        x = q + m.ram.decoder.cross_attn(m.ram.decoder.norm_q(q), mem[:, :0], mem[:, :0],
+                                         need_weights=False)[0]
     assert not torch.equal(x, q)
     # per-sample empty memory in a batch gives exactly the bypass rows
     has = torch.tensor([False, True])

@@ -80,15 +80,17 @@ def test_target_points_and_student_t_perturbation():
     ego = ego_line(v=10.0)
     tp = target_points(ego, int(ego.t_us[0]), (15.0, 40.0))
     np.testing.assert_allclose(tp, [[15.0, 0.0], [40.0, 0.0]], atol=1e-9)
-    short = target_points(ego, int(ego.t_us[-5]), (15.0, 40.0))  # clamped to the last sample
-    np.testing.assert_allclose(short[0], short[1])
+    # 0.4 s before the log ends only 4 m are recorded: the route continues along the road
+    late = target_points(ego, int(ego.t_us[-5]), (15.0, 40.0))
+    np.testing.assert_allclose(late, [[15.0, 0.0], [40.0, 0.0]], atol=1e-9)
     cfg = NavigationConfig()
     a = navigation_input(ego, "c", int(ego.t_us[3]), cfg, seed=4)
     assert np.array_equal(a, navigation_input(ego, "c", int(ego.t_us[3]), cfg, seed=4))
     assert not np.array_equal(a, navigation_input(ego, "c", int(ego.t_us[3]), cfg, seed=5))
     assert not np.array_equal(a, navigation_input(ego, "d", int(ego.t_us[3]), cfg, seed=4))
     off = NavigationConfig(perturb=False)
-    np.testing.assert_allclose(navigation_input(ego, "c", int(ego.t_us[0]), off, 4), tp)
+    np.testing.assert_allclose(navigation_input(ego, "c", int(ego.t_us[0]), off, 4),
+                               target_points(ego, int(ego.t_us[0])))
     rng = np.random.default_rng(0)
     noise = perturb_target_points(np.zeros((200_000, 2)), rng, df=3.0, scale_m=1.0, clip_m=50.0)
     assert np.abs(noise).max() <= 50.0
@@ -96,6 +98,33 @@ def test_target_points_and_student_t_perturbation():
     assert np.mean(np.abs(noise) > 3.0) > 5 * gauss_tail  # heavy tail of t_3
     clipped = perturb_target_points(np.zeros((1000, 2)), rng, df=1.0, scale_m=1.0, clip_m=2.0)
     assert np.abs(clipped).max() <= 2.0
+
+
+def test_target_points_do_not_reveal_where_the_ego_stops():
+    # straight road, 8 m/s braking at 2 m/s²: stops after 4 s at s = 16 m and stays there
+    clip = synthetic_clip("b", v0_mps=8.0, accel_mps2=-2.0, duration_s=10.0, lead_gap_m=None)
+    t0 = int(clip.ego.t_us[0])
+    tp = target_points(clip.ego, t0)  # defaults: 40 m and 80 m along the route
+    np.testing.assert_allclose(tp, [[40.0, 0.0], [80.0, 0.0]], atol=1e-6)
+    gt3 = speed_targets(clip.ego, t0)[-1]  # s(3 s) = 8·3 − 3² = 15 m
+    np.testing.assert_allclose(gt3, [15.0, 0.0], atol=1e-6)
+    assert np.linalg.norm(tp - gt3, axis=1).min() > 24.9
+    # the same braking on a circle of curvature k: the route follows the circle past the stop
+    k = 0.1 / 8.0
+    arc = synthetic_clip("a", v0_mps=8.0, accel_mps2=-2.0, yaw_rate=0.1, duration_s=10.0,
+                         lead_gap_m=None)
+    tp = target_points(arc.ego, t0)
+    s = np.array([40.0, 80.0])
+    exact = np.stack([np.sin(k * s) / k, (1 - np.cos(k * s)) / k], -1)
+    np.testing.assert_allclose(tp, exact, atol=0.05)  # chord vs arc of the 10 Hz samples
+    # and the route from a t0 where the ego is already stopped starts at the ego, same circle
+    late = int(arc.ego.t_us[60])  # t = 6 s, stopped at s = 16 m
+    pose = interpolate_pose(arc.ego, late)
+    tp_late = target_points(arc.ego, late, (24.0, 64.0))  # 16 + 24 = 40, 16 + 64 = 80 m
+    c, s_ = np.cos(pose[2]), np.sin(pose[2])
+    back = pose[:2] + np.stack([c * tp_late[:, 0] - s_ * tp_late[:, 1],
+                                s_ * tp_late[:, 0] + c * tp_late[:, 1]], -1)
+    np.testing.assert_allclose(back, exact, atol=0.05)
 
 
 def test_observation_times_are_recorded_samples_on_the_stride():
@@ -126,7 +155,7 @@ def test_bev_raster_draws_boxes_in_the_ego_frame_and_only_the_past():
                      x=np.full(len(ts), bx), y=np.full(len(ts), by), yaw=np.full(len(ts), yaw),
                      length=np.full(len(ts), 4.0), width=np.full(len(ts), 2.0))
     clip = Clip("r", "test", ego, obst, VehicleGeometry(4.8, 1.9, 2.9, 1.4))
-    cfg = RasterConfig(hw=(64, 128), x_range_m=(-16.0, 48.0))  # 1 m pixels
+    cfg = RasterConfig(hw=(64, 128), x_range_m=(-16.0, 48.0), history_s=2.0)  # 1 m pixels
     img = bev_raster(clip, 1_000_000, cfg)
     assert img.shape == (3, 64, 128) and img.dtype == np.float32
     rows, cols = np.nonzero(img[0])
@@ -138,5 +167,10 @@ def test_bev_raster_draws_boxes_in_the_ego_frame_and_only_the_past():
     assert set(np.nonzero(img[2][:48])[0].tolist()) <= set(range(44, 48))  # no future trail
     assert img[2][49:].sum() > 0  # past rear-axle trail behind the ego
     assert not bev_raster(clip, 1_500_000, cfg)[0].any()  # the track has ended
+    # default: the current frame only (no motion cue, no ego trail), labelled as such
+    now = bev_raster(clip, 1_000_000, RasterConfig(hw=(64, 128)))
+    assert np.array_equal(now[0], img[0]) and not now[1].any()
+    assert np.array_equal(now[2] > 0, img[2] == 1.0)  # the ego box alone
+    assert RasterConfig().label == "" and cfg.label == "+history 2s"
     assert np.array_equal(TrackIndex(obst).at(1_000_000, 500_000)[0, :2], [bx, by])
     assert n > 0

@@ -63,6 +63,6 @@ def test_two_stage_training(observations):
     params = dict(m.named_parameters())
     assert all(torch.equal(params[n], p) for n, p in frozen.items())
     assert any(not torch.equal(p, llm[n]) for n, p in m.backbone.named_parameters())
-    assert torch.count_nonzero(m.ram.decoder.attn.out_proj.weight) > 0
+    assert torch.count_nonzero(m.ram.decoder.cross_attn.out_proj.weight) > 0
     with torch.no_grad():
         assert not torch.equal(m(img, v, tp).speed, m(img, v, tp, memory_tokens=prev).speed)
