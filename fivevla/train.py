@@ -187,8 +187,14 @@ def stage_parameters(model: FiveVLA, stage: str) -> list[nn.Parameter]:
 
 def train_stage(model: FiveVLA, windows: Sequence[Sequence[Observation]], stage: str, *,
                 steps: int, batch_streams: int = 8, lr: float = 1e-3, seed: int = 0,
-                reset_prob: float = 0.0, log: list[float] | None = None) -> list[float]:
-    """``steps`` optimiser steps on random batches of ``windows`` (AdamW). Returns the losses."""
+                reset_prob: float = 0.0, log: list[float] | None = None,
+                use_memory: bool | None = None) -> list[float]:
+    """``steps`` optimiser steps on random batches of ``windows`` (AdamW). Returns the losses.
+
+    ``use_memory`` defaults to ``stage == "ram"``. ``stage="ram", use_memory=False`` is the
+    matched control of RAM fine-tuning: the same trainable parameters, batches (same ``seed``),
+    streams and step count, with every memory read empty (RAM gets no gradient)."""
+    use_memory = (stage == "ram") if use_memory is None else bool(use_memory)
     params = stage_parameters(model, stage)
     opt = torch.optim.AdamW(params, lr=lr, weight_decay=0.0)
     rng = np.random.default_rng(seed)
@@ -198,7 +204,7 @@ def train_stage(model: FiveVLA, windows: Sequence[Sequence[Observation]], stage:
     for _ in range(steps):
         pick = rng.choice(len(windows), size=min(batch_streams, len(windows)), replace=False)
         batch = collate([windows[i] for i in pick], cfg)
-        losses.append(stream_step(model, batch, opt, use_memory=(stage == "ram"),
+        losses.append(stream_step(model, batch, opt, use_memory=use_memory,
                                   reset_prob=reset_prob, gen=gen))
     for p in model.parameters():
         p.requires_grad_(True)

@@ -403,9 +403,12 @@ def test_demo(tmp_path, capsys):
         assert s["pdms"] == pytest.approx(five[name][6], abs=0.006)
         assert s["nc_v"] == pytest.approx(five[name][0], abs=0.006)
     assert five["expert"][2] == 100.0
-    # the tiny FIVE-VLA rows (with and without RAM) and the HTML report
-    assert "fivevla-tiny (random init" in cap.out and "fivevla-tiny+RAM" in cap.out
-    assert (out / "runs" / "fivevla-tiny+RAM" / "summary.json").exists()
+    # the tiny FIVE-VLA rows (stage 1, matched control, RAM; with their budgets), the report
+    assert "fivevla-tiny (150×16 obs)" in cap.out
+    assert "fivevla-tiny-control (150×16 + 75×4×4 obs, no memory)" in cap.out
+    assert "fivevla-tiny+RAM (150×16 + 75×4×4 obs, memory)" in cap.out
+    for run in ("fivevla-tiny", "fivevla-tiny-control", "fivevla-tiny+RAM"):
+        assert (out / "runs" / run / "summary.json").exists()
     assert (out / "report.html").stat().st_size > 10_000
 
 

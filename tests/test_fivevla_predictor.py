@@ -9,7 +9,8 @@ torch = pytest.importorskip("torch")
 from data_adapters import CanonicalDataset, write_dataset  # noqa: E402
 from data_adapters.predictions import read_predictions  # noqa: E402
 from fivevla.config import tiny_config  # noqa: E402
-from fivevla.demo import MODEL_NAME, MODEL_NAME_RAM, tiny_predictions  # noqa: E402
+from fivevla.demo import tiny_rows  # noqa: E402
+from fivevla.experiment import Budget  # noqa: E402
 from fivevla.model import FiveVLA  # noqa: E402
 from fivevla.modes import Accumulation, Bypass, Unbounded  # noqa: E402
 from fivevla.predictor import FiveVLAPredictor, PredictorConfig, bank_from_predictions  # noqa: E402
@@ -138,10 +139,16 @@ def test_model_without_ram_only_bypasses():
         FiveVLAPredictor(_model(use_ram=False), Unbounded())
 
 
-@pytest.mark.parametrize("use_ram", [False, True])
-def test_demo_tiny_predictions(data_dir, tmp_path, use_ram):
-    out = tiny_predictions(data_dir, tmp_path / "preds.parquet", use_ram=use_ram, seed=0,
-                           train_steps=6)
-    preds = read_predictions(out, expect_np=30, expect_ns=30)
-    assert preds.model == (MODEL_NAME_RAM if use_ram else MODEL_NAME)
-    assert len(preds) == 27
+def test_demo_rows_stage1_control_ram(data_dir, tmp_path):
+    budget = Budget(stage1_steps=6, stage2_steps=3)
+    rows = tiny_rows(data_dir, tmp_path, seed=0, budget=budget)
+    assert [r[0] for r in rows] == ["fivevla-tiny", "fivevla-tiny-control", "fivevla-tiny+RAM"]
+    labels = [r[1] for r in rows]
+    assert labels == ["fivevla-tiny (6×16 obs)",
+                      "fivevla-tiny-control (6×16 + 3×4×4 obs, no memory)",
+                      "fivevla-tiny+RAM (6×16 + 3×4×4 obs, memory)"]
+    got = [read_predictions(r[2], expect_np=30, expect_ns=30) for r in rows]
+    assert [p.model for p in got] == labels and all(len(p) == 27 for p in got)
+    # stage 2 changed both arms, differently
+    assert not np.allclose(got[0].speed, got[1].speed)
+    assert not np.allclose(got[1].speed, got[2].speed)

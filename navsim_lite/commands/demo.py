@@ -15,9 +15,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="generate a synthetic dataset, score the baselines, compare",
                        description="The main job on an embedded default: writes a seeded "
                                    "synthetic dataset, runs the baseline planners and a tiny "
-                                   "FIVE-VLA (random init, briefly trained on the same data; "
-                                   "with and without RAM), scores each, prints the comparison "
-                                   "table and writes an HTML report.")
+                                   "FIVE-VLA (random init, briefly trained on the same data: "
+                                   "stage 1, a matched stage-2 control without memory, and "
+                                   "stage 2 with RAM, each labelled with its training budget), "
+                                   "scores each, prints the comparison table and writes an "
+                                   "HTML report (docs/fivevla.md).")
     p.add_argument("--out", default="navsim_lite_demo", help="output directory "
                                                             "(default: %(default)s)")
     p.add_argument("--repeats", type=int, default=2, help="clips per scenario (default: 2)")
@@ -47,21 +49,19 @@ def run(args: argparse.Namespace) -> int:
         runs.append(out / "runs" / name)
         print(f"  {name}: {rows} observations, {res.summary['n_scored']} scored → "
               f"{out / 'runs' / name}")
-    for name, use_ram in (("fivevla-tiny", False), ("fivevla-tiny+RAM", True)):
-        if args.no_model:
-            break
+    if not args.no_model:
         try:
-            from fivevla.demo import tiny_predictions  # lazy: the only torch import
+            from fivevla.demo import tiny_rows  # lazy: the only torch import
         except ImportError as exc:
             print(f"  FIVE-VLA rows skipped: {exc} (install the 'model' extra)")
-            break
-        preds = out / "preds" / f"{name}.parquet"
-        tiny_predictions(data, preds, use_ram=use_ram, seed=args.seed)
-        res = score(preds, data, out / "runs" / name, engine=args.engine, command=args.argv)
-        summaries.append((f"{name} (random init, briefly trained)", res.summary))
-        runs.append(out / "runs" / name)
-        print(f"  {name}: {res.summary['n_observations']} observations, "
-              f"{res.summary['n_scored']} scored → {out / 'runs' / name}")
+        else:
+            for name, label, preds in tiny_rows(data, out / "preds", seed=args.seed):
+                res = score(preds, data, out / "runs" / name, engine=args.engine,
+                            command=args.argv)
+                summaries.append((label, res.summary))
+                runs.append(out / "runs" / name)
+                print(f"  {name}: {res.summary['n_observations']} observations, "
+                      f"{res.summary['n_scored']} scored → {out / 'runs' / name}")
     print()
     print(result_tables(runs, [name for name, _ in summaries]))
     if not args.no_report:
