@@ -24,9 +24,10 @@ class RAMConfig:
 
 @dataclass(frozen=True)
 class VisionConfig:
-    """A stride-64 convolutional image encoder (FastViTHD layout): a stride-4 stem, then four
-    stride-2 stages; the last feature map is expanded to ``out_dim`` channels and flattened to
-    ``(H/64)·(W/64)`` tokens. ``image_hw`` is (height, width) in pixels."""
+    """A convolutional image encoder (FastViTHD layout at the default stride 64): a stride-4
+    stem, then four stages (stride 2 each at stride 64; fewer downsample for stride 8/16/32);
+    the last feature map is expanded to ``out_dim`` channels and flattened to
+    ``(H/stride)·(W/stride)`` tokens. ``image_hw`` is (height, width) in pixels."""
 
     image_hw: tuple[int, int] = (448, 896)
     stage_dims: tuple[int, ...] = (96, 192, 384, 768, 1536)

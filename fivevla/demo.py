@@ -30,6 +30,7 @@ from .experiment import (
     train_arms,
     write_predictions,
 )
+from .raster import RasterConfig
 
 RUN_NAMES = {"stage1": "fivevla-tiny", "control": "fivevla-tiny-control",
              "ram": "fivevla-tiny+RAM"}
@@ -39,7 +40,7 @@ ARM_TITLES = {"stage1": "stage 1", "control": "matched control", "ram": "RAM"}
 def model_name(arm: str, budget: Budget, history_s: float = 0.0) -> str:
     """The row label, e.g. ``fivevla-tiny+RAM (150×16 + 75×4×4 obs, memory)``; the history
     ablation is named (``+history 2s``)."""
-    hist = f"+history {history_s:g}s" if history_s > 0 else ""
+    hist = RasterConfig(history_s=history_s).label
     return f"{RUN_NAMES[arm]}{hist} ({budget.label(arm)})"
 
 

@@ -9,7 +9,7 @@ torch = pytest.importorskip("torch")
 from data_adapters import CanonicalDataset, write_dataset  # noqa: E402
 from data_adapters.predictions import read_predictions  # noqa: E402
 from fivevla.config import tiny_config  # noqa: E402
-from fivevla.demo import tiny_rows  # noqa: E402
+from fivevla.demo import model_name, tiny_rows  # noqa: E402
 from fivevla.experiment import Budget  # noqa: E402
 from fivevla.model import FiveVLA  # noqa: E402
 from fivevla.modes import Accumulation, Bypass, Unbounded  # noqa: E402
@@ -147,6 +147,9 @@ def test_demo_rows_stage1_control_ram(data_dir, tmp_path):
     assert labels == ["fivevla-tiny (6×16 obs)",
                       "fivevla-tiny-control (6×16 + 3×4×4 obs, no memory)",
                       "fivevla-tiny+RAM (6×16 + 3×4×4 obs, memory)"]
+    # the history ablation is named in the label
+    assert model_name("ram", budget, 2.0) == ("fivevla-tiny+RAM+history 2s "
+                                              "(6×16 + 3×4×4 obs, memory)")
     got = [read_predictions(r[2], expect_np=30, expect_ns=30) for r in rows]
     assert [p.model for p in got] == labels and all(len(p) == 27 for p in got)
     # stage 2 changed both arms, differently
