@@ -5,9 +5,22 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 
+import numpy as np
+
 PROTOCOL_NAME = "navsim-lite adapted PDMS (FIVE-VLA NAVSIM-style, non-reactive)"
+
+# Bounds of the model output that can be scored (docs/protocol.md, "Predictions"). The rollout
+# costs Ns × substeps steps per observation and the box grid grows with Ns, so an absurd horizon
+# (Ns = 20,000) is refused instead of running for minutes. ``data_adapters.predictions`` holds
+# the same numbers (it imports nothing of ours); a test keeps the two equal.
+MAX_NUM_SPEED = 600  # Ns
+MAX_HORIZON_S = 60.0  # Ns·Δ
+MAX_NUM_PATH = 1000  # Np
+SPEED_DT_RANGE_S = (0.01, 1.0)  # Δ
+PATH_SPACING_RANGE_M = (0.01, 10.0)
 
 
 @dataclass(frozen=True)
@@ -31,8 +44,14 @@ class ProtocolConfig:
     max_decel_mps2: float | None = None
     max_steer_rad: float | None = None
     # A.4 boxes
-    max_track_gap_s: float = 0.5
+    max_track_gap_s: float | None = None  # None: adaptive per clip (see track_gap_limit_us)
+    track_gap_min_s: float = 0.5  # adaptive limit g = max(min, factor × median interval)
+    track_gap_factor: float = 1.5
     stopped_speed_mps: float = 0.005
+    # A.4 ego self-detections removed before scoring
+    self_detection_min_obs: int = 3
+    self_detection_radius_m: float = 1.0
+    self_detection_share: float = 0.5  # removed when strictly more than this share is close
     # A.5 metrics
     ttc_offsets_s: tuple[float, ...] = (0.0, 0.3, 0.6, 0.9)
     ttc_min_speed_mps: float = 0.005
@@ -59,6 +78,31 @@ class ProtocolConfig:
         for name in ("num_speed", "substeps", "integral_window"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
+        if self.max_track_gap_s is not None and not 0 < self.max_track_gap_s < math.inf:
+            raise ValueError(f"max_track_gap_s must be > 0 (or None), got {self.max_track_gap_s}")
+        for name in ("track_gap_min_s", "track_gap_factor"):
+            if not 0 < getattr(self, name) < math.inf:
+                raise ValueError(f"{name} must be a positive finite number, got "
+                                 f"{getattr(self, name)}")
+        self._check_horizon()
+
+    def _check_horizon(self) -> None:
+        """The bounds of the scored horizon (module constants above)."""
+        lo, hi = SPEED_DT_RANGE_S
+        if not lo <= self.speed_dt_s <= hi:
+            raise ValueError(f"speed_dt_s (Δ) must lie in [{lo}, {hi}] s, got {self.speed_dt_s}")
+        if self.num_speed > MAX_NUM_SPEED:
+            raise ValueError(f"num_speed (Ns) must be <= {MAX_NUM_SPEED}, got {self.num_speed}")
+        if self.num_speed * self.dt_us > round(MAX_HORIZON_S * 1e6):
+            raise ValueError(f"the horizon Ns·Δ must be <= {MAX_HORIZON_S:g} s, got "
+                             f"{self.num_speed} × {self.speed_dt_s} s")
+        if not 0 <= self.num_path <= MAX_NUM_PATH:
+            raise ValueError(f"num_path (Np) must lie in [0, {MAX_NUM_PATH}], got "
+                             f"{self.num_path}")
+        lo, hi = PATH_SPACING_RANGE_M
+        if not lo <= self.path_spacing_m <= hi:
+            raise ValueError(f"path_spacing_m must lie in [{lo}, {hi}] m, got "
+                             f"{self.path_spacing_m}")
 
     @property
     def horizon_s(self) -> float:
@@ -67,6 +111,19 @@ class ProtocolConfig:
     @property
     def dt_us(self) -> int:
         return int(round(self.speed_dt_s * 1e6))
+
+    def track_gap_limit_us(self, intervals_us) -> float:
+        """Gap limit (µs) of a clip whose same-track observation intervals are
+        ``intervals_us``: the explicit ``max_track_gap_s`` when set, else
+        max(track_gap_min_s, track_gap_factor × median interval) (the minimum when no track
+        has two observations). A float: compared as ``interval > limit``."""
+        if self.max_track_gap_s is not None:
+            return float(round(self.max_track_gap_s * 1e6))
+        floor = float(round(self.track_gap_min_s * 1e6))
+        if len(intervals_us) == 0:
+            return floor
+        median = float(np.median(np.asarray(intervals_us, dtype=np.float64)))
+        return max(floor, self.track_gap_factor * median)
 
     @property
     def ttc_offsets_us(self) -> tuple[int, ...]:

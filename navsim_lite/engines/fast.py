@@ -18,7 +18,7 @@ from metrics.comfort import CHECKS, comfort_channels
 from metrics.config import ProtocolConfig
 from metrics.geometry import boxes_intersect, wrap_angle
 from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
-from metrics.types import Boxes, Rollout
+from metrics.types import ROLLOUT_NOT_FINITE, Boxes, Rollout, rollout_states_finite
 
 from ..results import SCORES_SCHEMA, failure_row
 from ..scene import (
@@ -31,6 +31,7 @@ from ..scene import (
     box_time_offsets,
     clip_tracks,
     sample_speeds,
+    track_gap_limit_us,
     vehicle_skip_reason,
 )
 from ..timing import StageTimer
@@ -149,7 +150,8 @@ class FastEngine:
         L = np.concatenate([np.full(n, r[3].wheelbase) for r, n in zip(requests, sizes)])
         lr = np.concatenate([np.full(n, r[3].rear_axle_to_bbox_center)
                              for r, n in zip(requests, sizes)])
-        roll = self._rollout(path, speed, v0, L, lr)
+        with np.errstate(over="ignore", invalid="ignore"):  # absurd inputs: see _void_rollouts
+            roll = self._rollout(path, speed, v0, L, lr)
         bounds = np.cumsum([0] + sizes)
         tm.lap("rollout")
         return [tuple(a[lo:hi] for a in roll) for lo, hi in zip(bounds[:-1], bounds[1:])]
@@ -189,6 +191,9 @@ class FastEngine:
         # Rollout (batched across clips by score_clips) ------------------------------------------
         roll = yield (path, speed, v0, veh)
         tm.start()
+        finite = rollout_states_finite(*roll)
+        if not finite.all():  # scored as unavailable below; zeros keep the batch arithmetic quiet
+            roll = tuple(np.where(finite[:, None], a, 0.0) for a in roll)
         rear_x, rear_y, yaw, cg_x, cg_y, v = roll
 
         # ADE/FDE --------------------------------------------------------------------------
@@ -247,10 +252,14 @@ class FastEngine:
         cols["ttc"][rows] = ttc
         tm.lap("collision+TTC")
 
+        if not finite.all():
+            nc, ep, ttc, c_val = _void_rollouts(cols, rows, ~finite, nc, ep, ttc, c_val)
+
         # PDMS ---------------------------------------------------------------------------------
         p = combine_pdms_arrays(nc, ep, ttc, c_val, cfg)
         cols["pdms"][rows] = p
-        cols["pdms_reason"][rows] = np.where(np.isnan(p), NO_ADDITIVE, None)
+        cols["pdms_reason"][rows] = np.where(~finite, ROLLOUT_NOT_FINITE,
+                                             np.where(np.isnan(p), NO_ADDITIVE, None))
 
         # Failure details: per failing observation, from the batch arrays -------------------------
         fail = (nc == 0.0) | (ttc == 0.0) | (c_val == 0.0)
@@ -480,8 +489,7 @@ class FastEngine:
         offsets = box_time_offsets(cfg)
         m, M = len(t0), len(offsets)
         uniq, inv = np.unique(t0[:, None] + offsets[None, :], return_inverse=True)
-        gap_us = int(round(cfg.max_track_gap_s * 1e6))
-        W = _tracks_at(tracks, uniq, gap_us)
+        W = _tracks_at(tracks, uniq, track_gap_limit_us(tracks, cfg))
         W["inv"] = inv.reshape(m, M)
         W["t_us"] = offsets
         W["track_id"] = np.array([t.track_id for t in tracks], dtype=object)
@@ -698,7 +706,7 @@ def _project(ref: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
     return s[r, k] + u[r, k] * seg[r, k]
 
 
-def _tracks_at(tracks, q: np.ndarray, gap_us: int) -> dict[str, np.ndarray]:
+def _tracks_at(tracks, q: np.ndarray, gap_us: float) -> dict[str, np.ndarray]:
     """Vectorised ``scene.track_state`` of every track at sorted times ``q`` (world frame):
     arrays (U, N). One search over all tracks: each row is keyed by (track, time)."""
     U, N = len(q), len(tracks)
@@ -707,7 +715,8 @@ def _tracks_at(tracks, q: np.ndarray, gap_us: int) -> dict[str, np.ndarray]:
     if N == 0:
         return W
     cat = lambda name: np.concatenate([getattr(tr, name) for tr in tracks])  # noqa: E731
-    T, X, Y, YAW, LEN, WID = (cat(k) for k in ("t_us", "x", "y", "yaw", "length", "width"))
+    T, X, Y, YAW, LEN, WID, VX, VY = (cat(k) for k in ("t_us", "x", "y", "yaw", "length",
+                                                       "width", "vx", "vy"))
     cnt = np.array([len(tr.t_us) for tr in tracks], dtype=np.int64)
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
     t_min = int(T.min())
@@ -724,10 +733,17 @@ def _tracks_at(tracks, q: np.ndarray, gap_us: int) -> dict[str, np.ndarray]:
     inside = (j >= 0) & ~((j == n_ - 1) & (qq > T[gc]))
     exact = inside & (qq == T[gc])
     ga = start[None, :] + np.clip(np.minimum(jc, n_ - 2), 0, None)
+    gb = start[None, :] + np.minimum(ga - start[None, :] + 1, n_ - 1)  # = ga for 1-row tracks
     g1 = start[None, :] + np.minimum(jc + 1, n_ - 1)
     with np.errstate(invalid="ignore", divide="ignore"):  # unused where a track has 1 row
-        speed = np.hypot(X[ga + 1] - X[ga], Y[ga + 1] - Y[ga]) / ((T[ga + 1] - T[ga]) * 1e-6)
-        speed = np.where(n_ == 1, 0.0, speed)
+        pos_speed = np.hypot(X[gb] - X[ga], Y[gb] - Y[ga]) / ((T[gb] - T[ga]) * 1e-6)
+        wv = (qq - T[ga]) / (T[gb] - T[ga])
+        vel_speed = np.hypot(VX[ga] + wv * (VX[gb] - VX[ga]), VY[ga] + wv * (VY[gb] - VY[ga]))
+        has_v = np.isfinite(VX[ga]) & np.isfinite(VY[ga]) & np.isfinite(VX[gb]) \
+            & np.isfinite(VY[gb])
+        speed = np.where(has_v, vel_speed, pos_speed)
+        single = np.hypot(VX[ga], VY[ga])
+        speed = np.where(n_ == 1, np.where(np.isfinite(single), single, 0.0), speed)
         between = inside & ~exact & ((T[g1] - T[gc]) <= gap_us)
         w = (qq - T[gc]) / (T[g1] - T[gc])
         ix = X[gc] + w * (X[g1] - X[gc])
@@ -743,6 +759,28 @@ def _tracks_at(tracks, q: np.ndarray, gap_us: int) -> dict[str, np.ndarray]:
     W["width"] = np.where(exact, WID[gc], np.where(between, WID[near], np.nan))
     W["speed"] = np.where(keep, speed, np.nan)
     return W
+
+
+# Every column computed from the rollout: null, with the reason, when a rollout is not finite.
+_ROLLOUT_FACTS = tuple(n for n in SCORES_SCHEMA.names if n.startswith(
+    ("nc_contact_", "nc_fault_", "n_excluded_", "ttc_", "comfort_", "ep_"))
+    and not n.endswith("_reason"))
+
+
+def _void_rollouts(cols: dict, rows: np.ndarray, bad: np.ndarray, nc, ep, ttc, c_val):
+    """NC, TTC, EP, C unavailable (``rollout not finite``) for the observations ``bad`` (a mask
+    over ``rows``), with their diagnostics null; returns the four value arrays."""
+    r = rows[bad]
+    for name in _ROLLOUT_FACTS:
+        a = cols[name]
+        a[r] = -1 if name in _INT_COLS else (None if a.dtype == object else np.nan)
+    out = []
+    for name, val in (("nc", nc), ("ep", ep), ("ttc", ttc), ("comfort", c_val)):
+        val = np.where(bad, np.nan, val)
+        cols[name][rows] = val
+        cols[f"{name}_reason"][r] = ROLLOUT_NOT_FINITE
+        out.append(val)
+    return out
 
 
 def _as_slice(rows: list[int]):
