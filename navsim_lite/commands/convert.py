@@ -35,11 +35,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="reader option, repeatable (MCAP: pose_topic, state_topic, tf_topic, "
                         "obstacles_topic, world_frame, rig_frame, allow_truncated, vehicle, "
                         "clip_defaults; Physical AI AV: egomotion, labels, velocity_frame, "
-                        "split; Argoverse 2: vehicle=L,W,WB,LR). Values are JSON when they "
-                        "parse.")
+                        "split, splits, clips, include_invalid, strict; Argoverse 2: "
+                        "vehicle=L,W,WB,LR). Values are JSON when they parse.")
     p.add_argument("--strict", action="store_true",
                    help="Argoverse 2: a log missing a file is an error (default: skipped, "
-                        "with the reason)")
+                        "with the reason); Physical AI AV: a label row that cannot be used is "
+                        "an error (default: dropped and counted per clip)")
     p.add_argument("--mcap-encoding", choices=("json", "protobuf"), default="json",
                    help="--to mcap: message encoding (default json)")
     p.add_argument("--box-frame", choices=("world", "rig"), default="world",
