@@ -24,6 +24,14 @@ PATH_SPACING_KEY = b"navsim_lite.path_spacing_m"
 DEFAULT_SPEED_DT_S = 0.1
 DEFAULT_PATH_SPACING_M = 1.0
 _LISTS = ("path_x", "path_y", "speed_x", "speed_y")
+# What can be scored (docs/protocol.md, "Predictions"); the same bounds as metrics.config, which
+# this layer does not import (a test keeps them equal).
+MAX_WAYPOINT_ABS_M = 1e5  # an ego-frame waypoint 100 km away is not a trajectory
+MAX_NUM_SPEED = 600  # Ns
+MAX_HORIZON_S = 60.0  # Ns·Δ
+MAX_NUM_PATH = 1000  # Np
+SPEED_DT_RANGE_S = (0.01, 1.0)  # Δ
+PATH_SPACING_RANGE_M = (0.01, 10.0)
 ROW_GROUP_ROWS = 4_096  # unit of on-demand waypoint reads (≈ 4 MB of waypoints)
 
 
@@ -46,6 +54,7 @@ class Predictions:
     file: str
     _groups: np.ndarray = field(repr=False, default=None)  # first row of each row group
     _cache: dict = field(repr=False, default_factory=dict)
+    identity: tuple | None = None  # (size, mtime_ns, inode) of the file when it was read
 
     def __len__(self) -> int:
         return int(self.t0_us.shape[0])
@@ -67,11 +76,25 @@ class Predictions:
         if g not in self._cache:
             if len(self._cache) >= 2:  # sequential access needs one group; keep one spare
                 self._cache.pop(next(iter(self._cache)))
-            tbl = pq.ParquetFile(self.file).read_row_group(g, columns=list(_LISTS))
+            self.check_unchanged()
+            try:
+                tbl = pq.ParquetFile(self.file).read_row_group(g, columns=list(_LISTS))
+            except (OSError, pa.ArrowException) as exc:
+                raise InputError(f"not a readable Parquet file ({exc})", file=self.file) \
+                    from None
             a = {n: _fixed_list(tbl.column(n), n, self.file) for n in _LISTS}
             self._cache[g] = (np.stack([a["path_x"], a["path_y"]], -1),
                               np.stack([a["speed_x"], a["speed_y"]], -1))
         return self._cache[g]
+
+    def check_unchanged(self) -> None:
+        """Raise :class:`InputError` when the file is no longer the one that was validated
+        (size, modification time or inode differ): waypoints are read back on demand, and
+        they must come from the file whose keys were read and whose hash was taken."""
+        if self.identity is not None and _identity(self.file) != self.identity:
+            raise InputError("predictions file changed during the run (size, modification "
+                             "time or inode differ from when it was validated); rerun once it "
+                             "is final", file=self.file)
 
     @property
     def path(self) -> np.ndarray:
@@ -130,16 +153,46 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
 
     Raises :class:`InputError` naming file, row and field for: a missing file or column, an empty
     file, a null key, duplicate ``(clip_id, t0_us)`` keys, list lengths that differ between rows
-    (or from ``expect_np``/``expect_ns``), and non-finite waypoint values."""
+    (or from ``expect_np``/``expect_ns``), non-finite waypoint values or values farther than
+    ``MAX_WAYPOINT_ABS_M`` from the ego, a horizon or Δ or path spacing outside the scored
+    bounds (``MAX_NUM_SPEED``, ``MAX_HORIZON_S``, ``MAX_NUM_PATH``, ``SPEED_DT_RANGE_S``,
+    ``PATH_SPACING_RANGE_M``)."""
     path = Path(path)
     f = str(path)
-    if not path.exists():
-        raise InputError("predictions file does not exist", file=f)
+    if not path.is_file():
+        raise InputError("predictions file does not exist" if not path.exists() else
+                         "predictions path is not a file", file=f)
+    ident = _identity(f)
     try:
         pf = pq.ParquetFile(str(path))
     except Exception as exc:  # pyarrow raises several types for a corrupt file
         raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
+    try:
+        preds = _read(pf, f, expect_np, expect_ns)
+    except (OSError, pa.ArrowException) as exc:  # a corrupt page (e.g. "Corrupt snappy")
+        raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
+    if _identity(f) != ident:
+        raise InputError("predictions file changed while it was being read", file=f)
+    preds.identity = ident
+    return preds
+
+
+def _identity(f: str) -> tuple:
+    try:
+        st = os.stat(f)
+    except FileNotFoundError:
+        raise InputError("predictions file disappeared during the run", file=f) from None
+    return (st.st_size, st.st_mtime_ns, st.st_ino)
+
+
+def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
+          expect_ns: int | None) -> Predictions:
     names = pf.schema_arrow.names
+    seen = set()
+    for col in names:
+        if col in seen:
+            raise InputError(f"column '{col}' appears twice", file=f, field=col)
+        seen.add(col)
     for col in ("clip_id", "t0_us") + _LISTS:
         if col not in names:
             raise InputError(f"missing required column '{col}'", file=f, field=col)
@@ -147,8 +200,9 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
     if n_rows == 0:
         raise InputError("predictions file has no rows (a run over zero observations)", file=f)
     meta = pf.schema_arrow.metadata or {}
-    dt = _meta_float(meta, SPEED_DT_KEY, DEFAULT_SPEED_DT_S, f)
-    spacing = _meta_float(meta, PATH_SPACING_KEY, DEFAULT_PATH_SPACING_M, f)
+    dt = _meta_float(meta, SPEED_DT_KEY, DEFAULT_SPEED_DT_S, f, SPEED_DT_RANGE_S, "s")
+    spacing = _meta_float(meta, PATH_SPACING_KEY, DEFAULT_PATH_SPACING_M, f,
+                          PATH_SPACING_RANGE_M, "m")
     keys_cols = ["clip_id", "t0_us"] + (["model"] if "model" in names else [])
     table = pf.read(columns=keys_cols)
 
@@ -203,14 +257,53 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
                              field=name)
     if ns == 0:
         raise InputError("speed waypoint lists are empty", file=f, row=0, field="speed_x")
-    model = None
-    if "model" in names:
-        models = set(table.column("model").to_pylist())
-        model = ",".join(sorted(str(m) for m in models if m is not None)) or None
+    if ns > MAX_NUM_SPEED:
+        raise InputError(f"speed waypoint lists have length {ns}; at most {MAX_NUM_SPEED} can "
+                         "be scored (docs/protocol.md, Predictions)", file=f, row=0,
+                         field="speed_x")
+    if ns * round(dt * 1e6) > round(MAX_HORIZON_S * 1e6):
+        raise InputError(f"horizon Ns·Δ = {ns} × {dt} s exceeds {MAX_HORIZON_S:g} s "
+                         "(docs/protocol.md, Predictions)", file=f, row=0, field="speed_x")
+    if np_ > MAX_NUM_PATH:
+        raise InputError(f"path waypoint lists have length {np_}; at most {MAX_NUM_PATH} can "
+                         "be scored (docs/protocol.md, Predictions)", file=f, row=0,
+                         field="path_x")
+    if np_ == 0:
+        raise InputError("path waypoint lists are empty (Np = 0)", file=f, row=0,
+                         field="path_x")
+    model = _model(table, f) if "model" in names else None
     return Predictions(clip_id, t0, np_, ns, model, dt, spacing, f, _groups=groups)
 
 
-def _meta_float(meta: dict, key: bytes, default: float, f: str) -> float:
+def _model(table: pa.Table, f: str) -> str | None:
+    """The one model name of the file (docs/outputs.md: one model per predictions file). A
+    non-string column, or two different names, is an error; nulls mean "unnamed" only when
+    every row is null."""
+    col = table.column("model")
+    if pa.types.is_dictionary(col.type):
+        col = col.cast(col.type.value_type)
+    if not (pa.types.is_string(col.type) or pa.types.is_large_string(col.type)
+            or pa.types.is_null(col.type)):
+        raise InputError(f"model must be a string column, got {col.type}", file=f,
+                         field="model")
+    if col.null_count == len(col):
+        return None
+    if col.null_count:
+        raise InputError("model is null on some rows and set on others (one model per "
+                         "predictions file, docs/outputs.md)", file=f,
+                         row=pc.index(pc.is_null(col), True).as_py(), field="model")
+    first = col[0].as_py()
+    other = pc.not_equal(col, first)
+    if pc.any(other).as_py():
+        i = pc.index(other, True).as_py()
+        raise InputError(f"two models in one predictions file ('{first}' on row 0, "
+                         f"'{col[i].as_py()}' here): score each model's file separately "
+                         f"(docs/outputs.md)", file=f, row=i, field="model")
+    return first
+
+
+def _meta_float(meta: dict, key: bytes, default: float, f: str, bounds: tuple[float, float],
+                unit: str) -> float:
     if key not in meta:
         return default
     try:
@@ -218,8 +311,10 @@ def _meta_float(meta: dict, key: bytes, default: float, f: str) -> float:
     except ValueError:
         raise InputError(f"metadata {key.decode()} is not a number: {meta[key]!r}",
                          file=f) from None
-    if not (np.isfinite(v) and v > 0):
-        raise InputError(f"metadata {key.decode()} must be positive, got {v}", file=f)
+    lo, hi = bounds
+    if not lo <= v <= hi:  # NaN fails too
+        raise InputError(f"metadata {key.decode()} must lie in [{lo}, {hi}] {unit}, got {v!r} "
+                         "(docs/protocol.md, Predictions)", file=f)
     return v
 
 
@@ -253,4 +348,10 @@ def _fixed_list(col: pa.ChunkedArray, name: str, f: str) -> np.ndarray:
         r, i = bad[0]
         raise InputError(f"non-finite waypoint value {out[r, i]} at index {i}", file=f,
                          row=int(r), field=name)
+    bad = np.argwhere(np.abs(out) > MAX_WAYPOINT_ABS_M)
+    if bad.size:
+        r, i = bad[0]
+        raise InputError(f"waypoint value {out[r, i]!r} at index {i} is more than "
+                         f"{MAX_WAYPOINT_ABS_M:g} m from the ego: not an ego-frame trajectory",
+                         file=f, row=int(r), field=name)
     return out

@@ -43,6 +43,14 @@ def detect_format(path: str | os.PathLike) -> str:
         return "av2"
     if next(p.rglob("*.mcap"), None) is not None:
         return "mcap"
+    loose = next((f for pat in ("*.egomotion*.parquet", "*/*.egomotion*.parquet",
+                                "*.obstacle.offline.parquet", "*/*.obstacle.offline.parquet")
+                  for f in p.glob(pat)), None)
+    if loose is not None:
+        raise InputError("this looks like per-clip Physical AI AV files (e.g. "
+                         f"{loose.name}; unpacked clips or NVIDIA's NCore per-clip layout), "
+                         "which are not read: point at the root of the repository copy, with "
+                         "clip_index.parquet and the chunk zips (docs/adapters.md)", file=str(p))
     raise InputError("cannot tell the data format of this directory: no clips.parquet "
                      "(canonical), clip_index.parquet (Physical AI AV), *.mcap files or "
                      "Argoverse 2 logs (<split>/<log_id>/city_SE3_egovehicle.feather)",
@@ -54,6 +62,7 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto", **options: Any):
     ``canonical``, ``mcap`` or ``physical-ai-av`` (alias ``pai``). ``options`` go to the
     format's reader (see McapDataset / PhysicalAIAVDataset); options of another format, or any
     option for a canonical dataset, raise TypeError."""
+    options = {k: parse_bool(k, v) if k in BOOL_OPTIONS else v for k, v in options.items()}
     name = _ALIASES.get(fmt, fmt)
     if name == "auto":
         name = detect_format(path)
@@ -73,6 +82,25 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto", **options: Any):
     raise ValueError(f"unknown data format {fmt!r} (choose auto, {', '.join(FORMATS)})")
 
 
+# Reader options that are booleans (any reader); parsed strictly by :func:`parse_bool`.
+BOOL_OPTIONS = ("allow_truncated", "labels", "strict")
+_TRUE = ("true", "1", "yes")
+_FALSE = ("false", "0", "no")
+
+
+def parse_bool(key: str, value: Any) -> bool:
+    """A boolean option: ``True``/``False``, 1/0, or (any case) true/false, 1/0, yes/no; anything
+    else is an :class:`InputError` (``"False"`` must never turn an option on)."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int) and value in (0, 1):
+        return bool(value)
+    if isinstance(value, str) and value.strip().lower() in _TRUE + _FALSE:
+        return value.strip().lower() in _TRUE
+    raise InputError(f"reader option {key}={value!r} is not a boolean (use true/false, 1/0 or "
+                     f"yes/no)", field="--option")
+
+
 def parse_options(pairs: list[str] | None) -> dict[str, Any]:
     """``["key=value", ...]`` from the command line → reader options. Values are read as JSON
     when they parse (numbers, true/false, objects such as ``vehicle={"length": 4.8, ...}``),
@@ -88,5 +116,7 @@ def parse_options(pairs: list[str] | None) -> dict[str, Any]:
             val = json.loads(raw)
         except ValueError:
             val = raw
-        out[key.strip()] = val
+        key = key.strip()
+        out[key] = parse_bool(key, raw if isinstance(val, str) else val) \
+            if key in BOOL_OPTIONS else val
     return out

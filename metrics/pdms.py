@@ -13,7 +13,7 @@ from .comfort import comfort
 from .config import DEFAULT, ProtocolConfig
 from .progress import ego_progress
 from .ttc import time_to_collision
-from .types import Boxes, MetricResult, Rollout
+from .types import ROLLOUT_NOT_FINITE, Boxes, MetricResult, Rollout
 
 NO_ADDITIVE = "no additive component (EP, TTC, C) available"
 
@@ -61,7 +61,11 @@ def pdms(rollout: Rollout, boxes: Boxes, reference_xy: np.ndarray | None = None,
     """Score one rollout against boxes already aligned to it (the one-call entry point).
 
     ``reference_xy`` is the recorded expert rear-axle path over [t0, t0+H] in the ego frame for
-    EP (None makes EP unavailable with ``reference_reason``)."""
+    EP (None makes EP unavailable with ``reference_reason``). A rollout with any non-finite
+    state makes all five unavailable with the reason ``rollout not finite``."""
+    if not rollout.finite:
+        u = MetricResult.unavailable(ROLLOUT_NOT_FINITE)
+        return PDMSResult(u, u, u, u, u)
     nc = no_at_fault_collision(rollout, boxes, config)
     ttc = time_to_collision(rollout, boxes, config)
     ep = ego_progress(rollout, reference_xy, config, reason=reference_reason)
@@ -91,6 +95,8 @@ def aggregate(columns: Mapping[str, np.ndarray]) -> tuple[dict[str, float | None
         counts[name] = int(ok.sum())
         # math.fsum: order-independent, exactly rounded sum (same bytes for any shard split)
         mean = None if not ok.any() else _exact_mean(v[ok])
+        if mean is not None and not math.isfinite(mean):
+            mean = None  # an infinite value among the valid ones: no honest mean
         figures[name] = None if mean is None else (100.0 * mean if name in SCALED else mean)
     for name, src in (("nc_v", "nc"), ("ttc_v", "ttc")):
         if src in counts:
@@ -103,4 +109,17 @@ def aggregate(columns: Mapping[str, np.ndarray]) -> tuple[dict[str, float | None
 
 
 def _exact_mean(v: np.ndarray) -> float:
-    return math.fsum(v.tolist()) / v.shape[0]
+    """Mean of finite float64 values: ``fsum(v) / n`` (exactly rounded sum, order-independent).
+    When that sum overflows (finite values near the float64 limit), ``fsum(v / n)`` instead,
+    which cannot overflow for finite inputs; also order-independent. NaN when a value is
+    infinite (the caller reports it as unavailable)."""
+    n = v.shape[0]
+    try:
+        s = math.fsum(v.tolist())
+    except (OverflowError, ValueError):  # intermediate overflow, or inf + -inf
+        s = math.inf
+    if math.isfinite(s):
+        return s / n
+    if not np.isfinite(v).all():
+        return math.nan
+    return math.fsum((v / n).tolist())

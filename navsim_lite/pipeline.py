@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 import traceback
 from collections import Counter
@@ -27,11 +26,13 @@ from data_adapters.predictions import Predictions, read_predictions
 from metrics.config import DEFAULT, PROTOCOL_NAME, ProtocolConfig
 from metrics.pdms import aggregate
 
-from . import __version__
+from . import __version__, inputs
 from .backends import Backend, get_backend
 from .engines import get_engine
 from .engines.columns import skipped_table
 from .errors import RunError
+from .obslist import ObservationList, _runs, read_observations  # noqa: F401 (re-exported)
+from .outlock import OutLock
 from .parts import (
     RUN_META,
     Collected,
@@ -41,18 +42,28 @@ from .parts import (
     file_sha256,
     part_is_done,
     plan_parts,
+    read_part_meta,
     run_key_id,
     shard_tag,
     write_json_atomic,
     write_manifest,
     write_part,
 )
-from .results import FAILURES_SCHEMA, METRIC_COLUMNS, REASON_COLUMNS, SCORES_SCHEMA
+from .results import (
+    FAILURES_SCHEMA,
+    METRIC_COLUMNS,
+    REASON_COLUMNS,
+    SCORES_SCHEMA,
+    SELF_DETECTIONS_COLUMN,
+)
+from .selfdetect import count_removed, remove_self_detections, removed_by_clip, set_removed_column
 
 __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
 
 MISSING_REASON = "no prediction"  # skip_reason of a listed observation without a prediction
+# why a summary figure with valid values is null (docs/outputs.md)
+NON_FINITE_REASON = "an infinite value among the valid rows: the mean is not a finite number"
 DEFAULT_PART_OBS = 1000  # observations per part (whole clips; a clip is never split); the fast
 # engine batches a part's clips, and 1,000 is where the batching stops paying (~15 % over 500)
 
@@ -66,6 +77,9 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto", options: dict | Non
         return _open(path, fmt, **(options or {}))
     except InputError:
         raise
+    except (OSError, pa.ArrowException) as exc:  # a corrupt or unreadable file
+        raise InputError(f"unreadable dataset ({type(exc).__name__}: {exc})",
+                         file=str(getattr(exc, "filename", None) or path)) from None
     except (TypeError, ValueError) as exc:  # an option or format the reader does not know
         raise RunError(f"bad reader option or format for {path}: {exc}") from exc
 
@@ -123,63 +137,6 @@ def check_coverage(preds: Predictions, clip_ids: list[str], data_path) -> None:
                        f"{_examples(clip_ids)}")
 
 
-# Observation lists ----------------------------------------------------------------------------
-@dataclass
-class ObservationList:
-    file: str
-    sha256: str
-    keys: dict[str, np.ndarray]  # clip_id -> sorted t0_us
-    n: int
-
-
-def read_observations(path: str | os.PathLike, clip_ids: list[str],
-                      data_fingerprint: str | None = None) -> ObservationList:
-    """Read an observation list (``navsim-lite observations``: columns clip_id, t0_us)."""
-    f = str(path)
-    if not Path(path).is_file():
-        raise InputError("observation list does not exist", file=f)
-    try:
-        t = pq.read_table(f)
-    except Exception as exc:  # pyarrow raises several types for a corrupt file
-        raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
-    for col in ("clip_id", "t0_us"):
-        if col not in t.schema.names:
-            raise InputError(f"missing required column '{col}'", file=f, field=col)
-    if t.num_rows == 0:
-        raise InputError("observation list has no rows (a run over zero observations)", file=f)
-    meta = (t.schema.metadata or {}).get(b"navsim_lite.observations")
-    if meta is not None and data_fingerprint is not None:
-        fp = json.loads(meta).get("data_fingerprint")
-        if fp and fp != data_fingerprint:
-            print(f"navsim-lite: warning: {f} was listed from a dataset with another "
-                  f"fingerprint ({fp[:12]}… vs {data_fingerprint[:12]}…)", file=sys.stderr)
-    cid = np.array([str(c) for c in t.column("clip_id").to_pylist()], dtype=object)
-    t0 = t.column("t0_us").to_numpy().astype(np.int64)
-    order = np.lexsort((t0, cid.astype(str)))
-    cid, t0 = cid[order], t0[order]
-    dup = np.flatnonzero((cid[1:] == cid[:-1]) & (t0[1:] == t0[:-1]))
-    if dup.size:
-        raise InputError(f"duplicate observation (clip_id='{cid[dup[0]]}', "
-                         f"t0_us={t0[dup[0]]})", file=f, row=int(order[dup[0] + 1]),
-                         field="t0_us")
-    known = set(clip_ids)
-    keys: dict[str, np.ndarray] = {}
-    for a, b in _runs(cid):
-        c = str(cid[a])
-        if c not in known:
-            raise InputError(f"clip_id '{c}' is not in the dataset", file=f, row=int(order[a]),
-                             field="clip_id")
-        keys[c] = t0[a:b]
-    return ObservationList(f, file_sha256(path), keys, int(t0.size))
-
-
-def _runs(sorted_ids: np.ndarray):
-    if sorted_ids.size == 0:
-        return []
-    b = np.flatnonzero(np.concatenate([[True], sorted_ids[1:] != sorted_ids[:-1], [True]]))
-    return list(zip(b[:-1].tolist(), b[1:].tolist()))
-
-
 # Worker side ----------------------------------------------------------------------------------
 @dataclass
 class ClipWork:
@@ -207,8 +164,10 @@ def init_worker(engine: str, config: ProtocolConfig, data: tuple | None = None) 
     reader options); each worker reads the clips of its own parts, so reading scales with the
     workers instead of being one coordinator's serial pass."""
     _WORKER["engine"] = get_engine(engine, config)
+    _WORKER["config"] = config
     if data is not None:
-        _WORKER["data"] = open_dataset(*data)
+        _WORKER["data"] = open_dataset(*data[:3])
+        _WORKER["pins"] = data[3] if len(data) > 3 else None
 
 
 def score_part(task: PartTask) -> dict:
@@ -223,7 +182,14 @@ def score_part(task: PartTask) -> dict:
         t_read = time.perf_counter()
         clips = {c.clip_id: c for c in _WORKER["data"].iter_clips(
             clip_ids=[w.clip_id for w in task.clips])}
+        pins = _WORKER.get("pins")
+        if pins:  # the clips must come from the files the coordinator hashed
+            inputs.check_snapshot(pins, "during the run")
         read_s = time.perf_counter() - t_read
+        # ego self-detections leave every clip here, before any engine sees it
+        removed = {}
+        for c in list(clips):
+            clips[c], removed[c] = remove_self_detections(clips[c], _WORKER["config"])
         for w in task.clips:
             if w.clip_id not in clips:
                 raise RunError(f"clip '{w.clip_id}' could not be read from the dataset")
@@ -249,14 +215,17 @@ def score_part(task: PartTask) -> dict:
             if w.missing_t0_us.size:
                 miss = skipped_table(cid, w.missing_t0_us, task.model, MISSING_REASON)
                 r = pa.concat_tables([r, miss]).sort_by("t0_us")
-            tables.append(r)
+            tables.append(set_removed_column(r, removed.get(cid)))
         cid = None
         scores = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
         fails = pa.concat_tables(failures) if failures else FAILURES_SCHEMA.empty_table()
         dt = time.perf_counter() - t
         stages = {} if timer is None else {
             k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
-        write_part(task.spec, scores, fails, task.run_key, extra={"score_s": round(dt, 6)})
+        found = {c: ids for c, ids in sorted(removed.items()) if ids}
+        extra = {"score_s": round(dt, 6), "self_detections": found,
+                 "inputs_read": None if not pins else inputs.digest(pins)}
+        write_part(task.spec, scores, fails, task.run_key, extra=extra)
         return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
                 "read_s": read_s, "stages": stages, "error": None}
     except Exception as exc:
@@ -264,6 +233,7 @@ def score_part(task: PartTask) -> dict:
             f"{type(exc).__name__}: {exc}"
         return {"part": task.spec.name, "n_rows": 0, "score_s": time.perf_counter() - t,
                 "error": msg, "clip_id": cid or getattr(exc, "clip_id", None),
+                "input_error": isinstance(exc, InputError),
                 "traceback": traceback.format_exc()}
 
 
@@ -301,16 +271,43 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     Resumable: parts already written by an earlier run with the same settings and inputs are
     reused. With ``shard=(i, n)``, n > 1, only shard i's parts and its manifest are written;
     ``merge`` assembles the outputs. ``progress``: a callable taking a count of observations,
-    optionally with ``start(total, initial)``."""
+    optionally with ``start(total, initial)``.
+
+    One run per ``out_dir`` at a time (``outlock``); the inputs are pinned (``inputs``)."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out {out} is a file, not a folder")
+    tag = None if shard[1] == 1 else shard_tag(*shard)
+    with OutLock(out, tag, command):
+        return _score(preds_path, data_path, out, engine=engine, base_config=base_config,
+                      data_format=data_format, data_options=data_options, command=command,
+                      progress=progress, backend=backend, workers=workers,
+                      ray_address=ray_address, shard=shard, part_obs=part_obs,
+                      observations=observations)
+
+
+def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format,
+           data_options, command, progress, backend, workers, ray_address, shard, part_obs,
+           observations) -> RunResult:
+    # never leave an older run's results beside this run's parts (a shard run too: a
+    # summary in OUT must not look current once OUT holds other parts)
+    clear_outputs(out)
     timings: dict[str, float] = {}
     t = time.perf_counter()
     preds = read_predictions(preds_path)
     config = config_for(preds, base_config)
     data = open_dataset(data_path, data_format, data_options)
+    check_rows = getattr(data, "check_rows", None)
+    if check_rows is not None:  # rows out of order or orphan rows: an error, never a skip
+        check_rows()
     check_coverage(preds, data.clip_ids, data_path)
     check_keys(preds, data.clip_ids)
+    pins = inputs.snapshot(inputs.input_files(data, data_path, exclude=out))
+    pins[preds.file] = list(preds.identity)  # checked by every part like the data files
     fingerprint = data.fingerprint()
+    inputs.check_snapshot(pins, "while it was being hashed")
     preds_sha = file_sha256(preds_path)
+    preds.check_unchanged()
     obs = None if observations is None else read_observations(observations, data.clip_ids,
                                                               fingerprint)
     timings["load_predictions_s"] = time.perf_counter() - t
@@ -347,9 +344,6 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     run_key = {"toolkit_version": __version__, "protocol_hash": config.hash(),
                "engine": engine, "preds_sha256": preds_sha, "data_fingerprint": fingerprint,
                "observations_sha256": None if obs is None else obs.sha256}
-    out = Path(out_dir)
-    if n_shards == 1:
-        clear_outputs(out)  # never leave an older run's results beside this run's parts
     pdir = out / "parts" / run_key_id(run_key)
     specs = plan_parts(clip_obs, max(1, int(part_obs)), pdir, shard_tag(*shard))
     done = [p for p in specs if part_is_done(p, run_key)]
@@ -382,7 +376,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     if todo:
         pdir.mkdir(parents=True, exist_ok=True)
         with be:
-            data_spec = (str(data_path), data_format, data_options)
+            data_spec = (str(data_path), data_format, data_options, pins)
             for res in be.map_unordered(score_part, tasks(), init_worker,
                                         (engine, config, data_spec)):
                 score_cpu += res["score_s"]
@@ -401,13 +395,19 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
         errors.sort(key=lambda e: e["part"])
         e = errors[0]
         where = f"clip '{e['clip_id']}'" if e.get("clip_id") else f"part {e['part']}"
+        then = ("fix that input, then rerun the same command (the finished parts are reused "
+                "where the inputs did not change)" if e.get("input_error") else
+                "rerun the same command to resume")
         raise RunError(f"{len(errors)} of {len(todo)} part(s) failed; first: {where}: "
-                       f"{e['error']}; the other parts are kept in {pdir}, rerun the same "
-                       f"command to resume")
+                       f"{e['error']}; the other parts are kept in {pdir}; {then}")
+    # the outputs are assembled from parts scored from exactly the hashed inputs
+    inputs.check_snapshot(pins, "during the run")
+    preds.check_unchanged()
     stats = {"parts": len(specs), "parts_reused": len(done), "parts_scored": len(todo),
              "observations": total, **be.describe()}
     info = {"engine": engine, "model": preds.model,
-            "inputs": {"preds": {"path": str(preds_path), "sha256": preds_sha},
+            "inputs": {"preds": {"path": str(preds_path), "sha256": preds_sha,
+                                 "n_rows": len(preds)},
                        "data": {"path": str(data_path), "fingerprint": fingerprint,
                                 **_reader_notes(data)}},
             "observations": None if obs is None else {
@@ -416,6 +416,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
             "command": command, "stats": stats,
             "timings_s": {k: (round(v, 6) if isinstance(v, float) else v)
                           for k, v in timings.items()}}
+    pdir.mkdir(parents=True, exist_ok=True)  # an empty shard writes its manifest too
     manifest = write_manifest(pdir, shard[0], n_shards, run_key, specs, info)
     if n_shards > 1:
         return RunResult(out, None, manifest, stats)
@@ -423,7 +424,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     summary = finalize(Collected(run_key, 1, [info], specs), out, command=command,
                        timings=timings)
     summary["timings_s"]["assemble_s"] = round(time.perf_counter() - t, 6)
-    write_json_atomic(out / "summary.json", summary)
+    write_summary(out, summary)
     return RunResult(out, summary, manifest, stats)
 
 
@@ -437,6 +438,18 @@ def _reader_notes(data) -> dict:
 OUTPUT_FILES = ("summary.json", "scores.parquet", "failures.parquet")
 
 
+def write_summary(out: Path, summary: dict) -> None:
+    """Write ``summary.json`` last (its presence marks a finished run). When that fails (disk
+    full), the assembled Parquet files go too: no scores.parquet without its summary."""
+    try:
+        write_json_atomic(out / "summary.json", summary)
+    except OSError as exc:
+        clear_outputs(out)
+        raise RunError(f"could not write {out / 'summary.json'}: {exc.strerror or exc}; the "
+                       f"outputs were removed, the parts are kept: free space and rerun") \
+            from None
+
+
 def clear_outputs(out: Path) -> None:
     """Remove a previous run's final outputs (summary first: its presence marks a finished run),
     so a failing rerun cannot leave them looking current. Parts are kept for resuming."""
@@ -444,8 +457,9 @@ def clear_outputs(out: Path) -> None:
         (out / f).unlink(missing_ok=True)
 
 
-_SUMMARY_COLUMNS = ("skip_reason", *METRIC_COLUMNS, "nc_reason", "ttc_reason", "ep_reason",
-                    "comfort_reason", "pdms_reason", "speed_de_reason", "path_de_reason")
+_SUMMARY_COLUMNS = ("clip_id", SELF_DETECTIONS_COLUMN, "skip_reason", *METRIC_COLUMNS,
+                    "nc_reason", "ttc_reason", "ep_reason", "comfort_reason", "pdms_reason",
+                    "speed_de_reason", "path_de_reason")
 
 
 def finalize(run: Collected, out: Path, *, command: list[str] | None,
@@ -471,6 +485,10 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
     del table, cols
     n_missing = skips.get(MISSING_REASON, 0)
     obs = first.get("observations")
+    expected = expected_rows(first)
+    if expected is not None and summary["n_observations"] != expected:
+        raise RunError(f"the parts hold {summary['n_observations']} rows but the run has "
+                       f"{expected} observations: a part is missing or was edited")
     summary.update({
         "engine": first["engine"],
         "inputs": first["inputs"],
@@ -480,11 +498,14 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "n_missing": n_missing,
         "command": command,
         "model": first["model"],
+        "self_detection_tracks": removed_by_clip(read_part_meta(p.scores_path)
+                                                 for p in run.parts),
     })
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"navsim_lite.version": __version__.encode(),
             b"navsim_lite.protocol_hash": summary["protocol_hash"].encode(),
-            RUN_META: json.dumps(run.run_key, sort_keys=True).encode()}
+            RUN_META: json.dumps(run.run_key, sort_keys=True).encode(),
+            EXPECTED_ROWS_META: str(summary["n_observations"]).encode()}
     t = time.perf_counter()
     assemble(run.parts, out, meta)
     timings = dict(timings)
@@ -496,6 +517,20 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
     summary["timings_s"] = {k: (round(v, 6) if isinstance(v, float) else v)
                             for k, v in timings.items()}
     return summary
+
+
+EXPECTED_ROWS_META = b"navsim_lite.n_observations"
+
+
+def expected_rows(info: dict) -> int | None:
+    """Rows a run must have: the listed observations with ``--observations``, else the rows of
+    the predictions file (None for outputs written before the count was recorded)."""
+    obs = info.get("observations")
+    if isinstance(obs, dict) and isinstance(obs.get("n_listed"), int):
+        return obs["n_listed"]
+    p = (info.get("inputs") or {}).get("preds") if isinstance(info.get("inputs"), dict) else None
+    n = p.get("n_rows") if isinstance(p, dict) else None
+    return n if isinstance(n, int) else None
 
 
 def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
@@ -520,13 +555,19 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
         "n_skipped": int(sum(skipped.values())),
         "skipped": dict(sorted(skipped.items())),
     }
+    notes = {}
     for k in ("nc", "ep", "ttc", "comfort", "pdms", "nc_v", "ttc_v", "ade_speed", "fde_speed",
               "ade_path", "fde_path"):
         summary[k] = figures[k]
+        if figures[k] is None and counts[k]:  # valid values, but no finite mean
+            notes[k] = NON_FINITE_REASON
+    if notes:
+        summary["figure_reasons"] = notes
     summary["n_valid"] = {k: counts[k] for k in ("nc", "ep", "ttc", "comfort", "pdms", "nc_v",
                                                   "ttc_v", "ade_speed", "fde_speed", "ade_path",
                                                   "fde_path")}
     summary["unavailable"] = unavailable
+    summary["self_detections"] = count_removed(scores)
     return summary
 
 

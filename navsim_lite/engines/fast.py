@@ -19,12 +19,7 @@ from data_adapters.canonical import Clip
 from metrics.comfort import CHECKS, savgol_coefficients
 from metrics.config import ProtocolConfig
 from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
-from metrics.types import Boxes, Rollout
-
-try:  # the non-finite-rollout rule (docs/protocol.md, "Ego rollout")
-    from metrics.types import ROLLOUT_NOT_FINITE, rollout_states_finite
-except ImportError:  # metrics without the rule: rollouts are scored whatever their values
-    ROLLOUT_NOT_FINITE, rollout_states_finite = None, None
+from metrics.types import ROLLOUT_NOT_FINITE, Boxes, Rollout, rollout_states_finite
 
 from ..results import SCORES_SCHEMA, failure_row
 from ..scene import (
@@ -153,11 +148,10 @@ class FastEngine:
         tm.lap("comfort/EP/ADE")
 
         # Rollout ------------------------------------------------------------------------------
-        roll = simulate_batch(path[ok], speed[ok], spose[:, 3], fc.wheelbase[sc], fc.lr[sc], cfg,
-                              keep_nan=ROLLOUT_NOT_FINITE is not None)
+        roll = simulate_batch(path[ok], speed[ok], spose[:, 3], fc.wheelbase[sc], fc.lr[sc], cfg)
         rear_x, rear_y, yaw, cg_x, cg_y, v, accel, steer = roll
-        finite = np.ones(len(ok), dtype=bool) if rollout_states_finite is None else \
-            rollout_states_finite(rear_x, rear_y, yaw, cg_x, cg_y, v)
+        # docs/protocol.md: a rollout with any non-finite state scores no NC, TTC, EP, C, PDMS
+        finite = rollout_states_finite(rear_x, rear_y, yaw, cg_x, cg_y, v)
         tm.lap("rollout")
 
         # ADE/FDE, EP, comfort ---------------------------------------------------------------

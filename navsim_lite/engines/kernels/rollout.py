@@ -127,7 +127,7 @@ def target_speeds(speed, dt_s):
     return out
 
 
-def simulate_batch(path, speed, v0, wheelbase, lr, config, keep_nan=False):
+def simulate_batch(path, speed, v0, wheelbase, lr, config, keep_nan=True):
     """``navsim_lite.rollout.simulate`` for a batch of observations: path (m, Np, 2), speed
     (m, Ns, 2) ego frame, initial speed ``v0`` (m,), wheelbase and ℓr per observation.
 
