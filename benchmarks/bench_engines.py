@@ -5,8 +5,8 @@ run (docs/runs.md, "Throughput").
    included), then again with the cache filled (a normal first run after the first one);
 2. end to end per data kind (Parquet load → scoring → outputs written) through
    ``pipeline.score``, single process, serial backend, kernels already loaded: (a) ``dense``
-   10 Hz 40-track clips, (b) ``irregular`` 20–50 Hz egomotion with three models in one
-   predictions file, (c) ``reallog`` ~200 Hz egomotion (some stamps 1 µs apart), ~130 tracks
+   10 Hz 40-track clips, (b) ``irregular`` 20–50 Hz egomotion scored for three models (one
+   predictions file each, one after the other), (c) ``reallog`` ~200 Hz egomotion (some stamps 1 µs apart), ~130 tracks
    of limited lifetime incl. single-observation tracks; obs/s from wall time and from the
    process's CPU time (the two differ when other processes share the cores), per stage;
 3. fast / reference on the same observations of (a), per stage;
@@ -43,20 +43,30 @@ from navsim_lite.pipeline import config_for, score  # noqa: E402
 STAGES = ("load clips", "box preparation", "rollout", "collision+TTC", "comfort/EP/ADE", "rows",
           "metrics (NC, TTC, EP, C)", "ADE/FDE, rows")
 LABELS = {"dense": "(a) dense 10 Hz, 40 tracks",
-          "irregular": "(b) 20–50 Hz ego, 3 models",
+          "irregular": "(b) 20–50 Hz ego, 3 model files",
           "reallog": "(c) real-log density"}
 
 
-def end_to_end(data: Path, preds: Path, engine: str = "fast") -> dict:
-    """One scoring run in this process: wall and CPU seconds, per-stage timings, peak RSS."""
-    with tempfile.TemporaryDirectory() as out:
-        t, c = time.perf_counter(), time.process_time()
-        res = score(preds, data, out, engine=engine)
-        wall, cpu = time.perf_counter() - t, time.process_time() - c
-    n = res.summary["n_observations"]
+def end_to_end(data: Path, preds, engine: str = "fast") -> dict:
+    """Scoring runs in this process, one per predictions file (``preds``: a path or a list):
+    wall and CPU seconds, per-stage timings (summed), peak RSS."""
+    n, wall, cpu, timings = 0, 0.0, 0.0, {}
+    for p in preds if isinstance(preds, list) else [preds]:
+        with tempfile.TemporaryDirectory() as out:
+            t, c = time.perf_counter(), time.process_time()
+            res = score(p, data, out, engine=engine)
+            wall += time.perf_counter() - t
+            cpu += time.process_time() - c
+        n += res.summary["n_observations"]
+        for k, v in res.summary.get("timings_s", {}).items():
+            if isinstance(v, dict):
+                d = timings.setdefault(k, {})
+                for kk, vv in v.items():
+                    d[kk] = d.get(kk, 0.0) + vv
+            elif isinstance(v, (int, float)):
+                timings[k] = timings.get(k, 0.0) + v
     return {"n": n, "wall_s": wall, "cpu_s": cpu, "obs_per_s": n / wall,
-            "obs_per_cpu_s": n / cpu, "timings": res.summary.get("timings_s", {}),
-            "peak_rss_mb": peak_rss_mb()}
+            "obs_per_cpu_s": n / cpu, "timings": timings, "peak_rss_mb": peak_rss_mb()}
 
 
 def peak_rss_mb() -> float:
@@ -111,10 +121,10 @@ def cold_start(root: Path) -> None:
     cache = root / "numba-cache"
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
     print("cold start (fresh process, import + compile/load kernels + score "
-          f"{len(read_predictions(preds))} obs):")
+          f"{len(read_predictions(preds[0]))} obs):")
     for what in ("empty kernel cache (first run after install)", "kernel cache filled"):
         t = time.perf_counter()
-        r = _child([str(data), str(preds)], env)
+        r = _child([str(data), str(preds[0])], env)
         print(f"    {what:<46} {time.perf_counter() - t:6.2f} s process, "
               f"{r['wall_s']:6.2f} s in score()")
 
@@ -133,10 +143,10 @@ def _print_e2e(kind: str, e: dict) -> None:
 
 def memory_probes(root: Path, args) -> None:
     print("\npeak RSS of a fresh end-to-end fast run (default part size):")
-    data, preds = root / "dense" / "data", root / "dense" / "preds.parquet"
+    data, preds = root / "dense" / "data", root / "dense" / "preds_never_brakes.parquet"
     probes = [("(a) 1×", data, preds)]
     d4, p4 = D.write_kind(root / "dense4", "dense", 4 * args.clips, args.duration_s)
-    probes.append(("(a) 4×", d4, p4))
+    probes.append(("(a) 4×", d4, p4[0]))
     d, p = root / "long" / "data", root / "long" / "preds.parquet"
     write_dataset(d, [D.long_clip("long_00000", args.long_obs, 40)])
     D.write_straight(CanonicalDataset(d), p)
@@ -196,14 +206,14 @@ def main() -> None:
             built[kind] = D.write_kind(root / kind, kind, n_clips, args.duration_s)
         print(f"\ndatasets generated in {time.perf_counter() - t:.1f} s; {args.clips} clips × "
               f"{args.duration_s:.0f} s for (a) and (b), half as many for (c)")
-        end_to_end(root / "cold" / "data", root / "cold" / "preds.parquet")  # load kernels
+        end_to_end(root / "cold" / "data", root / "cold" / "preds_never_brakes.parquet")
         print("\nend to end (load + score + write), per core:")
         for kind in D.KINDS:
             _print_e2e(kind, end_to_end(*built[kind]))
 
         data, preds = built["dense"]
-        nf, tf, sf = per_stage("fast", data, preds, args.ref_clips)
-        nr, tr, sr = per_stage("reference", data, preds, args.ref_clips)
+        nf, tf, sf = per_stage("fast", data, preds[0], args.ref_clips)
+        nr, tr, sr = per_stage("reference", data, preds[0], args.ref_clips)
         print(f"\nsame {nr} observations of (a) ({args.ref_clips} clips), per stage, obs/s:")
         print(f"    {'stage':<26}{'reference':>12}{'fast':>12}")
 

@@ -2,7 +2,7 @@
 
 - ``dense``: the 10 Hz 40-track benchmark (``synthetic.dense_traffic_clip``);
 - ``irregular``: the same roads with egomotion resampled at irregular 20–50 Hz stamps, scored
-  with several models (baselines) in one predictions file;
+  for several models (baselines), one predictions file each (a file holds one model);
 - ``reallog``: real-log density: ~200 Hz egomotion with some stamps 1 µs apart, ~130 tracks of
   limited lifetime (a share seen once), observations every 0.1 s;
 - ``long``/``many``: memory probes: one clip with many observations, or with many tracks.
@@ -13,13 +13,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from data_adapters import CanonicalDataset, Clip, EgoPoses, Obstacles, write_dataset
-from data_adapters.predictions import PATH_SPACING_KEY, ROW_GROUP_ROWS, SPEED_DT_KEY
-from data_adapters.predictions import read_predictions as _read
-from navsim_lite.baselines import predict_clip, write_baseline
+from navsim_lite.baselines import write_baseline
 from navsim_lite.observations import observation_times
 from navsim_lite.synthetic import dense_traffic_clip
 
@@ -79,57 +75,22 @@ def long_clip(clip_id: str, n_obs: int, n_tracks: int, seed: int = 0) -> Clip:
                               duration_s=(n_obs + 40) / 10.0)
 
 
-def write_kind(root: Path, kind: str, n_clips: int, duration_s: float) -> tuple[Path, Path]:
-    """Write the dataset and predictions of one data kind under ``root``."""
+def write_kind(root: Path, kind: str, n_clips: int, duration_s: float
+               ) -> tuple[Path, list[Path]]:
+    """Write the dataset and the predictions file(s) of one data kind under ``root``."""
     data = root / "data"
     make = {"dense": lambda i: dense_traffic_clip(f"dense_{i:05d}", seed=i,
                                                   duration_s=duration_s),
             "irregular": lambda i: irregular_clip(f"irr_{i:05d}", i, duration_s),
             "reallog": lambda i: reallog_clip(f"log_{i:05d}", i, duration_s)}[kind]
     write_dataset(data, (make(i) for i in range(n_clips)))
-    preds = root / "preds.parquet"
-    if kind == "irregular":
-        write_mixed_models(CanonicalDataset(data), preds,
-                           ("expert", "constant_velocity", "never_brakes"))
-    else:
-        write_baseline(CanonicalDataset(data), "never_brakes", preds, stride_s=0.1)
+    models = ("expert", "constant_velocity", "never_brakes") if kind == "irregular" else \
+        ("never_brakes",)
+    preds = []
+    for name in models:
+        preds.append(root / f"preds_{name}.parquet")
+        write_baseline(CanonicalDataset(data), name, preds[-1], stride_s=0.1)
     return data, preds
-
-
-def write_mixed_models(ds: CanonicalDataset, out: Path, models, stride_s: float = 0.1) -> int:
-    """Predictions of several baselines in one file: observation i by model i mod len(models)
-    (keys stay unique), with a per-row ``model`` column."""
-    rows = {k: [] for k in ("clip_id", "t0_us", "model", "path", "speed")}
-    for clip in ds.iter_clips():
-        t0s, _ = observation_times(clip, stride_us=int(stride_s * 1e6), horizon_us=3_000_000,
-                                   labels="ignore")
-        for j, name in enumerate(models):
-            t, p, s = predict_clip(clip, name, t0s[j::len(models)])
-            rows["clip_id"] += [clip.clip_id] * len(t)
-            rows["t0_us"].append(t)
-            rows["model"] += [name] * len(t)
-            rows["path"].append(p)
-            rows["speed"].append(s)
-    t0 = np.concatenate(rows["t0_us"])
-    cid = np.array(rows["clip_id"], dtype=object)
-    order = np.lexsort((t0, cid.astype(str)))
-    path = np.concatenate(rows["path"])[order]
-    speed = np.concatenate(rows["speed"])[order]
-
-    def lst(a):
-        n, k = a.shape
-        return pa.ListArray.from_arrays(pa.array(np.arange(0, n * k + 1, k, dtype=np.int32)),
-                                        pa.array(a.reshape(-1)))
-
-    table = pa.table({"clip_id": pa.array(cid[order].tolist(), pa.string()),
-                      "t0_us": pa.array(t0[order]),
-                      "path_x": lst(path[..., 0]), "path_y": lst(path[..., 1]),
-                      "speed_x": lst(speed[..., 0]), "speed_y": lst(speed[..., 1]),
-                      "model": pa.array(np.array(rows["model"], dtype=object)[order].tolist(),
-                                        pa.string())})
-    table = table.replace_schema_metadata({SPEED_DT_KEY: b"0.1", PATH_SPACING_KEY: b"1.0"})
-    pq.write_table(table, str(out), row_group_size=ROW_GROUP_ROWS)
-    return len(_read(out))
 
 
 def write_straight(ds: CanonicalDataset, out: Path, stride_s: float = 0.1) -> int:
