@@ -9,7 +9,14 @@
 
 Each kernel is a plain loop over observations, and inside it the protocol step by step for ONE
 observation, with the reference's floating-point operations in the reference's order (no
-fastmath), so decisions and facts are bit-identical to ``engines/reference.py``.
+fastmath, ``error_model="numpy"``), so decisions and facts are bit-identical to
+``engines/reference.py``. The steering's ``atan2``/``atan``/``tan`` stay numpy calls between two
+kernels (:func:`.rollout.simulate_batch`): numba calls the C library, numpy its own SIMD code
+(SVML on AVX-512), and the two differ in the last bit.
+
+The loops over observations are ``prange`` loops, compiled without ``parallel=True``: runs
+scale out with worker processes of one thread each (docs/runs.md), and threads inside a worker
+would only compete with them; the benchmark's per-core figures measure exactly that.
 
 Compiled code is cached next to these modules; when this directory is not writable (a read-only
 install) and the user has not chosen a cache directory, ``NUMBA_CACHE_DIR`` is set to
