@@ -222,9 +222,10 @@ def test_rig_frame_boxes_are_lifted_with_the_pose_at_their_time(tmp_path):
 def test_third_party_tf_layout_with_options(tmp_path):
     p = raw_mcap(tmp_path / "third.mcap", metadata={}, pose_schema=M.TF_SCHEMA,
                  pose_topic="/tf", world="map", box_frame="map")
-    with pytest.raises(InputError, match="missing metadata record 'navsim.clip'") as e:
+    # a foxglove layout without navsim records: only the vehicle has no stand-in
+    with pytest.raises(InputError, match="missing metadata record 'navsim.vehicle'") as e:
         M.read_clip(p, layout=M.McapLayout(world_frame="map", rig_frame="base_link"))
-    assert str(p) in str(e.value)
+    assert str(p) in str(e.value) and "vehicle_info=" in str(e.value)
     ds = open_dataset(p, world_frame="map", rig_frame="base_link",
                       clip_defaults={"source": "fleet"},
                       vehicle={"length": 4.5, "width": 1.8, "wheelbase": 2.7,
@@ -232,6 +233,11 @@ def test_third_party_tf_layout_with_options(tmp_path):
     clip = next(ds.iter_clips())
     assert clip.clip_id == "third" and clip.source == "fleet"
     assert clip.vehicle.wheelbase == 2.7 and len(clip.ego) == 50 and len(clip.obstacles) == 50
+    # the same file read with no layout option at all: the foxglove preset finds map/base_link
+    clip2 = M.read_clip(p, vehicle={"length": 4.5, "width": 1.8, "wheelbase": 2.7,
+                                    "rear_axle_to_bbox_center": 1.3})
+    np.testing.assert_array_equal(clip2.ego.x, clip.ego.x)
+    assert clip2.source == "mcap" and clip2.ego.t_us[1] == 100_000  # offset 0: the log clock
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,269 @@
+"""Intermediate rows + tf tree → canonical ego poses and obstacles (world frame).
+
+Ego: from a pose topic (pose of the rig in its message frame, lifted to the world through the
+tf tree when that frame is not the world) or, without one, from the tf chain world → rig at the
+times of its densest time-series edge. An Odometry twist (body frame) is rotated to the world:
+``v_world = R(q_world_rig) · v_body``; recorded ``vx``, ``vy`` are its planar components and
+``speed = hypot(vx, vy)``.
+
+Boxes: a box in a frame other than the world is lifted with the chain world → frame at the box's
+own time (the rig frame resolves through the ego track); its velocity is rotated likewise (not
+compensated for the frame's own motion). Times are ``round((t_ns − time_offset_ns) / 1000)`` µs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .. import _rigid
+from ..canonical import EgoPoses, Obstacles
+from ..errors import InputError
+from .decoding import Ctx, get, num, time_ns
+from .frames import TfTree
+from .rows import BoxRow, EgoRow, Extracted
+
+_YAW_TOL = 1e-6  # rad; an explicit yaw must agree with the quaternion's yaw
+_OBS_FIELDS = {f.name for f in dataclasses.fields(Obstacles)}
+
+
+def ns_to_us(ns: np.ndarray | int, off: int) -> np.ndarray:
+    d = np.asarray(ns, dtype=np.int64) - np.int64(off)
+    return (d + 500) // 1000
+
+
+def assemble_ego(path: str, rows: list[EgoRow], tree: TfTree, states: list, world: str,
+                 rig: str, off: int, topic: str, hint: str) -> tuple[EgoPoses, list[str]]:
+    notes = tree.finish()
+    vel = None
+    rows = [r for r in rows if r.child in ("", rig)]
+    if rows:
+        t = ns_to_us([r.t_ns for r in rows], off)
+        pos = np.array([r.pos for r in rows], dtype=float)
+        q = np.array([r.quat for r in rows], dtype=float)
+        if any(r.vel_body is not None for r in rows):
+            vel = np.array([r.vel_body if r.vel_body is not None else (np.nan,) * 3
+                            for r in rows], dtype=float)
+        for parent in sorted({r.parent for r in rows} - {world}):
+            sel = np.array([r.parent == parent for r in rows])
+            got = tree.lookup(world, parent, t[sel])
+            if got is None:
+                raise InputError(f"ego poses on '{topic}' are in frame '{parent}', and no "
+                                 f"transform chain leads from '{world}' to it (frames: "
+                                 f"{', '.join(sorted(tree.frames())) or 'none'}); set "
+                                 f"-o world_frame=…", file=path, field="frame_id")
+            pw, qw, ok = got
+            if not np.all(ok):
+                i = int(np.flatnonzero(~ok)[0])
+                raise InputError(f"ego pose at t_us={t[sel][i]} on '{topic}' is in frame "
+                                 f"'{parent}' but the transforms to '{world}' do not cover that "
+                                 f"time", file=path, field="timestamp")
+            pos[sel] = pw + _rigid.quat_rotate(qw, pos[sel])
+            q[sel] = _rigid.quat_mul(qw, _rigid.quat_normalize(q[sel]))
+    else:
+        times = tree.sample_times(world, rig)
+        if times is None:
+            path_ok = tree.path(world, rig) is not None
+            raise InputError(
+                (f"no ego pose: the transforms {world}→{rig} are all static" if path_ok else
+                 f"no ego pose: no pose topic, and no transform chain {world}→{rig} on "
+                 f"'{topic}' (frames: {', '.join(sorted(tree.frames())) or 'none'})") + hint,
+                file=path)
+        tt = np.asarray(times, dtype=np.int64)
+        pos, q, ok = tree.lookup(world, rig, tt)
+        if not np.all(ok):
+            notes.append(f"{int((~ok).sum())} of {ok.size} ego samples dropped: the other "
+                         f"transforms of the chain {world}→{rig} do not cover their times")
+        pos, q, t = pos[ok], q[ok], tt[ok]  # the tree's times are µs already
+    if t.size == 0:
+        raise InputError(f"no ego pose messages on '{topic}'", file=path)
+    order = np.argsort(t, kind="stable")
+    t, pos, q = t[order], pos[order], q[order]
+    vel = None if vel is None else vel[order]
+    arr = np.concatenate([pos, q], axis=1)
+    dup = np.flatnonzero(np.diff(t) == 0)
+    if dup.size:
+        same = np.all(arr[dup] == arr[dup + 1], axis=1)
+        if not np.all(same):
+            raise InputError(f"two different ego poses at t_us={t[dup[~same][0]]} on '{topic}'",
+                             file=path, field="timestamp")
+        keep = np.ones(t.size, dtype=bool)
+        keep[dup + 1] = False
+        t, pos, q = t[keep], pos[keep], q[keep]
+        vel = None if vel is None else vel[keep]
+    norms = np.linalg.norm(q, axis=1)
+    bad = ~np.isfinite(np.concatenate([pos, q], axis=1)).all(axis=1) | (norms < 1e-9)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"non-finite ego pose or zero quaternion at t_us={t[i]}", file=path,
+                         field=topic)
+    q = q / norms[:, None]
+    yaw = _rigid.yaw_from_quat(q)
+    z = pos[:, 2].copy()
+    vx = vy = speed = None
+    if vel is not None:
+        vw = _rigid.quat_rotate(q, vel)
+        vx, vy = vw[:, 0].copy(), vw[:, 1].copy()
+        speed = np.hypot(vx, vy)
+    if states:
+        vx, vy, speed = _join_states(path, states, t, yaw, z, off, vx, vy, speed)
+    ego = EgoPoses(t_us=t, x=pos[:, 0].copy(), y=pos[:, 1].copy(), yaw=yaw,
+                   z=None if np.all(np.isnan(z)) else z, vx=vx, vy=vy, speed=speed)
+    if rows:  # boxes in the rig frame resolve through the ego track
+        tree.add_track(world, rig, _rigid.PoseTrack(t, pos, q))
+    return ego, notes
+
+
+def _join_states(path, states, t, yaw, z, off, vx, vy, speed):
+    """navsim.EgoState samples joined on t_us (they override the odometry's velocity)."""
+    idx = {int(tt): i for i, tt in enumerate(t)}
+    out = [np.full(t.size, np.nan) for _ in range(3)]
+    for k, (log_time, m) in enumerate(states):
+        ctx = Ctx(path, "/ego/state", log_time)
+        tu = m.get("t_us")
+        if tu is None:
+            tu = int(ns_to_us(time_ns(get(m, "timestamp", ctx), ctx, "timestamp"), off))
+        elif isinstance(tu, bool) or not isinstance(tu, int):
+            raise ctx.error(f"field 't_us' must be an integer, got {tu!r}", "t_us")
+        i = idx.get(int(tu))
+        if i is None:
+            continue  # a state without a pose at the same time carries nothing we use
+        for arr, key in zip(out, ("vx", "vy", "speed")):
+            arr[i] = np.nan if m.get(key) is None else num(m, key, ctx)
+        if m.get("yaw") is not None:
+            yw = num(m, "yaw", ctx)
+            if abs(_rigid.wrap_angle(yw - yaw[i])) > _YAW_TOL:
+                raise InputError(f"ego state yaw {yw} disagrees with the pose orientation "
+                                 f"(yaw {yaw[i]}) at t_us={tu}", file=path, row=k, field="yaw")
+            yaw[i] = yw
+        if m.get("pose_z_valid") is False:
+            z[i] = np.nan
+    res = [None if np.all(np.isnan(a)) else a for a in out]
+    if all(r is None for r in res):
+        return vx, vy, speed
+    return tuple(res)
+
+
+def _split_duplicates(tid: np.ndarray, t: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, list]:
+    """Ids with two boxes at one time → sub-tracks ``id#1``, ``id#2`` …, linked over time by
+    nearest centre (greedy, in order of distance)."""
+    out = tid.copy()
+    notes = []
+    key = np.lexsort((t, tid))
+    dup_ids = set()
+    for a, b in zip(key[:-1], key[1:]):
+        if tid[a] == tid[b] and t[a] == t[b]:
+            dup_ids.add(tid[a])
+    for did in sorted(dup_ids):
+        idx = np.flatnonzero(tid == did)
+        last: list[np.ndarray] = []  # last centre of each sub-track
+        for tt in np.unique(t[idx]):
+            now = idx[t[idx] == tt]
+            pairs = sorted((float(np.hypot(*(c[i, :2] - last[s][:2]))), s, i)
+                           for i in now for s in range(len(last)))
+            taken_s, taken_i = set(), set()
+            for _, s, i in pairs:
+                if s not in taken_s and i not in taken_i:
+                    taken_s.add(s)
+                    taken_i.add(i)
+                    out[i] = f"{did}#{s + 1}"
+                    last[s] = c[i]
+            for i in now:
+                if i not in taken_i:
+                    last.append(c[i])
+                    out[i] = f"{did}#{len(last)}"
+        notes.append(f"entity id '{did}' is shared by {len(last)} boxes at one time; read as "
+                     f"distinct tracks {did}#1…#{len(last)}")
+    return out, notes
+
+
+def assemble_boxes(path: str, ex: Extracted, tree: TfTree, world: str, off: int, topic: str,
+                   duplicate_ids: str) -> tuple[Obstacles, tuple[int, int] | None, list[str]]:
+    rows: list[BoxRow] = ex.boxes
+    span = None
+    if ex.box_msg_times:
+        mt = ns_to_us(ex.box_msg_times, off)
+        span = (int(mt.min()), int(mt.max()))
+    if not rows:
+        return Obstacles.empty(), span, []
+    t = ns_to_us([r.t_ns for r in rows], off)
+    tid = np.array([r.track_id for r in rows], dtype=object)
+    c = np.array([r.center for r in rows], dtype=float)
+    q = np.array([r.quat for r in rows], dtype=float)
+    size = np.array([r.size for r in rows], dtype=float)
+    vel = np.array([r.vel if r.vel is not None else (np.nan,) * 3 for r in rows], dtype=float)
+    hint = np.array([np.nan if r.yaw_hint is None else r.yaw_hint for r in rows])
+    frames = np.array([r.frame for r in rows], dtype=object)
+    norms = np.linalg.norm(q, axis=1)
+    bad = ~np.isfinite(c).all(axis=1) | ~np.isfinite(q).all(axis=1) | (norms < 1e-9)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"non-finite box pose or zero quaternion (track '{tid[i]}', "
+                         f"t_us={t[i]}) on '{topic}'", file=path, field="pose")
+    q = q / norms[:, None]
+    for fr in sorted(set(frames) - {world}):
+        sel = frames == fr
+        got = tree.lookup(world, fr, t[sel])
+        i0 = int(np.flatnonzero(sel)[0])
+        if got is None:
+            raise InputError(f"box of track '{tid[i0]}' on '{topic}' is in unknown frame "
+                             f"'{fr}' (no transform chain to '{world}'; frames: "
+                             f"{', '.join(sorted(tree.frames())) or 'none'})", file=path,
+                             field="frame_id")
+        pw, qw, ok = got
+        if not np.all(ok):
+            i = int(np.flatnonzero(sel)[np.flatnonzero(~ok)[0]])
+            raise InputError(f"box of track '{tid[i]}' at t_us={t[i]} is in frame '{fr}' but "
+                             f"the ego poses / transforms do not cover that time", file=path,
+                             field="timestamp")
+        c[sel] = pw + _rigid.quat_rotate(qw, c[sel])
+        q[sel] = _rigid.quat_mul(qw, q[sel])
+        vel[sel] = _rigid.quat_rotate(qw, vel[sel])
+        hint[sel] = np.nan  # a yaw hint is only meaningful in the world frame
+    yaw = _rigid.yaw_from_quat(q)
+    has = np.isfinite(hint)
+    if np.any(has):
+        diff = np.abs(_rigid.wrap_angle(hint[has] - yaw[has]))
+        if np.any(diff > _YAW_TOL):
+            i = int(np.flatnonzero(has)[np.argmax(diff)])
+            raise InputError(f"box yaw metadata {hint[i]} disagrees with the cube orientation "
+                             f"(track '{tid[i]}', t_us={t[i]})", file=path, field="yaw")
+        yaw[has] = hint[has]
+    z = c[:, 2].copy()
+    height = size[:, 2].copy()
+    for i, r in enumerate(rows):
+        if r.missing:
+            parts = set(r.missing.split(","))
+            if "z" in parts:
+                z[i] = np.nan
+            if "height" in parts:
+                height[i] = np.nan
+    notes: list[str] = []
+    order = np.lexsort((t, tid))
+    dup = (tid[order][1:] == tid[order][:-1]) & (np.diff(t[order]) == 0)
+    if np.any(dup):
+        if duplicate_ids != "split":
+            i = order[int(np.flatnonzero(dup)[0]) + 1]
+            raise InputError(f"track '{tid[i]}' has two boxes at t_us={t[i]} on '{topic}' "
+                             f"(-o duplicate_ids=split reads them as distinct tracks)",
+                             file=path, field="id")
+        tid, notes = _split_duplicates(tid, t, c)
+    for key, col in (("length", 0), ("width", 1)):
+        badsz = ~(size[:, col] > 0) | ~np.isfinite(size[:, col])
+        if np.any(badsz):
+            i = int(np.flatnonzero(badsz)[0])
+            raise InputError(f"box {key} must be positive, got {size[i, col]} (track "
+                             f"'{tid[i]}', t_us={t[i]}) on '{topic}'", file=path, field="size")
+    src = [r.source for r in rows]
+    kw = dict(t_us=t, track_id=tid, label_class=np.array([r.label for r in rows], dtype=object),
+              x=c[:, 0].copy(), y=c[:, 1].copy(), yaw=yaw, length=size[:, 0].copy(),
+              width=size[:, 1].copy(), z=None if np.all(np.isnan(z)) else z,
+              height=None if np.all(np.isnan(height)) else height,
+              source=None if all(s is None for s in src) else np.array(src, dtype=object))
+    if "vx" in _OBS_FIELDS and np.any(np.isfinite(vel[:, :2])):
+        kw["vx"], kw["vy"] = vel[:, 0].copy(), vel[:, 1].copy()
+    obs = Obstacles(**kw)
+    lo, hi = int(t.min()), int(t.max())
+    span = (lo, hi) if span is None else (min(span[0], lo), max(span[1], hi))
+    return obs, span, notes

@@ -1,0 +1,267 @@
+"""MCAP container reading: records, chunks, compression, CRCs, truncation, metadata.
+
+One pass over the file, record by record (no summary or index needed). Chunks are decompressed
+here, not by the ``mcap`` library, so that an unknown compression, a failed decompression or a
+CRC mismatch is an error naming the chunk instead of a silent drop. Message payloads are kept
+undecoded, and only for channels whose schema the adapter knows or whose topic the caller asks
+for; decoding happens later, for the topics in use only.
+
+Whole-file compression: ``.mcap.zstd`` / ``.mcap.zst`` and ``.mcap.lz4`` (an lz4 frame) files are
+decompressed as a stream.
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+from .schemas import CLIP_RECORD, KNOWN_SCHEMAS, base_name
+
+MCAP_SUFFIXES = (".mcap", ".mcap.zstd", ".mcap.zst", ".mcap.lz4")
+
+
+def is_mcap_name(name: str) -> bool:
+    return name.endswith(MCAP_SUFFIXES)
+
+
+class _FullReader(io.RawIOBase):
+    """A read(n) that returns n bytes unless the stream ends (decompressors may return fewer)."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+
+    def readable(self) -> bool:
+        return True
+
+    def read(self, n: int = -1) -> bytes:
+        if n is None or n < 0:
+            return self._inner.read()
+        parts, got = [], 0
+        while got < n:
+            b = self._inner.read(n - got)
+            if not b:
+                break
+            parts.append(b)
+            got += len(b)
+        return b"".join(parts)
+
+    def close(self) -> None:
+        self._inner.close()
+        super().close()
+
+
+def open_mcap(path: str) -> Any:
+    """A binary stream of the MCAP bytes of ``path`` (whole-file zstd/lz4 decompressed)."""
+    try:
+        fh = open(path, "rb")
+    except FileNotFoundError as exc:
+        raise InputError("MCAP file does not exist", file=path) from exc
+    if path.endswith((".zstd", ".zst")):
+        import zstandard
+        return _FullReader(zstandard.ZstdDecompressor().stream_reader(fh, closefd=True))
+    if path.endswith(".lz4"):
+        import lz4.frame
+        fh.close()
+        return _FullReader(lz4.frame.open(path, "rb"))
+    return fh
+
+
+@dataclass
+class Channel:
+    id: int
+    topic: str
+    message_encoding: str
+    schema_id: int
+
+
+@dataclass
+class Scan:
+    """What one pass found. ``messages``: channel id → [(log_time ns, payload bytes)] for the
+    channels kept; ``counts``: channel id → number of messages (all channels)."""
+
+    path: str
+    schemas: dict[int, Any] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    messages: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)
+    counts: dict[int, int] = field(default_factory=dict)
+    truncated: str | None = None
+
+    def schema_name(self, ch: Channel) -> str:
+        sc = self.schemas.get(ch.schema_id)
+        return "" if sc is None else sc.name
+
+    def topics(self) -> dict[str, list[Channel]]:
+        out: dict[str, list[Channel]] = {}
+        for ch in self.channels.values():
+            out.setdefault(ch.topic, []).append(ch)
+        return out
+
+    def describe(self, limit: int = 12) -> str:
+        """``'/tf' (tf2_msgs/msg/TFMessage, cdr, 120 msgs), …`` for error messages."""
+        items = []
+        for ch in sorted(self.channels.values(), key=lambda c: c.topic):
+            items.append(f"'{ch.topic}' ({self.schema_name(ch) or 'no schema'}, "
+                         f"{ch.message_encoding}, {self.counts.get(ch.id, 0)} msgs)")
+        more = f", … {len(items) - limit} more" if len(items) > limit else ""
+        return ", ".join(items[:limit]) + more if items else "no channels"
+
+
+def _chunk_records(chunk: Any, index: int, path: str) -> list[Any]:
+    """The records inside one chunk; InputError naming the chunk on any damage."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.opcode import Opcode
+    from mcap.records import Channel as RChannel
+    from mcap.records import Message, Schema
+
+    where = (f"chunk {index} (messages {chunk.message_start_time}–{chunk.message_end_time} ns, "
+             f"compression '{chunk.compression or 'none'}')")
+    comp = chunk.compression
+    try:
+        if comp == "":
+            data = chunk.data
+        elif comp == "zstd":
+            import zstandard
+            data = zstandard.ZstdDecompressor().decompress(
+                chunk.data, max_output_size=chunk.uncompressed_size)
+        elif comp == "lz4":
+            import lz4.frame
+            data = lz4.frame.decompress(chunk.data)
+        else:
+            raise InputError(f"{where}: unknown chunk compression '{comp}' (supported: none, "
+                             f"zstd, lz4); its messages cannot be read", file=path)
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - zstd/lz4 errors of any kind
+        raise InputError(f"{where}: cannot decompress ({type(exc).__name__}: {exc})",
+                         file=path) from exc
+    if len(data) != chunk.uncompressed_size:
+        raise InputError(f"{where}: decompressed to {len(data)} bytes, the chunk says "
+                         f"{chunk.uncompressed_size}", file=path)
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise InputError(f"{where}: CRC mismatch (stored {chunk.uncompressed_crc}, computed "
+                         f"{zlib.crc32(data)}): the chunk is corrupt", file=path)
+    stream = ReadDataStream(io.BytesIO(data))
+    out: list[Any] = []
+    try:
+        while stream.count < len(data):
+            opcode = stream.read1()
+            length = stream.read8()
+            start = stream.count
+            if opcode == Opcode.CHANNEL:
+                out.append(RChannel.read(stream))
+            elif opcode == Opcode.MESSAGE:
+                out.append(Message.read(stream, length))
+            elif opcode == Opcode.SCHEMA:
+                out.append(Schema.read(stream))
+            pad = length - (stream.count - start)
+            if pad > 0:
+                stream.read(pad)
+    except Exception as exc:  # noqa: BLE001 - malformed records inside the chunk
+        raise InputError(f"{where}: malformed record inside the chunk ({type(exc).__name__})",
+                         file=path) from exc
+    return out
+
+
+def iter_records(path: str) -> Iterator[Any]:
+    """All records of the file in order, chunks expanded (see :func:`_chunk_records`).
+    Stops after the footer; raises the reader's exceptions on a truncated file."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    with open_mcap(path) as fh:
+        n_chunk = 0
+        for rec in StreamReader(fh, emit_chunks=True, validate_crcs=True).records:
+            if isinstance(rec, Chunk):
+                yield from _chunk_records(rec, n_chunk, path)
+                n_chunk += 1
+            else:
+                yield rec
+
+
+def scan(path: str, keep_topics: set[str], allow_truncated: bool) -> Scan:
+    """Read the file once; keep payloads of ``keep_topics`` and of channels with known schemas."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel as RChannel
+    from mcap.records import Footer, Message, Metadata, Schema
+    from mcap.stream_reader import CRCValidationError
+
+    out = Scan(path)
+    keep: dict[int, bool] = {}
+    seen_footer = False
+    try:
+        for rec in iter_records(path):
+            if isinstance(rec, Message):
+                ch = out.channels.get(rec.channel_id)
+                if ch is None:
+                    raise InputError(f"message on unknown channel id {rec.channel_id}",
+                                     file=path)
+                out.counts[ch.id] = out.counts.get(ch.id, 0) + 1
+                if keep[ch.id]:
+                    out.messages.setdefault(ch.id, []).append((rec.log_time, rec.data))
+            elif isinstance(rec, RChannel):
+                ch = Channel(rec.id, rec.topic, rec.message_encoding, rec.schema_id)
+                out.channels[rec.id] = ch
+                keep[rec.id] = (rec.topic in keep_topics
+                                or base_name(out.schema_name(ch)) in KNOWN_SCHEMAS)
+            elif isinstance(rec, Schema):
+                out.schemas[rec.id] = rec
+            elif isinstance(rec, Metadata):
+                out.metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Footer):
+                seen_footer = True
+    except InputError:
+        raise
+    except (McapError, CRCValidationError, struct.error, EOFError, ValueError, OSError,
+            UnicodeDecodeError) as exc:
+        if isinstance(exc, FileNotFoundError):
+            raise InputError("MCAP file does not exist", file=path) from exc
+        out.truncated = f"{type(exc).__name__}: {exc}".rstrip(": ")
+    if out.truncated is None and not seen_footer:
+        out.truncated = "no footer record"
+    if out.truncated is not None and not allow_truncated:
+        raise InputError(f"truncated or corrupt MCAP file ({out.truncated}); the reader option "
+                         f"allow_truncated=true keeps the messages before the damage", file=path)
+    return out
+
+
+def read_metadata(path: str) -> dict[str, dict[str, str]]:
+    """The file's metadata records: through the summary's metadata index when there is one,
+    else (no summary, or a summary without that index) by a scan of the whole file."""
+    from mcap.records import Metadata
+
+    if not path.endswith(MCAP_SUFFIXES[1:]):
+        from mcap.reader import make_reader
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            if summary is not None and summary.metadata_indexes:
+                return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    from mcap.stream_reader import StreamReader
+
+    out: dict[str, dict[str, str]] = {}
+    with open_mcap(path) as fh:  # chunks are skipped, not decompressed: metadata lies outside
+        for rec in StreamReader(fh, emit_chunks=True).records:
+            if isinstance(rec, Metadata):
+                out[rec.name] = dict(rec.metadata)
+    return out
+
+
+def clip_id_from_metadata(meta: dict[str, dict[str, str]]) -> str | None:
+    rec = meta.get(CLIP_RECORD) or {}
+    return rec.get("clip_id") or None
+
+
+def stem(path: Path) -> str:
+    """The file name without its MCAP suffix (``a.mcap.zstd`` → ``a``)."""
+    name = path.name
+    for suf in sorted(MCAP_SUFFIXES, key=len, reverse=True):
+        if name.endswith(suf):
+            return name[: -len(suf)]
+    return path.stem

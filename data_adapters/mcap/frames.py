@@ -1,0 +1,136 @@
+"""A transform tree (tf): static edges and time series, looked up along the frame chain.
+
+Edges are ``parent → child`` poses (the child's pose in the parent frame, as tf, foxglove
+FrameTransform and ROS TransformStamped store them). ``lookup(target, source, t_us)`` composes
+the chain from ``target`` to ``source`` (edges walked backwards are inverted); time-series edges
+are interpolated per :class:`~data_adapters._rigid.PoseTrack` (position linear, orientation slerp)
+and never extrapolated: times outside an edge's samples are reported as not covered.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from .. import _rigid
+
+
+def compose(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray,
+            q2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """T1 · T2 for (n, 3) positions and (n, 4) quaternions (x, y, z, w)."""
+    return p1 + _rigid.quat_rotate(q1, p2), _rigid.quat_mul(q1, q2)
+
+
+def invert(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    qi = _rigid.quat_conj(q)
+    return -_rigid.quat_rotate(qi, p), qi
+
+
+class TfTree:
+    """Static and time-series transforms between named frames."""
+
+    def __init__(self) -> None:
+        self.static: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
+        self._rows: dict[tuple[str, str], list[tuple[int, tuple, tuple]]] = {}
+        self.dynamic: dict[tuple[str, str], _rigid.PoseTrack] = {}
+
+    def add_static(self, parent: str, child: str, pos: tuple, quat: tuple) -> None:
+        self.static[(parent, child)] = (np.asarray(pos, float), np.asarray(quat, float))
+
+    def add(self, parent: str, child: str, t_us: int, pos: tuple, quat: tuple) -> None:
+        self._rows.setdefault((parent, child), []).append((int(t_us), pos, quat))
+
+    def add_track(self, parent: str, child: str, track: _rigid.PoseTrack) -> None:
+        self.dynamic[(parent, child)] = track
+
+    def finish(self) -> list[str]:
+        """Sort the time series into tracks; returns the edges with two different transforms at
+        one time (the later one in the file is dropped), as warning texts."""
+        issues = []
+        for edge, rows in self._rows.items():
+            rows.sort(key=lambda r: r[0])
+            t = np.array([r[0] for r in rows], dtype=np.int64)
+            pos = np.array([r[1] for r in rows], dtype=float).reshape(-1, 3)
+            q = np.array([r[2] for r in rows], dtype=float).reshape(-1, 4)
+            keep = np.ones(t.size, dtype=bool)
+            dup = np.flatnonzero(np.diff(t) == 0)
+            if dup.size:
+                differ = ~np.all((pos[dup] == pos[dup + 1]) & True, axis=1) | \
+                    ~np.all(q[dup] == q[dup + 1], axis=1)
+                if np.any(differ):
+                    issues.append(f"transform {edge[0]}→{edge[1]} has {int(differ.sum())} "
+                                  f"time(s) with two different values; the first is used")
+                keep[dup + 1] = False
+            self.dynamic[edge] = _rigid.PoseTrack(t[keep], pos[keep], q[keep])
+        self._rows = {}
+        return issues
+
+    def frames(self) -> set[str]:
+        out: set[str] = set()
+        for a, b in list(self.static) + list(self.dynamic) + list(self._rows):
+            out.update((a, b))
+        return out
+
+    def path(self, target: str, source: str) -> list[tuple[str, str, bool]] | None:
+        """Edges from ``target`` to ``source``: (parent, child, walked parent→child)."""
+        if target == source:
+            return []
+        adj: dict[str, list[tuple[str, tuple[str, str, bool]]]] = {}
+        for parent, child in list(self.static) + list(self.dynamic):
+            adj.setdefault(parent, []).append((child, (parent, child, True)))
+            adj.setdefault(child, []).append((parent, (parent, child, False)))
+        prev: dict[str, tuple[str, tuple[str, str, bool]] | None] = {target: None}
+        queue = deque([target])
+        while queue:
+            f = queue.popleft()
+            for nxt, edge in sorted(adj.get(f, []), key=lambda e: e[0]):
+                if nxt not in prev:
+                    prev[nxt] = (f, edge)
+                    queue.append(nxt)
+        if source not in prev:
+            return None
+        out = []
+        f = source
+        while prev[f] is not None:
+            f, edge = prev[f]
+            out.append(edge)
+        return out[::-1]
+
+    def sample_times(self, target: str, source: str) -> np.ndarray | None:
+        """Times of the densest time-series edge on the chain (None: all static)."""
+        path = self.path(target, source)
+        best = None
+        for parent, child, _ in path or []:
+            tr = self.dynamic.get((parent, child))
+            if tr is not None and (best is None or tr.t_us.size > best.size):
+                best = tr.t_us
+        return best
+
+    def lookup(self, target: str, source: str,
+               t_us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Pose of ``source`` in ``target`` at each time: (pos (n,3), quat (n,4), covered (n,))
+        or None when no chain connects the frames."""
+        path = self.path(target, source)
+        if path is None:
+            return None
+        t = np.asarray(t_us, dtype=np.int64)
+        n = t.size
+        pos = np.zeros((n, 3))
+        q = np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (n, 1))
+        ok = np.ones(n, dtype=bool)
+        for parent, child, forward in path:
+            if (parent, child) in self.dynamic:
+                tr = self.dynamic[(parent, child)]
+                cov = tr.covers(t)
+                ok &= cov
+                pe, qe = np.zeros((n, 3)), np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (n, 1))
+                if np.any(cov):
+                    pe[cov], qe[cov] = tr.at(t[cov])
+            else:
+                ps, qs = self.static[(parent, child)]
+                pe, qe = np.tile(ps, (n, 1)), np.tile(_rigid.quat_normalize(qs), (n, 1))
+            if not forward:
+                pe, qe = invert(pe, qe)
+            pos, q = compose(pos, q, pe, qe)
+        return pos, _rigid.quat_normalize(q), ok

@@ -1,0 +1,353 @@
+"""One MCAP file (or one rosbag2 directory of split files) → a canonical :class:`Clip`.
+
+Steps: scan the container(s) (:mod:`.container`), pick the preset and the topics in use
+(:mod:`.conventions`), decode only those channels (:mod:`.decoding`), reduce each message type
+to rows (:mod:`.foxglove`, :mod:`.ros2`), build the tf tree (:mod:`.frames`) and assemble the
+ego track and the boxes (:mod:`.assemble`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import warnings
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+from ..canonical import Clip, VehicleGeometry
+from ..errors import InputError
+from . import foxglove, ros2
+from .assemble import assemble_boxes, assemble_ego, ns_to_us
+from .container import Scan, scan, stem
+from .conventions import (
+    PRESET_DEFS,
+    PRESETS,
+    McapLayout,
+    detect_preset,
+    hints,
+    pick_frame,
+    resolve_layout,
+    vehicle_from_autoware,
+)
+from .decoding import decode_channel, encoding_problems
+from .frames import TfTree
+from .rows import Extracted
+from .schemas import (
+    BOX_SCHEMAS,
+    CLIP_RECORD,
+    EGO_STATE_SCHEMA,
+    POSE_SCHEMAS,
+    ROS_TF,
+    TF_SCHEMA,
+    TF_SCHEMAS,
+    TFS_SCHEMA,
+    VEHICLE_RECORD,
+    base_name,
+)
+
+_VEHICLE_KEYS = ("length", "width", "wheelbase", "rear_axle_to_bbox_center")
+
+
+def given_fields(layout: McapLayout | dict | None) -> tuple[McapLayout, set[str]]:
+    """A layout and the names of its fields the caller set (dict keys, or fields that differ
+    from the defaults)."""
+    if layout is None:
+        return McapLayout(), set()
+    if isinstance(layout, dict):
+        opts = dict(layout)
+        lay = McapLayout.from_options(opts)
+        if opts:
+            raise TypeError(f"unknown MCAP layout fields: {sorted(opts)}")
+        return lay, set(layout)
+    d = McapLayout()
+    return layout, {f.name for f in fields(McapLayout) if getattr(layout, f.name) !=
+                    getattr(d, f.name)}
+
+
+def _merge_scans(scans: list[Scan], path: str) -> Scan:
+    """Split files of one rosbag2 recording → one scan (channel ids renumbered per file)."""
+    if len(scans) == 1:
+        return scans[0]
+    out = Scan(path)
+    for k, s in enumerate(scans):
+        for cid, ch in s.channels.items():
+            new = k * 1_000_000 + cid
+            sid = k * 1_000_000 + ch.schema_id
+            if ch.schema_id in s.schemas:
+                out.schemas[sid] = s.schemas[ch.schema_id]
+            out.channels[new] = type(ch)(new, ch.topic, ch.message_encoding, sid)
+            out.messages[new] = s.messages.get(cid, [])
+            out.counts[new] = s.counts.get(cid, 0)
+        out.metadata.update(s.metadata)
+        out.truncated = out.truncated or s.truncated
+    return out
+
+
+def _channels_for(sc: Scan, topic: str, allowed: tuple[str, ...]) -> list:
+    """The channels of ``topic``; InputError when a schema is not one of ``allowed`` or does not
+    fit the encoding (ROS 2 ``pkg/msg/Type`` schemas are cdr, foxglove/navsim ones json or
+    protobuf)."""
+    chans = sc.topics().get(topic, [])
+    for ch in chans:
+        raw = sc.schema_name(ch)
+        name = base_name(raw)
+        ros_schema = "/" in name
+        fits = not (ros_schema and ch.message_encoding in ("json", "protobuf"))
+        if name not in allowed or not fits:
+            what = f"schema '{raw or '(none)'}'"
+            if name in allowed:
+                what += f" with message encoding '{ch.message_encoding}'"
+            raise InputError(f"topic '{topic}' has {what}, expected "
+                             f"{' or '.join(repr(a) for a in allowed)}"
+                             f"{' (cdr)' if ros_schema else ''}", file=sc.path)
+    return chans
+
+
+def _pick_topic(sc: Scan, explicit: str, candidates: tuple[str, ...], allowed: tuple[str, ...],
+                any_topic: bool, exclude: set[str], role: str) -> str | None:
+    """The topic to read for ``role``: the explicit one when present, else the first present
+    candidate, else (heterogeneous presets) the single topic of the highest-priority schema."""
+    topics = sc.topics()
+    for t in (explicit, *candidates):
+        if t and t in topics:
+            return t
+    if not any_topic:
+        return None
+    by_schema: dict[str, list[str]] = {}
+    for t, chans in topics.items():
+        if t in exclude:
+            continue
+        name = base_name(sc.schema_name(chans[0]))
+        if name in allowed:
+            by_schema.setdefault(name, []).append(t)
+    for name in allowed:
+        found = sorted(by_schema.get(name, []))
+        if len(found) == 1:
+            return found[0]
+        if len(found) > 1:
+            raise InputError(f"several {role} topics with schema '{name}': "
+                             f"{', '.join(found)}; choose one with -o "
+                             f"{'pose_topic' if role == 'ego pose' else 'obstacles_topic'}=…",
+                             file=sc.path)
+    return None
+
+
+def _extract(sc: Scan, topic: str, role: str, rig: str, label_key: str, out: Extracted,
+             static: bool = False) -> None:
+    for ch in sc.topics().get(topic, []):
+        name = base_name(sc.schema_name(ch))
+        msgs = decode_channel(sc, ch)
+        if ch.message_encoding == "cdr":
+            ros2.extract(name, msgs, sc.path, topic, out, static=static)
+        else:
+            foxglove.extract(name, msgs, sc.path, topic, rig, label_key, out, role)
+        sc.messages.pop(ch.id, None)  # payloads no longer needed
+
+
+def parse_vehicle(path: str, rec: dict[str, str]) -> VehicleGeometry | None:
+    if rec.get("available", "true").lower() == "false":
+        return None
+    vals: dict[str, float | None] = {}
+    for key in (*_VEHICLE_KEYS, "height"):
+        raw = rec.get(key)
+        if raw is None or raw == "":
+            if key == "height":
+                vals[key] = None
+                continue
+            raise InputError(f"metadata record '{VEHICLE_RECORD}' lacks '{key}'", file=path,
+                             field=f"{VEHICLE_RECORD}.{key}")
+        try:
+            v = float(raw)
+        except ValueError as exc:
+            raise InputError(f"'{raw}' is not a number", file=path,
+                             field=f"{VEHICLE_RECORD}.{key}") from exc
+        ok = math.isfinite(v) and (v > 0 or key == "rear_axle_to_bbox_center")
+        if not ok:
+            what = "finite" if key == "rear_axle_to_bbox_center" else "positive finite"
+            raise InputError(f"vehicle {key} must be a {what} number, got {raw}", file=path,
+                             field=f"{VEHICLE_RECORD}.{key}")
+        vals[key] = v
+    return VehicleGeometry(vals["length"], vals["width"], vals["wheelbase"],
+                           vals["rear_axle_to_bbox_center"], vals["height"])
+
+
+def _parse_int(path: str, rec: dict[str, str], key: str) -> int:
+    try:
+        return int(rec[key])
+    except KeyError as exc:
+        raise InputError(f"metadata record '{CLIP_RECORD}' lacks '{key}'", file=path,
+                         field=f"{CLIP_RECORD}.{key}") from exc
+    except ValueError as exc:
+        raise InputError(f"'{rec[key]}' is not an integer", file=path,
+                         field=f"{CLIP_RECORD}.{key}") from exc
+
+
+def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = None,
+              preset: str = "auto", vehicle: VehicleGeometry | dict | None = None,
+              vehicle_info: str | os.PathLike | None = None,
+              clip_defaults: dict | None = None, allow_truncated: bool = False,
+              files: list[str] | None = None) -> Clip:
+    """Read one MCAP file (or the split ``files`` of one rosbag2 recording at ``path``) as a
+    canonical :class:`Clip`.
+
+    ``preset``: ``auto`` (detect), ``navsim``, ``nuscenes``, ``foxglove`` or ``autoware``;
+    ``layout`` fields override the preset's. ``vehicle`` / ``vehicle_info`` (Autoware's
+    ``vehicle_info.param.yaml``) stand in for a missing ``navsim.vehicle`` record;
+    ``clip_defaults`` (``clip_id``, ``source``, ``time_offset_ns``) for a missing
+    ``navsim.clip`` (default: the file or directory name, offset 0 = the log's own clock in
+    µs). ``allow_truncated`` keeps the messages read before a truncation."""
+    path = str(path)
+    given, given_names = given_fields(layout)
+    if preset not in ("auto", *PRESETS):
+        raise ValueError(f"unknown MCAP preset {preset!r} (choose auto, {', '.join(PRESETS)})")
+    keep = {getattr(given, k) for k in given_names if k.endswith("_topic")}
+    sc = _merge_scans([scan(f, keep, allow_truncated) for f in (files or [path])], path)
+    name = preset if preset != "auto" else detect_preset(sc)
+    if name is None:
+        raise InputError(f"no driving topics found (no ego pose, tf or box schema the adapter "
+                         f"reads); the file holds: {sc.describe()}{hints(sc)}", file=path)
+    pre = PRESET_DEFS[name]
+    lay = resolve_layout(given, given_names, name)
+
+    # topics in use
+    tf_topics = [t for t in (lay.tf_topic, lay.tf_static_topic) if t in sc.topics()]
+    for t in tf_topics:
+        _channels_for(sc, t, TF_SCHEMAS + (TF_SCHEMA,))
+    ego_topic = _pick_topic(sc, lay.pose_topic, pre.pose_topics if "pose_topic" not in
+                            given_names else (), POSE_SCHEMAS, pre.any_topic,
+                            set(tf_topics), "ego pose")
+    if ego_topic is not None:
+        _channels_for(sc, ego_topic, POSE_SCHEMAS)
+    if ego_topic is None and pre.any_topic:  # a tf-like topic under another name
+        extra = [t for t, ch in sc.topics().items() if t not in tf_topics and
+                 base_name(sc.schema_name(ch[0])) in (TFS_SCHEMA, ROS_TF)]
+        tf_topics += sorted(extra)
+    box_topic = _pick_topic(sc, lay.obstacles_topic, pre.box_topics if "obstacles_topic" not in
+                            given_names else (), BOX_SCHEMAS, pre.any_topic, set(), "obstacle")
+    if box_topic is not None:
+        _channels_for(sc, box_topic, BOX_SCHEMAS)
+    state_topic = lay.state_topic if lay.state_topic in sc.topics() else None
+    if state_topic is not None:
+        _channels_for(sc, state_topic, (EGO_STATE_SCHEMA,))
+    if ego_topic is None and not tf_topics:
+        raise InputError(f"no ego pose: neither a pose topic ('{lay.pose_topic or '(none)'}' "
+                         f"or one with a pose schema) nor a tf topic ('{lay.tf_topic}') is in "
+                         f"the file; it holds: {sc.describe()}{hints(sc)}", file=path)
+
+    # decode the topics in use only (tf only when the poses or boxes need it)
+    problems = encoding_problems(sc, [ch for t in (ego_topic, box_topic, state_topic) if t
+                                      for ch in sc.topics().get(t, [])])
+    if problems:
+        raise InputError("cannot decode: " + "; ".join(problems), file=path)
+    rows = Extracted()
+    if ego_topic is not None:
+        _extract(sc, ego_topic, "ego", lay.rig_frame, lay.label_key, rows)
+    boxes = Extracted()
+    if box_topic is not None:
+        _extract(sc, box_topic, "boxes", lay.rig_frame, lay.label_key, boxes)
+    states = []
+    if state_topic is not None:
+        for ch in sc.topics()[state_topic]:
+            if ch.message_encoding != "json":
+                raise InputError(f"channel {ch.id} '{state_topic}': {EGO_STATE_SCHEMA} must be "
+                                 f"json, got '{ch.message_encoding}'", file=path)
+            states += decode_channel(sc, ch)
+    ego_frames = {r.parent for r in rows.ego}
+    box_frames = {b.frame for b in boxes.boxes}
+    world0 = pick_frame(lay.world_frame, ego_frames | box_frames)
+    rig0 = pick_frame(lay.rig_frame, {r.child for r in rows.ego})
+    need_tf = not rows.ego or bool((ego_frames | box_frames) - {world0, rig0})
+    if need_tf:
+        problems = encoding_problems(sc, [ch for t in tf_topics for ch in sc.topics()[t]])
+        if problems:
+            raise InputError("cannot decode: " + "; ".join(problems), file=path)
+        for t in tf_topics:
+            _extract(sc, t, "tf", lay.rig_frame, lay.label_key, rows,
+                     static=(t == lay.tf_static_topic))
+
+    # frames
+    present = {r.parent for r in rows.transforms} | {r.child for r in rows.transforms} | \
+        ego_frames | box_frames
+    world = pick_frame(lay.world_frame, present)
+    rig = pick_frame(lay.rig_frame, present)
+
+    # metadata records
+    off, crec = _clip_record(path, sc, clip_defaults, files)
+    tree = TfTree()  # times in µs on the clip clock
+    for tr in rows.transforms:
+        if tr.static:
+            tree.add_static(tr.parent, tr.child, tr.pos, tr.quat)
+        else:
+            tree.add(tr.parent, tr.child, int(ns_to_us(tr.t_ns, off)), tr.pos, tr.quat)
+    veh = _vehicle(path, sc, vehicle, vehicle_info)
+    clip_id = crec.get("clip_id") or ""
+    if not clip_id:
+        raise InputError(f"metadata record '{CLIP_RECORD}' has an empty clip_id", file=path,
+                         field=f"{CLIP_RECORD}.clip_id")
+    attrs: dict[str, Any] = {}
+    if crec.get("attrs"):
+        try:
+            attrs = json.loads(crec["attrs"])
+        except ValueError as exc:
+            raise InputError("attrs is not a JSON object", file=path,
+                             field=f"{CLIP_RECORD}.attrs") from exc
+
+    ego, notes = assemble_ego(path, rows.ego, tree, states, world, rig, off,
+                              ego_topic or lay.tf_topic, hints(sc))
+    obstacles, span, more = assemble_boxes(path, boxes, tree, world, off, box_topic or "",
+                                           lay.duplicate_ids)
+    for w in notes + more + rows.warnings + boxes.warnings:
+        warnings.warn(f"{path}: {w}", stacklevel=2)
+
+    labels = crec.get("labels")
+    if labels == "absent":
+        lo = hi = None
+    elif labels == "present":
+        lo = _parse_int(path, crec, "label_t_min_us")
+        hi = _parse_int(path, crec, "label_t_max_us")
+        if hi < lo:
+            raise InputError("label_t_max_us < label_t_min_us", file=path,
+                             field=f"{CLIP_RECORD}.label_t_max_us")
+    elif labels is None:
+        lo, hi = span if span is not None else (None, None)
+    else:
+        raise InputError(f"labels must be 'present' or 'absent', got '{labels}'", file=path,
+                         field=f"{CLIP_RECORD}.labels")
+    return Clip(clip_id=clip_id, source=crec.get("source") or "mcap", ego=ego,
+                obstacles=obstacles, vehicle=veh, label_t_min_us=lo, label_t_max_us=hi,
+                attrs=attrs)
+
+
+def _clip_record(path: str, sc: Scan, clip_defaults: dict | None,
+                 files: list[str] | None) -> tuple[int, dict[str, str]]:
+    if CLIP_RECORD in sc.metadata:
+        crec = dict(sc.metadata[CLIP_RECORD])
+        if clip_defaults:
+            for k, v in clip_defaults.items():
+                crec.setdefault(k, str(v))
+    else:
+        crec = {"clip_id": Path(path).name if files else stem(Path(path)),
+                "time_offset_ns": "0"}
+        crec.update({k: str(v) for k, v in (clip_defaults or {}).items()})
+    return _parse_int(path, crec, "time_offset_ns"), crec
+
+
+def _vehicle(path: str, sc: Scan, vehicle: Any, vehicle_info: Any) -> VehicleGeometry | None:
+    if VEHICLE_RECORD in sc.metadata:
+        return parse_vehicle(path, sc.metadata[VEHICLE_RECORD])
+    if vehicle is not None:
+        if isinstance(vehicle, VehicleGeometry):
+            return vehicle
+        if not isinstance(vehicle, dict):
+            raise InputError(f"the vehicle option must be a JSON object, got {vehicle!r}",
+                             field="vehicle")
+        return parse_vehicle(f"{path} (vehicle option)", {k: str(v) for k, v in
+                                                          vehicle.items()})
+    if vehicle_info is not None:
+        return vehicle_from_autoware(vehicle_info)
+    raise InputError(f"missing metadata record '{VEHICLE_RECORD}' (ego length, width, "
+                     f"wheelbase, rear_axle_to_bbox_center): give -o vehicle={{\"length\": …, "
+                     f"\"width\": …, \"wheelbase\": …, \"rear_axle_to_bbox_center\": …}} or "
+                     f"-o vehicle_info=vehicle_info.param.yaml (Autoware)", file=path)
