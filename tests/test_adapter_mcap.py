@@ -54,6 +54,10 @@ def make_clip(clip_id: str = "clip-a", *, labels: bool = True, vehicle: bool = T
         source=np.array(["scene:obstacles:autolabels:v2" if k != 1 else None
                          for k, _ in rows], dtype=object))
     obs.height[3] = np.nan
+    heading = obs.yaw
+    obs.vx, obs.vy = 2.0 * np.cos(heading), 2.0 * np.sin(heading)  # world frame, m/s
+    person = obs.track_id == "track-1"
+    obs.vx[person] = obs.vy[person] = np.nan  # a track without recorded velocity
     if not labels:
         obs = Obstacles.empty()
     veh = VehicleGeometry(4.87, 1.95, 2.85, 1.43, 1.6) if vehicle else None
@@ -70,8 +74,8 @@ def canonical(clips: list[Clip], root: Path) -> CanonicalDataset:
 def _col(o: Obstacles, key: str, order: np.ndarray) -> np.ndarray:
     v = getattr(o, key)
     if v is None:
-        return np.full(order.size, np.nan if key in ("z", "height") else None, dtype=object
-                       if key == "source" else float)
+        return np.full(order.size, None if key == "source" else np.nan,
+                       dtype=object if key == "source" else float)
     return v[order]
 
 
@@ -90,7 +94,7 @@ def assert_same(a: Clip, b: Clip, tol: float = 0.0) -> None:
     np.testing.assert_array_equal(a.obstacles.t_us[oa], b.obstacles.t_us[ob])
     for key in ("track_id", "label_class", "source"):
         assert list(_col(a.obstacles, key, oa)) == list(_col(b.obstacles, key, ob)), key
-    for key in ("x", "y", "length", "width", "z", "height"):
+    for key in ("x", "y", "length", "width", "z", "height", "vx", "vy"):
         np.testing.assert_allclose(_col(a.obstacles, key, oa), _col(b.obstacles, key, ob),
                                    rtol=0, atol=tol, err_msg=key)
     np.testing.assert_allclose(

@@ -21,7 +21,7 @@ from .. import _rigid
 from ..canonical import EgoPoses, Obstacles
 from ..errors import InputError
 from .decoding import Ctx, get, num, time_ns
-from .frames import TfTree
+from .frames import TfTree, unit
 from .rows import BoxRow, EgoRow, Extracted
 
 _YAW_TOL = 1e-6  # rad; an explicit yaw must agree with the quaternion's yaw
@@ -98,7 +98,7 @@ def assemble_ego(path: str, rows: list[EgoRow], tree: TfTree, states: list, worl
         i = int(np.flatnonzero(bad)[0])
         raise InputError(f"non-finite ego pose or zero quaternion at t_us={t[i]}", file=path,
                          field=topic)
-    q = q / norms[:, None]
+    q = unit(q)
     yaw = _rigid.yaw_from_quat(q)
     z = pos[:, 2].copy()
     vx = vy = speed = None
@@ -201,7 +201,7 @@ def assemble_boxes(path: str, ex: Extracted, tree: TfTree, world: str, off: int,
         i = int(np.flatnonzero(bad)[0])
         raise InputError(f"non-finite box pose or zero quaternion (track '{tid[i]}', "
                          f"t_us={t[i]}) on '{topic}'", file=path, field="pose")
-    q = q / norms[:, None]
+    q = unit(q)
     for fr in sorted(set(frames) - {world}):
         sel = frames == fr
         got = tree.lookup(world, fr, t[sel])

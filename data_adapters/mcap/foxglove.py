@@ -55,6 +55,7 @@ def extract(schema: str, msgs: list[tuple[int, Any]], path: str, topic: str, rig
 
 
 def _scene(m: Any, ctx: Ctx, label_key: str, out: Extracted) -> None:
+    label_keys = [k.strip() for k in label_key.split(",") if k.strip()]
     for k, ent in enumerate(get(m, "entities", ctx, required=False, default=[]) or []):
         where = f"entities[{k}]"
         cubes = get(ent, "cubes", ctx, where, required=False, default=[]) or []
@@ -82,11 +83,19 @@ def _scene(m: Any, ctx: Ctx, label_key: str, out: Extracted) -> None:
             if not math.isfinite(yaw_hint):
                 raise ctx.error(f"entity '{eid}' metadata yaw is not finite",
                                 f"{where}.metadata.yaw")
+        vel = None
+        if "vx" in meta or "vy" in meta:
+            try:
+                vel = (float(meta["vx"]), float(meta["vy"]), 0.0)
+            except (KeyError, ValueError) as exc:
+                raise ctx.error(f"entity '{eid}' metadata vx/vy must both be numbers, got "
+                                f"{meta.get('vx')!r}, {meta.get('vy')!r}",
+                                f"{where}.metadata.vx") from exc
+        label = next((meta[k] for k in label_keys if k in meta), "unknown")
         out.boxes.append(BoxRow(
             time_ns(get(ent, "timestamp", ctx, where), ctx, f"{where}.timestamp"),
             text(ent, "frame_id", ctx, where, required=False), eid,
-            meta.get(label_key, "unknown"), c, q, size, None, meta.get("source"), yaw_hint,
-            meta.get("missing", "")))
+            label, c, q, size, vel, meta.get("source"), yaw_hint, meta.get("missing", "")))
 
 
 def num_or_nan(o: Any, key: str, ctx: Ctx, where: str = "") -> float:

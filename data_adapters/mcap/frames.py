@@ -16,6 +16,15 @@ import numpy as np
 from .. import _rigid
 
 
+def unit(q: np.ndarray) -> np.ndarray:
+    """Normalise quaternions whose norm is not 1 within 1e-12 (unit ones are kept bit for bit,
+    so a recorded orientation's yaw is read exactly as written)."""
+    q = np.asarray(q, dtype=np.float64)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    off = np.abs(n - 1.0) > 1e-12
+    return np.where(off, q / np.where(n == 0, 1.0, n), q)
+
+
 def compose(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray,
             q2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """T1 · T2 for (n, 3) positions and (n, 4) quaternions (x, y, z, w)."""
@@ -34,6 +43,7 @@ class TfTree:
         self.static: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
         self._rows: dict[tuple[str, str], list[tuple[int, tuple, tuple]]] = {}
         self.dynamic: dict[tuple[str, str], _rigid.PoseTrack] = {}
+        self.raw: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def add_static(self, parent: str, child: str, pos: tuple, quat: tuple) -> None:
         self.static[(parent, child)] = (np.asarray(pos, float), np.asarray(quat, float))
@@ -43,6 +53,7 @@ class TfTree:
 
     def add_track(self, parent: str, child: str, track: _rigid.PoseTrack) -> None:
         self.dynamic[(parent, child)] = track
+        self.raw.pop((parent, child), None)
 
     def finish(self) -> list[str]:
         """Sort the time series into tracks; returns the edges with two different transforms at
@@ -63,6 +74,7 @@ class TfTree:
                                   f"time(s) with two different values; the first is used")
                 keep[dup + 1] = False
             self.dynamic[edge] = _rigid.PoseTrack(t[keep], pos[keep], q[keep])
+            self.raw[edge] = (t[keep], pos[keep], q[keep])
         self._rows = {}
         return issues
 
@@ -115,6 +127,10 @@ class TfTree:
         if path is None:
             return None
         t = np.asarray(t_us, dtype=np.int64)
+        if len(path) == 1 and path[0][2] and (path[0][0], path[0][1]) in self.raw:
+            rt, rp, rq = self.raw[(path[0][0], path[0][1])]
+            if np.array_equal(rt, t):  # the recorded samples themselves, bit for bit
+                return rp.copy(), unit(rq), np.ones(t.size, dtype=bool)
         n = t.size
         pos = np.zeros((n, 3))
         q = np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (n, 1))

@@ -206,6 +206,12 @@ def _scene_updates(clip: Clip, off: int, lay: McapLayout, box_frame: str, batch_
             raise ValueError(f"clip '{clip.clip_id}': boxes outside the ego span cannot be "
                              f"written in the rig frame; use box_frame='world'")
         c, q = _rigid.world_to_rig(track, o.t_us, c, q)
+    vel = None
+    if getattr(o, "vx", None) is not None and getattr(o, "vy", None) is not None:
+        vel = np.stack([o.vx, o.vy, np.zeros(n)], axis=1)
+        if box_frame == "rig":  # the velocity's axes follow the box's frame
+            _, qe = track.at(o.t_us)
+            vel = _rigid.quat_rotate(_rigid.quat_conj(qe), vel)
     order = np.lexsort((o.track_id.astype(str), o.t_us))
     t = o.t_us[order]
     lo_t = int(t[0])
@@ -226,6 +232,9 @@ def _scene_updates(clip: Clip, off: int, lay: McapLayout, box_frame: str, batch_
             missing = [k for k, a in (("z", z), ("height", h)) if not np.isfinite(a[j])]
             if missing:
                 meta.append({"key": "missing", "value": ",".join(missing)})
+            if vel is not None and np.all(np.isfinite(vel[j, :2])):
+                meta.append({"key": "vx", "value": repr(float(vel[j, 0]))})
+                meta.append({"key": "vy", "value": repr(float(vel[j, 1]))})
             ns = int(o.t_us[j]) * 1000 + off
             ents.append({
                 "timestamp": _ts_json(ns),
