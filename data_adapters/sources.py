@@ -21,12 +21,16 @@ FORMATS = ("canonical", "mcap", "physical-ai-av")
 _ALIASES = {"pai": "physical-ai-av", "physical_ai_av": "physical-ai-av", "parquet": "canonical"}
 
 
+_MCAP_SUFFIXES = (".mcap", ".mcap.zstd", ".mcap.zst", ".mcap.lz4")
+
+
 def detect_format(path: str | os.PathLike) -> str:
-    """``canonical`` (a directory with clips.parquet or clips/), ``mcap`` (a .mcap file or a
-    directory holding .mcap files), ``physical-ai-av`` (a directory with clip_index.parquet)."""
+    """``canonical`` (a directory with clips.parquet or clips/), ``mcap`` (a .mcap file, also
+    whole-file compressed ``.mcap.zstd`` / ``.mcap.lz4``, a rosbag2 directory, or a directory
+    holding such files), ``physical-ai-av`` (a directory with clip_index.parquet)."""
     p = Path(path)
     if p.is_file():
-        if p.suffix == ".mcap":
+        if p.name.endswith(_MCAP_SUFFIXES):
             return "mcap"
         raise InputError("cannot tell the data format of this file (expected a .mcap file or "
                          "a dataset directory)", file=str(p))
@@ -36,7 +40,7 @@ def detect_format(path: str | os.PathLike) -> str:
         return "canonical"
     if (p / "clip_index.parquet").is_file():
         return "physical-ai-av"
-    if next(p.rglob("*.mcap"), None) is not None:
+    if any(f.name.endswith(_MCAP_SUFFIXES) for f in p.rglob("*.mcap*")):
         return "mcap"
     raise InputError("cannot tell the data format of this directory: no clips.parquet "
                      "(canonical), clip_index.parquet (Physical AI AV) or *.mcap files",

@@ -30,14 +30,17 @@ def is_mcap_name(name: str) -> bool:
     return name.endswith(MCAP_SUFFIXES)
 
 
-class _FullReader(io.RawIOBase):
+class _FullReader:
     """A read(n) that returns n bytes unless the stream ends (decompressors may return fewer)."""
 
     def __init__(self, inner: Any) -> None:
         self._inner = inner
 
-    def readable(self) -> bool:
-        return True
+    def __enter__(self) -> _FullReader:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
 
     def read(self, n: int = -1) -> bytes:
         if n is None or n < 0:
@@ -53,7 +56,6 @@ class _FullReader(io.RawIOBase):
 
     def close(self) -> None:
         self._inner.close()
-        super().close()
 
 
 def open_mcap(path: str) -> Any:

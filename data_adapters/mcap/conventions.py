@@ -20,6 +20,7 @@ from .container import Scan
 from .schemas import (
     CLIP_RECORD,
     EGO_STATE_SCHEMA,
+    KNOWN_SCHEMAS,
     SCENE_SCHEMA,
     base_name,
 )
@@ -105,6 +106,8 @@ def detect_preset(scan: Scan) -> str | None:
     topics = scan.topics()
     schemas = {base_name(scan.schema_name(c)) for c in scan.channels.values()}
     encodings = {c.message_encoding for c in scan.channels.values()}
+    if not schemas & KNOWN_SCHEMAS and "/ego/pose" not in topics:
+        return None
     if CLIP_RECORD in scan.metadata or EGO_STATE_SCHEMA in schemas or "/ego/pose" in topics:
         return "navsim"
     if "cdr" in encodings:

@@ -281,7 +281,6 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
             tree.add_static(tr.parent, tr.child, tr.pos, tr.quat)
         else:
             tree.add(tr.parent, tr.child, int(ns_to_us(tr.t_ns, off)), tr.pos, tr.quat)
-    veh = _vehicle(path, sc, vehicle, vehicle_info)
     clip_id = crec.get("clip_id") or ""
     if not clip_id:
         raise InputError(f"metadata record '{CLIP_RECORD}' has an empty clip_id", file=path,
@@ -296,6 +295,7 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
 
     ego, notes = assemble_ego(path, rows.ego, tree, states, world, rig, off,
                               ego_topic or lay.tf_topic, hints(sc))
+    veh = _vehicle(path, sc, vehicle, vehicle_info)
     obstacles, span, more = assemble_boxes(path, boxes, tree, world, off, box_topic or "",
                                            lay.duplicate_ids)
     for w in notes + more + rows.warnings + boxes.warnings:
