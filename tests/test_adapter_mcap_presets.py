@@ -67,7 +67,8 @@ def test_nuscenes_preset_reads_category_and_splits_shared_ids(tmp_path):
     with pytest.raises(InputError, match="two boxes at t_us"):  # navsim's rule: an error
         M.read_clip(p, vehicle=VEH, preset="foxglove")
     ds = open_dataset(p, vehicle=VEH, duplicate_ids="split", preset="foxglove")
-    assert len(set(next(ds.iter_clips()).obstacles.track_id)) == 2
+    with pytest.warns(UserWarning, match="distinct tracks"):
+        assert len(set(next(ds.iter_clips()).obstacles.track_id)) == 2
 
 
 @pytest.mark.parametrize("encoding", ["json", pytest.param("protobuf", marks=needs_pb)])

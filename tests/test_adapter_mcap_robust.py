@@ -216,3 +216,41 @@ def test_skip_bad_files_lists_each_skipped_file(tmp_path):
         open_dataset(d, skip_bad_files="yes")
     with pytest.raises(ValueError, match="true or false"):
         open_dataset(d, allow_truncated="no")
+
+
+# ---------------------------------------------------------------------------------------------
+# convert --to mcap: file names unique and reversible; --skip-bad-files
+
+
+def test_convert_to_mcap_file_names_are_unique_and_reversible(tmp_path, capsys):
+    from data_adapters.canonical import write_dataset
+    from navsim_lite.cli import main
+
+    ids = ["a b", "a/b", "a_b", "x" * 250, ".hidden"]
+    clips = [make_clip(cid, seed=k) for k, cid in enumerate(sorted(ids))]
+    write_dataset(tmp_path / "d", clips)
+    out = tmp_path / "m"
+    assert main(["convert", "--to", "mcap", str(tmp_path / "d"), "--out", str(out)]) == 0
+    assert "wrote 5 clip(s)" in capsys.readouterr().out
+    names = sorted(p.name for p in out.iterdir())
+    assert len(names) == 5 and all(len(n.encode()) <= 255 for n in names)
+    assert not any(n.startswith(".") for n in names)  # never hidden
+    back = {M.clip_id_from_file_name(n) for n in names} - {None}
+    assert back == {"a b", "a/b", "a_b", ".hidden"}  # the long one carries a hash suffix
+    assert sorted(open_dataset(out).clip_ids) == sorted(ids)  # real ids from the records
+    assert M.file_name_for("") == "_.mcap" and M.clip_id_from_file_name("_.mcap") == ""
+    assert M.file_name_for("x" * 250) != M.file_name_for("x" * 249 + "y")
+
+
+def test_convert_skip_bad_files(tmp_path, capsys):
+    from navsim_lite.cli import main
+
+    d = tmp_path / "logs"
+    M.write_clip(make_clip("good"), d / "good.mcap")
+    (d / "junk.mcap").write_bytes(b"not an mcap")
+    assert main(["convert", str(d), "--out", str(tmp_path / "o1")]) == 2
+    assert str(d / "junk.mcap") in capsys.readouterr().err
+    with pytest.warns(UserWarning):
+        assert main(["convert", str(d), "--out", str(tmp_path / "o2"), "--skip-bad-files"]) == 0
+    err = capsys.readouterr().err
+    assert f"skipped {d / 'junk.mcap'}" in err

@@ -33,11 +33,19 @@ from .schemas import (
     TFS_SCHEMA,
     VEHICLE_RECORD,
 )
-from .writer import DEFAULT_TIME_OFFSET_NS, default_time_offset_ns, protobuf_available, write_clip
+from .writer import (
+    DEFAULT_TIME_OFFSET_NS,
+    clip_id_from_file_name,
+    default_time_offset_ns,
+    file_name_for,
+    protobuf_available,
+    write_clip,
+)
 
 __all__ = [
     "CLIP_RECORD", "DEFAULT_TIME_OFFSET_NS", "EGO_STATE_SCHEMA", "FOX_ODOM_SCHEMA",
     "JSON_SCHEMAS", "POSE_SCHEMA", "PRESETS", "SCENE_SCHEMA", "TFS_SCHEMA", "TF_SCHEMA",
-    "VEHICLE_RECORD", "McapDataset", "McapLayout", "default_time_offset_ns", "detect_preset",
+    "VEHICLE_RECORD", "McapDataset", "McapLayout", "clip_id_from_file_name",
+    "default_time_offset_ns", "detect_preset", "file_name_for",
     "protobuf_available", "read_clip", "vehicle_from_autoware", "write_clip",
 ]

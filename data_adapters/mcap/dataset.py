@@ -2,6 +2,8 @@
 
 Each ``.mcap`` / ``.mcap.zstd`` / ``.mcap.lz4`` file is one clip, except inside a rosbag2
 directory (a ``metadata.yaml`` beside split ``.mcap`` files), which is one clip as a whole.
+Hidden files and folders (names starting with ``.``) are ignored; files are listed in natural
+name order (``part-2`` before ``part-10``).
 """
 
 from __future__ import annotations
@@ -130,7 +132,7 @@ class McapDataset:
         out: list[tuple[Path, list[str] | None]] = [(b, bag_files(b)) for b in bags]
         for f in sorted(root.rglob("*"), key=_natural):
             if f.is_file() and is_mcap_name(f.name) and not any(b in f.parents for b in bags):
-                if not any(part.startswith((".", "_")) for part in f.relative_to(root).parts):
+                if not any(part.startswith(".") for part in f.relative_to(root).parts):
                     out.append((f, None))
         if not out:
             raise InputError("no .mcap files in this folder", file=str(root))

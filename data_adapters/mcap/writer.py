@@ -58,6 +58,49 @@ def _fnum(v: float) -> float | None:
     return float(v) if np.isfinite(v) else None
 
 
+_SAFE = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789.-")
+_MAX_NAME = 200  # bytes of the escaped id before it is shortened (file names: ≤ 255 bytes)
+
+
+def file_name_for(clip_id: str) -> str:
+    """A unique, reversible file name for a clip id: letters, digits, ``.`` and ``-`` are
+    kept, every other byte of the UTF-8 id (``_`` included, and a leading ``.``) becomes
+    ``_XX`` (hex), so distinct ids never share a name and :func:`clip_id_from_file_name`
+    inverts it. The empty id is ``_.mcap``. An escaped id longer than 200 bytes is cut to 150
+    and suffixed with ``~`` + 16 hex digits of its sha256 (the real id stays in the file's
+    ``navsim.clip`` record)."""
+    import hashlib
+
+    if clip_id == "":
+        return "_.mcap"
+    out = []
+    for i, b in enumerate(clip_id.encode("utf-8")):
+        ch = chr(b)
+        out.append(ch if ch in _SAFE and not (i == 0 and ch == ".") else f"_{b:02X}")
+    name = "".join(out)
+    if len(name) > _MAX_NAME:
+        name = name[:150] + "~" + hashlib.sha256(clip_id.encode("utf-8")).hexdigest()[:16]
+    return name + ".mcap"
+
+
+def clip_id_from_file_name(name: str) -> str | None:
+    """Inverse of :func:`file_name_for` (None for a shortened name: read the file's record)."""
+    stem = name[:-5] if name.endswith(".mcap") else name
+    if stem == "_":
+        return ""
+    if "~" in stem:
+        return None
+    raw, i = bytearray(), 0
+    while i < len(stem):
+        if stem[i] == "_":
+            raw.append(int(stem[i + 1:i + 3], 16))
+            i += 3
+        else:
+            raw.append(ord(stem[i]))
+            i += 1
+    return raw.decode("utf-8")
+
+
 def default_time_offset_ns(clip: Clip) -> int:
     """1 h, or more (whole hours) if the clip clock starts earlier than −1 h."""
     t_min = [int(clip.ego.t_us.min())] if len(clip.ego) else []

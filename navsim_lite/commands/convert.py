@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
@@ -30,10 +29,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clips", nargs="+", metavar="ID", help="convert only these clip ids")
     p.add_argument("--limit", type=int, metavar="N", help="convert only the first N clips")
     p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
-                   help="reader option, repeatable (MCAP: pose_topic, state_topic, tf_topic, "
-                        "obstacles_topic, world_frame, rig_frame, allow_truncated, vehicle, "
-                        "clip_defaults; Physical AI AV: egomotion, labels, velocity_frame, "
-                        "split). Values are JSON when they parse.")
+                   help="reader option, repeatable (MCAP: preset=auto|navsim|nuscenes|foxglove|"
+                        "autoware, pose_topic, state_topic, tf_topic, tf_static_topic, "
+                        "obstacles_topic, world_frame, rig_frame, label_key, duplicate_ids, "
+                        "vehicle, vehicle_info, clip_defaults, allow_truncated, skip_bad_files; "
+                        "Physical AI AV: egomotion, labels, velocity_frame, split). Values are "
+                        "JSON when they parse; see docs/adapters.md.")
+    p.add_argument("--skip-bad-files", action="store_true",
+                   help="MCAP folders: leave out files that fail to read, listing each and "
+                        "why (default: stop at the first bad file)")
     p.add_argument("--mcap-encoding", choices=("json", "protobuf"), default="json",
                    help="--to mcap: message encoding (default json)")
     p.add_argument("--box-frame", choices=("world", "rig"), default="world",
@@ -57,7 +61,12 @@ def _progress(it, total: int, desc: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    src = open_source(args.src, args.src_format, args.option)
+    pairs = list(args.option or [])
+    if args.skip_bad_files:
+        pairs.append("skip_bad_files=true")
+    src = open_source(args.src, args.src_format, pairs)
+    for f, why in getattr(src, "skipped", []):
+        print(f"navsim-lite convert: skipped {f}: {why}", file=sys.stderr)
     ids = list(src.clip_ids)
     if args.clips:
         unknown = sorted(set(args.clips) - set(ids))
@@ -108,9 +117,14 @@ def _write_mcap(clips, out: Path, args: argparse.Namespace) -> int:
                        "foxglove-schemas-protobuf (pip install both)")
     out.mkdir(parents=True, exist_ok=True)
     n = 0
+    written: dict[str, str] = {}
     for clip in clips:
-        name = re.sub(r"[^A-Za-z0-9._-]", "_", clip.clip_id) + ".mcap"
+        name = mcap.file_name_for(clip.clip_id)  # unique and reversible; the id is inside
         dst = out / name
+        if name in written:  # only two ids with one shortened name and hash could get here
+            raise RunError(f"clips '{written[name]}' and '{clip.clip_id}' map to one file "
+                           f"name {name}")
+        written[name] = clip.clip_id
         if dst.exists() and not args.overwrite:
             raise RunError(f"{dst} exists (use --overwrite)")
         mcap.write_clip(clip, dst, encoding=args.mcap_encoding, box_frame=args.box_frame)
