@@ -37,7 +37,12 @@ def assemble_ego(path: str, rows: list[EgoRow], tree: TfTree, states: list, worl
                  rig: str, off: int, topic: str, hint: str) -> tuple[EgoPoses, list[str]]:
     notes = tree.finish()
     vel = None
-    rows = [r for r in rows if r.child in ("", rig)]
+    if rows and not any(r.child in ("", rig) for r in rows):
+        kids = sorted({r.child for r in rows})
+        raise InputError(f"the poses on '{topic}' are of frame(s) {', '.join(kids)}, not the "
+                         f"rig frame '{rig}' (set -o rig_frame=…)", file=path,
+                         field="child_frame_id")
+    rows = [r for r in rows if r.child in ("", rig)]  # other transforms (sensor extrinsics)
     if rows:
         t = ns_to_us([r.t_ns for r in rows], off)
         pos = np.array([r.pos for r in rows], dtype=float)

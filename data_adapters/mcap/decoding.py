@@ -16,7 +16,7 @@ from typing import Any
 
 from ..errors import InputError
 from .container import Channel, Scan
-from .schemas import check_json, parse_json_schema
+from .schemas import compile_schema, parse_json_schema
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,7 @@ def decode_channel(scan: Scan, ch: Channel) -> list[tuple[int, Any]]:
     if enc == "json":
         js = parse_json_schema(schema.data) if schema is not None and \
             schema.encoding == "jsonschema" else None
+        checker = compile_schema(js) if js else None
         out = []
         for t, data in raw:
             try:
@@ -51,12 +52,13 @@ def decode_channel(scan: Scan, ch: Channel) -> list[tuple[int, Any]]:
             except ValueError as exc:
                 raise InputError(f"{label}: message at log time {t} ns is not JSON ({exc})",
                                  file=path) from exc
-            if js is not None:
-                err = check_json(msg, js)
-                if err:
+            if checker is not None:
+                err = checker(msg)
+                if err is not None:
+                    fld = err[0] or "(message)"
                     raise InputError(f"message on '{ch.topic}' at log time {t} ns does not "
-                                     f"match its schema '{name}': {err}", file=path,
-                                     field=err.split("'")[1] if "'" in err else None)
+                                     f"match its schema '{name}': field '{fld}': {err[1]}",
+                                     file=path, field=fld)
             out.append((t, msg))
         return out
     if enc == "protobuf":

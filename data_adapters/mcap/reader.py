@@ -106,13 +106,17 @@ def _channels_for(sc: Scan, topic: str, allowed: tuple[str, ...]) -> list:
 
 
 def _pick_topic(sc: Scan, explicit: str, candidates: tuple[str, ...], allowed: tuple[str, ...],
-                any_topic: bool, exclude: set[str], role: str) -> str | None:
+                any_topic: bool, exclude: set[str], role: str,
+                given: bool = False) -> str | None:
     """The topic to read for ``role``: the explicit one when present, else the first present
     candidate, else (heterogeneous presets) the single topic of the highest-priority schema."""
     topics = sc.topics()
     for t in (explicit, *candidates):
         if t and t in topics:
             return t
+    if explicit and given:
+        raise InputError(f"{role} topic '{explicit}' is not in the file; it holds: "
+                         f"{sc.describe()}", file=sc.path)
     if not any_topic:
         return None
     by_schema: dict[str, list[str]] = {}
@@ -143,7 +147,6 @@ def _extract(sc: Scan, topic: str, role: str, rig: str, label_key: str, out: Ext
             ros2.extract(name, msgs, sc.path, topic, out, static=static)
         else:
             foxglove.extract(name, msgs, sc.path, topic, rig, label_key, out, role)
-        sc.messages.pop(ch.id, None)  # payloads no longer needed
 
 
 def parse_vehicle(path: str, rec: dict[str, str]) -> VehicleGeometry | None:
@@ -217,7 +220,7 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
         _channels_for(sc, t, TF_SCHEMAS + (TF_SCHEMA,))
     ego_topic = _pick_topic(sc, lay.pose_topic, pre.pose_topics if "pose_topic" not in
                             given_names else (), POSE_SCHEMAS, pre.any_topic,
-                            set(tf_topics), "ego pose")
+                            set(tf_topics), "ego pose", "pose_topic" in given_names)
     if ego_topic is not None:
         _channels_for(sc, ego_topic, POSE_SCHEMAS)
     if ego_topic is None and pre.any_topic:  # a tf-like topic under another name
@@ -225,7 +228,8 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
                  base_name(sc.schema_name(ch[0])) in (TFS_SCHEMA, ROS_TF)]
         tf_topics += sorted(extra)
     box_topic = _pick_topic(sc, lay.obstacles_topic, pre.box_topics if "obstacles_topic" not in
-                            given_names else (), BOX_SCHEMAS, pre.any_topic, set(), "obstacle")
+                            given_names else (), BOX_SCHEMAS, pre.any_topic, set(), "obstacle",
+                            "obstacles_topic" in given_names)
     if box_topic is not None:
         _channels_for(sc, box_topic, BOX_SCHEMAS)
     state_topic = lay.state_topic if lay.state_topic in sc.topics() else None
@@ -257,7 +261,7 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
     ego_frames = {r.parent for r in rows.ego}
     box_frames = {b.frame for b in boxes.boxes}
     world0 = pick_frame(lay.world_frame, ego_frames | box_frames)
-    rig0 = pick_frame(lay.rig_frame, {r.child for r in rows.ego})
+    rig0 = pick_frame(lay.rig_frame, {r.child for r in rows.ego} - {""})
     need_tf = not rows.ego or bool((ego_frames | box_frames) - {world0, rig0})
     if need_tf:
         problems = encoding_problems(sc, [ch for t in tf_topics for ch in sc.topics()[t]])
@@ -267,6 +271,7 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
             _extract(sc, t, "tf", lay.rig_frame, lay.label_key, rows,
                      static=(t == lay.tf_static_topic))
 
+    sc.messages.clear()  # payloads no longer needed
     # frames
     present = {r.parent for r in rows.transforms} | {r.child for r in rows.transforms} | \
         ego_frames | box_frames

@@ -20,8 +20,9 @@ class Transform:
 
 @dataclass
 class EgoRow:
-    """Pose of ``child`` (the rig) in ``parent``; ``vel_body`` = linear velocity in the child
-    frame when the message records one (Odometry)."""
+    """Pose of ``child`` in ``parent`` (``child`` empty: the rig, as for PoseInFrame);
+    ``vel_body`` = linear velocity in the child frame when the message records one
+    (Odometry)."""
 
     t_ns: int
     parent: str

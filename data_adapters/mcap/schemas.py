@@ -123,36 +123,67 @@ def _kind(value: Any) -> str:
     return {dict: "object", list: "array", str: "string"}.get(type(value), type(value).__name__)
 
 
-def check_json(value: Any, schema: Any, where: str = "") -> str | None:
-    """The first mismatch between a decoded JSON ``value`` and ``schema`` as
-    ``(field path, what)`` text, or None. Unknown keywords are ignored."""
+def _join(key: str, sub: str) -> str:
+    return key if not sub else (f"{key}{sub}" if sub.startswith("[") else f"{key}.{sub}")
+
+
+_PYTYPES = {"null": (type(None),), "integer": (int,), "number": (int, float),
+            "string": (str,), "object": (dict,), "array": (list,), "boolean": (bool,)}
+
+
+def compile_schema(schema: Any):
+    """A checker ``f(value) -> (field path, what) | None`` for ``schema``, built once per
+    channel. Unknown keywords are ignored; the field path is built only on a mismatch."""
     if not isinstance(schema, dict):
-        return None
+        return lambda value: None
     t = schema.get("type")
-    if t is not None:
-        allowed = t if isinstance(t, list) else [t]
-        if not any(_type_ok(value, a) for a in allowed):
-            return f"field '{where or '(message)'}': expected {' or '.join(allowed)}, " \
-                   f"got {_kind(value)}"
-    if "enum" in schema and value not in schema["enum"]:
-        return f"field '{where}': {value!r} is not one of {schema['enum']}"
-    if "minimum" in schema and _type_ok(value, "number") and value < schema["minimum"]:
-        return f"field '{where}': {value} is below the minimum {schema['minimum']}"
-    if isinstance(value, dict):
-        for key in schema.get("required", ()):
-            if key not in value:
-                return f"field '{where + '.' if where else ''}{key}': missing"
-        for key, sub in (schema.get("properties") or {}).items():
-            if key in value:
-                err = check_json(value[key], sub, f"{where + '.' if where else ''}{key}")
-                if err:
-                    return err
-    elif isinstance(value, list) and isinstance(schema.get("items"), dict):
-        for i, item in enumerate(value):
-            err = check_json(item, schema["items"], f"{where}[{i}]")
-            if err:
-                return err
-    return None
+    allowed = None if t is None else (t if isinstance(t, list) else [t])
+    types = None
+    if allowed is not None and all(a in _PYTYPES for a in allowed):
+        types = frozenset(c for a in allowed for c in _PYTYPES[a])  # exact types: no bool
+    enum = schema.get("enum")
+    minimum = schema.get("minimum")
+    props = [(k, compile_schema(v)) for k, v in (schema.get("properties") or {}).items()]
+    required = list(schema.get("required", ()))
+    items = compile_schema(schema["items"]) if isinstance(schema.get("items"), dict) else None
+
+    def check(value: Any):
+        if types is not None and type(value) not in types:
+            return "", f"expected {' or '.join(allowed)}, got {_kind(value)}"
+        if enum is not None and value not in enum:
+            return "", f"{value!r} is not one of {enum}"
+        if minimum is not None and type(value) in (int, float) and value < minimum:
+            return "", f"{value} is below the minimum {minimum}"
+        if type(value) is dict:
+            for key in required:
+                if key not in value:
+                    return key, "missing"
+            for key, sub in props:
+                if key in value:
+                    err = sub(value[key])
+                    if err is not None:
+                        return _join(key, err[0]), err[1]
+        elif items is not None and type(value) is list:
+            for i, item in enumerate(value):
+                err = items(item)
+                if err is not None:
+                    return _join(f"[{i}]", err[0]), err[1]
+        return None
+
+    if types is not None and not (enum or minimum is not None or props or required or items):
+        def leaf(value: Any):  # the common case: a typed scalar
+            if type(value) not in types:
+                return "", f"expected {' or '.join(allowed)}, got {_kind(value)}"
+            return None
+        return leaf
+    return check
+
+
+def check_json(value: Any, schema: Any) -> str | None:
+    """The first mismatch between a decoded JSON ``value`` and ``schema`` as text naming the
+    field, or None."""
+    err = compile_schema(schema)(value)
+    return None if err is None else f"field '{err[0] or '(message)'}': {err[1]}"
 
 
 def parse_json_schema(data: bytes) -> dict | None:
