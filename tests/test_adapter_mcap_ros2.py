@@ -182,7 +182,10 @@ def test_marker_array_cubes(tmp_path, vinfo):
         arrow = dict(cube, type=0, id=4)
         bag.write("/viz/boxes", "visualization_msgs/msg/MarkerArray",
                   {"markers": [cube, arrow]}, ns)
-    clip = M.read_clip(bag.close(), vehicle_info=vinfo)
+    p = bag.close()
+    clip = M.read_clip(p, vehicle_info=vinfo)  # MarkerArray topics are read only when named
+    assert len(clip.obstacles) == 0 and not clip.has_labels
+    clip = M.read_clip(p, vehicle_info=vinfo, layout={"obstacles_topic": "/viz/boxes"})
     o = clip.obstacles
     assert list(o.track_id) == ["cars/3"] * 5 and set(o.label_class) == {"cars"}
     np.testing.assert_allclose(np.sort(o.x), 10.0 + np.arange(5))  # lifted from base_link

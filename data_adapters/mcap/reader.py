@@ -38,7 +38,10 @@ from .schemas import (
     BOX_SCHEMAS,
     CLIP_RECORD,
     EGO_STATE_SCHEMA,
+    FOX_ODOM_SCHEMA,
     POSE_SCHEMAS,
+    ROS_MARKERS,
+    ROS_ODOM,
     ROS_TF,
     TF_SCHEMA,
     TF_SCHEMAS,
@@ -107,7 +110,7 @@ def _channels_for(sc: Scan, topic: str, allowed: tuple[str, ...]) -> list:
 
 def _pick_topic(sc: Scan, explicit: str, candidates: tuple[str, ...], allowed: tuple[str, ...],
                 any_topic: bool, exclude: set[str], role: str,
-                given: bool = False) -> str | None:
+                given: bool = False, auto: tuple[str, ...] = ()) -> str | None:
     """The topic to read for ``role``: the explicit one when present, else the first present
     candidate, else (heterogeneous presets) the single topic of the highest-priority schema."""
     topics = sc.topics()
@@ -124,9 +127,9 @@ def _pick_topic(sc: Scan, explicit: str, candidates: tuple[str, ...], allowed: t
         if t in exclude:
             continue
         name = base_name(sc.schema_name(chans[0]))
-        if name in allowed:
+        if name in auto:
             by_schema.setdefault(name, []).append(t)
-    for name in allowed:
+    for name in auto:
         found = sorted(by_schema.get(name, []))
         if len(found) == 1:
             return found[0]
@@ -218,9 +221,13 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
     tf_topics = [t for t in (lay.tf_topic, lay.tf_static_topic) if t in sc.topics()]
     for t in tf_topics:
         _channels_for(sc, t, TF_SCHEMAS + (TF_SCHEMA,))
+    # discovery by schema: with a tf tree only velocity-bearing Odometry is taken for the ego
+    # (a lone PoseStamped may be a goal), and MarkerArray topics (often debug drawings) only
+    # when named
+    pose_auto = (FOX_ODOM_SCHEMA, ROS_ODOM) if tf_topics else POSE_SCHEMAS
     ego_topic = _pick_topic(sc, lay.pose_topic, pre.pose_topics if "pose_topic" not in
                             given_names else (), POSE_SCHEMAS, pre.any_topic,
-                            set(tf_topics), "ego pose", "pose_topic" in given_names)
+                            set(tf_topics), "ego pose", "pose_topic" in given_names, pose_auto)
     if ego_topic is not None:
         _channels_for(sc, ego_topic, POSE_SCHEMAS)
     if ego_topic is None and pre.any_topic:  # a tf-like topic under another name
@@ -229,7 +236,8 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
         tf_topics += sorted(extra)
     box_topic = _pick_topic(sc, lay.obstacles_topic, pre.box_topics if "obstacles_topic" not in
                             given_names else (), BOX_SCHEMAS, pre.any_topic, set(), "obstacle",
-                            "obstacles_topic" in given_names)
+                            "obstacles_topic" in given_names,
+                            tuple(b for b in BOX_SCHEMAS if b != ROS_MARKERS))
     if box_topic is not None:
         _channels_for(sc, box_topic, BOX_SCHEMAS)
     state_topic = lay.state_topic if lay.state_topic in sc.topics() else None
@@ -260,8 +268,8 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
             states += decode_channel(sc, ch)
     ego_frames = {r.parent for r in rows.ego}
     box_frames = {b.frame for b in boxes.boxes}
-    world0 = pick_frame(lay.world_frame, ego_frames | box_frames)
-    rig0 = pick_frame(lay.rig_frame, {r.child for r in rows.ego} - {""})
+    seen = ego_frames | box_frames | ({r.child for r in rows.ego} - {""})
+    world0, rig0 = pick_frame(lay.world_frame, seen), pick_frame(lay.rig_frame, seen)
     need_tf = not rows.ego or bool((ego_frames | box_frames) - {world0, rig0})
     if need_tf:
         problems = encoding_problems(sc, [ch for t in tf_topics for ch in sc.topics()[t]])
@@ -273,8 +281,7 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
 
     sc.messages.clear()  # payloads no longer needed
     # frames
-    present = {r.parent for r in rows.transforms} | {r.child for r in rows.transforms} | \
-        ego_frames | box_frames
+    present = {r.parent for r in rows.transforms} | {r.child for r in rows.transforms} | seen
     world = pick_frame(lay.world_frame, present)
     rig = pick_frame(lay.rig_frame, present)
 
