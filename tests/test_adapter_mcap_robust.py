@@ -254,3 +254,21 @@ def test_convert_skip_bad_files(tmp_path, capsys):
         assert main(["convert", str(d), "--out", str(tmp_path / "o2"), "--skip-bad-files"]) == 0
     err = capsys.readouterr().err
     assert f"skipped {d / 'junk.mcap'}" in err
+
+
+def test_only_the_topics_in_use_are_kept(tmp_path):
+    from data_adapters.mcap.reader import given_fields
+    from data_adapters.mcap.select import read_plan
+
+    debug = {"entities": [{"timestamp": {"sec": 0, "nsec": 0}, "frame_id": "world", "id": "d",
+                           "cubes": []}]}
+    for indexed in (True, False):
+        p = json_mcap(tmp_path / f"dbg{indexed}.mcap", [good_pose(k) for k in range(3)],
+                      extra=[("/debug/scene", M.SCENE_SCHEMA, debug)],
+                      index_types=IndexType.ALL if indexed else IndexType.NONE)
+        lay, names = given_fields(None)
+        plan = read_plan(str(p), [str(p)], lay, names, "auto", False)
+        kept = {plan.scan.channels[c].topic for c in plan.scan.messages}
+        assert plan.ego_topic == "/ego/pose" and plan.box_topic is None
+        # with a summary the choice is made first: the debug topic's payloads are never held
+        assert kept == ({"/ego/pose"} if indexed else {"/ego/pose", "/debug/scene"})

@@ -12,7 +12,8 @@ Modules, by concern:
 - :mod:`.decoding`: decoders per encoding (json + schema check, protobuf, cdr), strict fields.
 - :mod:`.foxglove`, :mod:`.ros2`: message types → intermediate rows (:mod:`.rows`).
 - :mod:`.frames`: the tf tree; :mod:`.assemble`: rows → world-frame ego poses and boxes.
-- :mod:`.conventions`: layouts, presets, detection, Autoware vehicle_info.
+- :mod:`.conventions`: layouts, presets, detection, Autoware vehicle_info; :mod:`.select`:
+  the topics in use (from the summary when there is one, so unused payloads are not kept).
 - :mod:`.reader`: one clip; :mod:`.dataset`: a folder of clips; :mod:`.writer`: clip → MCAP.
 """
 

@@ -187,8 +187,10 @@ def iter_records(path: str) -> Iterator[Any]:
                 yield rec
 
 
-def scan(path: str, keep_topics: set[str], allow_truncated: bool) -> Scan:
-    """Read the file once; keep payloads of ``keep_topics`` and of channels with known schemas."""
+def scan(path: str, keep_topics: set[str], allow_truncated: bool,
+         keep_known: bool = True) -> Scan:
+    """Read the file once; keep the payloads of ``keep_topics`` (and, with ``keep_known``, of
+    every channel whose schema the adapter reads)."""
     from mcap.exceptions import McapError
     from mcap.records import Channel as RChannel
     from mcap.records import Footer, Message, Metadata, Schema
@@ -210,8 +212,8 @@ def scan(path: str, keep_topics: set[str], allow_truncated: bool) -> Scan:
             elif isinstance(rec, RChannel):
                 ch = Channel(rec.id, rec.topic, rec.message_encoding, rec.schema_id)
                 out.channels[rec.id] = ch
-                keep[rec.id] = (rec.topic in keep_topics
-                                or base_name(out.schema_name(ch)) in KNOWN_SCHEMAS)
+                keep[rec.id] = (rec.topic in keep_topics or (
+                    keep_known and base_name(out.schema_name(ch)) in KNOWN_SCHEMAS))
             elif isinstance(rec, Schema):
                 out.schemas[rec.id] = rec
             elif isinstance(rec, Metadata):
@@ -230,6 +232,34 @@ def scan(path: str, keep_topics: set[str], allow_truncated: bool) -> Scan:
     if out.truncated is not None and not allow_truncated:
         raise InputError(f"truncated or corrupt MCAP file ({out.truncated}); the reader option "
                          f"allow_truncated=true keeps the messages before the damage", file=path)
+    return out
+
+
+def summary_scan(path: str) -> Scan | None:
+    """Channels, schemas, message counts and metadata from the summary section, without the
+    messages; None for a file without a usable summary (or a whole-file compressed one)."""
+    if path.endswith(MCAP_SUFFIXES[1:]):
+        return None
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            if summary is None or not summary.channels:
+                return None
+            out = Scan(path)
+            out.schemas = dict(summary.schemas)
+            for cid, ch in summary.channels.items():
+                out.channels[cid] = Channel(cid, ch.topic, ch.message_encoding, ch.schema_id)
+            if summary.statistics is not None:
+                out.counts = dict(summary.statistics.channel_message_counts)
+            if summary.metadata_indexes:
+                out.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            else:
+                return None  # metadata drives the preset: the full pass will see it
+    except Exception:  # noqa: BLE001 - damaged summaries: the full pass reports the damage
+        return None
     return out
 
 

@@ -75,7 +75,8 @@ PRESET_DEFS: dict[str, Preset] = {
                      "/ego/pose (foxglove.PoseInFrame) or /tf world→rig, /obstacles "
                      "(foxglove.SceneUpdate), navsim.clip / navsim.vehicle records"),
     "nuscenes": Preset(McapLayout(pose_topic="", world_frame="map", rig_frame="base_link",
-                                  obstacles_topic="/markers/annotations", label_key="category",
+                                  obstacles_topic="/markers/annotations",
+                                  label_key="category,label_class,class",
                                   duplicate_ids="split"),
                        (), ("/markers/annotations",), False,
                        "Foxglove's nuscenes2mcap: /tf map→base_link, /markers/annotations "

@@ -1,7 +1,8 @@
 """One MCAP file (or one rosbag2 directory of split files) → a canonical :class:`Clip`.
 
-Steps: scan the container(s) (:mod:`.container`), pick the preset and the topics in use
-(:mod:`.conventions`), decode only those channels (:mod:`.decoding`), reduce each message type
+Steps: pick the preset and the topics in use (:mod:`.select`, :mod:`.conventions`) while
+scanning the container(s) once (:mod:`.container`), decode only those channels
+(:mod:`.decoding`), reduce each message type
 to rows (:mod:`.foxglove`, :mod:`.ros2`), build the tf tree (:mod:`.frames`) and assemble the
 ego track and the boxes (:mod:`.assemble`).
 """
@@ -20,35 +21,24 @@ from ..canonical import Clip, VehicleGeometry
 from ..errors import InputError
 from . import foxglove, ros2
 from .assemble import assemble_boxes, assemble_ego, ns_to_us
-from .container import Scan, scan, stem
+from .container import Scan, stem
 from .conventions import (
-    PRESET_DEFS,
     PRESETS,
     McapLayout,
-    detect_preset,
     hints,
     pick_frame,
-    resolve_layout,
     vehicle_from_autoware,
 )
 from .decoding import decode_channel, encoding_problems
 from .frames import TfTree
 from .rows import Extracted
 from .schemas import (
-    BOX_SCHEMAS,
     CLIP_RECORD,
     EGO_STATE_SCHEMA,
-    FOX_ODOM_SCHEMA,
-    POSE_SCHEMAS,
-    ROS_MARKERS,
-    ROS_ODOM,
-    ROS_TF,
-    TF_SCHEMA,
-    TF_SCHEMAS,
-    TFS_SCHEMA,
     VEHICLE_RECORD,
     base_name,
 )
+from .select import read_plan
 
 _VEHICLE_KEYS = ("length", "width", "wheelbase", "rear_axle_to_bbox_center")
 
@@ -67,78 +57,6 @@ def given_fields(layout: McapLayout | dict | None) -> tuple[McapLayout, set[str]
     d = McapLayout()
     return layout, {f.name for f in fields(McapLayout) if getattr(layout, f.name) !=
                     getattr(d, f.name)}
-
-
-def _merge_scans(scans: list[Scan], path: str) -> Scan:
-    """Split files of one rosbag2 recording → one scan (channel ids renumbered per file)."""
-    if len(scans) == 1:
-        return scans[0]
-    out = Scan(path)
-    for k, s in enumerate(scans):
-        for cid, ch in s.channels.items():
-            new = k * 1_000_000 + cid
-            sid = k * 1_000_000 + ch.schema_id
-            if ch.schema_id in s.schemas:
-                out.schemas[sid] = s.schemas[ch.schema_id]
-            out.channels[new] = type(ch)(new, ch.topic, ch.message_encoding, sid)
-            out.messages[new] = s.messages.get(cid, [])
-            out.counts[new] = s.counts.get(cid, 0)
-        out.metadata.update(s.metadata)
-        out.truncated = out.truncated or s.truncated
-    return out
-
-
-def _channels_for(sc: Scan, topic: str, allowed: tuple[str, ...]) -> list:
-    """The channels of ``topic``; InputError when a schema is not one of ``allowed`` or does not
-    fit the encoding (ROS 2 ``pkg/msg/Type`` schemas are cdr, foxglove/navsim ones json or
-    protobuf)."""
-    chans = sc.topics().get(topic, [])
-    for ch in chans:
-        raw = sc.schema_name(ch)
-        name = base_name(raw)
-        ros_schema = "/" in name
-        fits = not (ros_schema and ch.message_encoding in ("json", "protobuf"))
-        if name not in allowed or not fits:
-            what = f"schema '{raw or '(none)'}'"
-            if name in allowed:
-                what += f" with message encoding '{ch.message_encoding}'"
-            raise InputError(f"topic '{topic}' has {what}, expected "
-                             f"{' or '.join(repr(a) for a in allowed)}"
-                             f"{' (cdr)' if ros_schema else ''}", file=sc.path)
-    return chans
-
-
-def _pick_topic(sc: Scan, explicit: str, candidates: tuple[str, ...], allowed: tuple[str, ...],
-                any_topic: bool, exclude: set[str], role: str,
-                given: bool = False, auto: tuple[str, ...] = ()) -> str | None:
-    """The topic to read for ``role``: the explicit one when present, else the first present
-    candidate, else (heterogeneous presets) the single topic of the highest-priority schema."""
-    topics = sc.topics()
-    for t in (explicit, *candidates):
-        if t and t in topics:
-            return t
-    if explicit and given:
-        raise InputError(f"{role} topic '{explicit}' is not in the file; it holds: "
-                         f"{sc.describe()}", file=sc.path)
-    if not any_topic:
-        return None
-    by_schema: dict[str, list[str]] = {}
-    for t, chans in topics.items():
-        if t in exclude:
-            continue
-        name = base_name(sc.schema_name(chans[0]))
-        if name in auto:
-            by_schema.setdefault(name, []).append(t)
-    for name in auto:
-        found = sorted(by_schema.get(name, []))
-        if len(found) == 1:
-            return found[0]
-        if len(found) > 1:
-            raise InputError(f"several {role} topics with schema '{name}': "
-                             f"{', '.join(found)}; choose one with -o "
-                             f"{'pose_topic' if role == 'ego pose' else 'obstacles_topic'}=…",
-                             file=sc.path)
-    return None
 
 
 def _extract(sc: Scan, topic: str, role: str, rig: str, label_key: str, out: Extracted,
@@ -208,45 +126,10 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
     given, given_names = given_fields(layout)
     if preset not in ("auto", *PRESETS):
         raise ValueError(f"unknown MCAP preset {preset!r} (choose auto, {', '.join(PRESETS)})")
-    keep = {getattr(given, k) for k in given_names if k.endswith("_topic")}
-    sc = _merge_scans([scan(f, keep, allow_truncated) for f in (files or [path])], path)
-    name = preset if preset != "auto" else detect_preset(sc)
-    if name is None:
-        raise InputError(f"no driving topics found (no ego pose, tf or box schema the adapter "
-                         f"reads); the file holds: {sc.describe()}{hints(sc)}", file=path)
-    pre = PRESET_DEFS[name]
-    lay = resolve_layout(given, given_names, name)
-
-    # topics in use
-    tf_topics = [t for t in (lay.tf_topic, lay.tf_static_topic) if t in sc.topics()]
-    for t in tf_topics:
-        _channels_for(sc, t, TF_SCHEMAS + (TF_SCHEMA,))
-    # discovery by schema: with a tf tree only velocity-bearing Odometry is taken for the ego
-    # (a lone PoseStamped may be a goal), and MarkerArray topics (often debug drawings) only
-    # when named
-    pose_auto = (FOX_ODOM_SCHEMA, ROS_ODOM) if tf_topics else POSE_SCHEMAS
-    ego_topic = _pick_topic(sc, lay.pose_topic, pre.pose_topics if "pose_topic" not in
-                            given_names else (), POSE_SCHEMAS, pre.any_topic,
-                            set(tf_topics), "ego pose", "pose_topic" in given_names, pose_auto)
-    if ego_topic is not None:
-        _channels_for(sc, ego_topic, POSE_SCHEMAS)
-    if ego_topic is None and pre.any_topic:  # a tf-like topic under another name
-        extra = [t for t, ch in sc.topics().items() if t not in tf_topics and
-                 base_name(sc.schema_name(ch[0])) in (TFS_SCHEMA, ROS_TF)]
-        tf_topics += sorted(extra)
-    box_topic = _pick_topic(sc, lay.obstacles_topic, pre.box_topics if "obstacles_topic" not in
-                            given_names else (), BOX_SCHEMAS, pre.any_topic, set(), "obstacle",
-                            "obstacles_topic" in given_names,
-                            tuple(b for b in BOX_SCHEMAS if b != ROS_MARKERS))
-    if box_topic is not None:
-        _channels_for(sc, box_topic, BOX_SCHEMAS)
-    state_topic = lay.state_topic if lay.state_topic in sc.topics() else None
-    if state_topic is not None:
-        _channels_for(sc, state_topic, (EGO_STATE_SCHEMA,))
-    if ego_topic is None and not tf_topics:
-        raise InputError(f"no ego pose: neither a pose topic ('{lay.pose_topic or '(none)'}' "
-                         f"or one with a pose schema) nor a tf topic ('{lay.tf_topic}') is in "
-                         f"the file; it holds: {sc.describe()}{hints(sc)}", file=path)
+    plan = read_plan(path, files or [path], given, given_names, preset, allow_truncated)
+    sc, lay = plan.scan, plan.layout
+    tf_topics, ego_topic, box_topic = plan.tf_topics, plan.ego_topic, plan.box_topic
+    state_topic = plan.state_topic
 
     # decode the topics in use only (tf only when the poses or boxes need it)
     problems = encoding_problems(sc, [ch for t in (ego_topic, box_topic, state_topic) if t
