@@ -272,3 +272,16 @@ def test_only_the_topics_in_use_are_kept(tmp_path):
         assert plan.ego_topic == "/ego/pose" and plan.box_topic is None
         # with a summary the choice is made first: the debug topic's payloads are never held
         assert kept == ({"/ego/pose"} if indexed else {"/ego/pose", "/debug/scene"})
+
+
+def test_bad_option_values_are_refused_at_opening(tmp_path):
+    p = M.write_clip(make_clip(), tmp_path / "a.mcap")
+    for opts, what in (({"preset": "ros"}, "unknown MCAP preset"),
+                       ({"clip_defaults": "x"}, "clip_defaults must be a JSON object"),
+                       ({"vehicle": [4.5]}, "vehicle must be a JSON object"),
+                       ({"world_frame": 3}, "world_frame must be a string"),
+                       ({"duplicate_ids": "merge"}, "duplicate_ids")):
+        with pytest.raises(ValueError, match=what):
+            open_dataset(p, **opts)
+    with pytest.raises(InputError, match="vehicle_info file does not exist"):
+        open_dataset(p, vehicle_info=str(tmp_path / "none.yaml"))

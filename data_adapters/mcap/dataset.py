@@ -16,10 +16,10 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from ..canonical import Clip
+from ..canonical import Clip, VehicleGeometry
 from ..errors import InputError
 from .container import clip_id_from_metadata, is_mcap_name, read_metadata, stem
-from .conventions import McapLayout, vehicle_from_autoware
+from .conventions import PRESETS, McapLayout, vehicle_from_autoware
 from .reader import read_clip
 
 _READ_OPTS = ("preset", "vehicle", "vehicle_info", "clip_defaults", "allow_truncated")
@@ -36,6 +36,22 @@ def strict_bool(name: str, v: Any) -> bool:
     if isinstance(v, str) and v.strip().lower() in ("true", "false"):
         return v.strip().lower() == "true"
     raise ValueError(f"reader option {name} must be true or false, got {v!r}")
+
+
+def check_read_options(opts: dict[str, Any]) -> None:
+    """ValueError for option values of the wrong kind (before any file is read)."""
+    preset = opts.get("preset", "auto")
+    if preset not in ("auto", *PRESETS):
+        raise ValueError(f"unknown MCAP preset {preset!r} (choose auto, {', '.join(PRESETS)})")
+    for key in ("vehicle", "clip_defaults"):
+        v = opts.get(key)
+        if v is not None and not isinstance(v, (dict, VehicleGeometry)):
+            raise ValueError(f"reader option {key} must be a JSON object, got {v!r}")
+    if isinstance(opts.get("clip_defaults"), VehicleGeometry):
+        raise ValueError("reader option clip_defaults must be a JSON object")
+    if opts.get("vehicle_info") is not None and not isinstance(opts["vehicle_info"],
+                                                                (str, os.PathLike)):
+        raise ValueError("reader option vehicle_info must be a file path")
 
 
 def bag_files(d: Path) -> list[str]:
@@ -91,6 +107,7 @@ class McapDataset:
                 "allow_truncated", self._read_opts["allow_truncated"])
         if opts:
             raise TypeError(f"unknown MCAP options: {sorted(opts)}")
+        check_read_options(self._read_opts)
         self._vehicle_info_digest = ""
         if self._read_opts.get("vehicle_info") is not None:
             vi = Path(str(self._read_opts["vehicle_info"]))
