@@ -250,10 +250,10 @@ def test_convert_skip_bad_files(tmp_path, capsys):
     (d / "junk.mcap").write_bytes(b"not an mcap")
     assert main(["convert", str(d), "--out", str(tmp_path / "o1")]) == 2
     assert str(d / "junk.mcap") in capsys.readouterr().err
-    with pytest.warns(UserWarning):
-        assert main(["convert", str(d), "--out", str(tmp_path / "o2"), "--skip-bad-files"]) == 0
-    err = capsys.readouterr().err
-    assert f"skipped {d / 'junk.mcap'}" in err
+    assert main(["convert", str(d), "--out", str(tmp_path / "o2"), "--skip-bad-files"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("navsim-lite convert: warning: skipped ")
+    assert str(d / "junk.mcap") in err[0] and "truncated or corrupt" in err[0]
 
 
 def test_only_the_topics_in_use_are_kept(tmp_path):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 from data_adapters.canonical import write_dataset
@@ -60,13 +61,23 @@ def _progress(it, total: int, desc: str):
                 file=sys.stderr)
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Reader warnings (a skipped file, split track ids) as one line each on stderr."""
+    print(f"navsim-lite convert: warning: {message}", file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", UserWarning)
+        warnings.showwarning = _one_line_warning
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     pairs = list(args.option or [])
     if args.skip_bad_files:
         pairs.append("skip_bad_files=true")
     src = open_source(args.src, args.src_format, pairs)
-    for f, why in getattr(src, "skipped", []):
-        print(f"navsim-lite convert: skipped {f}: {why}", file=sys.stderr)
     ids = list(src.clip_ids)
     if args.clips:
         unknown = sorted(set(args.clips) - set(ids))
