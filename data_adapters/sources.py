@@ -42,6 +42,10 @@ def detect_format(path: str | os.PathLike) -> str:
         return "physical-ai-av"
     if any(f.name.endswith(_MCAP_SUFFIXES) for f in p.rglob("*.mcap*")):
         return "mcap"
+    if (p / "metadata.yaml").is_file() and next(p.glob("*.db3"), None) is not None:
+        raise InputError("a rosbag2 directory with sqlite3 storage: convert it to MCAP first "
+                         "(ros2 bag convert -i BAG -o out.yaml, with storage_id: mcap)",
+                         file=str(p))
     raise InputError("cannot tell the data format of this directory: no clips.parquet "
                      "(canonical), clip_index.parquet (Physical AI AV) or *.mcap files",
                      file=str(p))

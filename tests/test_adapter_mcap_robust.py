@@ -285,3 +285,14 @@ def test_bad_option_values_are_refused_at_opening(tmp_path):
             open_dataset(p, **opts)
     with pytest.raises(InputError, match="vehicle_info file does not exist"):
         open_dataset(p, vehicle_info=str(tmp_path / "none.yaml"))
+
+
+def test_sqlite_rosbag2_directory_says_how_to_convert(tmp_path):
+    d = tmp_path / "bag"
+    d.mkdir()
+    (d / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  storage_identifier: "
+                                     "sqlite3\n")
+    (d / "bag_0.db3").write_bytes(b"SQLite format 3\x00")
+    with pytest.raises(InputError, match="sqlite3 storage") as e:
+        detect_format(d)
+    assert "ros2 bag convert" in str(e.value)

@@ -21,8 +21,8 @@ def _tf(m: Any, ctx: Ctx, where: str = "") -> Transform:
                      quat(get(m, "rotation", ctx, where), ctx, pre + "rotation"))
 
 
-def extract(schema: str, msgs: list[tuple[int, Any]], path: str, topic: str, rig_frame: str,
-            label_key: str, out: Extracted, role: str) -> None:
+def extract(schema: str, msgs: list[tuple[int, Any]], path: str, topic: str, label_key: str,
+            out: Extracted, role: str) -> None:
     """Append the rows of ``msgs`` (one channel, ``schema``) to ``out``. ``role``: ``tf``,
     ``ego`` or ``boxes`` (the same schema can serve either, e.g. FrameTransform)."""
     for log_time, m in msgs:

@@ -59,7 +59,7 @@ def given_fields(layout: McapLayout | dict | None) -> tuple[McapLayout, set[str]
                     getattr(d, f.name)}
 
 
-def _extract(sc: Scan, topic: str, role: str, rig: str, label_key: str, out: Extracted,
+def _extract(sc: Scan, topic: str, role: str, label_key: str, out: Extracted,
              static: bool = False) -> None:
     for ch in sc.topics().get(topic, []):
         name = base_name(sc.schema_name(ch))
@@ -67,7 +67,7 @@ def _extract(sc: Scan, topic: str, role: str, rig: str, label_key: str, out: Ext
         if ch.message_encoding == "cdr":
             ros2.extract(name, msgs, sc.path, topic, out, static=static)
         else:
-            foxglove.extract(name, msgs, sc.path, topic, rig, label_key, out, role)
+            foxglove.extract(name, msgs, sc.path, topic, label_key, out, role)
 
 
 def parse_vehicle(path: str, rec: dict[str, str]) -> VehicleGeometry | None:
@@ -138,10 +138,10 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
         raise InputError("cannot decode: " + "; ".join(problems), file=path)
     rows = Extracted()
     if ego_topic is not None:
-        _extract(sc, ego_topic, "ego", lay.rig_frame, lay.label_key, rows)
+        _extract(sc, ego_topic, "ego", lay.label_key, rows)
     boxes = Extracted()
     if box_topic is not None:
-        _extract(sc, box_topic, "boxes", lay.rig_frame, lay.label_key, boxes)
+        _extract(sc, box_topic, "boxes", lay.label_key, boxes)
     states = []
     if state_topic is not None:
         for ch in sc.topics()[state_topic]:
@@ -159,7 +159,7 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
         if problems:
             raise InputError("cannot decode: " + "; ".join(problems), file=path)
         for t in tf_topics:
-            _extract(sc, t, "tf", lay.rig_frame, lay.label_key, rows,
+            _extract(sc, t, "tf", lay.label_key, rows,
                      static=(t == lay.tf_static_topic))
 
     sc.messages.clear()  # payloads no longer needed
