@@ -212,3 +212,26 @@ def test_same_clip_scores_identically_from_every_layout(tmp_path):
         assert len(opts) <= 1
         got = _score(main, preds, tmp_path / name, tmp_path / f"o_{name}", opts)
         assert got.equals(refs[twin]), name
+
+
+@needs_pb
+def test_protobuf_pose_and_cube_must_be_set(tmp_path):
+    out = _Out(tmp_path / "unset.mcap", "protobuf")
+    for k in range(3):
+        ns = k * 100_000_000
+        out.write("/pose", M.POSE_SCHEMA, {"timestamp": {"sec": 0, "nsec": ns},
+                                           "frame_id": "world"}, ns)  # no pose: not zeros
+    with pytest.raises(InputError, match="field 'pose' is not set") as e:
+        M.read_clip(out.close(), vehicle=VEH)
+    assert "'/pose'" in str(e.value)
+    out = _Out(tmp_path / "nosize.mcap", "protobuf")
+    out.write("/tf", M.TF_SCHEMA, {"timestamp": {"sec": 0, "nsec": 0}, "parent_frame_id": "world",
+                                   "child_frame_id": "base_link",
+                                   "translation": {"x": 0.0, "y": 0.0, "z": 0.0},
+                                   "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}, 0)
+    out.write("/scene", M.SCENE_SCHEMA, {"entities": [{
+        "timestamp": {"sec": 0, "nsec": 0}, "frame_id": "world", "id": "1",
+        "cubes": [{"pose": {"position": {"x": 1.0, "y": 0.0, "z": 0.0},
+                            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}]}]}, 0)
+    with pytest.raises(InputError, match="cubes\\[0\\].size' is not set"):
+        M.read_clip(out.close(), vehicle=VEH)

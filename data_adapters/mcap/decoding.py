@@ -161,6 +161,22 @@ def get(o: Any, key: str, ctx: Ctx, where: str = "", *, required: bool = True,
     return getattr(o, key, default)
 
 
+def submessage(o: Any, key: str, ctx: Ctx, where: str = "") -> Any:
+    """A required message-typed field: :func:`get`, and for protobuf also its presence (an
+    absent ``pose`` or ``size`` would otherwise read as zeros)."""
+    v = get(o, key, ctx, where)
+    has = getattr(o, "HasField", None)
+    if has is not None:
+        try:
+            present = has(key)
+        except ValueError:  # not a message field
+            present = True
+        if not present:
+            full = f"{where}.{key}" if where else key
+            raise ctx.error(f"field '{full}' is not set (protobuf)", full)
+    return v
+
+
 def num(o: Any, key: str, ctx: Ctx, where: str = "", *, required: bool = True,
         default: float = 0.0) -> float:
     v = get(o, key, ctx, where, required=required, default=default)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from .decoding import Ctx, get, num, pose, quat, text, time_ns, vec3
+from .decoding import Ctx, get, num, pose, quat, submessage, text, time_ns, vec3
 from .rows import BoxRow, EgoRow, Extracted, Transform
 from .schemas import FOX_ODOM_SCHEMA, POSE_SCHEMA, SCENE_SCHEMA, TF_SCHEMA, TFS_SCHEMA
 
@@ -37,11 +37,11 @@ def extract(schema: str, msgs: list[tuple[int, Any]], path: str, topic: str, lab
             for i, item in enumerate(get(m, "transforms", ctx) or []):
                 out.transforms.append(_tf(item, ctx, f"transforms[{i}]"))
         elif schema == POSE_SCHEMA:
-            p, q = pose(get(m, "pose", ctx), ctx, "pose")
+            p, q = pose(submessage(m, "pose", ctx), ctx, "pose")
             out.ego.append(EgoRow(time_ns(get(m, "timestamp", ctx), ctx, "timestamp"),
                                   text(m, "frame_id", ctx), "", p, q))
         elif schema == FOX_ODOM_SCHEMA:
-            p, q = pose(get(m, "pose", ctx), ctx, "pose")
+            p, q = pose(submessage(m, "pose", ctx), ctx, "pose")
             lv = get(m, "linear_velocity", ctx, required=False)
             out.ego.append(EgoRow(time_ns(get(m, "timestamp", ctx), ctx, "timestamp"),
                                   text(m, "frame_id", ctx),
@@ -79,6 +79,8 @@ def _fast(ent: Any) -> tuple | None:
                 return None
         else:
             cube = ent.cubes[0]
+            if not (cube.HasField("pose") and cube.HasField("size")):
+                return None
             pos, o, sz = cube.pose.position, cube.pose.orientation, cube.size
             vals = (pos.x, pos.y, pos.z, o.x, o.y, o.z, o.w, sz.x, sz.y, sz.z)
             meta = [(kv.key, kv.value) for kv in ent.metadata]
@@ -101,8 +103,8 @@ def _strict(ent: Any, k: int, ctx: Ctx) -> tuple:
                      text(kv, "value", ctx, f"{where}.metadata[{j}]")))
     cw = f"{where}.cubes[0]"
     cube = get(ent, "cubes", ctx, where)[0]
-    c, q = pose(get(cube, "pose", ctx, cw), ctx, f"{cw}.pose")
-    size = vec3(get(cube, "size", ctx, cw), ctx, f"{cw}.size")
+    c, q = pose(submessage(cube, "pose", ctx, cw), ctx, f"{cw}.pose")
+    size = vec3(submessage(cube, "size", ctx, cw), ctx, f"{cw}.size")
     return (time_ns(get(ent, "timestamp", ctx, where), ctx, f"{where}.timestamp"),
             text(ent, "frame_id", ctx, where, required=False), eid, meta, c, q, size)
 
