@@ -126,6 +126,10 @@ def typestore():
     types = {}
     for name, text in AUTOWARE_MSGS.items():
         types.update(get_types_from_msg(text, name))
+        if name.startswith("autoware_perception_msgs/"):  # the older package, same fields
+            old = "autoware_auto_perception_msgs"
+            types.update(get_types_from_msg(text.replace("autoware_perception_msgs", old),
+                                            name.replace("autoware_perception_msgs", old)))
     ts.register(types)
     return ts
 

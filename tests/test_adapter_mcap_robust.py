@@ -296,3 +296,22 @@ def test_sqlite_rosbag2_directory_says_how_to_convert(tmp_path):
     with pytest.raises(InputError, match="sqlite3 storage") as e:
         detect_format(d)
     assert "ros2 bag convert" in str(e.value)
+
+
+def test_damaged_whole_file_compression_with_allow_truncated(tmp_path):
+    import lz4.frame
+    import zstandard
+
+    raw = M.write_clip(make_clip("z"), tmp_path / "a.mcap").read_bytes()
+    for name, data in (("cut.mcap.zstd", zstandard.ZstdCompressor().compress(raw)),
+                       ("cut.mcap.lz4", lz4.frame.compress(raw))):
+        p = tmp_path / name
+        p.write_bytes(data[: len(data) // 2] + b"\xff" * 64)
+        with pytest.raises(InputError, match="truncated or corrupt") as e:
+            M.read_clip(p)  # never a zstd / lz4 traceback
+        assert str(p) in str(e.value)
+        try:  # what was readable before the damage, or one clear error
+            clip = M.read_clip(p, allow_truncated=True)
+            assert len(clip.ego) < 120
+        except InputError as exc:
+            assert str(p) in str(exc)

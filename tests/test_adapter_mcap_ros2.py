@@ -268,3 +268,19 @@ def test_autoware_preset_detected_and_explicit(tmp_path, vinfo):
     np.testing.assert_array_equal(a.ego.x, b.ego.x)
     with pytest.raises(ValueError, match="unknown MCAP preset"):
         M.read_clip(p, preset="rosbag")
+
+
+def test_older_autoware_auto_package_name(tmp_path, vinfo):
+    typ = "autoware_auto_perception_msgs/msg/TrackedObjects"
+    bag = Bag(tmp_path / "auto.mcap")
+    for k in range(3):
+        ns = T0 + k * 100_000_000
+        bag.write("/tf", "tf2_msgs/msg/TFMessage",
+                  tf_msg(ns, "map", "base_link", (float(k), 0.0, 0.0), IDENT), ns)
+        ob = autoware_object("tracked", "ff" * 16, "bus", (9.0, 0.0, 0.0), IDENT,
+                             (12.0, 2.5, 3.2))
+        bag.write("/perception/object_recognition/tracking/objects", typ,
+                  {"header": header(ns, "map"), "objects": [ob]}, ns)
+    o = M.read_clip(bag.close(), vehicle_info=vinfo).obstacles
+    assert list(o.track_id) == ["ff" * 16] * 3 and set(o.label_class) == {"bus"}
+    np.testing.assert_array_equal(o.vx, 0.0)  # a tracked object's twist is always recorded

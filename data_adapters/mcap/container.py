@@ -222,10 +222,14 @@ def scan(path: str, keep_topics: set[str], allow_truncated: bool,
                 seen_footer = True
     except InputError:
         raise
+    except FileNotFoundError as exc:
+        raise InputError("MCAP file does not exist", file=path) from exc
     except (McapError, CRCValidationError, struct.error, EOFError, ValueError, OSError,
-            UnicodeDecodeError) as exc:
-        if isinstance(exc, FileNotFoundError):
-            raise InputError("MCAP file does not exist", file=path) from exc
+            UnicodeDecodeError, RuntimeError) as exc:
+        out.truncated = f"{type(exc).__name__}: {exc}".rstrip(": ")
+    except Exception as exc:  # noqa: BLE001 - whole-file zstd/lz4 stream errors
+        if type(exc).__module__.split(".")[0] not in ("zstandard", "lz4", "_lz4"):
+            raise
         out.truncated = f"{type(exc).__name__}: {exc}".rstrip(": ")
     if out.truncated is None and not seen_footer:
         out.truncated = "no footer record"
