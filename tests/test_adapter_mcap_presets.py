@@ -71,6 +71,25 @@ def test_nuscenes_preset_reads_category_and_splits_shared_ids(tmp_path):
         assert len(set(next(ds.iter_clips()).obstacles.track_id)) == 2
 
 
+def test_nuscenes_shared_id_taken_over_by_another_instance(tmp_path):
+    c = small_clip()
+    o = c.obstacles
+    n = len(o) // 2
+    # track 'a' until 5.5 s, then a far-away instance with the same 4-char id from 6.0 s on
+    keep = np.concatenate([np.flatnonzero(o.t_us[:n] <= 5_500_000),
+                           n + np.flatnonzero(o.t_us[n:] >= 6_000_000)])
+    x = o.x[keep] + np.where(keep >= n, 100.0, 0.0)  # the second instance 100 m further on
+    c.obstacles = Obstacles(o.t_us[keep], np.array(["cd34"] * keep.size, dtype=object),
+                            o.label_class[keep], x, o.y[keep], o.yaw[keep],
+                            o.length[keep], o.width[keep])
+    p = write_nuscenes_layout(c, tmp_path / "takeover.mcap")
+    with pytest.warns(UserWarning, match="jumps faster than 60 m/s"):
+        got = M.read_clip(p, vehicle=VEH).obstacles
+    first = got.t_us <= 5_500_000
+    # (30, 3.5) at 5.5 s → (115, −4) at 6.0 s: 170 m/s, so two instances, not one track
+    assert set(got.track_id[first]) == {"cd34"} and set(got.track_id[~first]) == {"cd34~2"}
+
+
 @pytest.mark.parametrize("encoding", ["json", pytest.param("protobuf", marks=needs_pb)])
 def test_foxglove_sdk_frame_transforms(tmp_path, encoding):
     c = small_clip()

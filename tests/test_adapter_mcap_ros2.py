@@ -125,12 +125,15 @@ def test_odometry_body_twist_rotated_to_world(tmp_path, vinfo):
     assert len(clip.obstacles) == 0 and not clip.has_labels  # no box topic: no labels
 
 
-def test_pose_stamped_ego(tmp_path, vinfo):
+@pytest.mark.parametrize("typ", ["geometry_msgs/msg/PoseStamped",
+                                 "geometry_msgs/msg/PoseWithCovarianceStamped"])
+def test_pose_stamped_ego(tmp_path, vinfo, typ):
     bag = Bag(tmp_path / "ps.mcap")
     for k in range(10):
         ns = T0 + k * 100_000_000
-        bag.write("/current_pose", "geometry_msgs/msg/PoseStamped",
-                  {"header": header(ns, "map"), "pose": pose((2.0 * k, 1.0, 0.0), IDENT)}, ns)
+        p = pose((2.0 * k, 1.0, 0.0), IDENT)
+        bag.write("/current_pose", typ, {"header": header(ns, "map"), "pose": (
+            {"pose": p} if typ.endswith("Covariance" "Stamped") else p)}, ns)
     clip = M.read_clip(bag.close(), vehicle_info=vinfo)
     np.testing.assert_array_equal(clip.ego.x, 2.0 * np.arange(10))
     np.testing.assert_array_equal(clip.ego.y, np.ones(10))

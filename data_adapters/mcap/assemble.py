@@ -183,6 +183,35 @@ def _split_duplicates(tid: np.ndarray, t: np.ndarray, c: np.ndarray) -> tuple[np
     return out, notes
 
 
+JUMP_SPEED = 60.0  # m/s: faster steps within one id are two instances sharing it
+
+
+def _split_jumps(tid: np.ndarray, t: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, list]:
+    """Cut a track where consecutive observations imply more than :data:`JUMP_SPEED` (a shared
+    id taken over by another instance); the later part becomes ``id~2``, ``id~3`` …"""
+    out = tid.copy()
+    notes = []
+    for did in sorted(set(tid)):
+        idx = np.flatnonzero(tid == did)
+        if idx.size < 2:
+            continue
+        idx = idx[np.argsort(t[idx], kind="stable")]
+        dt = np.diff(t[idx]) * 1e-6
+        step = np.hypot(*(np.diff(c[idx, :2], axis=0).T))
+        cut = np.flatnonzero(step > JUMP_SPEED * np.maximum(dt, 1e-6))
+        if cut.size == 0:
+            continue
+        part = np.zeros(idx.size, dtype=int)
+        part[cut + 1] = 1
+        part = np.cumsum(part)
+        for i, k in zip(idx, part):
+            if k:
+                out[i] = f"{did}~{k + 1}"
+        notes.append(f"track '{did}' jumps faster than {JUMP_SPEED:g} m/s {cut.size} time(s); "
+                     f"read as {cut.size + 1} tracks {did}, {did}~2…")
+    return out, notes
+
+
 def assemble_boxes(path: str, ex: Extracted, tree: TfTree, world: str, off: int, topic: str,
                    duplicate_ids: str) -> tuple[Obstacles, tuple[int, int] | None, list[str]]:
     rows: list[BoxRow] = ex.boxes
@@ -254,6 +283,9 @@ def assemble_boxes(path: str, ex: Extracted, tree: TfTree, world: str, off: int,
                              f"(-o duplicate_ids=split reads them as distinct tracks)",
                              file=path, field="id")
         tid, notes = _split_duplicates(tid, t, c)
+    if duplicate_ids == "split":  # shared ids may also join instances one after the other
+        tid, more = _split_jumps(tid, t, c)
+        notes += more
     for key, col in (("length", 0), ("width", 1)):
         badsz = ~(size[:, col] > 0) | ~np.isfinite(size[:, col])
         if np.any(badsz):
