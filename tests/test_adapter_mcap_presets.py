@@ -16,6 +16,7 @@ from data_adapters import mcap as M
 from data_adapters.canonical import Clip, EgoPoses, Obstacles, VehicleGeometry, write_dataset
 from data_adapters.errors import InputError
 from data_adapters.mcap.container import scan
+from data_adapters.mcap.frames import unit
 from data_adapters.sources import open_dataset
 from tests.layouts import _Out, write_foxglove_sdk, write_nuscenes_layout
 
@@ -176,7 +177,7 @@ def _same_clip_sources(tmp_path):
         if len(obs):
             v_local = _rigid.quat_rotate(_rigid.quat_conj(q), np.stack(
                 [obs.vx, obs.vy, np.zeros(len(obs))], axis=1))
-            v = _rigid.quat_rotate(_rigid.quat_normalize(q), v_local)
+            v = _rigid.quat_rotate(unit(q), v_local)  # as the reader rotates it
             v_obs.vx, v_obs.vy = v[:, 0].copy(), v[:, 1].copy()
         with_v.append(Clip(s.clip_id, "mcap", c_ego, v_obs, VehicleGeometry(**VEH), lo, hi))
     vinfo = tmp_path / "vehicle_info.param.yaml"

@@ -133,7 +133,7 @@ def test_pose_stamped_ego(tmp_path, vinfo, typ):
         ns = T0 + k * 100_000_000
         p = pose((2.0 * k, 1.0, 0.0), IDENT)
         bag.write("/current_pose", typ, {"header": header(ns, "map"), "pose": (
-            {"pose": p} if typ.endswith("Covariance" "Stamped") else p)}, ns)
+            {"pose": p} if typ.endswith("CovarianceStamped") else p)}, ns)
     clip = M.read_clip(bag.close(), vehicle_info=vinfo)
     np.testing.assert_array_equal(clip.ego.x, 2.0 * np.arange(10))
     np.testing.assert_array_equal(clip.ego.y, np.ones(10))

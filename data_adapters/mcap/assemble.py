@@ -236,6 +236,9 @@ def assemble_boxes(path: str, ex: Extracted, tree: TfTree, world: str, off: int,
         raise InputError(f"non-finite box pose or zero quaternion (track '{tid[i]}', "
                          f"t_us={t[i]}) on '{topic}'", file=path, field="pose")
     q = unit(q)
+    local = np.array([r.vel_in_box_axes for r in rows], dtype=bool)
+    if np.any(local):  # a twist along the box's own axes → the message frame's axes
+        vel[local] = _rigid.quat_rotate(q[local], vel[local])
     for fr in sorted(set(frames) - {world}):
         sel = frames == fr
         got = tree.lookup(world, fr, t[sel])

@@ -26,7 +26,6 @@ from typing import Any
 
 import numpy as np
 
-from .. import _rigid
 from .decoding import Ctx, time_ns
 from .rows import BoxRow, EgoRow, Extracted, Transform
 from .schemas import (
@@ -126,16 +125,13 @@ def _autoware(schema: str, m: Any, ctx: Ctx, out: Extracted) -> None:
             pw, tw = k.pose_with_covariance, k.twist_with_covariance
             has_tw = bool(getattr(k, "has_twist", True))
         c, q = _pose(pw.pose)
-        vel = None
-        if has_tw:
-            v_local = np.array([_v3(tw.twist.linear)])
-            qn = _rigid.quat_normalize(np.array([q]))
-            vel = tuple(float(v) for v in _rigid.quat_rotate(qn, v_local)[0])
+        vel = _v3(tw.twist.linear) if has_tw else None  # object axes: rotated in assembly
         tid = f"det-{t}-{i}" if schema == AW_DETECTED else _uuid_hex(ob.object_id)
         label = _best_class(ob.classification,
                             lambda c_: AUTOWARE_CLASSES.get(int(c_.label), f"label_{c_.label}"),
                             lambda c_: c_.probability)
-        out.boxes.append(BoxRow(t, frame, tid, label, c, q, _size_of(ob.shape), vel))
+        out.boxes.append(BoxRow(t, frame, tid, label, c, q, _size_of(ob.shape), vel,
+                                vel_in_box_axes=True))
 
 
 def _markers(m: Any, ctx: Ctx, out: Extracted) -> None:

@@ -47,6 +47,7 @@ class BoxRow:
     source: str | None = None
     yaw_hint: float | None = None  # an exact yaw the writer stored (world frame)
     missing: str = ""  # "z", "height": placeholders
+    vel_in_box_axes: bool = False  # ``vel`` is along the box's own axes (Autoware twists)
 
 
 @dataclass
