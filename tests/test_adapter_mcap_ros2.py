@@ -287,3 +287,23 @@ def test_older_autoware_auto_package_name(tmp_path, vinfo):
     o = M.read_clip(bag.close(), vehicle_info=vinfo).obstacles
     assert list(o.track_id) == ["ff" * 16] * 3 and set(o.label_class) == {"bus"}
     np.testing.assert_array_equal(o.vx, 0.0)  # a tracked object's twist is always recorded
+
+
+def test_ego_samples_outside_a_slower_edge_are_dropped_with_a_warning(tmp_path, vinfo):
+    """map→odom at 1 Hz over 0…2 s, odom→base_link at 10 Hz over 0…2.9 s: tf cannot
+    extrapolate map→odom, so the samples after 2 s are left out, and said so."""
+    bag = Bag(tmp_path / "slow.mcap")
+    for k in range(3):
+        ns = T0 + k * 1_000_000_000
+        bag.write("/tf", "tf2_msgs/msg/TFMessage",
+                  tf_msg(ns, "map", "odom", (10.0 * k, 0.0, 0.0), IDENT), ns)
+    for k in range(30):
+        ns = T0 + k * 100_000_000
+        bag.write("/tf", "tf2_msgs/msg/TFMessage",
+                  tf_msg(ns, "odom", "base_link", (0.0, 0.1 * k, 0.0), IDENT), ns)
+    with pytest.warns(UserWarning, match="9 of 30 ego samples dropped"):
+        clip = M.read_clip(bag.close(), vehicle_info=vinfo)
+    k = np.arange(21)
+    np.testing.assert_array_equal(clip.ego.t_us, T0 // 1000 + k * 100_000)
+    np.testing.assert_allclose(clip.ego.x, 1.0 * k, atol=1e-9)  # map→odom interpolated
+    np.testing.assert_allclose(clip.ego.y, 0.1 * k, atol=1e-9)
