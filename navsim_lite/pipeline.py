@@ -40,13 +40,22 @@ from .parts import (
     file_sha256,
     part_is_done,
     plan_parts,
+    read_part_meta,
     run_key_id,
     shard_tag,
     write_json_atomic,
     write_manifest,
     write_part,
 )
-from .results import FAILURES_SCHEMA, METRIC_COLUMNS, REASON_COLUMNS, SCORES_SCHEMA, skipped_row
+from .results import (
+    FAILURES_SCHEMA,
+    METRIC_COLUMNS,
+    REASON_COLUMNS,
+    SCORES_SCHEMA,
+    SELF_DETECTIONS_COLUMN,
+    skipped_row,
+)
+from .selfdetect import count_removed, remove_self_detections, removed_by_clip, set_removed_column
 
 __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
@@ -206,6 +215,7 @@ def init_worker(engine: str, config: ProtocolConfig, data: tuple | None = None) 
     reader options); each worker reads the clips of its own parts, so reading scales with the
     workers instead of being one coordinator's serial pass."""
     _WORKER["engine"] = get_engine(engine, config)
+    _WORKER["config"] = config
     if data is not None:
         _WORKER["data"] = open_dataset(*data)
 
@@ -223,6 +233,10 @@ def score_part(task: PartTask) -> dict:
         clips = {c.clip_id: c for c in _WORKER["data"].iter_clips(
             clip_ids=[w.clip_id for w in task.clips])}
         read_s = time.perf_counter() - t_read
+        # ego self-detections leave every clip here, before any engine sees it
+        removed = {}
+        for c in list(clips):
+            clips[c], removed[c] = remove_self_detections(clips[c], _WORKER["config"])
         for w in task.clips:
             if w.clip_id not in clips:
                 raise RunError(f"clip '{w.clip_id}' could not be read from the dataset")
@@ -249,14 +263,16 @@ def score_part(task: PartTask) -> dict:
                     [skipped_row(cid, int(t0), task.model, MISSING_REASON)
                      for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
                 r = pa.concat_tables([r, miss]).sort_by("t0_us")
-            tables.append(r)
+            tables.append(set_removed_column(r, removed.get(cid)))
         cid = None
         scores = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
         fails = pa.Table.from_pylist(failures, schema=FAILURES_SCHEMA)
         dt = time.perf_counter() - t
         stages = {} if timer is None else {
             k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
-        write_part(task.spec, scores, fails, task.run_key, extra={"score_s": round(dt, 6)})
+        found = {c: ids for c, ids in sorted(removed.items()) if ids}
+        write_part(task.spec, scores, fails, task.run_key,
+                   extra={"score_s": round(dt, 6), "self_detections": found})
         return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
                 "read_s": read_s, "stages": stages, "error": None}
     except Exception as exc:
@@ -444,8 +460,9 @@ def clear_outputs(out: Path) -> None:
         (out / f).unlink(missing_ok=True)
 
 
-_SUMMARY_COLUMNS = ("skip_reason", *METRIC_COLUMNS, "nc_reason", "ttc_reason", "ep_reason",
-                    "comfort_reason", "pdms_reason", "speed_de_reason", "path_de_reason")
+_SUMMARY_COLUMNS = ("clip_id", SELF_DETECTIONS_COLUMN, "skip_reason", *METRIC_COLUMNS,
+                    "nc_reason", "ttc_reason", "ep_reason", "comfort_reason", "pdms_reason",
+                    "speed_de_reason", "path_de_reason")
 
 
 def finalize(run: Collected, out: Path, *, command: list[str] | None,
@@ -480,6 +497,8 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "n_missing": n_missing,
         "command": command,
         "model": first["model"],
+        "self_detection_tracks": removed_by_clip(read_part_meta(p.scores_path)
+                                                 for p in run.parts),
     })
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"navsim_lite.version": __version__.encode(),
@@ -527,6 +546,7 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
                                                   "ttc_v", "ade_speed", "fde_speed", "ade_path",
                                                   "fde_path")}
     summary["unavailable"] = unavailable
+    summary["self_detections"] = count_removed(scores)
     return summary
 
 

@@ -36,15 +36,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "autoware, pose_topic, state_topic, tf_topic, tf_static_topic, "
                         "obstacles_topic, world_frame, rig_frame, label_key, duplicate_ids, "
                         "vehicle, vehicle_info, clip_defaults, allow_truncated, skip_bad_files; "
-                        "Physical AI AV: egomotion, labels, velocity_frame, split; Argoverse 2: "
-                        "vehicle=L,W,WB,LR). Values are JSON when they parse; see "
-                        "docs/adapters.md.")
+                        "Physical AI AV: egomotion, labels, velocity_frame, split, splits, "
+                        "clips, include_invalid, strict; Argoverse 2: vehicle=L,W,WB,LR). "
+                        "Values are JSON when they parse; see docs/adapters.md.")
     p.add_argument("--skip-bad-files", action="store_true",
                    help="MCAP folders: leave out files that fail to read, listing each and "
                         "why (default: stop at the first bad file)")
     p.add_argument("--strict", action="store_true",
                    help="Argoverse 2: a log missing a file is an error (default: skipped, "
-                        "with the reason)")
+                        "with the reason); Physical AI AV: a label row that cannot be used is "
+                        "an error (default: dropped and counted per clip)")
     p.add_argument("--mcap-encoding", choices=("json", "protobuf"), default="json",
                    help="--to mcap: message encoding (default json)")
     p.add_argument("--box-frame", choices=("world", "rig"), default="world",
