@@ -262,16 +262,47 @@ def test_only_the_topics_in_use_are_kept(tmp_path):
 
     debug = {"entities": [{"timestamp": {"sec": 0, "nsec": 0}, "frame_id": "world", "id": "d",
                            "cubes": []}]}
-    for indexed in (True, False):
-        p = json_mcap(tmp_path / f"dbg{indexed}.mcap", [good_pose(k) for k in range(3)],
+    no_summary = dict(index_types=IndexType.NONE)
+    for kind in ("summary", "summary without metadata", "no summary"):
+        meta = {M.CLIP_RECORD: {"clip_id": "j", "time_offset_ns": "0"}, **VEH}
+        p = json_mcap(tmp_path / f"{kind}.mcap", [good_pose(k) for k in range(3)],
                       extra=[("/debug/scene", M.SCENE_SCHEMA, debug)],
-                      index_types=IndexType.ALL if indexed else IndexType.NONE)
+                      metadata={} if kind == "summary without metadata" else meta,
+                      **(no_summary if kind == "no summary" else {}))
+        if kind == "no summary":  # strip the summary: footer summary_start = 0
+            from mcap.reader import make_reader
+            with open(p, "rb") as fh:
+                assert make_reader(fh).get_summary() is not None
+            _drop_summary(p)
+            with open(p, "rb") as fh:
+                assert make_reader(fh).get_summary() is None
         lay, names = given_fields(None)
         plan = read_plan(str(p), [str(p)], lay, names, "auto", False)
         kept = {plan.scan.channels[c].topic for c in plan.scan.messages}
         assert plan.ego_topic == "/ego/pose" and plan.box_topic is None
         # with a summary the choice is made first: the debug topic's payloads are never held
-        assert kept == ({"/ego/pose"} if indexed else {"/ego/pose", "/debug/scene"})
+        assert kept == ({"/ego/pose", "/debug/scene"} if kind == "no summary"
+                        else {"/ego/pose"}), kind
+
+
+def _drop_summary(p: Path) -> None:
+    """Rewrite an MCAP without its summary section (as a recorder that never finished it)."""
+    from mcap.records import DataEnd, Footer
+    from mcap.stream_reader import StreamReader
+
+    with open(p, "rb") as fh:
+        recs = list(StreamReader(fh, emit_chunks=True).records)
+    with open(p, "wb") as out:
+        from mcap.data_stream import RecordBuilder
+        out.write(b"\x89MCAP0\r\n")
+        b = RecordBuilder()
+        for r in recs:
+            r.write(b)
+            if isinstance(r, DataEnd):
+                break
+        Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(b)
+        out.write(b.end())
+        out.write(b"\x89MCAP0\r\n")
 
 
 def test_bad_option_values_are_refused_at_opening(tmp_path):

@@ -258,10 +258,9 @@ def summary_scan(path: str) -> Scan | None:
                 out.channels[cid] = Channel(cid, ch.topic, ch.message_encoding, ch.schema_id)
             if summary.statistics is not None:
                 out.counts = dict(summary.statistics.channel_message_counts)
-            if summary.metadata_indexes:
+            if summary.metadata_indexes:  # (else the full pass sees any metadata, and the
+                # caller re-plans if the choice changes)
                 out.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            else:
-                return None  # metadata drives the preset: the full pass will see it
     except Exception:  # noqa: BLE001 - damaged summaries: the full pass reports the damage
         return None
     return out

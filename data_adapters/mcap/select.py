@@ -74,7 +74,7 @@ def read_plan(path: str, files: list[str], given: McapLayout, given_names: set[s
         keep, known = named | first.topics(), False
     sc = merge_scans([scan(f, keep, allow_truncated, known) for f in files], path)
     plan = select(sc, given, given_names, preset)
-    if not plan.topics() <= keep and not known:  # the summary did not list every channel
+    if not plan.topics() <= keep and not known:  # the summary missed a channel or a record
         sc = merge_scans([scan(f, keep | plan.topics(), allow_truncated, True) for f in files],
                          path)
         plan = select(sc, given, given_names, preset)
