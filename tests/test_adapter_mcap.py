@@ -54,6 +54,10 @@ def make_clip(clip_id: str = "clip-a", *, labels: bool = True, vehicle: bool = T
         source=np.array(["scene:obstacles:autolabels:v2" if k != 1 else None
                          for k, _ in rows], dtype=object))
     obs.height[3] = np.nan
+    heading = obs.yaw
+    obs.vx, obs.vy = 2.0 * np.cos(heading), 2.0 * np.sin(heading)  # world frame, m/s
+    person = obs.track_id == "track-1"
+    obs.vx[person] = obs.vy[person] = np.nan  # a track without recorded velocity
     if not labels:
         obs = Obstacles.empty()
     veh = VehicleGeometry(4.87, 1.95, 2.85, 1.43, 1.6) if vehicle else None
@@ -70,8 +74,8 @@ def canonical(clips: list[Clip], root: Path) -> CanonicalDataset:
 def _col(o: Obstacles, key: str, order: np.ndarray) -> np.ndarray:
     v = getattr(o, key)
     if v is None:
-        return np.full(order.size, np.nan if key in ("z", "height") else None, dtype=object
-                       if key == "source" else float)
+        return np.full(order.size, None if key == "source" else np.nan,
+                       dtype=object if key == "source" else float)
     return v[order]
 
 
@@ -90,7 +94,7 @@ def assert_same(a: Clip, b: Clip, tol: float = 0.0) -> None:
     np.testing.assert_array_equal(a.obstacles.t_us[oa], b.obstacles.t_us[ob])
     for key in ("track_id", "label_class", "source"):
         assert list(_col(a.obstacles, key, oa)) == list(_col(b.obstacles, key, ob)), key
-    for key in ("x", "y", "length", "width", "z", "height"):
+    for key in ("x", "y", "length", "width", "z", "height", "vx", "vy"):
         np.testing.assert_allclose(_col(a.obstacles, key, oa), _col(b.obstacles, key, ob),
                                    rtol=0, atol=tol, err_msg=key)
     np.testing.assert_allclose(
@@ -222,9 +226,10 @@ def test_rig_frame_boxes_are_lifted_with_the_pose_at_their_time(tmp_path):
 def test_third_party_tf_layout_with_options(tmp_path):
     p = raw_mcap(tmp_path / "third.mcap", metadata={}, pose_schema=M.TF_SCHEMA,
                  pose_topic="/tf", world="map", box_frame="map")
-    with pytest.raises(InputError, match="missing metadata record 'navsim.clip'") as e:
+    # a foxglove layout without navsim records: only the vehicle has no stand-in
+    with pytest.raises(InputError, match="missing metadata record 'navsim.vehicle'") as e:
         M.read_clip(p, layout=M.McapLayout(world_frame="map", rig_frame="base_link"))
-    assert str(p) in str(e.value)
+    assert str(p) in str(e.value) and "vehicle_info=" in str(e.value)
     ds = open_dataset(p, world_frame="map", rig_frame="base_link",
                       clip_defaults={"source": "fleet"},
                       vehicle={"length": 4.5, "width": 1.8, "wheelbase": 2.7,
@@ -232,6 +237,11 @@ def test_third_party_tf_layout_with_options(tmp_path):
     clip = next(ds.iter_clips())
     assert clip.clip_id == "third" and clip.source == "fleet"
     assert clip.vehicle.wheelbase == 2.7 and len(clip.ego) == 50 and len(clip.obstacles) == 50
+    # the same file read with no layout option at all: the foxglove preset finds map/base_link
+    clip2 = M.read_clip(p, vehicle={"length": 4.5, "width": 1.8, "wheelbase": 2.7,
+                                    "rear_axle_to_bbox_center": 1.3})
+    np.testing.assert_array_equal(clip2.ego.x, clip.ego.x)
+    assert clip2.source == "mcap" and clip2.ego.t_us[1] == 100_000  # offset 0: the log clock
 
 
 # ---------------------------------------------------------------------------------------------

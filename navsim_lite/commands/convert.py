@@ -4,8 +4,8 @@ dataset (or canonical → MCAP), clip by clip, so memory is bounded by the large
 from __future__ import annotations
 
 import argparse
-import re
 import sys
+import warnings
 from pathlib import Path
 
 from data_adapters.canonical import write_dataset
@@ -32,11 +32,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clips", nargs="+", metavar="ID", help="convert only these clip ids")
     p.add_argument("--limit", type=int, metavar="N", help="convert only the first N clips")
     p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
-                   help="reader option, repeatable (MCAP: pose_topic, state_topic, tf_topic, "
-                        "obstacles_topic, world_frame, rig_frame, allow_truncated, vehicle, "
-                        "clip_defaults; Physical AI AV: egomotion, labels, velocity_frame, "
-                        "split, splits, clips, include_invalid, strict; Argoverse 2: "
-                        "vehicle=L,W,WB,LR). Values are JSON when they parse.")
+                   help="reader option, repeatable (MCAP: preset=auto|navsim|nuscenes|foxglove|"
+                        "autoware, pose_topic, state_topic, tf_topic, tf_static_topic, "
+                        "obstacles_topic, world_frame, rig_frame, label_key, duplicate_ids, "
+                        "vehicle, vehicle_info, clip_defaults, allow_truncated, skip_bad_files; "
+                        "Physical AI AV: egomotion, labels, velocity_frame, split, splits, "
+                        "clips, include_invalid, strict; Argoverse 2: vehicle=L,W,WB,LR). "
+                        "Values are JSON when they parse; see docs/adapters.md.")
+    p.add_argument("--skip-bad-files", action="store_true",
+                   help="MCAP folders: leave out files that fail to read, listing each and "
+                        "why (default: stop at the first bad file)")
     p.add_argument("--strict", action="store_true",
                    help="Argoverse 2: a log missing a file is an error (default: skipped, "
                         "with the reason); Physical AI AV: a label row that cannot be used is "
@@ -73,10 +78,24 @@ def print_source_report(src, command: str) -> None:
         print(f"navsim-lite {command}: {line}", file=sys.stderr)
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Reader warnings (MCAP: a skipped file, split track ids) as one line each on stderr."""
+    print(f"navsim-lite convert: warning: {message}", file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", UserWarning)
+        warnings.showwarning = _one_line_warning
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     options = list(args.option or [])
     if args.strict:
         options.append("strict=true")
+    if args.skip_bad_files:
+        options.append("skip_bad_files=true")
     src = open_source(args.src, args.src_format, options)
     ids = list(src.clip_ids)
     if args.clips:
@@ -129,9 +148,14 @@ def _write_mcap(clips, out: Path, args: argparse.Namespace) -> int:
                        "foxglove-schemas-protobuf (pip install both)")
     out.mkdir(parents=True, exist_ok=True)
     n = 0
+    written: dict[str, str] = {}
     for clip in clips:
-        name = re.sub(r"[^A-Za-z0-9._-]", "_", clip.clip_id) + ".mcap"
+        name = mcap.file_name_for(clip.clip_id)  # unique and reversible; the id is inside
         dst = out / name
+        if name in written:  # only two ids with one shortened name and hash could get here
+            raise RunError(f"clips '{written[name]}' and '{clip.clip_id}' map to one file "
+                           f"name {name}")
+        written[name] = clip.clip_id
         if dst.exists() and not args.overwrite:
             raise RunError(f"{dst} exists (use --overwrite)")
         mcap.write_clip(clip, dst, encoding=args.mcap_encoding, box_frame=args.box_frame)

@@ -1,0 +1,248 @@
+"""One MCAP file (or one rosbag2 directory of split files) → a canonical :class:`Clip`.
+
+Steps: pick the preset and the topics in use (:mod:`.select`, :mod:`.conventions`) while
+scanning the container(s) once (:mod:`.container`), decode only those channels
+(:mod:`.decoding`), reduce each message type
+to rows (:mod:`.foxglove`, :mod:`.ros2`), build the tf tree (:mod:`.frames`) and assemble the
+ego track and the boxes (:mod:`.assemble`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import warnings
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+from ..canonical import Clip, VehicleGeometry
+from ..errors import InputError
+from . import foxglove, ros2
+from .assemble import assemble_boxes, assemble_ego, ns_to_us
+from .container import Scan, stem
+from .conventions import (
+    PRESETS,
+    McapLayout,
+    hints,
+    pick_frame,
+    vehicle_from_autoware,
+)
+from .decoding import decode_channel, encoding_problems
+from .frames import TfTree
+from .rows import Extracted
+from .schemas import (
+    CLIP_RECORD,
+    EGO_STATE_SCHEMA,
+    VEHICLE_RECORD,
+    base_name,
+)
+from .select import read_plan
+
+_VEHICLE_KEYS = ("length", "width", "wheelbase", "rear_axle_to_bbox_center")
+
+
+def given_fields(layout: McapLayout | dict | None) -> tuple[McapLayout, set[str]]:
+    """A layout and the names of its fields the caller set (dict keys, or fields that differ
+    from the defaults)."""
+    if layout is None:
+        return McapLayout(), set()
+    if isinstance(layout, dict):
+        opts = dict(layout)
+        lay = McapLayout.from_options(opts)
+        if opts:
+            raise TypeError(f"unknown MCAP layout fields: {sorted(opts)}")
+        return lay, set(layout)
+    d = McapLayout()
+    return layout, {f.name for f in fields(McapLayout) if getattr(layout, f.name) !=
+                    getattr(d, f.name)}
+
+
+def _extract(sc: Scan, topic: str, role: str, label_key: str, out: Extracted,
+             static: bool = False) -> None:
+    for ch in sc.topics().get(topic, []):
+        name = base_name(sc.schema_name(ch))
+        msgs = decode_channel(sc, ch)
+        if ch.message_encoding == "cdr":
+            ros2.extract(name, msgs, sc.path, topic, out, static=static)
+        else:
+            foxglove.extract(name, msgs, sc.path, topic, label_key, out, role)
+
+
+def parse_vehicle(path: str, rec: dict[str, str]) -> VehicleGeometry | None:
+    if rec.get("available", "true").lower() == "false":
+        return None
+    vals: dict[str, float | None] = {}
+    for key in (*_VEHICLE_KEYS, "height"):
+        raw = rec.get(key)
+        if raw is None or raw == "":
+            if key == "height":
+                vals[key] = None
+                continue
+            raise InputError(f"metadata record '{VEHICLE_RECORD}' lacks '{key}'", file=path,
+                             field=f"{VEHICLE_RECORD}.{key}")
+        try:
+            v = float(raw)
+        except ValueError as exc:
+            raise InputError(f"'{raw}' is not a number", file=path,
+                             field=f"{VEHICLE_RECORD}.{key}") from exc
+        ok = math.isfinite(v) and (v > 0 or key == "rear_axle_to_bbox_center")
+        if not ok:
+            what = "finite" if key == "rear_axle_to_bbox_center" else "positive finite"
+            raise InputError(f"vehicle {key} must be a {what} number, got {raw}", file=path,
+                             field=f"{VEHICLE_RECORD}.{key}")
+        vals[key] = v
+    return VehicleGeometry(vals["length"], vals["width"], vals["wheelbase"],
+                           vals["rear_axle_to_bbox_center"], vals["height"])
+
+
+def _parse_int(path: str, rec: dict[str, str], key: str) -> int:
+    try:
+        return int(rec[key])
+    except KeyError as exc:
+        raise InputError(f"metadata record '{CLIP_RECORD}' lacks '{key}'", file=path,
+                         field=f"{CLIP_RECORD}.{key}") from exc
+    except ValueError as exc:
+        raise InputError(f"'{rec[key]}' is not an integer", file=path,
+                         field=f"{CLIP_RECORD}.{key}") from exc
+
+
+def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = None,
+              preset: str = "auto", vehicle: VehicleGeometry | dict | None = None,
+              vehicle_info: str | os.PathLike | None = None,
+              clip_defaults: dict | None = None, allow_truncated: bool = False,
+              files: list[str] | None = None) -> Clip:
+    """Read one MCAP file (or the split ``files`` of one rosbag2 recording at ``path``) as a
+    canonical :class:`Clip`.
+
+    ``preset``: ``auto`` (detect), ``navsim``, ``nuscenes``, ``foxglove`` or ``autoware``;
+    ``layout`` fields override the preset's. ``vehicle`` / ``vehicle_info`` (Autoware's
+    ``vehicle_info.param.yaml``) stand in for a missing ``navsim.vehicle`` record;
+    ``clip_defaults`` (``clip_id``, ``source``, ``time_offset_ns``) for a missing
+    ``navsim.clip`` (default: the file or directory name, offset 0 = the log's own clock in
+    µs). ``allow_truncated`` keeps the messages read before a truncation."""
+    path = str(path)
+    given, given_names = given_fields(layout)
+    if preset not in ("auto", *PRESETS):
+        raise ValueError(f"unknown MCAP preset {preset!r} (choose auto, {', '.join(PRESETS)})")
+    plan = read_plan(path, files or [path], given, given_names, preset, allow_truncated)
+    sc, lay = plan.scan, plan.layout
+    tf_topics, ego_topic, box_topic = plan.tf_topics, plan.ego_topic, plan.box_topic
+    state_topic = plan.state_topic
+
+    # decode the topics in use only (tf only when the poses or boxes need it)
+    problems = encoding_problems(sc, [ch for t in (ego_topic, box_topic, state_topic) if t
+                                      for ch in sc.topics().get(t, [])])
+    if problems:
+        raise InputError("cannot decode: " + "; ".join(problems), file=path)
+    rows = Extracted()
+    if ego_topic is not None:
+        _extract(sc, ego_topic, "ego", lay.label_key, rows)
+    boxes = Extracted()
+    if box_topic is not None:
+        _extract(sc, box_topic, "boxes", lay.label_key, boxes)
+    states = []
+    if state_topic is not None:
+        for ch in sc.topics()[state_topic]:
+            if ch.message_encoding != "json":
+                raise InputError(f"channel {ch.id} '{state_topic}': {EGO_STATE_SCHEMA} must be "
+                                 f"json, got '{ch.message_encoding}'", file=path)
+            states += decode_channel(sc, ch)
+    ego_frames = {r.parent for r in rows.ego}
+    box_frames = {b.frame for b in boxes.boxes}
+    seen = ego_frames | box_frames | ({r.child for r in rows.ego} - {""})
+    world0, rig0 = pick_frame(lay.world_frame, seen), pick_frame(lay.rig_frame, seen)
+    need_tf = not rows.ego or bool((ego_frames | box_frames) - {world0, rig0})
+    if need_tf:
+        problems = encoding_problems(sc, [ch for t in tf_topics for ch in sc.topics()[t]])
+        if problems:
+            raise InputError("cannot decode: " + "; ".join(problems), file=path)
+        for t in tf_topics:
+            _extract(sc, t, "tf", lay.label_key, rows,
+                     static=(t == lay.tf_static_topic))
+
+    sc.messages.clear()  # payloads no longer needed
+    # frames
+    present = {r.parent for r in rows.transforms} | {r.child for r in rows.transforms} | seen
+    world = pick_frame(lay.world_frame, present)
+    rig = pick_frame(lay.rig_frame, present)
+
+    # metadata records
+    off, crec = _clip_record(path, sc, clip_defaults, files)
+    tree = TfTree()  # times in µs on the clip clock
+    for tr in rows.transforms:
+        if tr.static:
+            tree.add_static(tr.parent, tr.child, tr.pos, tr.quat)
+        else:
+            tree.add(tr.parent, tr.child, int(ns_to_us(tr.t_ns, off)), tr.pos, tr.quat)
+    clip_id = crec.get("clip_id") or ""
+    if not clip_id:
+        raise InputError(f"metadata record '{CLIP_RECORD}' has an empty clip_id", file=path,
+                         field=f"{CLIP_RECORD}.clip_id")
+    attrs: dict[str, Any] = {}
+    if crec.get("attrs"):
+        try:
+            attrs = json.loads(crec["attrs"])
+        except ValueError as exc:
+            raise InputError("attrs is not a JSON object", file=path,
+                             field=f"{CLIP_RECORD}.attrs") from exc
+
+    ego, notes = assemble_ego(path, rows.ego, tree, states, world, rig, off,
+                              ego_topic or lay.tf_topic, hints(sc))
+    veh = _vehicle(path, sc, vehicle, vehicle_info)
+    obstacles, span, more = assemble_boxes(path, boxes, tree, world, off, box_topic or "",
+                                           lay.duplicate_ids)
+    for w in notes + more + rows.warnings + boxes.warnings:
+        warnings.warn(f"{path}: {w}", stacklevel=2)
+
+    labels = crec.get("labels")
+    if labels == "absent":
+        lo = hi = None
+    elif labels == "present":
+        lo = _parse_int(path, crec, "label_t_min_us")
+        hi = _parse_int(path, crec, "label_t_max_us")
+        if hi < lo:
+            raise InputError("label_t_max_us < label_t_min_us", file=path,
+                             field=f"{CLIP_RECORD}.label_t_max_us")
+    elif labels is None:
+        lo, hi = span if span is not None else (None, None)
+    else:
+        raise InputError(f"labels must be 'present' or 'absent', got '{labels}'", file=path,
+                         field=f"{CLIP_RECORD}.labels")
+    return Clip(clip_id=clip_id, source=crec.get("source") or "mcap", ego=ego,
+                obstacles=obstacles, vehicle=veh, label_t_min_us=lo, label_t_max_us=hi,
+                attrs=attrs)
+
+
+def _clip_record(path: str, sc: Scan, clip_defaults: dict | None,
+                 files: list[str] | None) -> tuple[int, dict[str, str]]:
+    if CLIP_RECORD in sc.metadata:
+        crec = dict(sc.metadata[CLIP_RECORD])
+        if clip_defaults:
+            for k, v in clip_defaults.items():
+                crec.setdefault(k, str(v))
+    else:
+        crec = {"clip_id": Path(path).name if files else stem(Path(path)),
+                "time_offset_ns": "0"}
+        crec.update({k: str(v) for k, v in (clip_defaults or {}).items()})
+    return _parse_int(path, crec, "time_offset_ns"), crec
+
+
+def _vehicle(path: str, sc: Scan, vehicle: Any, vehicle_info: Any) -> VehicleGeometry | None:
+    if VEHICLE_RECORD in sc.metadata:
+        return parse_vehicle(path, sc.metadata[VEHICLE_RECORD])
+    if vehicle is not None:
+        if isinstance(vehicle, VehicleGeometry):
+            return vehicle
+        if not isinstance(vehicle, dict):
+            raise InputError(f"the vehicle option must be a JSON object, got {vehicle!r}",
+                             field="vehicle")
+        return parse_vehicle(f"{path} (vehicle option)", {k: str(v) for k, v in
+                                                          vehicle.items()})
+    if vehicle_info is not None:
+        return vehicle_from_autoware(vehicle_info)
+    raise InputError(f"missing metadata record '{VEHICLE_RECORD}' (ego length, width, "
+                     f"wheelbase, rear_axle_to_bbox_center): give -o vehicle={{\"length\": …, "
+                     f"\"width\": …, \"wheelbase\": …, \"rear_axle_to_bbox_center\": …}} or "
+                     f"-o vehicle_info=vehicle_info.param.yaml (Autoware)", file=path)
