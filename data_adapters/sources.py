@@ -91,7 +91,7 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto", **options: Any):
 
 
 # Reader options that are booleans (any reader); parsed strictly by :func:`parse_bool`.
-BOOL_OPTIONS = ("allow_truncated", "labels", "strict")
+BOOL_OPTIONS = ("allow_truncated", "labels", "strict", "skip_bad_files", "include_invalid")
 _TRUE = ("true", "1", "yes")
 _FALSE = ("false", "0", "no")
 

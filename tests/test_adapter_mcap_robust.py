@@ -212,10 +212,11 @@ def test_skip_bad_files_lists_each_skipped_file(tmp_path):
     assert ds.clip_ids == ["good"]
     assert sorted(Path(f).name for f, _ in ds.skipped) == ["cut.mcap", "junk.mcap"]
     assert all(why for _, why in ds.skipped)
-    with pytest.raises(ValueError, match="true or false"):
-        open_dataset(d, skip_bad_files="yes")
-    with pytest.raises(ValueError, match="true or false"):
-        open_dataset(d, allow_truncated="no")
+    with pytest.raises(ValueError, match="not a boolean"):
+        open_dataset(d, skip_bad_files="maybe")
+    with pytest.raises(ValueError, match="not a boolean"):
+        open_dataset(d, allow_truncated="False!")
+    assert open_dataset(d, skip_bad_files="yes", allow_truncated="no").clip_ids == ["good"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -254,6 +255,14 @@ def test_convert_skip_bad_files(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("navsim-lite convert: warning: skipped ")
     assert str(d / "junk.mcap") in err[0] and "truncated or corrupt" in err[0]
+    # --strict is understood by the MCAP reader (which stops at the first bad file anyway)...
+    (d / "junk.mcap").unlink()
+    assert main(["convert", str(d), "--out", str(tmp_path / "o3"), "--strict"]) == 0
+    capsys.readouterr()
+    # ... and contradicts skipping bad files.
+    assert main(["convert", str(d), "--out", str(tmp_path / "o4"), "--strict",
+                 "--skip-bad-files"]) == 2
+    assert "contradict" in capsys.readouterr().err
 
 
 def test_only_the_topics_in_use_are_kept(tmp_path):

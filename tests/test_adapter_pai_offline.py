@@ -285,7 +285,7 @@ def test_subsets(tree, tmp_path, capsys):
             "missing chunk: 1)") in err
     assert "egomotion read: egomotion.offline (1 clip(s))" in err
     assert main(["convert", str(tree), "--out", str(tmp_path / "x"), "-o",
-                 "include_invalid=yes"]) == 2  # booleans are parsed strictly
+                 "include_invalid=maybe"]) == 2  # booleans are parsed strictly
 
 
 def test_offline_preferred_over_online_and_per_clip_fallback(tmp_path):

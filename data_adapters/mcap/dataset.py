@@ -18,6 +18,7 @@ from typing import Any
 
 from ..canonical import Clip, VehicleGeometry
 from ..errors import InputError
+from ..sources import parse_bool
 from .container import clip_id_from_metadata, is_mcap_name, read_metadata, stem
 from .conventions import PRESETS, McapLayout, vehicle_from_autoware
 from .reader import read_clip
@@ -27,15 +28,6 @@ _READ_OPTS = ("preset", "vehicle", "vehicle_info", "clip_defaults", "allow_trunc
 
 def _natural(p: Path) -> list:
     return [int(s) if s.isdigit() else s for s in re.split(r"(\d+)", str(p))]
-
-
-def strict_bool(name: str, v: Any) -> bool:
-    """True/false from an option value: booleans, or the strings true/false (any case)."""
-    if isinstance(v, bool):
-        return v
-    if isinstance(v, str) and v.strip().lower() in ("true", "false"):
-        return v.strip().lower() == "true"
-    raise ValueError(f"reader option {name} must be true or false, got {v!r}")
 
 
 def check_read_options(opts: dict[str, Any]) -> None:
@@ -100,10 +92,14 @@ class McapDataset:
         names = {k for k in opts if k in McapLayout.__dataclass_fields__}
         self.layout = McapLayout.from_options(opts)
         self._layout_opts = {k: getattr(self.layout, k) for k in sorted(names)}
-        skip = strict_bool("skip_bad_files", opts.pop("skip_bad_files", False))
+        skip = parse_bool("skip_bad_files", opts.pop("skip_bad_files", False))
+        # MCAP reading is strict already (the first bad file stops it); strict only forbids
+        # skipping bad files.
+        if parse_bool("strict", opts.pop("strict", False)) and skip:
+            raise ValueError("reader options strict and skip_bad_files contradict each other")
         self._read_opts = {k: opts.pop(k) for k in _READ_OPTS if k in opts}
         if "allow_truncated" in self._read_opts:
-            self._read_opts["allow_truncated"] = strict_bool(
+            self._read_opts["allow_truncated"] = parse_bool(
                 "allow_truncated", self._read_opts["allow_truncated"])
         if opts:
             raise TypeError(f"unknown MCAP options: {sorted(opts)}")
