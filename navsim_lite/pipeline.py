@@ -27,10 +27,12 @@ from data_adapters.predictions import Predictions, read_predictions
 from metrics.config import DEFAULT, PROTOCOL_NAME, ProtocolConfig
 from metrics.pdms import aggregate
 
-from . import __version__
+from . import __version__, plausibility
+from . import coverage as cov
 from .backends import Backend, get_backend
 from .engines import get_engine
 from .errors import RunError
+from .outdir import check_out_dir
 from .parts import (
     RUN_META,
     Collected,
@@ -40,12 +42,14 @@ from .parts import (
     file_sha256,
     part_is_done,
     plan_parts,
+    read_part_meta,
     run_key_id,
     shard_tag,
     write_json_atomic,
     write_manifest,
     write_part,
 )
+from .protocol_lock import resolve_protocol
 from .results import FAILURES_SCHEMA, METRIC_COLUMNS, REASON_COLUMNS, SCORES_SCHEMA, skipped_row
 
 __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
@@ -196,6 +200,7 @@ class PartTask:
     model: str | None
     run_key: dict
     fail_clip: str | None = None  # test hook: raise while scoring this clip
+    missing_policy: str = "skip"  # listed observations without a prediction: skip or fail
 
 
 _WORKER: dict = {}
@@ -206,6 +211,7 @@ def init_worker(engine: str, config: ProtocolConfig, data: tuple | None = None) 
     reader options); each worker reads the clips of its own parts, so reading scales with the
     workers instead of being one coordinator's serial pass."""
     _WORKER["engine"] = get_engine(engine, config)
+    _WORKER["config"] = config
     if data is not None:
         _WORKER["data"] = open_dataset(*data)
 
@@ -232,6 +238,7 @@ def score_part(task: PartTask) -> dict:
         jobs = [(clips[w.clip_id], w.t0_us, w.path_xy, w.speed_xy) for w in task.clips
                 if w.t0_us.size]
         results = _score_jobs(eng, jobs, task.model)
+        checks = _plausibility(jobs, _WORKER.get("config") or eng.config)
         tables: list[pa.Table] = []
         failures: list[dict] = []
         k = 0
@@ -246,7 +253,7 @@ def score_part(task: PartTask) -> dict:
                 r = SCORES_SCHEMA.empty_table()
             if w.missing_t0_us.size:
                 miss = pa.Table.from_pylist(
-                    [skipped_row(cid, int(t0), task.model, MISSING_REASON)
+                    [_missing_row(cid, int(t0), task.model, task.missing_policy)
                      for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
                 r = pa.concat_tables([r, miss]).sort_by("t0_us")
             tables.append(r)
@@ -256,7 +263,8 @@ def score_part(task: PartTask) -> dict:
         dt = time.perf_counter() - t
         stages = {} if timer is None else {
             k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
-        write_part(task.spec, scores, fails, task.run_key, extra={"score_s": round(dt, 6)})
+        write_part(task.spec, scores, fails, task.run_key,
+                   extra={"score_s": round(dt, 6), "plausibility": checks})
         return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
                 "read_s": read_s, "stages": stages, "error": None}
     except Exception as exc:
@@ -265,6 +273,24 @@ def score_part(task: PartTask) -> dict:
         return {"part": task.spec.name, "n_rows": 0, "score_s": time.perf_counter() - t,
                 "error": msg, "clip_id": cid or getattr(exc, "clip_id", None),
                 "traceback": traceback.format_exc()}
+
+
+def _missing_row(cid: str, t0: int, model: str | None, policy: str) -> dict:
+    if policy == "fail":
+        return cov.failed_row(cid, t0, model)
+    return skipped_row(cid, t0, model, MISSING_REASON)
+
+
+def _plausibility(jobs, config: ProtocolConfig) -> dict:
+    """Plausibility counts of a part's predictions (docs/protocol.md#10-plausibility-checks)."""
+    acc = None
+    for clip, t0, path_xy, speed_xy in jobs:
+        flags = plausibility.observation_flags(clip, t0, path_xy, speed_xy, config)
+        acc = plausibility.count_flags(clip.clip_id, t0, flags, acc)
+    return acc or plausibility.count_flags("", np.zeros(0, np.int64),
+                                           {"checked": np.zeros(0, bool),
+                                            **{n: np.zeros(0, bool)
+                                               for n in plausibility.CHECK_NAMES}})
 
 
 def _score_jobs(eng, jobs, model):
@@ -295,22 +321,35 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
           backend: str | Backend = "serial", workers: int | None = None,
           ray_address: str | None = None, shard: tuple[int, int] = (0, 1),
           part_obs: int = DEFAULT_PART_OBS,
-          observations: str | os.PathLike | None = None) -> RunResult:
+          observations: str | os.PathLike | None = None, protocol_from_preds: bool = False,
+          missing: str = "error", strict: bool = False, overwrite: bool = False) -> RunResult:
     """Score a predictions file against a dataset (or one shard of it) and write the outputs.
 
     Resumable: parts already written by an earlier run with the same settings and inputs are
     reused. With ``shard=(i, n)``, n > 1, only shard i's parts and its manifest are written;
     ``merge`` assembles the outputs. ``progress``: a callable taking a count of observations,
-    optionally with ``start(total, initial)``."""
+    optionally with ``start(total, initial)``.
+
+    Trust (docs/protocol.md#8-protocol-lock and the sections after it): the predictions must
+    follow ``base_config``'s Ns, Δ, Np and spacing unless ``protocol_from_preds``; listed
+    observations without a prediction are an error unless ``missing`` is "fail" or "skip";
+    with ``strict`` a plausibility check above its threshold is an error; an ``out_dir``
+    holding another run (or the dataset) is refused unless ``overwrite``."""
     timings: dict[str, float] = {}
     t = time.perf_counter()
+    missing_mode = missing
+    if missing_mode not in cov.MISSING_POLICIES:
+        raise RunError(f"missing must be one of {', '.join(cov.MISSING_POLICIES)}, got "
+                       f"{missing_mode!r}")
     preds = read_predictions(preds_path)
-    config = config_for(preds, base_config)
+    config = resolve_protocol(preds, base_config, from_preds=protocol_from_preds)
     data = open_dataset(data_path, data_format, data_options)
     check_coverage(preds, data.clip_ids, data_path)
     check_keys(preds, data.clip_ids)
     fingerprint = data.fingerprint()
     preds_sha = file_sha256(preds_path)
+    if observations is None:
+        observations = cov.implied_observations(data_path)
     obs = None if observations is None else read_observations(observations, data.clip_ids,
                                                               fingerprint)
     timings["load_predictions_s"] = time.perf_counter() - t
@@ -337,6 +376,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
             raise RunError(f"predictions file {preds.file} covers none of the {obs.n} "
                            f"observation(s) listed in {obs.file}")
         rows = kept
+        cov.check_missing(missing, obs.n, obs.file, preds.file, policy=missing_mode)
     n_shards = shard[1]
     empty = np.zeros(0, np.int64)
     clip_obs = [(c, len(rows.get(c, empty)) + len(missing.get(c, empty)))
@@ -347,7 +387,10 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     run_key = {"toolkit_version": __version__, "protocol_hash": config.hash(),
                "engine": engine, "preds_sha256": preds_sha, "data_fingerprint": fingerprint,
                "observations_sha256": None if obs is None else obs.sha256}
+    if obs is not None:
+        run_key["missing"] = missing_mode  # skip and fail write different rows
     out = Path(out_dir)
+    check_out_dir(out, run_key, data_path, overwrite)
     if n_shards == 1:
         clear_outputs(out)  # never leave an older run's results beside this run's parts
     pdir = out / "parts" / run_key_id(run_key)
@@ -371,7 +414,8 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
                 path_xy, speed_xy = preds.waypoints(idx)  # read back one row group at a time
                 work.append(ClipWork(cid, preds.t0_us[idx], path_xy, speed_xy,
                                      missing.get(cid, empty)))
-            yield PartTask(p, work, preds.model, run_key, fail_clip)
+            yield PartTask(p, work, preds.model, run_key, fail_clip,
+                           "skip" if missing_mode == "error" else missing_mode)
 
     errors: list[dict] = []
     score_cpu = 0.0
@@ -422,8 +466,31 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     summary = finalize(Collected(run_key, 1, [info], specs), out, command=command,
                        timings=timings)
     summary["timings_s"]["assemble_s"] = round(time.perf_counter() - t, 6)
+    _rate_of_this_invocation(summary, total - sum(p.n_obs for p in done))
+    _check_strict(summary, strict, out)
     write_json_atomic(out / "summary.json", summary)
     return RunResult(out, summary, manifest, stats)
+
+
+def _rate_of_this_invocation(summary: dict, n_now: int) -> None:
+    """``observations_per_s`` over the observations this invocation scored (a resume reuses
+    parts, and dividing every observation by the short rerun would overstate the rate)."""
+    tm = summary.get("timings_s") or {}
+    wall = tm.get("score_s")
+    tm["observations_scored_now"] = int(n_now)
+    tm["observations_per_s"] = round(n_now / wall, 6) if wall and n_now else None
+
+
+def _check_strict(summary: dict, strict: bool, out: Path) -> None:
+    """``--strict``: a plausibility check above its threshold is an error (no summary is
+    written; the parts are kept, so a rerun without --strict reuses them)."""
+    block = summary.get("plausibility") or {}
+    if not strict or not (block.get("warnings") or block.get("world_frame")):
+        return
+    clear_outputs(out)
+    first = block["warnings"][0] if block.get("warnings") else plausibility.WORLD_FRAME_TEXT
+    raise RunError(f"--strict: {len(block.get('warnings') or [1])} plausibility check(s) "
+                   f"failed; first: {first} ({plausibility.DOC})")
 
 
 OUTPUT_FILES = ("summary.json", "scores.parquet", "failures.parquet")
@@ -437,7 +504,8 @@ def clear_outputs(out: Path) -> None:
 
 
 _SUMMARY_COLUMNS = ("skip_reason", *METRIC_COLUMNS, "nc_reason", "ttc_reason", "ep_reason",
-                    "comfort_reason", "pdms_reason", "speed_de_reason", "path_de_reason")
+                    "comfort_reason", "pdms_reason", "speed_de_reason", "path_de_reason",
+                    "nc_fault_kind")
 
 
 def finalize(run: Collected, out: Path, *, command: list[str] | None,
@@ -460,6 +528,8 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         raise RunError(f"zero observations could be scored: all {table.num_rows} were "
                        f"skipped ({why})")
     summary = summarize(table, config)
+    n_failed_missing = int(pc.sum(pc.equal(table.column("nc_fault_kind"),
+                                           cov.FAILED_REASON).cast(pa.int64())).as_py() or 0)
     del table, cols
     n_missing = skips.get(MISSING_REASON, 0)
     obs = first.get("observations")
@@ -472,6 +542,11 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "n_missing": n_missing,
         "command": command,
         "model": first["model"],
+        "coverage": cov.coverage_block(None if obs is None else obs.get("n_listed"),
+                                       n_missing + n_failed_missing,
+                                       run.run_key.get("missing")),
+        "plausibility": plausibility.merge_counts(
+            [(read_part_meta(p.scores_path) or {}).get("plausibility") for p in run.parts]),
     })
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"navsim_lite.version": __version__.encode(),

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from data_adapters.sources import parse_options
 
+from .. import plausibility
 from ..backends import BACKENDS
 from ..display import result_tables, run_header, unavailable_lines
 from ..engines import ENGINES
@@ -15,14 +16,33 @@ from ..parts import parse_shard
 from ..pipeline import DEFAULT_PART_OBS, MISSING_REASON, score
 from ..progress import Progress
 
+_PROTOCOL_FLAGS = {"num_speed": "num_speed", "speed_dt_s": "speed_dt_s",
+                   "num_path": "num_path", "path_spacing_m": "path_spacing_m"}
+
+
+def _explicit_protocol(args: argparse.Namespace) -> dict:
+    """The protocol settings given on the command line (--num-speed, ...)."""
+    from ..errors import RunError
+
+    out = {k: getattr(args, a) for k, a in _PROTOCOL_FLAGS.items()
+           if getattr(args, a) is not None}
+    for k, v in out.items():
+        if not v > 0:
+            raise RunError(f"--{k.replace('_', '-')} must be positive, got {v}")
+    return out
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("score", help="score a predictions file against a dataset",
-                       description="Roll out every prediction and score it (SPEC A); writes "
-                                   "scores.parquet, failures.parquet and summary.json. Results "
-                                   "are written part by part under OUT/parts/, so an "
-                                   "interrupted run resumes where it stopped (docs/runs.md).")
-    p.add_argument("preds", help="predictions file (preds.parquet, SPEC B.2)")
+                       description="Roll out every prediction and score it (the protocol: "
+                                   "docs/protocol.md); writes scores.parquet, failures.parquet "
+                                   "and summary.json (docs/outputs.md). Results are written "
+                                   "part by part under OUT/parts/, so an interrupted run "
+                                   "resumes where it stopped (docs/runs.md). The paper's "
+                                   "protocol (Ns = 30 at 0.1 s, Np = 30 at 1 m) is enforced "
+                                   "unless you say otherwise "
+                                   "(docs/protocol.md#8-protocol-lock).")
+    p.add_argument("preds", help="predictions file (preds.parquet, docs/protocol.md#2-predictions)")
     p.add_argument("--data", required=True, help="dataset (canonical directory, or a source "
                                                  "an adapter reads)")
     p.add_argument("--data-format", default="auto",
@@ -48,8 +68,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--part-size", type=int, default=DEFAULT_PART_OBS, metavar="OBS",
                    help="observations per part file (whole clips; default %(default)s)")
     p.add_argument("--observations", default=None, metavar="FILE",
-                   help="observation list (navsim-lite observations): score exactly these; "
-                        "listed observations without a prediction are counted as missing")
+                   help="observation list (navsim-lite observations): score exactly these "
+                        "(default: DATA/observations.parquet when the dataset folder holds "
+                        "one); see --missing")
+    p.add_argument("--missing", choices=("error", "fail", "skip"), default="error",
+                   help="listed observations without a prediction: an error (default), "
+                        "scored as failed (NC = 0, PDMS = 0), or left out with the coverage "
+                        "reported (docs/protocol.md#9-coverage)")
+    g = p.add_argument_group("protocol (docs/protocol.md#8-protocol-lock)")
+    g.add_argument("--protocol-from-preds", action="store_true",
+                   help="accept the waypoint counts and metadata of the predictions file "
+                        "instead of the paper's protocol")
+    g.add_argument("--num-speed", type=int, default=None, metavar="NS",
+                   help="speed waypoints expected (default 30)")
+    g.add_argument("--speed-dt-s", type=float, default=None, metavar="S",
+                   help="speed waypoint interval in seconds (default 0.1)")
+    g.add_argument("--num-path", type=int, default=None, metavar="NP",
+                   help="path waypoints expected (default 30)")
+    g.add_argument("--path-spacing-m", type=float, default=None, metavar="M",
+                   help="path waypoint spacing in metres (default 1)")
+    p.add_argument("--strict", action="store_true",
+                   help="plausibility checks above their thresholds are errors "
+                        "(docs/protocol.md#10-plausibility-checks)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace another run's results in --out (or write into the dataset "
+                        "folder); the same run always resumes")
     p.add_argument("--ep-start", choices=("first_pose", "origin"), default="first_pose",
                    help="EP start point: first simulated pose (paper, default) or t0 origin")
     p.add_argument("--quiet", action="store_true", help="no table, no progress bar")
@@ -63,15 +106,19 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise RunError("--workers must be at least 1")
+    if args.part_size < 1:
+        raise RunError(f"--part-size must be at least 1 observation, got {args.part_size}")
     shard = parse_shard(args.shard)
-    base = DEFAULT.replace(ep_start=args.ep_start)
+    base = DEFAULT.replace(ep_start=args.ep_start, **_explicit_protocol(args))
     with Progress(enabled=not args.quiet) as bar:
         result = score(args.preds, args.data, args.out, engine=args.engine, base_config=base,
                        data_format=args.data_format,
                        data_options=parse_options(args.option), command=args.argv, progress=bar,
                        backend=args.backend, workers=args.workers,
                        ray_address=args.ray_address, shard=shard, part_obs=args.part_size,
-                       observations=args.observations)
+                       observations=args.observations,
+                       protocol_from_preds=args.protocol_from_preds, missing=args.missing,
+                       strict=args.strict, overwrite=args.overwrite)
     st = result.stats
     if st.get("parts_reused"):
         print(f"resumed: reused {st['parts_reused']} of {st['parts']} finished part(s)",
@@ -86,10 +133,16 @@ def run(args: argparse.Namespace) -> int:
               f"done: navsim-lite merge DIR... --out OUT", file=sys.stderr)
         return 0
     obs = s.get("observations")
-    if s.get("n_missing"):
-        print(f"navsim-lite score: warning: {s['n_missing']} of {s['n_observations']} listed "
-              f"observation(s) have no prediction (rows with skip_reason "
-              f"'{MISSING_REASON}')", file=sys.stderr)
+    plaus = plausibility.footer_lines(s.get("plausibility"))
+    if (s.get("plausibility") or {}).get("world_frame"):
+        print(f"navsim-lite score: {plaus[0]}", file=sys.stderr)
+    c = s.get("coverage") or {}
+    if c.get("n_missing"):
+        how = ("scored as failed (NC = 0, PDMS = 0)" if c.get("missing") == "fail" else
+               f"left out (rows with skip_reason '{MISSING_REASON}')")
+        print(f"navsim-lite score: warning: {c['n_missing']} of {c['n_listed']} listed "
+              f"observation(s) have no prediction, {how}: coverage {c['percent']:.1f} %",
+              file=sys.stderr)
     if obs and obs.get("n_not_listed"):
         print(f"navsim-lite score: warning: {obs['n_not_listed']} prediction row(s) are not in "
               f"{obs['path']} and were not scored", file=sys.stderr)
@@ -99,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
         extra = unavailable_lines(s)
         if extra:
             print(extra)
+        for line in plaus:
+            print(line)
         print(f"wrote {result.out_dir}/scores.parquet, failures.parquet, summary.json",
               file=sys.stderr)
     return 0

@@ -14,6 +14,7 @@ import pyarrow.parquet as pq
 
 from metrics.pdms import combine_pdms_arrays
 
+from ..coverage import FAILED_REASON
 from ..errors import RunError
 from ..parts import file_sha256
 from ..pipeline import MISSING_REASON, _float_col, config_from_dict, summarize
@@ -98,8 +99,12 @@ def verify_dir(d: Path, check_inputs: bool = False) -> tuple[list[str], dict]:
     # failures.parquet: exactly the failing rows, with the same scores
     fails = pq.read_table(str(d / "failures.parquet"),
                           columns=["clip_id", "t0_us", *SCORES]).to_pylist()
+    # rows of listed observations without a prediction scored as failed (--missing fail)
+    # have no rollout to draw, hence no failures.parquet row
+    kind = scores.column("nc_fault_kind").to_pylist()
     failing = {(cid[i], t0[i]): i for i in range(scores.num_rows)
-               if 0.0 in (v["nc"][i], v["ttc"][i], v["comfort"][i])}
+               if 0.0 in (v["nc"][i], v["ttc"][i], v["comfort"][i])
+               and kind[i] != FAILED_REASON}
     seen = set()
     for j, f in enumerate(fails):
         k = (f["clip_id"], f["t0_us"])
