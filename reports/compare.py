@@ -28,6 +28,7 @@ import numpy as np
 from data_adapters.errors import InputError
 
 from .loading import SCORES_FILE, Run, metric
+from .mixed import mixed_reasons
 from .tables import NA, latex_escape
 
 FLIP_METRICS = ("nc", "ttc", "comfort")
@@ -83,6 +84,7 @@ class CompareResult:
     seed: int
     confidence: float
     comparisons: list[Comparison] = field(default_factory=list)
+    mixed: list[str] = field(default_factory=list)  # what makes the runs not comparable
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -189,7 +191,8 @@ def compare_runs(runs: list[Run], metrics=COMPARE_METRICS, resamples: int = 2000
         runs=[r.name for r in runs], n_matched=int(len(clips)), n_clips=int(len(uniq)),
         rows={r.name: len(r) for r in runs},
         dropped={r.name: len(r) - len(clips) for r in runs},
-        resamples=resamples, seed=seed, confidence=confidence)
+        resamples=resamples, seed=seed, confidence=confidence,
+        mixed=mixed_reasons(runs, inputs=True))
     base = runs[0]
     base_vals = [base.values(m.key)[idx[0]] for m in ms]
     for r, ri in zip(runs[1:], idx[1:]):
@@ -350,13 +353,20 @@ def render_compare_latex(res: CompareResult) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _mixed_prefix(res: CompareResult, fmt: str) -> str:
+    if not res.mixed:
+        return ""
+    text = "MIXED RUNS, not comparable: " + "; ".join(res.mixed)
+    return {"md": f"> **{text}**\n\n", "latex": f"% {text}\n"}.get(fmt, f"{text}\n\n")
+
+
 def render_compare(res: CompareResult, fmt: str) -> str:
     if fmt == "text":
-        return render_compare_text(res)
+        return _mixed_prefix(res, fmt) + render_compare_text(res)
     if fmt == "md":
-        return render_compare_markdown(res)
+        return _mixed_prefix(res, fmt) + render_compare_markdown(res)
     if fmt == "latex":
-        return render_compare_latex(res)
+        return _mixed_prefix(res, fmt) + render_compare_latex(res)
     if fmt == "json":
         return json.dumps(res.to_dict(), indent=1) + "\n"
     raise ValueError(f"unknown format '{fmt}'")

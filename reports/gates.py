@@ -54,10 +54,32 @@ def parse_gates(under: list[str] | None, over: list[str] | None) -> list[Gate]:
     return [parse_gate(t, False) for t in under or []] + [parse_gate(t, True) for t in over or []]
 
 
-def check_gates(runs: list[Run], gates: list[Gate]) -> list[str]:
-    """One message per failed (run, gate); empty when every run passes."""
+def scale_warnings(gates: list[Gate]) -> list[str]:
+    """Thresholds that look like the 0–1 scale (``pdms=0.9``) where figures are 0–100."""
+    out = []
+    for g in gates:
+        m = metric(g.key)
+        if m.unit in ("0-100", "%") and 0.0 < g.threshold <= 1.0:
+            scale = "in percent" if m.unit == "%" else "on the 0-100 scale"
+            out.append(f"{g.flag}: {m.label} is reported {scale}; "
+                       f"{g.threshold:g} looks like the 0-1 scale (did you mean "
+                       f"{g.key}={100 * g.threshold:g}?)")
+    return out
+
+
+def check_gates(runs: list[Run], gates: list[Gate], min_coverage: float = 100.0) -> list[str]:
+    """One message per failed (run, gate); empty when every run passes. With gates, a run
+    whose coverage of its observation list is below ``min_coverage`` (%) fails as well
+    (docs/protocol.md#9-coverage)."""
+    from .mixed import coverage_percent
+
     failures = []
     for r in runs:
+        cov = coverage_percent(r)
+        if gates and cov is not None and cov < min_coverage:
+            failures.append(f"run '{r.name}': coverage {cov:.2f} % of the listed observations "
+                            f"is below {min_coverage:g} % (missing predictions; "
+                            f"--min-coverage sets the floor)")
         for g in gates:
             m = metric(g.key)
             v, n = r.aggregate(g.key)

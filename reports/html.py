@@ -24,6 +24,7 @@ from .bev import render_bev  # noqa: E402
 from .compare import compare_runs, flip_lines  # noqa: E402
 from .gallery import worst_failures  # noqa: E402
 from .loading import Run, load_runs, metric  # noqa: E402
+from .mixed import mixed_marker, notes  # noqa: E402
 from .slicing import DEFAULT_SPEED_EDGES, Slicer, read_clip_attrs  # noqa: E402
 from .tables import NA, build_table, coverage_lines, render_html  # noqa: E402
 
@@ -56,6 +57,10 @@ background:#fafafa}.card img{width:330px;height:auto;flex:none;background:#fff}
 img.plot{max-width:100%;height:auto;display:block;margin:8px 0}
 .wide{overflow-x:auto}.toc{font-size:13px;margin:8px 0 0}.toc a{color:#1f5fbf}.why{font-weight:600;margin:6px 0;font-size:14px}
 code{background:#f2f2f2;padding:0 3px;border-radius:3px}
+table.runs td,table.runs th{white-space:normal;overflow-wrap:anywhere}
+table.runs td:nth-child(2){max-width:260px}
+.warnbox{border:2px solid #c62828;background:#fff4f4;border-radius:6px;padding:8px 14px;
+margin:14px 0;font-size:14px}.warnbox ul{margin:4px 0;padding-left:20px}
 """
 
 
@@ -77,7 +82,7 @@ def _img(data: bytes, alt: str, cls: str = "plot") -> str:
 def distribution_png(runs: list[Run], key: str) -> bytes:
     """Histogram and empirical CDF of one metric's per-observation values, all runs overlaid."""
     m = metric(key)
-    fig, (ah, ac) = plt.subplots(1, 2, figsize=(9.0, 2.7), dpi=80)
+    fig, (ah, ac) = plt.subplots(1, 2, figsize=(9.0, 2.7), dpi=110)
     allv = [r.values(key) for r in runs]
     finite = [v[np.isfinite(v)] for v in allv]
     pooled = np.concatenate(finite) if finite else np.zeros(0)
@@ -94,14 +99,14 @@ def distribution_png(runs: list[Run], key: str) -> bytes:
                         label=f"{r.name} (n={v.size})")
                 xs = np.sort(v)
                 ac.step(xs, np.arange(1, xs.size + 1) / xs.size, where="post", color=c, lw=1.4)
-        ah.legend(fontsize=7)
+        ah.legend(fontsize=10)
     else:
         ah.text(0.5, 0.5, "no valid observation", ha="center", transform=ah.transAxes)
-    ah.set_title(f"{m.label} ({unit}) histogram", fontsize=9)
-    ac.set_title(f"{m.label} ({unit}) empirical CDF", fontsize=9)
+    ah.set_title(f"{m.label} ({unit}) histogram", fontsize=12)
+    ac.set_title(f"{m.label} ({unit}) empirical CDF", fontsize=12)
     ac.set_ylim(0, 1.02)
     for a in (ah, ac):
-        a.tick_params(labelsize=7)
+        a.tick_params(labelsize=10)
         a.grid(True, lw=0.3, alpha=0.5)
     fig.tight_layout()
     return _fig_png(fig)
@@ -109,7 +114,7 @@ def distribution_png(runs: list[Run], key: str) -> bytes:
 
 def violations_png(runs: list[Run]) -> bytes:
     """Bar chart of the binary metrics' violation percentages (NC-V, TTC-V, 100 − Comfort)."""
-    fig, ax = plt.subplots(figsize=(9.0, 2.6), dpi=80)
+    fig, ax = plt.subplots(figsize=(9.0, 2.6), dpi=110)
     width = 0.8 / max(len(runs), 1)
     labels = ["NC-V", "TTC-V", "Comfort-V"]
     for i, r in enumerate(runs):
@@ -122,12 +127,12 @@ def violations_png(runs: list[Run]) -> bytes:
         ax.bar(xs, vals, width=width, color=COLORS[i % len(COLORS)], label=r.name)
         for x, v, n in zip(xs, vals, ns):
             ax.text(x, 0 if not math.isfinite(v) else v, NA if not math.isfinite(v) else
-                    f"{v:.2f}\nn={n}", ha="center", va="bottom", fontsize=6)
+                    f"{v:.2f}\nn={n}", ha="center", va="bottom", fontsize=9)
     ax.set_xticks(np.arange(len(labels)), labels)
-    ax.set_ylabel("% of valid observations", fontsize=8)
-    ax.set_title("Violation percentages (binary metrics)", fontsize=9)
-    ax.tick_params(labelsize=7)
-    ax.legend(fontsize=7)
+    ax.set_ylabel("% of valid observations", fontsize=11)
+    ax.set_title("Violation percentages (binary metrics)", fontsize=12)
+    ax.tick_params(labelsize=10)
+    ax.legend(fontsize=10)
     ax.margins(y=0.25)
     fig.tight_layout()
     return _fig_png(fig)
@@ -135,8 +140,9 @@ def violations_png(runs: list[Run]) -> bytes:
 
 def _runs_table(runs: list[Run]) -> str:
     e = html.escape
-    out = ['<table class="plain"><thead><tr><th>run</th><th>directory</th><th>observations</th>'
-           "<th>coverage</th><th>toolkit</th><th>protocol hash</th><th>data fingerprint</th>"
+    out = ['<div class="wide"><table class="plain runs"><thead><tr><th>run</th>'
+           "<th>directory</th><th>observations</th><th>coverage</th><th>toolkit</th>"
+           "<th>protocol</th><th>protocol hash</th><th>data fingerprint</th>"
            "</tr></thead><tbody>"]
     for r, cov in zip(runs, coverage_lines(runs)):
         s = r.summary
@@ -146,10 +152,32 @@ def _runs_table(runs: list[Run]) -> str:
             f"<tr><td>{e(r.name)}</td><td><code>{e(str(r.path))}</code></td><td>{len(r)}</td>"
             f"<td>{e(cov.split(': ', 1)[1])}</td>"
             f"<td>{e(str(tk.get('name', '?')))} {e(str(tk.get('version', '')))}</td>"
+            f"<td>{e(_protocol_text(s.get('protocol') or {}))}</td>"
             f"<td><code>{e(str(s.get('protocol_hash', 'n/a'))[:12])}</code></td>"
             f"<td><code>{e(str(data.get('fingerprint', 'n/a'))[:12])}</code></td></tr>")
-    out.append("</tbody></table>")
+    out.append("</tbody></table></div>")
     return "\n".join(out)
+
+
+def _protocol_text(p: dict) -> str:
+    try:
+        return (f"Ns {p['num_speed']} × {float(p['speed_dt_s']):g} s, "
+                f"Np {p['num_path']} × {float(p['path_spacing_m']):g} m")
+    except (KeyError, TypeError, ValueError):
+        return "n/a"
+
+
+def _warnings_html(runs: list[Run]) -> str:
+    """Mixed runs, coverage below 100 % and plausibility flags, shown at the top."""
+    items = []
+    marker = mixed_marker(runs)
+    if marker:
+        items.append(marker)
+    items += notes(runs)
+    if not items:
+        return ""
+    return ('<div class="warnbox"><b>Read this first</b><ul>' +
+            "".join(f"<li>{html.escape(t)}</li>" for t in items) + "</ul></div>")
 
 
 def _compare_html(runs: list[Run], resamples: int, seed: int) -> str:
@@ -296,6 +324,7 @@ def build_html(runs: list[Run], *, by: str | None = None,
             '<p class="note">Open-loop, non-reactive NAVSIM-style evaluation (FIVE-VLA '
             "protocol). Every mean is over its own valid observations; n gives that count; "
             "n/a means no valid observation (never 0). Read-only view of the result files.</p>",
+            _warnings_html(runs),
             _nav(by is not None, compare and len(runs) >= 2),
             "<h2 id=\"runs\">Runs</h2>", _runs_table(runs),
             "<h2 id=\"tables\">Summary tables</h2>"]

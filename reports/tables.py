@@ -20,6 +20,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 from .loading import Metric, Run, metric
+from .mixed import coverage_percent, mixed_marker, notes
 from .slicing import Slicer
 
 MAIN = ("ade_speed", "fde_speed", "ade_path", "fde_path", "nc_v", "ttc_v")
@@ -119,7 +120,9 @@ def build_table(kind: str, runs: list[Run], slicer: Slicer | None = None) -> Tab
         for m in ms:
             v, n = run.aggregate(m.key, mask)
             cells.append(Cell(v, n, m.decimals))
-        return Row(run.name, cells, label_slice)
+        cov = coverage_percent(run)
+        label = run.name if cov is None or cov >= 100.0 else f"{run.name} (coverage {cov:.1f} %)"
+        return Row(label, cells, label_slice)
 
     cap_best = "Bold: best per column"
     table = Table(kind, title, caption, ms, groups, short, flat)
@@ -140,6 +143,13 @@ def build_table(kind: str, runs: list[Run], slicer: Slicer | None = None) -> Tab
         table.title += f", by {slicer.by}"
         cap_best += " within each slice"
     table.caption += f" {cap_best} (ties all bold); n: valid observations behind each mean."
+    marker = mixed_marker(runs)
+    if marker:  # only reachable with --allow-mixed: mark every affected table
+        table.title = f"[MIXED] {table.title}"
+        table.caption = f"{marker}. {table.caption}"
+    if any((coverage_percent(r) or 100.0) < 100.0 for r in runs):
+        table.caption += (" Coverage: share of the listed observations with a prediction "
+                          "(docs/protocol.md#9-coverage).")
     return table
 
 
@@ -342,6 +352,9 @@ def coverage_lines(runs: list[Run]) -> list[str]:
         skipped = sum(reasons.values())
         why = "; ".join(f"{k}: {v}" for k, v in sorted(reasons.items()))
         line = f"{r.name}: {n} observations, {n - skipped} scored, {skipped} skipped"
+        cov = coverage_percent(r)
+        if cov is not None:
+            why += ("; " if why else "") + f"coverage {cov:.1f} % of the listed observations"
         out.append(line + (f" ({why})" if why else ""))
     return out
 
@@ -350,6 +363,10 @@ def render_tables(runs: list[Run], fmt: str, kinds=KINDS, slicer: Slicer | None 
                   color: bool = False) -> str:
     """Every requested layout, overall and (with a slicer) per slice, in one document."""
     parts = []
+    top = notes(runs)
+    if top and fmt != "html":
+        lead = {"latex": "% ", "md": "> "}.get(fmt, "")
+        parts.append("\n".join(lead + "WARNING " + t for t in top) + "\n")
     for kind in kinds:
         parts.append(render(build_table(kind, runs), fmt, color))
         if slicer is not None:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from reports.compare import COMPARE_METRICS, compare_runs, render_compare
 from reports.loading import load_runs
+from reports.mixed import check_mixed
 
 
 def add_parser(sub) -> None:
@@ -26,6 +27,10 @@ def add_parser(sub) -> None:
                    help=f"metrics to compare (default {','.join(COMPARE_METRICS)})")
     p.add_argument("--format", choices=("text", "md", "latex", "json"), default="text")
     p.add_argument("--out", metavar="PATH", help="write here instead of stdout")
+    p.add_argument("--allow-mixed", action="store_true",
+                   help="compare runs with different protocol hashes, datasets or observation "
+                        "lists anyway (the output is marked); refused by default "
+                        "(docs/reports.md#mixed-runs)")
     p.set_defaults(func=run)
 
 
@@ -35,6 +40,7 @@ def run(args) -> int:
     if len(args.runs) < 2:
         raise InputError("compare needs at least two result directories (baseline first)")
     runs = load_runs(args.runs)
+    check_mixed(runs, args.allow_mixed, "compare", inputs=True)
     metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
     res = compare_runs(runs, metrics, resamples=args.resamples, seed=args.seed,
                        confidence=args.confidence)

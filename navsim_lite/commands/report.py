@@ -5,10 +5,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from reports.gates import check_gates, parse_gates
+from reports.gates import check_gates, parse_gates, scale_warnings
 from reports.loading import load_runs
+from reports.mixed import check_mixed
 from reports.slicing import Slicer, parse_edges, read_clip_attrs
 from reports.tables import render_tables
+
+from ..errors import RunError
 
 _SUFFIX_FORMAT = {".html": "html", ".htm": "html", ".md": "md", ".tex": "latex"}
 
@@ -42,15 +45,25 @@ def add_parser(sub) -> None:
                    help="exit 1 if a run's lower-is-better figure (nc_v, ttc_v in %%; "
                         "ade_speed, fde_speed, ade_path, fde_path in m) is above VALUE; "
                         "repeatable")
+    p.add_argument("--min-coverage", type=float, default=100.0, metavar="PERCENT",
+                   help="with gates: fail a run whose observation-list coverage is below "
+                        "PERCENT (default 100; docs/protocol.md#9-coverage)")
+    p.add_argument("--allow-mixed", action="store_true",
+                   help="show runs with different protocol hashes side by side (every table "
+                        "is marked); refused by default (docs/reports.md#mixed-runs)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     gates = parse_gates(args.fail_under, args.fail_over)
+    for msg in scale_warnings(gates):
+        print(f"navsim-lite report: warning: {msg}", file=sys.stderr)
     fmt = args.format
     if fmt is None:
         fmt = _SUFFIX_FORMAT.get(Path(args.out).suffix.lower(), "text") if args.out else "text"
     runs = load_runs(args.runs)
+    for why in check_mixed(runs, args.allow_mixed, "report"):
+        print(f"navsim-lite report: warning: mixed runs: {why}", file=sys.stderr)
     for r in runs:
         for msg in r.summary_mismatches():
             print(f"navsim-lite report: warning: {r.path}: {msg}", file=sys.stderr)
@@ -59,7 +72,14 @@ def run(args) -> int:
     slicer = Slicer(args.by, clip_attrs, edges) if args.by else None
     kinds = ("main", "five") if args.table == "both" else (args.table,)
     if fmt == "html":
-        from reports.html import write_html_report
+        try:
+            from reports.html import write_html_report
+        except ModuleNotFoundError as exc:
+            if exc.name != "matplotlib":
+                raise
+            raise RunError("--format html needs matplotlib: pip install 'navsim-lite[reports]' "
+                           "(or pip install matplotlib); text, md and latex work without it") \
+                from None
 
         out = write_html_report(runs, args.out or "report.html", by=args.by,
                                 clip_attrs=clip_attrs, speed_edges=edges, top_k=args.top_k,
@@ -73,7 +93,7 @@ def run(args) -> int:
             print(f"wrote {args.out}")
         else:
             sys.stdout.write(text)
-    failed = check_gates(runs, gates)
+    failed = check_gates(runs, gates, args.min_coverage)
     for msg in failed:
         print(f"navsim-lite report: gate failed: {msg}", file=sys.stderr)
     if gates and not failed:
