@@ -1,6 +1,8 @@
 """Scoring metrics as pure numpy functions (no files, no CLI, no torch).
 
-One-call entry: ``metrics.pdms(rollout, boxes, reference_xy)``. Every metric returns a
+One-call entry: ``metrics.pdms(rollout, boxes, reference_xy)`` (a runnable example that builds
+the inputs from a clip: the docstring of ``metrics/pdms.py``, and README "From
+Python"); :func:`box_times_us` lists the box times a rollout needs. Every metric returns a
 :class:`MetricResult` (value or None, the reason when None, and diagnostic facts).
 """
 
@@ -8,7 +10,7 @@ from .collision import contacts, excluded_at_t0, no_at_fault_collision
 from .comfort import comfort, comfort_channels, savgol_apply, savgol_coefficients
 from .config import DEFAULT, ProtocolConfig
 from .displacement import displacement_errors, path_ground_truth
-from .pdms import PDMSResult, aggregate, combine_pdms, combine_pdms_arrays, pdms
+from .pdms import PDMSResult, aggregate, box_times_us, combine_pdms, combine_pdms_arrays, pdms
 from .progress import ego_progress
 from .ttc import time_to_collision
 from .types import Boxes, MetricResult, Rollout
@@ -21,6 +23,7 @@ __all__ = [
     "ProtocolConfig",
     "Rollout",
     "aggregate",
+    "box_times_us",
     "combine_pdms",
     "combine_pdms_arrays",
     "comfort",

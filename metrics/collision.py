@@ -56,7 +56,9 @@ def no_at_fault_collision(rollout: Rollout, boxes: Boxes,
     at t0 are excluded. Unavailable without labels or when labels do not cover [t0, t0+H].
 
     Facts: ``n_excluded_t0``; the first contact of any kind (``contact_*``) and the contact that
-    set NC to 0 (``fault_*``): step (1-based), time (s), track index, at-fault flag, kind."""
+    set NC to 0 (``fault_*``): step (1-based), time (s), track id (``*_track``, the
+    ``boxes.track_id`` entry) and its column in ``boxes`` (``*_track_index``), at-fault flag,
+    kind."""
     horizon_us = rollout.num_steps * config.dt_us
     if boxes.coverage_us is None:
         return MetricResult.unavailable("no obstacle labels")
@@ -75,14 +77,16 @@ def no_at_fault_collision(rollout: Rollout, boxes: Boxes,
             stopped = bool(boxes.speed[i, n] < config.stopped_speed_mps)
             at_fault = ahead or stopped
             if "contact_step" not in facts:
-                facts.update(contact_step=k, contact_time_s=k * rollout.dt_s, contact_track=n,
+                facts.update(contact_step=k, contact_time_s=k * rollout.dt_s,
+                             contact_track=str(boxes.track_id[n]), contact_track_index=int(n),
                              contact_at_fault=at_fault)
             if ignored[n]:
                 continue
             if at_fault and value == 1.0:
                 value = 0.0
                 kind = "+".join(w for w, f in (("ahead", ahead), ("stopped", stopped)) if f)
-                facts.update(fault_step=k, fault_time_s=k * rollout.dt_s, fault_track=n,
+                facts.update(fault_step=k, fault_time_s=k * rollout.dt_s,
+                             fault_track=str(boxes.track_id[n]), fault_track_index=int(n),
                              fault_kind=kind)
             elif not at_fault:
                 ignored[n] = True

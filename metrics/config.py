@@ -12,7 +12,7 @@ import numpy as np
 PROTOCOL_NAME = "navsim-lite adapted PDMS (FIVE-VLA NAVSIM-style, non-reactive)"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class ProtocolConfig:
     """Evaluation settings. Times in seconds, distances in metres, speeds in m/s."""
 
@@ -104,6 +104,13 @@ class ProtocolConfig:
         """sha256 of the canonical JSON of all settings (and the protocol name)."""
         blob = json.dumps({"protocol": PROTOCOL_NAME, **self.as_dict()}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
+
+    def __repr__(self) -> str:
+        """Only the settings that differ from the defaults (``ProtocolConfig()`` for the
+        paper's protocol), so ``help()`` on a function with a config default stays short."""
+        changed = [f"{f.name}={getattr(self, f.name)!r}" for f in dataclasses.fields(self)
+                   if getattr(self, f.name) != f.default]
+        return f"ProtocolConfig({', '.join(changed)})"
 
     def replace(self, **changes) -> ProtocolConfig:
         return dataclasses.replace(self, **changes)

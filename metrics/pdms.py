@@ -1,4 +1,24 @@
-"""Adapted PDMS (SPEC A.6): per-observation combination and the dataset aggregation."""
+"""Adapted PDMS (docs/protocol.md#pdms-adapted): per-observation combination and the dataset
+aggregation.
+
+Scoring one observation by hand (the same functions power ``navsim-lite score``)::
+
+    import numpy as np
+    import metrics
+    from navsim_lite.rollout import simulate
+    from navsim_lite.scene import build_scene, clip_tracks, sample_speeds
+    from navsim_lite.synthetic import make_clip
+
+    clip = make_clip("stopped_lead", "demo_000")          # any data_adapters Clip
+    cfg = metrics.DEFAULT                                 # the paper's protocol
+    scene = build_scene(clip, clip_tracks(clip), 2_000_000, sample_speeds(clip.ego), cfg)
+    speed_xy = scene.expert_speed_xy                      # (Ns, 2), ego frame at t0
+    path_xy = np.stack([np.arange(1.0, 31.0), np.zeros(30)], -1)   # (Np, 2), 1 m apart
+    rollout = simulate(path_xy, speed_xy, scene.speed0, scene.vehicle, cfg)   # a Rollout
+    # scene.boxes is a Boxes at metrics.box_times_us(cfg), the offsets the metrics read
+    res = metrics.pdms(rollout, scene.boxes, scene.ep_reference_xy, cfg)
+    res.pdms.value, res.nc.value, res.nc.facts.get("contact_track")
+"""
 
 from __future__ import annotations
 
@@ -56,12 +76,30 @@ class PDMSResult:
     pdms: MetricResult
 
 
+def box_times_us(config: ProtocolConfig | None = None) -> np.ndarray:
+    """The time offsets from t0 (µs, sorted) at which :func:`pdms` reads ``Boxes``: t0, every
+    rollout step k·Δ (k = 1..Ns) and every step plus each TTC projection offset. Build
+    ``Boxes.t_us`` from these (``navsim_lite.scene.boxes_for_observation`` does)."""
+    config = DEFAULT if config is None else config
+    steps = np.arange(config.num_speed + 1, dtype=np.int64) * config.dt_us
+    offs = np.asarray(config.ttc_offsets_us, dtype=np.int64)
+    return np.unique(np.concatenate([[0], (steps[:, None] + offs[None, :]).ravel()]))
+
+
 def pdms(rollout: Rollout, boxes: Boxes, reference_xy: np.ndarray | None = None,
-         config: ProtocolConfig = DEFAULT, *, reference_reason: str | None = None) -> PDMSResult:
+         config: ProtocolConfig | None = None, *,
+         reference_reason: str | None = None) -> PDMSResult:
     """Score one rollout against boxes already aligned to it (the one-call entry point).
 
+    ``rollout``: the simulated ego (``navsim_lite.rollout.simulate``); ``boxes``: obstacle
+    boxes in the ego frame at :func:`box_times_us` (``navsim_lite.scene.build_scene`` gives
+    both inputs from a clip; see the module docstring for a runnable example).
     ``reference_xy`` is the recorded expert rear-axle path over [t0, t0+H] in the ego frame for
-    EP (None makes EP unavailable with ``reference_reason``)."""
+    EP (None makes EP unavailable with ``reference_reason``). ``config``: None = the paper's
+    protocol. Returns NC, TTC, EP, C and PDMS as :class:`MetricResult` (value None =
+    unavailable, with ``reason``; diagnostics in ``facts``, e.g. ``nc.facts['contact_track']``,
+    the id of the first track touched)."""
+    config = DEFAULT if config is None else config
     nc = no_at_fault_collision(rollout, boxes, config)
     ttc = time_to_collision(rollout, boxes, config)
     ep = ego_progress(rollout, reference_xy, config, reason=reference_reason)

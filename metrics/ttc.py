@@ -17,7 +17,7 @@ def time_to_collision(rollout: Rollout, boxes: Boxes,
     excluded at t0 and tracks that touched the ego at or before step k are skipped. Unavailable
     without labels or when labels do not cover [t0, t0 + H + max Δt].
 
-    Facts: ``step`` (1-based), ``time_s``, ``dt_s`` and ``track`` (index) of the first
+    Facts: ``step`` (1-based), ``time_s``, ``dt_s`` and ``track`` (index; ``track_id`` the id) of the first
     violation, ordered by step, then Δt, then track order."""
     horizon_us = rollout.num_steps * config.dt_us
     if boxes.coverage_us is None:
@@ -40,5 +40,6 @@ def time_to_collision(rollout: Rollout, boxes: Boxes,
             for n in np.flatnonzero(hits):
                 if is_ahead(boxes.x[i, n], boxes.y[i, n], ex, ey, ec, es):
                     return MetricResult(0.0, None, {"step": k, "time_s": k * rollout.dt_s,
-                                                    "dt_s": dt_s, "track": int(n)})
+                                                    "dt_s": dt_s, "track": int(n),
+                                                    "track_id": str(boxes.track_id[n])})
     return MetricResult(1.0, None, {})

@@ -90,12 +90,12 @@ def score_row(scene: Scene, model: str | None, res: PDMSResult,
     f = res.nc.facts
     row["n_excluded_t0"] = f.get("n_excluded_t0")
     if "contact_step" in f:
-        tid, cls = _track(scene, f["contact_track"])
+        tid, cls = _track(scene, f["contact_track_index"])
         row.update(nc_contact_step=f["contact_step"], nc_contact_time_s=f["contact_time_s"],
                    nc_contact_track=tid, nc_contact_class=cls,
                    nc_contact_at_fault=bool(f["contact_at_fault"]))
     if "fault_step" in f:
-        tid, cls = _track(scene, f["fault_track"])
+        tid, cls = _track(scene, f["fault_track_index"])
         row.update(nc_fault_step=f["fault_step"], nc_fault_time_s=f["fault_time_s"],
                    nc_fault_track=tid, nc_fault_class=cls, nc_fault_kind=f["fault_kind"])
     t = res.ttc.facts

@@ -9,5 +9,15 @@
 - :mod:`reports.html` — :func:`reports.html.write_html_report`, the static report.
 - :mod:`reports.browser` — headless-Chromium page check and screenshot (tests, docs).
 
+- :func:`reports.load_run` — a result directory as pandas DataFrames (scores, failures) and
+  the summary dict.
+
 See docs/reports.md.
 """
+
+
+def load_run(path, name=None):
+    """A result directory as DataFrames: see :func:`reports.frames.load_run`."""
+    from .frames import load_run as _load
+
+    return _load(path, name)

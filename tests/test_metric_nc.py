@@ -92,7 +92,8 @@ def test_track_overlapping_at_t0_is_excluded():
     b = boxes_from([track(stopped_box(4.5), id="overlap"), track(stopped_box(7.85), id="next")])
     nc = no_at_fault_collision(r, b)
     assert nc.facts["n_excluded_t0"] == 1
-    assert nc.value == 0.0 and nc.facts["fault_step"] == 29 and nc.facts["fault_track"] == 1
+    assert nc.value == 0.0 and nc.facts["fault_step"] == 29
+    assert nc.facts["fault_track"] == "next" and nc.facts["fault_track_index"] == 1
     only_overlap = no_at_fault_collision(r, boxes_from([track(stopped_box(4.5))]))
     assert only_overlap.value == 1.0 and "contact_step" not in only_overlap.facts
 

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import sys
+import time
 from pathlib import Path
 
 from ..baselines import BASELINES, write_baseline
-from ..display import result_tables
+from ..display import result_tables, unavailable_lines
+from ..errors import RunError
 from ..pipeline import open_dataset, score
 from ..synthetic import write_synthetic_dataset
 
@@ -30,23 +34,52 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+# What each baseline planner does (navsim_lite/baselines.py), printed by the demo.
+BASELINE_TEXT = {
+    "expert": "replays the recorded drive (the ceiling: ADE = 0)",
+    "constant_velocity": "drives straight ahead at the t0 speed (brakes for nothing)",
+    "never_brakes": "follows the recorded path without ever slowing down",
+}
+
+
+def _step(text: str) -> float:
+    """A progress line (flushed at once, so no phase is silent)."""
+    print(text, flush=True)
+    return time.perf_counter()
+
+
+def _find_spec_safe(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def run(args: argparse.Namespace) -> int:
+    if not args.no_report and not _find_spec_safe("matplotlib"):
+        raise RunError("the demo's HTML report needs matplotlib: pip install "
+                       "'navsim-lite[reports]' (or pass --no-report)")
     out = Path(args.out)
     data = out / "data"
+    t = _step(f"writing the synthetic dataset ({args.repeats} clip(s) per scenario) ...")
     n = write_synthetic_dataset(data, repeats=args.repeats, seed=args.seed)
-    print(f"synthetic dataset: {n} clips in {data}")
+    print(f"synthetic dataset: {n} clips in {data} ({time.perf_counter() - t:.1f} s)")
+    print("baselines: " + "; ".join(f"{k} {v}" for k, v in BASELINE_TEXT.items()
+                                    if k in BASELINES))
     dataset = open_dataset(data)
     summaries = []
     runs = []
     (out / "preds").mkdir(parents=True, exist_ok=True)
     for name in BASELINES:
         preds = out / "preds" / f"{name}.parquet"
+        t = _step(f"  {name}: predicting and scoring ...")
         rows = write_baseline(dataset, name, preds)
-        res = score(preds, data, out / "runs" / name, engine=args.engine, command=args.argv)
+        res = score(preds, data, out / "runs" / name, engine=args.engine, command=args.argv,
+                    overwrite=True)
         summaries.append((name, res.summary))
         runs.append(out / "runs" / name)
         print(f"  {name}: {rows} observations, {res.summary['n_scored']} scored → "
-              f"{out / 'runs' / name}")
+              f"{out / 'runs' / name} ({time.perf_counter() - t:.1f} s)")
     for name, use_ram in (("fivevla-tiny", False), ("fivevla-tiny+RAM", True)):
         if args.no_model:
             break
@@ -56,17 +89,33 @@ def run(args: argparse.Namespace) -> int:
             print(f"  FIVE-VLA rows skipped: {exc} (install the 'model' extra)")
             break
         preds = out / "preds" / f"{name}.parquet"
+        _step(f"  {name}: training a tiny model for a few seconds, predicting, scoring ...")
         tiny_predictions(data, preds, use_ram=use_ram, seed=args.seed)
-        res = score(preds, data, out / "runs" / name, engine=args.engine, command=args.argv)
+        res = score(preds, data, out / "runs" / name, engine=args.engine, command=args.argv,
+                    overwrite=True)
         summaries.append((f"{name} (random init, briefly trained)", res.summary))
         runs.append(out / "runs" / name)
         print(f"  {name}: {res.summary['n_observations']} observations, "
               f"{res.summary['n_scored']} scored → {out / 'runs' / name}")
     print()
     print(result_tables(runs, [name for name, _ in summaries]))
+    _print_unavailable(summaries)
     if not args.no_report:
         from reports.html import write_html_report
 
+        _step("writing the HTML report (plots and the failure gallery) ...")
         html = write_html_report(runs, out / "report.html", data=data, by="scenario")
         print(f"\nreport: {html}  (open it in a browser)")
     return 0
+
+
+def _print_unavailable(summaries) -> None:
+    """Why values are unavailable, once (the same for every run on the same data)."""
+    seen = set()
+    for name, s in summaries:
+        text = unavailable_lines(s)
+        if text and text not in seen:
+            seen.add(text)
+            print(f"unavailable values ({name}; counts of observations, docs/outputs.md):")
+            print(text)
+    sys.stdout.flush()

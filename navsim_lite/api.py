@@ -1,0 +1,145 @@
+"""The Python API a notebook can use (README "From Python").
+
+- :func:`score_observation` scores one observation of a clip;
+- :func:`score_frame` scores a table of predictions (the ``preds.parquet`` columns) against a
+  dataset.
+
+Both return a ``pandas.DataFrame`` with exactly the columns of ``scores.parquet``
+(docs/outputs.md), one row per observation sorted by (clip_id, t0_us), computed by the same
+engines as ``navsim-lite score``. pandas is imported only when these are called (install the
+``api`` extra: ``pip install 'navsim-lite[api]'``). Waypoints are in the ego frame of each
+observation (x forward, y left, metres); ``path_xy`` (Np, 2) at ``path_spacing_m`` arc-length
+spacing, ``speed_xy`` (Ns, 2) at t0 + i·Δ. The protocol settings are ``config``
+(``metrics.ProtocolConfig``; None = the paper's protocol, docs/protocol.md), and the waypoint
+counts must match it (docs/protocol.md#8-protocol-lock).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Mapping
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pyarrow as pa
+
+from data_adapters.canonical import Clip
+from data_adapters.errors import InputError
+from metrics.config import DEFAULT, ProtocolConfig
+
+from .engines import get_engine
+from .results import SCORES_SCHEMA
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
+
+__all__ = ["score_observation", "score_frame"]
+
+
+def _pandas():
+    try:
+        import pandas
+    except ModuleNotFoundError:
+        raise ModuleNotFoundError("the Python API returns pandas DataFrames: pip install "
+                                  "'navsim-lite[api]' (or pip install pandas)",
+                                  name="pandas") from None
+    return pandas
+
+
+def _check_shapes(path_xy: np.ndarray, speed_xy: np.ndarray, config: ProtocolConfig,
+                  where: str) -> None:
+    for name, a, n in (("path_xy", path_xy, config.num_path),
+                       ("speed_xy", speed_xy, config.num_speed)):
+        if a.ndim != 3 or a.shape[1:] != (n, 2):
+            raise InputError(f"{name} has shape {a.shape[1:]} per observation, the protocol "
+                             f"expects ({n}, 2) (pass a config with other counts; "
+                             f"docs/protocol.md#8-protocol-lock)", file=where, field=name)
+        if not np.isfinite(a).all():
+            raise InputError("non-finite waypoint value", file=where, field=name)
+
+
+def _score(engine: str, config: ProtocolConfig, clip: Clip, t0: np.ndarray, path: np.ndarray,
+           speed: np.ndarray, model: str | None) -> pa.Table:
+    eng = get_engine(engine, config)
+    table, _failures = eng.score_clip(clip, t0, path, speed, model)
+    return table.cast(SCORES_SCHEMA)
+
+
+def score_observation(clip: Clip, t0_us: int, path_xy, speed_xy, *,
+                      config: ProtocolConfig | None = None, engine: str = "reference",
+                      model: str | None = None) -> pd.DataFrame:
+    """Score one observation of ``clip`` at ``t0_us`` (µs on the clip clock).
+
+    ``path_xy`` (Np, 2) and ``speed_xy`` (Ns, 2): the prediction in the ego frame at t0.
+    Returns a one-row DataFrame with the columns of ``scores.parquet`` (``nc``, ``pdms``,
+    their reasons, ``ade_speed``, the contact facts, ...)."""
+    config = DEFAULT if config is None else config
+    path = np.asarray(path_xy, dtype=np.float64)[None]
+    speed = np.asarray(speed_xy, dtype=np.float64)[None]
+    _check_shapes(path, speed, config, f"clip {clip.clip_id}")
+    t0 = np.array([int(t0_us)], dtype=np.int64)
+    return _score(engine, config, clip, t0, path, speed, model).to_pandas()
+
+
+def _clips(data, clip_ids: list[str]) -> dict[str, Clip]:
+    if isinstance(data, Clip):
+        return {data.clip_id: data}
+    if isinstance(data, Mapping):
+        return dict(data)
+    if isinstance(data, (str, os.PathLike)):
+        from .pipeline import open_dataset
+
+        data = open_dataset(data)
+    if hasattr(data, "iter_clips"):
+        return {c.clip_id: c for c in data.iter_clips(clip_ids=clip_ids)}
+    if isinstance(data, Iterable):
+        return {c.clip_id: c for c in data}
+    raise TypeError("data must be a dataset path, an opened dataset, a Clip, or Clips")
+
+
+def _lists(frame, col: str, where: str) -> np.ndarray:
+    try:
+        return np.array([np.asarray(v, dtype=np.float64) for v in frame[col]], dtype=np.float64)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"column {col} must hold equal-length lists of numbers ({exc})",
+                         file=where, field=col) from None
+
+
+def score_frame(preds: pd.DataFrame, data, *, config: ProtocolConfig | None = None,
+                engine: str = "fast") -> pd.DataFrame:
+    """Score a DataFrame of predictions (columns ``clip_id``, ``t0_us``, ``path_x``,
+    ``path_y``, ``speed_x``, ``speed_y`` as in ``preds.parquet``; optional ``model``)
+    against ``data``: a dataset path (any format ``score`` reads), an opened dataset, or
+    Clips (a list or a ``{clip_id: Clip}`` mapping). Returns the ``scores.parquet`` rows,
+    sorted by (clip_id, t0_us)."""
+    pd = _pandas()
+    config = DEFAULT if config is None else config
+    where = "preds DataFrame"
+    need = ("clip_id", "t0_us", "path_x", "path_y", "speed_x", "speed_y")
+    missing = [c for c in need if c not in preds.columns]
+    if missing:
+        raise InputError(f"missing column(s) {', '.join(missing)}", file=where, field=missing[0])
+    if preds.duplicated(["clip_id", "t0_us"]).any():
+        i = int(np.flatnonzero(preds.duplicated(["clip_id", "t0_us"]).to_numpy())[0])
+        raise InputError("duplicate key (clip_id, t0_us)", file=where, row=i, field="t0_us")
+    path = np.stack([_lists(preds, "path_x", where), _lists(preds, "path_y", where)], -1)
+    speed = np.stack([_lists(preds, "speed_x", where), _lists(preds, "speed_y", where)], -1)
+    _check_shapes(path, speed, config, where)
+    cids = preds["clip_id"].astype(str).to_numpy()
+    t0 = preds["t0_us"].to_numpy().astype(np.int64)
+    models = preds["model"].astype(str).to_numpy() if "model" in preds.columns else None
+    clips = _clips(data, sorted(set(cids)))
+    tables = []
+    for cid in sorted(set(cids)):
+        if cid not in clips:
+            row = int(np.flatnonzero(cids == cid)[0])
+            raise InputError(f"clip_id '{cid}' is not in the dataset", file=where, row=row,
+                             field="clip_id")
+        idx = np.flatnonzero(cids == cid)
+        idx = idx[np.argsort(t0[idx], kind="stable")]
+        model = None if models is None else str(models[idx[0]])
+        tables.append(_score(engine, config, clips[cid], t0[idx], path[idx], speed[idx], model))
+    table = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
+    out = table.to_pandas()
+    assert isinstance(out, pd.DataFrame)
+    return out
