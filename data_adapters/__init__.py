@@ -1,4 +1,4 @@
-"""Readers and writers that turn logged clips into the canonical form (SPEC B.1)."""
+"""Readers and writers that turn logged clips into the canonical form (docs/adapters.md#0-the-canonical-dataset)."""
 
 from .canonical import (
     SCHEMA_VERSION,

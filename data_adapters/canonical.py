@@ -1,4 +1,4 @@
-"""The canonical clip form and its Parquet layout (SPEC B.1).
+"""The canonical clip form and its Parquet layout (docs/adapters.md#0-the-canonical-dataset).
 
 A dataset is a directory holding four tables, each a Parquet file (``clips.parquet``) or a
 directory of Parquet parts (``clips/``): ``clips``, ``vehicle``, ``ego_poses`` and ``obstacles``.
@@ -524,7 +524,7 @@ def vehicle_from_row(d: dict, file: str, row: int | None
     """Vehicle geometry from one metadata row (any source).
 
     A required field that is null or NaN means the clip has no usable vehicle metadata: the
-    result is ``(None, reason)`` and the scorer skips the clip with that reason (SPEC A.3).
+    result is ``(None, reason)`` and the scorer skips the clip with that reason (docs/protocol.md#3-rollout-kinematic-bicycle-pure-pursuit-pid).
     A present but impossible value (infinite, or a non-positive length, width or wheelbase) is
     bad input: :class:`InputError` naming the file, row and field."""
     missing = [k for k in VEHICLE_FIELDS

@@ -12,7 +12,7 @@ Layout under the dataset root (a local copy of the Hugging Face repository)::
 and ``clip_files_in_zip`` columns). Only clips whose egomotion chunk zip is present are listed,
 so a partial local copy (some chunks) works.
 
-Conversion to the canonical clip (SPEC B.1, A.4):
+Conversion to the canonical clip (docs/adapters.md#0-the-canonical-dataset, docs/protocol.md#4-recorded-traffic):
 
 - clip clock: the integer-µs PAI clock as is (negative history included);
 - ego: ``timestamp, x, y, z, qx, qy, qz, qw`` (rig → anchor; quaternions are x, y, z, w), yaw

@@ -1,4 +1,4 @@
-"""The predictions contract, ``preds.parquet`` (SPEC B.2): writer and validating reader.
+"""The predictions contract, ``preds.parquet`` (docs/protocol.md#2-predictions): writer and validating reader.
 
 One row per scored observation: ``clip_id``, ``t0_us`` and the ego-frame waypoints
 ``path_x/path_y`` (Np path waypoints at ``path_spacing_m`` arc-length spacing) and

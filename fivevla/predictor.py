@@ -1,4 +1,4 @@
-"""Run a FIVE-VLA model over a canonical dataset and write ``preds.parquet`` (SPEC B.2).
+"""Run a FIVE-VLA model over a canonical dataset and write ``preds.parquet`` (docs/protocol.md#2-predictions).
 
 Inside a clip, observations are run in time order so RAM sees consecutive observations; the
 memory never crosses clips. Each clip gets its own copy of the RAM schedule (starting empty) and

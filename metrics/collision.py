@@ -1,4 +1,4 @@
-"""NC — no at-fault collision (SPEC A.4, A.5). Binary, with the raw contact facts."""
+"""NC — no at-fault collision (docs/protocol.md sections 4, 5). Binary, with the raw contact facts."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""C — comfort (SPEC A.5): Savitzky–Golay kinematics of the simulated speed and heading."""
+"""C — comfort (docs/protocol.md#5-metrics-per-observation): Savitzky–Golay kinematics of the simulated speed and heading."""
 
 from __future__ import annotations
 

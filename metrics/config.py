@@ -1,4 +1,4 @@
-"""Every protocol constant in one frozen object (SPEC A). Its hash goes into every output."""
+"""Every protocol constant in one frozen object (docs/protocol.md). Its hash goes into every output."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""ADE / FDE of the direct predictions against the recorded expert (SPEC A.5). No rollout."""
+"""ADE / FDE of the direct predictions against the recorded expert (docs/protocol.md#5-metrics-per-observation). No rollout."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""EP — ego progress along the recorded expert path (SPEC A.5)."""
+"""EP — ego progress along the recorded expert path (docs/protocol.md#5-metrics-per-observation)."""
 
 from __future__ import annotations
 

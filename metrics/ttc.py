@@ -1,4 +1,4 @@
-"""TTC — time-to-collision compliance (SPEC A.5). Binary."""
+"""TTC — time-to-collision compliance (docs/protocol.md#5-metrics-per-observation). Binary."""
 
 from __future__ import annotations
 

@@ -60,7 +60,7 @@ class Boxes:
 
     ``t_us``: (M,) time offsets from t0 in µs (sorted, includes 0). Per (time, track) arrays of
     shape (M, N): ``present`` and the box centre ``x``, ``y``, heading ``yaw``, ``length``,
-    ``width`` and the track's ``speed`` (m/s; see SPEC A.4) — NaN where absent.
+    ``width`` and the track's ``speed`` (m/s; see docs/protocol.md#4-recorded-traffic) — NaN where absent.
     ``coverage_us``: the clip's label coverage as offsets from t0, or None when the clip has no
     obstacle labels at all (then NC and TTC are unavailable, never "empty road").
     """

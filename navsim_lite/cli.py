@@ -11,8 +11,8 @@ from . import __version__
 from .errors import USER_ERRORS
 
 # Order shown in --help.
-COMMANDS = ("score", "demo", "convert", "observations", "report", "compare", "merge", "verify",
-            "doctor")
+COMMANDS = ("score", "demo", "convert", "observations", "import_preds", "report", "compare",
+            "merge", "verify", "doctor")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,8 +42,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"navsim-lite {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"navsim-lite {args.command}: interrupted", file=sys.stderr)
+        print(f"navsim-lite {args.command}: interrupted{_resume_hint(args)}", file=sys.stderr)
         return 130
+
+
+def _resume_hint(args: argparse.Namespace) -> str:
+    """After Ctrl-C: where the finished work is and how to continue (docs/runs.md)."""
+    if args.command == "score":
+        return (f"; finished parts are kept under {args.out}/parts — rerun the same command "
+                f"to resume from them")
+    return ""
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
 """Scoring run: predictions + dataset → ``scores.parquet``, ``failures.parquet``,
-``summary.json`` (SPEC B.3, docs/runs.md).
+``summary.json`` (docs/outputs.md, docs/runs.md).
 
 The coordinator streams the dataset clip by clip, groups clips into *parts* and hands each part
 to a backend (serial, process pool, Ray); a worker scores its part and writes it as files

@@ -1,4 +1,4 @@
-"""Ego rollout (SPEC A.3): CG-referenced kinematic bicycle, pure pursuit on the rear axle, PID
+"""Ego rollout (docs/protocol.md#3-rollout-kinematic-bicycle-pure-pursuit-pid): CG-referenced kinematic bicycle, pure pursuit on the rear axle, PID
 on speed. One observation at a time, written to read like the protocol; the fast engine batches
 the same arithmetic over observations and is held to this by a differential test.
 

@@ -1,4 +1,4 @@
-"""From a canonical clip to the per-observation, ego-frame inputs of the metrics (SPEC A.1, A.4).
+"""From a canonical clip to the per-observation, ego-frame inputs of the metrics (docs/protocol.md sections 1, 4).
 
 Plain reference code: one observation at a time, one track at a time. The fast engine computes
 the same numbers in batches and is held to these by the differential test.

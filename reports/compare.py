@@ -102,7 +102,8 @@ def match_observations(runs: list[Run]) -> tuple[list[np.ndarray], np.ndarray]:
         m = {}
         for i, k in enumerate(keys):
             if k in m:
-                raise InputError(f"duplicate observation {k[0]} @ {k[1]}",
+                raise InputError(f"duplicate observation {k[0]} @ t0 = {int(k[1]) / 1e6:.2f} s "
+                                 f"(t0_us={k[1]})",
                                  file=str(r.path / SCORES_FILE), row=i)
             m[k] = i
         maps.append(m)
@@ -243,7 +244,7 @@ def flip_lines(comp: Comparison) -> list[str]:
                 f"of {f['n']} observations valid in both")
         if f["new_examples"]:
             line += "; first new failures: " + ", ".join(
-                f"{c} @ {t}" for c, t in f["new_examples"][:3])
+                f"{c} @ {int(t) / 1e6:.2f} s" for c, t in f["new_examples"][:3])
         lines.append(line)
     return lines
 

@@ -17,7 +17,7 @@ import numpy as np
 from .bev import snapshot_geometry
 from .loading import Run
 
-# SPEC A.5 comfort bounds (defaults), used to say by how much a channel was exceeded.
+# docs/protocol.md#5-metrics-per-observation comfort bounds (defaults), used to say by how much a channel was exceeded.
 A_LONG_MIN, A_LONG_MAX, A_LAT_MAX, YAW_RATE_MAX = -4.05, 2.40, 4.89, 0.95
 
 SCORE_DETAIL = ("nc_contact_step", "nc_contact_time_s", "nc_contact_track", "nc_contact_class",
@@ -91,7 +91,7 @@ def worst_failures(run: Run, k: int = 12) -> list[GalleryItem]:
 
 
 def comfort_bounds(protocol: dict[str, Any]) -> tuple[float, float, float, float]:
-    """(a_long_min, a_long_max, a_lat_max, yaw_rate_max) from summary.json, SPEC defaults else."""
+    """(a_long_min, a_long_max, a_lat_max, yaw_rate_max) from summary.json, the protocol defaults else."""
     def g(k, d):
         v = protocol.get(k)
         return d if v is None else float(v)

@@ -287,7 +287,7 @@ def _gallery(run: Run, top_k: int) -> str:
              "time.</p>"]
     for it in items:
         f = it.failure
-        title = f"#{it.rank} {f['clip_id']} @ t0 {f['t0_us']} µs"
+        title = f"#{it.rank} {f['clip_id']} @ t0 = {int(f['t0_us']) / 1e6:.2f} s"
         png = render_bev(f, title=title)
         scores = " · ".join(
             f"{lab} {NA if f.get(k) is None else format(f[k], '.2f')}"

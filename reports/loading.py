@@ -2,7 +2,7 @@
 
 A :class:`Run` holds one result directory: ``scores.parquet`` (one row per observation),
 ``failures.parquet`` (BEV detail rows, optional for tables) and ``summary.json``. Aggregates are
-recomputed from the per-observation rows with the SPEC A.6 rules (mean over each metric's own
+recomputed from the per-observation rows with the docs/protocol.md#6-aggregation rules (mean over each metric's own
 valid observations, null when none is valid) so that slices and paired comparisons use exactly
 the same numbers as the overall tables; :func:`Run.summary_mismatches` lists any figure in
 ``summary.json`` that disagrees with the rows.

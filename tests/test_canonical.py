@@ -1,4 +1,4 @@
-"""Canonical dataset reader/writer (SPEC B.1): round trip, validation errors, streaming.
+"""Canonical dataset reader/writer (docs/adapters.md#0-the-canonical-dataset): round trip, validation errors, streaming.
 
 Bad inputs are made by writing a good dataset with ``write_dataset`` and rewriting one table with
 pyarrow. Every validation error must be an ``InputError`` whose message names the file and, where
@@ -572,7 +572,7 @@ def test_subset_reads_skip_leading_row_groups(tmp_path):
 @pytest.mark.parametrize("col", ["wheelbase", "rear_axle_to_bbox_center"])
 @pytest.mark.parametrize("value", [None, float("nan")])
 def test_vehicle_row_with_a_missing_field_skips_the_clip(good, col, value):
-    """SPEC A.3: clips without the geometry are skipped with the reason, never an error that
+    """docs/protocol.md#3-rollout-kinematic-bicycle-pure-pursuit-pid: clips without the geometry are skipped with the reason, never an error that
     stops the run and never scored with made-up numbers."""
     rewrite(good, "vehicle", lambda t: set_value(t, col, 1, value))
     ds = CanonicalDataset(good)

@@ -1,5 +1,5 @@
 """End to end through ``navsim_lite.cli.main``: synthetic data → expert baseline → ``score``
-(SPEC B.3, docs/outputs.md), input errors as one clear line with exit code 2, and ``demo``."""
+(docs/outputs.md), input errors as one clear line with exit code 2, and ``demo``."""
 
 from __future__ import annotations
 

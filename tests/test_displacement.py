@@ -1,4 +1,4 @@
-"""ADE/FDE and the path ground truth (SPEC A.5)."""
+"""ADE/FDE and the path ground truth (docs/protocol.md#5-metrics-per-observation)."""
 
 import numpy as np
 import pytest

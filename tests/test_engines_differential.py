@@ -1,4 +1,4 @@
-"""The fast engine against the reference on randomised dense scenes (SPEC: identical NC/TTC/C
+"""The fast engine against the reference on randomised dense scenes (docs/protocol.md: identical NC/TTC/C
 decisions and first-violation facts; EP, ADE/FDE, PDMS within 1e-9)."""
 
 import numpy as np

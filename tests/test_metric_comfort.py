@@ -1,4 +1,4 @@
-"""Comfort traces that break exactly one channel, and one-sample tolerance (SPEC A.5)."""
+"""Comfort traces that break exactly one channel, and one-sample tolerance (docs/protocol.md#5-metrics-per-observation)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""EP on known geometry (SPEC A.5)."""
+"""EP on known geometry (docs/protocol.md#5-metrics-per-observation)."""
 
 import numpy as np
 import pytest

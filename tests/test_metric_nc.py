@@ -1,4 +1,4 @@
-"""NC micro-scenes (SPEC A.4/A.5). Geometry of the ego in tests/microscenes.py: at step k of a
+"""NC micro-scenes (docs/protocol.md sections 4, 5). Geometry of the ego in tests/microscenes.py: at step k of a
 10 m/s straight rollout the rear axle is at x = k, the box centre at k + 1, the box spans
 x ∈ [k − 1, k + 3], y ∈ [−1, 1]."""
 

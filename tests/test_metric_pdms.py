@@ -1,4 +1,4 @@
-"""PDMS renormalisation for every availability combination (SPEC A.6) and aggregation."""
+"""PDMS renormalisation for every availability combination (docs/protocol.md#6-aggregation) and aggregation."""
 
 import itertools
 

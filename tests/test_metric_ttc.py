@@ -1,4 +1,4 @@
-"""TTC micro-scenes (SPEC A.5)."""
+"""TTC micro-scenes (docs/protocol.md#5-metrics-per-observation)."""
 
 import numpy as np
 

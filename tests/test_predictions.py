@@ -1,4 +1,4 @@
-"""``preds.parquet`` writer and validating reader (SPEC B.2).
+"""``preds.parquet`` writer and validating reader (docs/protocol.md#2-predictions).
 
 Every input error is an ``InputError`` whose message names the file and, where it applies, the
 (0-based) row and the field."""

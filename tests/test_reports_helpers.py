@@ -57,7 +57,7 @@ METRIC_COLS = ("nc", "ttc", "ep", "comfort", "pdms", "ade_speed", "fde_speed", "
 
 
 def pdms_of(nc, ep, ttc, comfort):
-    """SPEC A.6: NC gate times the renormalised weighted mean of the available components."""
+    """docs/protocol.md#6-aggregation: NC gate times the renormalised weighted mean of the available components."""
     parts = [(w, v) for w, v in ((5, ep), (5, ttc), (2, comfort)) if v is not None]
     if not parts:
         return None
@@ -117,7 +117,7 @@ def failure_row(score: dict, *, speed: float = 8.0, obstacle=None, explanation: 
 
 
 def summarise(rows: list[dict], model: str) -> dict:
-    """summary.json figures computed from the rows with the SPEC A.6 rules."""
+    """summary.json figures computed from the rows with the docs/protocol.md#6-aggregation rules."""
     out: dict = {
         "toolkit": {"name": "navsim-lite", "version": "0.1.0"},
         "protocol": {"horizon_s": 3.0, "n_path": 30, "path_spacing_m": 1.0},

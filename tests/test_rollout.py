@@ -1,4 +1,4 @@
-"""Rollout (SPEC A.3): bicycle, pure pursuit, PID."""
+"""Rollout (docs/protocol.md#3-rollout-kinematic-bicycle-pure-pursuit-pid): bicycle, pure pursuit, PID."""
 
 import math
 

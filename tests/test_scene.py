@@ -1,4 +1,4 @@
-"""Box handling and ego state at t0 (SPEC A.1, A.4)."""
+"""Box handling and ego state at t0 (docs/protocol.md sections 1, 4)."""
 
 import numpy as np
 import pytest

@@ -3,7 +3,7 @@ does this data (and these predictions) look scoreable? The quick answer to "why 
 
 1. Self-test: a bundled, seeded synthetic set (generated into a temporary folder) is scored
    with the expert and constant-velocity baselines by both engines and by the process pool,
-   and checked against golden values (below) and the SPEC A.7 reference values.
+   and checked against golden values (below) and the docs/protocol.md#12-reference-values reference values.
 2. With ``--data``: expert replay (``navsim_lite.baselines``) is scored on a sample of the
    user's clips; it should sit near the ceiling. Skip and unavailable reasons, label
    coverage and clips without observations are listed by count.
@@ -130,7 +130,7 @@ def self_test(rep: Report, workers: int) -> None:
                 rep.check(not bad, f"{base} baseline matches the golden figures",
                           "; ".join(bad) or f"PDMS {s['pdms']:.4f}, NC {s['nc']:.2f}, "
                                                f"EP {s['ep']:.2f}, TTC {s['ttc']:.2f}")
-        # SPEC A.7: expert replay on a straight empty road
+        # docs/protocol.md#12-reference-values: expert replay on a straight empty road
         straight = [r for r in _rows(runs[("expert", "fast")])
                     if r["clip_id"].startswith("straight")]
         bad = [r["t0_us"] for r in straight
@@ -288,9 +288,17 @@ def check_preds(rep: Report, args, ds, sample: set, expert: dict) -> None:
     speed = p.speed  # all rows (doctor checks a sample-sized file)
     for i, (c, t) in enumerate(zip(pc, p.t0_us.tolist())):
         e = expert.get((c, int(t)))
-        if e is not None and e.shape == speed[i].shape:
-            n_key += 1
+        if e is None:
+            continue
+        n_key += 1  # the key matches whatever the waypoint count
+        if e.shape == speed[i].shape:
             d.append(float(np.mean(np.hypot(*(speed[i] - e).T))))
+    paper = p.num_speed == 30 and p.num_path == 30 and abs(p.speed_dt_s - 0.1) < 1e-12
+    rep.check(paper, "predictions follow the paper's protocol (Ns = 30 at 0.1 s, Np = 30)",
+              "" if paper else
+              f"Ns = {p.num_speed} at {p.speed_dt_s:g} s, Np = {p.num_path}: score refuses "
+              f"them unless --protocol-from-preds (docs/protocol.md#8-protocol-lock), or "
+              f"convert them with import-preds", warn=True)
     in_sample = sum(1 for c in pc if c in sample)
     rep.check(n_key > 0 or in_sample == 0, "prediction t0s are observation times",
               f"{n_key} of {in_sample} rows on the checked clips match an expert observation "

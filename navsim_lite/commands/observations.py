@@ -53,6 +53,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "projection)")
     p.add_argument("--max-ego-gap-s", type=float, default=0.5,
                    help="longest gap between ego samples inside a window (default 0.5)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --out file (refused by default)")
     p.set_defaults(func=run)
 
 
@@ -63,6 +65,10 @@ def _us(s: float) -> int:
 def run(args: argparse.Namespace) -> int:
     if args.stride_s <= 0 or args.horizon_s <= 0 or args.history_s < 0:
         raise RunError("--stride-s and --horizon-s must be positive, --history-s >= 0")
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise RunError(f"--out {out} exists; pass --overwrite to replace it (an observation "
+                       f"list that changes under a run changes what the run scores)")
     ds = open_source(args.data, args.data_format, args.option)
     settings = {"stride_us": _us(args.stride_s), "horizon_us": _us(args.horizon_s),
                 "history_us": _us(args.history_s), "labels": args.labels,
@@ -89,7 +95,6 @@ def run(args: argparse.Namespace) -> int:
     meta = {b"navsim_lite.observations": json.dumps(
         {**settings, "data_fingerprint": ds.fingerprint()}, sort_keys=True).encode()}
     schema = pa.schema([("clip_id", pa.string()), ("t0_us", pa.int64())], metadata=meta)
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(pa.Table.from_pydict({"clip_id": ids, "t0_us": t0}, schema=schema), out)
     msg = f"wrote {t0.size} observation(s) from {n_used} of {n_clips} clip(s) to {out}"

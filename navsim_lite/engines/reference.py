@@ -1,6 +1,6 @@
 """Reference engine: the protocol as written, one observation at a time.
 
-It is slow on purpose: every step reads like SPEC A, and the fast engine must agree with it
+It is slow on purpose: every step reads like docs/protocol.md, and the fast engine must agree with it
 exactly (``tests/test_engines_differential.py``)."""
 
 from __future__ import annotations
