@@ -1,0 +1,141 @@
+"""Issue 13, case 3 — wrong frames are scored as valid: world-frame predictions, swapped x/y
+and a mirrored y axis passed `score` without a word
+(docs/protocol.md#10-plausibility-checks)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from metrics.config import DEFAULT
+from navsim_lite.cli import main
+from navsim_lite.plausibility import observation_flags
+from navsim_lite.synthetic import make_clip
+
+from .trustdata import make_inputs, mirror_y, swap_xy, transformed, world_offset
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    root = tmp_path_factory.mktemp("plaus")
+    p = make_inputs(root)
+    p["root"] = root
+    for name, fn in (("world", world_offset), ("swap", swap_xy), ("mirror", mirror_y)):
+        p[name] = transformed(p["expert"], root / f"{name}.parquet", fn)
+    return p
+
+
+def _run(env, name, *extra):
+    out = env["root"] / f"run_{name}{'_'.join(extra)}"
+    rc = main(["score", str(env[name]), "--data", str(env["data"]), "--out", str(out),
+               "--backend", "serial", *extra])
+    s = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() \
+        else None
+    return rc, s
+
+
+def _raised(s):
+    return {k for k, v in s["plausibility"]["checks"].items() if v["warning"]}
+
+
+def test_expert_and_baseline_raise_nothing(env, capsys):
+    for name in ("expert", "constant_velocity"):
+        rc, s = _run(env, name)
+        assert rc == 0 and _raised(s) == set() and not s["plausibility"]["world_frame"]
+        assert s["plausibility"]["n_checked"] == s["n_scored"]
+    assert "Plausibility: no check above its threshold" in capsys.readouterr().out
+
+
+def test_world_frame_is_flagged_loudly(env, capsys):
+    rc, s = _run(env, "world")
+    assert rc == 0
+    cap = capsys.readouterr()
+    assert "WORLD-FRAME" in cap.err and "WORLD-FRAME" in cap.out
+    assert s["plausibility"]["world_frame"] is True
+    assert {"first_waypoint", "speed"} <= _raised(s)
+    assert s["plausibility"]["checks"]["first_waypoint"]["n"] == s["n_scored"]
+    capsys.readouterr()
+    main(["report", str(env["root"] / "run_world")])
+    assert "world-frame" in capsys.readouterr().out.splitlines()[0]
+
+
+def test_swapped_axes_are_flagged(env):
+    rc, s = _run(env, "swap")
+    assert rc == 0 and {"swapped_axes", "path_direction"} <= _raised(s)
+    assert "mirrored_y" not in _raised(s)
+
+
+def test_mirrored_y_is_flagged(env):
+    rc, s = _run(env, "mirror")
+    assert rc == 0 and _raised(s) == {"mirrored_y"}
+    # only where the recorded future curves: the curve clip, not the straight ones
+    c = s["plausibility"]["checks"]["mirrored_y"]
+    assert 0 < c["n"] < s["n_scored"] and c["example"][0].startswith("curve")
+
+
+def test_strict_makes_them_errors(env, capsys):
+    rc, s = _run(env, "swap", "--strict")
+    assert rc == 2 and s is None
+    assert "--strict" in capsys.readouterr().err
+    rc, s = _run(env, "expert", "--strict")
+    assert rc == 0
+
+
+def test_html_report_shows_them_at_the_top(env, tmp_path):
+    pytest.importorskip("matplotlib")
+    if not (env["root"] / "run_world" / "summary.json").exists():
+        _run(env, "world")
+    out = tmp_path / "r.html"
+    assert main(["report", str(env["root"] / "run_world"), "--out", str(out)]) == 0
+    doc = out.read_text()
+    box = doc.index('class="warnbox"')
+    assert box < doc.index('id="tables"') and "world-frame" in doc[box:box + 2000]
+
+
+# -- per-observation thresholds, hand-derived ---------------------------------------------------
+def _flags(speed_xy, path_xy=None, t0=2_000_000, clip=None):
+    clip = clip or make_clip("straight", "s_000")
+    if path_xy is None:
+        path_xy = np.stack([np.arange(1.0, 31.0), np.zeros(30)], -1)
+    f = observation_flags(clip, np.array([t0]), path_xy[None], speed_xy[None], DEFAULT)
+    return {k: bool(v[0]) for k, v in f.items()}
+
+
+def _const(v, n=30, dt=0.1):
+    return np.stack([v * dt * np.arange(1, n + 1), np.zeros(n)], -1)
+
+
+def test_speed_threshold():
+    clip = make_clip("straight", "s_000")
+    v0 = float(np.interp(2e6, clip.ego.t_us, clip.ego.speed))
+    # constant speed at v0: nothing; 80 m/s from the first step: speed, accel, first waypoint
+    assert not any(v for k, v in _flags(_const(v0), clip=clip).items() if k != "checked")
+    f = _flags(_const(80.0), clip=clip)
+    assert f["speed"] and f["acceleration"]
+    # 69 m/s stays under the 70 m/s bound (accelerating to it is still flagged)
+    assert not _flags(_const(69.0), clip=clip)["speed"]
+
+
+def test_acceleration_threshold():
+    clip = make_clip("straight", "s_000")
+    v0 = float(np.interp(2e6, clip.ego.t_us, clip.ego.speed))
+    t = 0.1 * np.arange(1, 31)
+    for a, flagged in ((10.0, False), (20.0, True)):
+        x = v0 * t + 0.5 * a * t ** 2  # constant acceleration a from v0
+        assert _flags(np.stack([x, np.zeros(30)], -1), clip=clip)["acceleration"] is flagged
+
+
+def test_first_waypoint_and_direction():
+    clip = make_clip("straight", "s_000")
+    speed = _const(float(np.interp(2e6, clip.ego.t_us, clip.ego.speed)))
+    far_path = np.stack([np.arange(1.0, 31.0) + 7.0, np.zeros(30)], -1)
+    assert _flags(speed, far_path, clip=clip)["first_waypoint"]
+    back = np.stack([-np.arange(1.0, 31.0), np.zeros(30)], -1)
+    assert _flags(speed, back, clip=clip)["path_direction"]
+    side = np.stack([np.zeros(30), np.arange(1.0, 31.0)], -1)  # 90° to the left
+    assert _flags(speed, side, clip=clip)["path_direction"]
+    # 45° is a sharp but possible turn: not flagged
+    diag = np.stack([np.arange(1.0, 31.0), np.arange(1.0, 31.0)], -1) / np.sqrt(2)
+    assert not _flags(speed, diag, clip=clip)["path_direction"]
