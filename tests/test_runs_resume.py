@@ -131,9 +131,13 @@ def test_changed_settings_do_not_reuse_parts(env, tmp_path, capsys):
     base = ["score", str(env["preds"]), "--data", str(env["data"]), "--out", str(out),
             "--quiet", "--backend", "serial"]
     assert main(base) == 0
-    assert main([*base, "--ep-start", "origin"]) == 0
+    # another run key in the same --out is refused (docs/runs.md) unless --overwrite, which
+    # replaces the other run's parts instead of reusing them
+    assert main([*base, "--ep-start", "origin"]) == 2
+    assert "holds parts of another run" in capsys.readouterr().err
+    assert main([*base, "--ep-start", "origin", "--overwrite"]) == 0
     assert "reused" not in capsys.readouterr().err
-    assert len(list(out.glob("parts/*"))) == 2  # one folder per run key
+    assert len(list(out.glob("parts/*"))) == 1  # the other run key's folder is gone
     s = json.loads((out / "summary.json").read_text())
     assert s["protocol"]["ep_start"] == "origin"
 
@@ -220,7 +224,7 @@ def test_failed_rerun_leaves_no_stale_outputs(env, tmp_path, capsys, monkeypatch
             "--quiet", "--backend", "serial"]
     assert main(argv) == 0
     monkeypatch.setenv("NAVSIM_LITE_FAIL_CLIP", "straight_000")
-    assert main([*argv, "--ep-start", "origin"]) == 2
+    assert main([*argv, "--ep-start", "origin", "--overwrite"]) == 2
     assert "clip 'straight_000'" in capsys.readouterr().err
     for f in ("summary.json", "scores.parquet", "failures.parquet"):
         assert not (out / f).exists(), f

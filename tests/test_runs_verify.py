@@ -135,8 +135,12 @@ def _obs_list(env, tmp_path, drop_every: int) -> tuple[Path, Path, int]:
 def test_missing_predictions_are_counted_never_dropped(env, tmp_path, capsys):
     obs, p, n_missing = _obs_list(env, tmp_path, drop_every=5)
     out = tmp_path / "o"
+    # an error by default (docs/protocol.md#9-coverage); --missing skip keeps them as rows
     rc = main(["score", str(p), "--data", str(env["data"]), "--out", str(out),
                "--observations", str(obs), "--backend", "serial"])
+    assert rc == 2 and "--missing fail" in capsys.readouterr().err
+    rc = main(["score", str(p), "--data", str(env["data"]), "--out", str(out),
+               "--observations", str(obs), "--backend", "serial", "--missing", "skip"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     assert f"{n_missing} of" in cap.err and "no prediction" in cap.err
