@@ -72,6 +72,21 @@ def test_score_and_text_report_without_optional_packages(run_dir):
     assert "NAVSIM-style evaluation" in r.stdout
 
 
+def test_score_reads_mcap_without_optional_packages(run_dir):
+    mcap = run_dir / "mcap"
+    assert main_convert(run_dir / "data", mcap) == 0
+    r = _cli("score", "cv.parquet", "--data", "mcap", "--out", "out_mcap", "--backend",
+             "serial", "--quiet", cwd=run_dir)
+    assert r.returncode == 0, r.stderr
+    assert (run_dir / "out_mcap" / "summary.json").is_file()
+
+
+def main_convert(src: Path, dst: Path) -> int:
+    from navsim_lite.cli import main
+
+    return main(["convert", str(src), "--to", "mcap", "--out", str(dst)])
+
+
 def test_html_report_without_matplotlib_names_the_extra(run_dir):
     if not (run_dir / "out" / "summary.json").is_file():
         _cli("score", "cv.parquet", "--data", "data", "--out", "out", "--backend", "serial",

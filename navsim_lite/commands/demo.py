@@ -64,8 +64,10 @@ def run(args: argparse.Namespace) -> int:
     t = _step(f"writing the synthetic dataset ({args.repeats} clip(s) per scenario) ...")
     n = write_synthetic_dataset(data, repeats=args.repeats, seed=args.seed)
     print(f"synthetic dataset: {n} clips in {data} ({time.perf_counter() - t:.1f} s)")
-    print("baselines: " + "; ".join(f"{k} {v}" for k, v in BASELINE_TEXT.items()
-                                    if k in BASELINES))
+    print("baselines (reference points, docs/protocol.md):")
+    for k, v in BASELINE_TEXT.items():
+        if k in BASELINES:
+            print(f"  {k} {v}")
     dataset = open_dataset(data)
     summaries = []
     runs = []
