@@ -94,6 +94,17 @@ def test_doctor_matches_keys_whatever_the_waypoint_count(env, capsys):
     assert rc == 0
 
 
+def test_doctor_fails_on_swapped_axes(env, capsys):
+    from .trustdata import swap_xy, transformed
+
+    p = transformed(env["expert"], env["root"] / "swapped.parquet", swap_xy)
+    rc = main(["doctor", "--skip-self-test", "--data", str(env["data"]), "--preds", str(p),
+               "--workers", "1"])
+    out = capsys.readouterr().out
+    assert rc == 1 and "[FAIL] predictions pass the plausibility checks" in out
+    assert "swapped_axes" in out
+
+
 def test_readme_install_is_true_anywhere():
     tomllib = pytest.importorskip("tomllib")  # Python 3.11+
     readme = (REPO / "README.md").read_text()

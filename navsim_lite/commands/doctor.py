@@ -303,12 +303,40 @@ def check_preds(rep: Report, args, ds, sample: set, expert: dict) -> None:
     rep.check(n_key > 0 or in_sample == 0, "prediction t0s are observation times",
               f"{n_key} of {in_sample} rows on the checked clips match an expert observation "
               f"(clip_id, t0_us)", warn=True)
+    _plausibility(rep, p, ds, sample)
     if d:
         med = float(np.median(d))
         rep.check(med < 20.0, "predictions look like ego-frame waypoints",
                   f"median distance to the expert's speed waypoints {med:.2f} m"
                   + (" — world-frame coordinates, or a different time base?" if med >= 20
                      else ""), warn=True)
+
+
+def _plausibility(rep: Report, p, ds, sample: set) -> None:
+    """The plausibility checks of ``score`` on the predictions of the checked clips."""
+    from metrics.config import DEFAULT
+
+    from .. import plausibility as pl
+
+    if p.num_speed != DEFAULT.num_speed or p.num_path != DEFAULT.num_path:
+        return  # another protocol: the lock above says so
+    cfg = DEFAULT.replace(speed_dt_s=p.speed_dt_s, path_spacing_m=p.path_spacing_m)
+    cids = np.array([str(c) for c in p.clip_id], dtype=object)
+    acc = None
+    for clip in ds.iter_clips(clip_ids=sorted(set(cids.tolist()) & sample)):
+        idx = np.flatnonzero(cids == clip.clip_id)
+        idx = idx[np.argsort(p.t0_us[idx], kind="stable")]
+        path, speed = p.waypoints(idx)
+        flags = pl.observation_flags(clip, p.t0_us[idx], path, speed, cfg)
+        acc = pl.count_flags(clip.clip_id, p.t0_us[idx], flags, acc)
+    block = pl.merge_counts([acc])
+    if not block:
+        return
+    rep.check(not block["warnings"] and not block["world_frame"],
+              "predictions pass the plausibility checks (docs/protocol.md#10-plausibility-checks)",
+              f"{block['n_checked']} observations checked" if not block["warnings"] else
+              ("WORLD-FRAME coordinates? " if block["world_frame"] else "") +
+              "; ".join(block["warnings"]))  # scores of such predictions mean nothing
 
 
 def run(args: argparse.Namespace) -> int:
