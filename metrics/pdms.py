@@ -12,12 +12,13 @@ Scoring one observation by hand (the same functions power ``navsim-lite score``)
     clip = make_clip("stopped_lead", "demo_000")          # any data_adapters Clip
     cfg = metrics.DEFAULT                                 # the paper's protocol
     scene = build_scene(clip, clip_tracks(clip), 2_000_000, sample_speeds(clip.ego), cfg)
-    speed_xy = scene.expert_speed_xy                      # (Ns, 2), ego frame at t0
+    speed_xy = scene.expert_speed_xy                      # (Ns, 2), ego frame: the recorded
+                                                          # driver's speed (brakes in time)
     path_xy = np.stack([np.arange(1.0, 31.0), np.zeros(30)], -1)   # (Np, 2), 1 m apart
     rollout = simulate(path_xy, speed_xy, scene.speed0, scene.vehicle, cfg)   # a Rollout
     # scene.boxes is a Boxes at metrics.box_times_us(cfg), the offsets the metrics read
     res = metrics.pdms(rollout, scene.boxes, scene.ep_reference_xy, cfg)
-    res.pdms.value, res.nc.value, res.nc.facts.get("contact_track")
+    res.pdms.value, res.nc.value, res.nc.facts.get("contact_track")  # ≈0.98, 1.0, None
 """
 
 from __future__ import annotations

@@ -125,3 +125,19 @@ def test_import_navsim_lite_is_light():
     code = ("import sys, navsim_lite; "
             "assert 'pandas' not in sys.modules and 'navsim_lite.api' not in sys.modules")
     assert subprocess.run([sys.executable, "-c", code], cwd=README.parent).returncode == 0
+
+
+def test_metrics_pdms_docstring_example_runs():
+    import importlib
+    import textwrap
+
+    doc = importlib.import_module("metrics.pdms").__doc__  # the module (metrics.pdms is also
+    # the function)
+    code = textwrap.dedent(doc.split("::", 1)[1].strip("\n"))
+    ns: dict = {}
+    exec(compile(code, "metrics/pdms.py docstring", "exec"), ns)
+    res = ns["res"]
+    # the recorded driver's speed brakes for the stopped car: no contact, PDMS near the top
+    assert res.nc.value == 1.0 and res.pdms.value > 0.9
+    assert "contact_track" not in res.nc.facts
+    assert np.array_equal(ns["scene"].boxes.t_us, metrics.box_times_us(ns["cfg"]))
