@@ -34,7 +34,7 @@ from .comfort import comfort
 from .config import DEFAULT, ProtocolConfig
 from .progress import ego_progress
 from .ttc import time_to_collision
-from .types import Boxes, MetricResult, Rollout
+from .types import ROLLOUT_NOT_FINITE, Boxes, MetricResult, Rollout
 
 NO_ADDITIVE = "no additive component (EP, TTC, C) available"
 
@@ -96,11 +96,15 @@ def pdms(rollout: Rollout, boxes: Boxes, reference_xy: np.ndarray | None = None,
     boxes in the ego frame at :func:`box_times_us` (``navsim_lite.scene.build_scene`` gives
     both inputs from a clip; see the module docstring for a runnable example).
     ``reference_xy`` is the recorded expert rear-axle path over [t0, t0+H] in the ego frame for
-    EP (None makes EP unavailable with ``reference_reason``). ``config``: None = the paper's
-    protocol. Returns NC, TTC, EP, C and PDMS as :class:`MetricResult` (value None =
+    EP (None makes EP unavailable with ``reference_reason``). A rollout with any non-finite
+    state makes all five unavailable with the reason ``rollout not finite``. ``config``: None =
+    the paper's protocol. Returns NC, TTC, EP, C and PDMS as :class:`MetricResult` (value None =
     unavailable, with ``reason``; diagnostics in ``facts``, e.g. ``nc.facts['contact_track']``,
     the id of the first track touched)."""
     config = DEFAULT if config is None else config
+    if not rollout.finite:
+        u = MetricResult.unavailable(ROLLOUT_NOT_FINITE)
+        return PDMSResult(u, u, u, u, u)
     nc = no_at_fault_collision(rollout, boxes, config)
     ttc = time_to_collision(rollout, boxes, config)
     ep = ego_progress(rollout, reference_xy, config, reason=reference_reason)
