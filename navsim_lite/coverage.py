@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 
 from .errors import RunError
-from .results import SCORES_SCHEMA
+from .results import SCORES_SCHEMA, skipped_row
 
 MISSING_POLICIES = ("error", "fail", "skip")
+SKIP_REASON = "no prediction"  # --missing skip: skip_reason of the row (pipeline.MISSING_REASON)
 FAILED_REASON = "missing prediction"  # --missing fail: the reason on the failed rows
 IMPLIED_LIST = "observations.parquet"  # a dataset folder's own observation list
 DOC = "docs/protocol.md#9-coverage"
@@ -30,12 +31,25 @@ def implied_observations(data_path: str | os.PathLike) -> Path | None:
     return p if Path(data_path).is_dir() and p.is_file() else None
 
 
-def check_missing(missing: dict[str, np.ndarray], n_listed: int, list_file: str,
-                  preds_file: str, policy: str) -> None:
-    """The default policy: a listed observation without a prediction is an error."""
+def check_policy(policy: str) -> str:
     if policy not in MISSING_POLICIES:
         raise RunError(f"--missing must be one of {', '.join(MISSING_POLICIES)}, got "
                        f"'{policy}'")
+    return policy
+
+
+def missing_row(clip_id: str, t0_us: int, model: str | None, policy: str) -> dict[str, Any]:
+    """The row of a listed observation without a prediction: failed (``fail``) or skipped
+    with reason ``no prediction`` (``skip``)."""
+    if policy == "fail":
+        return failed_row(clip_id, t0_us, model)
+    return skipped_row(clip_id, t0_us, model, SKIP_REASON)
+
+
+def check_missing(missing: dict[str, np.ndarray], n_listed: int, list_file: str,
+                  preds_file: str, policy: str) -> None:
+    """The default policy: a listed observation without a prediction is an error."""
+    check_policy(policy)
     n = sum(int(v.size) for v in missing.values())
     if not n or policy != "error":
         return

@@ -50,12 +50,12 @@ from .parts import (
     write_part,
 )
 from .protocol_lock import resolve_protocol
-from .results import FAILURES_SCHEMA, METRIC_COLUMNS, REASON_COLUMNS, SCORES_SCHEMA, skipped_row
+from .results import FAILURES_SCHEMA, METRIC_COLUMNS, REASON_COLUMNS, SCORES_SCHEMA
 
 __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
 
-MISSING_REASON = "no prediction"  # skip_reason of a listed observation without a prediction
+MISSING_REASON = cov.SKIP_REASON  # skip_reason of a listed observation without a prediction
 DEFAULT_PART_OBS = 1000  # observations per part (whole clips; a clip is never split); the fast
 # engine batches a part's clips, and 1,000 is where the batching stops paying (~15 % over 500)
 
@@ -238,7 +238,7 @@ def score_part(task: PartTask) -> dict:
         jobs = [(clips[w.clip_id], w.t0_us, w.path_xy, w.speed_xy) for w in task.clips
                 if w.t0_us.size]
         results = _score_jobs(eng, jobs, task.model)
-        checks = _plausibility(jobs, _WORKER.get("config") or eng.config)
+        checks = plausibility.part_counts(jobs, _WORKER.get("config") or eng.config)
         tables: list[pa.Table] = []
         failures: list[dict] = []
         k = 0
@@ -253,7 +253,7 @@ def score_part(task: PartTask) -> dict:
                 r = SCORES_SCHEMA.empty_table()
             if w.missing_t0_us.size:
                 miss = pa.Table.from_pylist(
-                    [_missing_row(cid, int(t0), task.model, task.missing_policy)
+                    [cov.missing_row(cid, int(t0), task.model, task.missing_policy)
                      for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
                 r = pa.concat_tables([r, miss]).sort_by("t0_us")
             tables.append(r)
@@ -273,24 +273,6 @@ def score_part(task: PartTask) -> dict:
         return {"part": task.spec.name, "n_rows": 0, "score_s": time.perf_counter() - t,
                 "error": msg, "clip_id": cid or getattr(exc, "clip_id", None),
                 "traceback": traceback.format_exc()}
-
-
-def _missing_row(cid: str, t0: int, model: str | None, policy: str) -> dict:
-    if policy == "fail":
-        return cov.failed_row(cid, t0, model)
-    return skipped_row(cid, t0, model, MISSING_REASON)
-
-
-def _plausibility(jobs, config: ProtocolConfig) -> dict:
-    """Plausibility counts of a part's predictions (docs/protocol.md#10-plausibility-checks)."""
-    acc = None
-    for clip, t0, path_xy, speed_xy in jobs:
-        flags = plausibility.observation_flags(clip, t0, path_xy, speed_xy, config)
-        acc = plausibility.count_flags(clip.clip_id, t0, flags, acc)
-    return acc or plausibility.count_flags("", np.zeros(0, np.int64),
-                                           {"checked": np.zeros(0, bool),
-                                            **{n: np.zeros(0, bool)
-                                               for n in plausibility.CHECK_NAMES}})
 
 
 def _score_jobs(eng, jobs, model):
@@ -337,10 +319,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     holding another run (or the dataset) is refused unless ``overwrite``."""
     timings: dict[str, float] = {}
     t = time.perf_counter()
-    missing_mode = missing
-    if missing_mode not in cov.MISSING_POLICIES:
-        raise RunError(f"missing must be one of {', '.join(cov.MISSING_POLICIES)}, got "
-                       f"{missing_mode!r}")
+    missing_mode = cov.check_policy(missing)
     preds = read_predictions(preds_path)
     config = resolve_protocol(preds, base_config, from_preds=protocol_from_preds)
     data = open_dataset(data_path, data_format, data_options)
@@ -468,7 +447,9 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
                        timings=timings)
     summary["timings_s"]["assemble_s"] = round(time.perf_counter() - t, 6)
     _rate_of_this_invocation(summary, total - sum(p.n_obs for p in done))
-    _check_strict(summary, strict, out)
+    if strict and plausibility.strict_failure(summary.get("plausibility")):
+        clear_outputs(out)  # no summary: the parts are kept, a rerun without --strict reuses them
+        raise RunError(plausibility.strict_failure(summary.get("plausibility")))
     write_json_atomic(out / "summary.json", summary)
     return RunResult(out, summary, manifest, stats)
 
@@ -480,25 +461,15 @@ def _reader_notes(data) -> dict:
     return {"reader": describe()} if describe is not None else {}
 
 
+
+
 def _rate_of_this_invocation(summary: dict, n_now: int) -> None:
     """``observations_per_s`` over the observations this invocation scored (a resume reuses
-    parts, and dividing every observation by the short rerun would overstate the rate)."""
+    parts; dividing every observation by the short rerun would overstate the rate)."""
     tm = summary.get("timings_s") or {}
     wall = tm.get("score_s")
     tm["observations_scored_now"] = int(n_now)
     tm["observations_per_s"] = round(n_now / wall, 6) if wall and n_now else None
-
-
-def _check_strict(summary: dict, strict: bool, out: Path) -> None:
-    """``--strict``: a plausibility check above its threshold is an error (no summary is
-    written; the parts are kept, so a rerun without --strict reuses them)."""
-    block = summary.get("plausibility") or {}
-    if not strict or not (block.get("warnings") or block.get("world_frame")):
-        return
-    clear_outputs(out)
-    first = block["warnings"][0] if block.get("warnings") else plausibility.WORLD_FRAME_TEXT
-    raise RunError(f"--strict: {len(block.get('warnings') or [1])} plausibility check(s) "
-                   f"failed; first: {first} ({plausibility.DOC})")
 
 
 OUTPUT_FILES = ("summary.json", "scores.parquet", "failures.parquet")

@@ -149,6 +149,24 @@ def count_flags(clip_id: str, t0_us: np.ndarray, flags: dict[str, np.ndarray],
     return acc
 
 
+def part_counts(jobs, config: ProtocolConfig) -> dict:
+    """The counts of a part's jobs ``(clip, t0_us, path_xy, speed_xy)``, in order."""
+    acc = {"n_checked": 0, "counts": dict.fromkeys(CHECK_NAMES, 0), "examples": {}}
+    for clip, t0, path_xy, speed_xy in jobs:
+        count_flags(clip.clip_id, t0, observation_flags(clip, t0, path_xy, speed_xy, config),
+                    acc)
+    return acc
+
+
+def strict_failure(block: dict | None) -> str | None:
+    """``score --strict``: the error message when a check is raised (None when none is)."""
+    if not block or not (block.get("warnings") or block.get("world_frame")):
+        return None
+    first = block["warnings"][0] if block.get("warnings") else WORLD_FRAME_TEXT
+    return (f"--strict: {len(block.get('warnings') or [1])} plausibility check(s) failed; "
+            f"first: {first} ({DOC})")
+
+
 def merge_counts(parts: list[dict | None]) -> dict | None:
     """A run's plausibility block for summary.json from its parts' counts (in part order)."""
     parts = [p for p in parts if p]
