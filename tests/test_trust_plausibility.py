@@ -139,3 +139,17 @@ def test_first_waypoint_and_direction():
     # 45° is a sharp but possible turn: not flagged
     diag = np.stack([np.arange(1.0, 31.0), np.arange(1.0, 31.0)], -1) / np.sqrt(2)
     assert not _flags(speed, diag, clip=clip)["path_direction"]
+
+
+def test_sharded_run_reports_the_same_block(env, tmp_path):
+    if not (env["root"] / "run_world" / "summary.json").exists():
+        _run(env, "world")
+    out = tmp_path / "sh"
+    for i in range(3):
+        assert main(["score", str(env["world"]), "--data", str(env["data"]), "--out", str(out),
+                     "--shard", f"{i}/3", "--backend", "serial", "--quiet",
+                     "--part-size", "10"]) == 0
+    assert main(["merge", str(out), "--out", str(out), "--quiet"]) == 0
+    merged = json.loads((out / "summary.json").read_text())["plausibility"]
+    single = json.loads((env["root"] / "run_world" / "summary.json").read_text())
+    assert merged == single["plausibility"]

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from .. import plausibility
 from ..display import result_tables, run_header, unavailable_lines
 from ..parts import collect, write_json_atomic
 from ..pipeline import clear_outputs, finalize
@@ -42,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
         extra = unavailable_lines(summary)
         if extra:
             print(extra)
+        for line in plausibility.footer_lines(summary.get("plausibility")):
+            print(line)
     print(f"merged {run_.n_shards} shard(s), {len(run_.parts)} part(s) → {out}/scores.parquet, "
           f"failures.parquet, summary.json", file=sys.stderr)
     return 0
