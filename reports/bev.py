@@ -134,8 +134,8 @@ def render_bev(row: Mapping[str, Any], title: str | None = None, size_in: float 
     try:
         _draw(ax, row)
         if title:
-            ax.set_title(title, fontsize=8)
-        fig.subplots_adjust(left=0.14, right=0.97, bottom=0.08, top=0.95)  # no tight_layout:
+            ax.set_title(title, fontsize=10)
+        fig.subplots_adjust(left=0.17, right=0.97, bottom=0.10, top=0.95)  # no tight_layout:
         # it draws the figure once more, and the layout is fixed anyway
         buf = io.BytesIO()
         fig.savefig(buf, format="png")
@@ -199,7 +199,7 @@ def _draw(ax, row: Mapping[str, Any]) -> None:
         c = geo["box"].mean(axis=0)
         u, v = _uv(c[0], c[1])
         ax.annotate(f"{hi} ({geo.get('class') or '?'})", (u, v), xytext=(6, 6),
-                    textcoords="offset points", fontsize=7, color=HIT, zorder=9)
+                    textcoords="offset points", fontsize=9, color=HIT, zorder=9)
     t_snap = _f(row, "snapshot_time_s")
     # NC fault first, else TTC (the ego box is then the constant-velocity projection)
     what = "NC" if row.get("nc") == 0.0 else ("TTC" if row.get("ttc") == 0.0 else "C")
@@ -231,8 +231,8 @@ def _draw(ax, row: Mapping[str, Any]) -> None:
     ax.set_ylim(mid[0] - span / 2, mid[0] + span / 2)
     ax.set_aspect("equal")
     ax.xaxis.set_major_formatter(FuncFormatter(lambda val, _: f"{-val + 0.0:g}"))
-    ax.set_xlabel("y (m, left +)", fontsize=7)
-    ax.set_ylabel("x (m, forward)", fontsize=7)
-    ax.tick_params(labelsize=7)
+    ax.set_xlabel("y (m, left +)", fontsize=9)
+    ax.set_ylabel("x (m, forward)", fontsize=9)
+    ax.tick_params(labelsize=9)
     ax.grid(True, lw=0.3, alpha=0.5)
-    ax.legend(loc="lower right", fontsize=6, framealpha=0.85)
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.85)

@@ -82,7 +82,7 @@ def _img(data: bytes, alt: str, cls: str = "plot") -> str:
 def distribution_png(runs: list[Run], key: str) -> bytes:
     """Histogram and empirical CDF of one metric's per-observation values, all runs overlaid."""
     m = metric(key)
-    fig, (ah, ac) = plt.subplots(1, 2, figsize=(9.0, 2.7), dpi=110)
+    fig, (ah, ac) = plt.subplots(1, 2, figsize=(9.0, 3.2), dpi=110)
     allv = [r.values(key) for r in runs]
     finite = [v[np.isfinite(v)] for v in allv]
     pooled = np.concatenate(finite) if finite else np.zeros(0)
@@ -114,7 +114,7 @@ def distribution_png(runs: list[Run], key: str) -> bytes:
 
 def violations_png(runs: list[Run]) -> bytes:
     """Bar chart of the binary metrics' violation percentages (NC-V, TTC-V, 100 − Comfort)."""
-    fig, ax = plt.subplots(figsize=(9.0, 2.6), dpi=110)
+    fig, ax = plt.subplots(figsize=(9.0, 3.1), dpi=110)
     width = 0.8 / max(len(runs), 1)
     labels = ["NC-V", "TTC-V", "Comfort-V"]
     for i, r in enumerate(runs):
