@@ -131,3 +131,27 @@ def test_no_spec_citations_in_shipped_text():
                 if re.search(r"SPEC [ABC]\b|SPEC [AB]\.\d|SPEC\.md", line):
                     bad.append(f"{f.relative_to(REPO)}:{i}")
     assert not bad, bad
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a Markdown heading."""
+    s = heading.strip().lower()
+    s = re.sub(r"[^\w\- ]", "", s)
+    return s.replace(" ", "-")
+
+
+def test_every_cited_docs_anchor_exists():
+    anchors = {}
+    for f in (REPO / "docs").glob("*.md"):
+        anchors[f.name] = {_slug(m.group(1)) for m in
+                           re.finditer(r"^#+ (.+)$", f.read_text(), re.M)}
+    missing = []
+    files = [REPO / "README.md", *(REPO / "docs").glob("*.md")]
+    for sub in ("navsim_lite", "data_adapters", "metrics", "reports"):
+        files += list((REPO / sub).rglob("*.py"))
+    for f in files:
+        for m in re.finditer(r"(?:docs/)?(\w+\.md)#([a-z0-9][a-z0-9_-]*)", f.read_text()):
+            name, anchor = m.groups()
+            if name in anchors and anchor not in anchors[name]:
+                missing.append(f"{f.relative_to(REPO)}: {name}#{anchor}")
+    assert not missing, missing
