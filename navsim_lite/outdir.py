@@ -33,15 +33,21 @@ def _describe(other: dict | None, run_key: dict) -> str:
     return "differs in " + ", ".join(keys) if keys else "settings or inputs differ"
 
 
+def refuse_dataset_folder(out: str | os.PathLike, data_path: str | os.PathLike) -> None:
+    """``--out`` must not be the dataset folder itself (``RunError``)."""
+    out, data = Path(out), Path(data_path)
+    if out.exists() and data.exists() and out.resolve() == data.resolve():
+        raise RunError(f"--out {out} is the dataset folder itself; choose another folder (or "
+                       f"pass --overwrite to write the results into it anyway)")
+
+
 def check_out_dir(out: str | os.PathLike, run_key: dict, data_path: str | os.PathLike,
                   overwrite: bool = False) -> None:
     """Refuse (``RunError``) an ``out`` that is the dataset folder or holds another run,
     unless ``overwrite``; with ``overwrite``, remove the other run's parts and outputs."""
     out = Path(out)
-    if out.exists() and Path(data_path).exists() and \
-            out.resolve() == Path(data_path).resolve() and not overwrite:
-        raise RunError(f"--out {out} is the dataset folder itself; choose another folder (or "
-                       f"pass --overwrite to write the results into it anyway)")
+    if not overwrite:
+        refuse_dataset_folder(out, data_path)
     if not out.is_dir():
         return
     mine = run_key_id(run_key)
