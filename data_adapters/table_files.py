@@ -1,4 +1,5 @@
-"""The files of one canonical table (SPEC B.1: a Parquet file or a folder of Parquet parts).
+"""The files of one canonical table (a Parquet file or a folder of Parquet parts;
+docs/adapters.md#0-the-canonical-dataset).
 
 Discovery follows ``pyarrow.dataset``: every file under the folder, recursively, except those
 whose name (or a folder on the way) starts with ``.`` or ``_`` (hidden files, ``_SUCCESS``,

@@ -29,6 +29,7 @@ from metrics.config import DEFAULT, ProtocolConfig
 
 from .engines import get_engine
 from .results import SCORES_SCHEMA
+from .selfdetect import remove_self_detections, set_removed_column
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -60,9 +61,12 @@ def _check_shapes(path_xy: np.ndarray, speed_xy: np.ndarray, config: ProtocolCon
 
 def _score(engine: str, config: ProtocolConfig, clip: Clip, t0: np.ndarray, path: np.ndarray,
            speed: np.ndarray, model: str | None) -> pa.Table:
+    """The rows ``navsim-lite score`` writes: ego self-detections removed first, then the
+    engine (the same steps as ``pipeline.score_part``)."""
+    clip, removed = remove_self_detections(clip, config)
     eng = get_engine(engine, config)
     table, _failures = eng.score_clip(clip, t0, path, speed, model)
-    return table.cast(SCORES_SCHEMA)
+    return set_removed_column(table.cast(SCORES_SCHEMA), removed)
 
 
 def score_observation(clip: Clip, t0_us: int, path_xy, speed_xy, *,
