@@ -14,15 +14,20 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from .errors import RunError
-from .parts import RUN_META, run_key_id
+from .parts import RUN_META, read_part_meta, run_key_id
 
 
 def _other_run_key(d: Path) -> dict | None:
+    """The run key of a parts folder: from a shard manifest, else from a finished part."""
     for f in sorted(d.glob("*.manifest.json")):
         try:
             return json.loads(f.read_text()).get("run")
         except (OSError, ValueError):
             continue
+    for f in sorted(d.glob("*.scores.parquet")):
+        meta = read_part_meta(f)
+        if meta and meta.get("run"):
+            return meta["run"]
     return None
 
 

@@ -62,7 +62,8 @@ def test_predictions_replaced_during_a_run_is_an_error_naming_it(env, tmp_path):
     # the rerun scores the new file only: same rows as a fresh run of it elsewhere
     fresh = tmp_path / "fresh"
     pipeline.score(preds, env["data"], fresh, part_obs=5)
-    pipeline.score(preds, env["data"], tmp_path / "out", part_obs=5)
+    # another run key in the same --out: refused unless overwrite (docs/runs.md)
+    pipeline.score(preds, env["data"], tmp_path / "out", part_obs=5, overwrite=True)
     assert rows(tmp_path / "out") == rows(fresh)
 
 
@@ -226,6 +227,8 @@ def test_predictions_changed_between_a_run_and_its_rerun_reuse_nothing(env, tmp_
     monkeypatch.delenv("NAVSIM_LITE_FAIL_CLIP")
     _other_preds(env, preds)  # the file changes before the rerun
     rc, err = score(capsys, preds, env["data"], out, "--part-size", "5")
+    assert rc == 2 and "holds parts of another run" in err  # another run key (docs/runs.md)
+    rc, err = score(capsys, preds, env["data"], out, "--part-size", "5", "--overwrite")
     assert rc == 0 and "resumed" not in err, err
     fresh = tmp_path / "fresh"
     assert score(capsys, preds, env["data"], fresh, "--part-size", "5")[0] == 0

@@ -119,7 +119,10 @@ def test_shard_runs_remove_an_older_summary(env, tmp_path, capsys):
     other = tmp_path / "other.parquet"
     t = pq.read_table(env["preds"])
     pq.write_table(t.slice(0, t.num_rows - 5), other)
-    assert score(capsys, other, env["data"], out, "--shard", "0/2")[0] == 0
+    # another run in the same --out is refused, its outputs kept; --overwrite replaces them
+    assert score(capsys, other, env["data"], out, "--shard", "0/2")[0] == 2
+    assert (out / "summary.json").exists()
+    assert score(capsys, other, env["data"], out, "--shard", "0/2", "--overwrite")[0] == 0
     for f in ("summary.json", "scores.parquet", "failures.parquet"):
         assert not (out / f).exists(), f
 
