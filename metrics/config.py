@@ -1,4 +1,4 @@
-"""Every protocol constant in one frozen object (SPEC A). Its hash goes into every output."""
+"""Every protocol constant in one frozen object (docs/protocol.md). Its hash goes into every output."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ SPEED_DT_RANGE_S = (0.01, 1.0)  # Δ
 PATH_SPACING_RANGE_M = (0.01, 10.0)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class ProtocolConfig:
     """Evaluation settings. Times in seconds, distances in metres, speeds in m/s."""
 
@@ -138,6 +138,13 @@ class ProtocolConfig:
         """sha256 of the canonical JSON of all settings (and the protocol name)."""
         blob = json.dumps({"protocol": PROTOCOL_NAME, **self.as_dict()}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
+
+    def __repr__(self) -> str:
+        """Only the settings that differ from the defaults (``ProtocolConfig()`` for the
+        paper's protocol), so ``help()`` on a function with a config default stays short."""
+        changed = [f"{f.name}={getattr(self, f.name)!r}" for f in dataclasses.fields(self)
+                   if getattr(self, f.name) != f.default]
+        return f"ProtocolConfig({', '.join(changed)})"
 
     def replace(self, **changes) -> ProtocolConfig:
         return dataclasses.replace(self, **changes)

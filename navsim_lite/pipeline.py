@@ -1,5 +1,5 @@
 """Scoring run: predictions + dataset → ``scores.parquet``, ``failures.parquet``,
-``summary.json`` (SPEC B.3, docs/runs.md).
+``summary.json`` (docs/outputs.md, docs/runs.md).
 
 The coordinator streams the dataset clip by clip, groups clips into *parts* and hands each part
 to a backend (serial, process pool, Ray); a worker scores its part and writes it as files
@@ -26,11 +26,13 @@ from data_adapters.predictions import Predictions, read_predictions
 from metrics.config import DEFAULT, PROTOCOL_NAME, ProtocolConfig
 from metrics.pdms import aggregate
 
-from . import __version__, inputs
+from . import __version__, inputs, plausibility
+from . import coverage as cov
 from .backends import Backend, get_backend
 from .engines import get_engine
 from .errors import RunError
 from .obslist import ObservationList, _runs, read_observations  # noqa: F401 (re-exported)
+from .outdir import check_out_dir, refuse_dataset_folder
 from .outlock import OutLock
 from .parts import (
     RUN_META,
@@ -48,20 +50,20 @@ from .parts import (
     write_manifest,
     write_part,
 )
+from .protocol_lock import resolve_protocol
 from .results import (
     FAILURES_SCHEMA,
     METRIC_COLUMNS,
     REASON_COLUMNS,
     SCORES_SCHEMA,
     SELF_DETECTIONS_COLUMN,
-    skipped_row,
 )
 from .selfdetect import count_removed, remove_self_detections, removed_by_clip, set_removed_column
 
 __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
 
-MISSING_REASON = "no prediction"  # skip_reason of a listed observation without a prediction
+MISSING_REASON = cov.SKIP_REASON  # skip_reason of a listed observation without a prediction
 # why a summary figure with valid values is null (docs/outputs.md)
 NON_FINITE_REASON = "an infinite value among the valid rows: the mean is not a finite number"
 DEFAULT_PART_OBS = 1000  # observations per part (whole clips; a clip is never split); the fast
@@ -154,6 +156,7 @@ class PartTask:
     model: str | None
     run_key: dict
     fail_clip: str | None = None  # test hook: raise while scoring this clip
+    missing_policy: str = "skip"  # listed observations without a prediction: skip or fail
 
 
 _WORKER: dict = {}
@@ -199,6 +202,7 @@ def score_part(task: PartTask) -> dict:
         jobs = [(clips[w.clip_id], w.t0_us, w.path_xy, w.speed_xy) for w in task.clips
                 if w.t0_us.size]
         results = _score_jobs(eng, jobs, task.model)
+        checks = plausibility.part_counts(jobs, _WORKER.get("config") or eng.config)
         tables: list[pa.Table] = []
         failures: list[dict] = []
         k = 0
@@ -213,7 +217,7 @@ def score_part(task: PartTask) -> dict:
                 r = SCORES_SCHEMA.empty_table()
             if w.missing_t0_us.size:
                 miss = pa.Table.from_pylist(
-                    [skipped_row(cid, int(t0), task.model, MISSING_REASON)
+                    [cov.missing_row(cid, int(t0), task.model, task.missing_policy)
                      for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
                 r = pa.concat_tables([r, miss]).sort_by("t0_us")
             tables.append(set_removed_column(r, removed.get(cid)))
@@ -225,7 +229,8 @@ def score_part(task: PartTask) -> dict:
             k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
         found = {c: ids for c, ids in sorted(removed.items()) if ids}
         extra = {"score_s": round(dt, 6), "self_detections": found,
-                 "inputs_read": None if not pins else inputs.digest(pins)}
+                 "inputs_read": None if not pins else inputs.digest(pins),
+                 "plausibility": checks}
         write_part(task.spec, scores, fails, task.run_key, extra=extra)
         return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
                 "read_s": read_s, "stages": stages, "error": None}
@@ -266,7 +271,8 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
           backend: str | Backend = "serial", workers: int | None = None,
           ray_address: str | None = None, shard: tuple[int, int] = (0, 1),
           part_obs: int = DEFAULT_PART_OBS,
-          observations: str | os.PathLike | None = None) -> RunResult:
+          observations: str | os.PathLike | None = None, protocol_from_preds: bool = False,
+          missing: str = "error", strict: bool = False, overwrite: bool = False) -> RunResult:
     """Score a predictions file against a dataset (or one shard of it) and write the outputs.
 
     Resumable: parts already written by an earlier run with the same settings and inputs are
@@ -274,29 +280,36 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     ``merge`` assembles the outputs. ``progress``: a callable taking a count of observations,
     optionally with ``start(total, initial)``.
 
-    One run per ``out_dir`` at a time (``outlock``); the inputs are pinned (``inputs``)."""
+    One run per ``out_dir`` at a time (``outlock``); the inputs are pinned (``inputs``).
+
+    Trust (docs/protocol.md#8-protocol-lock and the sections after it): the predictions must
+    follow ``base_config``'s Ns, Δ, Np and spacing unless ``protocol_from_preds``; listed
+    observations without a prediction are an error unless ``missing`` is "fail" or "skip";
+    with ``strict`` a plausibility check above its threshold is an error; an ``out_dir``
+    holding another run (or the dataset) is refused unless ``overwrite``."""
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise RunError(f"--out {out} is a file, not a folder")
+    if not overwrite:
+        refuse_dataset_folder(out, data_path)  # before the lock writes into it
     tag = None if shard[1] == 1 else shard_tag(*shard)
     with OutLock(out, tag, command):
         return _score(preds_path, data_path, out, engine=engine, base_config=base_config,
                       data_format=data_format, data_options=data_options, command=command,
                       progress=progress, backend=backend, workers=workers,
                       ray_address=ray_address, shard=shard, part_obs=part_obs,
-                      observations=observations)
+                      observations=observations, protocol_from_preds=protocol_from_preds,
+                      missing=missing, strict=strict, overwrite=overwrite)
 
 
 def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format,
            data_options, command, progress, backend, workers, ray_address, shard, part_obs,
-           observations) -> RunResult:
-    # never leave an older run's results beside this run's parts (a shard run too: a
-    # summary in OUT must not look current once OUT holds other parts)
-    clear_outputs(out)
+           observations, protocol_from_preds, missing, strict, overwrite) -> RunResult:
     timings: dict[str, float] = {}
     t = time.perf_counter()
+    missing_mode = cov.check_policy(missing)
     preds = read_predictions(preds_path)
-    config = config_for(preds, base_config)
+    config = resolve_protocol(preds, base_config, from_preds=protocol_from_preds)
     data = open_dataset(data_path, data_format, data_options)
     check_rows = getattr(data, "check_rows", None)
     if check_rows is not None:  # rows out of order or orphan rows: an error, never a skip
@@ -309,6 +322,8 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     inputs.check_snapshot(pins, "while it was being hashed")
     preds_sha = file_sha256(preds_path)
     preds.check_unchanged()
+    if observations is None:
+        observations = cov.implied_observations(data_path)
     obs = None if observations is None else read_observations(observations, data.clip_ids,
                                                               fingerprint)
     timings["load_predictions_s"] = time.perf_counter() - t
@@ -335,6 +350,7 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
             raise RunError(f"predictions file {preds.file} covers none of the {obs.n} "
                            f"observation(s) listed in {obs.file}")
         rows = kept
+        cov.check_missing(missing, obs.n, obs.file, preds.file, policy=missing_mode)
     n_shards = shard[1]
     empty = np.zeros(0, np.int64)
     clip_obs = [(c, len(rows.get(c, empty)) + len(missing.get(c, empty)))
@@ -345,6 +361,12 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     run_key = {"toolkit_version": __version__, "protocol_hash": config.hash(),
                "engine": engine, "preds_sha256": preds_sha, "data_fingerprint": fingerprint,
                "observations_sha256": None if obs is None else obs.sha256}
+    if obs is not None:
+        run_key["missing"] = missing_mode  # skip and fail write different rows
+    check_out_dir(out, run_key, data_path, overwrite)
+    # never leave an older run's results beside this run's parts (a shard run too: a
+    # summary in OUT must not look current once OUT holds other parts)
+    clear_outputs(out)
     pdir = out / "parts" / run_key_id(run_key)
     specs = plan_parts(clip_obs, max(1, int(part_obs)), pdir, shard_tag(*shard))
     done = [p for p in specs if part_is_done(p, run_key)]
@@ -366,7 +388,8 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
                 path_xy, speed_xy = preds.waypoints(idx)  # read back one row group at a time
                 work.append(ClipWork(cid, preds.t0_us[idx], path_xy, speed_xy,
                                      missing.get(cid, empty)))
-            yield PartTask(p, work, preds.model, run_key, fail_clip)
+            yield PartTask(p, work, preds.model, run_key, fail_clip,
+                           "skip" if missing_mode == "error" else missing_mode)
 
     errors: list[dict] = []
     score_cpu = 0.0
@@ -425,6 +448,10 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     summary = finalize(Collected(run_key, 1, [info], specs), out, command=command,
                        timings=timings)
     summary["timings_s"]["assemble_s"] = round(time.perf_counter() - t, 6)
+    _rate_of_this_invocation(summary, total - sum(p.n_obs for p in done))
+    if strict and plausibility.strict_failure(summary.get("plausibility")):
+        clear_outputs(out)  # no summary: the parts are kept, a rerun without --strict reuses them
+        raise RunError(plausibility.strict_failure(summary.get("plausibility")))
     write_summary(out, summary)
     return RunResult(out, summary, manifest, stats)
 
@@ -434,6 +461,17 @@ def _reader_notes(data) -> dict:
     the summary's ``inputs.data.reader``; empty for sources that assume nothing."""
     describe = getattr(data, "describe", None)
     return {"reader": describe()} if describe is not None else {}
+
+
+
+
+def _rate_of_this_invocation(summary: dict, n_now: int) -> None:
+    """``observations_per_s`` over the observations this invocation scored (a resume reuses
+    parts; dividing every observation by the short rerun would overstate the rate)."""
+    tm = summary.get("timings_s") or {}
+    wall = tm.get("score_s")
+    tm["observations_scored_now"] = int(n_now)
+    tm["observations_per_s"] = round(n_now / wall, 6) if wall and n_now else None
 
 
 OUTPUT_FILES = ("summary.json", "scores.parquet", "failures.parquet")
@@ -460,7 +498,7 @@ def clear_outputs(out: Path) -> None:
 
 _SUMMARY_COLUMNS = ("clip_id", SELF_DETECTIONS_COLUMN, "skip_reason", *METRIC_COLUMNS,
                     "nc_reason", "ttc_reason", "ep_reason", "comfort_reason", "pdms_reason",
-                    "speed_de_reason", "path_de_reason")
+                    "speed_de_reason", "path_de_reason", "nc_fault_kind")
 
 
 def finalize(run: Collected, out: Path, *, command: list[str] | None,
@@ -483,6 +521,8 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         raise RunError(f"zero observations could be scored: all {table.num_rows} were "
                        f"skipped ({why})")
     summary = summarize(table, config)
+    n_failed_missing = int(pc.sum(pc.equal(table.column("nc_fault_kind"),
+                                           cov.FAILED_REASON).cast(pa.int64())).as_py() or 0)
     del table, cols
     n_missing = skips.get(MISSING_REASON, 0)
     obs = first.get("observations")
@@ -501,6 +541,11 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "model": first["model"],
         "self_detection_tracks": removed_by_clip(read_part_meta(p.scores_path)
                                                  for p in run.parts),
+        "coverage": cov.coverage_block(None if obs is None else obs.get("n_listed"),
+                                       n_missing + n_failed_missing,
+                                       run.run_key.get("missing")),
+        "plausibility": plausibility.merge_counts(
+            [(read_part_meta(p.scores_path) or {}).get("plausibility") for p in run.parts]),
     })
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"navsim_lite.version": __version__.encode(),

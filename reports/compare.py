@@ -28,6 +28,7 @@ import numpy as np
 from data_adapters.errors import InputError
 
 from .loading import SCORES_FILE, Run, metric
+from .mixed import mixed_reasons
 from .tables import NA, latex_escape
 
 FLIP_METRICS = ("nc", "ttc", "comfort")
@@ -83,6 +84,7 @@ class CompareResult:
     seed: int
     confidence: float
     comparisons: list[Comparison] = field(default_factory=list)
+    mixed: list[str] = field(default_factory=list)  # what makes the runs not comparable
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -100,7 +102,8 @@ def match_observations(runs: list[Run]) -> tuple[list[np.ndarray], np.ndarray]:
         m = {}
         for i, k in enumerate(keys):
             if k in m:
-                raise InputError(f"duplicate observation {k[0]} @ {k[1]}",
+                raise InputError(f"duplicate observation {k[0]} @ t0 = {int(k[1]) / 1e6:.2f} s "
+                                 f"(t0_us={k[1]})",
                                  file=str(r.path / SCORES_FILE), row=i)
             m[k] = i
         maps.append(m)
@@ -189,7 +192,8 @@ def compare_runs(runs: list[Run], metrics=COMPARE_METRICS, resamples: int = 2000
         runs=[r.name for r in runs], n_matched=int(len(clips)), n_clips=int(len(uniq)),
         rows={r.name: len(r) for r in runs},
         dropped={r.name: len(r) - len(clips) for r in runs},
-        resamples=resamples, seed=seed, confidence=confidence)
+        resamples=resamples, seed=seed, confidence=confidence,
+        mixed=mixed_reasons(runs, inputs=True))
     base = runs[0]
     base_vals = [base.values(m.key)[idx[0]] for m in ms]
     for r, ri in zip(runs[1:], idx[1:]):
@@ -240,7 +244,7 @@ def flip_lines(comp: Comparison) -> list[str]:
                 f"of {f['n']} observations valid in both")
         if f["new_examples"]:
             line += "; first new failures: " + ", ".join(
-                f"{c} @ {t}" for c, t in f["new_examples"][:3])
+                f"{c} @ {int(t) / 1e6:.2f} s" for c, t in f["new_examples"][:3])
         lines.append(line)
     return lines
 
@@ -350,13 +354,20 @@ def render_compare_latex(res: CompareResult) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _mixed_prefix(res: CompareResult, fmt: str) -> str:
+    if not res.mixed:
+        return ""
+    text = "MIXED RUNS, not comparable: " + "; ".join(res.mixed)
+    return {"md": f"> **{text}**\n\n", "latex": f"% {text}\n"}.get(fmt, f"{text}\n\n")
+
+
 def render_compare(res: CompareResult, fmt: str) -> str:
     if fmt == "text":
-        return render_compare_text(res)
+        return _mixed_prefix(res, fmt) + render_compare_text(res)
     if fmt == "md":
-        return render_compare_markdown(res)
+        return _mixed_prefix(res, fmt) + render_compare_markdown(res)
     if fmt == "latex":
-        return render_compare_latex(res)
+        return _mixed_prefix(res, fmt) + render_compare_latex(res)
     if fmt == "json":
         return json.dumps(res.to_dict(), indent=1) + "\n"
     raise ValueError(f"unknown format '{fmt}'")
