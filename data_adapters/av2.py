@@ -8,7 +8,8 @@ Layout (any of the three levels may be given as the root)::
                                    /calibration/ map/ sensors/   (not read)
 
 One log = one clip; clip id = log id (the folder name). Conversion to the canonical clip
-(SPEC B.1, A.4), documented in docs/adapters.md §3:
+(docs/adapters.md#0-the-canonical-dataset, docs/protocol.md#4-recorded-traffic), documented in
+docs/adapters.md#4-argoverse-2-data_adaptersav2:
 
 - clock: ``timestamp_ns`` floored to integer µs (the clip clock is the Unix-epoch µs clock of
   the log). Egomotion rows that fall in the same microsecond (the files hold ~200 Hz poses, some

@@ -13,7 +13,7 @@ Layout under the dataset root (a local copy of the Hugging Face repository)::
 and ``clip_files_in_zip`` columns; :mod:`data_adapters.pai_index`). Only clips with an
 egomotion chunk zip here are listed, so a partial local copy (some chunks) works.
 
-Conversion to the canonical clip (SPEC B.1, A.4):
+Conversion to the canonical clip (docs/adapters.md#0-the-canonical-dataset, docs/protocol.md#4-recorded-traffic):
 
 - clip clock: the integer-µs PAI clock as is (negative history included);
 - ego: the offline egomotion by default (8 columns ``timestamp, qx, qy, qz, qw, x, y, z``,

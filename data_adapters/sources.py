@@ -22,12 +22,16 @@ _ALIASES = {"pai": "physical-ai-av", "physical_ai_av": "physical-ai-av", "parque
             "argoverse2": "av2"}
 
 
+_MCAP_SUFFIXES = (".mcap", ".mcap.zstd", ".mcap.zst", ".mcap.lz4")
+
+
 def detect_format(path: str | os.PathLike) -> str:
-    """``canonical`` (a directory with clips.parquet or clips/), ``mcap`` (a .mcap file or a
-    directory holding .mcap files), ``physical-ai-av`` (a directory with clip_index.parquet)."""
+    """``canonical`` (a directory with clips.parquet or clips/), ``mcap`` (a .mcap file, also
+    whole-file compressed ``.mcap.zstd`` / ``.mcap.lz4``, a rosbag2 directory, or a directory
+    holding such files), ``physical-ai-av`` (a directory with clip_index.parquet)."""
     p = Path(path)
     if p.is_file():
-        if p.suffix == ".mcap":
+        if p.name.endswith(_MCAP_SUFFIXES):
             return "mcap"
         raise InputError("cannot tell the data format of this file (expected a .mcap file or "
                          "a dataset directory)", file=str(p))
@@ -41,8 +45,12 @@ def detect_format(path: str | os.PathLike) -> str:
 
     if looks_like_av2(p):
         return "av2"
-    if next(p.rglob("*.mcap"), None) is not None:
+    if any(f.name.endswith(_MCAP_SUFFIXES) for f in p.rglob("*.mcap*")):
         return "mcap"
+    if (p / "metadata.yaml").is_file() and next(p.glob("*.db3"), None) is not None:
+        raise InputError("a rosbag2 directory with sqlite3 storage: convert it to MCAP first "
+                         "(ros2 bag convert -i BAG -o out.yaml, with storage_id: mcap)",
+                         file=str(p))
     loose = next((f for pat in ("*.egomotion*.parquet", "*/*.egomotion*.parquet",
                                 "*.obstacle.offline.parquet", "*/*.obstacle.offline.parquet")
                   for f in p.glob(pat)), None)
@@ -83,7 +91,7 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto", **options: Any):
 
 
 # Reader options that are booleans (any reader); parsed strictly by :func:`parse_bool`.
-BOOL_OPTIONS = ("allow_truncated", "labels", "strict")
+BOOL_OPTIONS = ("allow_truncated", "labels", "strict", "skip_bad_files", "include_invalid")
 _TRUE = ("true", "1", "yes")
 _FALSE = ("false", "0", "no")
 

@@ -56,6 +56,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "projection)")
     p.add_argument("--max-ego-gap-s", type=float, default=0.5,
                    help="longest gap between ego samples inside a window (default 0.5)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --out file (refused by default)")
     p.set_defaults(func=run)
 
 
@@ -86,6 +88,10 @@ def _check_args(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     _check_args(args)
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise RunError(f"--out {out} exists; pass --overwrite to replace it (an observation "
+                       f"list that changes under a run changes what the run scores)")
     ds = open_source(args.data, args.data_format, args.option)
     settings = {"stride_us": _us(args.stride_s), "horizon_us": _us(args.horizon_s),
                 "history_us": _us(args.history_s), "labels": args.labels,
@@ -112,7 +118,6 @@ def run(args: argparse.Namespace) -> int:
     meta = {b"navsim_lite.observations": json.dumps(
         {**settings, "data_fingerprint": ds.fingerprint()}, sort_keys=True).encode()}
     schema = pa.schema([("clip_id", pa.string()), ("t0_us", pa.int64())], metadata=meta)
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")  # no half-written list on failure
     try:
