@@ -118,6 +118,11 @@ class Obstacles:
     vx: np.ndarray | None = None  # recorded world-frame velocity, m/s (NaN where null)
     vy: np.ndarray | None = None
     source: np.ndarray | None = None
+    # Sorted-rank integer codes of ``track_id`` / ``label_class`` as the canonical reader
+    # computed them while the strings were still dictionary-encoded Arrow (see
+    # :func:`string_codes`); each is kept with the array it encodes and used only while that
+    # very array is still the attribute (a reassigned ``track_id`` falls back to encoding).
+    _codes: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.t_us.shape[0])
@@ -556,9 +561,9 @@ class CanonicalDataset:
             if bad.size:
                 raise InputError(f"box {key} must be positive, got {cols[key][bad[0]]}",
                                  file=path, row=_row(row0, bad[0]), field=key)
-        track = _str_col(tbl, "track_id", path, row0)
-        cls = _str_col(tbl, "label_class", path, row0)
-        codes = track_codes(track)
+        track, track_enc = _str_codes(tbl, "track_id", path, row0)
+        cls, cls_enc = _str_codes(tbl, "label_class", path, row0)
+        codes = track_enc[1]
         order = np.lexsort((cols["t_us"], codes))
         ts, tr = cols["t_us"][order], track[order]
         same = codes[order][1:] == codes[order][:-1]
@@ -573,10 +578,13 @@ class CanonicalDataset:
                              row=_row(row0, bad[0] + 1), field="t_us")
         src = _str_col(tbl, "source", path, row0, nullable=True) \
             if "source" in self.optional["obstacles"] else None
-        return Obstacles(t_us=cols["t_us"], track_id=track, label_class=cls, x=cols["x"],
-                         y=cols["y"], yaw=cols["yaw"], length=cols["length"],
-                         width=cols["width"], z=cols.get("z"), height=cols.get("height"),
-                         vx=cols.get("vx"), vy=cols.get("vy"), source=src)
+        obs = Obstacles(t_us=cols["t_us"], track_id=track, label_class=cls, x=cols["x"],
+                        y=cols["y"], yaw=cols["yaw"], length=cols["length"],
+                        width=cols["width"], z=cols.get("z"), height=cols.get("height"),
+                        vx=cols.get("vx"), vy=cols.get("vy"), source=src)
+        obs._codes["track_id"] = (track, track_enc)
+        obs._codes["label_class"] = (cls, cls_enc)
+        return obs
 
 
 VEHICLE_FIELDS = ("length", "width", "wheelbase", "rear_axle_to_bbox_center")
@@ -616,6 +624,31 @@ def track_codes(track_id: np.ndarray) -> np.ndarray:
     return rank[enc.indices.to_numpy(zero_copy_only=False)]
 
 
+def string_codes(obstacles: Obstacles, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted distinct values, int64 code of each row in them) of ``obstacles.track_id`` or
+    ``.label_class``: the codes sort like the strings (``track_codes``). Taken from what the
+    canonical reader kept when it is still for the same array, else computed."""
+    values = getattr(obstacles, name)
+    kept = obstacles._codes.get(name)
+    if kept is not None and kept[0] is values and len(kept[1][1]) == len(values):
+        return kept[1]
+    return _sorted_codes(values)
+
+
+def _sorted_codes(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted distinct strings, code of each value in them), by one dictionary encoding."""
+    enc = pa.array(values, type=pa.string()).dictionary_encode()
+    return _ranked(enc)
+
+
+def _ranked(enc: pa.DictionaryArray) -> tuple[np.ndarray, np.ndarray]:
+    names = np.array(enc.dictionary.to_pylist(), dtype=object)
+    order = np.argsort(names.astype(str), kind="stable")
+    rank = np.empty(len(names), dtype=np.int64)
+    rank[order] = np.arange(len(names))
+    return names[order], rank[enc.indices.to_numpy(zero_copy_only=False)]
+
+
 def _row(row0: int, i: int) -> int | None:
     return None if row0 < 0 else int(row0 + i)
 
@@ -650,6 +683,23 @@ def _str_col(tbl: pa.Table, col: str, path: str, row0: int, nullable: bool = Fal
 
 # --------------------------------------------------------------------------------------------
 # Writing
+
+
+def _str_codes(tbl: pa.Table, col: str, path: str, row0: int
+               ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """A required string column as an object array plus its sorted codes (``string_codes``),
+    built from one dictionary encoding: each distinct string becomes one Python object, shared
+    by its rows (no Python object per row)."""
+    arr = tbl.column(col)
+    if arr.null_count:
+        i = pc.index(pc.is_null(arr), True).as_py()
+        raise InputError("null value in a required column", file=path, row=_row(row0, i),
+                         field=col)
+    if pa.types.is_dictionary(arr.type):
+        arr = arr.cast(pa.string())
+    arr = arr.combine_chunks() if arr.num_chunks != 1 else arr.chunk(0)
+    names, codes = _ranked(arr.dictionary_encode())
+    return names[codes], (names, codes)
 
 
 def _schema(name: str, optional: list[str], extra: list[tuple[str, pa.DataType]] = ()):

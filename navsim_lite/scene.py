@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from data_adapters.canonical import Clip, EgoPoses, VehicleGeometry, track_codes
+from data_adapters.canonical import Clip, EgoPoses, VehicleGeometry, string_codes
 from metrics.config import DEFAULT, ProtocolConfig
 from metrics.geometry import lerp_angle, to_frame
 from metrics.types import Boxes
@@ -133,7 +133,7 @@ def clip_tracks(clip: Clip) -> list[Track]:
     tracks: list[Track] = []
     if len(o) == 0:
         return tracks
-    codes = track_codes(o.track_id)
+    codes = string_codes(o, "track_id")[1]
     order = np.lexsort((o.t_us, codes))  # by track, then time
     sorted_codes = codes[order]
     starts = np.flatnonzero(np.concatenate([[True], sorted_codes[1:] != sorted_codes[:-1]]))

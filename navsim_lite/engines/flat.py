@@ -6,9 +6,8 @@ vehicle, label coverage and track gap limit (``scene.track_gap_limit_us``)."""
 from __future__ import annotations
 
 import numpy as np
-import pyarrow as pa
 
-from data_adapters.canonical import Clip, track_codes
+from data_adapters.canonical import Clip, string_codes
 from metrics.config import ProtocolConfig
 
 from ..scene import sample_speeds, vehicle_skip_reason
@@ -154,17 +153,17 @@ def _clip_tracks(clip: Clip) -> dict:
                 "start": np.zeros(0, _I64),
                 "track_id": np.zeros(0, object), "label_class": np.zeros(0, object),
                 "intervals": np.zeros(0, _I64)}
-    codes = track_codes(o.track_id)  # the order scene.clip_tracks uses
+    tnames, codes = string_codes(o, "track_id")  # the order scene.clip_tracks uses
     order = np.lexsort((o.t_us, codes))
     sc = codes[order]
     first = np.concatenate([[True], sc[1:] != sc[:-1]])
     starts = np.flatnonzero(first).astype(_I64)
     cnt = np.diff(np.append(starts, n)).astype(_I64)
-    lc = np.asarray(o.label_class, dtype=object)[order]
+    classes, cls_code = string_codes(o, "label_class")
+    lc = cls_code[order]
     if n < 2 or bool(np.all((lc[1:] == lc[:-1]) | first[1:])):  # one class per track
-        label = lc[starts]
+        label = classes[lc[starts]]
     else:
-        classes, cls_code = _sorted_codes(o.label_class)
         trk = np.repeat(np.arange(len(starts), dtype=_I64), cnt)  # track of each sorted row
         pair = trk * len(classes) + cls_code[order]
         up, counts = np.unique(pair, return_counts=True)
@@ -176,19 +175,9 @@ def _clip_tracks(clip: Clip) -> dict:
     d = np.diff(T)
     intervals = d[~first[1:]]
     return {"order": order, "cnt": cnt, "start": starts,
-            "track_id": np.array([str(t) for t in o.track_id[order[starts]]], dtype=object),
+            "track_id": np.array([str(t) for t in tnames[sc[starts]]], dtype=object),
             "label_class": np.array([str(c) for c in label], dtype=object),
             "intervals": intervals}
-
-
-def _sorted_codes(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(sorted distinct strings, code of each value in them), by one dictionary encoding."""
-    enc = pa.array(values, type=pa.string()).dictionary_encode()
-    names = np.array(enc.dictionary.to_pylist(), dtype=object)
-    order = np.argsort(names.astype(str), kind="stable")
-    rank = np.empty(len(names), dtype=_I64)
-    rank[order] = np.arange(len(names))
-    return names[order], rank[enc.indices.to_numpy(zero_copy_only=False)]
 
 
 def _arclength(x: np.ndarray, y: np.ndarray) -> np.ndarray:
