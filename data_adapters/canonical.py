@@ -671,6 +671,8 @@ def _np(tbl: pa.Table, col: str, path: str, row0: int, required: bool) -> np.nda
 
 
 def _str_col(tbl: pa.Table, col: str, path: str, row0: int, nullable: bool = False) -> np.ndarray:
+    """A string column as an object array (None where null, when ``nullable``), from one
+    dictionary encoding: one Python object per distinct string, not per row."""
     arr = tbl.column(col)
     if pa.types.is_dictionary(arr.type):
         arr = arr.cast(pa.string())
@@ -678,11 +680,11 @@ def _str_col(tbl: pa.Table, col: str, path: str, row0: int, nullable: bool = Fal
         i = pc.index(pc.is_null(arr), True).as_py()
         raise InputError("null value in a required column", file=path, row=_row(row0, i),
                          field=col)
-    return np.array(arr.to_pylist(), dtype=object)
-
-
-# --------------------------------------------------------------------------------------------
-# Writing
+    arr = arr.combine_chunks() if arr.num_chunks != 1 else arr.chunk(0)
+    enc = arr.dictionary_encode()
+    names = np.array(enc.dictionary.to_pylist() + [None], dtype=object)
+    idx = enc.indices.fill_null(len(names) - 1) if enc.null_count else enc.indices
+    return names[idx.to_numpy(zero_copy_only=False)]
 
 
 def _str_codes(tbl: pa.Table, col: str, path: str, row0: int

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from .errors import RunError
@@ -131,6 +132,59 @@ def plan_parts(clip_obs: list[tuple[str, int]], part_obs: int, directory: Path,
     return parts
 
 
+# Part tables this process wrote, so that a coordinator that scored its parts itself (serial
+# backend) assembles them without reading them back. An entry holds the table as written and
+# the file's (size, mtime_ns, inode, device) right after the rename; it is used only while
+# the file still has exactly those (a rewritten, replaced or edited file is read from disk),
+# and dropped once assembled. Bounded: beyond KEEP_PART_BYTES in all, parts are not kept.
+KEEP_PART_BYTES = 256 << 20
+_KEPT: dict[str, tuple[tuple[int, int, int, int], pa.Table]] = {}
+
+
+def _stat_key(path: Path) -> tuple[int, int, int, int]:
+    st = os.stat(path)
+    return st.st_size, st.st_mtime_ns, st.st_ino, st.st_dev
+
+
+def _keep(path: Path, table: pa.Table) -> None:
+    _KEPT.pop(str(path), None)
+    if sum(t.nbytes for _, t in _KEPT.values()) + table.nbytes <= KEEP_PART_BYTES:
+        _KEPT[str(path)] = (_stat_key(path), table)
+
+
+def _kept(path: Path) -> pa.Table | None:
+    entry = _KEPT.get(str(path))
+    if entry is None:
+        return None
+    try:
+        if _stat_key(path) == entry[0]:
+            return entry[1]
+    except OSError:
+        pass
+    _KEPT.pop(str(path), None)
+    return None
+
+
+def read_part_table(path: Path, columns: list[str] | None = None) -> pa.Table:
+    """A part file's table (``columns`` only, when given): the copy this process kept when it
+    wrote the file and the file is unchanged since, else read from disk."""
+    t = _kept(path)
+    if t is None:
+        return pq.read_table(str(path), columns=columns)
+    return t.select(columns) if columns is not None else t
+
+
+def part_meta(path: Path) -> dict | None:
+    """:func:`read_part_meta`, from the kept table where there is one."""
+    t = _kept(path)
+    if t is None:
+        return read_part_meta(path)
+    try:
+        return json.loads((t.schema.metadata or {})[PART_META])
+    except (KeyError, ValueError):
+        return None
+
+
 def _atomic_parquet(table: pa.Table, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
@@ -141,6 +195,7 @@ def _atomic_parquet(table: pa.Table, path: Path) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    _keep(path, table)
 
 
 def write_part(spec: PartSpec, scores: pa.Table, failures: pa.Table, run_key: dict,
@@ -396,7 +451,27 @@ class _FixedRowGroupWriter:
 def iter_part_tables(parts: list[PartSpec], which: str) -> Iterator[pa.Table]:
     for p in parts:
         path = p.scores_path if which == "scores" else p.failures_path
-        yield pq.read_table(str(path))
+        yield read_part_table(path)
+        _KEPT.pop(str(path), None)  # assembled: not needed again
+
+
+def _in_key_order(t: pa.Table, last: tuple[str, int] | None) -> bool:
+    """Whether the rows' (clip_id, t0_us) strictly increase, from ``last`` (the previous
+    part's last key) on: vectorised, no Python object per row."""
+    n = t.num_rows
+    if n == 0:
+        return True
+    c = t.column("clip_id").combine_chunks()
+    t0 = t.column("t0_us").combine_chunks()
+    if c.null_count or t0.null_count:
+        return False
+    if last is not None and (c[0].as_py(), t0[0].as_py()) <= last:
+        return False
+    if n == 1:
+        return True
+    c0, c1, a0, a1 = c.slice(0, n - 1), c.slice(1), t0.slice(0, n - 1), t0.slice(1)
+    ok = pc.or_(pc.greater(c1, c0), pc.and_(pc.equal(c1, c0), pc.greater(a1, a0)))
+    return bool(pc.all(ok).as_py())
 
 
 def assemble(parts: list[PartSpec], out_dir: Path, file_meta: dict[bytes, bytes]) -> int:
@@ -418,13 +493,10 @@ def assemble(parts: list[PartSpec], out_dir: Path, file_meta: dict[bytes, bytes]
                     if t.num_rows != p.n_obs:
                         raise RunError(f"{p.scores_path}: holds {t.num_rows} rows, expected "
                                        f"{p.n_obs}")
-                    keys = list(zip(t.column("clip_id").to_pylist(),
-                                    t.column("t0_us").to_pylist()))
-                    if last is not None and keys and keys[0] <= last:
+                    if not _in_key_order(t, last):
                         raise RunError(f"{p.scores_path}: rows out of (clip_id, t0_us) order")
-                    if any(b <= a for a, b in zip(keys, keys[1:])):
-                        raise RunError(f"{p.scores_path}: rows out of (clip_id, t0_us) order")
-                    last = keys[-1] if keys else last
+                    if t.num_rows:
+                        last = (t.column("clip_id")[-1].as_py(), t.column("t0_us")[-1].as_py())
                     n_rows += t.num_rows
                 w.write(t.select(schema.names).cast(schema))
             w.close()

@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from data_adapters.errors import InputError
 from data_adapters.predictions import Predictions, read_predictions
@@ -42,8 +41,9 @@ from .parts import (
     assign_shards,
     file_sha256,
     part_is_done,
+    part_meta,
     plan_parts,
-    read_part_meta,
+    read_part_table,
     run_key_id,
     shard_tag,
     write_json_atomic,
@@ -510,8 +510,7 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
     config = config_from_dict(first["protocol"])
     if config.hash() != run.run_key["protocol_hash"]:
         raise RunError("protocol settings in the manifest do not match its protocol hash")
-    cols = [pq.read_table(str(p.scores_path), columns=list(_SUMMARY_COLUMNS))
-            for p in run.parts]
+    cols = [read_part_table(p.scores_path, columns=list(_SUMMARY_COLUMNS)) for p in run.parts]
     if not cols or sum(c.num_rows for c in cols) == 0:
         raise RunError("zero observations were scored")
     table = pa.concat_tables(cols)
@@ -540,13 +539,12 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "n_missing": n_missing,
         "command": command,
         "model": first["model"],
-        "self_detection_tracks": removed_by_clip(read_part_meta(p.scores_path)
-                                                 for p in run.parts),
+        "self_detection_tracks": removed_by_clip(part_meta(p.scores_path) for p in run.parts),
         "coverage": cov.coverage_block(None if obs is None else obs.get("n_listed"),
                                        n_missing + n_failed_missing,
                                        run.run_key.get("missing")),
         "plausibility": plausibility.merge_counts(
-            [(read_part_meta(p.scores_path) or {}).get("plausibility") for p in run.parts]),
+            [(part_meta(p.scores_path) or {}).get("plausibility") for p in run.parts]),
     })
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"navsim_lite.version": __version__.encode(),
