@@ -120,6 +120,17 @@ class Backend:
         return {"backend": self.name, "workers": self.workers}
 
 
+def forkserver_preload(init_args: tuple) -> list[str]:
+    """Modules the fork server imports before it forks any worker: the pipeline, and for a
+    fast-engine run (``init_args[0]``, the engine name) :mod:`navsim_lite.engines.preload`,
+    which loads the compiled kernels once so that no worker loads them itself (docs/runs.md).
+    Only the first pool of a process starts the fork server, so only its list counts."""
+    mods = ["navsim_lite.pipeline"]
+    if init_args and init_args[0] == "fast":
+        mods.append("navsim_lite.engines.preload")
+    return mods
+
+
 class SerialBackend(Backend):
     """In this process, one task after the other: deterministic, for debugging and tiny runs."""
 
@@ -154,7 +165,7 @@ class ProcessBackend(Backend):
         ctx = mp.get_context(self.method)
         coordinator = (os.getpid(), _proc_start(os.getpid()) or None)
         if self.method == "forkserver":
-            ctx.set_forkserver_preload(["navsim_lite.pipeline"])
+            ctx.set_forkserver_preload(forkserver_preload(init_args))
         kw = {}
         if self.max_tasks_per_child and sys.version_info >= (3, 11):
             kw["max_tasks_per_child"] = self.max_tasks_per_child

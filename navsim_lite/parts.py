@@ -138,7 +138,7 @@ def plan_parts(clip_obs: list[tuple[str, int]], part_obs: int, directory: Path,
 # the file still has exactly those (a rewritten, replaced or edited file is read from disk),
 # and dropped once assembled. Bounded: beyond KEEP_PART_BYTES in all, parts are not kept.
 KEEP_PART_BYTES = 256 << 20
-_KEPT: dict[str, tuple[tuple[int, int, int, int], pa.Table]] = {}
+_KEPT: dict[str, tuple[tuple[int, int, int, int], pa.Table, int]] = {}
 
 
 def _stat_key(path: Path) -> tuple[int, int, int, int]:
@@ -148,8 +148,9 @@ def _stat_key(path: Path) -> tuple[int, int, int, int]:
 
 def _keep(path: Path, table: pa.Table) -> None:
     _KEPT.pop(str(path), None)
-    if sum(t.nbytes for _, t in _KEPT.values()) + table.nbytes <= KEEP_PART_BYTES:
-        _KEPT[str(path)] = (_stat_key(path), table)
+    size = table.get_total_buffer_size()  # cheap (``nbytes`` walks every slice)
+    if sum(e[2] for e in _KEPT.values()) + size <= KEEP_PART_BYTES:
+        _KEPT[str(path)] = (_stat_key(path), table, size)
 
 
 def _kept(path: Path) -> pa.Table | None:
