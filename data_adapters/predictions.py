@@ -220,11 +220,20 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
         if col.null_count:
             raise InputError("null key", file=f, row=pc.index(pc.is_null(col), True).as_py(),
                              field=name)
-    clip_id = np.array(cid_col.to_pylist(), dtype=object)
+    # one dictionary encoding: a Python string per distinct clip, integer codes that sort
+    # like the ids for the duplicate check (no Python object per row)
+    cid_arr = cid_col.combine_chunks() if cid_col.num_chunks != 1 else cid_col.chunk(0)
+    enc = cid_arr.dictionary_encode()
+    distinct = np.array(enc.dictionary.to_pylist(), dtype=object)
+    rank = np.empty(len(distinct), dtype=np.int64)
+    rank[np.argsort(distinct.astype(str), kind="stable")] = np.arange(len(distinct))
+    idx = enc.indices.to_numpy(zero_copy_only=False)
+    clip_id = distinct[idx]
+    codes = rank[idx]
     t0 = t_col.to_numpy().astype(np.int64)
 
-    order = np.lexsort((t0, clip_id.astype(str)))
-    dup = np.flatnonzero((clip_id[order][1:] == clip_id[order][:-1])
+    order = np.lexsort((t0, codes))
+    dup = np.flatnonzero((codes[order][1:] == codes[order][:-1])
                          & (t0[order][1:] == t0[order][:-1]))
     if dup.size:
         a, b = sorted((int(order[dup[0]]), int(order[dup[0] + 1])))
@@ -234,12 +243,16 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
     # Waypoints: validated one row group at a time, then dropped (read again on demand).
     groups = np.cumsum([0] + [pf.metadata.row_group(i).num_rows
                               for i in range(pf.num_row_groups)])[:-1]
+    # The first two groups stay as the waypoint cache (``_group``): the scorer reads them
+    # first, and a file of one or two row groups is then never read twice.
     lengths: dict[str, int] = {}
+    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for g in range(pf.num_row_groups):
         tbl = pf.read_row_group(g, columns=list(_LISTS))
+        a = {}
         for name in _LISTS:
             try:
-                arr = _fixed_list(tbl.column(name), name, f)
+                arr = a[name] = _fixed_list(tbl.column(name), name, f)
             except InputError as exc:  # re-anchor the row to the whole file
                 row = None if exc.row is None else int(exc.row + groups[g])
                 raise InputError(exc.detail, file=f, row=row, field=name) from None
@@ -247,6 +260,10 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
             if lengths.setdefault(name, k) != k:
                 raise InputError(f"list has length {k}, row 0 has {lengths[name]}", file=f,
                                  row=int(groups[g]), field=name)
+        if g < 2 and a["path_x"].shape == a["path_y"].shape \
+                and a["speed_x"].shape == a["speed_y"].shape:
+            cache[g] = (np.stack([a["path_x"], a["path_y"]], -1),
+                        np.stack([a["speed_x"], a["speed_y"]], -1))
     np_, ns = lengths["path_x"], lengths["speed_x"]
     for a, b in (("path_x", "path_y"), ("speed_x", "speed_y")):
         if lengths[a] != lengths[b]:
@@ -272,7 +289,8 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
         raise InputError("path waypoint lists are empty (Np = 0)", file=f, row=0,
                          field="path_x")
     model = _model(table, f) if "model" in names else None
-    return Predictions(clip_id, t0, np_, ns, model, dt, spacing, f, _groups=groups)
+    return Predictions(clip_id, t0, np_, ns, model, dt, spacing, f, _groups=groups,
+                       _cache=cache)
 
 
 def _model(table: pa.Table, f: str) -> str | None:
