@@ -564,18 +564,8 @@ class CanonicalDataset:
         track, track_enc = _str_codes(tbl, "track_id", path, row0)
         cls, cls_enc = _str_codes(tbl, "label_class", path, row0)
         codes = track_enc[1]
-        order = np.lexsort((cols["t_us"], codes))
-        ts, tr = cols["t_us"][order], track[order]
-        same = codes[order][1:] == codes[order][:-1]
-        bad = np.flatnonzero(same & (np.diff(ts) <= 0))
-        if bad.size:
-            raise InputError(
-                f"time stamps of track '{tr[bad[0] + 1]}' are not strictly increasing",
-                file=path, row=_row(row0, order[bad[0] + 1]), field="t_us")
-        bad = np.flatnonzero(np.diff(cols["t_us"]) < 0)
-        if bad.size:
-            raise InputError("rows are not sorted by t_us within the clip", file=path,
-                             row=_row(row0, bad[0] + 1), field="t_us")
+        if not _tracks_ok_fast(cols["t_us"], codes):  # find the first bad row
+            _check_track_times(cols["t_us"], codes, track, path, row0)
         src = _str_col(tbl, "source", path, row0, nullable=True) \
             if "source" in self.optional["obstacles"] else None
         obs = Obstacles(t_us=cols["t_us"], track_id=track, label_class=cls, x=cols["x"],
@@ -585,6 +575,43 @@ class CanonicalDataset:
         obs._codes["track_id"] = (track, track_enc)
         obs._codes["label_class"] = (cls, cls_enc)
         return obs
+
+
+def _tracks_ok_fast(t: np.ndarray, codes: np.ndarray) -> bool:
+    """True when the rows are sorted by t_us and no track has two rows at one time stamp,
+    which together mean every track's time stamps strictly increase: one sort of an int64
+    key (time offset × tracks + track code) instead of a two-key lexsort. False means "look
+    closer" (:func:`_check_track_times` finds and reports the first bad row)."""
+    n = len(t)
+    if n < 2:
+        return True
+    if np.any(t[1:] < t[:-1]):
+        return False
+    k = int(codes.max()) + 1
+    span = int(t[-1]) - int(t[0])
+    if span >= (1 << 62) // k:  # the key would overflow int64
+        return False
+    key = (t - t[0]) * k + codes
+    key.sort(kind="stable")
+    return not bool(np.any(key[1:] == key[:-1]))
+
+
+def _check_track_times(t: np.ndarray, codes: np.ndarray, track: np.ndarray, path: str,
+                       row0: int) -> None:
+    """Raise :class:`InputError` at the first row whose track's time stamps do not strictly
+    increase (rows in (track, time) order), else at the first row out of t_us order."""
+    order = np.lexsort((t, codes))
+    ts, tr = t[order], track[order]
+    same = codes[order][1:] == codes[order][:-1]
+    bad = np.flatnonzero(same & (np.diff(ts) <= 0))
+    if bad.size:
+        raise InputError(
+            f"time stamps of track '{tr[bad[0] + 1]}' are not strictly increasing",
+            file=path, row=_row(row0, order[bad[0] + 1]), field="t_us")
+    bad = np.flatnonzero(np.diff(t) < 0)
+    if bad.size:
+        raise InputError("rows are not sorted by t_us within the clip", file=path,
+                         row=_row(row0, bad[0] + 1), field="t_us")
 
 
 VEHICLE_FIELDS = ("length", "width", "wheelbase", "rear_axle_to_bbox_center")
