@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import weakref
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -118,11 +119,6 @@ class Obstacles:
     vx: np.ndarray | None = None  # recorded world-frame velocity, m/s (NaN where null)
     vy: np.ndarray | None = None
     source: np.ndarray | None = None
-    # Sorted-rank integer codes of ``track_id`` / ``label_class`` as the canonical reader
-    # computed them while the strings were still dictionary-encoded Arrow (see
-    # :func:`string_codes`); each is kept with the array it encodes and used only while that
-    # very array is still the attribute (a reassigned ``track_id`` falls back to encoding).
-    _codes: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.t_us.shape[0])
@@ -572,8 +568,8 @@ class CanonicalDataset:
                         y=cols["y"], yaw=cols["yaw"], length=cols["length"],
                         width=cols["width"], z=cols.get("z"), height=cols.get("height"),
                         vx=cols.get("vx"), vy=cols.get("vy"), source=src)
-        obs._codes["track_id"] = (track, track_enc)
-        obs._codes["label_class"] = (cls, cls_enc)
+        _keep_codes(track, track_enc)
+        _keep_codes(cls, cls_enc)
         return obs
 
 
@@ -651,13 +647,26 @@ def track_codes(track_id: np.ndarray) -> np.ndarray:
     return rank[enc.indices.to_numpy(zero_copy_only=False)]
 
 
+# Sorted codes of the string arrays the canonical reader built (``track_id``, ``label_class``),
+# computed while the strings were still dictionary-encoded Arrow: keyed by the array's id,
+# checked to be that very array (a weak reference) and dropped when the array goes. Kept
+# outside ``Obstacles`` so that its fields stay exactly the public ones.
+_KEPT_CODES: dict[int, tuple[weakref.ref, tuple[np.ndarray, np.ndarray]]] = {}
+
+
+def _keep_codes(values: np.ndarray, enc: tuple[np.ndarray, np.ndarray]) -> None:
+    key = id(values)
+    _KEPT_CODES[key] = (weakref.ref(values), enc)
+    weakref.finalize(values, _KEPT_CODES.pop, key, None)
+
+
 def string_codes(obstacles: Obstacles, name: str) -> tuple[np.ndarray, np.ndarray]:
     """(sorted distinct values, int64 code of each row in them) of ``obstacles.track_id`` or
     ``.label_class``: the codes sort like the strings (``track_codes``). Taken from what the
-    canonical reader kept when it is still for the same array, else computed."""
+    canonical reader kept when the attribute is still the array it built, else computed."""
     values = getattr(obstacles, name)
-    kept = obstacles._codes.get(name)
-    if kept is not None and kept[0] is values and len(kept[1][1]) == len(values):
+    kept = _KEPT_CODES.get(id(values))
+    if kept is not None and kept[0]() is values and len(kept[1][1]) == len(values):
         return kept[1]
     return _sorted_codes(values)
 
