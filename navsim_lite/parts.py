@@ -137,7 +137,7 @@ def plan_parts(clip_obs: list[tuple[str, int]], part_obs: int, directory: Path,
 # the file's (size, mtime_ns, inode, device) right after the rename; it is used only while
 # the file still has exactly those (a rewritten, replaced or edited file is read from disk),
 # and dropped once assembled. Bounded: beyond KEEP_PART_BYTES in all, parts are not kept.
-KEEP_PART_BYTES = 256 << 20
+KEEP_PART_BYTES = 64 << 20
 _KEPT: dict[str, tuple[tuple[int, int, int, int], pa.Table, int]] = {}
 
 
@@ -164,6 +164,11 @@ def _kept(path: Path) -> pa.Table | None:
         pass
     _KEPT.pop(str(path), None)
     return None
+
+
+def drop_kept_parts() -> None:
+    """Forget every kept part table (the pipeline calls it when a run ends)."""
+    _KEPT.clear()
 
 
 def read_part_table(path: Path, columns: list[str] | None = None) -> pa.Table:
@@ -477,7 +482,8 @@ def _in_key_order(t: pa.Table, last: tuple[str, int] | None) -> bool:
 
 def assemble(parts: list[PartSpec], out_dir: Path, file_meta: dict[bytes, bytes]) -> int:
     """Stream the parts (already sorted, clip-disjoint) into ``scores.parquet`` and
-    ``failures.parquet`` under ``out_dir``; memory is bounded by one part plus one row group.
+    ``failures.parquet`` under ``out_dir``; memory is bounded by one part plus one row group
+    (plus, in a serial run, the part tables kept since they were written, ``KEEP_PART_BYTES``).
     Returns the number of score rows."""
     n_rows = 0
     last: tuple[str, int] | None = None

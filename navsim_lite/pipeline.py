@@ -39,6 +39,7 @@ from .parts import (
     PartSpec,
     assemble,
     assign_shards,
+    drop_kept_parts,
     file_sha256,
     part_is_done,
     part_meta,
@@ -295,12 +296,16 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
         refuse_dataset_folder(out, data_path)  # before the lock writes into it
     tag = None if shard[1] == 1 else shard_tag(*shard)
     with OutLock(out, tag, command):
-        return _score(preds_path, data_path, out, engine=engine, base_config=base_config,
-                      data_format=data_format, data_options=data_options, command=command,
-                      progress=progress, backend=backend, workers=workers,
-                      ray_address=ray_address, shard=shard, part_obs=part_obs,
-                      observations=observations, protocol_from_preds=protocol_from_preds,
-                      missing=missing, strict=strict, overwrite=overwrite)
+        try:
+            return _score(preds_path, data_path, out, engine=engine, base_config=base_config,
+                          data_format=data_format, data_options=data_options,
+                          command=command, progress=progress, backend=backend,
+                          workers=workers, ray_address=ray_address, shard=shard,
+                          part_obs=part_obs, observations=observations,
+                          protocol_from_preds=protocol_from_preds, missing=missing,
+                          strict=strict, overwrite=overwrite)
+        finally:
+            drop_kept_parts()  # what this run kept for assembling is not needed any more
 
 
 def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format,
