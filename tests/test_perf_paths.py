@@ -1,0 +1,136 @@
+"""The end-to-end speed paths (README "Speed"): dictionary-encoded string columns and the codes
+kept for the engines, the one-sort track-time check, part tables assembled from memory only
+while their files are unchanged, the vectorised key-order check, the fork server's preload."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from data_adapters.canonical import (
+    CanonicalDataset,
+    Clip,
+    EgoPoses,
+    Obstacles,
+    VehicleGeometry,
+    _str_codes,
+    _str_col,
+    _tracks_ok_fast,
+    string_codes,
+    track_codes,
+    write_dataset,
+)
+from data_adapters.errors import InputError
+from navsim_lite import parts
+from navsim_lite.backends import forkserver_preload
+from navsim_lite.results import SCORES_SCHEMA
+
+
+def test_string_columns_from_one_encoding():
+    t = pa.table({"s": pa.chunked_array([["b", None, "a"], ["b"]])})
+    got = _str_col(t, "s", "f.parquet", 10, nullable=True)
+    assert got.dtype == object and list(got) == ["b", None, "a", "b"]
+    assert got[0] is got[3]  # one Python object per distinct string
+    with pytest.raises(InputError) as e:
+        _str_col(t, "s", "f.parquet", 10)
+    assert e.value.row == 11 and e.value.field == "s"
+    d = pa.table({"s": pa.array(["y", "x", "y"]).dictionary_encode()})
+    values, (names, codes) = _str_codes(d, "s", "f.parquet", 0)
+    assert list(values) == ["y", "x", "y"]
+    assert list(names) == ["x", "y"] and list(codes) == [1, 0, 1]  # codes sort like the ids
+
+
+def test_track_time_check_by_one_sort():
+    # rows by time; no track twice at one time stamp: fine
+    assert _tracks_ok_fast(np.array([0, 0, 5, 5, 9]), np.array([1, 0, 0, 1, 1]))
+    # track 0 twice at t=5
+    assert not _tracks_ok_fast(np.array([0, 5, 5]), np.array([0, 0, 0]))
+    # rows out of time order: look closer
+    assert not _tracks_ok_fast(np.array([0, 9, 5]), np.array([0, 1, 2]))
+    assert _tracks_ok_fast(np.array([7]), np.array([0]))
+
+
+def _clip(track_ids: list[str], t_us: list[int]) -> Clip:
+    n = len(t_us)
+    t = np.array(t_us, dtype=np.int64)
+    ego_t = np.arange(0, 2_000_001, 100_000, dtype=np.int64)
+    z = np.zeros(len(ego_t))
+    return Clip("c0", "test", EgoPoses(ego_t, z, z.copy(), z.copy()),
+                Obstacles(t, np.array(track_ids, dtype=object),
+                          np.array(["car"] * n, dtype=object), np.arange(n, dtype=float),
+                          np.zeros(n), np.zeros(n), np.full(n, 4.0), np.full(n, 2.0)),
+                VehicleGeometry(4.8, 1.9, 2.9, 1.4), 0, 2_000_000)
+
+
+def test_reader_reports_the_first_repeated_track_time(tmp_path):
+    write_dataset(tmp_path / "d", [_clip(["b", "a", "b"], [0, 100_000, 100_000])])
+    clip = next(CanonicalDataset(tmp_path / "d").iter_clips())
+    assert list(clip.obstacles.track_id) == ["b", "a", "b"]
+    write_dataset(tmp_path / "e", [_clip(["b", "a", "a"], [0, 100_000, 100_000])])
+    with pytest.raises(InputError, match="time stamps of track 'a' are not strictly") as e:
+        next(CanonicalDataset(tmp_path / "e").iter_clips())
+    assert e.value.field == "t_us" and e.value.row is not None
+
+
+def test_kept_codes_are_those_of_the_array_and_recomputed_when_it_is_replaced(tmp_path):
+    write_dataset(tmp_path / "d", [_clip(["z", "m", "a", "m"], [0, 0, 0, 100_000])])
+    o = next(CanonicalDataset(tmp_path / "d").iter_clips()).obstacles
+    names, codes = string_codes(o, "track_id")
+    # written in (t_us, track_id) order: a, m, z at t=0, then m
+    assert list(o.track_id) == ["a", "m", "z", "m"]
+    assert list(names) == ["a", "m", "z"] and list(codes) == [0, 1, 2, 1]
+    np.testing.assert_array_equal(codes, track_codes(o.track_id))
+    o.track_id = np.array(["q", "p", "q", "p"], dtype=object)  # replaced: not the kept array
+    names, codes = string_codes(o, "track_id")
+    assert list(names) == ["p", "q"] and list(codes) == [1, 0, 1, 0]
+    Obstacles(**o.__dict__)  # the dataclass fields are only the public ones
+
+
+def _scores(clip_ids: list[str], t0: list[int]) -> pa.Table:
+    cols = {f.name: pa.nulls(len(t0), f.type) for f in SCORES_SCHEMA}
+    cols["clip_id"] = pa.array(clip_ids, pa.string())
+    cols["t0_us"] = pa.array(t0, pa.int64())
+    return pa.table(cols).cast(SCORES_SCHEMA)
+
+
+def test_key_order_check():
+    assert parts._in_key_order(_scores(["a", "a", "b"], [5, 9, 1]), None)
+    assert parts._in_key_order(_scores(["a", "b"], [5, 1]), ("a", 4))
+    assert not parts._in_key_order(_scores(["a", "b"], [5, 1]), ("a", 5))  # repeats last key
+    assert not parts._in_key_order(_scores(["a", "a"], [5, 5]), None)
+    assert not parts._in_key_order(_scores(["b", "a"], [1, 9]), None)
+    assert parts._in_key_order(_scores([], []), ("z", 0))
+
+
+def test_part_tables_come_from_memory_only_while_the_file_is_unchanged(tmp_path):
+    spec = parts.PartSpec("s-00000", ["a"], 2, tmp_path)
+    fails = parts.FAILURES_SCHEMA.empty_table()
+    parts.write_part(spec, _scores(["a", "a"], [1, 2]), fails, {"k": 1})
+    kept = parts._kept(spec.scores_path)
+    assert kept is not None and kept.column("t0_us").to_pylist() == [1, 2]
+    assert parts.read_part_table(spec.scores_path, ["t0_us"]).column_names == ["t0_us"]
+    assert parts.part_meta(spec.scores_path)["clip_ids"] == ["a"]
+    # another writer replaces the file: it is read from disk
+    pq.write_table(_scores(["a", "a"], [3, 4]), str(tmp_path / "other.parquet"))
+    os.replace(tmp_path / "other.parquet", spec.scores_path)
+    assert parts._kept(spec.scores_path) is None
+    assert parts.read_part_table(spec.scores_path).column("t0_us").to_pylist() == [3, 4]
+    parts.write_part(spec, _scores(["a", "a"], [1, 2]), fails, {"k": 1})
+    parts.drop_kept_parts()
+    assert parts._kept(spec.scores_path) is None
+
+
+def test_fork_server_preloads_the_kernels_for_fast_runs_only():
+    assert forkserver_preload(("fast", None, None)) == ["navsim_lite.pipeline",
+                                                        "navsim_lite.engines.preload"]
+    assert forkserver_preload(("reference", None, None)) == ["navsim_lite.pipeline"]
+
+
+def test_preload_scores_its_made_up_clip():
+    from navsim_lite.engines.preload import warm_fast_engine
+
+    warm_fast_engine()  # raises if any kernel call fails
