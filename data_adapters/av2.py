@@ -44,8 +44,9 @@ import pyarrow.compute as pc
 import pyarrow.feather as feather
 
 from . import _rigid
-from .canonical import Clip, EgoPoses, Obstacles, VehicleGeometry, vehicle_from_row
+from .canonical import Clip, EgoPoses, Obstacles, VehicleGeometry
 from .errors import InputError
+from .vehicle_option import parse_vehicle_option
 
 SOURCE = "av2"
 EGO_FILE = "city_SE3_egovehicle.feather"
@@ -97,38 +98,6 @@ def looks_like_av2(path: str | os.PathLike) -> bool:
                               for f in (EGO_FILE, *ANNOTATION_FILES))
 
 
-def parse_vehicle(value) -> VehicleGeometry:
-    """The ``vehicle`` option: ``"L,W,WB,LR"`` (optionally ``,H``) in metres, or a mapping with
-    ``length, width, wheelbase, rear_axle_to_bbox_center`` (optional ``height``), as the MCAP
-    reader takes it."""
-    where = "vehicle option"
-    if isinstance(value, VehicleGeometry):
-        return value
-    if isinstance(value, (list, tuple)):  # -o 'vehicle=[4.869, 2.127, 2.85, 1.339]'
-        value = ",".join(str(v) for v in value)
-    if isinstance(value, str):
-        parts = [s.strip() for s in value.split(",")]
-        if len(parts) not in (4, 5):
-            raise InputError(f"expected L,W,WB,LR[,H] in metres, got {value!r}", field=where)
-        try:
-            nums = [float(s) for s in parts]
-        except ValueError:
-            raise InputError(f"expected numbers L,W,WB,LR[,H], got {value!r}",
-                             field=where) from None
-        keys = ("length", "width", "wheelbase", "rear_axle_to_bbox_center", "height")
-        value = dict(zip(keys, nums))
-    if not isinstance(value, dict):
-        raise InputError(f"expected L,W,WB,LR or a JSON object, got {value!r}", field=where)
-    try:
-        row = {k: (None if v is None else float(v)) for k, v in value.items()}
-    except (TypeError, ValueError):
-        raise InputError(f"vehicle values must be numbers, got {value!r}", field=where) from None
-    veh, issue = vehicle_from_row(row, where, None)
-    if veh is None:
-        raise InputError(f"incomplete vehicle ({issue})", field=where)
-    return veh
-
-
 class AV2Dataset:
     """Argoverse 2 sensor logs under ``root``, with the reading interface of
     :class:`~data_adapters.canonical.CanonicalDataset` (``clip_ids``, ``iter_clips``,
@@ -145,7 +114,7 @@ class AV2Dataset:
         self.root = Path(root)
         if not self.root.is_dir():
             raise InputError("Argoverse 2 path is not a directory", file=str(self.root))
-        self.vehicle = FORD_FUSION_HYBRID if vehicle is None else parse_vehicle(vehicle)
+        self.vehicle = FORD_FUSION_HYBRID if vehicle is None else parse_vehicle_option(vehicle)
         self.vehicle_source = "default" if vehicle is None else "option"
         self.options = {"vehicle": _vehicle_tuple(self.vehicle), "strict": bool(strict)}
         self.logs: dict[str, tuple[Path, str, str]] = {}  # log_id -> (folder, split, ann file)

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 from mcap.writer import CompressionType, IndexType, Writer
 
+from data_adapters import VehicleGeometry
 from data_adapters import mcap as M
 from data_adapters.errors import InputError
 from data_adapters.sources import detect_format, open_dataset
@@ -318,13 +319,29 @@ def test_bad_option_values_are_refused_at_opening(tmp_path):
     p = M.write_clip(make_clip(), tmp_path / "a.mcap")
     for opts, what in (({"preset": "ros"}, "unknown MCAP preset"),
                        ({"clip_defaults": "x"}, "clip_defaults must be a JSON object"),
-                       ({"vehicle": [4.5]}, "vehicle must be a JSON object"),
+                       ({"vehicle": [4.5]}, r"expected L,W,WB,LR\[,H\]"),
                        ({"world_frame": 3}, "world_frame must be a string"),
                        ({"duplicate_ids": "merge"}, "duplicate_ids")):
         with pytest.raises(ValueError, match=what):
             open_dataset(p, **opts)
     with pytest.raises(InputError, match="vehicle_info file does not exist"):
         open_dataset(p, vehicle_info=str(tmp_path / "none.yaml"))
+
+
+def test_vehicle_option_has_one_syntax_for_every_reader(tmp_path):
+    """For a file that records no vehicle: ``-o vehicle=L,W,WB,LR`` (as the Argoverse 2 reader
+    takes it), a JSON list or a JSON object; the error without one shows that syntax."""
+    from tests.test_adapter_mcap import raw_mcap
+
+    p = raw_mcap(tmp_path / "third.mcap", metadata={}, pose_schema=M.TF_SCHEMA,
+                 pose_topic="/tf", world="map", box_frame="map")
+    with pytest.raises(InputError, match="give -o vehicle=L,W,WB,LR"):
+        M.read_clip(p)
+    want = VehicleGeometry(4.8, 1.9, 2.9, 1.4)
+    for opt in ("4.8,1.9,2.9,1.4", [4.8, 1.9, 2.9, 1.4],
+                {"length": 4.8, "width": 1.9, "wheelbase": 2.9, "rear_axle_to_bbox_center": 1.4}):
+        ds = open_dataset(p, vehicle=opt)
+        assert ds.read_clip(ds.clip_ids[0]).vehicle == want
 
 
 def test_sqlite_rosbag2_directory_says_how_to_convert(tmp_path):

@@ -19,6 +19,7 @@ from typing import Any
 from ..canonical import Clip, VehicleGeometry
 from ..errors import InputError
 from ..sources import parse_bool
+from ..vehicle_option import parse_vehicle_option
 from .container import clip_id_from_metadata, is_mcap_name, read_metadata, stem
 from .conventions import PRESETS, McapLayout, vehicle_from_autoware
 from .reader import read_clip
@@ -35,10 +36,9 @@ def check_read_options(opts: dict[str, Any]) -> None:
     preset = opts.get("preset", "auto")
     if preset not in ("auto", *PRESETS):
         raise ValueError(f"unknown MCAP preset {preset!r} (choose auto, {', '.join(PRESETS)})")
-    for key in ("vehicle", "clip_defaults"):
-        v = opts.get(key)
-        if v is not None and not isinstance(v, (dict, VehicleGeometry)):
-            raise ValueError(f"reader option {key} must be a JSON object, got {v!r}")
+    v = opts.get("clip_defaults")
+    if v is not None and not isinstance(v, dict):
+        raise ValueError(f"reader option clip_defaults must be a JSON object, got {v!r}")
     if isinstance(opts.get("clip_defaults"), VehicleGeometry):
         raise ValueError("reader option clip_defaults must be a JSON object")
     if opts.get("vehicle_info") is not None and not isinstance(opts["vehicle_info"],
@@ -104,6 +104,8 @@ class McapDataset:
         if opts:
             raise TypeError(f"unknown MCAP options: {sorted(opts)}")
         check_read_options(self._read_opts)
+        if self._read_opts.get("vehicle") is not None:  # fail early, one syntax for all readers
+            self._read_opts["vehicle"] = parse_vehicle_option(self._read_opts["vehicle"])
         self._vehicle_info_digest = ""
         if self._read_opts.get("vehicle_info") is not None:
             vi = Path(str(self._read_opts["vehicle_info"]))

@@ -19,6 +19,7 @@ from typing import Any
 
 from ..canonical import Clip, VehicleGeometry
 from ..errors import InputError
+from ..vehicle_option import parse_vehicle_option
 from . import foxglove, ros2
 from .assemble import assemble_boxes, assemble_ego, ns_to_us
 from .container import Scan, stem
@@ -233,16 +234,10 @@ def _vehicle(path: str, sc: Scan, vehicle: Any, vehicle_info: Any) -> VehicleGeo
     if VEHICLE_RECORD in sc.metadata:
         return parse_vehicle(path, sc.metadata[VEHICLE_RECORD])
     if vehicle is not None:
-        if isinstance(vehicle, VehicleGeometry):
-            return vehicle
-        if not isinstance(vehicle, dict):
-            raise InputError(f"the vehicle option must be a JSON object, got {vehicle!r}",
-                             field="vehicle")
-        return parse_vehicle(f"{path} (vehicle option)", {k: str(v) for k, v in
-                                                          vehicle.items()})
+        return parse_vehicle_option(vehicle, f"{path} (vehicle option)")
     if vehicle_info is not None:
         return vehicle_from_autoware(vehicle_info)
     raise InputError(f"missing metadata record '{VEHICLE_RECORD}' (ego length, width, "
-                     f"wheelbase, rear_axle_to_bbox_center): give -o vehicle={{\"length\": …, "
-                     f"\"width\": …, \"wheelbase\": …, \"rear_axle_to_bbox_center\": …}} or "
+                     f"wheelbase, rear_axle_to_bbox_center): give -o vehicle=L,W,WB,LR "
+                     f"(metres: length, width, wheelbase, rear axle to box centre) or "
                      f"-o vehicle_info=vehicle_info.param.yaml (Autoware)", file=path)
