@@ -351,7 +351,7 @@ def _fixed_list(col: pa.ChunkedArray, name: str, f: str) -> np.ndarray:
     bad = np.argwhere(np.abs(out) > MAX_WAYPOINT_ABS_M)
     if bad.size:
         r, i = bad[0]
-        raise InputError(f"waypoint value {out[r, i]!r} at index {i} is more than "
+        raise InputError(f"waypoint value {float(out[r, i])!r} at index {i} is more than "
                          f"{MAX_WAYPOINT_ABS_M:g} m from the ego: not an ego-frame trajectory",
                          file=f, row=int(r), field=name)
     return out

@@ -57,7 +57,7 @@ background:#fafafa}.card img{width:330px;height:auto;flex:none;background:#fff}
 img.plot{max-width:100%;height:auto;display:block;margin:8px 0}
 .wide{overflow-x:auto}.toc{font-size:13px;margin:8px 0 0}.toc a{color:#1f5fbf}.why{font-weight:600;margin:6px 0;font-size:14px}
 code{background:#f2f2f2;padding:0 3px;border-radius:3px}
-table.runs td,table.runs th{white-space:normal;overflow-wrap:anywhere}
+table.runs td,table.runs th{white-space:normal}table.runs td{overflow-wrap:anywhere}table.runs th{overflow-wrap:normal;word-break:normal}
 table.runs td:nth-child(2){max-width:260px}
 .warnbox{border:2px solid #c62828;background:#fff4f4;border-radius:6px;padding:8px 14px;
 margin:14px 0;font-size:14px}.warnbox ul{margin:4px 0;padding-left:20px}
