@@ -62,7 +62,7 @@ def _check_shapes(path_xy: np.ndarray, speed_xy: np.ndarray, config: ProtocolCon
 def _score(engine: str, config: ProtocolConfig, clip: Clip, t0: np.ndarray, path: np.ndarray,
            speed: np.ndarray, model: str | None) -> pa.Table:
     """The rows ``navsim-lite score`` writes: ego self-detections removed first, then the
-    engine (the same steps as ``pipeline.score_part``)."""
+    engine (the same steps as ``worker.score_part``)."""
     clip, removed = remove_self_detections(clip, config)
     eng = get_engine(engine, config)
     table, _failures = eng.score_clip(clip, t0, path, speed, model)

@@ -6,7 +6,7 @@ calls ``init(*args)`` once per worker (engine set-up), then ``fn(task)`` for eac
 the results in completion order (dynamic scheduling: a free worker takes the next task). At most
 ``window`` tasks are in flight, so the task iterator (which reads clips) is consumed lazily and
 memory stays bounded. ``fn`` and ``init`` must be importable module-level functions; ``fn``
-should catch its own exceptions and return them as data (see ``pipeline.score_part``).
+should catch its own exceptions and return them as data (see ``worker.score_part``).
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from .errors import RunError
 from .results import SCORES_SCHEMA, skipped_row
 
 MISSING_POLICIES = ("error", "fail", "skip")
-SKIP_REASON = "no prediction"  # --missing skip: skip_reason of the row (pipeline.MISSING_REASON)
+SKIP_REASON = "no prediction"  # --missing skip: skip_reason of the row (outputs.MISSING_REASON)
 FAILED_REASON = "missing prediction"  # --missing fail: the reason on the failed rows
 IMPLIED_LIST = "observations.parquet"  # a dataset folder's own observation list
 DOC = "docs/protocol.md#9-coverage"

@@ -8,83 +8,46 @@ so they are byte-identical for any backend, worker count, shard split and resume
 
 from __future__ import annotations
 
-import json
 import os
 import time
-import traceback
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
 
 from data_adapters.errors import InputError
 from data_adapters.predictions import Predictions, read_predictions
-from metrics.config import DEFAULT, PROTOCOL_NAME, ProtocolConfig
-from metrics.pdms import aggregate
+from metrics.config import DEFAULT, ProtocolConfig
 
 from . import __version__, inputs, plausibility
 from . import coverage as cov
 from .backends import Backend, get_backend
-from .engines import get_engine
 from .errors import RunError
 from .obslist import ObservationList, _runs, read_observations  # noqa: F401 (re-exported)
 from .outdir import check_out_dir, refuse_dataset_folder
 from .outlock import OutLock
+from .outputs import MISSING_REASON, clear_outputs, finalize, summarize, write_summary
 from .parts import (
-    RUN_META,
     Collected,
-    PartSpec,
-    assemble,
     assign_shards,
     drop_kept_parts,
     file_sha256,
     part_is_done,
-    part_meta,
     plan_parts,
-    read_part_table,
     run_key_id,
     shard_tag,
     write_json_atomic,
     write_manifest,
-    write_part,
 )
 from .protocol_lock import resolve_protocol
-from .results import (
-    FAILURES_SCHEMA,
-    METRIC_COLUMNS,
-    REASON_COLUMNS,
-    SCORES_SCHEMA,
-    SELF_DETECTIONS_COLUMN,
-)
-from .selfdetect import count_removed, remove_self_detections, removed_by_clip, set_removed_column
+from .worker import ClipWork, PartTask, init_worker, open_dataset, score_part
 
 __all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
 
-MISSING_REASON = cov.SKIP_REASON  # skip_reason of a listed observation without a prediction
-# why a summary figure with valid values is null (docs/outputs.md)
-NON_FINITE_REASON = "an infinite value among the valid rows: the mean is not a finite number"
 DEFAULT_PART_OBS = 1000  # observations per part (whole clips; a clip is never split); the fast
 # engine batches a part's clips, and 1,000 is where the batching stops paying (~15 % over 500)
-
-
-def open_dataset(path: str | os.PathLike, fmt: str = "auto", options: dict | None = None):
-    """Open a dataset for reading clips (canonical Parquet, MCAP or Physical AI AV), with the
-    adapter's reader ``options`` (see docs/adapters.md)."""
-    from data_adapters.sources import open_dataset as _open
-
-    try:
-        return _open(path, fmt, **(options or {}))
-    except InputError:
-        raise
-    except (OSError, pa.ArrowException) as exc:  # a corrupt or unreadable file
-        raise InputError(f"unreadable dataset ({type(exc).__name__}: {exc})",
-                         file=str(getattr(exc, "filename", None) or path)) from None
-    except (TypeError, ValueError) as exc:  # an option or format the reader does not know
-        raise RunError(f"bad reader option or format for {path}: {exc}") from exc
 
 
 def config_for(preds: Predictions, base: ProtocolConfig = DEFAULT) -> ProtocolConfig:
@@ -93,18 +56,6 @@ def config_for(preds: Predictions, base: ProtocolConfig = DEFAULT) -> ProtocolCo
     return base.replace(num_path=int(preds.num_path), num_speed=int(preds.num_speed),
                         speed_dt_s=float(preds.speed_dt_s),
                         path_spacing_m=float(preds.path_spacing_m))
-
-
-def config_from_dict(d: dict) -> ProtocolConfig:
-    """The ProtocolConfig recorded in a summary's ``protocol``."""
-    d = dict(d)
-    if "ttc_offsets_s" in d:
-        d["ttc_offsets_s"] = tuple(d["ttc_offsets_s"])
-    try:
-        return ProtocolConfig(**d)
-    except TypeError as exc:
-        raise RunError(f"protocol settings not understood by navsim-lite {__version__}: "
-                       f"{exc}") from None
 
 
 @dataclass
@@ -138,131 +89,6 @@ def check_coverage(preds: Predictions, clip_ids: list[str], data_path) -> None:
         raise RunError(f"predictions file {preds.file} covers none of the {len(clip_ids)} "
                        f"clip(s) of {data_path}: it names {_examples(have)}, the dataset has "
                        f"{_examples(clip_ids)}")
-
-
-# Worker side ----------------------------------------------------------------------------------
-@dataclass
-class ClipWork:
-    clip_id: str  # the worker reads the clip itself
-    t0_us: np.ndarray
-    path_xy: np.ndarray
-    speed_xy: np.ndarray
-    missing_t0_us: np.ndarray  # listed observations without a prediction
-
-
-@dataclass
-class PartTask:
-    spec: PartSpec
-    clips: list[ClipWork]
-    model: str | None
-    run_key: dict
-    fail_clip: str | None = None  # test hook: raise while scoring this clip
-    missing_policy: str = "skip"  # listed observations without a prediction: skip or fail
-
-
-_WORKER: dict = {}
-
-
-def init_worker(engine: str, config: ProtocolConfig, data: tuple | None = None) -> None:
-    """Once per worker: build the engine and open the dataset ``data`` = (path, format,
-    reader options); each worker reads the clips of its own parts, so reading scales with the
-    workers instead of being one coordinator's serial pass."""
-    _WORKER["engine"] = get_engine(engine, config)
-    _WORKER["config"] = config
-    if data is not None:
-        _WORKER["data"] = open_dataset(*data[:3])
-        _WORKER["pins"] = data[3] if len(data) > 3 else None
-
-
-def score_part(task: PartTask) -> dict:
-    """Score one part and write its files; returns a small result record (errors as data, with
-    the clip being scored)."""
-    t = time.perf_counter()
-    cid = None
-    try:
-        eng = _WORKER["engine"]
-        timer = getattr(eng, "timer", None)
-        before = dict(timer.totals) if timer is not None else {}
-        t_read = time.perf_counter()
-        clips = {c.clip_id: c for c in _WORKER["data"].iter_clips(
-            clip_ids=[w.clip_id for w in task.clips])}
-        pins = _WORKER.get("pins")
-        if pins:  # the clips must come from the files the coordinator hashed
-            inputs.check_snapshot(pins, "during the run")
-        read_s = time.perf_counter() - t_read
-        # ego self-detections leave every clip here, before any engine sees it
-        removed = {}
-        for c in list(clips):
-            clips[c], removed[c] = remove_self_detections(clips[c], _WORKER["config"])
-        for w in task.clips:
-            if w.clip_id not in clips:
-                raise RunError(f"clip '{w.clip_id}' could not be read from the dataset")
-            if task.fail_clip == w.clip_id:
-                cid = w.clip_id
-                raise RuntimeError(f"injected failure (NAVSIM_LITE_FAIL_CLIP={cid})")
-        jobs = [(clips[w.clip_id], w.t0_us, w.path_xy, w.speed_xy) for w in task.clips
-                if w.t0_us.size]
-        results = _score_jobs(eng, jobs, task.model)
-        checks = plausibility.part_counts(jobs, _WORKER.get("config") or eng.config)
-        tables: list[pa.Table] = []
-        failures: list[pa.Table] = []
-        k = 0
-        for w in task.clips:
-            cid = w.clip_id
-            if w.t0_us.size:
-                r, f = results[k]
-                k += 1
-                r = r.cast(SCORES_SCHEMA)
-                failures.append(f.table if hasattr(f, "table")  # fast engine: already Arrow
-                                else pa.Table.from_pylist(list(f), schema=FAILURES_SCHEMA))
-            else:
-                r = SCORES_SCHEMA.empty_table()
-            if w.missing_t0_us.size:
-                miss = pa.Table.from_pylist(
-                    [cov.missing_row(cid, int(t0), task.model, task.missing_policy)
-                     for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
-                r = pa.concat_tables([r, miss]).sort_by("t0_us")
-            tables.append(set_removed_column(r, removed.get(cid)))
-        cid = None
-        scores = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
-        fails = pa.concat_tables(failures) if failures else FAILURES_SCHEMA.empty_table()
-        dt = time.perf_counter() - t
-        stages = {} if timer is None else {
-            k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
-        found = {c: ids for c, ids in sorted(removed.items()) if ids}
-        extra = {"score_s": round(dt, 6), "self_detections": found,
-                 "inputs_read": None if not pins else inputs.digest(pins),
-                 "plausibility": checks}
-        write_part(task.spec, scores, fails, task.run_key, extra=extra)
-        return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
-                "read_s": read_s, "stages": stages, "error": None}
-    except Exception as exc:
-        msg = str(exc) if isinstance(exc, (InputError, RunError)) else \
-            f"{type(exc).__name__}: {exc}"
-        return {"part": task.spec.name, "n_rows": 0, "score_s": time.perf_counter() - t,
-                "error": msg, "clip_id": cid or getattr(exc, "clip_id", None),
-                "input_error": isinstance(exc, InputError),
-                "traceback": traceback.format_exc()}
-
-
-def _score_jobs(eng, jobs, model):
-    """All clips of a part in one engine call where the engine batches (``score_clips``); if
-    that fails, clip by clip so the error names its clip."""
-    if not jobs:
-        return []
-    if hasattr(eng, "score_clips"):
-        try:
-            return eng.score_clips(jobs, model)
-        except Exception:
-            pass  # find the clip that fails
-    out = []
-    for clip, *arrays in jobs:
-        try:
-            out.append(eng.score_clip(clip, *arrays, model))
-        except Exception as exc:
-            exc.clip_id = clip.clip_id
-            raise
-    return out
 
 
 # Coordinator ----------------------------------------------------------------------------------
@@ -478,158 +304,3 @@ def _rate_of_this_invocation(summary: dict, n_now: int) -> None:
     wall = tm.get("score_s")
     tm["observations_scored_now"] = int(n_now)
     tm["observations_per_s"] = round(n_now / wall, 6) if wall and n_now else None
-
-
-OUTPUT_FILES = ("summary.json", "scores.parquet", "failures.parquet")
-
-
-def write_summary(out: Path, summary: dict) -> None:
-    """Write ``summary.json`` last (its presence marks a finished run). When that fails (disk
-    full), the assembled Parquet files go too: no scores.parquet without its summary."""
-    try:
-        write_json_atomic(out / "summary.json", summary)
-    except OSError as exc:
-        clear_outputs(out)
-        raise RunError(f"could not write {out / 'summary.json'}: {exc.strerror or exc}; the "
-                       f"outputs were removed, the parts are kept: free space and rerun") \
-            from None
-
-
-def clear_outputs(out: Path) -> None:
-    """Remove a previous run's final outputs (summary first: its presence marks a finished run),
-    so a failing rerun cannot leave them looking current. Parts are kept for resuming."""
-    for f in OUTPUT_FILES:
-        (out / f).unlink(missing_ok=True)
-
-
-_SUMMARY_COLUMNS = ("clip_id", SELF_DETECTIONS_COLUMN, "skip_reason", *METRIC_COLUMNS,
-                    "nc_reason", "ttc_reason", "ep_reason", "comfort_reason", "pdms_reason",
-                    "speed_de_reason", "path_de_reason", "nc_fault_kind")
-
-
-def finalize(run: Collected, out: Path, *, command: list[str] | None,
-             timings: dict[str, float]) -> dict:
-    """Summary from the parts' rows (checked before anything is written), then the assembled
-    ``scores.parquet``/``failures.parquet``; returns the summary (caller writes it last)."""
-    first = run.manifests[0]
-    config = config_from_dict(first["protocol"])
-    if config.hash() != run.run_key["protocol_hash"]:
-        raise RunError("protocol settings in the manifest do not match its protocol hash")
-    cols = [read_part_table(p.scores_path, columns=list(_SUMMARY_COLUMNS)) for p in run.parts]
-    if not cols or sum(c.num_rows for c in cols) == 0:
-        raise RunError("zero observations were scored")
-    table = pa.concat_tables(cols)
-    skips = Counter(r for r in table.column("skip_reason").to_pylist() if r is not None)
-    if sum(v for k, v in skips.items() if k != MISSING_REASON) == table.num_rows - \
-            skips.get(MISSING_REASON, 0):
-        why = ", ".join(f"{r}: {c}" for r, c in sorted(skips.items()))
-        raise RunError(f"zero observations could be scored: all {table.num_rows} were "
-                       f"skipped ({why})")
-    summary = summarize(table, config)
-    n_failed_missing = int(pc.sum(pc.equal(table.column("nc_fault_kind"),
-                                           cov.FAILED_REASON).cast(pa.int64())).as_py() or 0)
-    del table, cols
-    n_missing = skips.get(MISSING_REASON, 0)
-    obs = first.get("observations")
-    expected = expected_rows(first)
-    if expected is not None and summary["n_observations"] != expected:
-        raise RunError(f"the parts hold {summary['n_observations']} rows but the run has "
-                       f"{expected} observations: a part is missing or was edited")
-    summary.update({
-        "engine": first["engine"],
-        "inputs": first["inputs"],
-        "observations": None if obs is None else {
-            **obs, "n_missing": n_missing,
-            "n_not_listed": sum(m.get("n_not_listed", 0) for m in run.manifests)},
-        "n_missing": n_missing,
-        "command": command,
-        "model": first["model"],
-        "self_detection_tracks": removed_by_clip(part_meta(p.scores_path) for p in run.parts),
-        "coverage": cov.coverage_block(None if obs is None else obs.get("n_listed"),
-                                       n_missing + n_failed_missing,
-                                       run.run_key.get("missing")),
-        "plausibility": plausibility.merge_counts(
-            [(part_meta(p.scores_path) or {}).get("plausibility") for p in run.parts]),
-    })
-    out.mkdir(parents=True, exist_ok=True)
-    meta = {b"navsim_lite.version": __version__.encode(),
-            b"navsim_lite.protocol_hash": summary["protocol_hash"].encode(),
-            RUN_META: json.dumps(run.run_key, sort_keys=True).encode(),
-            EXPECTED_ROWS_META: str(summary["n_observations"]).encode()}
-    t = time.perf_counter()
-    assemble(run.parts, out, meta)
-    timings = dict(timings)
-    timings["write_s"] = time.perf_counter() - t
-    n = summary["n_observations"]
-    wall = timings.get("score_s")
-    if wall:
-        timings["observations_per_s"] = n / wall
-    summary["timings_s"] = {k: (round(v, 6) if isinstance(v, float) else v)
-                            for k, v in timings.items()}
-    return summary
-
-
-EXPECTED_ROWS_META = b"navsim_lite.n_observations"
-
-
-def expected_rows(info: dict) -> int | None:
-    """Rows a run must have: the listed observations with ``--observations``, else the rows of
-    the predictions file (None for outputs written before the count was recorded)."""
-    obs = info.get("observations")
-    if isinstance(obs, dict) and isinstance(obs.get("n_listed"), int):
-        return obs["n_listed"]
-    p = (info.get("inputs") or {}).get("preds") if isinstance(info.get("inputs"), dict) else None
-    n = p.get("n_rows") if isinstance(p, dict) else None
-    return n if isinstance(n, int) else None
-
-
-def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
-    """Dataset-level figures, valid counts and the unavailable/skip reasons of a scores table.
-    Pure function of the rows (in any order): ``verify`` and ``merge`` call it too."""
-    cols = {m: _float_col(scores, m) for m in METRIC_COLUMNS}
-    figures, counts = aggregate(cols)
-    skip_col = scores.column("skip_reason")
-    skipped = _value_counts(skip_col.filter(pc.is_valid(skip_col)))
-    scored = pc.is_null(skip_col)
-    unavailable: dict[str, dict[str, int]] = {}
-    for m, rc in REASON_COLUMNS.items():
-        missing = pc.and_(scored, pa.array(np.isnan(cols[m])))
-        unavailable[m] = _value_counts(scores.column(rc).filter(missing))
-    summary = {
-        "toolkit": {"name": "navsim-lite", "version": __version__},
-        "protocol_name": PROTOCOL_NAME,
-        "protocol": config.as_dict(),
-        "protocol_hash": config.hash(),
-        "n_observations": scores.num_rows,
-        "n_scored": int(pc.sum(scored.cast(pa.int64())).as_py() or 0),
-        "n_skipped": int(sum(skipped.values())),
-        "skipped": dict(sorted(skipped.items())),
-    }
-    notes = {}
-    for k in ("nc", "ep", "ttc", "comfort", "pdms", "nc_v", "ttc_v", "ade_speed", "fde_speed",
-              "ade_path", "fde_path"):
-        summary[k] = figures[k]
-        if figures[k] is None and counts[k]:  # valid values, but no finite mean
-            notes[k] = NON_FINITE_REASON
-    if notes:
-        summary["figure_reasons"] = notes
-    summary["n_valid"] = {k: counts[k] for k in ("nc", "ep", "ttc", "comfort", "pdms", "nc_v",
-                                                  "ttc_v", "ade_speed", "fde_speed", "ade_path",
-                                                  "fde_path")}
-    summary["unavailable"] = unavailable
-    summary["self_detections"] = count_removed(scores)
-    return summary
-
-
-def _value_counts(values: pa.ChunkedArray) -> dict[str, int]:
-    """{value: count}, sorted by value (nulls counted under "null")."""
-    out: dict[str, int] = {}
-    for item in pc.value_counts(values).to_pylist():
-        key = "null" if item["values"] is None else item["values"]
-        out[key] = out.get(key, 0) + int(item["counts"])
-    return dict(sorted(out.items()))
-
-
-def _float_col(t: pa.Table, name: str) -> np.ndarray:
-    col = t.column(name).cast(pa.float64())
-    return np.asarray(pc.fill_null(col, np.nan).to_numpy(), dtype=np.float64)

@@ -17,8 +17,8 @@ import pytest
 from metrics.config import DEFAULT
 from metrics.pdms import aggregate
 from navsim_lite import pipeline
+from navsim_lite.outputs import NON_FINITE_REASON, summarize
 from navsim_lite.parts import write_json_atomic
-from navsim_lite.pipeline import NON_FINITE_REASON, summarize
 from navsim_lite.synthetic import write_synthetic_dataset
 
 from .reliability_data import make_env, run_cli, score

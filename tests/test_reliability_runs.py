@@ -20,8 +20,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from navsim_lite import outputs, pipeline
 from navsim_lite import parts as parts_mod
-from navsim_lite import pipeline
 from navsim_lite.parts import assign_shards
 
 from .reliability_data import clip_ids, make_env, rows, run_cli, score, summary
@@ -268,11 +268,11 @@ def test_disk_full_writing_the_summary_leaves_no_scores_without_it(env, tmp_path
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
         return real(path, obj, fsync)
 
-    monkeypatch.setattr(pipeline, "write_json_atomic", full)
+    monkeypatch.setattr(outputs, "write_json_atomic", full)
     rc, err = score(capsys, env["preds"], env["data"], out, "--part-size", "10")
     assert rc == 2 and "No space left on device" in err
     assert not any((out / f).exists() for f in
                    ("summary.json", "scores.parquet", "failures.parquet"))
-    monkeypatch.setattr(pipeline, "write_json_atomic", real)
+    monkeypatch.setattr(outputs, "write_json_atomic", real)
     assert score(capsys, env["preds"], env["data"], out, "--part-size", "10")[0] == 0
     assert rows(out) == rows(env["ref"])

@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from navsim_lite import pipeline
-from navsim_lite.pipeline import config_from_dict, summarize
+from navsim_lite.outputs import config_from_dict, summarize
 
 from .reliability_data import make_env, run_cli
 

@@ -16,8 +16,8 @@ from .. import plausibility
 from ..display import result_tables, run_header, unavailable_lines
 from ..errors import RunError
 from ..outlock import OutLock
+from ..outputs import clear_outputs, finalize, write_summary
 from ..parts import collect
-from ..pipeline import clear_outputs, finalize, write_summary
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -17,8 +17,7 @@ from metrics.pdms import combine_pdms_arrays
 
 from ..coverage import FAILED_REASON
 from ..errors import RunError
-from ..parts import RUN_META, file_sha256
-from ..pipeline import (
+from ..outputs import (
     EXPECTED_ROWS_META,
     MISSING_REASON,
     _float_col,
@@ -26,6 +25,7 @@ from ..pipeline import (
     expected_rows,
     summarize,
 )
+from ..parts import RUN_META, file_sha256
 from ..results import FAILURES_SCHEMA, REASON_COLUMNS, SCORES_SCHEMA
 
 # Stored PDMS and the recomputed value may differ by float rounding only if an engine used an

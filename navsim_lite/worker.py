@@ -1,0 +1,172 @@
+"""The worker side of a scoring run: one part of whole clips → its part files.
+
+Each worker builds its engine once (``init_worker``), reads the clips of its own parts, removes
+ego self-detections, scores and writes the part atomically (``score_part``). Errors come back
+as data naming the clip."""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from data_adapters.errors import InputError
+from metrics.config import ProtocolConfig
+
+from . import coverage as cov
+from . import inputs, plausibility
+from .engines import get_engine
+from .errors import RunError
+from .parts import (
+    PartSpec,
+    write_part,
+)
+from .results import (
+    FAILURES_SCHEMA,
+    SCORES_SCHEMA,
+)
+from .selfdetect import remove_self_detections, set_removed_column
+
+
+def open_dataset(path: str | os.PathLike, fmt: str = "auto", options: dict | None = None):
+    """Open a dataset for reading clips (canonical Parquet, MCAP or Physical AI AV), with the
+    adapter's reader ``options`` (see docs/adapters.md)."""
+    from data_adapters.sources import open_dataset as _open
+
+    try:
+        return _open(path, fmt, **(options or {}))
+    except InputError:
+        raise
+    except (OSError, pa.ArrowException) as exc:  # a corrupt or unreadable file
+        raise InputError(f"unreadable dataset ({type(exc).__name__}: {exc})",
+                         file=str(getattr(exc, "filename", None) or path)) from None
+    except (TypeError, ValueError) as exc:  # an option or format the reader does not know
+        raise RunError(f"bad reader option or format for {path}: {exc}") from exc
+
+
+@dataclass
+class ClipWork:
+    clip_id: str  # the worker reads the clip itself
+    t0_us: np.ndarray
+    path_xy: np.ndarray
+    speed_xy: np.ndarray
+    missing_t0_us: np.ndarray  # listed observations without a prediction
+
+
+@dataclass
+class PartTask:
+    spec: PartSpec
+    clips: list[ClipWork]
+    model: str | None
+    run_key: dict
+    fail_clip: str | None = None  # test hook: raise while scoring this clip
+    missing_policy: str = "skip"  # listed observations without a prediction: skip or fail
+
+
+_WORKER: dict = {}
+
+
+def init_worker(engine: str, config: ProtocolConfig, data: tuple | None = None) -> None:
+    """Once per worker: build the engine and open the dataset ``data`` = (path, format,
+    reader options); each worker reads the clips of its own parts, so reading scales with the
+    workers instead of being one coordinator's serial pass."""
+    _WORKER["engine"] = get_engine(engine, config)
+    _WORKER["config"] = config
+    if data is not None:
+        _WORKER["data"] = open_dataset(*data[:3])
+        _WORKER["pins"] = data[3] if len(data) > 3 else None
+
+
+def score_part(task: PartTask) -> dict:
+    """Score one part and write its files; returns a small result record (errors as data, with
+    the clip being scored)."""
+    t = time.perf_counter()
+    cid = None
+    try:
+        eng = _WORKER["engine"]
+        timer = getattr(eng, "timer", None)
+        before = dict(timer.totals) if timer is not None else {}
+        t_read = time.perf_counter()
+        clips = {c.clip_id: c for c in _WORKER["data"].iter_clips(
+            clip_ids=[w.clip_id for w in task.clips])}
+        pins = _WORKER.get("pins")
+        if pins:  # the clips must come from the files the coordinator hashed
+            inputs.check_snapshot(pins, "during the run")
+        read_s = time.perf_counter() - t_read
+        # ego self-detections leave every clip here, before any engine sees it
+        removed = {}
+        for c in list(clips):
+            clips[c], removed[c] = remove_self_detections(clips[c], _WORKER["config"])
+        for w in task.clips:
+            if w.clip_id not in clips:
+                raise RunError(f"clip '{w.clip_id}' could not be read from the dataset")
+            if task.fail_clip == w.clip_id:
+                cid = w.clip_id
+                raise RuntimeError(f"injected failure (NAVSIM_LITE_FAIL_CLIP={cid})")
+        jobs = [(clips[w.clip_id], w.t0_us, w.path_xy, w.speed_xy) for w in task.clips
+                if w.t0_us.size]
+        results = _score_jobs(eng, jobs, task.model)
+        checks = plausibility.part_counts(jobs, _WORKER.get("config") or eng.config)
+        tables: list[pa.Table] = []
+        failures: list[pa.Table] = []
+        k = 0
+        for w in task.clips:
+            cid = w.clip_id
+            if w.t0_us.size:
+                r, f = results[k]
+                k += 1
+                r = r.cast(SCORES_SCHEMA)
+                failures.append(f.table if hasattr(f, "table")  # fast engine: already Arrow
+                                else pa.Table.from_pylist(list(f), schema=FAILURES_SCHEMA))
+            else:
+                r = SCORES_SCHEMA.empty_table()
+            if w.missing_t0_us.size:
+                miss = pa.Table.from_pylist(
+                    [cov.missing_row(cid, int(t0), task.model, task.missing_policy)
+                     for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
+                r = pa.concat_tables([r, miss]).sort_by("t0_us")
+            tables.append(set_removed_column(r, removed.get(cid)))
+        cid = None
+        scores = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
+        fails = pa.concat_tables(failures) if failures else FAILURES_SCHEMA.empty_table()
+        dt = time.perf_counter() - t
+        stages = {} if timer is None else {
+            k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
+        found = {c: ids for c, ids in sorted(removed.items()) if ids}
+        extra = {"score_s": round(dt, 6), "self_detections": found,
+                 "inputs_read": None if not pins else inputs.digest(pins),
+                 "plausibility": checks}
+        write_part(task.spec, scores, fails, task.run_key, extra=extra)
+        return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
+                "read_s": read_s, "stages": stages, "error": None}
+    except Exception as exc:
+        msg = str(exc) if isinstance(exc, (InputError, RunError)) else \
+            f"{type(exc).__name__}: {exc}"
+        return {"part": task.spec.name, "n_rows": 0, "score_s": time.perf_counter() - t,
+                "error": msg, "clip_id": cid or getattr(exc, "clip_id", None),
+                "input_error": isinstance(exc, InputError),
+                "traceback": traceback.format_exc()}
+
+
+def _score_jobs(eng, jobs, model):
+    """All clips of a part in one engine call where the engine batches (``score_clips``); if
+    that fails, clip by clip so the error names its clip."""
+    if not jobs:
+        return []
+    if hasattr(eng, "score_clips"):
+        try:
+            return eng.score_clips(jobs, model)
+        except Exception:
+            pass  # find the clip that fails
+    out = []
+    for clip, *arrays in jobs:
+        try:
+            out.append(eng.score_clip(clip, *arrays, model))
+        except Exception as exc:
+            exc.clip_id = clip.clip_id
+            raise
+    return out
