@@ -23,8 +23,8 @@ from data_adapters.canonical import (
     EgoPoses,
     Obstacles,
     VehicleGeometry,
-    write_dataset,
 )
+from data_adapters.canonical_writer import write_dataset
 from data_adapters.errors import InputError
 
 DT = 100_000

@@ -22,8 +22,8 @@ from data_adapters.canonical import (
     _tracks_ok_fast,
     string_codes,
     track_codes,
-    write_dataset,
 )
+from data_adapters.canonical_writer import write_dataset
 from data_adapters.errors import InputError
 from navsim_lite import parts
 from navsim_lite.backends import forkserver_preload

@@ -1,0 +1,121 @@
+"""Writing clips as a canonical dataset (docs/adapters.md#0-the-canonical-dataset): one
+Parquet file per table, one row group per clip and table, streamed clip by clip and renamed
+into place only when complete."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .canonical import OPTIONAL, REQUIRED, SCHEMA_VERSION, SCHEMA_VERSION_KEY, TABLES, Clip
+
+
+def _schema(name: str, optional: list[str], extra: list[tuple[str, pa.DataType]] = ()):
+    fields = [pa.field(c, t) for c, t in REQUIRED[name]]
+    fields += [pa.field(c, t) for c, t in OPTIONAL[name] if c in optional]
+    fields += [pa.field(c, t) for c, t in extra]
+    return pa.schema(fields, metadata={SCHEMA_VERSION_KEY: SCHEMA_VERSION.encode()})
+
+
+def _attr_type(v: Any) -> pa.DataType:
+    if isinstance(v, bool):
+        return pa.bool_()
+    if isinstance(v, int):
+        return pa.int64()
+    if isinstance(v, float):
+        return pa.float64()
+    return pa.string()
+
+
+def write_dataset(root: str | os.PathLike, clips: Iterable[Clip]) -> int:
+    """Write clips (in increasing clip_id order) as a canonical dataset; returns the clip count.
+
+    Streams: each clip is written as it arrives, one row group per clip and table. Files are
+    written under temporary names and renamed at the end, so a failed write leaves no dataset
+    that looks complete."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    writers: dict[str, pq.ParquetWriter] = {}
+    tmp = {n: root / f".{n}.parquet.tmp" for n in TABLES}
+    n = 0
+    last = None
+    try:
+        for clip in clips:
+            if last is not None and clip.clip_id <= last:
+                raise ValueError(f"clips must be written in increasing clip_id order "
+                                 f"('{clip.clip_id}' after '{last}')")
+            last = clip.clip_id
+            tables = _clip_tables(clip)
+            if not writers:
+                extra = [(k, _attr_type(v)) for k, v in clip.attrs.items()]
+                schemas = {
+                    "clips": _schema("clips", ["label_t_min_us", "label_t_max_us"], extra),
+                    "vehicle": _schema("vehicle", ["height"]),
+                    "ego_poses": _schema("ego_poses", ["z", "vx", "vy", "speed"]),
+                    "obstacles": _schema("obstacles", ["z", "height", "vx", "vy", "source"]),
+                }
+                for name in TABLES:
+                    writers[name] = pq.ParquetWriter(str(tmp[name]), schemas[name])
+            for name in TABLES:
+                w = writers[name]
+                w.write_table(pa.Table.from_pydict(tables[name], schema=w.schema))
+            n += 1
+        if not writers:
+            raise ValueError("no clips to write")
+    except BaseException:
+        for w in writers.values():
+            w.close()
+        for p in tmp.values():
+            p.unlink(missing_ok=True)
+        raise
+    for name in TABLES:
+        writers[name].close()
+        os.replace(tmp[name], root / f"{name}.parquet")
+    return n
+
+
+def _opt(a: np.ndarray | None, n: int) -> list:
+    if a is None:
+        return [None] * n
+    return [None if not np.isfinite(v) else float(v) for v in a]
+
+
+def _clip_tables(c: Clip) -> dict[str, dict[str, list]]:
+    ne, no = len(c.ego), len(c.obstacles)
+    clips = {"clip_id": [c.clip_id], "source": [c.source],
+             "label_t_min_us": [c.label_t_min_us], "label_t_max_us": [c.label_t_max_us]}
+    for k, v in c.attrs.items():
+        clips[k] = [v]
+    if c.vehicle is None:
+        vehicle = {k: [] for k in ("clip_id", "length", "width", "wheelbase",
+                                   "rear_axle_to_bbox_center", "height")}
+    else:
+        v = c.vehicle
+        vehicle = {"clip_id": [c.clip_id], "length": [v.length], "width": [v.width],
+                   "wheelbase": [v.wheelbase],
+                   "rear_axle_to_bbox_center": [v.rear_axle_to_bbox_center],
+                   "height": [v.height]}
+    e = c.ego
+    ego = {"clip_id": [c.clip_id] * ne, "t_us": e.t_us.astype(np.int64), "x": e.x, "y": e.y,
+           "yaw": e.yaw, "z": _opt(e.z, ne), "vx": _opt(e.vx, ne), "vy": _opt(e.vy, ne),
+           "speed": _opt(e.speed, ne)}
+    o = c.obstacles
+    order = np.lexsort((o.track_id.astype(str), o.t_us)) if no else np.zeros(0, dtype=int)
+    obst = {"clip_id": [c.clip_id] * no, "t_us": o.t_us[order].astype(np.int64),
+            "track_id": [str(s) for s in o.track_id[order]],
+            "label_class": [str(s) for s in o.label_class[order]],
+            "x": o.x[order], "y": o.y[order], "yaw": o.yaw[order],
+            "length": o.length[order], "width": o.width[order],
+            "z": _opt(None if o.z is None else o.z[order], no),
+            "height": _opt(None if o.height is None else o.height[order], no),
+            "vx": _opt(None if o.vx is None else o.vx[order], no),
+            "vy": _opt(None if o.vy is None else o.vy[order], no),
+            "source": [None] * no if o.source is None else [
+                None if s is None else str(s) for s in o.source[order]]}
+    return {"clips": clips, "vehicle": vehicle, "ego_poses": ego, "obstacles": obst}
