@@ -356,3 +356,15 @@ def test_cli_baseline_names_and_observation_list(tmp_path, capsys):
                  "--overwrite"]) == 0
     assert pq.read_table(out).num_rows == 2 * n1 - 1
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("stride", ["nan", "inf", "1e-7", "-1"])
+def test_cli_baseline_grid_arguments_are_checked_like_observations(tmp_path, capsys, stride):
+    """The grid options of ``baseline`` go through the same checks as ``observations``: one
+    line and exit 2, never a ValueError/OverflowError traceback."""
+    straight_log(tmp_path / "val" / "log-a")
+    assert main(["baseline", "expert", "--data", str(tmp_path), "--out",
+                 str(tmp_path / "e.parquet"), "--stride-s", stride]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "--stride-s" in err
+    assert not (tmp_path / "e.parquet").exists()

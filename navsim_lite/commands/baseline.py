@@ -13,6 +13,7 @@ from data_adapters.sources import FORMATS
 from ..baselines import write_baseline
 from ..errors import RunError
 from .convert import open_source, print_source_report
+from .observations import check_grid_args, us_of
 
 CHOICES = {"expert": "expert", "constant-velocity": "constant_velocity",
            "never-brakes": "never_brakes"}
@@ -56,15 +57,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _us(s: float) -> int:
-    return int(round(s * 1e6))
-
-
 def run(args: argparse.Namespace) -> int:
     from ..pipeline import read_observations
 
-    if args.stride_s <= 0 or args.history_s < 0:
-        raise RunError("--stride-s must be positive and --history-s >= 0")
+    check_grid_args(args)
     out = Path(args.out)
     if out.exists() and not args.overwrite:
         raise RunError(f"{out} exists (use --overwrite)")
@@ -75,9 +71,9 @@ def run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     name = CHOICES.get(args.name, args.name)
     n = write_baseline(ds, name, out, stride_s=args.stride_s, t0_by_clip=t0_by_clip,
-                       history_us=_us(args.history_s), labels=args.labels,
-                       label_margin_us=_us(args.label_margin_s),
-                       max_ego_gap_us=_us(args.max_ego_gap_s))
+                       history_us=us_of(args.history_s), labels=args.labels,
+                       label_margin_us=us_of(args.label_margin_s),
+                       max_ego_gap_us=us_of(args.max_ego_gap_s))
     print_source_report(ds, "baseline")
     if n == 0:
         raise RunError(f"no observation of {args.data} can be predicted (every clip is "

@@ -61,42 +61,44 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _us(s: float) -> int:
+def us_of(s: float) -> int:
     return int(round(s * 1e6))
 
 
 MIN_STRIDE_S = 0.001  # a finer grid is not a sampling of µs time stamps anyone means
 
 
-def _check_args(args: argparse.Namespace) -> None:
+def check_grid_args(args: argparse.Namespace) -> None:
+    """The grid options shared by ``observations`` and ``baseline`` (``baseline`` has no
+    ``--horizon-s``: the protocol's horizon)."""
     for name in ("stride_s", "horizon_s", "history_s", "label_margin_s", "max_ego_gap_s"):
-        v = getattr(args, name)
+        v = getattr(args, name, 1.0)
         if not math.isfinite(v):
             raise RunError(f"--{name.replace('_', '-')} must be a finite number of seconds, "
                            f"got {v}")
     if args.stride_s < MIN_STRIDE_S:
         raise RunError(f"--stride-s must be at least {MIN_STRIDE_S} s, got {args.stride_s}")
-    if args.horizon_s <= 0 or args.history_s < 0 or args.label_margin_s < 0 \
+    if getattr(args, "horizon_s", 1.0) <= 0 or args.history_s < 0 or args.label_margin_s < 0 \
             or args.max_ego_gap_s <= 0:
         raise RunError("--horizon-s and --max-ego-gap-s must be positive, --history-s and "
                        "--label-margin-s >= 0")
     out = Path(args.out)
     if out.is_dir():
-        raise RunError(f"--out {out} is a folder; give the observation list's file name "
-                       f"(e.g. {out / 'observations.parquet'})")
+        raise RunError(f"--out {out} is a folder; give the output file's name "
+                       f"(e.g. {out / 'file.parquet'})")
 
 
 def run(args: argparse.Namespace) -> int:
-    _check_args(args)
+    check_grid_args(args)
     out = Path(args.out)
     if out.exists() and not args.overwrite:
         raise RunError(f"--out {out} exists; pass --overwrite to replace it (an observation "
                        f"list that changes under a run changes what the run scores)")
     ds = open_source(args.data, args.data_format, args.option)
-    settings = {"stride_us": _us(args.stride_s), "horizon_us": _us(args.horizon_s),
-                "history_us": _us(args.history_s), "labels": args.labels,
-                "label_margin_us": _us(args.label_margin_s),
-                "max_ego_gap_us": _us(args.max_ego_gap_s)}
+    settings = {"stride_us": us_of(args.stride_s), "horizon_us": us_of(args.horizon_s),
+                "history_us": us_of(args.history_s), "labels": args.labels,
+                "label_margin_us": us_of(args.label_margin_s),
+                "max_ego_gap_us": us_of(args.max_ego_gap_s)}
     ids: list[str] = []
     t0s: list[np.ndarray] = []
     reasons: Counter[str] = Counter()
