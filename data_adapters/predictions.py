@@ -206,20 +206,7 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
     keys_cols = ["clip_id", "t0_us"] + (["model"] if "model" in names else [])
     table = pf.read(columns=keys_cols)
 
-    cid_col = table.column("clip_id")
-    if pa.types.is_dictionary(cid_col.type):
-        cid_col = cid_col.cast(pa.string())
-    if not (pa.types.is_string(cid_col.type) or pa.types.is_large_string(cid_col.type)):
-        raise InputError(f"clip_id must be a string column, got {cid_col.type}", file=f,
-                         field="clip_id")
-    t_col = table.column("t0_us")
-    if not pa.types.is_integer(t_col.type):
-        raise InputError(f"t0_us must be an integer column (µs), got {t_col.type}", file=f,
-                         field="t0_us")
-    for name, col in (("clip_id", cid_col), ("t0_us", t_col)):
-        if col.null_count:
-            raise InputError("null key", file=f, row=pc.index(pc.is_null(col), True).as_py(),
-                             field=name)
+    cid_col, t_col = key_columns(table, f)
     # one dictionary encoding: a Python string per distinct clip, integer codes that sort
     # like the ids for the duplicate check (no Python object per row)
     cid_arr = cid_col.combine_chunks() if cid_col.num_chunks != 1 else cid_col.chunk(0)
@@ -288,12 +275,32 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
     if np_ == 0:
         raise InputError("path waypoint lists are empty (Np = 0)", file=f, row=0,
                          field="path_x")
-    model = _model(table, f) if "model" in names else None
+    model = model_of(table, f) if "model" in names else None
     return Predictions(clip_id, t0, np_, ns, model, dt, spacing, f, _groups=groups,
                        _cache=cache)
 
 
-def _model(table: pa.Table, f: str) -> str | None:
+def key_columns(table: pa.Table, f: str) -> tuple[pa.ChunkedArray, pa.ChunkedArray]:
+    """The (clip_id, t0_us) key columns of a predictions-like table, checked: clip_id strings,
+    t0_us integers (µs), no nulls; an InputError naming the file, row and field otherwise."""
+    cid_col = table.column("clip_id")
+    if pa.types.is_dictionary(cid_col.type):
+        cid_col = cid_col.cast(pa.string())
+    if not (pa.types.is_string(cid_col.type) or pa.types.is_large_string(cid_col.type)):
+        raise InputError(f"clip_id must be a string column, got {cid_col.type}", file=f,
+                         field="clip_id")
+    t_col = table.column("t0_us")
+    if not pa.types.is_integer(t_col.type):
+        raise InputError(f"t0_us must be an integer column (µs), got {t_col.type}", file=f,
+                         field="t0_us")
+    for name, col in (("clip_id", cid_col), ("t0_us", t_col)):
+        if col.null_count:
+            raise InputError("null key", file=f, row=pc.index(pc.is_null(col), True).as_py(),
+                             field=name)
+    return cid_col, t_col
+
+
+def model_of(table: pa.Table, f: str) -> str | None:
     """The one model name of the file (docs/outputs.md: one model per predictions file). A
     non-string column, or two different names, is an error; nulls mean "unnamed" only when
     every row is null."""

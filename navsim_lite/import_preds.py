@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from data_adapters.errors import InputError
-from data_adapters.predictions import ROW_GROUP_ROWS, write_predictions
+from data_adapters.predictions import ROW_GROUP_ROWS, key_columns, model_of, write_predictions
 from metrics.config import DEFAULT, ProtocolConfig
 
 from .parts import file_sha256
@@ -142,9 +142,15 @@ def import_predictions(src: str | os.PathLike, out: str | os.PathLike, *, source
             raise InputError(f"missing required column '{col}'", file=f, field=col)
     if table.num_rows == 0:
         raise InputError("trajectory file has no rows", file=f)
+    cid_col, t_col = key_columns(table, f)
     meta = table.schema.metadata or {}
     if interval_s is None and INTERVAL_KEY in meta:
-        interval_s = float(meta[INTERVAL_KEY].decode())
+        try:
+            interval_s = float(meta[INTERVAL_KEY].decode())
+        except ValueError:
+            raise InputError(f"metadata {INTERVAL_KEY.decode()} is not a number: "
+                             f"{meta[INTERVAL_KEY]!r}", file=f,
+                             field=INTERVAL_KEY.decode()) from None
     if interval_s is None:
         interval_s = SOURCES[source]
     if interval_s is None:
@@ -170,10 +176,8 @@ def import_predictions(src: str | os.PathLike, out: str | os.PathLike, *, source
         n_extra += e1
         n_ext += e2
     if model is None and "model" in table.schema.names:
-        models = {m for m in table.column("model").to_pylist() if m is not None}
-        model = ",".join(sorted(map(str, models))) or None
-    write_predictions(out, table.column("clip_id").to_pylist(),
-                      np.asarray(table.column("t0_us").to_numpy(), dtype=np.int64), path, speed,
+        model = model_of(table, f)  # one model per predictions file
+    write_predictions(out, cid_col.to_pylist(), t_col.to_numpy().astype(np.int64), path, speed,
                       model=model, speed_dt_s=config.speed_dt_s,
                       path_spacing_m=config.path_spacing_m)
     stats = ImportStats(n, n_ext, n_extra, float(interval_s), int(xy.shape[1]))

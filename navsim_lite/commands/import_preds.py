@@ -5,6 +5,7 @@ tools (poses at a fixed interval) → predictions on the paper's protocol
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -36,6 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from data_adapters.errors import InputError
     from data_adapters.predictions import read_predictions
 
     from ..import_preds import import_predictions
@@ -46,9 +48,20 @@ def run(args: argparse.Namespace) -> int:
     if out.resolve() == Path(args.file).resolve():
         raise RunError("--out must not be the input file")
     out.parent.mkdir(parents=True, exist_ok=True)
-    st = import_predictions(args.file, out, source=args.source, interval_s=args.interval_s,
-                            model=args.model)
-    read_predictions(out)  # the result passes the predictions contract
+    # written under a temporary name and checked against the predictions contract before it
+    # takes the name --out: a conversion that fails the contract leaves nothing behind
+    tmp = out.with_name(f".{out.name}.import.tmp")
+    try:
+        st = import_predictions(args.file, tmp, source=args.source, interval_s=args.interval_s,
+                                model=args.model)
+        try:
+            read_predictions(tmp)
+        except InputError as exc:
+            raise InputError(f"the predictions converted from it fail the predictions "
+                             f"contract: {exc}", file=args.file) from None
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
     print(f"wrote {st.n_rows} prediction(s) to {out}: {st.n_poses} poses every "
           f"{st.interval_s:g} s → 30 speed waypoints at 0.1 s and 30 path waypoints at 1 m")
     if st.n_path_extended:
