@@ -96,8 +96,8 @@ class ProtocolConfig:
         if self.num_speed * self.dt_us > round(MAX_HORIZON_S * 1e6):
             raise ValueError(f"the horizon Ns·Δ must be <= {MAX_HORIZON_S:g} s, got "
                              f"{self.num_speed} × {self.speed_dt_s} s")
-        if not 0 <= self.num_path <= MAX_NUM_PATH:
-            raise ValueError(f"num_path (Np) must lie in [0, {MAX_NUM_PATH}], got "
+        if not 1 <= self.num_path <= MAX_NUM_PATH:
+            raise ValueError(f"num_path (Np) must lie in [1, {MAX_NUM_PATH}], got "
                              f"{self.num_path}")
         lo, hi = PATH_SPACING_RANGE_M
         if not lo <= self.path_spacing_m <= hi:

@@ -210,8 +210,10 @@ def box_time_offsets(config: ProtocolConfig = DEFAULT) -> np.ndarray:
 
 
 def boxes_for_observation(clip: Clip, tracks: list[Track], t0_us: int, pose0: Pose,
-                          config: ProtocolConfig = DEFAULT) -> Boxes:
-    """Boxes of every track at every needed time, in the ego frame of the observation."""
+                          config: ProtocolConfig = DEFAULT,
+                          gap_us: float | None = None) -> Boxes:
+    """Boxes of every track at every needed time, in the ego frame of the observation.
+    ``gap_us``: the clip's gap limit (:func:`track_gap_limit_us`), computed when not given."""
     offsets = box_time_offsets(config)
     coverage = None
     if clip.has_labels:
@@ -219,7 +221,8 @@ def boxes_for_observation(clip: Clip, tracks: list[Track], t0_us: int, pose0: Po
     m, n = len(offsets), len(tracks)
     present = np.zeros((m, n), dtype=bool)
     arrs = {k: np.full((m, n), np.nan) for k in ("x", "y", "yaw", "length", "width", "speed")}
-    gap_us = track_gap_limit_us(tracks, config)
+    if gap_us is None:
+        gap_us = track_gap_limit_us(tracks, config)
     for jn, tr in enumerate(tracks):
         for i, off in enumerate(offsets):
             st = track_state(tr, t0_us + int(off), gap_us)
@@ -282,12 +285,13 @@ def ego_future(ego: EgoPoses, t0_us: int, speeds: np.ndarray,
 
 
 def build_scene(clip: Clip, tracks: list[Track], t0_us: int, speeds: np.ndarray,
-                config: ProtocolConfig = DEFAULT) -> Scene:
-    """Ego-frame scene of the observation at ``t0_us``; raises :class:`ObservationSkipped`."""
+                config: ProtocolConfig = DEFAULT, gap_us: float | None = None) -> Scene:
+    """Ego-frame scene of the observation at ``t0_us``; raises :class:`ObservationSkipped`.
+    ``gap_us``: the clip's track gap limit, computed from ``tracks`` when not given."""
     if clip.vehicle is None:
         raise ObservationSkipped(vehicle_skip_reason(clip))
     fut = ego_future(clip.ego, t0_us, speeds, config)
-    boxes = boxes_for_observation(clip, tracks, t0_us, fut.pose0, config)
+    boxes = boxes_for_observation(clip, tracks, t0_us, fut.pose0, config, gap_us)
     return Scene(clip.clip_id, t0_us, fut.pose0, fut.speed0, clip.vehicle, boxes,
                  fut.expert_speed_xy, fut.reason, fut.path_polyline_xy, fut.ep_reference_xy,
                  fut.reason)

@@ -110,7 +110,7 @@ def test_reader_and_protocol_share_the_bounds():
 @pytest.mark.parametrize("changes,text", [
     (dict(num_speed=601, speed_dt_s=0.01), "num_speed (Ns) must be <= 600"),
     (dict(num_speed=300, speed_dt_s=0.25), "Ns·Δ must be <= 60 s"),
-    (dict(num_path=1001), "num_path (Np) must lie in [0, 1000]"),
+    (dict(num_path=1001), "num_path (Np) must lie in [1, 1000]"),
     (dict(speed_dt_s=1e-300), "speed_dt_s (Δ) must lie in [0.01, 1.0] s"),
     (dict(speed_dt_s=1e9), "speed_dt_s (Δ) must lie in [0.01, 1.0] s"),
     (dict(speed_dt_s=float("nan")), "speed_dt_s (Δ) must lie in [0.01, 1.0] s"),

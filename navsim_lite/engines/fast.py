@@ -148,7 +148,9 @@ class FastEngine:
         tm.lap("comfort/EP/ADE")
 
         # Rollout ------------------------------------------------------------------------------
-        roll = simulate_batch(path[ok], speed[ok], spose[:, 3], fc.wheelbase[sc], fc.lr[sc], cfg)
+        path_ok = np.ascontiguousarray(path[ok])  # once per window (also for failure rows)
+        speed_ok = np.ascontiguousarray(speed[ok])
+        roll = simulate_batch(path_ok, speed_ok, spose[:, 3], fc.wheelbase[sc], fc.lr[sc], cfg)
         rear_x, rear_y, yaw, cg_x, cg_y, v, accel, steer = roll
         # docs/protocol.md: a rollout with any non-finite state scores no NC, TTC, EP, C, PDMS
         finite = rollout_states_finite(rear_x, rear_y, yaw, cg_x, cg_y, v)
@@ -159,8 +161,7 @@ class FastEngine:
         act = np.ones(m, dtype=np.bool_)
         de = np.empty((m, 4))
         ke.displacement(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, fc.E_arc, ego_lo, ego_hi, act, st0, spose,
-                        cfg.dt_us, np.ascontiguousarray(speed[ok]),
-                        np.ascontiguousarray(path[ok]), cfg.num_path, cfg.path_spacing_m, de)
+                        cfg.dt_us, speed_ok, path_ok, cfg.num_path, cfg.path_spacing_m, de)
         has_h = ~np.isnan(de[:, 0])
         for j, name in enumerate(("ade_speed", "fde_speed", "ade_path", "fde_path")):
             cols.set_float(name, rows, de[:, j], ~np.isnan(de[:, j]))
@@ -242,7 +243,7 @@ class FastEngine:
         for i in fail:
             c = int(sc[i])
             details.setdefault(c, []).append(self._failure(
-                fc, jobs[c][0], cols, int(rows[i]), i, spose, roll, path[ok][i], speed[ok][i],
+                fc, jobs[c][0], cols, int(rows[i]), i, spose, roll, path_ok[i], speed_ok[i],
                 alive, a_lo, a_hi, int(st0[i])))
         for c, rows_c in details.items():  # to Arrow per window: no Python floats pile up
             failures[c].add(rows_c)

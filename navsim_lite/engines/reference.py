@@ -15,7 +15,14 @@ from metrics.pdms import pdms
 
 from ..results import SCORES_SCHEMA, failure_row, is_failure, score_row, skipped_row
 from ..rollout import simulate
-from ..scene import EGO_SHORT_PATH, ObservationSkipped, build_scene, clip_tracks, sample_speeds
+from ..scene import (
+    EGO_SHORT_PATH,
+    ObservationSkipped,
+    build_scene,
+    clip_tracks,
+    sample_speeds,
+    track_gap_limit_us,
+)
 from ..timing import StageTimer
 
 
@@ -34,11 +41,12 @@ class ReferenceEngine:
         tm = self.timer
         tm.start()
         tracks = clip_tracks(clip)
+        gap_us = track_gap_limit_us(tracks, cfg)  # one value per clip
         speeds = sample_speeds(clip.ego) if len(clip.ego) else np.zeros(0)
         rows, failures = [], []
         for i, t0 in enumerate(t0_us):
             try:
-                scene = build_scene(clip, tracks, int(t0), speeds, cfg)
+                scene = build_scene(clip, tracks, int(t0), speeds, cfg, gap_us)
             except ObservationSkipped as skip:
                 rows.append(skipped_row(clip.clip_id, int(t0), model, skip.reason))
                 continue
