@@ -22,16 +22,14 @@ _ALIASES = {"pai": "physical-ai-av", "physical_ai_av": "physical-ai-av", "parque
             "argoverse2": "av2"}
 
 
-_MCAP_SUFFIXES = (".mcap", ".mcap.zstd", ".mcap.zst", ".mcap.lz4")
-
-
 def detect_format(path: str | os.PathLike) -> str:
     """``canonical`` (a directory with clips.parquet or clips/), ``mcap`` (a .mcap file, also
     whole-file compressed ``.mcap.zstd`` / ``.mcap.lz4``, a rosbag2 directory, or a directory
     holding such files), ``physical-ai-av`` (a directory with clip_index.parquet)."""
+    from .mcap.container import is_mcap_name  # the MCAP reader's own file-name rule
     p = Path(path)
     if p.is_file():
-        if p.name.endswith(_MCAP_SUFFIXES):
+        if is_mcap_name(p.name):
             return "mcap"
         raise InputError("cannot tell the data format of this file (expected a .mcap file or "
                          "a dataset directory)", file=str(p))
@@ -45,7 +43,7 @@ def detect_format(path: str | os.PathLike) -> str:
 
     if looks_like_av2(p):
         return "av2"
-    if any(f.name.endswith(_MCAP_SUFFIXES) for f in p.rglob("*.mcap*")):
+    if any(is_mcap_name(f.name) for f in p.rglob("*.mcap*")):
         return "mcap"
     if (p / "metadata.yaml").is_file() and next(p.glob("*.db3"), None) is not None:
         raise InputError("a rosbag2 directory with sqlite3 storage: convert it to MCAP first "

@@ -90,7 +90,7 @@ def test_doctor_matches_keys_whatever_the_waypoint_count(env, capsys):
     out = capsys.readouterr().out
     m = re.search(r"(\d+) of (\d+) rows on the checked clips match", out)
     assert m and m.group(1) == m.group(2) and int(m.group(1)) > 0, out
-    assert "score refuses them unless --protocol-from-preds" in out
+    assert "imply another protocol" in out and "--protocol-from-preds" in out
     assert rc == 0
 
 

@@ -335,12 +335,17 @@ def check_preds(rep: Report, args, ds, sample: set, expert: dict) -> None:
         n_key += 1  # the key matches whatever the waypoint count
         if e.shape == speed[i].shape:
             d.append(float(np.mean(np.hypot(*(speed[i] - e).T))))
-    paper = p.num_speed == 30 and p.num_path == 30 and abs(p.speed_dt_s - 0.1) < 1e-12
-    rep.check(paper, "predictions follow the paper's protocol (Ns = 30 at 0.1 s, Np = 30)",
-              "" if paper else
-              f"Ns = {p.num_speed} at {p.speed_dt_s:g} s, Np = {p.num_path}: score refuses "
-              f"them unless --protocol-from-preds (docs/protocol.md#8-protocol-lock), or "
-              f"convert them with import-preds", warn=True)
+    from data_adapters.errors import InputError
+
+    from ..protocol_lock import resolve_protocol
+
+    try:  # the same lock score applies
+        resolve_protocol(p)
+        lock_issue = ""
+    except InputError as exc:
+        lock_issue = f"{exc}; or convert them with import-preds"
+    rep.check(not lock_issue, "predictions follow the paper's protocol (Ns = 30 at 0.1 s, "
+              "Np = 30 at 1 m)", lock_issue, warn=True)
     in_sample = sum(1 for c in pc if c in sample)
     rep.check(n_key > 0 or in_sample == 0, "prediction t0s are observation times",
               f"{n_key} of {in_sample} rows on the checked clips match an expert observation "
