@@ -46,6 +46,7 @@ import pyarrow.feather as feather
 from . import _rigid
 from .canonical import Clip, EgoPoses, Obstacles, VehicleGeometry
 from .errors import InputError
+from .int_columns import int_column
 from .vehicle_option import parse_vehicle_option
 
 SOURCE = "av2"
@@ -254,13 +255,11 @@ def _feather_columns(path: Path) -> list[str]:
 
 
 def _ints(tbl: pa.Table, col: str, where: str) -> np.ndarray:
-    arr = tbl.column(col)
-    if arr.null_count:
-        raise InputError("null value", file=where, row=pc.index(pc.is_null(arr), True).as_py(),
+    vals, valid = int_column(tbl, col, where, unit="nanoseconds")
+    if not valid.all():
+        raise InputError("null value", file=where, row=int(np.flatnonzero(~valid)[0]),
                          field=col)
-    if not pa.types.is_integer(arr.type):
-        raise InputError(f"expected integer nanoseconds, got {arr.type}", file=where, field=col)
-    return arr.to_numpy().astype(np.int64)
+    return vals
 
 
 def _floats(tbl: pa.Table, col: str, where: str) -> np.ndarray:

@@ -22,7 +22,7 @@ import pyarrow.compute as pc
 from . import _rigid
 from .canonical import Obstacles
 from .errors import InputError
-from .pai_index import int_column
+from .int_columns import int_column
 
 OBSTACLE_COLUMNS = (
     "timestamp_us", "track_id", "label_class", "center_x", "center_y", "center_z",

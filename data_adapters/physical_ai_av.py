@@ -46,11 +46,11 @@ import pyarrow.parquet as pq
 from . import _rigid
 from .canonical import Clip, EgoPoses, Obstacles, VehicleGeometry, vehicle_from_row
 from .errors import InputError
+from .int_columns import int_column
 from .pai_index import (
     DATA_COLLECTION_ATTRS,
     DEFAULT_FEATURES,
     fill_template,
-    int_column,
     read_data_collection,
     read_features,
     select_clips,

@@ -368,3 +368,20 @@ def test_cli_baseline_grid_arguments_are_checked_like_observations(tmp_path, cap
     err = capsys.readouterr().err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "--stride-s" in err
     assert not (tmp_path / "e.parquet").exists()
+
+
+def test_uint64_timestamps_past_int64_are_an_error_not_a_wrap(tmp_path):
+    """Time stamps stored as uint64 are range-checked (one integer-column reader for every
+    format): a value above 2⁶³ − 1 names the file, row and field."""
+    log = tmp_path / "log"
+    straight_log(log)
+    f = log / "city_SE3_egovehicle.feather"
+    t = feather.read_table(f)
+    ts = t.column("timestamp_ns").to_numpy().astype(np.uint64)
+    ts[3] = np.uint64(2**63 + 5)
+    t = t.set_column(t.schema.get_field_index("timestamp_ns"), "timestamp_ns",
+                     pa.array(ts, pa.uint64()))
+    feather.write_feather(t, f)
+    with pytest.raises(InputError, match="does not fit int64 nanoseconds") as exc:
+        AV2Dataset(log).read_clip("log")
+    assert exc.value.row == 3 and exc.value.field == "timestamp_ns"
