@@ -82,7 +82,7 @@ class Predictions:
             except (OSError, pa.ArrowException) as exc:
                 raise InputError(f"not a readable Parquet file ({exc})", file=self.file) \
                     from None
-            a = {n: _fixed_list(tbl.column(n), n, self.file) for n in _LISTS}
+            a = {n: waypoint_column(tbl.column(n), n, self.file) for n in _LISTS}
             self._cache[g] = (np.stack([a["path_x"], a["path_y"]], -1),
                               np.stack([a["speed_x"], a["speed_y"]], -1))
         return self._cache[g]
@@ -239,7 +239,7 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
         a = {}
         for name in _LISTS:
             try:
-                arr = a[name] = _fixed_list(tbl.column(name), name, f)
+                arr = a[name] = waypoint_column(tbl.column(name), name, f)
             except InputError as exc:  # re-anchor the row to the whole file
                 row = None if exc.row is None else int(exc.row + groups[g])
                 raise InputError(exc.detail, file=f, row=row, field=name) from None
@@ -343,8 +343,9 @@ def _meta_float(meta: dict, key: bytes, default: float, f: str, bounds: tuple[fl
     return v
 
 
-def _fixed_list(col: pa.ChunkedArray, name: str, f: str) -> np.ndarray:
-    """(n, k) float64 from a list column, checking equal lengths, no nulls, finite values."""
+def waypoint_column(col: pa.ChunkedArray, name: str, f: str) -> np.ndarray:
+    """(n, k) float64 from a list column, checking equal lengths, no nulls, finite values and
+    the ego-frame bound (``MAX_WAYPOINT_ABS_M``)."""
     arr = col.combine_chunks()
     if not (pa.types.is_list(arr.type) or pa.types.is_large_list(arr.type)
             or pa.types.is_fixed_size_list(arr.type)):

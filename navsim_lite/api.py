@@ -25,6 +25,7 @@ import pyarrow as pa
 
 from data_adapters.canonical import Clip
 from data_adapters.errors import InputError
+from data_adapters.predictions import key_columns, model_of, waypoint_column
 from metrics.config import DEFAULT, ProtocolConfig
 
 from .engines import get_engine
@@ -101,14 +102,6 @@ def _clips(data, clip_ids: list[str]) -> dict[str, Clip]:
     raise TypeError("data must be a dataset path, an opened dataset, a Clip, or Clips")
 
 
-def _lists(frame, col: str, where: str) -> np.ndarray:
-    try:
-        return np.array([np.asarray(v, dtype=np.float64) for v in frame[col]], dtype=np.float64)
-    except (ValueError, TypeError) as exc:
-        raise InputError(f"column {col} must hold equal-length lists of numbers ({exc})",
-                         file=where, field=col) from None
-
-
 def score_frame(preds: pd.DataFrame, data, *, config: ProtocolConfig | None = None,
                 engine: str = "fast") -> pd.DataFrame:
     """Score a DataFrame of predictions (columns ``clip_id``, ``t0_us``, ``path_x``,
@@ -126,12 +119,21 @@ def score_frame(preds: pd.DataFrame, data, *, config: ProtocolConfig | None = No
     if preds.duplicated(["clip_id", "t0_us"]).any():
         i = int(np.flatnonzero(preds.duplicated(["clip_id", "t0_us"]).to_numpy())[0])
         raise InputError("duplicate key (clip_id, t0_us)", file=where, row=i, field="t0_us")
-    path = np.stack([_lists(preds, "path_x", where), _lists(preds, "path_y", where)], -1)
-    speed = np.stack([_lists(preds, "speed_x", where), _lists(preds, "speed_y", where)], -1)
+    # the checks of the predictions reader (preds.parquet), on the frame's columns
+    table = pa.table({c: pa.array(list(preds[c])) for c in (*need, *(
+        ["model"] if "model" in preds.columns else []))})
+    cid_col, t_col = key_columns(table, where)
+    lists = {c: waypoint_column(table.column(c), c, where) for c in need[2:]}
+    for x, y in (("path_x", "path_y"), ("speed_x", "speed_y")):
+        if lists[x].shape != lists[y].shape:
+            raise InputError(f"{x} and {y} have different lengths ({lists[x].shape[1]} and "
+                             f"{lists[y].shape[1]})", file=where, field=y)
+    path = np.stack([lists["path_x"], lists["path_y"]], -1)
+    speed = np.stack([lists["speed_x"], lists["speed_y"]], -1)
     _check_shapes(path, speed, config, where)
-    cids = preds["clip_id"].astype(str).to_numpy()
-    t0 = preds["t0_us"].to_numpy().astype(np.int64)
-    models = preds["model"].astype(str).to_numpy() if "model" in preds.columns else None
+    cids = np.array(cid_col.to_pylist(), dtype=object)
+    t0 = t_col.to_numpy().astype(np.int64)
+    model = model_of(table, where) if "model" in preds.columns else None
     clips = _clips(data, sorted(set(cids)))
     tables = []
     for cid in sorted(set(cids)):
@@ -141,7 +143,6 @@ def score_frame(preds: pd.DataFrame, data, *, config: ProtocolConfig | None = No
                              field="clip_id")
         idx = np.flatnonzero(cids == cid)
         idx = idx[np.argsort(t0[idx], kind="stable")]
-        model = None if models is None else str(models[idx[0]])
         tables.append(_score(engine, config, clips[cid], t0[idx], path[idx], speed[idx], model))
     table = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
     out = table.to_pandas()

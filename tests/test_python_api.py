@@ -99,6 +99,26 @@ def test_api_protocol_lock_and_unknown_clip(run):
         navsim_lite.score_frame(bad.iloc[:1], run / "data")
 
 
+def test_score_frame_checks_as_the_predictions_reader_does(run):
+    """The same contract as preds.parquet: one model per frame, the ego-frame bound, x and y of
+    one length (the frame used to label each clip by its first row's model)."""
+    from data_adapters.errors import InputError
+
+    frame = _preds_frame(run / "cv.parquet")
+    two = frame.copy()
+    two["model"] = ["a"] * (len(two) - 1) + ["b"]
+    with pytest.raises(InputError, match="two models"):
+        navsim_lite.score_frame(two, run / "data")
+    far = frame.copy()
+    far.at[0, "speed_x"] = np.r_[1e307, far.at[0, "speed_x"][1:]]
+    with pytest.raises(InputError, match="not an ego-frame trajectory"):
+        navsim_lite.score_frame(far, run / "data")
+    short = frame.copy()
+    short["path_y"] = [v[:-1] for v in short["path_y"]]
+    with pytest.raises(InputError, match="different lengths"):
+        navsim_lite.score_frame(short, run / "data")
+
+
 def test_reports_load_run_frames(run):
     fr = reports.load_run(run / "out")
     assert isinstance(fr.scores, pd.DataFrame) and isinstance(fr.failures, pd.DataFrame)
