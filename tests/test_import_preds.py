@@ -99,8 +99,7 @@ def test_converted_navsim_trajectories_score_like_the_expert(tmp_path):
     src = _table(tmp_path / "nav.parquet", list(e.clip_id), e.t0_us.tolist(), poses)
     out = tmp_path / "conv.parquet"
     assert main(["import-preds", "--from", "navsim", str(src), "--out", str(out)]) == 0
-    # scoring the 6-pose table directly is refused by the protocol lock; the converted file
-    # scores
+    # the converted file passes the protocol lock and scores like the expert
     for preds, run in ((p["expert"], "exp"), (out, "conv")):
         assert main(["score", str(preds), "--data", str(p["data"]), "--out",
                      str(tmp_path / run), "--quiet", "--backend", "serial"]) == 0
