@@ -38,7 +38,8 @@ import datasets as D  # noqa: E402
 from data_adapters import CanonicalDataset, Obstacles, write_dataset  # noqa: E402
 from data_adapters.predictions import read_predictions  # noqa: E402
 from navsim_lite.engines import get_engine  # noqa: E402
-from navsim_lite.pipeline import config_for, score  # noqa: E402
+from navsim_lite.pipeline import score  # noqa: E402
+from navsim_lite.protocol_lock import resolve_protocol  # noqa: E402
 
 STAGES = ("load clips", "box preparation", "rollout", "collision+TTC", "comfort/EP/ADE", "rows",
           "metrics (NC, TTC, EP, C)", "ADE/FDE, rows")
@@ -85,7 +86,7 @@ def per_stage(engine_name: str, data: Path, preds_path: Path, n_clips: int):
     """Score the first ``n_clips`` clips with one engine, per stage (clips loaded first, given
     as one batch as the pipeline's parts do); a warm-up call on the first clip is not counted."""
     preds = read_predictions(preds_path)
-    eng = get_engine(engine_name, config_for(preds))
+    eng = get_engine(engine_name, resolve_protocol(preds, from_preds=True))
     ds = CanonicalDataset(data)
     t = time.perf_counter()
     clips = list(ds.iter_clips(clip_ids=ds.clip_ids[:n_clips]))

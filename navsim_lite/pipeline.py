@@ -43,19 +43,11 @@ from .parts import (
 from .protocol_lock import resolve_protocol
 from .worker import ClipWork, PartTask, init_worker, open_dataset, score_part
 
-__all__ = ["open_dataset", "config_for", "file_sha256", "RunResult", "check_keys", "score",
+__all__ = ["open_dataset", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
 
 DEFAULT_PART_OBS = 1000  # observations per part (whole clips; a clip is never split); the fast
 # engine batches a part's clips, and 1,000 is where the batching stops paying (~15 % over 500)
-
-
-def config_for(preds: Predictions, base: ProtocolConfig = DEFAULT) -> ProtocolConfig:
-    """Protocol settings for these predictions: Np, Ns, Δ and the path spacing come from the
-    predictions file (per-dataset settings); everything else from ``base``."""
-    return base.replace(num_path=int(preds.num_path), num_speed=int(preds.num_speed),
-                        speed_dt_s=float(preds.speed_dt_s),
-                        path_spacing_m=float(preds.path_spacing_m))
 
 
 @dataclass

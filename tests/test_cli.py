@@ -17,7 +17,7 @@ from data_adapters.canonical import CanonicalDataset
 from data_adapters.predictions import read_predictions
 from navsim_lite.baselines import write_baseline
 from navsim_lite.cli import main
-from navsim_lite.pipeline import config_for
+from navsim_lite.protocol_lock import resolve_protocol
 from navsim_lite.synthetic import write_synthetic_dataset
 
 SCENARIOS = ("straight", "stopped_lead", "no_labels", "no_vehicle")
@@ -116,7 +116,7 @@ def test_summary_provenance(env):
     s = summary(env)
     assert s["toolkit"] == {"name": "navsim-lite", "version": navsim_lite.__version__}
     assert len(s["protocol_hash"]) == 64 and int(s["protocol_hash"], 16) >= 0
-    cfg = config_for(read_predictions(env["preds"]))
+    cfg = resolve_protocol(read_predictions(env["preds"]))  # the lock score applies
     assert s["protocol_hash"] == cfg.hash()
     assert s["protocol"] == json.loads(json.dumps(cfg.as_dict()))
     assert s["protocol"]["num_speed"] == 30 and s["protocol"]["speed_dt_s"] == 0.1
