@@ -3,9 +3,15 @@ on speed. One observation at a time, written to read like the protocol; the fast
 the same arithmetic over observations and is held to this by a differential test.
 
 Frame: the ego frame of the observation (rear axle at the origin, heading 0 at t0).
+
+The steering's ``atan2``, ``atan`` and ``tan`` are the C library's (``math``): numpy's
+vectorised versions differ from it in the last bit, and the fast engine's compiled kernel can
+only call the C library; ``sin``/``cos`` agree either way.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -36,7 +42,7 @@ def pure_pursuit_target(waypoints: np.ndarray, x: float, y: float, yaw: float,
     else:
         idx = np.flatnonzero(usable)
         j = int(idx[np.argmax(dist[idx])])
-    return float(np.arctan2(ly[j], lx[j])), float(dist[j])
+    return math.atan2(float(ly[j]), float(lx[j])), float(dist[j])
 
 
 def steering_angle(path_xy: np.ndarray, speed_xy: np.ndarray, x: float, y: float, yaw: float,
@@ -50,7 +56,7 @@ def steering_angle(path_xy: np.ndarray, speed_xy: np.ndarray, x: float, y: float
     if target is None:
         return 0.0
     alpha, d = target
-    delta = float(np.arctan(2.0 * wheelbase * np.sin(alpha) / max(d, config.min_lookahead_m)))
+    delta = math.atan(2.0 * wheelbase * math.sin(alpha) / max(d, config.min_lookahead_m))
     if config.max_steer_rad is not None:
         delta = min(max(delta, -config.max_steer_rad), config.max_steer_rad)
     return delta
@@ -117,9 +123,9 @@ def simulate(path_xy: np.ndarray, speed_xy: np.ndarray, v0: float, vehicle: Vehi
         for i in range(ns):
             rx, ry = cgx - lr * np.cos(psi), cgy - lr * np.sin(psi)
             delta = steering_angle(path_xy, speed_xy, rx, ry, psi, v, L, config)
-            tan_d = np.tan(delta)
-            beta = np.arctan(lr * tan_d / L)
-            cos_b = np.cos(beta)
+            tan_d = math.tan(delta)
+            beta = math.atan(lr * tan_d / L)
+            cos_b = math.cos(beta)
             a = 0.0
             for _ in range(config.substeps):
                 a = pid.command(targets[i], v)

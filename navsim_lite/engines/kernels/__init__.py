@@ -1,6 +1,6 @@
 """Compiled kernels of the fast engine (numba ``@njit(cache=True)``), split by concern:
 
-- :mod:`.rollout`: pure-pursuit targets and the PID + kinematic-bicycle substeps;
+- :mod:`.rollout`: the whole rollout (pure pursuit, PID + kinematic-bicycle substeps);
 - :mod:`.boxes`: obstacle boxes interpolated at the times the metrics need, in the ego frame;
 - :mod:`.contacts`: broad phase, SAT contacts, NC and the TTC projections;
 - :mod:`.comfort`: Savitzky–Golay kinematics and the four comfort checks;
@@ -10,9 +10,8 @@
 Each kernel is a plain loop over observations, and inside it the protocol step by step for ONE
 observation, with the reference's floating-point operations in the reference's order (no
 fastmath, ``error_model="numpy"``), so decisions and facts are bit-identical to
-``engines/reference.py``. The steering's ``atan2``/``atan``/``tan`` stay numpy calls between two
-kernels (:func:`.rollout.simulate_batch`): numba calls the C library, numpy its own SIMD code
-(SVML on AVX-512), and the two differ in the last bit.
+``engines/reference.py``. Trigonometric functions are the C library's on both sides (the
+reference calls ``math`` where numpy's vectorised versions would differ in the last bit).
 
 The loops over observations are ``prange`` loops, compiled without ``parallel=True``: runs
 scale out with worker processes of one thread each (docs/runs.md), and threads inside a worker
