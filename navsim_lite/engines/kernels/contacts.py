@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .boxes import search_left, search_right, track_speed, wrap
 
@@ -50,16 +50,10 @@ def _blocks_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
 
 
 @njit(cache=True, error_model="numpy")
-def _near_sweep(T, X, Y, a0, n, r_obs, t_lo, t_hi, x0, y0, c0, s0, sx0, sx1, sy0, sy1, r_ego):
-    """Broad phase for one track: can any of its boxes over [t_lo, t_hi] (half-diagonal at most
-    ``r_obs``) reach the ego sweep's hull [sx0, sx1] × [sy0, sy1] (ego frame)? Returns the
-    bracketing row range (j0, j1), or (−1, −1) when not."""
-    j0 = search_right(T, a0, a0 + n, t_lo) - 1
-    if j0 < a0:
-        j0 = a0
-    j1 = search_left(T, a0, a0 + n, t_hi)
-    if j1 > a0 + n - 1:
-        j1 = a0 + n - 1
+def _near_sweep(X, Y, j0, j1, r_obs, x0, y0, c0, s0, sx0, sx1, sy0, sy1, r_ego):
+    """Broad phase for one track: can any of its boxes between rows j0 and j1 (those bracketing
+    the grid's span; half-diagonal at most ``r_obs``) reach the ego sweep's hull
+    [sx0, sx1] × [sy0, sy1] (ego frame)?"""
     xmin, xmax, ymin, ymax = np.inf, -np.inf, np.inf, -np.inf
     for g in range(j0, j1 + 1):
         dx = X[g] - x0
@@ -71,9 +65,32 @@ def _near_sweep(T, X, Y, a0, n, r_obs, t_lo, t_hi, x0, y0, c0, s0, sx0, sx1, sy0
         ymin = min(ymin, ey)
         ymax = max(ymax, ey)
     pad = (r_ego + r_obs) * (1.0 + 1e-9) + 1e-6
-    if xmin - pad <= sx1 and xmax + pad >= sx0 and ymin - pad <= sy1 and ymax + pad >= sy0:
-        return j0, j1
-    return -1, -1
+    return xmin - pad <= sx1 and xmax + pad >= sx0 and ymin - pad <= sy1 and ymax + pad >= sy0
+
+
+@njit(cache=True, error_model="numpy")
+def _seek_right(t, lo, hi, q, hint):
+    """``search_right(t, lo, hi, q)``, starting from ``hint`` (the answer for an earlier, usually
+    slightly smaller q): a few steps forward, else a binary search."""
+    if hint < lo or hint > hi or (hint > lo and t[hint - 1] > q):
+        return search_right(t, lo, hi, q)
+    for _ in range(4):
+        if hint == hi or t[hint] > q:
+            return hint
+        hint += 1
+    return search_right(t, hint, hi, q)
+
+
+@njit(cache=True, error_model="numpy")
+def _seek_left(t, lo, hi, q, hint):
+    """``search_left(t, lo, hi, q)`` from ``hint``, as :func:`_seek_right`."""
+    if hint < lo or hint > hi or (hint > lo and t[hint - 1] >= q):
+        return search_left(t, lo, hi, q)
+    for _ in range(4):
+        if hint == hi or t[hint] >= q:
+            return hint
+        hint += 1
+    return search_left(t, hint, hi, q)
 
 
 @njit(cache=True, error_model="numpy")
@@ -150,7 +167,27 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
     for d in range(D):
         dt_lo = min(dt_lo, ttc_dt[d])
         dt_hi = max(dt_hi, ttc_dt[d])
-    for o in prange(t0.shape[0]):
+    # scratch, sized for the most tracks any observation has; row hints per alive slot
+    width = 0
+    for o in range(t0.shape[0]):
+        width = max(width, alive_hi[o] - alive_lo[o])
+    cand = np.empty(width, dtype=np.int64)
+    cj0 = np.empty(width, dtype=np.int64)
+    cj1 = np.empty(width, dtype=np.int64)
+    reach = np.empty(width)
+    st_all = np.zeros((width, M), dtype=np.int8)
+    G = np.empty((width, M), dtype=np.int64)
+    WT = np.empty((width, M))
+    bx, by = np.empty((width, M)), np.empty((width, M))
+    bc, bs = np.empty((width, M)), np.empty((width, M))
+    bl, bw = np.empty((width, M)), np.empty((width, M))
+    excluded = np.empty(width, dtype=np.bool_)
+    ignored = np.empty(width, dtype=np.bool_)
+    touched = np.empty(width, dtype=np.bool_)
+    hint0 = np.full(alive.shape[0], -1, dtype=np.int64)
+    hint1 = np.full(alive.shape[0], -1, dtype=np.int64)
+    ck_all, sk_all = np.empty(K + 1), np.empty(K + 1)
+    for o in range(t0.shape[0]):  # in order: the scratch and the row hints are shared
         out_i[o, :] = -1
         if not active[o]:
             continue
@@ -160,6 +197,7 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
         for k in range(K + 1):
             ex, ey = cg_x[o, k], cg_y[o, k]
             ck, sk = math.cos(yaw[o, k]), math.sin(yaw[o, k])
+            ck_all[k], sk_all[k] = ck, sk
             for dt in (dt_lo, dt_hi):  # the projections lie between these two
                 px = ex + v[o, k] * dt * ck
                 py = ey + v[o, k] * dt * sk
@@ -178,44 +216,38 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
                 wx0, wx1 = min(wx0, wx), max(wx1, wx)
                 wy0, wy1 = min(wy0, wy), max(wy1, wy)
         slack = 1e-9 * (abs(x0[o]) + abs(y0[o]) + (sx1 - sx0) + (sy1 - sy0)) + 1e-6
-        lo, hi = alive_lo[o], alive_hi[o]
-        cand = np.empty(hi - lo, dtype=np.int64)
-        cj0 = np.empty(hi - lo, dtype=np.int64)
-        cj1 = np.empty(hi - lo, dtype=np.int64)
         C = 0
-        for a in range(lo, hi):
+        q_lo, q_hi = t0[o] + t_min, t0[o] + t_max
+        for a in range(alive_lo[o], alive_hi[o]):
             n = alive[a]
-            if t_first[n] > t0[o] + t_max or t_last[n] < t0[o] + t_min:
+            if t_first[n] > q_hi or t_last[n] < q_lo:
                 continue
-            a0 = start[n]
-            j0 = search_right(T, a0, a0 + cnt[n], t0[o] + t_min) - 1
-            j1 = search_left(T, a0, a0 + cnt[n], t0[o] + t_max)
-            b0 = blk_start[n] + (max(j0, a0) - a0) // block
-            b1 = blk_start[n] + (min(j1, a0 + cnt[n] - 1) - a0) // block
+            a0, a1 = start[n], start[n] + cnt[n]
+            r0 = _seek_right(T, a0, a1, q_lo, hint0[a])
+            r1 = _seek_left(T, a0, a1, q_hi, hint1[a])
+            hint0[a], hint1[a] = r0, r1
+            j0 = max(r0 - 1, a0)  # the rows bracketing [q_lo, q_hi]
+            j1 = min(r1, a1 - 1)
+            b0 = blk_start[n] + (j0 - a0) // block
+            b1 = blk_start[n] + (j1 - a0) // block
             pad = (r_ego + r_track[n]) * (1.0 + 1e-9) + slack
             if not _blocks_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
                 continue
-            j0, j1 = _near_sweep(T, X, Y, start[n], cnt[n], r_track[n], t0[o] + t_min,
-                                 t0[o] + t_max,
-                                 x0[o], y0[o], c0, s0, sx0, sx1, sy0, sy1, r_ego)
-            if j0 >= 0:
+            if _near_sweep(X, Y, j0, j1, r_track[n], x0[o], y0[o], c0, s0, sx0, sx1, sy0,
+                           sy1, r_ego):
                 cand[C], cj0[C], cj1[C] = n, j0, j1
                 C += 1
-        st = np.zeros((C, M), dtype=np.int8)
-        G = np.empty((C, M), dtype=np.int64)
-        WT = np.empty((C, M))
-        bx, by = np.empty((C, M)), np.empty((C, M))
-        bc, bs, bl, bw = np.empty((C, M)), np.empty((C, M)), np.empty((C, M)), np.empty((C, M))
-        reach = np.empty(C)
+        st = st_all[:C]
+        st[:, :] = 0
         for c in range(C):
             rr = (r_ego + r_track[cand[c]]) * (1.0 + 1e-9) + 1e-6
             reach[c] = rr * rr
         for c in range(C):
             _positions(T, X, Y, cj0[c], cj1[c], t0[o], offsets, gap_us[o], x0[o], y0[o], c0, s0,
                        c, st, G, WT, bx, by)
-        excluded = np.zeros(C, dtype=np.bool_)
-        ignored = np.zeros(C, dtype=np.bool_)
-        touched = np.zeros(C, dtype=np.bool_)
+        excluded[:C] = False
+        ignored[:C] = False
+        touched[:C] = False
         n_excl = 0
         nc = 1
         c_step = c_track = c_fault = f_step = f_track = f_kind = -1
@@ -225,7 +257,7 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
             i = step_row[k]
             q = t0[o] + offsets[i]
             ex, ey = cg_x[o, k], cg_y[o, k]
-            ec, es = math.cos(yaw[o, k]), math.sin(yaw[o, k])
+            ec, es = ck_all[k], sk_all[k]
             # k = 0: tracks touching or overlapping the ego box at t0 are excluded;
             # k ≥ 1: NC contacts in track order.
             for c in range(C):
