@@ -102,9 +102,8 @@ class FastEngine:
         for lo in range(0, n, self.window_obs):
             hi = min(n, lo + self.window_obs)
             self._window(fc, jobs, bounds, obs_clip, t0, lo, hi, cols, failures)
-        out = []
-        for c in range(len(jobs)):
-            out.append((cols.table(int(bounds[c]), int(bounds[c + 1])), failures[c]))
+        table = cols.table()  # one conversion for the call, a zero-copy slice per clip
+        out = [(table.slice(int(bounds[c]), sizes[c]), failures[c]) for c in range(len(jobs))]
         tm.lap("rows")
         return out
 

@@ -184,6 +184,25 @@ def _interp(xp, fp, j, q):
 
 
 @njit(cache=True, error_model="numpy")
+def _segment(px_, py_, k, p0, p1):
+    """Squared distance from (p0, p1) to segment k of the polyline, the clamped parameter u
+    and the segment's squared length (``metrics.geometry.project_to_polyline``'s arithmetic)."""
+    abx = px_[k + 1] - px_[k]
+    aby = py_[k + 1] - py_[k]
+    denom = abx * abx + aby * aby
+    apx = p0 - px_[k]
+    apy = p1 - py_[k]
+    u = (apx * abx + apy * aby) / denom if denom > 0 else 0.0
+    if u < 0.0:
+        u = 0.0
+    elif u > 1.0:
+        u = 1.0
+    qx = px_[k] + u * abx
+    qy = py_[k] + u * aby
+    return (qx - p0) * (qx - p0) + (qy - p1) * (qy - p1), u, denom
+
+
+@njit(cache=True, error_model="numpy")
 def _project(px_, py_, cum, n, p0, p1):
     """``metrics.geometry.project_to_polyline``: arc length of the nearest point (first
     minimum) of the polyline (px_, py_)[:n], cumulative arc length ``cum``, to (p0, p1)."""
@@ -192,21 +211,63 @@ def _project(px_, py_, cum, n, p0, p1):
     u_best = 0.0
     seg_best = 0.0
     for k in range(n - 1):
-        abx = px_[k + 1] - px_[k]
-        aby = py_[k + 1] - py_[k]
-        denom = abx * abx + aby * aby
-        apx = p0 - px_[k]
-        apy = p1 - py_[k]
-        u = (apx * abx + apy * aby) / denom if denom > 0 else 0.0
-        if u < 0.0:
-            u = 0.0
-        elif u > 1.0:
-            u = 1.0
-        qx = px_[k] + u * abx
-        qy = py_[k] + u * aby
-        d2 = (qx - p0) * (qx - p0) + (qy - p1) * (qy - p1)
+        d2, u, denom = _segment(px_, py_, k, p0, p1)
         if k == 0 or d2 < best or (math.isnan(d2) and not math.isnan(best)):
             best, s_best, u_best, seg_best = d2, cum[k], u, denom
+    return s_best + u_best * math.sqrt(seg_best)
+
+
+PROJECT_BLOCK = 16  # segments per bounding box of the pruned projection
+
+
+@njit(cache=True, error_model="numpy")
+def _block_boxes(px_, py_, n, box):
+    """Bounding box of each block's points (block b: segments b·B .. b·B + B − 1, so points
+    b·B .. b·B + B) into ``box`` (nb, 4) = (x0, x1, y0, y1); returns nb."""
+    B = PROJECT_BLOCK
+    nb = (n - 2) // B + 1
+    for b in range(nb):
+        k0 = b * B
+        k1 = min(k0 + B, n - 1)
+        x0, x1, y0, y1 = px_[k0], px_[k0], py_[k0], py_[k0]
+        for k in range(k0 + 1, k1 + 1):
+            x0, x1 = min(x0, px_[k]), max(x1, px_[k])
+            y0, y1 = min(y0, py_[k]), max(y1, py_[k])
+        box[b, 0], box[b, 1], box[b, 2], box[b, 3] = x0, x1, y0, y1
+    return nb
+
+
+@njit(cache=True, error_model="numpy")
+def _project_pruned(px_, py_, cum, n, box, nb, lb, p0, p1):
+    """:func:`_project` for a finite point, skipping the blocks of segments that cannot hold
+    the nearest point: a block whose bounding box is farther than some segment already found
+    (with a margin far above rounding) holds no segment at the minimum distance, so the
+    first minimum over the remaining segments, scanned in order, is the first minimum."""
+    if not (math.isfinite(p0) and math.isfinite(p1)):
+        return _project(px_, py_, cum, n, p0, p1)
+    B = PROJECT_BLOCK
+    near = 0
+    for b in range(nb):  # squared distance from the point to each block's box
+        dx = max(box[b, 0] - p0, 0.0, p0 - box[b, 1])
+        dy = max(box[b, 2] - p1, 0.0, p1 - box[b, 3])
+        lb[b] = dx * dx + dy * dy
+        if lb[b] < lb[near]:
+            near = b
+    thr = np.inf  # the closest segment of the nearest box: an upper bound of the minimum
+    for k in range(near * B, min(near * B + B, n - 1)):
+        thr = min(thr, _segment(px_, py_, k, p0, p1)[0])
+    thr = thr * (1.0 + 1e-9) + 1e-12
+    best = np.inf
+    s_best = 0.0
+    u_best = 0.0
+    seg_best = 0.0
+    for b in range(nb):
+        if lb[b] > thr:
+            continue
+        for k in range(b * B, min(b * B + B, n - 1)):
+            d2, u, denom = _segment(px_, py_, k, p0, p1)
+            if d2 < best:
+                best, s_best, u_best, seg_best = d2, cum[k], u, denom
     return s_best + u_best * math.sqrt(seg_best)
 
 
@@ -219,7 +280,16 @@ def ego_progress(t, x, y, yaw, arc, lo, hi, active, t0, pose, horizon_us, rear_x
     length m); ``out_code``: EP_OK, EP_SHORT_H or EP_STILL (length < ``min_length``).
     ``arc``: cumulative world-frame arc length of the egomotion samples."""
     K = rear_x.shape[1] - 1
-    for o in prange(t0.shape[0]):
+    cap = 2  # scratch for the longest reference polyline of the call
+    for o in range(t0.shape[0]):
+        if active[o] and t0[o] + horizon_us <= t[hi[o] - 1]:
+            g0 = search_right(t, lo[o], hi[o], t0[o])
+            g1 = search_left(t, lo[o], hi[o], t0[o] + horizon_us)
+            cap = max(cap, g1 - g0 + 2)
+    px_, py_, cum = np.empty(cap), np.empty(cap), np.empty(cap)
+    box = np.empty(((cap - 2) // PROJECT_BLOCK + 1, 4))
+    lb = np.empty(box.shape[0])
+    for o in range(t0.shape[0]):
         out[o, :] = np.nan
         if not active[o]:
             continue
@@ -233,7 +303,6 @@ def ego_progress(t, x, y, yaw, arc, lo, hi, active, t0, pose, horizon_us, rear_x
         g0 = search_right(t, a, b, t0[o])
         g1 = search_left(t, a, b, t_end)
         n = max(g1 - g0, 0) + 2
-        px_, py_ = np.empty(n), np.empty(n)
         px, py, _ = interp_pose(t, x, y, yaw, a, b, t0[o])
         px_[0], py_[0] = _to_ego(px, py, x0, y0, c0, s0)
         for g in range(g0, g1):
@@ -242,7 +311,6 @@ def ego_progress(t, x, y, yaw, arc, lo, hi, active, t0, pose, horizon_us, rear_x
         px_[n - 1], py_[n - 1] = _to_ego(px, py, x0, y0, c0, s0)
         # Cumulative arc length: the end pieces exactly, the recorded samples between them
         # from the clip's world-frame arc length (a rigid transform keeps lengths; ~1e-12 m).
-        cum = np.empty(n)
         cum[0] = 0.0
         for k in range(n - 1):
             if 1 <= k < n - 2:
@@ -258,8 +326,9 @@ def ego_progress(t, x, y, yaw, arc, lo, hi, active, t0, pose, horizon_us, rear_x
         if length < min_length:
             out_code[o] = EP_STILL
             continue
-        s0_ = _project(px_, py_, cum, n, rear_x[o, first], rear_y[o, first])
-        s1_ = _project(px_, py_, cum, n, rear_x[o, K], rear_y[o, K])
+        nb = _block_boxes(px_, py_, n, box)
+        s0_ = _project_pruned(px_, py_, cum, n, box, nb, lb, rear_x[o, first], rear_y[o, first])
+        s1_ = _project_pruned(px_, py_, cum, n, box, nb, lb, rear_x[o, K], rear_y[o, K])
         d = s1_ - s0_
         progress = d if d > 0.0 else 0.0
         r = progress / length

@@ -1,0 +1,106 @@
+"""The fast engine's shortcuts inside its kernels give exactly what the plain loops give: the
+pruned EP projection (bounding boxes of segment blocks) against the full scan and against
+``metrics.geometry.project_to_polyline``, the hinted row searches against
+``np.searchsorted``, and the one-kernel rollout against the reference rollout with every
+optional limit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from data_adapters.canonical import VehicleGeometry
+from metrics.config import DEFAULT
+from metrics.geometry import polyline_arclength, project_to_polyline
+from navsim_lite.engines.kernels import contacts as kn
+from navsim_lite.engines.kernels import ego as ke
+from navsim_lite.engines.kernels.rollout import simulate_batch
+from navsim_lite.rollout import simulate
+
+CAR = VehicleGeometry(4.9, 1.9, 2.9, 1.45)
+
+
+def _pruned(xy: np.ndarray, p) -> float:
+    n = len(xy)
+    px, py = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    cum = polyline_arclength(xy)
+    box = np.empty(((n - 2) // ke.PROJECT_BLOCK + 1, 4))
+    lb = np.empty(len(box))
+    nb = ke._block_boxes(px, py, n, box)
+    return ke._project_pruned(px, py, cum, n, box, nb, lb, float(p[0]), float(p[1]))
+
+
+def _full(xy: np.ndarray, p) -> float:
+    px, py = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    return ke._project(px, py, polyline_arclength(xy), len(xy), float(p[0]), float(p[1]))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pruned_projection_is_the_full_scan_on_random_paths(seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        n = int(rng.integers(2, 700))
+        heading = np.cumsum(rng.normal(0.0, rng.choice([0.001, 0.05, 0.5]), n))
+        step = rng.uniform(0.0, 0.3, n) * (rng.random(n) > 0.05)  # some repeated points
+        xy = np.stack([np.cumsum(step * np.cos(heading)), np.cumsum(step * np.sin(heading))], -1)
+        xy -= xy[0]
+        p = xy[rng.integers(0, n)] + rng.normal(0.0, rng.choice([0.01, 1.0, 30.0]), 2)
+        got = _pruned(xy, p)
+        assert got == _full(xy, p)
+        assert got == pytest.approx(project_to_polyline(xy, p), abs=1e-9)
+
+
+def test_pruned_projection_keeps_the_first_of_equally_near_segments():
+    # a U-turn: the point (5, 1) lies exactly 1 m from the outbound leg (y = 0) and from the
+    # return leg (y = 2); the first minimum is on the outbound leg, 40 blocks earlier
+    out = np.stack([np.linspace(0, 10, 401), np.zeros(401)], -1)
+    back = np.stack([np.linspace(10, 0, 401), np.full(401, 2.0)], -1)
+    xy = np.concatenate([out, [[10.0, 1.0]], back])
+    for p in ((5.0, 1.0), (2.5, 1.0), (10.0, 1.0)):
+        assert _pruned(xy, p) == _full(xy, p) == pytest.approx(project_to_polyline(xy, p))
+    assert _pruned(xy, (5.0, 1.0)) == pytest.approx(5.0)
+
+
+def test_pruned_projection_of_a_non_finite_point_is_the_full_scan():
+    xy = np.stack([np.linspace(0, 10, 50), np.zeros(50)], -1)
+    for p in ((np.nan, 0.0), (np.inf, 1.0)):
+        a, b = _pruned(xy, p), _full(xy, p)
+        assert (np.isnan(a) and np.isnan(b)) or a == b
+
+
+def test_hinted_searches_are_searchsorted():
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.integers(-50, 400, 120)).astype(np.int64)
+    for _ in range(3000):
+        lo = int(rng.integers(0, 120))
+        hi = int(rng.integers(lo, 121))
+        q = int(rng.integers(-80, 450))
+        hint = int(rng.integers(-2, 125))
+        sl = slice(lo, hi)
+        assert kn._seek_right(t, lo, hi, q, hint) == lo + np.searchsorted(t[sl], q, "right")
+        assert kn._seek_left(t, lo, hi, q, hint) == lo + np.searchsorted(t[sl], q, "left")
+
+
+@pytest.mark.parametrize("limits", [{}, {"max_steer_rad": 0.05},
+                                    {"max_accel_mps2": 1.0, "max_decel_mps2": 2.0},
+                                    {"substeps": 1, "integral_window": 1}])
+def test_one_kernel_rollout_is_the_reference_rollout(limits):
+    cfg = DEFAULT.replace(**limits)
+    rng = np.random.default_rng(len(limits))
+    m = 40
+    i = np.arange(1, 31)
+    curv = rng.normal(0.0, 0.02, m)[:, None]
+    path = np.stack([i + 0 * curv, curv * i ** 2], -1)
+    v = rng.uniform(0.0, 25.0, m)[:, None] * cfg.speed_dt_s
+    speed = np.stack([np.cumsum(np.broadcast_to(v, (m, 30)) * rng.uniform(0.3, 1.5, (m, 30)),
+                                axis=1), curv * (v * i) ** 2], -1)
+    path[3, :5] = np.nan  # unusable waypoints: the target comes from later ones
+    path[4, :, 0] = -1.0  # no usable path waypoint: the speed waypoints steer
+    v0 = rng.uniform(0.0, 20.0, m)
+    fast = simulate_batch(path, speed, v0, np.full(m, CAR.wheelbase),
+                          np.full(m, CAR.rear_axle_to_bbox_center), cfg)
+    for o in range(m):
+        r = simulate(path[o], speed[o], v0[o], CAR, cfg)
+        for got, want in zip(fast, (r.rear_xy[:, 0], r.rear_xy[:, 1], r.yaw, r.cg_xy[:, 0],
+                                    r.cg_xy[:, 1], r.speed, r.accel, r.steer)):
+            np.testing.assert_array_equal(got[o], want)
