@@ -104,3 +104,16 @@ def test_one_kernel_rollout_is_the_reference_rollout(limits):
         for got, want in zip(fast, (r.rear_xy[:, 0], r.rear_xy[:, 1], r.yaw, r.cg_xy[:, 0],
                                     r.cg_xy[:, 1], r.speed, r.accel, r.steer)):
             np.testing.assert_array_equal(got[o], want)
+
+
+def test_galloping_search_is_searchsorted_from_any_start_below_the_answer():
+    from navsim_lite.engines.kernels.boxes import gallop_right
+
+    rng = np.random.default_rng(4)
+    t = np.sort(rng.integers(0, 300, 200)).astype(np.int64)
+    for _ in range(3000):
+        q = int(rng.integers(-10, 320))
+        hi = int(rng.integers(0, 201))
+        want = np.searchsorted(t[:hi], q, "right")
+        lo = int(rng.integers(0, want + 1))  # every row before lo is <= q
+        assert gallop_right(t, lo, hi, q) == want

@@ -47,6 +47,17 @@ def search_left(t, lo, hi, q):
 
 
 @njit(cache=True, error_model="numpy")
+def gallop_right(t, lo, hi, q):
+    """``search_right(t, lo, hi, q)`` for an answer expected near ``lo`` (queries walking
+    forward): steps of 1, 2, 4, ... from lo, then a binary search inside the last step."""
+    step = 1
+    while lo + step <= hi and t[lo + step - 1] <= q:
+        lo += step
+        step *= 2
+    return search_right(t, lo, min(hi, lo + step), q)
+
+
+@njit(cache=True, error_model="numpy")
 def track_speed(T, X, Y, VX, VY, a0, n, q, j):
     """Obstacle speed (m/s) at ``q`` for the "stopped" rule; track rows a0 .. a0 + n − 1, ``j``
     the row (local index) of the last observation at or before q."""

@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .boxes import search_left, search_right, wrap
+from .boxes import gallop_right, search_left, search_right, wrap
 
 OK, NO_EGO_T0, NO_SPEED = 0, 1, 2  # ego_at_t0 codes
 EP_OK, EP_SHORT_H, EP_STILL = 0, 1, 2  # ego_progress codes
@@ -75,16 +75,23 @@ def displacement(t, x, y, yaw, arc, lo, hi, active, t0, pose, dt_us, speed_wps, 
         a, b = lo[o], hi[o]
         x0, y0, yaw0 = pose[o, 0], pose[o, 1], pose[o, 2]
         c0, s0 = math.cos(yaw0), math.sin(yaw0)
+        first = search_right(t, a, b, t0[o])
         if t0[o] + ns * dt_us <= t[b - 1]:
             acc = 0.0
             err = 0.0
+            j = first - 1  # the row at or before each step's time, walking forward
             for i in range(1, ns + 1):
-                px, py, _ = interp_pose(t, x, y, yaw, a, b, t0[o] + i * dt_us)
+                q = t0[o] + i * dt_us
+                j = gallop_right(t, j, b, q) - 1
+                if j == b - 1:
+                    px, py = x[j], y[j]
+                else:  # interp_pose's position
+                    w = (q - t[j]) / (t[j + 1] - t[j])
+                    px, py = x[j] + w * (x[j + 1] - x[j]), y[j] + w * (y[j + 1] - y[j])
                 ex, ey = _to_ego(px, py, x0, y0, c0, s0)
                 err = math.hypot(speed_wps[o, i - 1, 0] - ex, speed_wps[o, i - 1, 1] - ey)
                 acc += err
             out[o, 0], out[o, 1] = acc / ns, err
-        first = search_right(t, a, b, t0[o])
         if not _path_fast(x, y, arc, first, b, x0, y0, c0, s0, num_path, spacing_m,
                           path_wps[o], out[o]):
             _path_exact(x, y, first, b, x0, y0, c0, s0, num_path, spacing_m, path_wps[o],
@@ -149,6 +156,7 @@ def _path_fast(x, y, arc, first, b, x0, y0, c0, s0, num_path, spacing_m, wps, ou
         return True
     acc = 0.0
     err = 0.0
+    g = first
     for i in range(1, num_path + 1):
         qs = spacing_m * i
         if qs < s_first:  # on the first segment, from the t0 position
@@ -156,7 +164,7 @@ def _path_fast(x, y, arc, first, b, x0, y0, c0, s0, num_path, spacing_m, wps, ou
             gx, gy = w * fx, w * fy
         else:
             key = arc[first] + (qs - s_first)
-            g = search_right(arc, first, b, key) - 1
+            g = gallop_right(arc, g, b, key) - 1  # keys increase: walk forward
             if g >= b - 1:
                 gx, gy = _to_ego(x[b - 1], y[b - 1], x0, y0, c0, s0)
             else:
