@@ -11,6 +11,7 @@ from data_adapters.canonical import Clip, string_codes
 from metrics.config import ProtocolConfig
 
 from ..scene import sample_speeds, vehicle_skip_reason
+from .kernels import tracks as kt
 
 _I64 = np.int64
 BLOCK = 8  # track rows per broad-phase block
@@ -63,30 +64,37 @@ class FlatClips:
         row0 = np.concatenate([[0], np.cumsum(rows)[:-1]]).astype(_I64) if nc else rows
         total = int(rows.sum())
         pool = buffers if buffers is not None else {}
-        for k, src in (("T", "t_us"), ("X", "x"), ("Y", "y"), ("YAW", "yaw"),
-                       ("LEN", "length"), ("WID", "width"), ("VX", "vx"), ("VY", "vy")):
+        flat = {}
+        for k in ("T", "X", "Y", "YAW", "LEN", "WID", "VX", "VY"):
             dtype = _I64 if k == "T" else np.float64
             buf = pool.get(k)
             if buf is None or len(buf) < total:
                 buf = pool[k] = np.empty(max(total, 1024), dtype=dtype)
-            out = buf[:total]
-            for c, p, r in zip(clips, parts, row0):
-                col = getattr(c.obstacles, src)
-                dst = out[r:r + len(p["order"])]
-                if col is None:
-                    dst[:] = np.nan
-                else:
-                    np.take(np.asarray(col, dtype=dtype), p["order"], out=dst)
-            setattr(self, k, out)
+            flat[k] = buf[:total]
+            setattr(self, k, flat[k])
+        for c, p, r in zip(clips, parts, row0):
+            o = c.obstacles
+            if len(p["order"]) == 0:
+                continue
+            has_v = o.vx is not None and o.vy is not None
+            f64 = [np.asarray(a, dtype=np.float64) for a in (o.x, o.y, o.yaw, o.length, o.width)]
+            vx, vy = (np.asarray(o.vx, dtype=np.float64), np.asarray(o.vy, dtype=np.float64)) \
+                if has_v else (f64[0], f64[0])
+            kt.gather(p["order"], int(r), np.asarray(o.t_us, dtype=_I64), *f64, vx, vy, has_v,
+                      *flat.values())
         self.cnt = cat([p["cnt"] for p in parts], _I64)
         self.start = cat([p["start"] + r for p, r in zip(parts, row0)], _I64)
         self.t_first = self.T[self.start] if len(self.cnt) else np.zeros(0, _I64)
         self.t_last = self.T[self.start + self.cnt - 1] if len(self.cnt) else np.zeros(0, _I64)
-        # largest half-diagonal per track (the broad phase pads it by a relative margin)
-        sq = self.LEN * self.LEN + self.WID * self.WID
-        self.r_track = 0.5 * np.sqrt(np.maximum.reduceat(sq, self.start)) if len(self.cnt) \
-            else np.zeros(0)
-        self._blocks()
+        # largest half-diagonal per track (the broad phase pads it by a relative margin) and
+        # the world-frame bounding boxes of blocks of ``BLOCK`` rows
+        nb = (self.cnt + BLOCK - 1) // BLOCK
+        self.blk_start = np.concatenate([[0], np.cumsum(nb)[:-1]]).astype(_I64) if len(nb) \
+            else np.zeros(0, _I64)
+        self.r_track = np.empty(len(self.cnt))
+        self.BX0, self.BX1, self.BY0, self.BY1 = (np.empty(int(nb.sum())) for _ in range(4))
+        kt.extents(self.X, self.Y, self.LEN, self.WID, self.start, self.cnt, BLOCK,
+                   self.blk_start, self.r_track, self.BX0, self.BX1, self.BY0, self.BY1)
         self.track_id = np.concatenate([p["track_id"] for p in parts]) if nc else \
             np.zeros(0, object)
         self.label_class = np.concatenate([p["label_class"] for p in parts]) if nc else \
@@ -94,28 +102,6 @@ class FlatClips:
         self.gap_us = np.array([config.track_gap_limit_us(p["intervals"]) for p in parts],
                                dtype=np.float64)
         self._track_clip = np.repeat(np.arange(nc, dtype=_I64), n_tr)
-
-    def _blocks(self) -> None:
-        """World-frame bounding boxes of each track's rows in blocks of ``BLOCK`` rows, each
-        block also holding the next block's first row (so a block covers every interpolated
-        centre between its rows and the next): ``blk_start[n]`` is track n's first block."""
-        nb = (self.cnt + BLOCK - 1) // BLOCK
-        self.blk_start = np.concatenate([[0], np.cumsum(nb)[:-1]]).astype(_I64) if len(nb) \
-            else np.zeros(0, _I64)
-        if len(nb) == 0:
-            self.BX0 = self.BX1 = self.BY0 = self.BY1 = np.zeros(0)
-            return
-        trk = np.repeat(np.arange(len(nb)), nb)
-        first = self.start[trk] + BLOCK * (np.arange(nb.sum()) - self.blk_start[trk])
-        out = []
-        for a, fn in ((self.X, np.minimum), (self.X, np.maximum), (self.Y, np.minimum),
-                      (self.Y, np.maximum)):
-            r = fn.reduceat(a, first)
-            nxt = first + BLOCK
-            has = nxt < self.start[trk] + self.cnt[trk]
-            r[has] = fn(r[has], a[nxt[has]])
-            out.append(np.ascontiguousarray(r))
-        self.BX0, self.BX1, self.BY0, self.BY1 = out
 
     def clip_of_track(self, tracks: np.ndarray) -> int:
         """The clip index of tracks (all of one clip); 0 when there are none."""
@@ -154,7 +140,11 @@ def _clip_tracks(clip: Clip) -> dict:
                 "track_id": np.zeros(0, object), "label_class": np.zeros(0, object),
                 "intervals": np.zeros(0, _I64)}
     tnames, codes = string_codes(o, "track_id")  # the order scene.clip_tracks uses
-    order = np.lexsort((o.t_us, codes))
+    t = np.asarray(o.t_us, dtype=_I64)
+    if n > 1 and bool(np.all(t[1:] >= t[:-1])) and len(tnames) <= np.iinfo(np.uint16).max:
+        order = np.argsort(codes.astype(np.uint16), kind="stable")  # radix sort; rows by time
+    else:
+        order = np.lexsort((t, codes))
     sc = codes[order]
     first = np.concatenate([[True], sc[1:] != sc[:-1]])
     starts = np.flatnonzero(first).astype(_I64)
@@ -171,7 +161,7 @@ def _clip_tracks(clip: Clip) -> dict:
         best = np.lexsort((uc, -counts, ut))  # per track: most frequent, then the first class
         keep = np.concatenate([[True], ut[best][1:] != ut[best][:-1]])
         label = classes[uc[best][keep]].astype(object)
-    T = np.asarray(o.t_us, dtype=_I64)[order]
+    T = t[order]
     d = np.diff(T)
     intervals = d[~first[1:]]
     return {"order": order, "cnt": cnt, "start": starts,
