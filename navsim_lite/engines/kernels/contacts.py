@@ -254,6 +254,8 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
         ttc = 1
         t_step = t_d = t_track = -1
         for k in range(K + 1):
+            if nc == 0 and ttc == 0:
+                break  # both decided, with their first contact: later steps change nothing
             i = step_row[k]
             q = t0[o] + offsets[i]
             ex, ey = cg_x[o, k], cg_y[o, k]
@@ -300,6 +302,10 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
             for d in range(D):
                 if ttc == 0:
                     break
+                if ttc_dt[d] == 0.0 and math.isfinite(vk):
+                    # the box tested at Δt = 0 is the NC test of this step: a candidate it
+                    # hits was marked touched just above, and touched candidates are skipped
+                    continue
                 j = ttc_row[k, d]
                 qd = t0[o] + offsets[j]
                 px, py = ex + vk * ttc_dt[d] * ec, ey + vk * ttc_dt[d] * es
