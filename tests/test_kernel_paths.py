@@ -1,5 +1,5 @@
 """The fast engine's shortcuts inside its kernels give exactly what the plain loops give: the
-pruned EP projection (bounding boxes of segment blocks) against the full scan and against
+blocked EP projection (world-frame bounding boxes of sample blocks) against the full scan and
 ``metrics.geometry.project_to_polyline``, the hinted row searches against
 ``np.searchsorted``, and the one-kernel rollout against the reference rollout with every
 optional limit."""
@@ -11,61 +11,76 @@ import pytest
 
 from data_adapters.canonical import VehicleGeometry
 from metrics.config import DEFAULT
-from metrics.geometry import polyline_arclength, project_to_polyline
+from metrics.geometry import project_to_polyline
 from navsim_lite.engines.kernels import contacts as kn
 from navsim_lite.engines.kernels import ego as ke
+from navsim_lite.engines.kernels import tracks as kt
 from navsim_lite.engines.kernels.rollout import simulate_batch
 from navsim_lite.rollout import simulate
 
 CAR = VehicleGeometry(4.9, 1.9, 2.9, 1.45)
 
 
-def _pruned(xy: np.ndarray, p) -> float:
+def _world(xy: np.ndarray, x0: float, y0: float, yaw0: float):
+    """The ego-frame polyline ``xy`` as world-frame samples of a pose at (x0, y0, yaw0)."""
+    c, s = np.cos(yaw0), np.sin(yaw0)
+    return x0 + c * xy[:, 0] - s * xy[:, 1], y0 + s * xy[:, 0] + c * xy[:, 1]
+
+
+def _both(xy: np.ndarray, p, x0=0.0, y0=0.0, yaw0=0.0) -> tuple[float, float]:
+    """(blocked projection, full scan) of p onto the polyline of the world samples of ``xy``:
+    its first and last samples stand in for the interpolated ends, the others for the recorded
+    samples between them; the arc length is the engine's (ends exact, the rest from the clip's
+    cumulative world arc length)."""
+    wx, wy = _world(xy, x0, y0, yaw0)
     n = len(xy)
-    px, py = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
-    cum = polyline_arclength(xy)
-    box = np.empty(((n - 2) // ke.PROJECT_BLOCK + 1, 4))
-    lb = np.empty(len(box))
-    nb = ke._block_boxes(px, py, n, box)
-    return ke._project_pruned(px, py, cum, n, box, nb, lb, float(p[0]), float(p[1]))
-
-
-def _full(xy: np.ndarray, p) -> float:
-    px, py = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
-    return ke._project(px, py, polyline_arclength(xy), len(xy), float(p[0]), float(p[1]))
+    c0, s0 = np.cos(yaw0), np.sin(yaw0)
+    pts = np.array([ke._to_ego(a, b, x0, y0, c0, s0) for a, b in zip(wx, wy)])
+    ends = np.array([*pts[0], *pts[-1]])
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(wx), np.diff(wy)))])
+    cum1 = float(np.hypot(*(pts[1] - pts[0])))
+    cum = np.array([0.0, cum1] + [cum1 + (arc[k] - arc[1]) for k in range(2, n)])
+    box = np.empty((4, (n + 15) // 16))
+    kt.row_blocks(wx, wy, 0, n, 16, 0, *box)
+    got = ke._project_blocks(wx, wy, arc, 1, n, x0, y0, c0, s0, ends, cum1, box, 16,
+                             float(p[0]), float(p[1]))
+    full = ke._project(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), cum,
+                       n, float(p[0]), float(p[1]))
+    return got, full
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_pruned_projection_is_the_full_scan_on_random_paths(seed):
+def test_blocked_projection_is_the_full_scan_on_random_paths(seed):
     rng = np.random.default_rng(seed)
-    for _ in range(200):
+    for _ in range(150):
         n = int(rng.integers(2, 700))
         heading = np.cumsum(rng.normal(0.0, rng.choice([0.001, 0.05, 0.5]), n))
         step = rng.uniform(0.0, 0.3, n) * (rng.random(n) > 0.05)  # some repeated points
         xy = np.stack([np.cumsum(step * np.cos(heading)), np.cumsum(step * np.sin(heading))], -1)
         xy -= xy[0]
         p = xy[rng.integers(0, n)] + rng.normal(0.0, rng.choice([0.01, 1.0, 30.0]), 2)
-        got = _pruned(xy, p)
-        assert got == _full(xy, p)
-        assert got == pytest.approx(project_to_polyline(xy, p), abs=1e-9)
+        x0, y0 = rng.choice([0.0, 3.1e3, -4.2e6]), rng.choice([0.0, 5.5e6])  # city, UTM
+        got, full = _both(xy, p, x0, y0, rng.uniform(-np.pi, np.pi))
+        assert got == full
+        assert got == pytest.approx(project_to_polyline(xy, p), abs=1e-6)
 
 
-def test_pruned_projection_keeps_the_first_of_equally_near_segments():
+def test_blocked_projection_keeps_the_first_of_equally_near_segments():
     # a U-turn: the point (5, 1) lies exactly 1 m from the outbound leg (y = 0) and from the
     # return leg (y = 2); the first minimum is on the outbound leg, 40 blocks earlier
     out = np.stack([np.linspace(0, 10, 401), np.zeros(401)], -1)
     back = np.stack([np.linspace(10, 0, 401), np.full(401, 2.0)], -1)
     xy = np.concatenate([out, [[10.0, 1.0]], back])
     for p in ((5.0, 1.0), (2.5, 1.0), (10.0, 1.0)):
-        assert _pruned(xy, p) == _full(xy, p) == pytest.approx(project_to_polyline(xy, p))
-    assert _pruned(xy, (5.0, 1.0)) == pytest.approx(5.0)
+        got, full = _both(xy, p)
+        assert got == full == pytest.approx(project_to_polyline(xy, p))
+    assert _both(xy, (5.0, 1.0))[0] == pytest.approx(5.0)
 
 
-def test_pruned_projection_of_a_non_finite_point_is_the_full_scan():
+def test_blocked_projection_of_a_non_finite_point_is_nan():
     xy = np.stack([np.linspace(0, 10, 50), np.zeros(50)], -1)
     for p in ((np.nan, 0.0), (np.inf, 1.0)):
-        a, b = _pruned(xy, p), _full(xy, p)
-        assert (np.isnan(a) and np.isnan(b)) or a == b
+        assert np.isnan(_both(xy, p)[0])
 
 
 def test_hinted_searches_are_searchsorted():

@@ -34,7 +34,7 @@ from ..scene import (
 )
 from ..timing import StageTimer
 from .columns import Columns, FailureRows
-from .flat import BLOCK, FlatClips
+from .flat import BLOCK, EGO_BLOCK, FlatClips
 from .kernels import boxes as kb
 from .kernels import comfort as kc
 from .kernels import contacts as kn
@@ -169,7 +169,8 @@ class FastEngine:
 
         ep_code = np.zeros(m, dtype=np.int64)
         ep_out = np.empty((m, 3))
-        ke.ego_progress(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, fc.E_arc, ego_lo, ego_hi, act, st0, spose,
+        ke.ego_progress(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, fc.E_arc, fc.E_box, EGO_BLOCK, ego_lo,
+                        ego_hi, act, st0, spose,
                         cfg.num_speed * cfg.dt_us, rear_x, rear_y,
                         0 if cfg.ep_start == "origin" else 1, cfg.ep_min_reference_m, ep_code,
                         ep_out)

@@ -15,6 +15,7 @@ from .kernels import tracks as kt
 
 _I64 = np.int64
 BLOCK = 8  # track rows per broad-phase block
+EGO_BLOCK = 16  # egomotion rows per block of EP's pruned projection
 
 
 class FlatClips:
@@ -54,6 +55,11 @@ class FlatClips:
         self.E_yaw = cat([c.ego.yaw for c in clips])
         self.E_arc = cat([_arclength(c.ego.x, c.ego.y) for c in clips])
         self.E_v = cat([sample_speeds(c.ego) if len(c.ego) else np.zeros(0) for c in clips])
+        # bounding boxes of EGO_BLOCK-row blocks of the whole flat egomotion (a block may
+        # reach into the next clip: a larger box, still a bound)
+        ne = len(self.E_t)
+        self.E_box = np.empty((4, (ne + EGO_BLOCK - 1) // EGO_BLOCK))
+        kt.row_blocks(self.E_x, self.E_y, 0, ne, EGO_BLOCK, 0, *self.E_box)
         # Tracks: each clip's rows gathered in track order straight into the flat arrays
         parts = [_clip_tracks(c) for c in clips]
         n_tr = np.array([len(p["cnt"]) for p in parts], dtype=_I64)

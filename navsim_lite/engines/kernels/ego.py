@@ -192,21 +192,21 @@ def _interp(xp, fp, j, q):
 
 
 @njit(cache=True, error_model="numpy")
-def _segment(px_, py_, k, p0, p1):
-    """Squared distance from (p0, p1) to segment k of the polyline, the clamped parameter u
-    and the segment's squared length (``metrics.geometry.project_to_polyline``'s arithmetic)."""
-    abx = px_[k + 1] - px_[k]
-    aby = py_[k + 1] - py_[k]
+def _segment_pts(ax, ay, bx, by, p0, p1):
+    """Squared distance from (p0, p1) to the segment a → b, the clamped parameter u and the
+    segment's squared length (``metrics.geometry.project_to_polyline``'s arithmetic)."""
+    abx = bx - ax
+    aby = by - ay
     denom = abx * abx + aby * aby
-    apx = p0 - px_[k]
-    apy = p1 - py_[k]
+    apx = p0 - ax
+    apy = p1 - ay
     u = (apx * abx + apy * aby) / denom if denom > 0 else 0.0
     if u < 0.0:
         u = 0.0
     elif u > 1.0:
         u = 1.0
-    qx = px_[k] + u * abx
-    qy = py_[k] + u * aby
+    qx = ax + u * abx
+    qy = ay + u * aby
     return (qx - p0) * (qx - p0) + (qy - p1) * (qy - p1), u, denom
 
 
@@ -219,84 +219,110 @@ def _project(px_, py_, cum, n, p0, p1):
     u_best = 0.0
     seg_best = 0.0
     for k in range(n - 1):
-        d2, u, denom = _segment(px_, py_, k, p0, p1)
+        d2, u, denom = _segment_pts(px_[k], py_[k], px_[k + 1], py_[k + 1], p0, p1)
         if k == 0 or d2 < best or (math.isnan(d2) and not math.isnan(best)):
             best, s_best, u_best, seg_best = d2, cum[k], u, denom
     return s_best + u_best * math.sqrt(seg_best)
 
 
-PROJECT_BLOCK = 16  # segments per bounding box of the pruned projection
+@njit(cache=True, error_model="numpy")
+def _point(k, n, g0, x, y, x0, y0, c0, s0, ends):
+    """Point k of the EP polyline (ego frame): the t0 and t0 + H positions at its ends
+    (``ends``), the recorded samples g0, g0 + 1, ... between them."""
+    if k == 0:
+        return ends[0], ends[1]
+    if k == n - 1:
+        return ends[2], ends[3]
+    return _to_ego(x[g0 + k - 1], y[g0 + k - 1], x0, y0, c0, s0)
 
 
 @njit(cache=True, error_model="numpy")
-def _block_boxes(px_, py_, n, box):
-    """Bounding box of each block's points (block b: segments b·B .. b·B + B − 1, so points
-    b·B .. b·B + B) into ``box`` (nb, 4) = (x0, x1, y0, y1); returns nb."""
-    B = PROJECT_BLOCK
-    nb = (n - 2) // B + 1
-    for b in range(nb):
-        k0 = b * B
-        k1 = min(k0 + B, n - 1)
-        x0, x1, y0, y1 = px_[k0], px_[k0], py_[k0], py_[k0]
-        for k in range(k0 + 1, k1 + 1):
-            x0, x1 = min(x0, px_[k]), max(x1, px_[k])
-            y0, y1 = min(y0, py_[k]), max(y1, py_[k])
-        box[b, 0], box[b, 1], box[b, 2], box[b, 3] = x0, x1, y0, y1
-    return nb
+def _seg(k, n, g0, x, y, x0, y0, c0, s0, ends, p0, p1):
+    ax, ay = _point(k, n, g0, x, y, x0, y0, c0, s0, ends)
+    bx, by = _point(k + 1, n, g0, x, y, x0, y0, c0, s0, ends)
+    return _segment_pts(ax, ay, bx, by, p0, p1)
 
 
 @njit(cache=True, error_model="numpy")
-def _project_pruned(px_, py_, cum, n, box, nb, lb, p0, p1):
-    """:func:`_project` for a finite point, skipping the blocks of segments that cannot hold
-    the nearest point: a block whose bounding box is farther than some segment already found
-    (with a margin far above rounding) holds no segment at the minimum distance, so the
-    first minimum over the remaining segments, scanned in order, is the first minimum."""
+def _project_blocks(x, y, arc, g0, n, x0, y0, c0, s0, ends, cum1, box, block, p0, p1):
+    """:func:`_project` of the point (p0, p1) onto the EP polyline of n points
+    (:func:`_point`; cumulative arc length 0, ``cum1``, then ``cum1`` + the clip's arc length
+    from sample g0), without transforming every sample: its middle segments (samples g, g + 1)
+    are skipped a block of samples at a time where the block's world-frame bounding box
+    (``box``, ``block`` samples each) is farther than a segment already found, with a margin
+    far above rounding. Skipped segments cannot be at the minimum distance, so the first
+    minimum over the others, scanned in order, is the first minimum. A non-finite point (of a
+    non-finite rollout, whose EP is unavailable) gives NaN."""
     if not (math.isfinite(p0) and math.isfinite(p1)):
-        return _project(px_, py_, cum, n, p0, p1)
-    B = PROJECT_BLOCK
-    near = 0
-    for b in range(nb):  # squared distance from the point to each block's box
-        dx = max(box[b, 0] - p0, 0.0, p0 - box[b, 1])
-        dy = max(box[b, 2] - p1, 0.0, p1 - box[b, 3])
-        lb[b] = dx * dx + dy * dy
-        if lb[b] < lb[near]:
-            near = b
-    thr = np.inf  # the closest segment of the nearest box: an upper bound of the minimum
-    for k in range(near * B, min(near * B + B, n - 1)):
-        thr = min(thr, _segment(px_, py_, k, p0, p1)[0])
-    thr = thr * (1.0 + 1e-9) + 1e-12
+        return np.nan  # a non-finite rollout: its EP is unavailable (docs/protocol.md)
+    qx = x0 + c0 * p0 - s0 * p1  # the point in the world frame, for the bounds only
+    qy = y0 + s0 * p0 + c0 * p1
+    slack = 1e-9 * (1.0 + abs(x0) + abs(y0) + abs(p0) + abs(p1))
+    g_lo, g_hi = g0, g0 + n - 4  # middle segments: samples g, g + 1 for g in [g_lo, g_hi]
+    b_lo, b_hi = g_lo // block, g_hi // block
+    thr = min(_seg(0, n, g0, x, y, x0, y0, c0, s0, ends, p0, p1)[0],
+              _seg(n - 2, n, g0, x, y, x0, y0, c0, s0, ends, p0, p1)[0])
+    near, near_d = -1, np.inf
+    for b in range(b_lo, b_hi + 1):
+        dx = max(box[0, b] - qx, 0.0, qx - box[1, b])
+        dy = max(box[2, b] - qy, 0.0, qy - box[3, b])
+        if dx * dx + dy * dy < near_d:
+            near, near_d = b, dx * dx + dy * dy
+    if near >= 0:  # the nearest block's segments bound the minimum from above
+        for g in range(max(g_lo, near * block), min(g_hi, near * block + block - 1) + 1):
+            thr = min(thr, _seg(g - g0 + 1, n, g0, x, y, x0, y0, c0, s0, ends, p0, p1)[0])
+    reach = math.sqrt(thr) + slack
     best = np.inf
     s_best = 0.0
     u_best = 0.0
     seg_best = 0.0
-    for b in range(nb):
-        if lb[b] > thr:
-            continue
-        for k in range(b * B, min(b * B + B, n - 1)):
-            d2, u, denom = _segment(px_, py_, k, p0, p1)
-            if d2 < best:
-                best, s_best, u_best, seg_best = d2, cum[k], u, denom
+    skip = False
+    for k in range(n - 1):
+        if 1 <= k <= n - 3:
+            g = g0 + k - 1
+            if g == g_lo or g % block == 0:  # first segment of a block: can it be skipped?
+                b = g // block
+                dx = max(box[0, b] - qx, 0.0, qx - box[1, b])
+                dy = max(box[2, b] - qy, 0.0, qy - box[3, b])
+                skip = math.sqrt(dx * dx + dy * dy) > reach
+            if skip:
+                continue
+        else:
+            skip = False
+        d2, u, denom = _seg(k, n, g0, x, y, x0, y0, c0, s0, ends, p0, p1)
+        if d2 < best:
+            cum = 0.0 if k == 0 else (cum1 if k == 1 else cum1 + (arc[g0 + k - 1] - arc[g0]))
+            best, s_best, u_best, seg_best = d2, cum, u, denom
     return s_best + u_best * math.sqrt(seg_best)
 
 
 @njit(cache=True, error_model="numpy")
-def ego_progress(t, x, y, yaw, arc, lo, hi, active, t0, pose, horizon_us, rear_x, rear_y,
-                 first, min_length, out_code, out):
+def _exact_polyline(x, y, g0, n, x0, y0, c0, s0, ends):
+    """The EP polyline in the ego frame and its cumulative arc length, every piece summed as
+    written (for a reference length within 1e-6 m of the "did not move" bound)."""
+    px_, py_, cum = np.empty(n), np.empty(n), np.empty(n)
+    cum[0] = 0.0
+    for k in range(n):
+        px_[k], py_[k] = _point(k, n, g0, x, y, x0, y0, c0, s0, ends)
+        if k:
+            cum[k] = cum[k - 1] + math.hypot(px_[k] - px_[k - 1], py_[k] - py_[k - 1])
+    return px_, py_, cum
+
+
+@njit(cache=True, error_model="numpy")
+def ego_progress(t, x, y, yaw, arc, box, block, lo, hi, active, t0, pose, horizon_us,
+                 rear_x, rear_y, first, min_length, out_code, out):
     """EP per observation: the recorded rear-axle polyline [t0, samples strictly inside,
     t0 + H] (ego frame), the projections of the rollout's rear axle at step ``first`` (1: the
     paper, 0: the origin) and at the last step; ``out`` (m, 3) = (EP, progress m, reference
     length m); ``out_code``: EP_OK, EP_SHORT_H or EP_STILL (length < ``min_length``).
-    ``arc``: cumulative world-frame arc length of the egomotion samples."""
+    ``arc``: cumulative world-frame arc length of the egomotion samples; ``box`` (4, ·): the
+    world-frame bounding boxes of its blocks of ``block`` samples (:func:`_project_blocks`).
+
+    The polyline's arc length takes its end pieces exactly and the samples between them from
+    ``arc`` (a rigid transform keeps lengths; ~1e-12 m)."""
     K = rear_x.shape[1] - 1
-    cap = 2  # scratch for the longest reference polyline of the call
-    for o in range(t0.shape[0]):
-        if active[o] and t0[o] + horizon_us <= t[hi[o] - 1]:
-            g0 = search_right(t, lo[o], hi[o], t0[o])
-            g1 = search_left(t, lo[o], hi[o], t0[o] + horizon_us)
-            cap = max(cap, g1 - g0 + 2)
-    px_, py_, cum = np.empty(cap), np.empty(cap), np.empty(cap)
-    box = np.empty(((cap - 2) // PROJECT_BLOCK + 1, 4))
-    lb = np.empty(box.shape[0])
+    ends = np.empty(4)
     for o in range(t0.shape[0]):
         out[o, :] = np.nan
         if not active[o]:
@@ -312,32 +338,35 @@ def ego_progress(t, x, y, yaw, arc, lo, hi, active, t0, pose, horizon_us, rear_x
         g1 = search_left(t, a, b, t_end)
         n = max(g1 - g0, 0) + 2
         px, py, _ = interp_pose(t, x, y, yaw, a, b, t0[o])
-        px_[0], py_[0] = _to_ego(px, py, x0, y0, c0, s0)
-        for g in range(g0, g1):
-            px_[g - g0 + 1], py_[g - g0 + 1] = _to_ego(x[g], y[g], x0, y0, c0, s0)
+        ends[0], ends[1] = _to_ego(px, py, x0, y0, c0, s0)
         px, py, _ = interp_pose(t, x, y, yaw, a, b, t_end)
-        px_[n - 1], py_[n - 1] = _to_ego(px, py, x0, y0, c0, s0)
-        # Cumulative arc length: the end pieces exactly, the recorded samples between them
-        # from the clip's world-frame arc length (a rigid transform keeps lengths; ~1e-12 m).
-        cum[0] = 0.0
-        for k in range(n - 1):
-            if 1 <= k < n - 2:
-                cum[k + 1] = cum[1] + (arc[g0 + k] - arc[g0])
-            else:
-                cum[k + 1] = cum[k] + math.hypot(px_[k + 1] - px_[k], py_[k + 1] - py_[k])
-        length = cum[n - 1]
-        if abs(length - min_length) <= 1e-6:  # decide "did not move" exactly as written
-            for k in range(n - 1):
-                cum[k + 1] = cum[k] + math.hypot(px_[k + 1] - px_[k], py_[k + 1] - py_[k])
-            length = cum[n - 1]
+        ends[2], ends[3] = _to_ego(px, py, x0, y0, c0, s0)
+        p1x, p1y = _point(1, n, g0, x, y, x0, y0, c0, s0, ends)
+        cum1 = math.hypot(p1x - ends[0], p1y - ends[1])
+        length = cum1
+        if n >= 3:
+            qx, qy = _point(n - 2, n, g0, x, y, x0, y0, c0, s0, ends)
+            cum_last = cum1 if n == 3 else cum1 + (arc[g0 + n - 3] - arc[g0])
+            length = cum_last + math.hypot(ends[2] - qx, ends[3] - qy)
+        near = abs(length - min_length) <= 1e-6  # decide "did not move" exactly as written
+        if near:
+            length = _exact_polyline(x, y, g0, n, x0, y0, c0, s0, ends)[2][n - 1]
         out[o, 2] = length
         if length < min_length:
             out_code[o] = EP_STILL
             continue
-        nb = _block_boxes(px_, py_, n, box)
-        s0_ = _project_pruned(px_, py_, cum, n, box, nb, lb, rear_x[o, first], rear_y[o, first])
-        s1_ = _project_pruned(px_, py_, cum, n, box, nb, lb, rear_x[o, K], rear_y[o, K])
-        d = s1_ - s0_
+        pa_x, pa_y = rear_x[o, first], rear_y[o, first]
+        pb_x, pb_y = rear_x[o, K], rear_y[o, K]
+        if near:
+            px_, py_, cum = _exact_polyline(x, y, g0, n, x0, y0, c0, s0, ends)
+            s_a = _project(px_, py_, cum, n, pa_x, pa_y)
+            s_b = _project(px_, py_, cum, n, pb_x, pb_y)
+        else:
+            s_a = _project_blocks(x, y, arc, g0, n, x0, y0, c0, s0, ends, cum1, box, block,
+                                  pa_x, pa_y)
+            s_b = _project_blocks(x, y, arc, g0, n, x0, y0, c0, s0, ends, cum1, box, block,
+                                  pb_x, pb_y)
+        d = s_b - s_a
         progress = d if d > 0.0 else 0.0
         r = progress / length
         r = r if r > 0.0 else 0.0

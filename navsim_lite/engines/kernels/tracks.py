@@ -1,6 +1,7 @@
-"""The flat track arrays of ``engines/flat.py``: a clip's obstacle rows gathered into track
-order, and per track its largest half-diagonal and the world-frame bounding boxes of its rows
-in blocks (the broad phase of :mod:`.contacts`)."""
+"""The flat arrays of ``engines/flat.py``: a clip's obstacle rows gathered into track order,
+per track its largest half-diagonal, and world-frame bounding boxes of blocks of rows (of each
+track, for the broad phase of :mod:`.contacts`; of the egomotion, for EP's projection in
+:mod:`.ego`)."""
 
 from __future__ import annotations
 
@@ -38,22 +39,29 @@ def _hi(a, b):
 
 
 @njit(cache=True, error_model="numpy")
+def row_blocks(X, Y, a0, a1, block, b, BX0, BX1, BY0, BY1):
+    """Bounding boxes of rows a0 .. a1 − 1 in blocks of ``block`` rows, each with the next
+    block's first row (so a block covers every point between its rows and the next), into
+    slots b, b + 1, ...; returns the next free slot."""
+    for g0 in range(a0, a1, block):
+        g1 = min(g0 + block + 1, a1)
+        x0, x1, y0, y1 = X[g0], X[g0], Y[g0], Y[g0]
+        for g in range(g0 + 1, g1):
+            x0, x1 = _lo(x0, X[g]), _hi(x1, X[g])
+            y0, y1 = _lo(y0, Y[g]), _hi(y1, Y[g])
+        BX0[b], BX1[b], BY0[b], BY1[b] = x0, x1, y0, y1
+        b += 1
+    return b
+
+
+@njit(cache=True, error_model="numpy")
 def extents(X, Y, LEN, WID, start, cnt, block, blk_start, r_track, BX0, BX1, BY0, BY1):
-    """Per track n: ``r_track[n]`` = half the longest box diagonal; per block of ``block`` rows
-    (track n's blocks from ``blk_start[n]``), the bounding box of its rows and of the next
-    block's first row, so a block covers every centre interpolated between its rows."""
+    """Per track n: ``r_track[n]`` = half the longest box diagonal, and the :func:`row_blocks`
+    of its rows from slot ``blk_start[n]``."""
     for n in range(start.shape[0]):
         a0, a1 = start[n], start[n] + cnt[n]
         sq = LEN[a0] * LEN[a0] + WID[a0] * WID[a0]
         for g in range(a0 + 1, a1):
             sq = _hi(sq, LEN[g] * LEN[g] + WID[g] * WID[g])
         r_track[n] = 0.5 * math.sqrt(sq)
-        b = blk_start[n]
-        for g0 in range(a0, a1, block):
-            g1 = min(g0 + block + 1, a1)  # rows g0 .. g1 - 1, the next block's first included
-            x0, x1, y0, y1 = X[g0], X[g0], Y[g0], Y[g0]
-            for g in range(g0 + 1, g1):
-                x0, x1 = _lo(x0, X[g]), _hi(x1, X[g])
-                y0, y1 = _lo(y0, Y[g]), _hi(y1, Y[g])
-            BX0[b], BX1[b], BY0[b], BY1[b] = x0, x1, y0, y1
-            b += 1
+        row_blocks(X, Y, a0, a1, block, blk_start[n], BX0, BX1, BY0, BY1)
