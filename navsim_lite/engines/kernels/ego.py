@@ -272,28 +272,33 @@ def _project_blocks(x, y, arc, g0, n, x0, y0, c0, s0, ends, cum1, box, block, p0
         for g in range(max(g_lo, near * block), min(g_hi, near * block + block - 1) + 1):
             thr = min(thr, _seg(g - g0 + 1, n, g0, x, y, x0, y0, c0, s0, ends, p0, p1)[0])
     reach = math.sqrt(thr) + slack
-    best = np.inf
-    s_best = 0.0
-    u_best = 0.0
-    seg_best = 0.0
-    skip = False
-    for k in range(n - 1):
-        if 1 <= k <= n - 3:
-            g = g0 + k - 1
-            if g == g_lo or g % block == 0:  # first segment of a block: can it be skipped?
-                b = g // block
-                dx = max(box[0, b] - qx, 0.0, qx - box[1, b])
-                dy = max(box[2, b] - qy, 0.0, qy - box[3, b])
-                skip = math.sqrt(dx * dx + dy * dy) > reach
-            if skip:
-                continue
-        else:
-            skip = False
-        d2, u, denom = _seg(k, n, g0, x, y, x0, y0, c0, s0, ends, p0, p1)
-        if d2 < best:
-            cum = 0.0 if k == 0 else (cum1 if k == 1 else cum1 + (arc[g0 + k - 1] - arc[g0]))
-            best, s_best, u_best, seg_best = d2, cum, u, denom
+    best, s_best, u_best, seg_best = _better(0, n, g0, x, y, x0, y0, c0, s0, ends, arc, cum1,
+                                             p0, p1, np.inf, 0.0, 0.0, 0.0)
+    for b in range(b_lo, b_hi + 1):
+        dx = max(box[0, b] - qx, 0.0, qx - box[1, b])
+        dy = max(box[2, b] - qy, 0.0, qy - box[3, b])
+        if math.sqrt(dx * dx + dy * dy) > reach:
+            continue
+        for g in range(max(g_lo, b * block), min(g_hi, b * block + block - 1) + 1):
+            best, s_best, u_best, seg_best = _better(g - g0 + 1, n, g0, x, y, x0, y0, c0, s0,
+                                                     ends, arc, cum1, p0, p1, best, s_best,
+                                                     u_best, seg_best)
+    if n >= 3:
+        best, s_best, u_best, seg_best = _better(n - 2, n, g0, x, y, x0, y0, c0, s0, ends, arc,
+                                                 cum1, p0, p1, best, s_best, u_best, seg_best)
     return s_best + u_best * math.sqrt(seg_best)
+
+
+@njit(cache=True, error_model="numpy")
+def _better(k, n, g0, x, y, x0, y0, c0, s0, ends, arc, cum1, p0, p1, best, s_best, u_best,
+            seg_best):
+    """Segment k replaces the best so far (d², arc length at its start, u, squared length)
+    when strictly nearer."""
+    d2, u, denom = _seg(k, n, g0, x, y, x0, y0, c0, s0, ends, p0, p1)
+    if d2 < best:
+        cum = 0.0 if k == 0 else (cum1 if k == 1 else cum1 + (arc[g0 + k - 1] - arc[g0]))
+        return d2, cum, u, denom
+    return best, s_best, u_best, seg_best
 
 
 @njit(cache=True, error_model="numpy")
