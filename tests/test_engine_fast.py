@@ -7,14 +7,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pytest
 
 from metrics import DEFAULT
 from navsim_lite.engines import get_engine
-from navsim_lite.engines.columns import skipped_table
 from navsim_lite.engines.fast import FastEngine
-from navsim_lite.results import SCORES_SCHEMA, skipped_row
+from navsim_lite.results import SCORES_SCHEMA
 from tests.randomscenes import random_clip, random_predictions
 from tests.test_engines_differential import _straight_preds, _touch_clip, compare
 
@@ -83,14 +81,6 @@ def test_unsorted_ttc_offsets_match_the_reference():
         tab = compare(clip, *random_predictions(rng, clip, 30), cfg)
         n_ttc0 += sum(v == 0.0 for v in tab.column("ttc").to_pylist())
     assert n_ttc0 > 0
-
-
-def test_skipped_table_equals_skipped_rows():
-    t0 = np.array([5, 7, 11], dtype=np.int64)
-    want = pa.Table.from_pylist([skipped_row("c", int(t), "m", "no prediction") for t in t0],
-                                schema=SCORES_SCHEMA)
-    assert skipped_table("c", t0, "m", "no prediction").equals(want)
-    assert skipped_table("c", t0[:0], None, "x").num_rows == 0
 
 
 def test_engine_interface():

@@ -1,8 +1,10 @@
 """Columnar ``scores.parquet`` rows (docs/outputs.md): numpy columns → one ``pa.Table``, with
 the null conventions of ``results.score_row`` / ``results.skipped_row`` (no per-row dicts).
 
-Float columns carry an explicit validity mask, integer columns use −1 for null, string and
-boolean columns are object arrays with None for null."""
+Float columns carry an explicit validity mask, integer columns use −1 for null. String columns
+hold int32 codes into a per-column vocabulary (−1: null), so that writing a reason for a
+thousand observations is one numpy assignment and the Arrow column is one dictionary cast;
+the boolean column holds −1 (null), 0 or 1."""
 
 from __future__ import annotations
 
@@ -14,9 +16,8 @@ import pyarrow as pa
 from ..results import FAILURES_SCHEMA, SCORES_SCHEMA
 
 INT_COLS = ("nc_contact_step", "nc_fault_step", "n_excluded_t0", "ttc_step")
-OBJ_COLS = tuple(f.name for f in SCORES_SCHEMA if pa.types.is_string(f.type)
-                 or pa.types.is_boolean(f.type))
-FLOAT_COLS = tuple(f.name for f in SCORES_SCHEMA if pa.types.is_floating(f.type))
+STR_COLS = tuple(f.name for f in SCORES_SCHEMA if pa.types.is_string(f.type))
+BOOL_COLS = tuple(f.name for f in SCORES_SCHEMA if pa.types.is_boolean(f.type))
 
 
 class Columns:
@@ -26,11 +27,16 @@ class Columns:
         self.n = n
         self.data: dict[str, np.ndarray] = {}
         self.valid: dict[str, np.ndarray] = {}
+        self.vocab: dict[str, list[str]] = {}
+        self._index: dict[str, dict[str, int]] = {}
         for f in SCORES_SCHEMA:
             if f.name in INT_COLS:
                 self.data[f.name] = np.full(n, -1, dtype=np.int64)
-            elif f.name in OBJ_COLS:
-                self.data[f.name] = np.full(n, None, dtype=object)
+            elif f.name in STR_COLS:
+                self.data[f.name] = np.full(n, -1, dtype=np.int32)
+                self.vocab[f.name], self._index[f.name] = [], {}
+            elif f.name in BOOL_COLS:
+                self.data[f.name] = np.full(n, -1, dtype=np.int8)
             elif f.name == "t0_us":
                 self.data[f.name] = np.zeros(n, dtype=np.int64)
             else:
@@ -45,6 +51,41 @@ class Columns:
         self.data[name][rows] = values
         self.valid[name][rows] = valid
 
+    # strings ----------------------------------------------------------------------------------
+    def code(self, name: str, value: str | None) -> int:
+        """The code of ``value`` in column ``name`` (added on first use); −1 for None."""
+        if value is None:
+            return -1
+        index = self._index[name]
+        c = index.get(value)
+        if c is None:
+            c = index[value] = len(self.vocab[name])
+            self.vocab[name].append(value)
+        return c
+
+    def set_str(self, name: str, rows, value: str | None) -> None:
+        """One string (or null) at ``rows``."""
+        self.data[name][rows] = self.code(name, value)
+
+    def choose(self, name: str, rows: np.ndarray, cases, default: str | None = None) -> None:
+        """At ``rows`` (an index array), the string of the first case (mask, string) whose
+        mask holds, else ``default`` (``np.select`` over strings)."""
+        codes = np.full(len(rows), self.code(name, default), dtype=np.int32)
+        for mask, value in reversed(cases):
+            codes[mask] = self.code(name, value)
+        self.data[name][rows] = codes
+
+    def set_indexed(self, name: str, rows, index: np.ndarray, values: np.ndarray) -> None:
+        """At ``rows``, ``values[index]`` (``values``: an object array of strings or None,
+        e.g. the track ids; an index of −1 gives null)."""
+        table = np.array([self.code(name, v) for v in values] + [-1], dtype=np.int32)
+        self.data[name][rows] = table[np.where(index < 0, len(values), index)]
+
+    def str_at(self, name: str, row: int) -> str | None:
+        c = int(self.data[name][row])
+        return None if c < 0 else self.vocab[name][c]
+
+    # -------------------------------------------------------------------------------------------
     def table(self, lo: int = 0, hi: int | None = None) -> pa.Table:
         """Rows [lo, hi) as a table of ``SCORES_SCHEMA``."""
         s = slice(lo, self.n if hi is None else hi)
@@ -53,30 +94,17 @@ class Columns:
             a = self.data[f.name][s]
             if f.name in INT_COLS:
                 arrays.append(pa.array(a, type=f.type, mask=a < 0))
-            elif f.name in OBJ_COLS:
-                arrays.append(pa.array(a, type=f.type, from_pandas=False))
+            elif f.name in STR_COLS:
+                codes = pa.array(a, type=pa.int32(), mask=a < 0)
+                words = pa.array(self.vocab[f.name], type=pa.string())
+                arrays.append(pa.DictionaryArray.from_arrays(codes, words).cast(f.type))
+            elif f.name in BOOL_COLS:
+                arrays.append(pa.array(a == 1, type=f.type, mask=a < 0))
             elif f.name == "t0_us":
                 arrays.append(pa.array(a, type=f.type))
             else:
                 arrays.append(pa.array(a, type=f.type, mask=~self.valid[f.name][s]))
         return pa.Table.from_arrays(arrays, schema=SCORES_SCHEMA)
-
-
-def skipped_table(clip_id: str, t0_us: np.ndarray, model: str | None, reason: str) -> pa.Table:
-    """``results.skipped_row`` for many observations of one clip, as a table."""
-    cols = Columns(len(t0_us))
-    fill_skipped(cols, slice(None), clip_id, np.asarray(t0_us, dtype=np.int64), model, reason)
-    return cols.table()
-
-
-def fill_skipped(cols: Columns, rows, clip_id, t0_us, model, reason) -> None:
-    cols["clip_id"][rows] = clip_id
-    cols["t0_us"][rows] = t0_us
-    cols["model"][rows] = model
-    cols["skip_reason"][rows] = reason
-    for name in ("nc_reason", "ttc_reason", "ep_reason", "comfort_reason", "pdms_reason",
-                 "speed_de_reason", "path_de_reason"):
-        cols[name][rows] = reason
 
 
 class FailureRows(Sequence):

@@ -33,7 +33,7 @@ from ..scene import (
     interp_pose,
 )
 from ..timing import StageTimer
-from .columns import Columns, FailureRows
+from .columns import BOOL_COLS, STR_COLS, Columns, FailureRows
 from .flat import BLOCK, EGO_BLOCK, FlatClips
 from .kernels import boxes as kb
 from .kernels import comfort as kc
@@ -95,8 +95,8 @@ class FastEngine:
         t0 = np.concatenate([np.asarray(j[1], dtype=np.int64) for j in jobs]) if n else \
             np.zeros(0, np.int64)
         cols["t0_us"][:] = t0
-        cols["clip_id"][:] = fc.clip_ids[obs_clip]
-        cols["model"][:] = model
+        cols.set_indexed("clip_id", slice(None), obs_clip, fc.clip_ids)
+        cols.set_str("model", slice(None), model)
         failures = [FailureRows() for _ in jobs]
         tm.lap("box preparation")
         for lo in range(0, n, self.window_obs):
@@ -128,14 +128,15 @@ class FastEngine:
         ke.ego_at_t0(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, fc.E_v, fc.ego_lo[oc], fc.ego_hi[oc], t0,
                      pose, code)
         no_veh = ~fc.has_vehicle[oc]
-        skip = np.full(len(t0), None, dtype=object)
-        skip[code == ke.NO_EGO_T0] = SKIP_NO_EGO_T0
-        skip[code == ke.NO_SPEED] = SKIP_NO_SPEED
-        skip[no_veh] = fc.vehicle_reason[oc[no_veh]]
+        # the skip reason: no vehicle metadata first (the clip's reason), then egomotion
+        reason = np.where(no_veh, oc, len(fc.clip_ids))  # clip index, or a code below
+        reason[~no_veh & (code == ke.NO_EGO_T0)] = len(fc.clip_ids) + 1
+        reason[~no_veh & (code == ke.NO_SPEED)] = len(fc.clip_ids) + 2
+        words = np.concatenate([fc.vehicle_reason, [None, SKIP_NO_EGO_T0, SKIP_NO_SPEED]])
         for name in ("skip_reason", "nc_reason", "ttc_reason", "ep_reason", "comfort_reason",
                      "pdms_reason", "speed_de_reason", "path_de_reason"):
-            cols[name][idx] = skip
-        ok = np.flatnonzero(skip == None)  # noqa: E711
+            cols.set_indexed(name, idx, reason, words)
+        ok = np.flatnonzero(reason == len(fc.clip_ids))
         if ok.size == 0:
             return
         rows = idx[ok]
@@ -164,8 +165,8 @@ class FastEngine:
         has_h = ~np.isnan(de[:, 0])
         for j, name in enumerate(("ade_speed", "fde_speed", "ade_path", "fde_path")):
             cols.set_float(name, rows, de[:, j], ~np.isnan(de[:, j]))
-        cols["speed_de_reason"][rows] = np.where(has_h, None, EGO_SHORT_H)
-        cols["path_de_reason"][rows] = np.where(np.isnan(de[:, 2]), EGO_SHORT_PATH, None)
+        cols.choose("speed_de_reason", rows, [(~has_h, EGO_SHORT_H)])
+        cols.choose("path_de_reason", rows, [(np.isnan(de[:, 2]), EGO_SHORT_PATH)])
 
         ep_code = np.zeros(m, dtype=np.int64)
         ep_out = np.empty((m, 3))
@@ -179,9 +180,8 @@ class FastEngine:
         cols.set_float("ep", rows, ep, ep_ok)
         cols.set_float("ep_progress_m", rows, ep_out[:, 1], ep_ok)
         cols.set_float("ep_reference_length_m", rows, ep_out[:, 2], ep_code != ke.EP_SHORT_H)
-        cols["ep_reason"][rows] = np.where(
-            ep_ok, None, np.where(ep_code == ke.EP_SHORT_H, EGO_SHORT_H,
-                                  _EP_STILL.format(cfg.ep_min_reference_m)))
+        cols.choose("ep_reason", rows, [(ep_ok, None), (ep_code == ke.EP_SHORT_H, EGO_SHORT_H)],
+                    _EP_STILL.format(cfg.ep_min_reference_m))
 
         c_val = np.full(m, np.nan)
         if cfg.num_speed >= cfg.comfort_window:
@@ -196,10 +196,10 @@ class FastEngine:
                 cols.set_float(name, rows, c_facts[:, j])
             cols.set_float("comfort_yaw_rate_max_abs", rows, c_facts[:, 3],
                            ~np.isnan(c_facts[:, 3]))
-            cols["comfort_failed"][rows] = _FAILED[c_failed]
-            cols["comfort_reason"][rows] = None
+            cols.set_indexed("comfort_failed", rows, c_failed, _FAILED)
+            cols.set_str("comfort_reason", rows, None)
         else:
-            cols["comfort_reason"][rows] = _C_SHORT
+            cols.set_str("comfort_reason", rows, _C_SHORT)
         cols.set_float("comfort", rows, c_val, ~np.isnan(c_val))
         tm.lap("comfort/EP/ADE")
 
@@ -223,9 +223,8 @@ class FastEngine:
         ttc = np.where(ttc_ok, res[:, 8].astype(np.float64), np.nan)
         cols.set_float("nc", rows, nc, nc_ok)
         cols.set_float("ttc", rows, ttc, ttc_ok)
-        cols["nc_reason"][rows] = np.where(nc_ok, None, np.where(has_lab, _NC_COVER, _NO_LABELS))
-        cols["ttc_reason"][rows] = np.where(ttc_ok, None,
-                                            np.where(has_lab, _TTC_COVER, _NO_LABELS))
+        cols.choose("nc_reason", rows, [(nc_ok, None), (has_lab, _NC_COVER)], _NO_LABELS)
+        cols.choose("ttc_reason", rows, [(ttc_ok, None), (has_lab, _TTC_COVER)], _NO_LABELS)
         self._contact_facts(cols, rows, res, nc_ok, ttc_ok, fc)
         tm.lap("collision+TTC")
 
@@ -236,8 +235,8 @@ class FastEngine:
         # PDMS and failure details -----------------------------------------------------------
         p = combine_pdms_arrays(nc, ep, ttc, c_val, cfg)
         cols.set_float("pdms", rows, p, ~np.isnan(p))
-        cols["pdms_reason"][rows] = np.where(~finite, ROLLOUT_NOT_FINITE,
-                                             np.where(np.isnan(p), NO_ADDITIVE, None))
+        cols.choose("pdms_reason", rows, [(~finite, ROLLOUT_NOT_FINITE),
+                                          (np.isnan(p), NO_ADDITIVE)])
         fail = np.flatnonzero((nc == 0.0) | (ttc == 0.0) | (c_val == 0.0))
         details: dict[int, list[dict]] = {}
         for i in fail:
@@ -268,18 +267,13 @@ class FastEngine:
         cols.set_float("ttc_dt_s", rows, dts[np.clip(t_d, 0, None)] if len(dts) else 0.0, t_ok)
         for name, trk, ok_ in (("nc_contact", c_track, c_ok), ("nc_fault", f_track, f_ok),
                                ("ttc", t_track, t_ok)):
-            tid = np.full(len(rows), None, dtype=object)
-            cls = np.full(len(rows), None, dtype=object)
-            tid[ok_] = fc.track_id[trk[ok_]]
-            cls[ok_] = fc.label_class[trk[ok_]]
-            cols[f"{name}_track"][rows] = tid
-            cols[f"{name}_class"][rows] = cls
-        at_fault = np.full(len(rows), None, dtype=object)
-        at_fault[c_ok] = c_fault[c_ok] == 1
-        cols["nc_contact_at_fault"][rows] = at_fault
-        kind = np.full(len(rows), None, dtype=object)
-        kind[f_ok] = _KINDS[f_kind[f_ok]]
-        cols["nc_fault_kind"][rows] = kind
+            if not ok_.any():  # the columns hold null already
+                continue
+            sel = np.where(ok_, trk, -1)
+            cols.set_indexed(f"{name}_track", rows, sel, fc.track_id)
+            cols.set_indexed(f"{name}_class", rows, sel, fc.label_class)
+        cols["nc_contact_at_fault"][rows] = np.where(c_ok, c_fault == 1, -1)
+        cols.set_indexed("nc_fault_kind", rows, np.where(f_ok, f_kind, -1), _KINDS)
 
     # ---------------------------------------------------------------------------------------
     def _failure(self, fc: FlatClips, clip: Clip, cols: Columns, row: int, i: int, pose, roll,
@@ -325,17 +319,14 @@ def _void_rollouts(cols: Columns, bad_rows, bad, nc, ep, ttc, c_val):
     as a mask over the window's scored observations), their diagnostics null; returns the four
     value arrays."""
     for name in _ROLLOUT_FACTS:
-        a = cols[name]
         if name in cols.valid:
             cols.valid[name][bad_rows] = False
-        elif a.dtype == object:
-            a[bad_rows] = None
-        else:
-            a[bad_rows] = -1
+        else:  # integer, string code or boolean: −1 is null
+            cols[name][bad_rows] = -1
     out = []
     for name, val in (("nc", nc), ("ep", ep), ("ttc", ttc), ("comfort", c_val)):
         cols.valid[name][bad_rows] = False
-        cols[f"{name}_reason"][bad_rows] = ROLLOUT_NOT_FINITE
+        cols.set_str(f"{name}_reason", bad_rows, ROLLOUT_NOT_FINITE)
         out.append(np.where(bad, np.nan, val))
     return out
 
@@ -365,9 +356,8 @@ def _py(cols: Columns, name: str, row: int):
     v = cols.data[name][row]
     if name in cols.valid:
         return float(v) if cols.valid[name][row] else None
-    if isinstance(v, np.integer):
-        return None if v < 0 and name != "t0_us" else int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
-
+    if name in STR_COLS:
+        return cols.str_at(name, row)
+    if name in BOOL_COLS:
+        return None if v < 0 else bool(v == 1)
+    return None if v < 0 and name != "t0_us" else int(v)
