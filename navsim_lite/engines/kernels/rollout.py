@@ -67,6 +67,8 @@ def rollout(path, speed, v0, wheelbase, lr, dt_s, substeps, min_lookahead, looka
         acc_out[o, 0], steer_out[o, 0] = np.nan, np.nan
         n = 0  # PID errors so far (the ring holds the last ``window``)
         px, py = 0.0, 0.0
+        last = (np.nan, np.nan, np.nan, np.nan)  # the rear axle and lookahead of the last search
+        f, lx, ly, d = 0, 0.0, 0.0, 0.0
         for i in range(ns):
             target = math.hypot(speed[o, i, 0] - px, speed[o, i, 1] - py) / dt_s
             px, py = speed[o, i, 0], speed[o, i, 1]
@@ -75,9 +77,11 @@ def rollout(path, speed, v0, wheelbase, lr, dt_s, substeps, min_lookahead, looka
             la = lookahead_time * v
             if not la > min_lookahead:  # Python's max(Ld_min, t·v)
                 la = min_lookahead
-            f, lx, ly, d = _target(path[o], rx, ry, c, s, la)
-            if f == 0:
-                f, lx, ly, d = _target(speed[o], rx, ry, c, s, la)
+            if (rx, ry, psi, la) != last:  # a standing car searches once, not every interval
+                f, lx, ly, d = _target(path[o], rx, ry, c, s, la)
+                if f == 0:
+                    f, lx, ly, d = _target(speed[o], rx, ry, c, s, la)
+                last = (rx, ry, psi, la)
             delta = 0.0
             if f:
                 alpha = math.atan2(ly, lx)
