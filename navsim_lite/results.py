@@ -124,17 +124,19 @@ def is_failure(row: dict[str, Any]) -> bool:
     return any(row[m] == 0.0 for m in ("nc", "ttc", "comfort"))
 
 
-def failure_row(scene: Scene, row: dict[str, Any], rollout: Rollout, path_xy: np.ndarray,
-                speed_xy: np.ndarray, config: ProtocolConfig) -> dict[str, Any]:
-    """Detail row for the report's bird's-eye view of a failing observation."""
-    b = scene.boxes
+def failure_snapshot(row: dict[str, Any], cg_x: np.ndarray, cg_y: np.ndarray,
+                     yaw: np.ndarray, speed: np.ndarray, config: ProtocolConfig):
+    """The moment a failure detail row shows and its explanation: (snapshot time s, its
+    offset µs from t0, ego CG x, y and heading there (ego frame; at a TTC failure the
+    projected box), highlighted track, text). ``row``: the observation's score row; the
+    rollout's CG, heading and speed per step (index 0 = t0)."""
     dt = config.speed_dt_s
     highlight = None
     if row["nc"] == 0.0:
         k = row["nc_fault_step"]
         t_s, off_us = k * dt, k * config.dt_us
-        ex, ey = rollout.cg_xy[k]
-        eyaw = rollout.yaw[k]
+        ex, ey = cg_x[k], cg_y[k]
+        eyaw = yaw[k]
         highlight = row["nc_fault_track"]
         text = (f"NC = 0: at-fault contact ({row['nc_fault_kind']}) with track {highlight} "
                 f"({row['nc_fault_class']}) at t0+{t_s:.1f} s (step {k}).")
@@ -142,9 +144,9 @@ def failure_row(scene: Scene, row: dict[str, Any], rollout: Rollout, path_xy: np
         k, dts = row["ttc_step"], row["ttc_dt_s"]
         t_s = k * dt + dts
         off_us = k * config.dt_us + int(round(dts * 1e6))
-        v, eyaw = rollout.speed[k], rollout.yaw[k]
-        ex = rollout.cg_xy[k, 0] + v * dts * np.cos(eyaw)
-        ey = rollout.cg_xy[k, 1] + v * dts * np.sin(eyaw)
+        v, eyaw = speed[k], yaw[k]
+        ex = cg_x[k] + v * dts * np.cos(eyaw)
+        ey = cg_y[k] + v * dts * np.sin(eyaw)
         highlight = row["ttc_track"]
         text = (f"TTC = 0: at step {k} (t0+{k * dt:.1f} s, {v:.1f} m/s) the ego box projected "
                 f"{dts:.1f} s ahead overlaps track {highlight} ({row['ttc_class']}) ahead.")
@@ -156,10 +158,19 @@ def failure_row(scene: Scene, row: dict[str, Any], rollout: Rollout, path_xy: np
                  "yaw_rate": f"max |yaw rate| {row['comfort_yaw_rate_max_abs'] or 0:.2f} rad/s"}
         k = config.num_speed
         t_s, off_us = k * dt, k * config.dt_us
-        ex, ey = rollout.cg_xy[k]
-        eyaw = rollout.yaw[k]
+        ex, ey = cg_x[k], cg_y[k]
+        eyaw = yaw[k]
         text = "C = 0: comfort checks failed: " + "; ".join(
             f"{c} ({worst[c]})" for c in failed.split(",") if c)
+    return float(t_s), int(off_us), float(ex), float(ey), float(eyaw), highlight, text
+
+
+def failure_row(scene: Scene, row: dict[str, Any], rollout: Rollout, path_xy: np.ndarray,
+                speed_xy: np.ndarray, config: ProtocolConfig) -> dict[str, Any]:
+    """Detail row for the report's bird's-eye view of a failing observation."""
+    b = scene.boxes
+    t_s, off_us, ex, ey, eyaw, highlight, text = failure_snapshot(
+        row, rollout.cg_xy[:, 0], rollout.cg_xy[:, 1], rollout.yaw, rollout.speed, config)
     i = b.row(off_us)
     keep = b.present[i]
     return {

@@ -81,9 +81,16 @@ class Columns:
         table = np.array([self.code(name, v) for v in values] + [-1], dtype=np.int32)
         self.data[name][rows] = table[np.where(index < 0, len(values), index)]
 
-    def str_at(self, name: str, row: int) -> str | None:
-        c = int(self.data[name][row])
-        return None if c < 0 else self.vocab[name][c]
+    def cell(self, name: str, row: int):
+        """One cell as the Python value ``results.score_row`` would hold."""
+        v = self.data[name][row]
+        if name in self.valid:
+            return float(v) if self.valid[name][row] else None
+        if name in STR_COLS:
+            return None if v < 0 else self.vocab[name][int(v)]
+        if name in BOOL_COLS:
+            return None if v < 0 else bool(v == 1)
+        return None if v < 0 and name != "t0_us" else int(v)
 
     # -------------------------------------------------------------------------------------------
     def table(self, lo: int = 0, hi: int | None = None) -> pa.Table:
@@ -118,7 +125,11 @@ class FailureRows(Sequence):
 
     def add(self, rows: list[dict]) -> None:
         if rows:
-            self._tables.append(pa.Table.from_pylist(rows, schema=FAILURES_SCHEMA))
+            self.add_table(pa.Table.from_pylist(rows, schema=FAILURES_SCHEMA))
+
+    def add_table(self, table: pa.Table) -> None:
+        if table.num_rows:
+            self._tables.append(table)
             self._rows = None
 
     @property

@@ -19,23 +19,20 @@ from data_adapters.canonical import Clip
 from metrics.comfort import CHECKS, savgol_coefficients
 from metrics.config import ProtocolConfig
 from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
-from metrics.types import ROLLOUT_NOT_FINITE, Boxes, Rollout, rollout_states_finite
+from metrics.types import ROLLOUT_NOT_FINITE, rollout_states_finite
 
-from ..results import SCORES_SCHEMA, failure_row
+from ..results import SCORES_SCHEMA
 from ..scene import (
     EGO_SHORT_H,
     EGO_SHORT_PATH,
     SKIP_NO_EGO_T0,
     SKIP_NO_SPEED,
-    Pose,
-    Scene,
     box_time_offsets,
-    interp_pose,
 )
 from ..timing import StageTimer
-from .columns import BOOL_COLS, STR_COLS, Columns, FailureRows
+from .columns import Columns, FailureRows
+from .failure_rows import failure_table
 from .flat import BLOCK, EGO_BLOCK, FlatClips
-from .kernels import boxes as kb
 from .kernels import comfort as kc
 from .kernels import contacts as kn
 from .kernels import ego as ke
@@ -239,14 +236,13 @@ class FastEngine:
         cols.choose("pdms_reason", rows, [(~finite, ROLLOUT_NOT_FINITE),
                                           (np.isnan(p), NO_ADDITIVE)])
         fail = np.flatnonzero((nc == 0.0) | (ttc == 0.0) | (c_val == 0.0))
-        details: dict[int, list[dict]] = {}
-        for i in fail:
-            c = int(sc[i])
-            details.setdefault(c, []).append(self._failure(
-                fc, jobs[c][0], cols, int(rows[i]), i, spose, roll, path_ok[i], speed_ok[i],
-                alive, a_lo, a_hi, int(st0[i])))
-        for c, rows_c in details.items():  # to Arrow per window: no Python floats pile up
-            failures[c].add(rows_c)
+        if fail.size:
+            tab = failure_table(fc, cols, cfg, rows, fail, sc, spose, roll, path_ok, speed_ok,
+                                alive, a_lo, a_hi, st0)
+            clip_of = sc[fail]  # observations are in clip order
+            for c in np.unique(clip_of):
+                at = np.flatnonzero(clip_of == c)
+                failures[c].add_table(tab.slice(int(at[0]), len(at)))
         tm.lap("rows")
 
     @staticmethod
@@ -276,39 +272,6 @@ class FastEngine:
         cols["nc_contact_at_fault"][rows] = np.where(c_ok, c_fault == 1, -1)
         cols.set_indexed("nc_fault_kind", rows, np.where(f_ok, f_kind, -1), _KINDS)
 
-    # ---------------------------------------------------------------------------------------
-    def _failure(self, fc: FlatClips, clip: Clip, cols: Columns, row: int, i: int, pose, roll,
-                 path_xy, speed_xy, alive, a_lo, a_hi, t0: int) -> dict:
-        """Failure detail row through the shared ``results.failure_row``: the boxes at the
-        snapshot time only, the EP reference polyline from the recorded egomotion."""
-        cfg = self.config
-        rd = {name: _py(cols, name, row) for name in cols.data}
-        rear_x, rear_y, yaw, cg_x, cg_y, v, accel, steer = roll
-        r = Rollout(cfg.speed_dt_s, np.stack([rear_x[i], rear_y[i]], -1), yaw[i],
-                    np.stack([cg_x[i], cg_y[i]], -1), v[i], accel[i], steer[i],
-                    clip.vehicle.length, clip.vehicle.width)
-        if rd["nc"] == 0.0:
-            off = rd["nc_fault_step"] * cfg.dt_us
-        elif rd["ttc"] == 0.0:
-            off = rd["ttc_step"] * cfg.dt_us + int(round(rd["ttc_dt_s"] * 1e6))
-        else:
-            off = cfg.num_speed * cfg.dt_us
-        x0, y0, yaw0 = float(pose[i, 0]), float(pose[i, 1]), float(pose[i, 2])
-        trk = alive[a_lo[i]:a_hi[i]]
-        c = fc.clip_of_track(trk)
-        present, b = kb.boxes_at(fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY,
-                                 fc.start, fc.cnt, trk, t0 + off, float(fc.gap_us[c]), x0, y0,
-                                 yaw0)
-        nanrow = np.full((1, len(trk)), np.nan)
-        boxes = Boxes(np.array([off], dtype=np.int64), fc.track_id[trk], fc.label_class[trk],
-                      present[None, :], b[0][None], b[1][None], b[2][None], b[3][None],
-                      b[4][None], nanrow, None)
-        ref = _ep_reference(clip, t0, cfg)
-        scene = Scene(clip.clip_id, t0, Pose(x0, y0, yaw0), float(pose[i, 3]), clip.vehicle,
-                      boxes, None, None, np.zeros((1, 2)), ref, None)
-        return failure_row(scene, rd, r, path_xy, speed_xy, cfg)
-
-
 # Every column computed from the rollout: null, with the reason, when a rollout is not finite.
 _ROLLOUT_FACTS = tuple(n for n in SCORES_SCHEMA.names if n.startswith(
     ("nc_contact_", "nc_fault_", "n_excluded_", "ttc_", "comfort_", "ep_"))
@@ -330,35 +293,3 @@ def _void_rollouts(cols: Columns, bad_rows, bad, nc, ep, ttc, c_val):
         cols.set_str(f"{name}_reason", bad_rows, ROLLOUT_NOT_FINITE)
         out.append(np.where(bad, np.nan, val))
     return out
-
-
-def _ep_reference(clip: Clip, t0: int, cfg: ProtocolConfig):
-    """``scene.ego_future``'s EP reference polyline (ego frame), or None without t0 + H."""
-    ego = clip.ego
-    t_end = t0 + cfg.num_speed * cfg.dt_us
-    if t_end > int(ego.t_us[-1]):
-        return None
-    p0 = interp_pose(ego, t0)
-    c, s = np.cos(p0.yaw), np.sin(p0.yaw)
-
-    def xy(xw, yw):
-        dx = np.asarray(xw, dtype=np.float64) - p0.x
-        dy = np.asarray(yw, dtype=np.float64) - p0.y
-        return np.stack([np.atleast_1d(c * dx + s * dy), np.atleast_1d(-s * dx + c * dy)], -1)
-
-    g0 = int(np.searchsorted(ego.t_us, t0, side="right"))
-    g1 = int(np.searchsorted(ego.t_us, t_end, side="left"))
-    pe = interp_pose(ego, t_end)
-    return np.concatenate([xy(p0.x, p0.y), xy(ego.x[g0:g1], ego.y[g0:g1]), xy(pe.x, pe.y)])
-
-
-def _py(cols: Columns, name: str, row: int):
-    """One cell as the Python value ``results.score_row`` would hold."""
-    v = cols.data[name][row]
-    if name in cols.valid:
-        return float(v) if cols.valid[name][row] else None
-    if name in STR_COLS:
-        return cols.str_at(name, row)
-    if name in BOOL_COLS:
-        return None if v < 0 else bool(v == 1)
-    return None if v < 0 and name != "t0_us" else int(v)

@@ -95,25 +95,3 @@ def track_state(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, q, gap_us, out):
     out[2] = YAW[g] + w * wrap(YAW[g + 1] - YAW[g])
     out[3], out[4], out[5] = LEN[near], WID[near], speed
     return True
-
-
-@njit(cache=True, error_model="numpy")
-def boxes_at(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, tracks, q, gap_us, x0, y0, yaw0):
-    """Boxes of ``tracks`` at the one time ``q`` in the ego frame of (x0, y0, yaw0) (for the
-    failure details): present (N,), x, y, yaw, length, width (N,) (NaN where absent)."""
-    N = tracks.shape[0]
-    present = np.zeros(N, dtype=np.bool_)
-    out = np.full((5, N), np.nan)
-    c0, s0 = math.cos(yaw0), math.sin(yaw0)
-    st = np.empty(6)
-    for i in range(N):
-        n = tracks[i]
-        if track_state(T, X, Y, YAW, LEN, WID, VX, VY, start[n], cnt[n], q, gap_us, st):
-            dx = st[0] - x0
-            dy = st[1] - y0
-            present[i] = True
-            out[0, i] = c0 * dx + s0 * dy
-            out[1, i] = -s0 * dx + c0 * dy
-            out[2, i] = st[2] - yaw0
-            out[3, i], out[4, i] = st[3], st[4]
-    return present, out
