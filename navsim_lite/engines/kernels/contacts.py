@@ -40,6 +40,16 @@ def boxes_intersect(ax, ay, ac, as_, al, aw, bx, by, bc, bs, bl, bw):
 
 
 @njit(cache=True, error_model="numpy")
+def _apart(dx, dy, ec, es, half_l, half_w):
+    """Is the centre offset (dx, dy) beyond what the first two SAT axes (the ego box's own,
+    heading (ec, es)) allow for any box within the track's half-diagonal? Then
+    :func:`boxes_intersect` is False (its projections here are computed alike, and its
+    bounds are at most ego half-size + half-diagonal; ``half_l``/``half_w`` add a margin far
+    above rounding), and the obstacle's heading is not needed."""
+    return abs(dx * ec + dy * es) > half_l or abs(-dx * es + dy * ec) > half_w
+
+
+@njit(cache=True, error_model="numpy")
 def _blocks_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
     """Does any world-frame block bbox b0..b1, padded, overlap [wx0, wx1] × [wy0, wy1]?"""
     for b in range(b0, b1 + 1):
@@ -175,6 +185,7 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
     cj0 = np.empty(width, dtype=np.int64)
     cj1 = np.empty(width, dtype=np.int64)
     reach = np.empty(width)
+    half_l, half_w = np.empty(width), np.empty(width)
     st_all = np.zeros((width, M), dtype=np.int8)
     G = np.empty((width, M), dtype=np.int64)
     WT = np.empty((width, M))
@@ -242,6 +253,9 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
         for c in range(C):
             rr = (r_ego + r_track[cand[c]]) * (1.0 + 1e-9) + 1e-6
             reach[c] = rr * rr
+            # the ego box's own SAT axes bound any box of the track by its half-diagonal
+            half_l[c] = 0.5 * L + r_track[cand[c]] * (1.0 + 1e-9) + 1e-9
+            half_w[c] = 0.5 * W + r_track[cand[c]] * (1.0 + 1e-9) + 1e-9
         for c in range(C):
             _positions(T, X, Y, cj0[c], cj1[c], t0[o], offsets, gap_us[o], x0[o], y0[o], c0, s0,
                        c, st, G, WT, bx, by)
@@ -269,6 +283,8 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
                     continue
                 ddx, ddy = bx[c, i] - ex, by[c, i] - ey
                 if ddx * ddx + ddy * ddy > reach[c]:
+                    continue
+                if _apart(ddx, ddy, ec, es, half_l[c], half_w[c]):
                     continue
                 if st[c, i] == 2:
                     _details(T, YAW, LEN, WID, q, yaw0[o], c, i, st, G, WT, bc, bs, bl, bw)
@@ -316,6 +332,8 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
                         continue
                     ddx, ddy = bx[c, j] - px, by[c, j] - py
                     if ddx * ddx + ddy * ddy > reach[c]:
+                        continue
+                    if _apart(ddx, ddy, ec, es, half_l[c], half_w[c]):
                         continue
                     if st[c, j] == 2:
                         _details(T, YAW, LEN, WID, qd, yaw0[o], c, j, st, G, WT, bc, bs, bl, bw)
