@@ -7,13 +7,15 @@ run (docs/runs.md, "Throughput").
    ``pipeline.score``, single process, serial backend, kernels already loaded: (a) ``dense``
    10 Hz 40-track clips, (b) ``irregular`` 20–50 Hz egomotion scored for three models (one
    predictions file each, one after the other), (c) ``reallog`` ~200 Hz egomotion (some stamps 1 µs apart), ~130 tracks
-   of limited lifetime incl. single-observation tracks; obs/s from wall time and from the
-   process's CPU time (the two differ when other processes share the cores), per stage;
+   of limited lifetime incl. single-observation tracks, (d) ``failures`` the demo's scenarios
+   with the never-brakes baseline (about one observation in ten has a failure detail row);
+   obs/s from wall time and from the process's CPU time (the two differ when other
+   processes share the cores or the run waits for the disk), per stage;
 3. fast / reference on the same observations of (a), per stage;
 4. with ``--rss``: peak RSS of fresh end-to-end runs at 1× and 4× (a), of one clip with 16,000
    observations and 40 tracks, and of one clip with 5,000 tracks over 800 observations.
 
-    python benchmarks/bench_engines.py [--clips 20] [--duration-s 20] [--ref-clips 2] [--rss]
+    python benchmarks/bench_engines.py [--clips 40] [--duration-s 20] [--ref-clips 2] [--rss]
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -38,6 +41,7 @@ import datasets as D  # noqa: E402
 from data_adapters import CanonicalDataset, Obstacles, write_dataset  # noqa: E402
 from data_adapters.predictions import read_predictions  # noqa: E402
 from navsim_lite.engines import get_engine  # noqa: E402
+from navsim_lite.engines.preload import warm_fast_engine  # noqa: E402
 from navsim_lite.pipeline import score  # noqa: E402
 from navsim_lite.protocol_lock import resolve_protocol  # noqa: E402
 
@@ -45,19 +49,21 @@ STAGES = ("load clips", "box preparation", "rollout", "collision+TTC", "comfort/
           "metrics (NC, TTC, EP, C)", "ADE/FDE, rows")
 LABELS = {"dense": "(a) dense 10 Hz, 40 tracks",
           "irregular": "(b) 20–50 Hz ego, 3 model files",
-          "reallog": "(c) real-log density"}
+          "reallog": "(c) real-log density",
+          "failures": "(d) demo scenarios, failures"}
 
 
 def end_to_end(data: Path, preds, engine: str = "fast") -> dict:
     """Scoring runs in this process, one per predictions file (``preds``: a path or a list):
     wall and CPU seconds, per-stage timings (summed), peak RSS."""
-    n, wall, cpu, timings = 0, 0.0, 0.0, {}
+    n, n_fail, wall, cpu, timings = 0, 0, 0.0, 0.0, {}
     for p in preds if isinstance(preds, list) else [preds]:
         with tempfile.TemporaryDirectory() as out:
             t, c = time.perf_counter(), time.process_time()
             res = score(p, data, out, engine=engine)
             wall += time.perf_counter() - t
             cpu += time.process_time() - c
+            n_fail += pq.read_metadata(Path(out) / "failures.parquet").num_rows
         n += res.summary["n_observations"]
         for k, v in res.summary.get("timings_s", {}).items():
             if isinstance(v, dict):
@@ -66,7 +72,7 @@ def end_to_end(data: Path, preds, engine: str = "fast") -> dict:
                     d[kk] = d.get(kk, 0.0) + vv
             elif isinstance(v, (int, float)):
                 timings[k] = timings.get(k, 0.0) + v
-    return {"n": n, "wall_s": wall, "cpu_s": cpu, "obs_per_s": n / wall,
+    return {"n": n, "n_failures": n_fail, "wall_s": wall, "cpu_s": cpu, "obs_per_s": n / wall,
             "obs_per_cpu_s": n / cpu, "timings": timings, "peak_rss_mb": peak_rss_mb()}
 
 
@@ -131,13 +137,17 @@ def cold_start(root: Path) -> None:
 
 
 def _print_e2e(kind: str, e: dict) -> None:
+    extra = f"  {e['n_failures']} failure rows" if kind == "failures" else ""
     print(f"  {LABELS[kind]:<30} {e['n']:>7} obs  {e['obs_per_s']:>8,.0f} obs/s wall  "
-          f"{e['obs_per_cpu_s']:>8,.0f} obs/s CPU")
+          f"{e['obs_per_cpu_s']:>8,.0f} obs/s CPU{extra}")
     tm = e["timings"]
-    parts = [("load predictions", tm.get("load_predictions_s")),
-             ("read clips", tm.get("read_clips_s"))]
-    parts += [(k, v) for k, v in (tm.get("engine_stages_s") or {}).items()]
-    parts += [("assemble outputs", (tm.get("write_s") or 0) + (tm.get("assemble_s") or 0))]
+    # the run's stages in the order they happen; the engine's inside "score"
+    order = ["load_predictions_s", "read_clips_s", "self_detection_s", "tasks_s",
+             "plausibility_s", "part_tables_s", "write_parts_s", "write_s", "assemble_s"]
+    parts = [(k.removesuffix("_s").replace("_", " "), tm.get(k)) for k in order]
+    parts[3:3] = [(k, v) for k, v in (tm.get("engine_stages_s") or {}).items()]
+    known = sum(v for _, v in parts if v)
+    parts.append(("other", e["wall_s"] - known))
     print("      " + ", ".join(f"{k} {1e6 * v / e['n']:.1f}" for k, v in parts if v)
           + "  (µs/obs, wall)")
 
@@ -180,7 +190,7 @@ def _many_tracks_clip(n_tracks: int, n_obs: int):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--clips", type=int, default=20, help="clips per data kind")
+    ap.add_argument("--clips", type=int, default=40, help="clips per data kind")
     ap.add_argument("--duration-s", type=float, default=20.0)
     ap.add_argument("--ref-clips", type=int, default=2)
     ap.add_argument("--rss", action="store_true", help="peak RSS probes (fresh processes)")
@@ -206,7 +216,8 @@ def main() -> None:
             n_clips = args.clips if kind != "reallog" else max(1, args.clips // 2)
             built[kind] = D.write_kind(root / kind, kind, n_clips, args.duration_s)
         print(f"\ndatasets generated in {time.perf_counter() - t:.1f} s; {args.clips} clips × "
-              f"{args.duration_s:.0f} s for (a) and (b), half as many for (c)")
+              f"{args.duration_s:.0f} s for (a), (b) and (d), half as many for (c)")
+        warm_fast_engine()  # every kernel loaded, as the process backend's fork server does
         end_to_end(root / "cold" / "data", root / "cold" / "preds_never_brakes.parquet")
         print("\nend to end (load + score + write), per core:")
         for kind in D.KINDS:

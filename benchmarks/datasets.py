@@ -5,6 +5,9 @@
   for several models (baselines), one predictions file each (a file holds one model);
 - ``reallog``: real-log density: ~200 Hz egomotion with some stamps 1 µs apart, ~130 tracks of
   limited lifetime (a share seen once), observations every 0.1 s;
+- ``failures``: the demo's scenarios (cut-ins, stopped cars, pedestrians: ``synthetic``) with
+  the never-brakes baseline, so that about one observation in ten is a failure with its
+  detail row (the other kinds have almost none);
 - ``long``/``many``: memory probes: one clip with many observations, or with many tracks.
 """
 
@@ -17,9 +20,9 @@ import numpy as np
 from data_adapters import CanonicalDataset, Clip, EgoPoses, Obstacles, write_dataset
 from navsim_lite.baselines import write_baseline
 from navsim_lite.observations import observation_times
-from navsim_lite.synthetic import dense_traffic_clip
+from navsim_lite.synthetic import SCENARIOS, dense_traffic_clip, make_clip
 
-KINDS = ("dense", "irregular", "reallog")
+KINDS = ("dense", "irregular", "reallog", "failures")
 
 
 def _resample_ego(ego: EgoPoses, t_new: np.ndarray) -> EgoPoses:
@@ -82,7 +85,9 @@ def write_kind(root: Path, kind: str, n_clips: int, duration_s: float
     make = {"dense": lambda i: dense_traffic_clip(f"dense_{i:05d}", seed=i,
                                                   duration_s=duration_s),
             "irregular": lambda i: irregular_clip(f"irr_{i:05d}", i, duration_s),
-            "reallog": lambda i: reallog_clip(f"log_{i:05d}", i, duration_s)}[kind]
+            "reallog": lambda i: reallog_clip(f"log_{i:05d}", i, duration_s),
+            "failures": lambda i: make_clip(SCENARIOS[i % len(SCENARIOS)], f"fail_{i:05d}",
+                                            seed=i, duration_s=duration_s)}[kind]
     write_dataset(data, (make(i) for i in range(n_clips)))
     models = ("expert", "constant_velocity", "never_brakes") if kind == "irregular" else \
         ("never_brakes",)

@@ -15,8 +15,9 @@ import numpy as np
 
 
 def warm_fast_engine() -> None:
-    """Score a 12 s, 10 Hz straight-road clip with one car ahead, two observations, with the
-    default protocol: every kernel of the fast engine runs once."""
+    """Score a 12 s, 10 Hz straight-road clip with one car ahead, two observations (one
+    following it, one running into it), with the default protocol: every kernel of the fast
+    engine runs once, the failure detail rows' too."""
     from data_adapters.canonical import Clip, EgoPoses, Obstacles, VehicleGeometry
     from metrics.config import DEFAULT
 
@@ -38,9 +39,10 @@ def warm_fast_engine() -> None:
     i = np.arange(1, cfg.num_path + 1, dtype=np.float64) * cfg.path_spacing_m
     path = np.stack([np.broadcast_to(i, (2, cfg.num_path)), np.zeros((2, cfg.num_path))], -1)
     k = np.arange(1, cfg.num_speed + 1, dtype=np.float64) * 0.5 * cfg.speed_dt_s * 10.0
-    speed = np.stack([np.broadcast_to(k, (2, cfg.num_speed)),
-                      np.zeros((2, cfg.num_speed))], -1)
-    FastEngine(cfg).score_clips([(clip, t0, path, speed)], "warm-up")
+    k = np.stack([k, 3.0 * k])  # 5 m/s behind the car; 15 m/s: a collision and its detail row
+    speed = np.stack([k, np.zeros((2, cfg.num_speed))], -1)
+    _, fails = FastEngine(cfg).score_clips([(clip, t0, path, speed)], "warm-up")[0]
+    assert len(fails) == 1
 
 
 try:
