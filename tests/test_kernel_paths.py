@@ -132,3 +132,25 @@ def test_galloping_search_is_searchsorted_from_any_start_below_the_answer():
         want = np.searchsorted(t[:hi], q, "right")
         lo = int(rng.integers(0, want + 1))  # every row before lo is <= q
         assert gallop_right(t, lo, hi, q) == want
+
+
+def test_time_buckets_hold_every_interpolated_centre():
+    """A track's bucket bounding box holds its position at every time of the bucket (linear
+    between the bracketing rows), for irregular rows, gaps, single rows and negative clocks."""
+    rng = np.random.default_rng(7)
+    width = 1_000_000
+    for _ in range(300):
+        n = int(rng.integers(1, 40))
+        t0 = int(rng.integers(-5_000_000, 5_000_000))
+        t = t0 + np.cumsum(rng.choice([1, 100_000, 500_000, 3_000_000], n)).astype(np.int64)
+        x, y = np.cumsum(rng.normal(0, 3, n)), np.cumsum(rng.normal(0, 3, n))
+        start, cnt = np.array([0]), np.array([n])
+        b_first, n_b = np.empty(1, np.int64), np.empty(1, np.int64)
+        kt.bucket_counts(t, start, cnt, width, b_first, n_b)
+        box = [np.empty(int(n_b[0])) for _ in range(4)]
+        kt.bucket_boxes(t, x, y, start, cnt, width, b_first, np.array([0]), *box)
+        for q in rng.integers(t[0], t[-1] + 1, 50):
+            px, py = np.interp(q, t, x), np.interp(q, t, y)
+            k = q // width - b_first[0]
+            e = 1e-9 * (1.0 + abs(px) + abs(py))  # interpolation rounding
+            assert box[0][k] - e <= px <= box[1][k] + e and box[2][k] - e <= py <= box[3][k] + e

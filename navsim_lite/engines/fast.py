@@ -32,7 +32,7 @@ from ..scene import (
 from ..timing import StageTimer
 from .columns import Columns, FailureRows
 from .failure_rows import failure_table
-from .flat import BLOCK, EGO_BLOCK, FlatClips
+from .flat import BUCKET_US, EGO_BLOCK, FlatClips
 from .kernels import comfort as kc
 from .kernels import contacts as kn
 from .kernels import ego as ke
@@ -212,8 +212,8 @@ class FastEngine:
                                              int(self._offsets[-1]))
         res = np.empty((m, 12), dtype=np.int64)
         kn.nc_ttc(fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY, fc.start, fc.cnt,
-                  fc.t_first, fc.t_last, fc.r_track, fc.blk_start, fc.BX0, fc.BX1, fc.BY0,
-                  fc.BY1, BLOCK, fc.gap_us[sc], alive, a_lo, a_hi, nc_ok, st0,
+                  fc.t_first, fc.t_last, fc.r_track, fc.b_first, fc.b_slot, fc.BX0, fc.BX1,
+                  fc.BY0, fc.BY1, BUCKET_US, fc.gap_us[sc], alive, a_lo, a_hi, nc_ok, st0,
                   spose[:, 0], spose[:, 1], spose[:, 2], cg_x, cg_y, yaw, v, fc.length[sc],
                   fc.width[sc], self._offsets, self._step_row, self._ttc_row, self._ttc_dt,
                   cfg.stopped_speed_mps, cfg.ttc_min_speed_mps, res)

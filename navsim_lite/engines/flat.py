@@ -14,7 +14,7 @@ from ..scene import sample_speeds, vehicle_skip_reason
 from .kernels import tracks as kt
 
 _I64 = np.int64
-BLOCK = 8  # track rows per broad-phase block
+BUCKET_US = 1_000_000  # the broad phase's time buckets of each track (µs of the clip clock)
 EGO_BLOCK = 16  # egomotion rows per block of EP's pruned projection
 
 
@@ -93,14 +93,17 @@ class FlatClips:
         self.t_first = self.T[self.start] if len(self.cnt) else np.zeros(0, _I64)
         self.t_last = self.T[self.start + self.cnt - 1] if len(self.cnt) else np.zeros(0, _I64)
         # largest half-diagonal per track (the broad phase pads it by a relative margin) and
-        # the world-frame bounding boxes of blocks of ``BLOCK`` rows
-        nb = (self.cnt + BLOCK - 1) // BLOCK
-        self.blk_start = np.concatenate([[0], np.cumsum(nb)[:-1]]).astype(_I64) if len(nb) \
-            else np.zeros(0, _I64)
+        # the world-frame bounding boxes of each track's time buckets of BUCKET_US
         self.r_track = np.empty(len(self.cnt))
-        self.BX0, self.BX1, self.BY0, self.BY1 = (np.empty(int(nb.sum())) for _ in range(4))
-        kt.extents(self.X, self.Y, self.LEN, self.WID, self.start, self.cnt, BLOCK,
-                   self.blk_start, self.r_track, self.BX0, self.BX1, self.BY0, self.BY1)
+        kt.extents(self.LEN, self.WID, self.start, self.cnt, self.r_track)
+        self.b_first = np.empty(len(self.cnt), dtype=_I64)
+        n_b = np.empty(len(self.cnt), dtype=_I64)
+        kt.bucket_counts(self.T, self.start, self.cnt, BUCKET_US, self.b_first, n_b)
+        self.b_slot = np.concatenate([[0], np.cumsum(n_b)[:-1]]).astype(_I64) if len(n_b) \
+            else np.zeros(0, _I64)
+        self.BX0, self.BX1, self.BY0, self.BY1 = (np.empty(int(n_b.sum())) for _ in range(4))
+        kt.bucket_boxes(self.T, self.X, self.Y, self.start, self.cnt, BUCKET_US, self.b_first,
+                        self.b_slot, self.BX0, self.BX1, self.BY0, self.BY1)
         self.track_id = np.concatenate([p["track_id"] for p in parts]) if nc else \
             np.zeros(0, object)
         self.label_class = np.concatenate([p["label_class"] for p in parts]) if nc else \

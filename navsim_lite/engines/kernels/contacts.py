@@ -50,8 +50,8 @@ def _apart(dx, dy, ec, es, half_l, half_w):
 
 
 @njit(cache=True, error_model="numpy")
-def _blocks_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
-    """Does any world-frame block bbox b0..b1, padded, overlap [wx0, wx1] × [wy0, wy1]?"""
+def _boxes_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
+    """Does any world-frame bounding box b0..b1, padded, overlap [wx0, wx1] × [wy0, wy1]?"""
     for b in range(b0, b1 + 1):
         if BX0[b] - pad <= wx1 and BX1[b] + pad >= wx0 and BY0[b] - pad <= wy1 \
                 and BY1[b] + pad >= wy0:
@@ -154,7 +154,7 @@ def _details(T, YAW, LEN, WID, q, yaw0, c, i, st, G, WT, bc, bs, bl, bw):
 
 @njit(cache=True, error_model="numpy")
 def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
-           blk_start, BX0, BX1, BY0, BY1, block, gap_us,
+           b_first, b_slot, BX0, BX1, BY0, BY1, bucket_us, gap_us,
            alive, alive_lo, alive_hi, active, t0, x0, y0, yaw0, cg_x, cg_y, yaw, v,
            ego_len, ego_wid, offsets, step_row, ttc_row, ttc_dt, stopped_speed, ttc_min_speed,
            out_i):
@@ -233,17 +233,18 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
             n = alive[a]
             if t_first[n] > q_hi or t_last[n] < q_lo:
                 continue
+            # the track's time buckets over [q_lo, q_hi] hold every centre it can have there
+            b0 = b_slot[n] + max(q_lo // bucket_us - b_first[n], 0)
+            b1 = b_slot[n] + min(q_hi // bucket_us, t_last[n] // bucket_us) - b_first[n]
+            pad = (r_ego + r_track[n]) * (1.0 + 1e-9) + slack
+            if not _boxes_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
+                continue
             a0, a1 = start[n], start[n] + cnt[n]
             r0 = _seek_right(T, a0, a1, q_lo, hint0[a])
             r1 = _seek_left(T, a0, a1, q_hi, hint1[a])
             hint0[a], hint1[a] = r0, r1
             j0 = max(r0 - 1, a0)  # the rows bracketing [q_lo, q_hi]
             j1 = min(r1, a1 - 1)
-            b0 = blk_start[n] + (j0 - a0) // block
-            b1 = blk_start[n] + (j1 - a0) // block
-            pad = (r_ego + r_track[n]) * (1.0 + 1e-9) + slack
-            if not _blocks_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
-                continue
             if _near_sweep(X, Y, j0, j1, r_track[n], x0[o], y0[o], c0, s0, sx0, sx1, sy0,
                            sy1, r_ego):
                 cand[C], cj0[C], cj1[C] = n, j0, j1

@@ -1,6 +1,6 @@
 """The flat arrays of ``engines/flat.py``: a clip's obstacle rows gathered into track order,
-per track its largest half-diagonal, and world-frame bounding boxes of blocks of rows (of each
-track, for the broad phase of :mod:`.contacts`; of the egomotion, for EP's projection in
+per track its largest half-diagonal and the world-frame bounding boxes of its time buckets (the
+broad phase of :mod:`.contacts`), and those of blocks of egomotion rows (EP's projection in
 :mod:`.ego`)."""
 
 from __future__ import annotations
@@ -55,13 +55,47 @@ def row_blocks(X, Y, a0, a1, block, b, BX0, BX1, BY0, BY1):
 
 
 @njit(cache=True, error_model="numpy")
-def extents(X, Y, LEN, WID, start, cnt, block, blk_start, r_track, BX0, BX1, BY0, BY1):
-    """Per track n: ``r_track[n]`` = half the longest box diagonal, and the :func:`row_blocks`
-    of its rows from slot ``blk_start[n]``."""
+def extents(LEN, WID, start, cnt, r_track):
+    """Per track n: ``r_track[n]`` = half its longest box diagonal."""
     for n in range(start.shape[0]):
         a0, a1 = start[n], start[n] + cnt[n]
         sq = LEN[a0] * LEN[a0] + WID[a0] * WID[a0]
         for g in range(a0 + 1, a1):
             sq = _hi(sq, LEN[g] * LEN[g] + WID[g] * WID[g])
         r_track[n] = 0.5 * math.sqrt(sq)
-        row_blocks(X, Y, a0, a1, block, blk_start[n], BX0, BX1, BY0, BY1)
+
+
+@njit(cache=True, error_model="numpy")
+def bucket_counts(T, start, cnt, width, b_first, n_buckets):
+    """Per track n: its first time bucket ``b_first[n]`` = ⌊t_first / width⌋ and the number of
+    buckets up to its last observation's."""
+    for n in range(start.shape[0]):
+        b_first[n] = T[start[n]] // width
+        n_buckets[n] = T[start[n] + cnt[n] - 1] // width - b_first[n] + 1
+
+
+@njit(cache=True, error_model="numpy")
+def bucket_boxes(T, X, Y, start, cnt, width, b_first, slot, BX0, BX1, BY0, BY1):
+    """World-frame bounding box of each time bucket b of each track (slot ``slot[n]`` + b −
+    ``b_first[n]``): its rows from the last at or before the bucket's start to the first at
+    or after its end, so it holds every centre interpolated inside [b·width, (b+1)·width)."""
+    for n in range(start.shape[0]):
+        a0, a1 = start[n], start[n] + cnt[n]
+        g = a0
+        k = slot[n]
+        b = b_first[n]
+        while True:
+            lo_t, hi_t = b * width, (b + 1) * width
+            while g + 1 < a1 and T[g + 1] <= lo_t:
+                g += 1
+            x0, x1, y0, y1 = X[g], X[g], Y[g], Y[g]
+            h = g
+            while h + 1 < a1 and T[h] < hi_t:
+                h += 1
+                x0, x1 = _lo(x0, X[h]), _hi(x1, X[h])
+                y0, y1 = _lo(y0, Y[h]), _hi(y1, Y[h])
+            BX0[k], BX1[k], BY0[k], BY1[k] = x0, x1, y0, y1
+            k += 1
+            if hi_t > T[a1 - 1]:
+                break
+            b += 1
