@@ -191,33 +191,81 @@ def part_meta(path: Path) -> dict | None:
         return None
 
 
-def _atomic_parquet(table: pa.Table, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+# Part files are intermediate (the assembled outputs are what users read): written without
+# dictionary encoding or column statistics (nothing reads them: a part is always read whole),
+# snappy-compressed (as cheap as none, half the bytes). The same bytes for any backend.
+PART_WRITE_OPTIONS = {"compression": "snappy", "use_dictionary": False,
+                      "write_statistics": False}
+_EMPTY_PARQUET: dict[bytes, bytes] = {}  # serialized schema -> bytes of a 0-row part file
+
+
+def parquet_bytes(table: pa.Table) -> bytes:
+    """The Parquet file of ``table`` as written for a part (``PART_WRITE_OPTIONS``), in memory,
+    so that its sha256 and size come from the bytes written instead of reading the file back.
+    A 0-row table (most parts' failures) is encoded once per schema and process."""
+    key = table.schema.serialize().to_pybytes() if table.num_rows == 0 else None
+    if key is not None and key in _EMPTY_PARQUET:
+        return _EMPTY_PARQUET[key]
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, **PART_WRITE_OPTIONS)
+    data = sink.getvalue().to_pybytes()
+    if key is not None:
+        _EMPTY_PARQUET[key] = data
+    return data
+
+
+def _write_synced(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` (a temp name) and fsync it: its bytes are on disk before any
+    rename makes them visible under a part's name."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     try:
-        pq.write_table(table, str(tmp))
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _keep(path, table)
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_part(spec: PartSpec, scores: pa.Table, failures: pa.Table, run_key: dict,
                extra: dict | None = None) -> None:
-    """Write a part: failures, scores, then the done marker with both files' hashes."""
+    """Write a part: failures, scores, then the done marker with both files' hashes.
+
+    Durability (docs/runs.md, "Resume"): both files are encoded in memory and hashed there;
+    each is written to a temp file and fsynced, then renamed into place (failures first);
+    only then is the done marker written (temp + rename). So a done marker never names a
+    file whose bytes were not on disk first. The marker itself is not fsynced: losing it in a
+    crash only makes the rerun rescore that part, and a torn or empty marker is unreadable,
+    which :func:`part_problem` treats the same way; every reuse re-hashes both files anyway.
+    Two fsyncs per part, no file read back."""
     spec.directory.mkdir(parents=True, exist_ok=True)
     spec.done_path.unlink(missing_ok=True)  # a part being rewritten is not done
-    _atomic_parquet(failures.replace_schema_metadata({}), spec.failures_path)
+    failures = failures.replace_schema_metadata({})
+    fbytes = parquet_bytes(failures)
+    fsha = hashlib.sha256(fbytes).hexdigest()
     meta = {"run": run_key, "part": spec.name, "clip_ids": spec.clip_ids,
             "n_rows": scores.num_rows, "n_failures": failures.num_rows,
-            "failures_sha256": file_sha256(spec.failures_path), **(extra or {})}
+            "failures_sha256": fsha, **(extra or {})}
     scores = scores.replace_schema_metadata({PART_META: json.dumps(meta).encode()})
-    _atomic_parquet(scores, spec.scores_path)
-    done = {**meta, "files": {p.name: {"sha256": file_sha256(p), "size": p.stat().st_size}
-                              for p in (spec.scores_path, spec.failures_path)}}
-    write_json_atomic(spec.done_path, done, fsync=True)
+    sbytes = parquet_bytes(scores)
+    files = [(spec.failures_path, fbytes, failures), (spec.scores_path, sbytes, scores)]
+    tmps = [p.with_name(f".{p.name}.{os.getpid()}.tmp") for p, _, _ in files]
+    try:
+        for tmp, (_, data, _) in zip(tmps, files):
+            _write_synced(tmp, data)
+        for tmp, (path, _, _) in zip(tmps, files):
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp in tmps:
+            tmp.unlink(missing_ok=True)
+        raise
+    for path, _, table in files:
+        _keep(path, table)
+    done = {**meta, "files": {
+        spec.scores_path.name: {"sha256": hashlib.sha256(sbytes).hexdigest(),
+                                "size": len(sbytes)},
+        spec.failures_path.name: {"sha256": fsha, "size": len(fbytes)}}}
+    write_json_atomic(spec.done_path, done)
 
 
 def read_part_meta(path: Path) -> dict | None:

@@ -203,21 +203,26 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
 
     fail_clip = os.environ.get("NAVSIM_LITE_FAIL_CLIP") or None
     read_s = [0.0]
+    tasks_s = [0.0]
 
     def tasks():
         for p in todo:
+            t_task = time.perf_counter()
             work = []
             for cid in p.clip_ids:
                 idx = rows.get(cid, empty)
                 path_xy, speed_xy = preds.waypoints(idx)  # read back one row group at a time
                 work.append(ClipWork(cid, preds.t0_us[idx], path_xy, speed_xy,
                                      missing.get(cid, empty)))
-            yield PartTask(p, work, preds.model, run_key, fail_clip,
-                           "skip" if missing_mode == "error" else missing_mode)
+            task = PartTask(p, work, preds.model, run_key, fail_clip,
+                            "skip" if missing_mode == "error" else missing_mode)
+            tasks_s[0] += time.perf_counter() - t_task
+            yield task
 
     errors: list[dict] = []
     score_cpu = 0.0
     stages: Counter[str] = Counter()
+    worker_s: Counter[str] = Counter()  # the workers' own stages, summed over parts
     t_score = time.perf_counter()
     be = backend if isinstance(backend, Backend) else get_backend(
         backend, workers, ray_address=ray_address)
@@ -230,6 +235,7 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
                 score_cpu += res["score_s"]
                 read_s[0] += res.get("read_s", 0.0)
                 stages.update(res.get("stages") or {})
+                worker_s.update(res.get("timings") or {})
                 if res["error"] is not None:
                     errors.append(res)
                 elif update is not None:
@@ -237,6 +243,10 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     timings["read_clips_s"] = read_s[0]  # summed over workers
     timings["score_s"] = time.perf_counter() - t_score  # wall, incl. reading clips
     timings["score_cpu_s"] = score_cpu
+    timings["tasks_s"] = tasks_s[0]  # the coordinator's shipping of waypoints to the parts
+    for k in ("self_detection_s", "plausibility_s", "part_tables_s", "write_parts_s"):
+        if k in worker_s:
+            timings[k] = worker_s[k]
     if stages:
         timings["engine_stages_s"] = {k: round(v, 6) for k, v in sorted(stages.items())}
     if errors:

@@ -60,35 +60,55 @@ CHECK_NAMES = tuple(c.name for c in CHECKS)
 DOC = "docs/protocol.md#10-plausibility-checks"
 
 
-def _interp_ego(clip: Clip, t_us: np.ndarray):
-    """Recorded rear-axle x, y, yaw at ``t_us`` (any shape; inside the egomotion span)."""
-    ego = clip.ego
-    t = ego.t_us.astype(np.float64)
-    q = t_us.astype(np.float64)
-    yaw = np.unwrap(np.asarray(ego.yaw, dtype=np.float64))
-    return np.interp(q, t, ego.x), np.interp(q, t, ego.y), np.interp(q, t, yaw)
-
-
 def observation_flags(clip: Clip, t0_us: np.ndarray, path_xy: np.ndarray,
                       speed_xy: np.ndarray, config: ProtocolConfig) -> dict[str, np.ndarray]:
     """Per-observation flags of every check, and ``checked`` (egomotion covers t0; the axis
     checks need [t0, t0 + H] as well). ``path_xy`` (n, Np, 2), ``speed_xy`` (n, Ns, 2)."""
-    n = len(t0_us)
-    t0_us = np.asarray(t0_us, dtype=np.int64)
-    out = {name: np.zeros(n, dtype=bool) for name in CHECK_NAMES}
+    return part_flags([(clip, t0_us, path_xy, speed_xy)], config)
+
+
+def _clip_ego(clip: Clip, t0_us: np.ndarray):
+    """Per clip: (first, last) egomotion time (µs; (1, 0) without egomotion: nothing is
+    checked), the recorded speed at each t0 (m/s, 0 where unknown), and the arrays the axis
+    checks interpolate (times as float64 µs, x, y, unwrapped yaw)."""
     ego = clip.ego
+    n = len(t0_us)
     if len(ego) == 0 or n == 0:
-        out["checked"] = np.zeros(n, dtype=bool)
+        return 1, 0, np.zeros(n), None
+    speeds = sample_speeds(ego)
+    t = ego.t_us.astype(np.float64)
+    v0 = np.interp(t0_us.astype(np.float64), t, np.nan_to_num(speeds, nan=0.0)) \
+        if len(ego) > 1 else np.full(n, float(np.nan_to_num(speeds[0])))
+    return int(ego.t_us[0]), int(ego.t_us[-1]), v0, t
+
+
+def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
+    """:func:`observation_flags` of several clips' jobs ``(clip, t0_us, path_xy, speed_xy)``,
+    concatenated in job order. The egomotion is interpolated clip by clip; everything else is
+    element-wise or per row, so it runs once over all the observations (the same operations
+    on the same values as clip by clip: the same flags)."""
+    jobs = [(c, np.asarray(t, dtype=np.int64), p, s) for c, t, p, s in jobs]
+    sizes = [len(j[1]) for j in jobs]
+    n = int(sum(sizes))
+    out = {name: np.zeros(n, dtype=bool) for name in CHECK_NAMES}
+    out["checked"] = np.zeros(n, dtype=bool)
+    live = [j for j in jobs if len(j[1])]
+    if not live:
         return out
-    lo, hi = int(ego.t_us[0]), int(ego.t_us[-1])
+    if len({(j[2].shape[1:], j[3].shape[1:]) for j in live}) > 1:  # not one predictions file
+        per = [part_flags([j], config) for j in jobs]
+        return {k: np.concatenate([f[k] for f in per]) for k in out}
+    t0_us = np.concatenate([j[1] for j in jobs])
+    speed_xy = np.concatenate([j[3] for j in live]) if len(live) > 1 else live[0][3]
+    path_xy = np.concatenate([j[2] for j in live]) if len(live) > 1 else live[0][2]
+    egos = [_clip_ego(j[0], j[1]) for j in jobs]
+    lo = np.repeat(np.array([e[0] for e in egos], dtype=np.int64), sizes)
+    hi = np.repeat(np.array([e[1] for e in egos], dtype=np.int64), sizes)
+    v0 = np.concatenate([e[2] for e in egos])
     checked = (t0_us >= lo) & (t0_us <= hi)
     out["checked"] = checked
     dt = float(config.speed_dt_s)
     ns = speed_xy.shape[1]
-    speeds = sample_speeds(ego)
-    v0 = np.interp(t0_us.astype(np.float64), ego.t_us.astype(np.float64),
-                   np.nan_to_num(speeds, nan=0.0)) if len(ego) > 1 else \
-        np.full(n, float(np.nan_to_num(speeds[0])))
     pts = np.concatenate([np.zeros((n, 1, 2)), speed_xy], axis=1)  # S_0 = origin
     seg = np.hypot(*np.moveaxis(np.diff(pts, axis=1), -1, 0))  # (n, Ns)
     out["speed"] = (seg.max(axis=1) / dt > MAX_SPEED_MPS) & checked
@@ -116,19 +136,35 @@ def observation_flags(clip: Clip, t0_us: np.ndarray, path_xy: np.ndarray,
     # recorded future at t0 + iΔ, i = 1..Ns, in each observation's ego frame
     t_end = t0_us + int(round(ns * dt * 1e6))
     full = checked & (t_end <= hi)
-    if full.any():
-        rows = np.flatnonzero(full)
-        tq = t0_us[rows, None] + np.round(np.arange(1, ns + 1) * dt * 1e6).astype(np.int64)
-        x0, y0, yaw0 = _interp_ego(clip, t0_us[rows])
-        xw, yw, _ = _interp_ego(clip, tq)
-        c, s = np.cos(yaw0)[:, None], np.sin(yaw0)[:, None]
-        dx, dy = xw - x0[:, None], yw - y0[:, None]
-        ex, ey = c * dx + s * dy, -s * dx + c * dy
-        sx, sy = speed_xy[rows, :, 0], speed_xy[rows, :, 1]
-        err = np.hypot(sx - ex, sy - ey).mean(axis=1)
-        for name, (tx, ty) in (("swapped_axes", (sy, sx)), ("mirrored_y", (sx, -sy))):
-            e2 = np.hypot(tx - ex, ty - ey).mean(axis=1)
-            out[name][rows] = (e2 < AXIS_GAIN * err) & (err - e2 > AXIS_MIN_M)
+    if not full.any():
+        return out
+    rows = np.flatnonzero(full)
+    tq = t0_us[rows, None] + np.round(np.arange(1, ns + 1) * dt * 1e6).astype(np.int64)
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    cut = np.searchsorted(rows, bounds)  # rows[cut[c]:cut[c + 1]] are clip c's
+    x0, y0, yaw0, xw, yw = [], [], [], [], []
+    for c, (clip, *_rest) in enumerate(jobs):
+        a, b = cut[c], cut[c + 1]
+        if a == b:
+            continue
+        ego, t = clip.ego, egos[c][3]
+        q = t0_us[rows[a:b]].astype(np.float64)
+        qw = tq[a:b].astype(np.float64)
+        x0.append(np.interp(q, t, ego.x))
+        y0.append(np.interp(q, t, ego.y))
+        yaw0.append(np.interp(q, t, np.unwrap(np.asarray(ego.yaw, dtype=np.float64))))
+        xw.append(np.interp(qw, t, ego.x))
+        yw.append(np.interp(qw, t, ego.y))
+    x0, y0, yaw0 = np.concatenate(x0), np.concatenate(y0), np.concatenate(yaw0)
+    xw, yw = np.concatenate(xw), np.concatenate(yw)
+    c, s = np.cos(yaw0)[:, None], np.sin(yaw0)[:, None]
+    dx, dy = xw - x0[:, None], yw - y0[:, None]
+    ex, ey = c * dx + s * dy, -s * dx + c * dy
+    sx, sy = speed_xy[rows, :, 0], speed_xy[rows, :, 1]
+    err = np.hypot(sx - ex, sy - ey).mean(axis=1)
+    for name, (tx, ty) in (("swapped_axes", (sy, sx)), ("mirrored_y", (sx, -sy))):
+        e2 = np.hypot(tx - ex, ty - ey).mean(axis=1)
+        out[name][rows] = (e2 < AXIS_GAIN * err) & (err - e2 > AXIS_MIN_M)
     return out
 
 
@@ -150,11 +186,25 @@ def count_flags(clip_id: str, t0_us: np.ndarray, flags: dict[str, np.ndarray],
 
 
 def part_counts(jobs, config: ProtocolConfig) -> dict:
-    """The counts of a part's jobs ``(clip, t0_us, path_xy, speed_xy)``, in order."""
-    acc = {"n_checked": 0, "counts": dict.fromkeys(CHECK_NAMES, 0), "examples": {}}
-    for clip, t0, path_xy, speed_xy in jobs:
-        count_flags(clip.clip_id, t0, observation_flags(clip, t0, path_xy, speed_xy, config),
-                    acc)
+    """The counts of a part's jobs ``(clip, t0_us, path_xy, speed_xy)``, in order: what
+    :func:`count_flags` adds up clip by clip, from one :func:`part_flags` over the part."""
+    flags = part_flags(jobs, config)
+    acc = {"n_checked": int(flags["checked"].sum()), "counts": dict.fromkeys(CHECK_NAMES, 0),
+           "examples": {}}
+    if not len(flags["checked"]):
+        return acc
+    ends = np.cumsum([len(j[1]) for j in jobs])
+    first = []
+    for order, name in enumerate(CHECK_NAMES):
+        f = flags[name]
+        k = int(f.sum())
+        if k:
+            acc["counts"][name] = k
+            i = int(np.argmax(f))
+            c = int(np.searchsorted(ends, i, side="right"))
+            first.append((c, order, name, i - (int(ends[c - 1]) if c else 0)))
+    for c, _, name, i in sorted(first):  # in the order clip by clip counting meets them
+        acc["examples"][name] = [jobs[c][0].clip_id, int(np.asarray(jobs[c][1])[i])]
     return acc
 
 

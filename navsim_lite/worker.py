@@ -28,8 +28,9 @@ from .parts import (
 from .results import (
     FAILURES_SCHEMA,
     SCORES_SCHEMA,
+    SELF_DETECTIONS_COLUMN,
 )
-from .selfdetect import remove_self_detections, set_removed_column
+from .selfdetect import remove_self_detections
 
 
 def open_dataset(path: str | os.PathLike, fmt: str = "auto", options: dict | None = None):
@@ -83,9 +84,12 @@ def init_worker(engine: str, config: ProtocolConfig, data: tuple | None = None) 
 
 def score_part(task: PartTask) -> dict:
     """Score one part and write its files; returns a small result record (errors as data, with
-    the clip being scored)."""
+    the clip being scored). ``timings`` in the record: seconds of this part's self-detection
+    removal, plausibility counts, table building and part writing (the engine's own stages come
+    in ``stages``, reading the clips in ``read_s``)."""
     t = time.perf_counter()
     cid = None
+    tm: dict[str, float] = {}
     try:
         eng = _WORKER["engine"]
         timer = getattr(eng, "timer", None)
@@ -96,11 +100,13 @@ def score_part(task: PartTask) -> dict:
         pins = _WORKER.get("pins")
         if pins:  # the clips must come from the files the coordinator hashed
             inputs.check_snapshot(pins, "during the run")
-        read_s = time.perf_counter() - t_read
+        t1 = time.perf_counter()
+        read_s = t1 - t_read
         # ego self-detections leave every clip here, before any engine sees it
+        config = _WORKER["config"]
         removed = {}
         for c in list(clips):
-            clips[c], removed[c] = remove_self_detections(clips[c], _WORKER["config"])
+            clips[c], removed[c] = remove_self_detections(clips[c], config)
         for w in task.clips:
             if w.clip_id not in clips:
                 raise RunError(f"clip '{w.clip_id}' could not be read from the dataset")
@@ -109,31 +115,19 @@ def score_part(task: PartTask) -> dict:
                 raise RuntimeError(f"injected failure (NAVSIM_LITE_FAIL_CLIP={cid})")
         jobs = [(clips[w.clip_id], w.t0_us, w.path_xy, w.speed_xy) for w in task.clips
                 if w.t0_us.size]
+        t2 = time.perf_counter()
+        tm["self_detection_s"] = t2 - t1
         results = _score_jobs(eng, jobs, task.model)
-        checks = plausibility.part_counts(jobs, _WORKER.get("config") or eng.config)
-        tables: list[pa.Table] = []
-        failures: list[pa.Table] = []
-        k = 0
-        for w in task.clips:
-            cid = w.clip_id
-            if w.t0_us.size:
-                r, f = results[k]
-                k += 1
-                r = r.cast(SCORES_SCHEMA)
-                failures.append(f.table if hasattr(f, "table")  # fast engine: already Arrow
-                                else pa.Table.from_pylist(list(f), schema=FAILURES_SCHEMA))
-            else:
-                r = SCORES_SCHEMA.empty_table()
-            if w.missing_t0_us.size:
-                miss = pa.Table.from_pylist(
-                    [cov.missing_row(cid, int(t0), task.model, task.missing_policy)
-                     for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
-                r = pa.concat_tables([r, miss]).sort_by("t0_us")
-            tables.append(set_removed_column(r, removed.get(cid)))
+        t3 = time.perf_counter()
+        tm["engine_s"] = t3 - t2
+        checks = plausibility.part_counts(jobs, config or eng.config)
+        t4 = time.perf_counter()
+        tm["plausibility_s"] = t4 - t3
+        scores, fails = _part_tables(task, results, removed)
         cid = None
-        scores = pa.concat_tables(tables) if tables else SCORES_SCHEMA.empty_table()
-        fails = pa.concat_tables(failures) if failures else FAILURES_SCHEMA.empty_table()
-        dt = time.perf_counter() - t
+        t5 = time.perf_counter()
+        tm["part_tables_s"] = t5 - t4
+        dt = t5 - t
         stages = {} if timer is None else {
             k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
         found = {c: ids for c, ids in sorted(removed.items()) if ids}
@@ -141,8 +135,9 @@ def score_part(task: PartTask) -> dict:
                  "inputs_read": None if not pins else inputs.digest(pins),
                  "plausibility": checks}
         write_part(task.spec, scores, fails, task.run_key, extra=extra)
+        tm["write_parts_s"] = time.perf_counter() - t5
         return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
-                "read_s": read_s, "stages": stages, "error": None}
+                "read_s": read_s, "stages": stages, "timings": tm, "error": None}
     except Exception as exc:
         msg = str(exc) if isinstance(exc, (InputError, RunError)) else \
             f"{type(exc).__name__}: {exc}"
@@ -150,6 +145,55 @@ def score_part(task: PartTask) -> dict:
                 "error": msg, "clip_id": cid or getattr(exc, "clip_id", None),
                 "input_error": isinstance(exc, InputError),
                 "traceback": traceback.format_exc()}
+
+
+_EMPTY_SCORES = SCORES_SCHEMA.empty_table()
+_EMPTY_FAILURES = FAILURES_SCHEMA.empty_table()
+
+
+def _part_tables(task: PartTask, results, removed: dict) -> tuple[pa.Table, pa.Table]:
+    """The part's scores and failures tables from the engine's per-clip results (in the
+    order of ``task.clips``; clips without predictions have none): listed observations without
+    a prediction merged in by t0, ``self_detections_removed`` filled per clip (null where the
+    rule was not applied), as one column for the whole part."""
+    tables: list[pa.Table] = []
+    failures: list[pa.Table] = []
+    per_row: list[int] = []  # rows of each clip, for the removed-tracks column
+    counts: list[int] = []  # removed tracks of each clip, -1: rule not applied
+    k = 0
+    for w in task.clips:
+        if w.t0_us.size:
+            r, f = results[k]
+            k += 1
+            if not r.schema.equals(SCORES_SCHEMA):  # the fast engine's tables already are
+                r = r.cast(SCORES_SCHEMA)
+            if len(f):  # most clips have none (an empty table costs ~0.1 ms to build)
+                # the fast engine's FailureRows are Arrow already (``table``: a property, so
+                # looked up on the class, not evaluated twice)
+                failures.append(f.table if hasattr(type(f), "table")
+                                else pa.Table.from_pylist(list(f), schema=FAILURES_SCHEMA))
+        else:
+            r = _EMPTY_SCORES
+        if w.missing_t0_us.size:
+            miss = pa.Table.from_pylist(
+                [cov.missing_row(w.clip_id, int(t0), task.model, task.missing_policy)
+                 for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
+            r = pa.concat_tables([r, miss]).sort_by("t0_us")
+        if r.num_rows:
+            tables.append(r)
+            found = removed.get(w.clip_id)
+            per_row.append(r.num_rows)
+            counts.append(-1 if found is None else len(found))
+    if not tables:
+        scores = _EMPTY_SCORES
+    else:
+        scores = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
+        n = np.repeat(np.asarray(counts, dtype=np.int64), per_row)
+        i = scores.schema.get_field_index(SELF_DETECTIONS_COLUMN)
+        scores = scores.set_column(i, SCORES_SCHEMA.field(i),
+                                   pa.array(n, pa.int64(), mask=n < 0))
+    fails = pa.concat_tables(failures) if failures else _EMPTY_FAILURES
+    return scores, fails
 
 
 def _score_jobs(eng, jobs, model):
