@@ -53,7 +53,7 @@ class Predictions:
     path_spacing_m: float
     file: str
     _groups: np.ndarray = field(repr=False, default=None)  # first row of each row group
-    _cache: dict = field(repr=False, default_factory=dict)
+    _cache: dict = field(repr=False, default_factory=dict)  # group -> (px, py, sx, sy)
     identity: tuple | None = None  # (size, mtime_ns, inode) of the file when it was read
 
     def __len__(self) -> int:
@@ -65,14 +65,18 @@ class Predictions:
         path = np.empty((len(idx), self.num_path, 2))
         speed = np.empty((len(idx), self.num_speed, 2))
         rg = np.searchsorted(self._groups, idx, side="right") - 1
-        for g in np.unique(rg):
-            sel = np.flatnonzero(rg == g)
-            gp, gs = self._group(int(g))
+        groups = np.unique(rg)
+        for g in groups:
+            sel = slice(None) if len(groups) == 1 else np.flatnonzero(rg == g)
+            px, py, sx, sy = self._group(int(g))
             local = idx[sel] - self._groups[g]
-            path[sel], speed[sel] = gp[local], gs[local]
+            # x and y are interleaved here, once, while gathering the rows
+            path[sel, :, 0], path[sel, :, 1] = px[local], py[local]
+            speed[sel, :, 0], speed[sel, :, 1] = sx[local], sy[local]
         return path, speed
 
-    def _group(self, g: int) -> tuple[np.ndarray, np.ndarray]:
+    def _group(self, g: int) -> tuple[np.ndarray, ...]:
+        """Row group ``g``'s validated (path_x, path_y, speed_x, speed_y), each (rows, k)."""
         if g not in self._cache:
             if len(self._cache) >= 2:  # sequential access needs one group; keep one spare
                 self._cache.pop(next(iter(self._cache)))
@@ -82,9 +86,8 @@ class Predictions:
             except (OSError, pa.ArrowException) as exc:
                 raise InputError(f"not a readable Parquet file ({exc})", file=self.file) \
                     from None
-            a = {n: waypoint_column(tbl.column(n), n, self.file) for n in _LISTS}
-            self._cache[g] = (np.stack([a["path_x"], a["path_y"]], -1),
-                              np.stack([a["speed_x"], a["speed_y"]], -1))
+            self._cache[g] = tuple(waypoint_column(tbl.column(n), n, self.file)
+                                   for n in _LISTS)
         return self._cache[g]
 
     def check_unchanged(self) -> None:
@@ -204,7 +207,9 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
     spacing = _meta_float(meta, PATH_SPACING_KEY, DEFAULT_PATH_SPACING_M, f,
                           PATH_SPACING_RANGE_M, "m")
     keys_cols = ["clip_id", "t0_us"] + (["model"] if "model" in names else [])
-    table = pf.read(columns=keys_cols)
+    # one row group (the usual file): keys and waypoints in one read
+    single = pf.num_row_groups == 1
+    table = pf.read(columns=keys_cols + (list(_LISTS) if single else []))
 
     cid_col, t_col = key_columns(table, f)
     # one dictionary encoding: a Python string per distinct clip, integer codes that sort
@@ -233,9 +238,9 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
     # The first two groups stay as the waypoint cache (``_group``): the scorer reads them
     # first, and a file of one or two row groups is then never read twice.
     lengths: dict[str, int] = {}
-    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    cache: dict[int, tuple[np.ndarray, ...]] = {}
     for g in range(pf.num_row_groups):
-        tbl = pf.read_row_group(g, columns=list(_LISTS))
+        tbl = table if single else pf.read_row_group(g, columns=list(_LISTS))
         a = {}
         for name in _LISTS:
             try:
@@ -244,13 +249,13 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
                 row = None if exc.row is None else int(exc.row + groups[g])
                 raise InputError(exc.detail, file=f, row=row, field=name) from None
             k = arr.shape[1]
+            if not len(arr):  # an empty row group says nothing about the lengths
+                continue
             if lengths.setdefault(name, k) != k:
                 raise InputError(f"list has length {k}, row 0 has {lengths[name]}", file=f,
                                  row=int(groups[g]), field=name)
-        if g < 2 and a["path_x"].shape == a["path_y"].shape \
-                and a["speed_x"].shape == a["speed_y"].shape:
-            cache[g] = (np.stack([a["path_x"], a["path_y"]], -1),
-                        np.stack([a["speed_x"], a["speed_y"]], -1))
+        if g < 2:
+            cache[g] = tuple(a[name] for name in _LISTS)
     np_, ns = lengths["path_x"], lengths["speed_x"]
     for a, b in (("path_x", "path_y"), ("speed_x", "speed_y")):
         if lengths[a] != lengths[b]:
@@ -346,7 +351,7 @@ def _meta_float(meta: dict, key: bytes, default: float, f: str, bounds: tuple[fl
 def waypoint_column(col: pa.ChunkedArray, name: str, f: str) -> np.ndarray:
     """(n, k) float64 from a list column, checking equal lengths, no nulls, finite values and
     the ego-frame bound (``MAX_WAYPOINT_ABS_M``)."""
-    arr = col.combine_chunks()
+    arr = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
     if not (pa.types.is_list(arr.type) or pa.types.is_large_list(arr.type)
             or pa.types.is_fixed_size_list(arr.type)):
         raise InputError(f"expected a list<float64> column, got {arr.type}", file=f, field=name)
@@ -356,19 +361,31 @@ def waypoint_column(col: pa.ChunkedArray, name: str, f: str) -> np.ndarray:
     vtype = arr.type.value_type
     if not (pa.types.is_floating(vtype) or pa.types.is_integer(vtype)):
         raise InputError(f"expected a list of numbers, got list<{vtype}>", file=f, field=name)
-    lengths = pc.list_value_length(arr).to_numpy()
-    if np.any(lengths != lengths[0]):
-        row = int(np.flatnonzero(lengths != lengths[0])[0])
-        raise InputError(f"list has length {lengths[row]}, row 0 has {lengths[0]}", file=f,
-                         row=row, field=name)
-    flat = arr.flatten()
+    n = len(arr)
+    if pa.types.is_fixed_size_list(arr.type):
+        k = arr.type.list_size
+        flat = arr.flatten()
+    else:  # list lengths from the offsets, values from the child array: no Python per row
+        offsets = np.asarray(arr.offsets)
+        lengths = np.diff(offsets)
+        if n and np.any(lengths != lengths[0]):
+            row = int(np.flatnonzero(lengths != lengths[0])[0])
+            raise InputError(f"list has length {lengths[row]}, row 0 has {lengths[0]}", file=f,
+                             row=row, field=name)
+        k = int(lengths[0]) if n else 0
+        flat = arr.values.slice(int(offsets[0]), int(offsets[-1] - offsets[0]))
     if flat.null_count:
         i = pc.index(pc.is_null(flat), True).as_py()
-        raise InputError("null waypoint value", file=f, row=int(i // max(lengths[0], 1)),
+        raise InputError("null waypoint value", file=f, row=int(i // max(k, 1)),
                          field=name)
-    values = flat.cast(pa.float64()).to_numpy(zero_copy_only=False)
-    k = int(lengths[0])
-    out = values.reshape(len(arr), k)
+    if flat.type != pa.float64():
+        flat = flat.cast(pa.float64())
+    values = flat.to_numpy(zero_copy_only=False)
+    out = values.reshape(n, k)
+    with np.errstate(invalid="ignore"):
+        fine = bool(np.all(np.abs(values) <= MAX_WAYPOINT_ABS_M))  # False for NaN and ±inf
+    if fine:
+        return out
     bad = np.argwhere(~np.isfinite(out))
     if bad.size:
         r, i = bad[0]
