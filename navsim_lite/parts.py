@@ -553,7 +553,11 @@ def assemble(parts: list[PartSpec], out_dir: Path, file_meta: dict[bytes, bytes]
                     if t.num_rows:
                         last = (t.column("clip_id")[-1].as_py(), t.column("t0_us")[-1].as_py())
                     n_rows += t.num_rows
-                w.write(t.select(schema.names).cast(schema))
+                if t.schema.names != schema.names:
+                    t = t.select(schema.names)
+                if not t.schema.equals(schema):  # the usual part already has the schema
+                    t = t.cast(schema)
+                w.write(t)
             w.close()
     except OSError as exc:  # disk full, read-only folder: no output file is left half-written
         for w in writers:

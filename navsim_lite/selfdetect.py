@@ -152,9 +152,18 @@ def count_removed(scores: pa.Table) -> dict[str, int] | None:
     if SELF_DETECTIONS_COLUMN not in scores.column_names or "clip_id" not in \
             scores.column_names:
         return None
-    per_clip = scores.select(["clip_id", SELF_DETECTIONS_COLUMN]).group_by("clip_id").aggregate(
-        [(SELF_DETECTIONS_COLUMN, "max")]).column(f"{SELF_DETECTIONS_COLUMN}_max")
-    n = np.asarray(pc.fill_null(per_clip, -1).to_numpy(), dtype=np.int64)
+    clip, col = scores.column("clip_id"), scores.column(SELF_DETECTIONS_COLUMN)
+    if pa.types.is_string(clip.type) and not clip.null_count and pa.types.is_integer(col.type):
+        # each clip's max by its dictionary code (no group-by); -1: rule not applied (null)
+        codes = (clip.combine_chunks() if clip.num_chunks != 1 else clip.chunk(0)) \
+            .dictionary_encode().indices.to_numpy(zero_copy_only=False)
+        vals = np.asarray(pc.fill_null(col, -1).to_numpy(), dtype=np.int64)
+        n = np.full(int(codes.max()) + 1 if codes.size else 0, -1, dtype=np.int64)
+        np.maximum.at(n, codes, vals)
+    else:  # outputs verify is checking, whatever their types
+        per_clip = scores.select(["clip_id", SELF_DETECTIONS_COLUMN]).group_by("clip_id") \
+            .aggregate([(SELF_DETECTIONS_COLUMN, "max")]).column(f"{SELF_DETECTIONS_COLUMN}_max")
+        n = np.asarray(pc.fill_null(per_clip, -1).to_numpy(), dtype=np.int64)
     return {"tracks_removed": int(n[n > 0].sum()), "clips_affected": int((n > 0).sum()),
             "clips_checked": int((n >= 0).sum())}
 
