@@ -21,6 +21,7 @@ import numpy as np
 from data_adapters.canonical import Clip
 from metrics.config import ProtocolConfig
 
+from . import plausibility_kernels as kern
 from .scene import sample_speeds
 
 
@@ -109,18 +110,17 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
     out["checked"] = checked
     dt = float(config.speed_dt_s)
     ns = speed_xy.shape[1]
-    pts = np.concatenate([np.zeros((n, 1, 2)), speed_xy], axis=1)  # S_0 = origin
-    seg = np.hypot(*np.moveaxis(np.diff(pts, axis=1), -1, 0))  # (n, Ns)
-    out["speed"] = (seg.max(axis=1) / dt > MAX_SPEED_MPS) & checked
     m = max(1, int(round(ACCEL_WINDOW_S / dt)))
-    idx = np.arange(0, ns + 1, m)
-    if idx.size >= 2:
-        win = np.hypot(*np.moveaxis(np.diff(pts[:, idx], axis=1), -1, 0)) / (m * dt)
-        v = np.concatenate([v0[:, None], win], axis=1)
-        steps = np.full(v.shape[1] - 1, m * dt)
+    idx = np.arange(0, ns + 1, m)  # windows over the waypoints, S_0 = origin first
+    steps = np.full(max(idx.size - 1, 0), m * dt)
+    if steps.size:
         steps[0] = m * dt / 2  # v0 is at t0, the first window's mean speed at its middle
-        acc = np.abs(np.diff(v, axis=1)) / steps
-        out["acceleration"] = (acc.max(axis=1) > MAX_ACCEL_MPS2) & checked
+    seg_max, acc_max = kern.speed_accel_max(np.ascontiguousarray(speed_xy, dtype=np.float64),
+                                            np.ascontiguousarray(v0, dtype=np.float64), idx,
+                                            m * dt, steps)
+    out["speed"] = (seg_max / dt > MAX_SPEED_MPS) & checked
+    if idx.size >= 2:
+        out["acceleration"] = (acc_max > MAX_ACCEL_MPS2) & checked
     d_speed = np.hypot(speed_xy[:, 0, 0], speed_xy[:, 0, 1])
     far = d_speed > v0 * dt + FIRST_WAYPOINT_SLACK_M
     if path_xy.shape[1]:
@@ -157,13 +157,12 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
         yw.append(np.interp(qw, t, ego.y))
     x0, y0, yaw0 = np.concatenate(x0), np.concatenate(y0), np.concatenate(yaw0)
     xw, yw = np.concatenate(xw), np.concatenate(yw)
-    c, s = np.cos(yaw0)[:, None], np.sin(yaw0)[:, None]
-    dx, dy = xw - x0[:, None], yw - y0[:, None]
-    ex, ey = c * dx + s * dy, -s * dx + c * dy
-    sx, sy = speed_xy[rows, :, 0], speed_xy[rows, :, 1]
-    err = np.hypot(sx - ex, sy - ey).mean(axis=1)
-    for name, (tx, ty) in (("swapped_axes", (sy, sx)), ("mirrored_y", (sx, -sy))):
-        e2 = np.hypot(tx - ex, ty - ey).mean(axis=1)
+    err, swapped, mirrored = kern.axis_errors(
+        np.ascontiguousarray(speed_xy, dtype=np.float64), rows, xw, yw, x0, y0,
+        np.cos(yaw0), np.sin(yaw0))
+    err = err.mean(axis=1)
+    for name, dist in (("swapped_axes", swapped), ("mirrored_y", mirrored)):
+        e2 = dist.mean(axis=1)
         out[name][rows] = (e2 < AXIS_GAIN * err) & (err - e2 > AXIS_MIN_M)
     return out
 

@@ -153,3 +153,74 @@ def test_sharded_run_reports_the_same_block(env, tmp_path):
     merged = json.loads((out / "summary.json").read_text())["plausibility"]
     single = json.loads((env["root"] / "run_world" / "summary.json").read_text())
     assert merged == single["plausibility"]
+
+
+# -- one pass over a part: the same flags and counts as clip by clip ---------------------------
+def test_part_counts_equal_clip_by_clip_counting():
+    from navsim_lite.plausibility import count_flags, part_counts
+
+    rng = np.random.default_rng(3)
+    clips = [make_clip(name, f"{name}_{i}", seed=i, speed_source=src)
+             for i, (name, src) in enumerate((("curve", "speed"), ("straight", "none"),
+                                              ("stopped_lead", "velocity")))]
+    jobs = []
+    for k, clip in enumerate(clips):
+        t0 = np.arange(-2_000_000, 13_000_000, 500_000, dtype=np.int64)[k::2]  # some outside
+        v = 10.0 * (1 + k)
+        speed = _const(v)[None].repeat(len(t0), 0) + rng.normal(0, 0.05, (len(t0), 30, 2))
+        speed[::3] = speed[::3, :, ::-1]  # swapped axes on every third observation
+        speed[1::5, :, 0] *= 9  # implausibly fast on some
+        path = np.stack([np.arange(1.0, 31.0), np.zeros(30)], -1)[None].repeat(len(t0), 0)
+        path[2::4] *= -1  # pointing backwards on some
+        jobs.append((clip, t0, path, speed))
+    jobs.insert(1, (clips[0], np.zeros(0, np.int64), np.zeros((0, 30, 2)),
+                    np.zeros((0, 30, 2))))  # a clip without observations
+    acc = None
+    for clip, t0, path, speed in jobs:
+        acc = count_flags(clip.clip_id, t0, observation_flags(clip, t0, path, speed, DEFAULT),
+                          acc)
+    got = part_counts(jobs, DEFAULT)
+    assert got == acc and list(got["examples"]) == list(acc["examples"])
+    assert got["counts"]["swapped_axes"] and got["counts"]["speed"]
+    assert got["counts"]["path_direction"] and 0 < got["n_checked"] < sum(len(j[1]) for j in jobs)
+
+
+def test_compiled_loops_equal_the_numpy_expressions():
+    from navsim_lite import plausibility_kernels as kern
+
+    rng = np.random.default_rng(7)
+    for trial in range(30):
+        n, ns = int(rng.integers(1, 60)), int(rng.integers(1, 50))
+        scale = 10.0 ** rng.uniform(-3, 5)
+        speed = rng.standard_normal((n, ns, 2)) * scale
+        if trial % 5 == 0:
+            speed[0, -1, 0] = np.nan  # numpy's max propagates it: so must the loop
+        v0 = np.abs(rng.standard_normal(n)) * 10
+        dt = float(rng.choice([0.05, 0.1, 0.25]))
+        m = max(1, round(0.5 / dt))
+        idx = np.arange(0, ns + 1, m)
+        steps = np.full(max(idx.size - 1, 0), m * dt)
+        if steps.size:
+            steps[0] = m * dt / 2
+        pts = np.concatenate([np.zeros((n, 1, 2)), speed], axis=1)
+        seg, acc = kern.speed_accel_max(speed, v0, idx, m * dt, steps)
+        want = np.hypot(*np.moveaxis(np.diff(pts, axis=1), -1, 0)).max(axis=1)
+        assert np.array_equal(seg, want, equal_nan=True)
+        if idx.size >= 2:
+            win = np.hypot(*np.moveaxis(np.diff(pts[:, idx], axis=1), -1, 0)) / (m * dt)
+            v = np.concatenate([v0[:, None], win], axis=1)
+            want = (np.abs(np.diff(v, axis=1)) / steps).max(axis=1)
+            assert np.array_equal(acc, want, equal_nan=True)
+        rows = np.flatnonzero(rng.random(n) < 0.7)
+        r = rows.size
+        xw, yw = rng.standard_normal((2, r, ns)) * scale + 4e5
+        x0, y0 = rng.standard_normal((2, r)) * scale + 4e5
+        yaw = rng.uniform(-7, 7, r)
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        dx, dy = xw - x0[:, None], yw - y0[:, None]
+        ex, ey = c * dx + s * dy, -s * dx + c * dy
+        sx, sy = speed[rows, :, 0], speed[rows, :, 1]
+        got = kern.axis_errors(speed, rows, xw, yw, x0, y0, np.cos(yaw), np.sin(yaw))
+        for g, w in zip(got, (np.hypot(sx - ex, sy - ey), np.hypot(sy - ex, sx - ey),
+                              np.hypot(sx - ex, -sy - ey))):
+            assert np.array_equal(g, w, equal_nan=True)
