@@ -19,9 +19,9 @@ from metrics.pdms import aggregate
 from . import __version__, plausibility
 from . import coverage as cov
 from .errors import RunError
+from .manifests import Collected
 from .parts import (
     RUN_META,
-    Collected,
     assemble,
     part_meta,
     read_part_table,

@@ -22,8 +22,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import pyarrow as pa
@@ -32,6 +33,17 @@ import pyarrow.parquet as pq
 
 from .errors import RunError
 from .results import FAILURES_SCHEMA, SCORES_SCHEMA
+
+_MOVED = ("manifest_path", "write_manifest", "Collected", "collect")  # now in manifests.py
+
+
+def __getattr__(name: str):
+    """Names that moved to :mod:`navsim_lite.manifests` (``from .parts import collect``)."""
+    if name in _MOVED:
+        from . import manifests
+
+        return getattr(manifests, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 PART_META = b"navsim_lite.part"
 RUN_META = b"navsim_lite.run"
@@ -214,58 +226,82 @@ def parquet_bytes(table: pa.Table) -> bytes:
     return data
 
 
-def _write_synced(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` (a temp name) and fsync it: its bytes are on disk before any
-    rename makes them visible under a part's name."""
+def _write_tmp(path: Path, data: bytes) -> int:
+    """Write ``data`` to the temp file ``path``; returns its open descriptor (for fsync)."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     try:
         view = memoryview(data)
         while view:
             view = view[os.write(fd, view):]
-        os.fsync(fd)
-    finally:
+    except BaseException:
         os.close(fd)
+        raise
+    return fd
+
+
+_SYNCER: tuple[int, ThreadPoolExecutor] | None = None  # (pid, one thread) per process
+
+
+def _syncer() -> ThreadPoolExecutor:
+    """One thread that fsyncs the failures file while the scores file is encoded (a fork
+    does not inherit threads: a forked worker makes its own)."""
+    global _SYNCER
+    if _SYNCER is None or _SYNCER[0] != os.getpid():
+        _SYNCER = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="navsim-fsync"))
+    return _SYNCER[1]
 
 
 def write_part(spec: PartSpec, scores: pa.Table, failures: pa.Table, run_key: dict,
                extra: dict | None = None) -> None:
     """Write a part: failures, scores, then the done marker with both files' hashes.
 
-    Durability (docs/runs.md, "Resume"): both files are encoded in memory and hashed there;
-    each is written to a temp file and fsynced, then renamed into place (failures first);
-    only then is the done marker written (temp + rename). So a done marker never names a
-    file whose bytes were not on disk first. The marker itself is not fsynced: losing it in a
-    crash only makes the rerun rescore that part, and a torn or empty marker is unreadable,
-    which :func:`part_problem` treats the same way; every reuse re-hashes both files anyway.
-    Two fsyncs per part, no file read back."""
+    Durability (docs/runs.md, "Resume"): both files are encoded in memory and hashed there
+    (nothing is read back); each is written to a temp file and fsynced — the failures file's
+    fsync runs in a thread while the scores file is encoded — then both are renamed into place
+    (failures first), and only then is the done marker written (temp + rename). So a done
+    marker never names a file whose bytes were not on disk first. The marker itself is not
+    fsynced: losing it in a crash only makes the rerun rescore the part, and a torn or empty
+    marker is unreadable, which :func:`part_problem` treats the same way (every reuse re-hashes
+    both files anyway). Two fsyncs per part."""
     spec.directory.mkdir(parents=True, exist_ok=True)
     spec.done_path.unlink(missing_ok=True)  # a part being rewritten is not done
     failures = failures.replace_schema_metadata({})
     fbytes = parquet_bytes(failures)
     fsha = hashlib.sha256(fbytes).hexdigest()
-    meta = {"run": run_key, "part": spec.name, "clip_ids": spec.clip_ids,
-            "n_rows": scores.num_rows, "n_failures": failures.num_rows,
-            "failures_sha256": fsha, **(extra or {})}
-    scores = scores.replace_schema_metadata({PART_META: json.dumps(meta).encode()})
-    sbytes = parquet_bytes(scores)
-    files = [(spec.failures_path, fbytes, failures), (spec.scores_path, sbytes, scores)]
-    tmps = [p.with_name(f".{p.name}.{os.getpid()}.tmp") for p, _, _ in files]
+    ftmp, stmp = (p.with_name(f".{p.name}.{os.getpid()}.tmp")
+                  for p in (spec.failures_path, spec.scores_path))
+    fds: list[int] = []
+    pending = None
     try:
-        for tmp, (_, data, _) in zip(tmps, files):
-            _write_synced(tmp, data)
-        for tmp, (path, _, _) in zip(tmps, files):
-            os.replace(tmp, path)
+        fds.append(_write_tmp(ftmp, fbytes))
+        pending = _syncer().submit(os.fsync, fds[0])
+        meta = {"run": run_key, "part": spec.name, "clip_ids": spec.clip_ids,
+                "n_rows": scores.num_rows, "n_failures": failures.num_rows,
+                "failures_sha256": fsha, **(extra or {})}
+        scores = scores.replace_schema_metadata({PART_META: json.dumps(meta).encode()})
+        sbytes = parquet_bytes(scores)
+        fds.append(_write_tmp(stmp, sbytes))
+        os.fsync(fds[1])
+        pending.result()  # the failures file is on disk too
+        pending = None
+        os.replace(ftmp, spec.failures_path)
+        os.replace(stmp, spec.scores_path)
     except BaseException:
-        for tmp in tmps:
+        if pending is not None:
+            pending.exception()  # let the thread finish with its descriptor first
+        for tmp in (ftmp, stmp):
             tmp.unlink(missing_ok=True)
         raise
-    for path, _, table in files:
-        _keep(path, table)
+    finally:
+        for fd in fds:
+            os.close(fd)
+    _keep(spec.failures_path, failures)
+    _keep(spec.scores_path, scores)
     done = {**meta, "files": {
         spec.scores_path.name: {"sha256": hashlib.sha256(sbytes).hexdigest(),
                                 "size": len(sbytes)},
         spec.failures_path.name: {"sha256": fsha, "size": len(fbytes)}}}
-    write_json_atomic(spec.done_path, done)
+    write_json_atomic(spec.done_path, done, indent=None)
 
 
 def read_part_meta(path: Path) -> dict | None:
@@ -309,29 +345,17 @@ def part_is_done(spec: PartSpec, run_key: dict) -> bool:
     return part_problem(spec, run_key) is None
 
 
-# Shard manifests ------------------------------------------------------------------------------
-def manifest_path(directory: Path, i: int, n: int) -> Path:
-    return directory / f"{shard_tag(i, n)}.manifest.json"
+# Shard manifests and collecting a run's parts: manifests.py
 
-
-def write_manifest(directory: Path, i: int, n: int, run_key: dict, parts: list[PartSpec],
-                   info: dict) -> Path:
-    """Written when every part of shard i/n is done: what ``merge`` needs to check it."""
-    path = manifest_path(directory, i, n)
-    obj = {"shard": [i, n], "run": run_key,
-           "parts": [{"name": p.name, "clip_ids": p.clip_ids, "n_rows": p.n_obs}
-                     for p in parts], **info}
-    write_json_atomic(path, obj)
-    return path
-
-
-def write_json_atomic(path: Path, obj: dict, fsync: bool = False) -> None:
+def write_json_atomic(path: Path, obj: dict, fsync: bool = False,
+                      indent: int | None = 2) -> None:
     """Strict JSON (no NaN/Infinity: a non-finite float is an error here; callers write null
     with a reason), written to a temp file and renamed; the temp file never survives a
-    failure."""
+    failure. ``indent=None``: one line (Python's C encoder, ~10× faster than indented output;
+    for the machine-read done markers)."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        text = json.dumps(obj, indent=2, sort_keys=False, allow_nan=False)
+        text = json.dumps(obj, indent=indent, sort_keys=False, allow_nan=False)
         with open(tmp, "w") as fh:
             fh.write(text + "\n")
             if fsync:
@@ -341,119 +365,6 @@ def write_json_atomic(path: Path, obj: dict, fsync: bool = False) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-
-
-@dataclass
-class Collected:
-    """Parts of a complete run, gathered from one or more directories."""
-
-    run_key: dict
-    n_shards: int
-    manifests: list[dict]
-    parts: list[PartSpec] = field(default_factory=list)
-
-
-def _describe_diff(a: dict, b: dict) -> str:
-    keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
-    return ", ".join(f"{k} {a.get(k)!r} vs {b.get(k)!r}" for k in keys)
-
-
-def collect(dirs: Iterable[str | os.PathLike]) -> Collected:
-    """Find the shard manifests under each directory (a run's OUT, its ``parts/`` folder or a
-    run-key folder) and check they form one complete run: same run key, shards 0..n-1 each
-    exactly once, every part present with matching metadata, no clip twice."""
-    found: list[tuple[Path, dict]] = []
-    for d in dirs:
-        d = Path(d)
-        if not d.is_dir():
-            raise RunError(f"{d}: not a directory")
-        files = sorted(d.glob("*.manifest.json")) or sorted(d.glob("*/*.manifest.json")) \
-            or sorted(d.glob("parts/*/*.manifest.json"))
-        if not files:
-            raise RunError(f"{d}: no shard manifest found (was `navsim-lite score` run with "
-                           f"--out {d}, and did it finish?)")
-        for f in files:
-            try:
-                found.append((f, _check_manifest(f, json.loads(f.read_text()))))
-            except (OSError, ValueError) as exc:
-                raise RunError(f"{f}: unreadable shard manifest ({exc})") from None
-    seen: dict[str, Path] = {}
-    uniq: list[tuple[Path, dict]] = []
-    for f, m in found:  # the same manifest reached through two paths counts once
-        real = str(f.resolve())
-        if real not in seen:
-            seen[real] = f
-            uniq.append((f, m))
-    f0, m0 = uniq[0]
-    for f, m in uniq[1:]:
-        if m["run"] != m0["run"]:
-            raise RunError(f"{f} and {f0} belong to different runs (settings or inputs differ: "
-                           f"{_describe_diff(m['run'], m0['run'])}); refusing to merge (a "
-                           f"stale run in the same folder? remove its parts/<run key> folder)")
-        if m["shard"][1] != m0["shard"][1]:
-            raise RunError(f"{f} is shard {m['shard'][0]}/{m['shard'][1]} but {f0} is shard "
-                           f"{m0['shard'][0]}/{m0['shard'][1]}: shard counts differ")
-    n = int(m0["shard"][1])
-    by_shard: dict[int, Path] = {}
-    for f, m in uniq:
-        i = int(m["shard"][0])
-        if i in by_shard:
-            raise RunError(f"shard {i}/{n} appears twice ({by_shard[i]} and {f})")
-        by_shard[i] = f
-    missing = [i for i in range(n) if i not in by_shard]
-    if missing:
-        raise RunError(f"incomplete run: shard(s) {', '.join(f'{i}/{n}' for i in missing)} "
-                       f"missing (have {', '.join(f'{i}/{n}' for i in sorted(by_shard))})")
-    out = Collected(m0["run"], n, [m for _, m in sorted(uniq, key=lambda x: x[1]["shard"][0])])
-    owner: dict[str, str] = {}
-    for f, m in uniq:
-        for p in m["parts"]:
-            spec = PartSpec(p["name"], list(p["clip_ids"]), int(p["n_rows"]), f.parent)
-            meta = read_part_meta(spec.scores_path)
-            if meta is None:
-                raise RunError(f"{spec.scores_path}: part listed in {f} is missing or "
-                               f"unreadable")
-            if meta.get("run") != m0["run"]:
-                raise RunError(f"{spec.scores_path}: part was scored with different settings "
-                               f"or inputs ({_describe_diff(meta.get('run') or {}, m0['run'])});"
-                               f" refusing to merge")
-            why = "clips differ" if meta.get("clip_ids") != spec.clip_ids else \
-                part_problem(spec, m0["run"])
-            if why:
-                raise RunError(f"{spec.scores_path}: part does not match its manifest {f} "
-                               f"({why}); rerun that shard to rescore it")
-            for cid in spec.clip_ids:
-                if cid in owner:
-                    raise RunError(f"clip '{cid}' is in two parts ({owner[cid]} and "
-                                   f"{spec.scores_path})")
-                owner[cid] = str(spec.scores_path)
-            out.parts.append(spec)
-    out.parts.sort(key=lambda p: p.clip_ids[0])
-    return out
-
-
-def _check_manifest(f: Path, m) -> dict:
-    """The fields ``merge`` relies on, with their types; else a one-line RunError."""
-    def bad(what: str) -> RunError:
-        return RunError(f"{f}: not a shard manifest of navsim-lite ({what}); was it edited? "
-                        f"rerun that shard to rewrite it")
-
-    if not isinstance(m, dict):
-        raise bad(f"a JSON {type(m).__name__}, expected an object")
-    for key, typ in (("shard", list), ("run", dict), ("parts", list), ("protocol", dict),
-                     ("inputs", dict), ("engine", str)):
-        if not isinstance(m.get(key), typ):
-            raise bad(f"field '{key}' missing or not a {typ.__name__}")
-    sh = m["shard"]
-    if len(sh) != 2 or not all(isinstance(x, int) and not isinstance(x, bool) for x in sh) \
-            or not 0 <= sh[0] < sh[1]:
-        raise bad(f"field 'shard' is {sh!r}, expected [i, n] with 0 <= i < n")
-    for j, p in enumerate(m["parts"]):
-        if not (isinstance(p, dict) and isinstance(p.get("name"), str)
-                and "/" not in p["name"] and isinstance(p.get("clip_ids"), list)
-                and p["clip_ids"] and isinstance(p.get("n_rows"), int)):
-            raise bad(f"parts[{j}] lacks name, clip_ids or n_rows")
-    return m
 
 
 # Assembly -------------------------------------------------------------------------------------

@@ -24,12 +24,12 @@ from . import __version__, inputs, plausibility
 from . import coverage as cov
 from .backends import Backend, get_backend
 from .errors import RunError
+from .manifests import Collected, write_manifest
 from .obslist import ObservationList, _runs, read_observations  # noqa: F401 (re-exported)
 from .outdir import check_out_dir, refuse_dataset_folder
 from .outlock import OutLock
 from .outputs import MISSING_REASON, clear_outputs, finalize, summarize, write_summary
 from .parts import (
-    Collected,
     assign_shards,
     drop_kept_parts,
     file_sha256,
@@ -38,7 +38,6 @@ from .parts import (
     run_key_id,
     shard_tag,
     write_json_atomic,
-    write_manifest,
 )
 from .protocol_lock import resolve_protocol
 from .worker import ClipWork, PartTask, init_worker, open_dataset, score_part

@@ -15,9 +15,9 @@ from pathlib import Path
 from .. import plausibility
 from ..display import result_tables, run_header, unavailable_lines
 from ..errors import RunError
+from ..manifests import collect
 from ..outlock import OutLock
 from ..outputs import clear_outputs, finalize, write_summary
-from ..parts import collect
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
