@@ -21,7 +21,7 @@ import numpy as np
 from data_adapters.canonical import Clip
 from metrics.config import ProtocolConfig
 
-from . import plausibility_kernels as kern
+from . import check_kernels as kern
 from .scene import sample_speeds
 
 

@@ -23,6 +23,7 @@ from data_adapters.canonical import Clip, EgoPoses, Obstacles
 from metrics.config import DEFAULT, ProtocolConfig
 from metrics.geometry import lerp_angle, wrap_angle
 
+from . import check_kernels as kern
 from .results import SELF_DETECTIONS_COLUMN
 
 __all__ = ["interp_poses", "remove_self_detections", "self_detection_tracks",
@@ -54,6 +55,19 @@ def interp_poses(ego: EgoPoses, t_us: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return x, y, yaw
 
 
+def _centres_and_reach(ego: EgoPoses, lr: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ego box centre at each ego sample (x, y), and how far it can move before the next
+    sample, |Δp| + ℓr·|Δyaw| (0 at the last): the cheap bound of :func:`_close_rows`."""
+    n = len(ego)
+    cxs = ego.x + lr * np.cos(ego.yaw)
+    cys = ego.y + lr * np.sin(ego.yaw)
+    reach = np.zeros(n)
+    if n > 1:
+        reach[:-1] = np.hypot(np.diff(ego.x), np.diff(ego.y)) + \
+            lr * np.abs(wrap_angle(np.diff(ego.yaw)))
+    return cxs, cys, reach
+
+
 def _close_rows(ego: EgoPoses, lr: float, t_us: np.ndarray, x: np.ndarray, y: np.ndarray,
                 radius: float) -> np.ndarray:
     """Which boxes (centres x, y at ``t_us``, all inside the egomotion span) lie within
@@ -64,12 +78,7 @@ def _close_rows(ego: EgoPoses, lr: float, t_us: np.ndarray, x: np.ndarray, y: np
     ``radius``) from it cannot be close; only the remaining few rows are interpolated."""
     t = ego.t_us
     n = len(t)
-    cxs = ego.x + lr * np.cos(ego.yaw)
-    cys = ego.y + lr * np.sin(ego.yaw)
-    reach = np.zeros(n)
-    if n > 1:
-        reach[:-1] = np.hypot(np.diff(ego.x), np.diff(ego.y)) + \
-            lr * np.abs(wrap_angle(np.diff(ego.yaw)))
+    cxs, cys, reach = _centres_and_reach(ego, lr)
     a = np.clip(np.searchsorted(t, t_us, side="right") - 1, 0, n - 1)
     bound = radius + reach[a] + 1e-6  # slack for rounding; the exact test decides
     dx, dy = x - cxs[a], y - cys[a]
@@ -96,6 +105,19 @@ def _self_detection_ids(clip: Clip, config: ProtocolConfig) -> list | None:
         return None
     o = clip.obstacles
     if len(o) == 0:
+        return []
+    lr = float(clip.vehicle.rear_axle_to_bbox_center)
+    ego = clip.ego
+    # the usual clip: no box centre is anywhere near the ego (one compiled pass decides)
+    f64 = np.float64
+    if not kern.any_near_ego(np.ascontiguousarray(ego.t_us, dtype=np.int64),
+                             np.ascontiguousarray(ego.x, dtype=f64),
+                             np.ascontiguousarray(ego.y, dtype=f64),
+                             np.ascontiguousarray(ego.yaw, dtype=f64), lr,
+                             np.ascontiguousarray(o.t_us, dtype=np.int64),
+                             np.ascontiguousarray(o.x, dtype=f64),
+                             np.ascontiguousarray(o.y, dtype=f64),
+                             float(config.self_detection_radius_m)):
         return []
     t0, t1 = int(clip.ego.t_us[0]), int(clip.ego.t_us[-1])
     inside = (o.t_us >= t0) & (o.t_us <= t1)

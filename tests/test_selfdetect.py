@@ -243,6 +243,42 @@ def test_the_cheap_bound_never_hides_a_close_box():
         assert exact.any() and not exact.all()
 
 
+def test_the_compiled_prefilter_says_yes_whenever_a_box_is_close():
+    """selfdetect first asks check_kernels.any_near_ego whether any box can be near the ego
+    at all (the usual answer, no, skips the rule); it must say yes whenever one box is within
+    the radius of the interpolated ego box centre, with the rows in any order, and no when
+    every box is farther than the radius plus the ego's reach."""
+    from navsim_lite.check_kernels import any_near_ego
+
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        t = np.cumsum(rng.integers(5_000, 200_000, 60)).astype(np.int64)
+        yaw = np.cumsum(rng.normal(0, 0.3, t.size))
+        step = rng.uniform(0, 3.0, t.size)
+        e = EgoPoses(t_us=t, x=np.cumsum(step * np.cos(yaw)), y=np.cumsum(step * np.sin(yaw)),
+                     yaw=yaw)
+        tb = np.sort(rng.integers(t[0] - 10**6, t[-1] + 10**6, 300))
+        ref = [interp_pose(e, int(min(max(q, t[0]), t[-1]))) for q in tb]
+        cx = np.array([p.x + LR * np.cos(p.yaw) for p in ref])
+        cy = np.array([p.y + LR * np.sin(p.yaw) for p in ref])
+        ang = rng.uniform(-np.pi, np.pi, tb.size)
+        far = 1.0 + 2 * (step.max() + LR * np.pi) + 1.0  # beyond radius + any reach
+        bx, by = cx + far * np.cos(ang), cy + far * np.sin(ang)
+        inside = (tb >= t[0]) & (tb <= t[-1])
+        k = int(rng.choice(np.flatnonzero(inside)))
+        close_x, close_y = bx.copy(), by.copy()
+        close_x[k], close_y[k] = cx[k] + 0.99 * np.cos(ang[k]), cy[k] + 0.99 * np.sin(ang[k])
+        order = rng.permutation(tb.size) if trial % 2 else np.arange(tb.size)
+        args = (e.t_us, e.x, e.y, e.yaw, LR)
+        assert not any_near_ego(*args, tb[order], bx[order], by[order], 1.0)
+        assert any_near_ego(*args, tb[order], close_x[order], close_y[order], 1.0)
+        # a close box outside the egomotion span does not count
+        out = int(rng.choice(np.flatnonzero(~inside)))
+        ox, oy = bx.copy(), by.copy()
+        ox[out], oy[out] = cx[out], cy[out]
+        assert not any_near_ego(*args, tb, ox, oy, 1.0)
+
+
 REALDATA = Path(os.environ.get("NAVSIM_LITE_REALDATA")
                 or Path(__file__).resolve().parents[1].parent / "shared" / "realdata")
 

@@ -186,7 +186,7 @@ def test_part_counts_equal_clip_by_clip_counting():
 
 
 def test_compiled_loops_equal_the_numpy_expressions():
-    from navsim_lite import plausibility_kernels as kern
+    from navsim_lite import check_kernels as kern
 
     rng = np.random.default_rng(7)
     for trial in range(30):

@@ -1,12 +1,14 @@
-"""Compiled loops of the plausibility checks (docs/protocol.md#10-plausibility-checks): the
-per-waypoint arithmetic of :func:`navsim_lite.plausibility.part_flags` over a whole part in one
-pass, without numpy's (n, Ns) temporaries.
+"""Compiled loops of the run's checks: the per-waypoint arithmetic of the plausibility checks
+(docs/protocol.md#10-plausibility-checks, :func:`navsim_lite.plausibility.part_flags`) over a
+whole part in one pass, without numpy's (n, Ns) temporaries, and the cheap bound of the ego
+self-detection rule (:mod:`navsim_lite.selfdetect`) over a clip's obstacle rows.
 
-Bit-identical to the numpy expressions they replace (tested in tests/test_trust_plausibility.py):
-the same IEEE operations in the same order, no fastmath (so no fused multiply-add), and ``hypot``
-is the C library's in both numpy and numba. What numpy computes with its own SIMD code
-(``cos``, ``sin``, ``arctan2``: SVML on AVX-512) and the row means (numpy's pairwise summation)
-stay numpy calls around these kernels. Ego frame of each observation, metres, seconds.
+Bit-identical to the numpy expressions they replace (tested in tests/test_trust_plausibility.py
+and tests/test_selfdetect.py): the same IEEE operations in the same order, no fastmath (so no
+fused multiply-add), and ``hypot`` is the C library's in both numpy and numba. What numpy
+computes with its own SIMD code (``cos``, ``sin``, ``arctan2``: SVML on AVX-512) and the row
+means (numpy's pairwise summation) stay numpy calls around these kernels. Metres, seconds,
+int64 µs.
 """
 
 from __future__ import annotations
@@ -84,3 +86,51 @@ def axis_errors(speed_xy: np.ndarray, rows: np.ndarray, xw: np.ndarray, yw: np.n
             swapped[q, j] = math.hypot(sy - ex, sx - ey)
             mirrored[q, j] = math.hypot(sx - ex, -sy - ey)
     return err, swapped, mirrored
+
+
+# Slack of the self-detection prefilter: far above any rounding difference between this loop
+# and numpy's (libm vs SVML cos/sin, ~1e-16 relative), so it never drops a row that numpy's
+# bound would keep.
+NEAR_EGO_SLACK_M = 1e-3
+
+
+@njit(cache=True, error_model="numpy")
+def any_near_ego(t: np.ndarray, ex: np.ndarray, ey: np.ndarray, eyaw: np.ndarray, lr: float,
+                 t_us: np.ndarray, x: np.ndarray, y: np.ndarray, radius: float) -> bool:
+    """Whether any obstacle row (box centre ``x``, ``y`` world at ``t_us``) inside the
+    egomotion span [t[0], t[-1]] may lie within ``radius`` of the ego box centre at its time:
+    the bound of ``selfdetect._close_rows`` (distance to the centre at the latest ego sample at
+    or before it ≤ radius + |Δp| + ℓr·|Δyaw| of that sample's interval), with
+    ``NEAR_EGO_SLACK_M`` more. A superset test: when it says no, no row is close; when it says
+    yes, the numpy rule decides. Rows in time order are the fast case (one search per sample)."""
+    n = t.size
+    if n == 0:
+        return False
+    t0, t1 = t[0], t[n - 1]
+    a = -1
+    cx = cy = bound = 0.0
+    for i in range(t_us.size):
+        q = t_us[i]
+        if q < t0 or q > t1:
+            continue
+        if a < 0 or t[a] > q or (a < n - 1 and t[a + 1] <= q):
+            lo, hi = 0, n  # first sample later than q (searchsorted side="right")
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if t[mid] <= q:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            a = lo - 1
+            cx = ex[a] + lr * math.cos(eyaw[a])
+            cy = ey[a] + lr * math.sin(eyaw[a])
+            reach = 0.0
+            if a < n - 1:
+                d = (eyaw[a + 1] - eyaw[a] + math.pi) % (2.0 * math.pi) - math.pi
+                reach = math.hypot(ex[a + 1] - ex[a], ey[a + 1] - ey[a]) + lr * abs(d)
+            bound = radius + reach + NEAR_EGO_SLACK_M
+        dx = x[i] - cx
+        dy = y[i] - cy
+        if dx * dx + dy * dy <= bound * bound:
+            return True
+    return False
