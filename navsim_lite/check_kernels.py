@@ -134,3 +134,66 @@ def any_near_ego(t: np.ndarray, ex: np.ndarray, ey: np.ndarray, eyaw: np.ndarray
         if dx * dx + dy * dy <= bound * bound:
             return True
     return False
+
+
+@njit(cache=True, error_model="numpy")
+def interp2(q: np.ndarray, xp: np.ndarray, f1: np.ndarray,
+            f2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.interp(q, xp, f1)`` and ``np.interp(q, xp, f2)`` with one search per query:
+    numpy's arithmetic and special cases exactly (outside the span: the end values; at a
+    sample: its value; else slope·(q − xp[j]) + f[j], from the other end if that is NaN).
+    ``xp`` increasing (≥ 1 value); ``q`` in any order, fastest when sorted."""
+    n = xp.size
+    out1 = np.empty(q.size)
+    out2 = np.empty(q.size)
+    j = 0
+    for i in range(q.size):
+        x = q[i]
+        if x != x:
+            out1[i] = x
+            out2[i] = x
+            continue
+        if x > xp[n - 1]:
+            out1[i], out2[i] = f1[n - 1], f2[n - 1]
+            continue
+        if x < xp[0]:
+            out1[i], out2[i] = f1[0], f2[0]
+            continue
+        # j: the last sample at or before x, galloping from the previous query's j
+        if xp[j] <= x:
+            lo, probe, step = j, j + 1, 1
+            while probe < n and xp[probe] <= x:
+                lo = probe
+                step *= 2
+                probe = lo + step
+            hi = min(probe, n)
+        else:
+            hi, probe, step = j, j - 1, 1
+            while probe >= 0 and xp[probe] > x:
+                hi = probe
+                step *= 2
+                probe = hi - step
+            lo = max(probe, 0)  # xp[0] <= x
+        while hi - lo > 1:  # xp[lo] <= x < xp[hi] (hi = n: past the end)
+            mid = (lo + hi) >> 1
+            if xp[mid] <= x:
+                lo = mid
+            else:
+                hi = mid
+        j = lo
+        if j == n - 1 or xp[j] == x:
+            out1[i], out2[i] = f1[j], f2[j]
+            continue
+        for k in range(2):
+            f = f1 if k == 0 else f2
+            slope = (f[j + 1] - f[j]) / (xp[j + 1] - xp[j])
+            r = slope * (x - xp[j]) + f[j]
+            if r != r:
+                r = slope * (x - xp[j + 1]) + f[j + 1]
+                if r != r and f[j] == f[j + 1]:
+                    r = f[j]
+            if k == 0:
+                out1[i] = r
+            else:
+                out2[i] = r
+    return out1, out2

@@ -148,15 +148,19 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
         if a == b:
             continue
         ego, t = clip.ego, egos[c][3]
+        ex = np.ascontiguousarray(ego.x, dtype=np.float64)
+        ey = np.ascontiguousarray(ego.y, dtype=np.float64)
         q = t0_us[rows[a:b]].astype(np.float64)
-        qw = tq[a:b].astype(np.float64)
-        x0.append(np.interp(q, t, ego.x))
-        y0.append(np.interp(q, t, ego.y))
+        qx, qy = kern.interp2(q, t, ex, ey)  # = np.interp, one search for both
+        x0.append(qx)
+        y0.append(qy)
         yaw0.append(np.interp(q, t, np.unwrap(np.asarray(ego.yaw, dtype=np.float64))))
-        xw.append(np.interp(qw, t, ego.x))
-        yw.append(np.interp(qw, t, ego.y))
+        qx, qy = kern.interp2(tq[a:b].astype(np.float64).ravel(), t, ex, ey)
+        xw.append(qx)
+        yw.append(qy)
     x0, y0, yaw0 = np.concatenate(x0), np.concatenate(y0), np.concatenate(yaw0)
-    xw, yw = np.concatenate(xw), np.concatenate(yw)
+    xw = np.concatenate(xw).reshape(rows.size, ns)
+    yw = np.concatenate(yw).reshape(rows.size, ns)
     err, swapped, mirrored = kern.axis_errors(
         np.ascontiguousarray(speed_xy, dtype=np.float64), rows, xw, yw, x0, y0,
         np.cos(yaw0), np.sin(yaw0))

@@ -224,3 +224,27 @@ def test_compiled_loops_equal_the_numpy_expressions():
         for g, w in zip(got, (np.hypot(sx - ex, sy - ey), np.hypot(sy - ex, sx - ey),
                               np.hypot(sx - ex, -sy - ey))):
             assert np.array_equal(g, w, equal_nan=True)
+
+
+def test_compiled_interpolation_equals_np_interp():
+    from navsim_lite.check_kernels import interp2
+
+    rng = np.random.default_rng(9)
+    for trial in range(60):
+        n = int(rng.integers(1, 400))
+        xp = (np.cumsum(rng.integers(1, 50_000, n)) + rng.integers(-10**12, 10**12)) \
+            .astype(np.float64)
+        f1 = np.cumsum(rng.standard_normal(n)) * 10.0 ** rng.uniform(-2, 6)
+        f2 = np.unwrap(rng.uniform(-np.pi, np.pi, n))
+        if trial % 6 == 0:
+            f1[rng.integers(n)] = np.inf  # numpy's NaN fallbacks next to an infinite sample
+        m = int(rng.integers(0, 300))
+        if trial % 3 == 0:  # the plausibility pattern: rows of t0 + iΔ
+            t0 = np.sort(rng.choice(xp, min(m, n)))
+            q = (t0[:, None] + np.arange(1, 31) * 100_000.0).ravel()
+        else:  # any order, beyond both ends, exactly at samples
+            q = rng.uniform(xp[0] - 1e5, xp[-1] + 1e5, m)
+            q[::5] = xp[rng.integers(0, n, q[::5].size)]
+        a1, a2 = interp2(q, xp, f1, f2)
+        assert np.array_equal(a1, np.interp(q, xp, f1), equal_nan=True)
+        assert np.array_equal(a2, np.interp(q, xp, f2), equal_nan=True)
