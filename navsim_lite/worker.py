@@ -119,7 +119,6 @@ def score_part(task: PartTask) -> dict:
         tm["self_detection_s"] = t2 - t1
         results = _score_jobs(eng, jobs, task.model)
         t3 = time.perf_counter()
-        tm["engine_s"] = t3 - t2
         checks = plausibility.part_counts(jobs, config or eng.config)
         t4 = time.perf_counter()
         tm["plausibility_s"] = t4 - t3
@@ -162,23 +161,27 @@ def _part_tables(task: PartTask, results, removed: dict) -> tuple[pa.Table, pa.T
     counts: list[int] = []  # removed tracks of each clip, -1: rule not applied
     k = 0
     for w in task.clips:
-        if w.t0_us.size:
-            r, f = results[k]
-            k += 1
-            if not r.schema.equals(SCORES_SCHEMA):  # the fast engine's tables already are
-                r = r.cast(SCORES_SCHEMA)
-            if len(f):  # most clips have none (an empty table costs ~0.1 ms to build)
-                # the fast engine's FailureRows are Arrow already (``table``: a property, so
-                # looked up on the class, not evaluated twice)
-                failures.append(f.table if hasattr(type(f), "table")
-                                else pa.Table.from_pylist(list(f), schema=FAILURES_SCHEMA))
-        else:
-            r = _EMPTY_SCORES
-        if w.missing_t0_us.size:
-            miss = pa.Table.from_pylist(
-                [cov.missing_row(w.clip_id, int(t0), task.model, task.missing_policy)
-                 for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
-            r = pa.concat_tables([r, miss]).sort_by("t0_us")
+        try:
+            if w.t0_us.size:
+                r, f = results[k]
+                k += 1
+                if not r.schema.equals(SCORES_SCHEMA):  # the fast engine's tables already are
+                    r = r.cast(SCORES_SCHEMA)
+                if len(f):  # most clips have none (an empty table costs ~0.1 ms to build)
+                    # the fast engine's FailureRows are Arrow already (``table``: a property,
+                    # so looked up on the class, not evaluated twice)
+                    failures.append(f.table if hasattr(type(f), "table")
+                                    else pa.Table.from_pylist(list(f), schema=FAILURES_SCHEMA))
+            else:
+                r = _EMPTY_SCORES
+            if w.missing_t0_us.size:
+                miss = pa.Table.from_pylist(
+                    [cov.missing_row(w.clip_id, int(t0), task.model, task.missing_policy)
+                     for t0 in w.missing_t0_us], schema=SCORES_SCHEMA)
+                r = pa.concat_tables([r, miss]).sort_by("t0_us")
+        except Exception as exc:
+            exc.clip_id = w.clip_id  # the error names its clip (score_part reports it)
+            raise
         if r.num_rows:
             tables.append(r)
             found = removed.get(w.clip_id)
