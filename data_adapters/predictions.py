@@ -70,6 +70,9 @@ class Predictions:
             sel = slice(None) if len(groups) == 1 else np.flatnonzero(rg == g)
             px, py, sx, sy = self._group(int(g))
             local = idx[sel] - self._groups[g]
+            if local.size and local[-1] - local[0] == local.size - 1 \
+                    and (local.size == 1 or bool(np.all(np.diff(local) == 1))):
+                local = slice(int(local[0]), int(local[-1]) + 1)  # consecutive rows: no gather
             # x and y are interleaved here, once, while gathering the rows
             path[sel, :, 0], path[sel, :, 1] = px[local], py[local]
             speed[sel, :, 0], speed[sel, :, 1] = sx[local], sy[local]

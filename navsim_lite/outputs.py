@@ -90,7 +90,9 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
     if not cols or sum(c.num_rows for c in cols) == 0:
         raise RunError("zero observations were scored")
     table = pa.concat_tables(cols)
-    skips = Counter(r for r in table.column("skip_reason").to_pylist() if r is not None)
+    skip_col = table.column("skip_reason")
+    skips = Counter({v["values"]: int(v["counts"]) for v in pc.value_counts(
+        skip_col.filter(pc.is_valid(skip_col))).to_pylist()})
     if sum(v for k, v in skips.items() if k != MISSING_REASON) == table.num_rows - \
             skips.get(MISSING_REASON, 0):
         why = ", ".join(f"{r}: {c}" for r, c in sorted(skips.items()))

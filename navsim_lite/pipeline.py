@@ -60,8 +60,9 @@ class RunResult:
 def check_keys(preds: Predictions, clip_ids: list[str]) -> None:
     """Every prediction row must name a clip of the dataset."""
     known = set(clip_ids)
-    for i, cid in enumerate(preds.clip_id):
+    for cid in dict.fromkeys(preds.clip_id.tolist()):  # each id once, by its first row
         if cid not in known:
+            i = int(np.flatnonzero(preds.clip_id == cid)[0])
             raise InputError(f"clip_id '{cid}' is not in the dataset", file=preds.file, row=i,
                              field="clip_id")
 
