@@ -24,6 +24,7 @@ from .parts import (
     RUN_META,
     assemble,
     part_meta,
+    read_done_marker,
     read_part_table,
     write_json_atomic,
 )
@@ -121,8 +122,10 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "coverage": cov.coverage_block(None if obs is None else obs.get("n_listed"),
                                        n_missing + n_failed_missing,
                                        run.run_key.get("missing")),
+        # the counts are in each part's done marker (older parts: also in their metadata)
         "plausibility": plausibility.merge_counts(
-            [(part_meta(p.scores_path) or {}).get("plausibility") for p in run.parts]),
+            [(read_done_marker(p) or {}).get("plausibility")
+             or (part_meta(p.scores_path) or {}).get("plausibility") for p in run.parts]),
     })
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"navsim_lite.version": __version__.encode(),

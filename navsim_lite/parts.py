@@ -9,10 +9,10 @@ A worker scores a part and writes two files atomically (temp + rename)::
 
 The scores part carries, in its Parquet key-value metadata (``navsim_lite.part``), the run key
 (toolkit version, protocol hash, engine, input fingerprints) and its clip list; the done marker
-repeats them with the sha256 and size of both part files and what the part read (the inputs'
-size/mtime digest). A rerun skips every part whose marker matches and whose files still hash
-to it (a corrupted or edited part is rescored); ``merge`` refuses
-parts or shard manifests whose run key differs. The final ``scores.parquet`` and
+repeats them with the sha256 and size of both part files, what the part read (the inputs'
+size/mtime digest) and its plausibility counts (writing a part: ``partwrite.py``). A rerun
+skips every part whose marker matches and whose files still hash to it (a corrupted or edited
+part is rescored); ``merge`` refuses parts or shard manifests whose run key differs. The final ``scores.parquet`` and
 ``failures.parquet`` are streamed from the parts in (clip_id, t0_us) order with a fixed
 row-group size, so their bytes do not depend on how the run was split.
 """
@@ -23,7 +23,6 @@ import hashlib
 import json
 import os
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,15 +33,18 @@ import pyarrow.parquet as pq
 from .errors import RunError
 from .results import FAILURES_SCHEMA, SCORES_SCHEMA
 
-_MOVED = ("manifest_path", "write_manifest", "Collected", "collect")  # now in manifests.py
+_MOVED = {"manifest_path": "manifests", "write_manifest": "manifests",
+          "Collected": "manifests", "collect": "manifests", "write_part": "partwrite",
+          "parquet_bytes": "partwrite", "PART_WRITE_OPTIONS": "partwrite"}
 
 
 def __getattr__(name: str):
-    """Names that moved to :mod:`navsim_lite.manifests` (``from .parts import collect``)."""
+    """Names that moved to :mod:`navsim_lite.manifests` (shard manifests, ``collect``) and
+    :mod:`navsim_lite.partwrite` (writing a part), still importable from here."""
     if name in _MOVED:
-        from . import manifests
+        import importlib
 
-        return getattr(manifests, name)
+        return getattr(importlib.import_module(f"{__package__}.{_MOVED[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 PART_META = b"navsim_lite.part"
@@ -203,105 +205,13 @@ def part_meta(path: Path) -> dict | None:
         return None
 
 
-# Part files are intermediate (the assembled outputs are what users read): written without
-# dictionary encoding or column statistics (nothing reads them: a part is always read whole),
-# snappy-compressed (as cheap as none, half the bytes). The same bytes for any backend.
-PART_WRITE_OPTIONS = {"compression": "snappy", "use_dictionary": False,
-                      "write_statistics": False}
-_EMPTY_PARQUET: dict[bytes, bytes] = {}  # serialized schema -> bytes of a 0-row part file
-
-
-def parquet_bytes(table: pa.Table) -> bytes:
-    """The Parquet file of ``table`` as written for a part (``PART_WRITE_OPTIONS``), in memory,
-    so that its sha256 and size come from the bytes written instead of reading the file back.
-    A 0-row table (most parts' failures) is encoded once per schema and process."""
-    key = table.schema.serialize().to_pybytes() if table.num_rows == 0 else None
-    if key is not None and key in _EMPTY_PARQUET:
-        return _EMPTY_PARQUET[key]
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, **PART_WRITE_OPTIONS)
-    data = sink.getvalue().to_pybytes()
-    if key is not None:
-        _EMPTY_PARQUET[key] = data
-    return data
-
-
-def _write_tmp(path: Path, data: bytes) -> int:
-    """Write ``data`` to the temp file ``path``; returns its open descriptor (for fsync)."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+def read_done_marker(spec: PartSpec) -> dict | None:
+    """A part's done marker, or None when it is missing or unreadable."""
     try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-    except BaseException:
-        os.close(fd)
-        raise
-    return fd
-
-
-_SYNCER: tuple[int, ThreadPoolExecutor] | None = None  # (pid, one thread) per process
-
-
-def _syncer() -> ThreadPoolExecutor:
-    """One thread that fsyncs the failures file while the scores file is encoded (a fork
-    does not inherit threads: a forked worker makes its own)."""
-    global _SYNCER
-    if _SYNCER is None or _SYNCER[0] != os.getpid():
-        _SYNCER = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="navsim-fsync"))
-    return _SYNCER[1]
-
-
-def write_part(spec: PartSpec, scores: pa.Table, failures: pa.Table, run_key: dict,
-               extra: dict | None = None) -> None:
-    """Write a part: failures, scores, then the done marker with both files' hashes.
-
-    Durability (docs/runs.md, "Resume"): both files are encoded in memory and hashed there
-    (nothing is read back); each is written to a temp file and fsynced — the failures file's
-    fsync runs in a thread while the scores file is encoded — then both are renamed into place
-    (failures first), and only then is the done marker written (temp + rename). So a done
-    marker never names a file whose bytes were not on disk first. The marker itself is not
-    fsynced: losing it in a crash only makes the rerun rescore the part, and a torn or empty
-    marker is unreadable, which :func:`part_problem` treats the same way (every reuse re-hashes
-    both files anyway). Two fsyncs per part."""
-    spec.directory.mkdir(parents=True, exist_ok=True)
-    spec.done_path.unlink(missing_ok=True)  # a part being rewritten is not done
-    failures = failures.replace_schema_metadata({})
-    fbytes = parquet_bytes(failures)
-    fsha = hashlib.sha256(fbytes).hexdigest()
-    ftmp, stmp = (p.with_name(f".{p.name}.{os.getpid()}.tmp")
-                  for p in (spec.failures_path, spec.scores_path))
-    fds: list[int] = []
-    pending = None
-    try:
-        fds.append(_write_tmp(ftmp, fbytes))
-        pending = _syncer().submit(os.fsync, fds[0])
-        meta = {"run": run_key, "part": spec.name, "clip_ids": spec.clip_ids,
-                "n_rows": scores.num_rows, "n_failures": failures.num_rows,
-                "failures_sha256": fsha, **(extra or {})}
-        scores = scores.replace_schema_metadata({PART_META: json.dumps(meta).encode()})
-        sbytes = parquet_bytes(scores)
-        fds.append(_write_tmp(stmp, sbytes))
-        os.fsync(fds[1])
-        pending.result()  # the failures file is on disk too
-        pending = None
-        os.replace(ftmp, spec.failures_path)
-        os.replace(stmp, spec.scores_path)
-    except BaseException:
-        if pending is not None:
-            pending.exception()  # let the thread finish with its descriptor first
-        for tmp in (ftmp, stmp):
-            tmp.unlink(missing_ok=True)
-        raise
-    finally:
-        for fd in fds:
-            os.close(fd)
-    _keep(spec.failures_path, failures)
-    _keep(spec.scores_path, scores)
-    done = {**meta, "files": {
-        spec.scores_path.name: {"sha256": hashlib.sha256(sbytes).hexdigest(),
-                                "size": len(sbytes)},
-        spec.failures_path.name: {"sha256": fsha, "size": len(fbytes)}}}
-    write_json_atomic(spec.done_path, done, indent=None)
+        done = json.loads(spec.done_path.read_text())
+    except (OSError, ValueError):
+        return None
+    return done if isinstance(done, dict) else None
 
 
 def read_part_meta(path: Path) -> dict | None:

@@ -21,10 +21,8 @@ from . import coverage as cov
 from . import inputs, plausibility
 from .engines import get_engine
 from .errors import RunError
-from .parts import (
-    PartSpec,
-    write_part,
-)
+from .parts import PartSpec
+from .partwrite import abort_part, finish_part, start_part
 from .results import (
     FAILURES_SCHEMA,
     SCORES_SCHEMA,
@@ -119,22 +117,29 @@ def score_part(task: PartTask) -> dict:
         tm["self_detection_s"] = t2 - t1
         results = _score_jobs(eng, jobs, task.model)
         t3 = time.perf_counter()
-        checks = plausibility.part_counts(jobs, config or eng.config)
-        t4 = time.perf_counter()
-        tm["plausibility_s"] = t4 - t3
         scores, fails = _part_tables(task, results, removed)
         cid = None
-        t5 = time.perf_counter()
-        tm["part_tables_s"] = t5 - t4
-        dt = t5 - t
+        t4 = time.perf_counter()
+        tm["part_tables_s"] = t4 - t3
         stages = {} if timer is None else {
             k: v - before.get(k, 0.0) for k, v in timer.totals.items()}
         found = {c: ids for c, ids in sorted(removed.items()) if ids}
-        extra = {"score_s": round(dt, 6), "self_detections": found,
-                 "inputs_read": None if not pins else inputs.digest(pins),
-                 "plausibility": checks}
-        write_part(task.spec, scores, fails, task.run_key, extra=extra)
-        tm["write_parts_s"] = time.perf_counter() - t5
+        extra = {"score_s": round(t4 - t, 6), "self_detections": found,
+                 "inputs_read": None if not pins else inputs.digest(pins)}
+        # the part files are fsynced while the plausibility counts are computed; the counts go
+        # into the done marker, written once both files are on disk
+        pending = start_part(task.spec, scores, fails, task.run_key, extra=extra)
+        t5 = time.perf_counter()
+        try:
+            checks = plausibility.part_counts(jobs, config or eng.config)
+        except BaseException:
+            abort_part(pending)
+            raise
+        t6 = time.perf_counter()
+        tm["plausibility_s"] = t6 - t5
+        finish_part(pending, {"plausibility": checks})
+        tm["write_parts_s"] = (t5 - t4) + (time.perf_counter() - t6)
+        dt = (t4 - t) + (t6 - t5)  # scoring, without writing the part
         return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,
                 "read_s": read_s, "stages": stages, "timings": tm, "error": None}
     except Exception as exc:

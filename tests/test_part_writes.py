@@ -1,0 +1,101 @@
+"""How a part is written (docs/runs.md, "Resume"): both files fsynced before they are renamed
+into place, the done marker only after both renames, its hashes those of the files' bytes, and
+a part abandoned half-way (an error while its files were being fsynced) leaves no temp file
+and no marker."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from navsim_lite import parts, partwrite
+from navsim_lite.results import FAILURES_SCHEMA, SCORES_SCHEMA
+
+
+def _scores(n: int) -> pa.Table:
+    cols = {f.name: pa.nulls(n, f.type) for f in SCORES_SCHEMA}
+    cols["clip_id"] = pa.array(["a"] * n, pa.string())
+    cols["t0_us"] = pa.array(range(n), pa.int64())
+    return pa.table(cols, schema=SCORES_SCHEMA)
+
+
+def test_files_are_on_disk_before_the_marker_names_them(tmp_path, monkeypatch):
+    events: list[tuple[str, str]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+    fd_names: dict[int, str] = {}
+    real_write_tmp = partwrite._write_tmp
+
+    def write_tmp(path, data):
+        fd = real_write_tmp(path, data)
+        fd_names[fd] = path.name
+        return fd
+
+    def fsync(fd):
+        events.append(("fsync", fd_names.get(fd, "?")))
+        real_fsync(fd)
+
+    def replace(a, b):
+        events.append(("rename", os.path.basename(b)))
+        real_replace(a, b)
+
+    real_json = partwrite.write_json_atomic
+
+    def marker(path, obj, fsync=False, indent=2):
+        events.append(("marker", path.name))
+        real_json(path, obj, fsync, indent)
+
+    monkeypatch.setattr(partwrite, "_write_tmp", write_tmp)
+    monkeypatch.setattr(partwrite.os, "fsync", fsync)
+    monkeypatch.setattr(partwrite.os, "replace", replace)
+    monkeypatch.setattr(partwrite, "write_json_atomic", marker)
+    spec = parts.PartSpec("s-00000", ["a"], 3, tmp_path)
+    pending = partwrite.start_part(spec, _scores(3), FAILURES_SCHEMA.empty_table(), {"k": 1},
+                                   extra={"self_detections": {}})
+    assert not spec.done_path.exists() and not spec.scores_path.exists()
+    partwrite.finish_part(pending, {"plausibility": {"n_checked": 3}})
+    monkeypatch.undo()
+    kinds = [e[0] for e in events]
+    # (the marker's own temp file is renamed last)
+    assert kinds == ["fsync", "fsync", "rename", "rename", "marker", "rename"]
+    assert events[-1][1] == spec.done_path.name
+    assert {e[1] for e in events[:2]} == {f".{spec.failures_path.name}.{os.getpid()}.tmp",
+                                          f".{spec.scores_path.name}.{os.getpid()}.tmp"}
+    assert [e[1] for e in events[2:4]] == [spec.failures_path.name, spec.scores_path.name]
+    done = json.loads(spec.done_path.read_text())
+    for p in (spec.scores_path, spec.failures_path):
+        data = p.read_bytes()
+        assert done["files"][p.name] == {"sha256": hashlib.sha256(data).hexdigest(),
+                                         "size": len(data)}
+    # the counts computed while the files were fsynced are in the marker; the metadata has
+    # what was known before
+    assert done["plausibility"] == {"n_checked": 3}
+    meta = parts.read_part_meta(spec.scores_path)
+    assert "plausibility" not in meta and meta["self_detections"] == {}
+    assert parts.part_is_done(spec, {"k": 1})
+    assert pq.read_table(spec.scores_path).column("t0_us").to_pylist() == [0, 1, 2]
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_a_part_abandoned_while_fsyncing_leaves_nothing(tmp_path):
+    spec = parts.PartSpec("s-00001", ["a"], 2, tmp_path)
+    pending = partwrite.start_part(spec, _scores(2), FAILURES_SCHEMA.empty_table(), {"k": 1})
+    partwrite.abort_part(pending)
+    assert not list(tmp_path.iterdir())
+    assert not parts.part_is_done(spec, {"k": 1})
+
+
+def test_a_failing_fsync_fails_the_part_without_a_marker(tmp_path, monkeypatch):
+    def broken(fd):
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(partwrite.os, "fsync", broken)
+    spec = parts.PartSpec("s-00002", ["a"], 2, tmp_path)
+    pending = partwrite.start_part(spec, _scores(2), FAILURES_SCHEMA.empty_table(), {"k": 1})
+    with pytest.raises(OSError, match="Input/output error"):
+        partwrite.finish_part(pending)
+    assert not list(tmp_path.iterdir())  # no temp file, no part file, no marker
