@@ -39,8 +39,10 @@ _EMPTY_PARQUET: dict[bytes, bytes] = {}  # serialized schema -> bytes of a 0-row
 def parquet_bytes(table: pa.Table) -> bytes:
     """The Parquet file of ``table`` as written for a part (``PART_WRITE_OPTIONS``), in memory,
     so that its sha256 and size come from the bytes written instead of reading the file back.
-    A 0-row table (most parts' failures) is encoded once per schema and process."""
-    key = table.schema.serialize().to_pybytes() if table.num_rows == 0 else None
+    A 0-row table without metadata (most parts' failures) is encoded once per schema and
+    process."""
+    key = table.schema.serialize().to_pybytes() \
+        if table.num_rows == 0 and not table.schema.metadata else None
     if key is not None and key in _EMPTY_PARQUET:
         return _EMPTY_PARQUET[key]
     sink = pa.BufferOutputStream()
