@@ -45,8 +45,8 @@ from .worker import ClipWork, PartTask, init_worker, open_dataset, score_part
 __all__ = ["open_dataset", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
 
-DEFAULT_PART_OBS = 1000  # observations per part (whole clips; a clip is never split); the fast
-# engine batches a part's clips, and 1,000 is where the batching stops paying (~15 % over 500)
+DEFAULT_PART_OBS = 2000  # observations per part (whole clips; a clip is never split): a part's
+# files and fsyncs are a fixed cost (~2 ms), halved per observation from 1,000 (docs/runs.md)
 
 
 @dataclass

@@ -38,8 +38,8 @@ from .kernels import contacts as kn
 from .kernels import ego as ke
 from .kernels.rollout import simulate_batch
 
-DEFAULT_WINDOW_OBS = 2048  # observations per window: bounds the per-window arrays; one window
-# holds a default part (docs/runs.md: 1,000 observations or more, whole clips)
+DEFAULT_WINDOW_OBS = 4096  # observations per window: bounds the per-window arrays; one window
+# holds a default part (docs/runs.md: 2,000 observations or more, whole clips)
 _NO_LABELS = "no obstacle labels"
 _NC_COVER = "labels do not cover [t0, t0+H]"
 _TTC_COVER = "labels do not cover [t0, t0+H+0.9 s]"
