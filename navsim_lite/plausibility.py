@@ -21,6 +21,7 @@ import numpy as np
 from data_adapters.canonical import Clip
 from metrics.config import ProtocolConfig
 
+from . import check_ego
 from . import check_kernels as kern
 from .scene import sample_speeds
 
@@ -68,19 +69,72 @@ def observation_flags(clip: Clip, t0_us: np.ndarray, path_xy: np.ndarray,
     return part_flags([(clip, t0_us, path_xy, speed_xy)], config)
 
 
-def _clip_ego(clip: Clip, t0_us: np.ndarray):
-    """Per clip: (first, last) egomotion time (µs; (1, 0) without egomotion: nothing is
-    checked), the recorded speed at each t0 (m/s, 0 where unknown), and the arrays the axis
-    checks interpolate (times as float64 µs, x, y, unwrapped yaw)."""
-    ego = clip.ego
-    n = len(t0_us)
-    if len(ego) == 0 or n == 0:
-        return 1, 0, np.zeros(n), None
+def _span(clip: Clip, n: int) -> tuple[int, int]:
+    """(first, last) egomotion time of a clip (µs); (1, 0) without egomotion or observations:
+    nothing is checked."""
+    t = clip.ego.t_us
+    return (1, 0) if len(t) == 0 or n == 0 else (int(t[0]), int(t[-1]))
+
+
+_EMPTY = np.zeros(0)
+
+
+def _compiled(ego) -> bool:
+    """Whether :func:`check_ego.clip_ego_queries` computes exactly what numpy does on this
+    egomotion: int64 times and float64 columns (another dtype rounds differently in numpy)."""
+    return ego.t_us.dtype == np.int64 and all(
+        a is None or a.dtype == np.float64
+        for a in (ego.x, ego.y, ego.yaw, ego.speed, ego.vx, ego.vy))
+
+
+def _ego_values(jobs, sizes, t0_us, full, r, offsets):
+    """Per observation the recorded speed at t0 (m/s; np.interp of ``sample_speeds``, NaN as
+    0; 0 without egomotion) and, for the ``r`` observations with ``full`` set (in order), the
+    world x, y and unwrapped yaw at t0 and x, y at t0 + ``offsets`` (µs): one compiled pass
+    per clip, else numpy (:func:`_ego_values_numpy`)."""
+    ns = offsets.size
+    v0 = np.zeros(t0_us.size)
+    x0, y0, yaw0 = np.empty(r), np.empty(r), np.empty(r)
+    xw, yw = np.empty((r, ns)), np.empty((r, ns))
+    a = k = 0
+    for (clip, *_rest), m in zip(jobs, sizes):
+        ego, b = clip.ego, a + m
+        if m and len(ego):
+            if _compiled(ego):
+                sp, has_v = ego.speed, ego.vx is not None and ego.vy is not None
+                k = check_ego.clip_ego_queries(
+                    t0_us[a:b], full[a:b], offsets, np.ascontiguousarray(ego.t_us),
+                    np.ascontiguousarray(ego.x), np.ascontiguousarray(ego.y),
+                    np.ascontiguousarray(ego.yaw), _EMPTY if sp is None else sp,
+                    _EMPTY if not has_v else ego.vx, _EMPTY if not has_v else ego.vy,
+                    sp is not None, has_v,
+                    v0[a:b], k, x0, y0, yaw0, xw, yw)
+            else:
+                k = _ego_values_numpy(ego, t0_us[a:b], full[a:b], offsets, v0[a:b], k,
+                                      (x0, y0, yaw0, xw, yw))
+        a = b
+    return v0, x0, y0, yaw0, xw, yw
+
+
+def _ego_values_numpy(ego, t0_us, full, offsets, v0, k, outs) -> int:
+    """:func:`_ego_values` of one clip with numpy (any dtypes); returns the next row."""
     speeds = sample_speeds(ego)
     t = ego.t_us.astype(np.float64)
-    v0 = np.interp(t0_us.astype(np.float64), t, np.nan_to_num(speeds, nan=0.0)) \
-        if len(ego) > 1 else np.full(n, float(np.nan_to_num(speeds[0])))
-    return int(ego.t_us[0]), int(ego.t_us[-1]), v0, t
+    v0[:] = np.interp(t0_us.astype(np.float64), t, np.nan_to_num(speeds, nan=0.0)) \
+        if len(ego) > 1 else float(np.nan_to_num(speeds[0]))
+    sel = t0_us[full]
+    if not sel.size:
+        return k
+    x0, y0, yaw0, xw, yw = outs
+    q = sel.astype(np.float64)
+    b = k + sel.size
+    x0[k:b] = np.interp(q, t, ego.x)
+    y0[k:b] = np.interp(q, t, ego.y)
+    yaw0[k:b] = np.interp(q, t, np.unwrap(np.asarray(ego.yaw, dtype=np.float64)))
+    tq = (sel[:, None] + offsets).astype(np.float64)
+    xw[k:b] = np.interp(tq, t, ego.x)
+    yw[k:b] = np.interp(tq, t, ego.y)
+    return b
 
 
 def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
@@ -102,14 +156,18 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
     t0_us = np.concatenate([j[1] for j in jobs])
     speed_xy = np.concatenate([j[3] for j in live]) if len(live) > 1 else live[0][3]
     path_xy = np.concatenate([j[2] for j in live]) if len(live) > 1 else live[0][2]
-    egos = [_clip_ego(j[0], j[1]) for j in jobs]
-    lo = np.repeat(np.array([e[0] for e in egos], dtype=np.int64), sizes)
-    hi = np.repeat(np.array([e[1] for e in egos], dtype=np.int64), sizes)
-    v0 = np.concatenate([e[2] for e in egos])
+    spans = [_span(j[0], len(j[1])) for j in jobs]
+    lo = np.repeat(np.array([e[0] for e in spans], dtype=np.int64), sizes)
+    hi = np.repeat(np.array([e[1] for e in spans], dtype=np.int64), sizes)
     checked = (t0_us >= lo) & (t0_us <= hi)
     out["checked"] = checked
     dt = float(config.speed_dt_s)
     ns = speed_xy.shape[1]
+    # recorded future at t0 + iΔ, i = 1..Ns, in each observation's ego frame
+    offsets = np.round(np.arange(1, ns + 1) * dt * 1e6).astype(np.int64)
+    full = checked & (t0_us + int(round(ns * dt * 1e6)) <= hi)
+    rows = np.flatnonzero(full)
+    v0, x0, y0, yaw0, xw, yw = _ego_values(jobs, sizes, t0_us, full, rows.size, offsets)
     m = max(1, int(round(ACCEL_WINDOW_S / dt)))
     idx = np.arange(0, ns + 1, m)  # windows over the waypoints, S_0 = origin first
     steps = np.full(max(idx.size - 1, 0), m * dt)
@@ -133,42 +191,30 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
         out["path_direction"] = (checked & (v0 > FORWARD_SPEED_MPS) & (np.hypot(px, py) > 0.5)
                                  & (angle > MAX_PATH_ANGLE_RAD))
     out["first_waypoint"] = far & checked
-    # recorded future at t0 + iΔ, i = 1..Ns, in each observation's ego frame
-    t_end = t0_us + int(round(ns * dt * 1e6))
-    full = checked & (t_end <= hi)
-    if not full.any():
+    if not rows.size:
         return out
-    rows = np.flatnonzero(full)
-    tq = t0_us[rows, None] + np.round(np.arange(1, ns + 1) * dt * 1e6).astype(np.int64)
-    bounds = np.concatenate([[0], np.cumsum(sizes)])
-    cut = np.searchsorted(rows, bounds)  # rows[cut[c]:cut[c + 1]] are clip c's
-    x0, y0, yaw0, xw, yw = [], [], [], [], []
-    for c, (clip, *_rest) in enumerate(jobs):
-        a, b = cut[c], cut[c + 1]
-        if a == b:
-            continue
-        ego, t = clip.ego, egos[c][3]
-        ex = np.ascontiguousarray(ego.x, dtype=np.float64)
-        ey = np.ascontiguousarray(ego.y, dtype=np.float64)
-        q = t0_us[rows[a:b]].astype(np.float64)
-        qx, qy = kern.interp2(q, t, ex, ey)  # = np.interp, one search for both
-        x0.append(qx)
-        y0.append(qy)
-        yaw0.append(np.interp(q, t, np.unwrap(np.asarray(ego.yaw, dtype=np.float64))))
-        qx, qy = kern.interp2(tq[a:b].astype(np.float64).ravel(), t, ex, ey)
-        xw.append(qx)
-        yw.append(qy)
-    x0, y0, yaw0 = np.concatenate(x0), np.concatenate(y0), np.concatenate(yaw0)
-    xw = np.concatenate(xw).reshape(rows.size, ns)
-    yw = np.concatenate(yw).reshape(rows.size, ns)
-    err, swapped, mirrored = kern.axis_errors(
-        np.ascontiguousarray(speed_xy, dtype=np.float64), rows, xw, yw, x0, y0,
-        np.cos(yaw0), np.sin(yaw0))
-    err = err.mean(axis=1)
-    for name, dist in (("swapped_axes", swapped), ("mirrored_y", mirrored)):
-        e2 = dist.mean(axis=1)
-        out[name][rows] = (e2 < AXIS_GAIN * err) & (err - e2 > AXIS_MIN_M)
+    speed_xy = np.ascontiguousarray(speed_xy, dtype=np.float64)
+    swapped, mirrored, undecided = check_ego.axis_flags(speed_xy, rows, xw, yw, x0, y0, yaw0,
+                                                   AXIS_GAIN, AXIS_MIN_M, check_ego.AXIS_DECIDE_TOL)
+    out["swapped_axes"][rows] = swapped
+    out["mirrored_y"][rows] = mirrored
+    if undecided.any():  # near a threshold: numpy's exact expressions decide
+        u = np.flatnonzero(undecided)
+        for name, flags in zip(("swapped_axes", "mirrored_y"),
+                               axis_flags_exact(speed_xy, rows[u], xw[u], yw[u], x0[u], y0[u],
+                                                yaw0[u])):
+            out[name][rows[u]] = flags
     return out
+
+
+def axis_flags_exact(speed_xy, rows, xw, yw, x0, y0, yaw0) -> tuple[np.ndarray, np.ndarray]:
+    """The swapped/mirrored flags of the observations ``rows`` from the exact expressions
+    (numpy's cos/sin and row means around :func:`check_kernels.axis_errors`)."""
+    err, swapped, mirrored = kern.axis_errors(speed_xy, rows, xw, yw, x0, y0, np.cos(yaw0),
+                                              np.sin(yaw0))
+    err = err.mean(axis=1)
+    return tuple((e2 < AXIS_GAIN * err) & (err - e2 > AXIS_MIN_M)
+                 for e2 in (swapped.mean(axis=1), mirrored.mean(axis=1)))
 
 
 def count_flags(clip_id: str, t0_us: np.ndarray, flags: dict[str, np.ndarray],

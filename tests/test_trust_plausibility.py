@@ -226,25 +226,124 @@ def test_compiled_loops_equal_the_numpy_expressions():
             assert np.array_equal(g, w, equal_nan=True)
 
 
-def test_compiled_interpolation_equals_np_interp():
-    from navsim_lite.check_kernels import interp2
+def _random_ego(rng, n, trial):
+    """Egomotion with the cases the compiled pass must treat as numpy does: yaw jumps of
+    ±π and beyond (np.unwrap's corrections, its ±π boundary), speed columns with NaN and
+    infinite values, velocity-only and position-only speeds, one sample."""
+    from data_adapters.canonical import EgoPoses
 
-    rng = np.random.default_rng(9)
-    for trial in range(60):
-        n = int(rng.integers(1, 400))
-        xp = (np.cumsum(rng.integers(1, 50_000, n)) + rng.integers(-10**12, 10**12)) \
-            .astype(np.float64)
-        f1 = np.cumsum(rng.standard_normal(n)) * 10.0 ** rng.uniform(-2, 6)
-        f2 = np.unwrap(rng.uniform(-np.pi, np.pi, n))
-        if trial % 6 == 0:
-            f1[rng.integers(n)] = np.inf  # numpy's NaN fallbacks next to an infinite sample
-        m = int(rng.integers(0, 300))
-        if trial % 3 == 0:  # the plausibility pattern: rows of t0 + iΔ
-            t0 = np.sort(rng.choice(xp, min(m, n)))
-            q = (t0[:, None] + np.arange(1, 31) * 100_000.0).ravel()
-        else:  # any order, beyond both ends, exactly at samples
-            q = rng.uniform(xp[0] - 1e5, xp[-1] + 1e5, m)
-            q[::5] = xp[rng.integers(0, n, q[::5].size)]
-        a1, a2 = interp2(q, xp, f1, f2)
-        assert np.array_equal(a1, np.interp(q, xp, f1), equal_nan=True)
-        assert np.array_equal(a2, np.interp(q, xp, f2), equal_nan=True)
+    t = np.cumsum(rng.integers(1, 12_000, n)).astype(np.int64) + int(rng.integers(-10**9, 10**9))
+    yaw = np.cumsum(rng.normal(0, 0.05, n))
+    jumps = rng.random(n) < 0.1
+    yaw[jumps] += rng.choice([np.pi, -np.pi, 2 * np.pi, 3.5, -4.0], jumps.sum())
+    if trial % 5 == 0 and n > 4:  # exactly ±π steps: np.unwrap's boundary rule
+        yaw[1:5] = [np.pi, 0.0, -np.pi, 2 * np.pi]
+    x, y = np.cumsum(rng.normal(0, 0.3, (2, n)), axis=1) + 3e5
+    if trial % 8 == 2 and n > 4:  # a finite difference that overflows: nan_to_num's max
+        x[n // 2], x[n // 2 + 1] = 1.7e308, -1.7e308
+    kind = trial % 4
+    sp = vx = vy = None
+    if kind in (0, 3):
+        sp = np.abs(rng.normal(10, 3, n))
+        sp[rng.random(n) < 0.2] = np.nan
+        if n > 2:
+            sp[1] = np.inf
+    if kind in (1, 3):
+        vx, vy = rng.normal(0, 8, (2, n))
+        vx[rng.random(n) < 0.2] = np.nan
+    return EgoPoses(t, x, y, yaw, vx=vx, vy=vy, speed=sp)
+
+
+def test_compiled_ego_pass_equals_numpy():
+    """The one pass per clip (``check_ego.clip_ego_queries``: galloping searches from the
+    previous answer, np.unwrap and sample_speeds per sample) gives numpy's values bit for bit:
+    speed at every t0, pose at t0 and the recorded future of the full observations."""
+    from navsim_lite import plausibility as pl
+
+    rng = np.random.default_rng(11)
+    for trial in range(80):
+        n = 1 if trial % 20 == 6 else int(rng.integers(1, 300))  # one sample: speed unknown
+        ego = _random_ego(rng, n, trial)
+        m = int(rng.integers(1, 120))
+        span = int(ego.t_us[-1] - ego.t_us[0])
+        t0 = ego.t_us[0] + rng.integers(-span // 5 - 10, span + span // 5 + 10, m)
+        if trial % 2:  # the scoring order: increasing t0, some exactly at samples
+            t0 = np.sort(t0)
+            t0[::7] = ego.t_us[rng.integers(0, n, t0[::7].size)]
+        t0 = t0.astype(np.int64)
+        offsets = np.round(np.arange(1, int(rng.integers(1, 40)) + 1)
+                           * float(rng.choice([0.05, 0.1, 0.5])) * 1e6).astype(np.int64)
+        full = (t0 >= ego.t_us[0]) & (t0 + offsets[-1] <= ego.t_us[-1])
+        full &= rng.random(m) < 0.9
+        r = int(full.sum())
+        got = [np.full(m, -1.0)] + [np.full(r, -1.0) for _ in range(3)] + \
+            [np.full((r, offsets.size), -1.0) for _ in range(2)]
+        want = [np.full(m, -1.0)] + [np.full(r, -1.0) for _ in range(3)] + \
+            [np.full((r, offsets.size), -1.0) for _ in range(2)]
+        clip = type("C", (), {"ego": ego})()
+        assert pl._compiled(ego)
+        got = pl._ego_values([(clip,)], [m], t0, full, r, offsets)
+        with np.errstate(over="ignore", invalid="ignore"):
+            k = pl._ego_values_numpy(ego, t0, full, offsets, want[0], 0, want[1:])
+        assert k == r
+        for g, w in zip(got, want):
+            assert np.array_equal(g, w, equal_nan=True), trial
+
+
+def _axis_case(rng, r, ns):
+    """Speed waypoints against a recorded future (world frame, ego at (x0, y0, yaw0)): as
+    recorded plus noise, a third of them with x and y swapped, a third mirrored."""
+    yaw0 = rng.uniform(-7, 7, r)
+    x0, y0 = rng.uniform(-5e5, 5e5, (2, r))
+    ex = np.cumsum(np.abs(rng.normal(1, 0.5, (r, ns))), axis=1) * rng.uniform(0, 3, (r, 1))
+    ey = np.cumsum(rng.normal(0, 0.3, (r, ns)), axis=1)
+    c, s = np.cos(yaw0)[:, None], np.sin(yaw0)[:, None]
+    xw, yw = x0[:, None] + c * ex - s * ey, y0[:, None] + s * ex + c * ey
+    speed = np.stack([ex, ey], -1) + rng.normal(0, 0.2, (r, ns, 2))
+    speed[::3] = speed[::3, :, ::-1]
+    speed[1::3, :, 1] *= -1
+    return speed, np.arange(r), xw, yw, x0, y0, yaw0
+
+
+def test_axis_flags_quick_decision_equals_the_exact_expressions():
+    """``check_ego.axis_flags`` decides each row as numpy's exact expressions do, or leaves
+    it undecided; part_flags then asks the exact expressions."""
+    from navsim_lite import check_ego as kern
+    from navsim_lite.plausibility import AXIS_GAIN, AXIS_MIN_M, axis_flags_exact
+
+    rng = np.random.default_rng(5)
+    n_flagged = 0
+    for _trial in range(40):
+        r, ns = int(rng.integers(1, 80)), int(rng.integers(1, 40))
+        speed, rows, xw, yw, x0, y0, yaw0 = _axis_case(rng, r, ns)
+        sw, mi, und = kern.axis_flags(speed, rows, xw, yw, x0, y0, yaw0, AXIS_GAIN,
+                                      AXIS_MIN_M, kern.AXIS_DECIDE_TOL)
+        want_sw, want_mi = axis_flags_exact(speed, rows, xw, yw, x0, y0, yaw0)
+        d = ~und
+        assert np.array_equal(sw[d], want_sw[d]) and np.array_equal(mi[d], want_mi[d])
+        assert not (sw & und).any() and not (mi & und).any()
+        n_flagged += int(want_sw.sum() + want_mi.sum())
+    assert n_flagged > 100
+
+
+def test_axis_flags_leave_a_row_at_a_threshold_undecided():
+    """A row whose exact means sit exactly on a threshold is never decided by the quick pass
+    (its rounding differs from numpy's in the last bits)."""
+    from navsim_lite import check_ego
+    from navsim_lite import check_kernels as kern
+
+    rng = np.random.default_rng(6)
+    speed, rows, xw, yw, x0, y0, yaw0 = _axis_case(rng, 30, 30)
+    err, sw, _ = kern.axis_errors(speed, rows, xw, yw, x0, y0, np.cos(yaw0), np.sin(yaw0))
+    e, e2 = err.mean(axis=1), sw.mean(axis=1)
+    q = 0  # swapped: e2 far below e
+    assert e2[q] < 0.5 * e[q] and e[q] - e2[q] > 1.0
+    for gain, min_m in ((e2[q] / e[q], 1.0), (0.5, e[q] - e2[q])):
+        _, _, und = check_ego.axis_flags(speed, rows, xw, yw, x0, y0, yaw0, gain, min_m,
+                                    check_ego.AXIS_DECIDE_TOL)
+        assert und[q]
+    # a stopped ego with a stopped prediction (all distances 0) is decided: not flagged
+    speed[5], xw[5], yw[5] = 0.0, x0[5], y0[5]
+    sw, mi, und = check_ego.axis_flags(speed, rows, xw, yw, x0, y0, yaw0, 0.5, 1.0,
+                                  check_ego.AXIS_DECIDE_TOL)
+    assert not (und[5] or sw[5] or mi[5])

@@ -1,0 +1,265 @@
+"""Compiled loops of the plausibility checks' egomotion side
+(docs/protocol.md#10-plausibility-checks, :func:`navsim_lite.plausibility.part_flags`): per
+clip, one pass that gives the recorded speed at each observation's t0 and, for the observations
+the axis checks use, the recorded pose at t0 and positions at t0 + iΔ — np.interp's,
+np.unwrap's and ``scene.sample_speeds``' values bit for bit (tested against them in
+tests/test_trust_plausibility.py), with each search starting from the previous answer; and the
+axis checks' quick decision (:func:`axis_flags`), which leaves the rows near a threshold to the
+exact numpy expressions. Metres, radians, int64 µs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .engines import kernels as _kernels  # noqa: F401 (chooses the numba cache directory)
+
+_DBL_MAX = 1.7976931348623157e308
+
+
+@njit(cache=True, inline="always")
+def _seek(xp: np.ndarray, j: int, x: float) -> int:
+    """The last index with xp[index] <= x (xp[0] <= x), galloping from ``j``."""
+    n = xp.size
+    if xp[j] <= x:
+        lo, probe, step = j, j + 1, 1
+        while probe < n and xp[probe] <= x:
+            lo = probe
+            step *= 2
+            probe = lo + step
+        hi = min(probe, n)
+    else:
+        hi, probe, step = j, j - 1, 1
+        while probe >= 0 and xp[probe] > x:
+            hi = probe
+            step *= 2
+            probe = hi - step
+        lo = max(probe, 0)
+    while hi - lo > 1:
+        mid = (lo + hi) >> 1
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, error_model="numpy")
+def _lerp2(xp: np.ndarray, f1: np.ndarray, f2: np.ndarray, j: int,
+           x: float) -> tuple[float, float]:
+    """np.interp's values of ``f1`` and ``f2`` at x (xp[0] <= x <= xp[-1], j from
+    :func:`_seek`), its NaN rules included ."""
+    if j == xp.size - 1 or xp[j] == x:
+        return f1[j], f2[j]
+    out1 = out2 = 0.0
+    for k in range(2):
+        f = f1 if k == 0 else f2
+        slope = (f[j + 1] - f[j]) / (xp[j + 1] - xp[j])
+        v = slope * (x - xp[j]) + f[j]
+        if v != v:
+            v = slope * (x - xp[j + 1]) + f[j + 1]
+            if v != v and f[j] == f[j + 1]:
+                v = f[j]
+        if k == 0:
+            out1 = v
+        else:
+            out2 = v
+    return out1, out2
+
+
+@njit(cache=True, inline="always")
+def _speed_at(k: int, t_us: np.ndarray, x: np.ndarray, y: np.ndarray, sp: np.ndarray,
+              vx: np.ndarray, vy: np.ndarray, has_sp: bool, has_v: bool) -> float:
+    """``np.nan_to_num(scene.sample_speeds(ego))[k]`` (float64 columns): the speed column
+    where finite, else |(vx, vy)| where finite, else the central difference of positions."""
+    n = t_us.size
+    s = np.nan
+    if has_sp and math.isfinite(sp[k]):
+        s = sp[k]
+    if has_v and s != s:
+        h = math.hypot(vx[k], vy[k])
+        if math.isfinite(h):
+            s = h
+    if s != s and n >= 2:
+        lo, hi = max(k - 1, 0), min(k + 1, n - 1)
+        s = math.hypot(x[hi] - x[lo], y[hi] - y[lo]) / (float(t_us[hi] - t_us[lo]) * 1e-6)
+    if s != s:
+        return 0.0
+    if s == np.inf:
+        return _DBL_MAX
+    if s == -np.inf:
+        return -_DBL_MAX
+    return s
+
+
+@njit(cache=True, error_model="numpy")
+def clip_ego_queries(t0_us: np.ndarray, full: np.ndarray, offsets: np.ndarray,
+                     t_us: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
+                     sp: np.ndarray, vx: np.ndarray, vy: np.ndarray, has_sp: bool,
+                     has_v: bool, v0: np.ndarray, r0: int, x0: np.ndarray, y0: np.ndarray,
+                     yaw0: np.ndarray, xw: np.ndarray, yw: np.ndarray) -> int:
+    """One clip's egomotion (≥ 1 sample, float64 columns, ``t_us`` increasing) at its
+    observations ``t0_us``: the recorded speed (``v0[i]``: np.interp of the nan_to_num'd
+    sample speeds) of every observation and, for the observations with ``full`` set, from
+    output row ``r0`` on: x, y and unwrapped yaw (np.unwrap's arithmetic) at t0 and x, y at
+    t0 + ``offsets`` (µs) — the values np.interp gives, bit for bit. Each search starts from
+    the previous answer (the usual t0 increase, and so do the future times). Returns the next
+    output row."""
+    n = t_us.size
+    xp = t_us.astype(np.float64)
+    # np.unwrap(yaw): p[k] + cumsum of the corrections (0 where |Δ| < π, the only case there
+    # is unless the yaw jumps)
+    uyaw = np.empty(n)
+    uyaw[0] = yaw[0]
+    acc = 0.0
+    for k in range(1, n):
+        dd = yaw[k] - yaw[k - 1]
+        ph = 0.0
+        if not abs(dd) < math.pi:
+            a = dd - (-math.pi)
+            ddmod = a % (2.0 * math.pi) + (-math.pi)  # Python's float % is numpy's mod
+            if ddmod == -math.pi and dd > 0:
+                ddmod = math.pi
+            ph = ddmod - dd
+        acc = ph if k == 1 else acc + ph
+        uyaw[k] = yaw[k] + acc
+    # np.interp's slopes (numpy precomputes them too when there are more queries than samples)
+    sx, sy = np.empty(max(n - 1, 0)), np.empty(max(n - 1, 0))
+    for k in range(n - 1):
+        dx = xp[k + 1] - xp[k]
+        sx[k] = (x[k + 1] - x[k]) / dx
+        sy[k] = (y[k + 1] - y[k]) / dx
+    t_first, t_last = xp[0], xp[n - 1]
+    j = 0
+    r = r0
+    ns = offsets.size
+    for i in range(t0_us.size):
+        q = float(t0_us[i])
+        if q > t_last:
+            v0[i] = _speed_at(n - 1, t_us, x, y, sp, vx, vy, has_sp, has_v)
+        elif q < t_first:
+            v0[i] = _speed_at(0, t_us, x, y, sp, vx, vy, has_sp, has_v)
+        else:
+            j = _seek(xp, j, q)
+            fa = _speed_at(j, t_us, x, y, sp, vx, vy, has_sp, has_v)
+            if j == n - 1 or xp[j] == q:
+                v0[i] = fa
+            else:
+                fb = _speed_at(j + 1, t_us, x, y, sp, vx, vy, has_sp, has_v)
+                slope = (fb - fa) / (xp[j + 1] - xp[j])
+                v = slope * (q - xp[j]) + fa
+                if v != v:
+                    v = slope * (q - xp[j + 1]) + fb
+                    if v != v and fa == fb:
+                        v = fa
+                v0[i] = v
+        if not full[i]:
+            continue
+        x0[r], y0[r] = _lerp2(xp, x, y, j, q)
+        yaw0[r] = _lerp2(xp, uyaw, uyaw, j, q)[0]
+        jq, gap = j, 0
+        for k in range(ns):
+            qq = float(t0_us[i] + offsets[k])
+            if qq > t_last:
+                xw[r, k], yw[r, k] = x[n - 1], y[n - 1]
+                continue
+            if qq < t_first:
+                xw[r, k], yw[r, k] = x[0], y[0]
+                continue
+            # jq: the last sample at or before qq. Guess: as many samples on as the previous
+            # step (evenly spaced times, samples at a steady rate); else gallop forwards from
+            # the previous answer (or from the first sample if the times went back)
+            if gap:  # from the guess, step by step (a sample or two off at most, usually)
+                lo = min(jq + gap, n - 1)
+                while lo + 1 < n and xp[lo + 1] <= qq:
+                    lo += 1
+                while xp[lo] > qq and lo > jq:
+                    lo -= 1
+            if not gap or xp[lo] > qq:
+                lo = jq if xp[jq] <= qq else 0
+                probe, step = lo + 1, 1
+                while probe < n and xp[probe] <= qq:
+                    lo = probe
+                    step *= 2
+                    probe = lo + step
+                hi = min(probe, n)
+                while hi - lo > 1:
+                    mid = (lo + hi) >> 1
+                    if xp[mid] <= qq:
+                        lo = mid
+                    else:
+                        hi = mid
+            gap = lo - jq if lo >= jq else 0
+            jq = lo
+            if jq == n - 1 or xp[jq] == qq:
+                xw[r, k], yw[r, k] = x[jq], y[jq]
+                continue
+            for lane in range(2):
+                f = x if lane == 0 else y
+                slope = sx[jq] if lane == 0 else sy[jq]
+                v = slope * (qq - xp[jq]) + f[jq]
+                if v != v:
+                    v = slope * (qq - xp[jq + 1]) + f[jq + 1]
+                    if v != v and f[jq] == f[jq + 1]:
+                        v = f[jq]
+                if lane == 0:
+                    xw[r, k] = v
+                else:
+                    yw[r, k] = v
+        r += 1
+    return r
+
+
+# Relative slack of the axis checks' quick decision: far above the rounding differences between
+# this loop (libm cos/sin, sqrt(dx² + dy²), sums in order) and numpy's exact expressions (SVML
+# cos/sin, hypot, pairwise means), which are ~1e-15 relative per term.
+AXIS_DECIDE_TOL = 1e-9
+
+
+@njit(cache=True, error_model="numpy")
+def axis_flags(speed_xy: np.ndarray, rows: np.ndarray, xw: np.ndarray, yw: np.ndarray,
+               x0: np.ndarray, y0: np.ndarray, yaw0: np.ndarray, gain: float, min_m: float,
+               tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The swapped/mirrored flags of the observations ``rows`` (:func:`axis_errors`' distances,
+    their row means e, e2: flagged when e2 < gain·e and e − e2 > min_m), decided from a quick
+    evaluation where it is clear by ``tol``·(1 + e + e2) metres (either condition clearly
+    false, or both clearly true), and ``undecided`` where it is not (or a value is not
+    finite): those rows need the exact expressions. Returns (swapped, mirrored, undecided), each (r,) bool."""
+    r, ns = rows.size, speed_xy.shape[1]
+    swapped = np.zeros(r, dtype=np.bool_)
+    mirrored = np.zeros(r, dtype=np.bool_)
+    undecided = np.zeros(r, dtype=np.bool_)
+    for q in range(r):
+        i = rows[q]
+        cq, sq = math.cos(yaw0[q]), math.sin(yaw0[q])
+        e = es = em = 0.0
+        for j in range(ns):
+            dx = xw[q, j] - x0[q]
+            dy = yw[q, j] - y0[q]
+            ex = cq * dx + sq * dy
+            ey = -sq * dx + cq * dy
+            sx, sy = speed_xy[i, j, 0], speed_xy[i, j, 1]
+            e += math.sqrt((sx - ex) ** 2 + (sy - ey) ** 2)
+            es += math.sqrt((sy - ex) ** 2 + (sx - ey) ** 2)
+            em += math.sqrt((sx - ex) ** 2 + (sy + ey) ** 2)
+        e, es, em = e / ns, es / ns, em / ns
+        if not (math.isfinite(e) and math.isfinite(es) and math.isfinite(em)):
+            undecided[q] = True
+            continue
+        for k in range(2):
+            e2 = es if k == 0 else em
+            slack = tol * (1.0 + e + e2)
+            a, b = e2 - gain * e, (e - e2) - min_m
+            if a > slack or b < -slack:  # clearly not flagged
+                continue
+            if a < -slack and b > slack:  # clearly flagged
+                if k == 0:
+                    swapped[q] = True
+                else:
+                    mirrored[q] = True
+            else:
+                undecided[q] = True
+    return swapped, mirrored, undecided
