@@ -278,6 +278,25 @@ def write_json_atomic(path: Path, obj: dict, fsync: bool = False,
 
 
 # Assembly -------------------------------------------------------------------------------------
+_DICT_COLUMNS: dict[bytes, list[str]] = {}
+
+
+def dictionary_columns(schema: pa.Schema) -> list[str]:
+    """Parquet column paths of the string columns of ``schema`` (at the top level and inside
+    lists): the assembled outputs dictionary-encode these and only these (docs/outputs.md,
+    "File format"): strings repeat (clip ids, reasons, classes), numbers rarely do, and
+    dictionary-encoding the float columns costs about half the writing time."""
+    schema = schema.remove_metadata()
+    key = schema.serialize().to_pybytes()
+    if key not in _DICT_COLUMNS:
+        sink = pa.BufferOutputStream()
+        pq.write_table(schema.empty_table(), sink)
+        pf = pq.ParquetFile(pa.BufferReader(sink.getvalue())).schema
+        _DICT_COLUMNS[key] = [pf.column(i).path for i in range(len(pf))
+                              if pf.column(i).physical_type == "BYTE_ARRAY"]
+    return _DICT_COLUMNS[key]
+
+
 class _FixedRowGroupWriter:
     """Parquet writer that emits row groups of exactly ``rows`` rows (the last may be
     shorter), whatever the sizes of the tables fed to it."""
@@ -285,7 +304,8 @@ class _FixedRowGroupWriter:
     def __init__(self, path: Path, schema: pa.Schema, rows: int) -> None:
         self.path = path
         self.tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        self.writer = pq.ParquetWriter(str(self.tmp), schema)
+        self.writer = pq.ParquetWriter(str(self.tmp), schema,
+                                       use_dictionary=dictionary_columns(schema))
         self.schema = schema
         self.rows = rows
         self.buf: list[pa.Table] = []
