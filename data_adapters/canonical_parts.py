@@ -1,0 +1,5 @@
+"""placeholder"""
+
+
+def read_part(ds, wanted):
+    return None

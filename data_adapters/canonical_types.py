@@ -1,0 +1,236 @@
+"""The canonical clip form: the table schemas and the in-memory types
+(docs/adapters.md#0-the-canonical-dataset).
+
+Units: metres, radians, m/s; time stamps are int64 microseconds on the clip clock (may be
+negative). Poses and boxes are in the clip's world frame: ego poses are the rear-axle point, boxes
+are centred on the box centre.
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from .errors import InputError
+
+SCHEMA_VERSION = "1"
+SCHEMA_VERSION_KEY = b"navsim_lite.schema_version"
+TABLES = ("clips", "vehicle", "ego_poses", "obstacles")
+
+# (name, arrow type) — required then optional, per table.
+_STR = pa.string()
+_I64 = pa.int64()
+_F64 = pa.float64()
+REQUIRED: dict[str, list[tuple[str, pa.DataType]]] = {
+    "clips": [("clip_id", _STR), ("source", _STR)],
+    "vehicle": [
+        ("clip_id", _STR),
+        ("length", _F64),
+        ("width", _F64),
+        ("wheelbase", _F64),
+        ("rear_axle_to_bbox_center", _F64),
+    ],
+    "ego_poses": [("clip_id", _STR), ("t_us", _I64), ("x", _F64), ("y", _F64), ("yaw", _F64)],
+    "obstacles": [
+        ("clip_id", _STR),
+        ("t_us", _I64),
+        ("track_id", _STR),
+        ("label_class", _STR),
+        ("x", _F64),
+        ("y", _F64),
+        ("yaw", _F64),
+        ("length", _F64),
+        ("width", _F64),
+    ],
+}
+OPTIONAL: dict[str, list[tuple[str, pa.DataType]]] = {
+    "clips": [("label_t_min_us", _I64), ("label_t_max_us", _I64)],
+    "vehicle": [("height", _F64)],
+    "ego_poses": [("z", _F64), ("vx", _F64), ("vy", _F64), ("speed", _F64)],
+    "obstacles": [("z", _F64), ("height", _F64), ("vx", _F64), ("vy", _F64), ("source", _STR)],
+}
+# A recorded ego `speed` is a magnitude (m/s): outside [-EGO_SPEED_NOISE_MPS, MAX_EGO_SPEED_MPS]
+# it is bad input (sensor noise around standstill may dip just below 0).
+MAX_EGO_SPEED_MPS = 150.0
+EGO_SPEED_NOISE_MPS = 0.1
+
+
+@dataclass(frozen=True)
+class VehicleGeometry:
+    """Ego vehicle geometry in metres. ``rear_axle_to_bbox_center`` is ℓr, the forward offset of
+    the bounding-box centre (which stands in for the centre of gravity) from the rear axle."""
+
+    length: float
+    width: float
+    wheelbase: float
+    rear_axle_to_bbox_center: float
+    height: float | None = None
+
+
+@dataclass
+class EgoPoses:
+    """Recorded ego rear-axle poses, world frame. Optional columns are ``None`` when absent from
+    the table; a null value inside a present column is NaN."""
+
+    t_us: np.ndarray  # int64, strictly increasing
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    z: np.ndarray | None = None
+    vx: np.ndarray | None = None  # world frame, m/s
+    vy: np.ndarray | None = None
+    speed: np.ndarray | None = None  # m/s
+
+    def __len__(self) -> int:
+        return int(self.t_us.shape[0])
+
+
+@dataclass
+class Obstacles:
+    """Recorded obstacle boxes, world frame, one row per (track, observation time)."""
+
+    t_us: np.ndarray  # int64
+    track_id: np.ndarray  # object array of str
+    label_class: np.ndarray  # object array of str
+    x: np.ndarray  # box centre
+    y: np.ndarray
+    yaw: np.ndarray
+    length: np.ndarray  # along the box heading
+    width: np.ndarray
+    z: np.ndarray | None = None
+    height: np.ndarray | None = None
+    vx: np.ndarray | None = None  # recorded world-frame velocity, m/s (NaN where null)
+    vy: np.ndarray | None = None
+    source: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.t_us.shape[0])
+
+    @staticmethod
+    def empty() -> Obstacles:
+        f = np.zeros(0, dtype=np.float64)
+        s = np.zeros(0, dtype=object)
+        return Obstacles(np.zeros(0, dtype=np.int64), s, s.copy(), f, f.copy(), f.copy(),
+                         f.copy(), f.copy())
+
+
+@dataclass
+class Clip:
+    """One logged clip in canonical form.
+
+    ``label_t_min_us``/``label_t_max_us`` bound the obstacle-label coverage; both ``None`` means the
+    clip has no obstacle labels at all ("unknown traffic", never "empty road"). ``vehicle`` is
+    ``None`` when the clip has no vehicle metadata. ``attrs`` holds extra ``clips`` columns
+    (e.g. a scenario tag) for slicing reports.
+    """
+
+    clip_id: str
+    source: str
+    ego: EgoPoses
+    obstacles: Obstacles
+    vehicle: VehicleGeometry | None
+    label_t_min_us: int | None = None
+    label_t_max_us: int | None = None
+    attrs: dict[str, Any] = field(default_factory=dict)
+    vehicle_issue: str | None = None  # why ``vehicle`` is None although a row exists
+
+    @property
+    def has_labels(self) -> bool:
+        return self.label_t_min_us is not None and self.label_t_max_us is not None
+
+
+VEHICLE_FIELDS = ("length", "width", "wheelbase", "rear_axle_to_bbox_center")
+
+
+def vehicle_from_row(d: dict, file: str, row: int | None
+                     ) -> tuple[VehicleGeometry | None, str | None]:
+    """Vehicle geometry from one metadata row (any source).
+
+    A required field that is null or NaN means the clip has no usable vehicle metadata: the
+    result is ``(None, reason)`` and the scorer skips the clip with that reason (docs/protocol.md#3-rollout-kinematic-bicycle-pure-pursuit-pid).
+    A present but impossible value (infinite, or a non-positive length, width or wheelbase) is
+    bad input: :class:`InputError` naming the file, row and field."""
+    missing = [k for k in VEHICLE_FIELDS
+               if d.get(k) is None or (isinstance(d[k], float) and np.isnan(d[k]))]
+    if missing:
+        return None, f"{', '.join(missing)} missing"
+    for key in VEHICLE_FIELDS:
+        v = float(d[key])
+        positive = key != "rear_axle_to_bbox_center"
+        if not np.isfinite(v) or (positive and v <= 0):
+            what = "a positive finite number" if positive else "finite"
+            raise InputError(f"vehicle {key} must be {what}, got {v}", file=file, row=row,
+                             field=key)
+    h = d.get("height")
+    return VehicleGeometry(float(d["length"]), float(d["width"]), float(d["wheelbase"]),
+                           float(d["rear_axle_to_bbox_center"]),
+                           None if h is None or not np.isfinite(h) else float(h)), None
+
+
+def track_codes(track_id: np.ndarray) -> np.ndarray:
+    """Integer codes of track ids that sort like the ids themselves (int64, one per row)."""
+    enc = pa.array(track_id, type=pa.string()).dictionary_encode()
+    names = np.array(enc.dictionary.to_pylist(), dtype=object)
+    rank = np.empty(len(names), dtype=np.int64)
+    rank[np.argsort(names.astype(str), kind="stable")] = np.arange(len(names))
+    return rank[enc.indices.to_numpy(zero_copy_only=False)]
+
+
+class _CodeBook:
+    """Sorted codes of the string arrays the canonical reader built (``track_id``,
+    ``label_class``), computed while the strings were still dictionary-encoded Arrow.
+
+    Kept beside ``Obstacles`` (whose fields stay exactly the public ones): keyed by the array's
+    id, checked to be that very array (a weak reference), dropped when the array goes. A
+    replaced attribute is therefore never answered with stale codes."""
+
+    def __init__(self) -> None:
+        self._kept: dict[int, tuple[weakref.ref, np.ndarray, np.ndarray]] = {}
+
+    def keep(self, values: np.ndarray, names: np.ndarray, codes: np.ndarray) -> None:
+        key = id(values)
+        self._kept[key] = (weakref.ref(values), names, codes)
+        weakref.finalize(values, self._kept.pop, key, None)
+
+    def get(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        kept = self._kept.get(id(values))
+        if kept is None or kept[0]() is not values or len(kept[2]) != len(values):
+            return None
+        return kept[1], kept[2]
+
+
+CODE_BOOK = _CodeBook()
+
+
+def _keep_codes(values: np.ndarray, enc: tuple[np.ndarray, np.ndarray]) -> None:
+    CODE_BOOK.keep(values, *enc)
+
+
+def string_codes(obstacles: Obstacles, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted names, int64 code of each row in them) of ``obstacles.track_id`` or
+    ``.label_class``: ``names[codes]`` are the row values and the codes sort like the strings
+    (``track_codes``). ``names`` holds at least the distinct values of the rows: the canonical
+    reader shares one sorted names array across the clips of what it read together, so it may
+    hold values of other clips too (then some codes have no row here). Taken from what the
+    reader kept when the attribute is still the array it built, else computed (then the names
+    are exactly the distinct values)."""
+    values = getattr(obstacles, name)
+    kept = CODE_BOOK.get(values)
+    return kept if kept is not None else _sorted_codes(values)
+def _sorted_codes(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted distinct strings, code of each value in them), by one dictionary encoding."""
+    enc = pa.array(values, type=pa.string()).dictionary_encode()
+    return _ranked(enc)
+
+
+def _ranked(enc: pa.DictionaryArray) -> tuple[np.ndarray, np.ndarray]:
+    names = np.array(enc.dictionary.to_pylist(), dtype=object)
+    order = np.argsort(names.astype(str), kind="stable")
+    rank = np.empty(len(names), dtype=np.int64)
+    rank[order] = np.arange(len(names))
+    return names[order], rank[enc.indices.to_numpy(zero_copy_only=False)]
+
