@@ -123,6 +123,7 @@ class CanonicalDataset:
                         f"clips are not sorted by clip_id or repeat ('{cid}' after "
                         f"'{self.clip_ids[-1]}')", file=str(f), row=i, field="clip_id")
                 self.clip_ids.append(str(cid))
+        self.clip_index = {c: i for i, c in enumerate(self.clip_ids)}  # clip_id → position
 
     def __len__(self) -> int:
         return len(self.clip_ids)
