@@ -208,7 +208,7 @@ def _clip_positions(col: pa.ChunkedArray, index: dict[str, int]) -> np.ndarray:
             ch = ch.dictionary_encode()
         remap = np.array([index.get(v, -1) for v in ch.dictionary.to_pylist()], np.int64)
         if len(ch):
-            np.take(remap, ch.indices.to_numpy(), out=out[a:a + len(ch)])
+            np.take(remap, ch.indices.to_numpy(), out=out[a:a + len(ch)], mode="wrap")
         a += len(ch)
     if out.size and out.min() < 0:
         raise _Decline  # an orphan row
@@ -255,7 +255,7 @@ def _strings(t: _Table, col: str, nullable: bool = False
     for ch in arr.chunks:
         idx = ch.indices.fill_null(len(uniq)) if ch.null_count else ch.indices
         if len(ch):
-            np.take(rank, idx.to_numpy(), out=codes[a:a + len(ch)])
+            np.take(rank, idx.to_numpy(), out=codes[a:a + len(ch)], mode="wrap")
         a += len(ch)
     names = np.array(uniq.take(pa.array(order)).to_pylist() + [None], dtype=object)
     return names.take(codes), names[:-1], codes
@@ -372,7 +372,7 @@ def _check_track_times(t: np.ndarray, track: np.ndarray, clip: np.ndarray) -> No
     if bool(np.any(same & (t[1:] < t[:-1]))):
         raise _Decline  # rows out of time order within a clip
     tie = same & (t[1:] == t[:-1])
-    if bool(np.all(track[1:][tie] > track[:-1][tie])):
+    if not bool(np.any(tie & (track[1:] <= track[:-1]))):
         return  # rows at one time stamp in track order (as written): all distinct
     key = np.lexsort((track, t, clip))
     k_clip, k_t, k_tr = clip[key], t[key], track[key]
