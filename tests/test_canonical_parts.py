@@ -1,0 +1,267 @@
+"""The part reader (data_adapters/canonical_parts.py): ``iter_clips(clip_ids=...)`` reads a
+request's row groups at once and must give exactly the clips of the streaming reader (values,
+dtypes, Python types), or, on bad input, exactly its error (file, row, field)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import pytest
+
+from data_adapters.canonical import CanonicalDataset, stream_clips, string_codes
+from data_adapters.canonical_parts import read_part
+from data_adapters.canonical_writer import write_dataset
+from data_adapters.errors import InputError
+from tests.test_canonical import _split_into_parts, make_clips, rewrite, rows_of, set_value
+
+
+def assert_identical(a, b, path="clip") -> None:
+    """Same dataclass tree: arrays of one dtype with the same bytes (object arrays: the same
+    Python types and values), scalars of one type and value."""
+    if dataclasses.is_dataclass(a):
+        assert type(a) is type(b), path
+        for f in dataclasses.fields(a):
+            assert_identical(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}")
+    elif isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray), path
+        assert a.dtype == b.dtype and a.shape == b.shape, (path, a.dtype, b.dtype)
+        if a.dtype == object:
+            assert [type(x) for x in a] == [type(y) for y in b], path
+            assert list(a) == list(b), path
+        else:
+            assert a.tobytes() == b.tobytes(), path
+        assert a.flags.writeable, path
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            assert_identical(a[k], b[k], f"{path}[{k}]")
+    else:
+        assert type(a) is type(b), (path, a, b)
+        assert a == b or (a != a and b != b), (path, a, b)
+
+
+def check_same(ds: CanonicalDataset, wanted: list[str], fast: bool = True) -> list:
+    got = list(ds.iter_clips(clip_ids=wanted))
+    ref = list(stream_clips(ds, wanted))
+    assert [c.clip_id for c in got] == [c.clip_id for c in ref]
+    for g, r in zip(got, ref):
+        assert_identical(g, r)
+    if fast:  # the part reader took the request (it did not hand it to the stream)
+        assert read_part(ds, sorted(set(wanted))) is not None
+    return got
+
+
+@pytest.fixture
+def good(tmp_path):
+    root = tmp_path / "data"
+    write_dataset(root, make_clips())
+    return root
+
+
+@pytest.fixture
+def synthetic(tmp_path):
+    from navsim_lite.synthetic import write_synthetic_dataset
+
+    root = tmp_path / "syn"
+    write_synthetic_dataset(root, scenarios=("straight", "curve", "oncoming"), repeats=2,
+                            duration_s=5.0)
+    return root
+
+
+def test_subsets_match_the_stream(good, synthetic):
+    for root in (good, synthetic):
+        ds = CanonicalDataset(root)
+        ids = ds.clip_ids
+        for wanted in (ids, ids[:1], ids[-1:], ids[1:3], ids[::2]):
+            check_same(ds, wanted)
+
+
+def test_layouts_match_the_stream(good, tmp_path):
+    """One row group for a whole table (clip_id read and grouped), several per clip and several
+    files, dictionary-encoded clip ids: the same clips."""
+    parts = tmp_path / "parts"
+    _split_into_parts(good, parts, rows_per_part=3)
+    check_same(CanonicalDataset(parts), CanonicalDataset(parts).clip_ids)
+    for name in ("clips", "vehicle", "ego_poses", "obstacles"):
+        rewrite(good, name, lambda t: t.set_column(0, "clip_id",
+                                                   t.column("clip_id").dictionary_encode()))
+    ds = CanonicalDataset(good)
+    assert pq.ParquetFile(good / "obstacles.parquet").metadata.num_row_groups == 1
+    check_same(ds, ds.clip_ids)
+    check_same(ds, ds.clip_ids[1:])
+
+
+def test_columns_null_in_every_row_are_made_as_the_stream_makes_them(good):
+    """A column null in every row (footer statistics) is not read: NaN floats, None sources."""
+    def nulls(t):
+        for col in ("z", "height", "source"):
+            i = t.schema.get_field_index(col)
+            t = t.set_column(i, col, pa.nulls(t.num_rows, t.schema.field(col).type))
+        return t
+    rewrite(good, "obstacles", nulls)
+    ds = CanonicalDataset(good)
+    a = check_same(ds, ds.clip_ids)[0]
+    assert np.isnan(a.obstacles.z).all() and np.isnan(a.obstacles.height).all()
+    assert a.obstacles.source.dtype == object and set(a.obstacles.source) == {None}
+    # partly null: NaN only where null
+    zs = a.obstacles.z.copy()
+    rewrite(good, "ego_poses", lambda t: set_value(t, "speed", 1, None))
+    ds = CanonicalDataset(good)
+    a = check_same(ds, ds.clip_ids)[0]
+    assert np.isnan(a.ego.speed[1]) and not np.isnan(a.ego.speed[0])
+    assert np.isnan(zs).all()
+
+
+def test_integer_and_float32_columns_convert_like_the_stream(good):
+    def narrow(t):
+        i = t.schema.get_field_index("x")
+        t = t.set_column(i, "x", pc.cast(t.column("x"), pa.float32()))
+        i = t.schema.get_field_index("t_us")
+        return t.set_column(i, "t_us", pc.cast(t.column("t_us"), pa.int32()))
+    rewrite(good, "ego_poses", narrow)
+    ds = CanonicalDataset(good)
+    c = check_same(ds, ds.clip_ids)[0]
+    assert c.ego.t_us.dtype == np.int64 and c.ego.x.dtype == np.float64
+
+
+def test_string_codes_of_a_part_are_shared_and_sort_like_the_ids(synthetic):
+    ds = CanonicalDataset(synthetic)
+    clips = list(ds.iter_clips(clip_ids=ds.clip_ids))
+    seen = set()
+    for c in clips:
+        o = c.obstacles
+        if not len(o):
+            continue
+        for name in ("track_id", "label_class"):
+            names, codes = string_codes(o, name)
+            assert codes.dtype == np.int64
+            assert list(names[codes]) == list(getattr(o, name))
+            assert list(names) == sorted(names)  # codes sort like the strings
+            seen.add(id(names))
+    assert len(seen) == 2  # one names array per column for the whole part
+
+
+def test_clip_arrays_are_writeable_and_independent(synthetic):
+    ds = CanonicalDataset(synthetic)
+    a, b = list(ds.iter_clips(clip_ids=ds.clip_ids[:2]))
+    before = b.obstacles.x.copy()
+    a.obstacles.x[:] = 1e9
+    a.ego.t_us[0] = -1
+    np.testing.assert_array_equal(b.obstacles.x, before)
+    ref = {c.clip_id: c for c in stream_clips(ds, ds.clip_ids[:2])}
+    np.testing.assert_array_equal(b.ego.t_us, ref[b.clip_id].ego.t_us)
+
+
+def test_a_rewritten_small_table_is_read_again(good):
+    ds = CanonicalDataset(good)
+    assert next(ds.iter_clips(clip_ids=["a_full"])).vehicle.wheelbase == 2.9
+    rewrite(good, "vehicle", lambda t: set_value(t, "wheelbase", 0, 3.25))
+    os.utime(good / "vehicle.parquet", ns=(1, 1))  # even within one mtime tick
+    ds = CanonicalDataset(good)
+    assert next(ds.iter_clips(clip_ids=["a_full"])).vehicle.wheelbase == 3.25
+
+
+def test_unknown_requested_clips_are_left_out_as_by_the_stream(good):
+    ds = CanonicalDataset(good)
+    got = list(ds.iter_clips(clip_ids=["a_full", "zz_nope"]))
+    assert [c.clip_id for c in got] == ["a_full"]
+
+
+# --------------------------------------------------------------------------------------------
+# Bad input: the stream's error, whatever the part reader saw
+
+
+def _t(root, name):
+    return pq.read_table(root / f"{name}.parquet")
+
+
+def _ghost(t):
+    extra = t.slice(0, 2).set_column(0, "clip_id", pa.array(["a_ghost"] * 2, pa.string()))
+    tbl = pa.concat_tables([t, extra])
+    return tbl.take(pc.sort_indices(tbl, [("clip_id", "ascending"), ("t_us", "ascending")]))
+
+
+def _ungrouped(t):
+    a, b, c = (rows_of(t, x) for x in ("a_full", "b_novehicle", "c_empty"))
+    return t.take(a[:3] + b + a[3:] + c)
+
+
+def _swap_track_times(t):
+    rows = [i for i, tr in enumerate(t.column("track_id").to_pylist()) if tr == "car_1"]
+    ti, tj = t.column("t_us")[rows[1]].as_py(), t.column("t_us")[rows[3]].as_py()
+    return set_value(set_value(t, "t_us", rows[1], tj), "t_us", rows[3], ti)
+
+
+def _dup_track_time(t):
+    rows = [i for i, tr in enumerate(t.column("track_id").to_pylist()) if tr == "car_1"]
+    return set_value(t, "t_us", rows[3], t.column("t_us")[rows[2]].as_py())
+
+
+def _ego_back(t):
+    r = rows_of(t, "c_empty")[2]
+    return set_value(t, "t_us", r, t.column("t_us")[r - 1].as_py() - 50_000)
+
+
+BAD = {
+    "ego time back": ("ego_poses", _ego_back),
+    "ego time repeated": ("ego_poses", lambda t: set_value(
+        t, "t_us", rows_of(t, "b_novehicle")[1],
+        t.column("t_us")[rows_of(t, "b_novehicle")[0]].as_py())),
+    "ego null x": ("ego_poses", lambda t: set_value(t, "x", 7, None)),
+    "ego null t": ("ego_poses", lambda t: set_value(t, "t_us", 3, None)),
+    "ego inf y": ("ego_poses", lambda t: set_value(t, "y", 8, float("inf"))),
+    "ego speed": ("ego_poses", lambda t: set_value(t, "speed", 2, 400.0)),
+    "ego null clip_id": ("ego_poses", lambda t: set_value(t, "clip_id", 5, None)),
+    "ego ungrouped": ("ego_poses", _ungrouped),
+    "obstacle orphan": ("obstacles", _ghost),
+    "obstacle null yaw": ("obstacles", lambda t: set_value(t, "yaw", 5, None)),
+    "obstacle null track": ("obstacles", lambda t: set_value(t, "track_id", 2, None)),
+    "obstacle null class": ("obstacles", lambda t: set_value(t, "label_class", 6, None)),
+    "obstacle zero length": ("obstacles", lambda t: set_value(t, "length", 4, 0.0)),
+    "obstacle nan width": ("obstacles", lambda t: set_value(t, "width", 4, np.nan)),
+    "track time repeated": ("obstacles", _dup_track_time),
+    "track time back": ("obstacles", _swap_track_times),
+    "vehicle orphan": ("vehicle", lambda t: set_value(t, "clip_id", 1, "bz_unknown")),
+    "vehicle wheelbase": ("vehicle", lambda t: set_value(t, "wheelbase", 1, -2.9)),
+    "vehicle twice": ("vehicle", lambda t: t.take([0, 0, 1])),
+    "clips null source": ("clips", lambda t: set_value(t, "source", 1, None)),
+    "clips half label": ("clips", lambda t: set_value(t, "label_t_max_us", 2, None)),
+    "clips label reversed": ("clips", lambda t: set_value(t, "label_t_max_us", 0, -400_000)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_input_gives_the_stream_error(good, case):
+    name, fn = BAD[case]
+    rewrite(good, name, fn)
+    ds = CanonicalDataset(good)
+    ids = ds.clip_ids
+    assert read_part(ds, ids) is None  # declined: the stream reports it
+    with pytest.raises(InputError) as ref:
+        list(stream_clips(ds, ids))
+    with pytest.raises(InputError) as got:
+        list(ds.iter_clips(clip_ids=ids))
+    assert str(got.value) == str(ref.value)
+    assert (got.value.file, got.value.row, got.value.field) == \
+        (ref.value.file, ref.value.row, ref.value.field)
+    assert got.value.file is not None and got.value.field is not None
+
+
+def test_bad_rows_outside_the_request_do_not_stop_it(good):
+    """As in the stream, a request checks the rows it reads: a bad clip after the requested
+    ones (in row groups not read) does not fail the request."""
+    ds = CanonicalDataset(good)
+    rows = rows_of(_t(good, "ego_poses"), "c_empty")
+    rewrite(good, "ego_poses", lambda t: set_value(t, "x", rows[1], None))
+    ds = CanonicalDataset(good)
+    with pytest.raises(InputError):
+        list(ds.iter_clips(clip_ids=["c_empty"]))
+    # the rewritten table is one row group: the stream reads past c_empty's bad row and builds
+    # only a_full; so does the part reader's fallback
+    got = list(ds.iter_clips(clip_ids=["a_full"]))
+    assert [c.clip_id for c in got] == ["a_full"]
