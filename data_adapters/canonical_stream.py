@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from .canonical_checks import _check_track_times, _np, _row, _str_codes, _str_col, _tracks_ok_fast
 from .canonical_types import (
@@ -31,19 +30,7 @@ from .canonical_types import (
     vehicle_from_row,
 )
 from .errors import InputError
-from .table_files import open_parquet
-
-
-def _parquet_file(path: Path) -> pq.ParquetFile:
-    """Open each file once per process (parsing a footer costs ~2 ms and parts reread often);
-    keyed by size and modification time, so a rewritten file is opened afresh."""
-    st = os.stat(path)
-    return _open_parquet(str(path), st.st_mtime_ns, st.st_size)
-
-
-@lru_cache(maxsize=64)
-def _open_parquet(path: str, mtime_ns: int, size: int) -> pq.ParquetFile:  # noqa: ARG001
-    return open_parquet(Path(path))  # (mtime, size) only key the cache
+from .table_files import cached_parquet as _parquet_file
 
 
 def _row_group_index(files: list[Path]):

@@ -265,3 +265,46 @@ def test_bad_rows_outside_the_request_do_not_stop_it(good):
     # only a_full; so does the part reader's fallback
     got = list(ds.iter_clips(clip_ids=["a_full"]))
     assert [c.clip_id for c in got] == ["a_full"]
+
+
+# --------------------------------------------------------------------------------------------
+# check_rows (table_files.check_order): dictionary batches checked with numpy, the messages
+# from a closer look only where a batch holds a problem
+
+
+def _ids_file(path, ids, row_group_size=None):
+    pq.write_table(pa.table({"clip_id": pa.array(ids, pa.string())}), path,
+                   row_group_size=row_group_size)
+    return path
+
+
+@pytest.mark.parametrize("row_group_size", [None, 1000])
+def test_order_check_across_batches(tmp_path, row_group_size):
+    from data_adapters.table_files import check_order
+
+    n = 65536 + 10  # two record batches
+    ok = _ids_file(tmp_path / "ok.parquet", ["a"] * 40000 + ["b"] * (n - 40000),
+                   row_group_size)
+    check_order([ok], {"a", "b"}, "ego_poses")
+    back = _ids_file(tmp_path / "back.parquet", ["b"] * 65536 + ["a"] * 10, row_group_size)
+    with pytest.raises(InputError) as e:
+        check_order([back], {"a", "b"}, "ego_poses")
+    assert (e.value.row, e.value.field) == (65536, "clip_id")
+    assert "clip 'a' follows 'b' (row 65535 of" in str(e.value) and str(back) in str(e.value)
+    orphan = _ids_file(tmp_path / "orphan.parquet", ["a"] * 65540 + ["ab"] + ["b"] * 5,
+                       row_group_size)
+    with pytest.raises(InputError, match="clip 'ab' of table 'obstacles' is not listed") as e:
+        check_order([orphan], {"a", "b"}, "obstacles")
+    assert e.value.row == 65540
+    inner = _ids_file(tmp_path / "inner.parquet", ["a", "b", "a"], row_group_size)
+    with pytest.raises(InputError, match="clip 'a' follows 'b' in table") as e:
+        check_order([inner], {"a", "b"}, "vehicle")
+    assert e.value.row == 2
+    null = _ids_file(tmp_path / "null.parquet", ["a", None, "b"], row_group_size)
+    with pytest.raises(InputError, match="null clip_id") as e:
+        check_order([null], {"a", "b"}, "vehicle")
+    assert e.value.row == 1
+    # across files: the second file starts before the first one ends
+    with pytest.raises(InputError, match="follows 'b'") as e:
+        check_order([ok, inner], {"a", "b"}, "vehicle")
+    assert e.value.file == str(inner) and e.value.row == 0
