@@ -234,11 +234,11 @@ def _copy(col: pa.ChunkedArray, dtype) -> np.ndarray:
 
 def _strings(t: _Table, col: str, nullable: bool = False
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A string column of the part as (object array of str, sorted names, int64 code per row
-    in them): one Python object per distinct string of the part, the codes sort like the
-    strings. Nulls (when ``nullable``) are None in the values and code ``len(names)``."""
+    """A string column of the part as (sorted names + [None], the sorted names, int64 code per
+    row): one Python object per distinct string of the part; the codes sort like the strings,
+    a null (when ``nullable``) is the code of the None. ``names.take(codes)`` are the values."""
     if col in t.nulls:  # null in every row (never a required column)
-        return np.empty(t.n, dtype=object), np.zeros(0, dtype=object), np.zeros(t.n, np.int64)
+        return np.array([None], dtype=object), np.zeros(0, object), np.zeros(t.n, np.int64)
     arr = t.tbl.column(col)
     if arr.null_count and not nullable:
         raise _Decline
@@ -258,7 +258,7 @@ def _strings(t: _Table, col: str, nullable: bool = False
             np.take(rank, idx.to_numpy(), out=codes[a:a + len(ch)], mode="wrap")
         a += len(ch)
     names = np.array(uniq.take(pa.array(order)).to_pylist() + [None], dtype=object)
-    return names.take(codes), names[:-1], codes
+    return names, names[:-1], codes
 
 
 def _ints(t: _Table, col: str) -> np.ndarray:
@@ -358,7 +358,7 @@ def _obstacle_columns(ds, obs: _Table) -> dict:
     cols["track_id"] = _strings(obs, "track_id")
     cols["label_class"] = _strings(obs, "label_class")
     if "source" in ds.optional["obstacles"]:
-        cols["source"] = _strings(obs, "source", nullable=True)[0]
+        cols["source"] = _strings(obs, "source", nullable=True)
     _check_track_times(cols["t_us"], cols["track_id"][2], obs.clip)
     return cols
 
@@ -382,15 +382,22 @@ def _check_track_times(t: np.ndarray, track: np.ndarray, clip: np.ndarray) -> No
 
 
 def _obstacles(cols: dict, a: int, b: int) -> Obstacles:
+    """One clip's obstacles: views of the part's numeric arrays; its own object arrays of
+    strings (clip-sized allocations are cheaper than part-sized ones), whose sorted codes are
+    kept for ``string_codes`` (the part's names, the clip's codes)."""
     if a == b:
         return Obstacles.empty()
     s = slice(a, b)
-    track, names, codes = cols["track_id"]
-    label, lnames, lcodes = cols["label_class"]
-    opt = {c: cols[c][s] for c in ("z", "height", "vx", "vy", "source") if c in cols}
-    o = Obstacles(t_us=cols["t_us"][s], track_id=track[s], label_class=label[s],
-                  x=cols["x"][s], y=cols["y"][s], yaw=cols["yaw"][s],
-                  length=cols["length"][s], width=cols["width"][s], **opt)
-    CODE_BOOK.keep(o.track_id, names, codes[s])
-    CODE_BOOK.keep(o.label_class, lnames, lcodes[s])
+    names, tsorted, codes = cols["track_id"]
+    lnames, lsorted, lcodes = cols["label_class"]
+    opt = {c: cols[c][s] for c in ("z", "height", "vx", "vy") if c in cols}
+    if "source" in cols:
+        snames, _, scodes = cols["source"]
+        opt["source"] = np.empty(b - a, dtype=object) if len(snames) == 1 else \
+            snames.take(scodes[s])  # all null: None everywhere
+    o = Obstacles(t_us=cols["t_us"][s], track_id=names.take(codes[s]),
+                  label_class=lnames.take(lcodes[s]), x=cols["x"][s], y=cols["y"][s],
+                  yaw=cols["yaw"][s], length=cols["length"][s], width=cols["width"][s], **opt)
+    CODE_BOOK.keep(o.track_id, tsorted, codes[s])
+    CODE_BOOK.keep(o.label_class, lsorted, lcodes[s])
     return o
