@@ -222,6 +222,21 @@ def _empty(n: int, dtype) -> np.ndarray:
     return np.frombuffer(pa.allocate_buffer(max(n, 1) * dtype.itemsize), dtype, n)
 
 
+def _numpy(col: pa.ChunkedArray, dtype) -> np.ndarray:
+    """The column as a writeable numpy array of ``dtype`` with the streaming reader's values
+    (``to_numpy``, then ``astype``): a view of the buffer the Parquet reader just filled when
+    that is one null-free chunk of ``dtype`` in mutable memory (it belongs to this read
+    alone), else a converted copy."""
+    dtype = np.dtype(dtype)
+    if col.num_chunks == 1:
+        ch = col.chunk(0)
+        if not ch.null_count and len(ch) and ch.type == pa.from_numpy_dtype(dtype):
+            buf = ch.buffers()[1]
+            if buf is not None and buf.is_mutable:
+                return np.frombuffer(buf, dtype, len(ch), ch.offset * dtype.itemsize)
+    return _copy(col, dtype)
+
+
 def _copy(col: pa.ChunkedArray, dtype) -> np.ndarray:
     """The column as a new writeable numpy array of ``dtype``, converted chunk by chunk as the
     streaming reader converts the whole column (``to_numpy``, then ``astype``)."""
@@ -265,7 +280,7 @@ def _ints(t: _Table, col: str) -> np.ndarray:
     arr = None if col in t.nulls else t.tbl.column(col)
     if arr is None or arr.null_count or not pa.types.is_integer(arr.type):
         raise _Decline
-    return _copy(arr, np.int64)  # as the streaming reader converts it
+    return _numpy(arr, np.int64)  # as the streaming reader converts it
 
 
 def _floats(t: _Table, col: str, required: bool) -> np.ndarray:
@@ -279,7 +294,7 @@ def _floats(t: _Table, col: str, required: bool) -> np.ndarray:
     arr = t.tbl.column(col)
     if required and arr.null_count:
         raise _Decline
-    out = _copy(arr if arr.type == pa.float64() else arr.cast(pa.float64()), np.float64)
+    out = _numpy(arr if arr.type == pa.float64() else arr.cast(pa.float64()), np.float64)
     if required and not bool(np.isfinite(out).all()):
         raise _Decline
     return out
