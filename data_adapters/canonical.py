@@ -18,9 +18,11 @@ from __future__ import annotations
 
 import hashlib
 import os
+from bisect import bisect_left, bisect_right
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
@@ -68,6 +70,43 @@ __all__ = ["CanonicalDataset", "Clip", "EgoPoses", "EGO_SPEED_NOISE_MPS", "MAX_E
            "Obstacles", "OPTIONAL", "REQUIRED", "SCHEMA_VERSION", "SCHEMA_VERSION_KEY", "TABLES",
            "VEHICLE_FIELDS", "VehicleGeometry", "string_codes", "track_codes",
            "vehicle_from_row"]
+
+
+ROWS_PER_READ = 1 << 20  # rows of the four tables read at once by iter_clips(clip_ids=...)
+
+
+def _reads(ds: CanonicalDataset, wanted: list[str]) -> list[list[str]] | None:
+    """``wanted`` cut into consecutive runs whose row groups (from the footer statistics)
+    hold at most ``ROWS_PER_READ`` rows (a run has at least one clip); None when a table has a
+    row group without clip_id statistics and the tables hold more rows than that."""
+    files = []  # per file: (maxes, mins, cumulative rows)
+    total = 0
+    for name in TABLES:
+        for _, mins, maxes, sizes in _row_group_index(ds.files[name]):
+            total += sum(sizes)
+            files.append((maxes, mins, np.concatenate([[0], np.cumsum(sizes)])))
+    if total <= ROWS_PER_READ:
+        return [wanted]
+    if any(v is None for maxes, mins, _ in files for v in maxes + mins):
+        return None
+
+    def rows(a: str, b: str) -> int:
+        n = 0
+        for maxes, mins, cum in files:  # groups from the first ending at or after a to the
+            lo, hi = bisect_left(maxes, a), bisect_right(mins, b)  # last starting by b
+            n += int(cum[hi] - cum[lo]) if hi > lo else 0
+        return n
+
+    out, i = [], 0
+    while i < len(wanted):
+        lo, hi = i, len(wanted) - 1  # the last j with rows(wanted[i], wanted[j]) in budget
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            lo, hi = (mid, hi) if rows(wanted[i], wanted[mid]) <= ROWS_PER_READ else \
+                (lo, mid - 1)
+        out.append(wanted[i:lo + 1])
+        i = lo + 1
+    return out
 
 
 def _table_path(root: Path, name: str) -> Path | None:
@@ -163,16 +202,27 @@ class CanonicalDataset:
         """Yield clips in clip_id order.
 
         ``clip_ids``, when given, restricts which clips are built (the others in their range
-        are read past): they are read as one part (all their row groups of each table in one
-        call, checked column by column for the whole part, see ``canonical_parts``). Without
-        ``clip_ids``, all four tables are streamed side by side, one record batch at a time."""
-        if clip_ids is not None:
-            wanted = sorted(set(clip_ids))
-            clips = read_part(self, wanted) if wanted else None
-            if clips is not None:
-                yield from clips
+        are read past): they are read in parts of at most about ``ROWS_PER_READ`` rows (one
+        part for a scoring part), all the row groups of a part's clips of each table in one
+        call, checked column by column for the whole part (``canonical_parts``); from a part
+        holding a problem on, the tables are streamed, and the error names its file, row and
+        field. Without ``clip_ids``, all four tables are streamed side by side, one record
+        batch at a time (``canonical_stream``)."""
+        if clip_ids is None:
+            yield from stream_clips(self, None)
+            return
+        wanted = sorted(set(clip_ids))
+        reads = _reads(self, wanted) if wanted else None
+        if reads is None:
+            yield from stream_clips(self, wanted)
+            return
+        for k, read in enumerate(reads):
+            until = reads[k + 1][0] if k + 1 < len(reads) else None  # no row unread between
+            clips = read_part(self, read, until)
+            if clips is None:  # the stream reports the problem, from here on
+                yield from stream_clips(self, [c for r in reads[k:] for c in r])
                 return
-        yield from stream_clips(self, clip_ids)
+            yield from clips
 
     def read_clip(self, clip_id: str) -> Clip:
         """Read a single clip by filtering each table (random access)."""

@@ -50,15 +50,17 @@ class _Decline(Exception):
     """A check failed or the layout is not one this reader takes: use the streaming reader."""
 
 
-def read_part(ds, wanted: list[str]) -> list[Clip] | None:
+def read_part(ds, wanted: list[str], until: str | None = None) -> list[Clip] | None:
     """The clips ``wanted`` (sorted, distinct, non-empty) of dataset ``ds``, in clip_id order;
-    None when the streaming reader must read them (see the module docstring)."""
+    None when the streaming reader must read them (see the module docstring). The rows from
+    ``wanted[0]`` to ``until`` (default ``wanted[-1]``) are read and checked."""
     index = ds.clip_index
     if any(c not in index for c in wanted):
         return None
+    end = wanted[-1] if until is None else until
     try:
         tables = {name: (name in _SMALL_TABLES and _whole(ds, name, index))
-                  or _read(ds, name, wanted[0], wanted[-1], index) for name in TABLES}
+                  or _read(ds, name, wanted[0], end, index) for name in TABLES}
         return _build(ds, wanted, index, tables)
     except (_Decline, InputError, OSError, pa.ArrowException):
         return None

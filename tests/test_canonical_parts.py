@@ -308,3 +308,70 @@ def test_order_check_across_batches(tmp_path, row_group_size):
     with pytest.raises(InputError, match="follows 'b'") as e:
         check_order([ok, inner], {"a", "b"}, "vehicle")
     assert e.value.file == str(inner) and e.value.row == 0
+
+
+# --------------------------------------------------------------------------------------------
+# Requests larger than ROWS_PER_READ: read in consecutive parts, no row left unread between
+
+
+def test_large_requests_are_read_in_parts(synthetic, monkeypatch):
+    import data_adapters.canonical as canonical
+
+    ds = CanonicalDataset(synthetic)
+    ids = ds.clip_ids
+    monkeypatch.setattr(canonical, "ROWS_PER_READ", 1)  # one clip per read
+    assert canonical._reads(ds, ids) == [[c] for c in ids]
+    calls = []
+    real = canonical.read_part
+    monkeypatch.setattr(canonical, "read_part",
+                        lambda d, w, until=None: calls.append((w, until)) or real(d, w, until))
+    check_same(ds, ids, fast=False)
+    assert [w for w, _ in calls[:len(ids)]] == [[c] for c in ids]
+    assert [u for _, u in calls[:len(ids)]] == ids[1:] + [None]  # each read reaches the next
+    monkeypatch.setattr(canonical, "ROWS_PER_READ", 10 ** 9)
+    assert canonical._reads(ds, ids) == [ids]
+
+
+def test_a_problem_in_a_later_part_is_the_stream_error_after_the_earlier_clips(
+        good, monkeypatch):
+    import data_adapters.canonical as canonical
+
+    monkeypatch.setattr(canonical, "ROWS_PER_READ", 1)
+    rewrite(good, "vehicle", lambda t: set_value(t, "wheelbase", 1, -1.0))  # c_empty's row
+    ds = CanonicalDataset(good)
+    it = ds.iter_clips(clip_ids=ds.clip_ids)
+    assert next(it).clip_id == "a_full" and next(it).clip_id == "b_novehicle"
+    with pytest.raises(InputError) as got:
+        next(it)
+    with pytest.raises(InputError) as ref:
+        list(stream_clips(ds, ds.clip_ids))
+    assert str(got.value) == str(ref.value)
+
+
+def test_an_orphan_between_two_parts_is_found(good, monkeypatch):
+    """Rows of a clip that ``clips`` does not list, between two requested clips, are read (by
+    the part before them) and reported as the stream reports them."""
+    import data_adapters.canonical as canonical
+
+    monkeypatch.setattr(canonical, "ROWS_PER_READ", 1)
+    t = _t(good, "obstacles")
+    ghost = t.slice(0, 2).set_column(0, "clip_id", pa.array(["a_ghost"] * 2, pa.string()))
+    w = pq.ParquetWriter(str(good / "obstacles.parquet"), t.schema)
+    w.write_table(t)  # a_full's rows
+    w.write_table(ghost)  # its own row group, between a_full and c_empty
+    w.close()
+    ds = CanonicalDataset(good)
+    with pytest.raises(InputError, match="a_ghost") as got:
+        list(ds.iter_clips(clip_ids=["a_full", "c_empty"]))
+    with pytest.raises(InputError) as ref:
+        list(stream_clips(ds, ["a_full", "c_empty"]))
+    assert str(got.value) == str(ref.value)
+
+
+def test_files_without_statistics_are_read_like_the_stream(good, tmp_path):
+    for name in ("clips", "vehicle", "ego_poses", "obstacles"):
+        t = _t(good, name)
+        pq.write_table(t, good / f"{name}.parquet", write_statistics=False, row_group_size=3)
+    ds = CanonicalDataset(good)
+    check_same(ds, ds.clip_ids)
+    check_same(ds, ds.clip_ids[1:])
