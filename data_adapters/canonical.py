@@ -20,6 +20,7 @@ import hashlib
 import os
 from bisect import bisect_left, bisect_right
 from collections.abc import Iterable, Iterator
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -79,16 +80,12 @@ def _reads(ds: CanonicalDataset, wanted: list[str]) -> list[list[str]] | None:
     """``wanted`` cut into consecutive runs whose row groups (from the footer statistics)
     hold at most ``ROWS_PER_READ`` rows (a run has at least one clip); None when a table has a
     row group without clip_id statistics and the tables hold more rows than that."""
-    files = []  # per file: (maxes, mins, cumulative rows)
-    total = 0
-    for name in TABLES:
-        for _, mins, maxes, sizes in _row_group_index(ds.files[name]):
-            total += sum(sizes)
-            files.append((maxes, mins, np.concatenate([[0], np.cumsum(sizes)])))
-    if total <= ROWS_PER_READ:
+    plans = [_read_plan(_row_group_index(ds.files[name])) for name in TABLES]
+    if sum(total for _, total in plans) <= ROWS_PER_READ:
         return [wanted]
-    if any(v is None for maxes, mins, _ in files for v in maxes + mins):
+    if any(files is None for files, _ in plans):
         return None
+    files = [f for table, _ in plans for f in table]  # per file: (maxes, mins, cum. rows)
 
     def rows(a: str, b: str) -> int:
         n = 0
@@ -107,6 +104,21 @@ def _reads(ds: CanonicalDataset, wanted: list[str]) -> list[list[str]] | None:
         out.append(wanted[i:lo + 1])
         i = lo + 1
     return out
+
+
+@lru_cache(maxsize=64)
+def _read_plan(index: tuple) -> tuple[list[tuple] | None, int]:
+    """From a table's ``_row_group_index``: per file, the max and min clip_id of each row
+    group and the cumulative row counts (None when a row group has no statistics); and the
+    table's row count."""
+    out, total = [], 0
+    for _, mins, maxes, sizes in index:
+        total += sum(sizes)
+        if out is not None and not any(v is None for v in mins + maxes):
+            out.append((maxes, mins, np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)])))
+        else:
+            out = None
+    return out, total
 
 
 def _table_path(root: Path, name: str) -> Path | None:

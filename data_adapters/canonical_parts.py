@@ -59,8 +59,10 @@ def read_part(ds, wanted: list[str], until: str | None = None) -> list[Clip] | N
         return None
     end = wanted[-1] if until is None else until
     try:
-        tables = {name: (name in _SMALL_TABLES and _whole(ds, name, index))
-                  or _read(ds, name, wanted[0], end, index) for name in TABLES}
+        tables = {}
+        for name in TABLES:
+            whole = _whole(ds, name, index) if name in _SMALL_TABLES else None
+            tables[name] = whole or _read(ds, name, wanted[0], end, index)
         return _build(ds, wanted, index, tables)
     except (_Decline, InputError, OSError, pa.ArrowException):
         return None
