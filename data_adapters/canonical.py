@@ -20,10 +20,8 @@ import hashlib
 import os
 from bisect import bisect_left, bisect_right
 from collections.abc import Iterable, Iterator
-from functools import lru_cache
 from pathlib import Path
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
@@ -38,7 +36,7 @@ from .canonical_checks import (  # noqa: F401 (re-exported)
     _str_col,
     _tracks_ok_fast,
 )
-from .canonical_parts import read_part
+from .canonical_parts import read_part, table_plan
 from .canonical_stream import (  # noqa: F401 (re-exported)
     _parquet_file,
     _row_group_index,
@@ -78,20 +76,21 @@ ROWS_PER_READ = 1 << 20  # rows of the four tables read at once by iter_clips(cl
 
 def _reads(ds: CanonicalDataset, wanted: list[str]) -> list[list[str]] | None:
     """``wanted`` cut into consecutive runs whose row groups (from the footer statistics)
-    hold at most ``ROWS_PER_READ`` rows (a run has at least one clip); None when a table has a
-    row group without clip_id statistics and the tables hold more rows than that."""
-    plans = [_read_plan(_row_group_index(ds.files[name])) for name in TABLES]
-    if sum(total for _, total in plans) <= ROWS_PER_READ:
+    hold at most ``ROWS_PER_READ`` rows (a run has at least one clip); None when the tables
+    hold more rows than that and a row group has no clip_id statistics or they are out of
+    order (then the stream reads the request)."""
+    plans = [table_plan(ds.files[name]) for name in TABLES]
+    if sum(rows for _, rows in plans) <= ROWS_PER_READ:
         return [wanted]
-    if any(files is None for files, _ in plans):
+    files = [fp for table, _ in plans for fp in table]
+    if not all(fp.monotone for fp in files):
         return None
-    files = [f for table, _ in plans for f in table]  # per file: (maxes, mins, cum. rows)
 
     def rows(a: str, b: str) -> int:
         n = 0
-        for maxes, mins, cum in files:  # groups from the first ending at or after a to the
-            lo, hi = bisect_left(maxes, a), bisect_right(mins, b)  # last starting by b
-            n += int(cum[hi] - cum[lo]) if hi > lo else 0
+        for fp in files:  # the row groups from the first ending at or after a to the last
+            lo, hi = bisect_left(fp.maxes, a), bisect_right(fp.mins, b)  # starting by b
+            n += int(fp.cum[hi] - fp.cum[lo]) if hi > lo else 0
         return n
 
     out, i = [], 0
@@ -104,21 +103,6 @@ def _reads(ds: CanonicalDataset, wanted: list[str]) -> list[list[str]] | None:
         out.append(wanted[i:lo + 1])
         i = lo + 1
     return out
-
-
-@lru_cache(maxsize=64)
-def _read_plan(index: tuple) -> tuple[list[tuple] | None, int]:
-    """From a table's ``_row_group_index``: per file, the max and min clip_id of each row
-    group and the cumulative row counts (None when a row group has no statistics); and the
-    table's row count."""
-    out, total = [], 0
-    for _, mins, maxes, sizes in index:
-        total += sum(sizes)
-        if out is not None and not any(v is None for v in mins + maxes):
-            out.append((maxes, mins, np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)])))
-        else:
-            out = None
-    return out, total
 
 
 def _table_path(root: Path, name: str) -> Path | None:

@@ -20,6 +20,8 @@ row that sorts like the strings; ``string_codes`` answers them for the arrays bu
 from __future__ import annotations
 
 import os
+from bisect import bisect_left, bisect_right
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -28,7 +30,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from .canonical_stream import _parquet_file, _row_group_index
+from .canonical_stream import _files_key, _parquet_file, _row_group_index_of
 from .canonical_types import (
     CODE_BOOK,
     EGO_SPEED_NOISE_MPS,
@@ -78,17 +80,51 @@ def _dict_file(path: str, mtime_ns: int, size: int,  # noqa: ARG001 (cache key)
     return pf, {md.schema.column(i).path: i for i in range(md.num_columns)}
 
 
-def _groups(mins: tuple, maxes: tuple, start: str, end: str) -> list[int]:
-    """The row groups the streaming reader reads for the range [start, end]: from the first
-    that may hold a clip >= start to the last whose first clip is <= end."""
-    groups: list[int] = []
-    for g, (lo, hi) in enumerate(zip(mins, maxes)):
-        if hi is not None and hi < start and not groups:
-            continue
-        if lo is not None and lo > end:
-            break
-        groups.append(g)
-    return groups
+@dataclass(frozen=True)
+class _FilePlan:
+    """One file of a table, from its footer: per row group the min and max clip_id (None
+    without statistics), the rows and the cumulative rows; ``monotone`` when every row group
+    has statistics and both the mins and the maxes never decrease (so bisection finds the
+    row groups of a clip range)."""
+
+    path: Path
+    mins: tuple
+    maxes: tuple
+    sizes: tuple
+    cum: np.ndarray
+    monotone: bool
+
+    def groups(self, start: str, end: str) -> list[int]:
+        """The row groups the streaming reader reads for the range [start, end]: from the
+        first that may hold a clip >= start to the last whose first clip is <= end."""
+        if self.monotone:
+            g0 = bisect_left(self.maxes, start)
+            return list(range(g0, max(g0, bisect_right(self.mins, end))))
+        groups: list[int] = []
+        for g, (lo, hi) in enumerate(zip(self.mins, self.maxes)):
+            if hi is not None and hi < start and not groups:
+                continue
+            if lo is not None and lo > end:
+                break
+            groups.append(g)
+        return groups
+
+
+def table_plan(files: list[Path]) -> tuple[tuple[_FilePlan, ...], int]:
+    """The footer summary of a table's files (kept while they are unchanged) and its rows."""
+    return _table_plan(_files_key(files))
+
+
+@lru_cache(maxsize=64)
+def _table_plan(key: tuple) -> tuple[tuple[_FilePlan, ...], int]:
+    out = []
+    for f, mins, maxes, sizes in _row_group_index_of(key):
+        stats = not any(v is None for v in mins + maxes)
+        monotone = stats and all(a <= b for a, b in zip(mins, mins[1:])) and \
+            all(a <= b for a, b in zip(maxes, maxes[1:]))
+        cum = np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)])
+        out.append(_FilePlan(f, mins, maxes, sizes, cum, monotone))
+    return tuple(out), sum(int(p.cum[-1]) for p in out)
 
 
 class _Table:
@@ -160,12 +196,13 @@ def _read(ds, name: str, start: str, end: str, index: dict[str, int], whole: boo
         strings += ("source",)
     optional = ds.optional[name] if name in ("ego_poses", "obstacles") else []
     reads, nulls, single, runs = [], set(optional), True, []
-    for f, mins, maxes, sizes in _row_group_index(ds.files[name]):
-        groups = list(range(len(mins))) if whole else _groups(mins, maxes, start, end)
+    for fp in table_plan(ds.files[name])[0]:
+        mins, maxes, sizes = fp.mins, fp.maxes, fp.sizes
+        groups = list(range(len(mins))) if whole else fp.groups(start, end)
         if not groups:
             continue
-        st = os.stat(f)
-        pf, leaf = _dict_file(str(f), st.st_mtime_ns, st.st_size, strings)
+        st = os.stat(fp.path)
+        pf, leaf = _dict_file(str(fp.path), st.st_mtime_ns, st.st_size, strings)
         md = pf.metadata
         for g in groups:
             rg = md.row_group(g)

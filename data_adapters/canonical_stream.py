@@ -33,9 +33,13 @@ from .errors import InputError
 from .table_files import cached_parquet as _parquet_file
 
 
+def _files_key(files: list[Path]) -> tuple:
+    """(file, mtime_ns, size) of each file: the key of the per-file caches."""
+    return tuple((f, st.st_mtime_ns, st.st_size) for f, st in ((f, os.stat(f)) for f in files))
+
+
 def _row_group_index(files: list[Path]):
-    return _row_group_index_of(tuple((f, os.stat(f).st_mtime_ns, os.stat(f).st_size)
-                                     for f in files))
+    return _row_group_index_of(_files_key(files))
 
 
 @lru_cache(maxsize=64)

@@ -375,3 +375,23 @@ def test_files_without_statistics_are_read_like_the_stream(good, tmp_path):
     ds = CanonicalDataset(good)
     check_same(ds, ds.clip_ids)
     check_same(ds, ds.clip_ids[1:])
+
+
+def test_row_groups_found_by_bisection_are_those_of_the_scan(synthetic, tmp_path):
+    """Monotone statistics: bisection picks the same row groups as the streaming reader's scan
+    (a clip spread over several row groups, several clips in one)."""
+    import dataclasses as dc
+
+    from data_adapters.canonical_parts import table_plan
+
+    t = _t(synthetic, "obstacles")
+    pq.write_table(t, tmp_path / "o.parquet", row_group_size=37)
+    (fp,), _ = table_plan([tmp_path / "o.parquet"])
+    assert fp.monotone and len(fp.sizes) > 10
+    scan = dc.replace(fp, monotone=False)
+    ids = sorted(set(t.column("clip_id").to_pylist()))
+    probes = ids + ["", "zzzz", ids[0] + "0", ids[-1] + "0"]
+    for a in probes:
+        for b in probes:
+            if a <= b:
+                assert fp.groups(a, b) == scan.groups(a, b), (a, b)
