@@ -71,7 +71,7 @@ __all__ = ["CanonicalDataset", "Clip", "EgoPoses", "EGO_SPEED_NOISE_MPS", "MAX_E
            "vehicle_from_row"]
 
 
-ROWS_PER_READ = 1 << 20  # rows of the four tables read at once by iter_clips(clip_ids=...)
+ROWS_PER_READ = 1 << 19  # rows (of the four tables) read at once by iter_clips
 
 
 def _reads(ds: CanonicalDataset, wanted: list[str]) -> list[list[str]] | None:
@@ -205,7 +205,7 @@ class CanonicalDataset:
         field. Without ``clip_ids``, all four tables are streamed side by side, one record
         batch at a time (``canonical_stream``)."""
         if clip_ids is None:
-            yield from stream_clips(self, None)
+            yield from self._full_pass()
             return
         wanted = sorted(set(clip_ids))
         reads = _reads(self, wanted) if wanted else None
@@ -219,6 +219,27 @@ class CanonicalDataset:
                 yield from stream_clips(self, [c for r in reads[k:] for c in r])
                 return
             yield from clips
+
+    def _full_pass(self) -> Iterator[Clip]:
+        """Every clip, read in parts as ``iter_clips(clip_ids=...)`` reads, the first from the
+        first row of each table and the last to its last row, so that every row is checked;
+        from a part with a problem on, the stream (which checks and skips the clips already
+        yielded), so errors and laziness are those of a streaming pass."""
+        reads = _reads(self, self.clip_ids) if self.clip_ids else None
+        if reads is None:
+            yield from stream_clips(self, None)
+            return
+        last = None
+        for k, read in enumerate(reads):
+            end = k + 1 == len(reads)
+            clips = read_part(self, read, None if end else reads[k + 1][0],
+                              start="" if k == 0 else None, to_end=end)
+            if clips is None:
+                yield from stream_clips(self, None, resume_after=last)
+                return
+            for clip in clips:
+                yield clip
+                last = clip.clip_id
 
     def read_clip(self, clip_id: str) -> Clip:
         """Read a single clip by filtering each table (random access)."""

@@ -52,19 +52,22 @@ class _Decline(Exception):
     """A check failed or the layout is not one this reader takes: use the streaming reader."""
 
 
-def read_part(ds, wanted: list[str], until: str | None = None) -> list[Clip] | None:
+def read_part(ds, wanted: list[str], until: str | None = None, *, start: str | None = None,
+              to_end: bool = False) -> list[Clip] | None:
     """The clips ``wanted`` (sorted, distinct, non-empty) of dataset ``ds``, in clip_id order;
     None when the streaming reader must read them (see the module docstring). The rows from
-    ``wanted[0]`` to ``until`` (default ``wanted[-1]``) are read and checked."""
+    ``start`` (default ``wanted[0]``) to ``until`` (default ``wanted[-1]``; with ``to_end``, to
+    the end of each table) are read and checked."""
     index = ds.clip_index
     if any(c not in index for c in wanted):
         return None
-    end = wanted[-1] if until is None else until
+    start = wanted[0] if start is None else start
+    end = None if to_end else wanted[-1] if until is None else until
     try:
         tables = {}
         for name in TABLES:
             whole = _whole(ds, name, index) if name in _SMALL_TABLES else None
-            tables[name] = whole or _read(ds, name, wanted[0], end, index)
+            tables[name] = whole or _read(ds, name, start, end, index)
         return _build(ds, wanted, index, tables)
     except (_Decline, InputError, OSError, pa.ArrowException):
         return None
@@ -94,17 +97,19 @@ class _FilePlan:
     cum: np.ndarray
     monotone: bool
 
-    def groups(self, start: str, end: str) -> list[int]:
+    def groups(self, start: str, end: str | None) -> list[int]:
         """The row groups the streaming reader reads for the range [start, end]: from the
-        first that may hold a clip >= start to the last whose first clip is <= end."""
+        first that may hold a clip >= start to the last whose first clip is <= end (None: to
+        the last)."""
         if self.monotone:
             g0 = bisect_left(self.maxes, start)
-            return list(range(g0, max(g0, bisect_right(self.mins, end))))
+            g1 = len(self.mins) if end is None else bisect_right(self.mins, end)
+            return list(range(g0, max(g0, g1)))
         groups: list[int] = []
         for g, (lo, hi) in enumerate(zip(self.mins, self.maxes)):
             if hi is not None and hi < start and not groups:
                 continue
-            if lo is not None and lo > end:
+            if lo is not None and end is not None and lo > end:
                 break
             groups.append(g)
         return groups
@@ -186,8 +191,8 @@ def _whole(ds, name: str, index: dict[str, int]) -> _Table | None:
     return t
 
 
-def _read(ds, name: str, start: str, end: str, index: dict[str, int], whole: bool = False
-          ) -> _Table:
+def _read(ds, name: str, start: str, end: str | None, index: dict[str, int],
+          whole: bool = False) -> _Table:
     """The part's rows of table ``name``. From the footer statistics of the row groups read:
     a column null in every row is not read (the streaming reader's NaN or None is made), and
     when each row group holds a single clip_id, that column is not read either."""

@@ -177,10 +177,13 @@ class _TableStream:
         return cid, pa.concat_tables(parts), start_row, start_file
 
 
-def stream_clips(ds, clip_ids: Iterable[str] | None = None) -> Iterator[Clip]:
+def stream_clips(ds, clip_ids: Iterable[str] | None = None, resume_after: str | None = None
+                 ) -> Iterator[Clip]:
     """Yield clips in clip_id order, streaming all four tables side by side.
 
-    ``clip_ids``, when given, restricts which clips are built (others are read past)."""
+    ``clip_ids``, when given, restricts which clips are built (others are read past); the
+    clips up to ``resume_after`` are built and checked but not yielded (a full pass taken
+    over after they were yielded)."""
     wanted = None if clip_ids is None else set(clip_ids)
     start = min(wanted) if wanted else None
     end = max(wanted) if wanted else None
@@ -209,7 +212,9 @@ def stream_clips(ds, clip_ids: Iterable[str] | None = None) -> Iterator[Clip]:
                 groups[name] = None
         if wanted is not None and cid not in wanted:
             continue
-        yield build_clip(ds, cid, groups)
+        clip = build_clip(ds, cid, groups)
+        if resume_after is None or cid > resume_after:
+            yield clip
         if wanted is not None:
             wanted.discard(cid)
             if not wanted:

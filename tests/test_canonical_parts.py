@@ -395,3 +395,74 @@ def test_row_groups_found_by_bisection_are_those_of_the_scan(synthetic, tmp_path
         for b in probes:
             if a <= b:
                 assert fp.groups(a, b) == scan.groups(a, b), (a, b)
+
+
+# --------------------------------------------------------------------------------------------
+# The full pass (iter_clips()): parts from the first row to the last, the stream on a problem
+
+
+def _outcome(gen):
+    """(clip ids yielded, the error's text or None): what a consumer of ``gen`` sees."""
+    ids = []
+    try:
+        for c in gen:
+            ids.append(c.clip_id)
+    except InputError as exc:
+        return ids, str(exc)
+    return ids, None
+
+
+@pytest.mark.parametrize("budget", [1, 10 ** 9])
+def test_full_pass_matches_the_stream(good, synthetic, tmp_path, budget, monkeypatch):
+    import data_adapters.canonical as canonical
+
+    monkeypatch.setattr(canonical, "ROWS_PER_READ", budget)
+    parts = tmp_path / "parts"
+    _split_into_parts(good, parts, rows_per_part=3)
+    streamed = []
+    monkeypatch.setattr(canonical, "stream_clips", lambda *a, **k: streamed.append(a))
+    for root in (good, synthetic, parts):
+        ds = CanonicalDataset(root)
+        got, ref = list(ds.iter_clips()), list(stream_clips(ds, None))
+        assert not streamed  # read in parts only
+        assert [c.clip_id for c in got] == ds.clip_ids
+        for g, r in zip(got, ref):
+            assert_identical(g, r)
+
+
+def _orphan_rows(root, ghost, after=None):
+    """Add two obstacle rows of clip ``ghost`` (not in ``clips``) as their own row group, in
+    clip_id order."""
+    t = _t(root, "obstacles")
+    extra = t.slice(0, 2).set_column(0, "clip_id", pa.array([ghost] * 2, pa.string()))
+    ids = t.column("clip_id").to_pylist()
+    k = sum(1 for c in ids if c < ghost)
+    w = pq.ParquetWriter(str(root / "obstacles.parquet"), t.schema)
+    for piece in (t.slice(0, k), extra, t.slice(k)):
+        if piece.num_rows:
+            w.write_table(piece)
+    w.close()
+
+
+@pytest.mark.parametrize("budget", [1, 10 ** 9])
+@pytest.mark.parametrize("case", ["orphan first", "orphan between", "orphan last",
+                                  "bad vehicle", "bad ego"])
+def test_full_pass_problems_are_the_stream_outcome(good, case, budget, monkeypatch):
+    """The same clips come before the same error as in a streaming pass."""
+    import data_adapters.canonical as canonical
+
+    monkeypatch.setattr(canonical, "ROWS_PER_READ", budget)
+    if case.startswith("orphan"):
+        _orphan_rows(good, {"orphan first": "0_ghost", "orphan between": "a_ghost",
+                            "orphan last": "zz_ghost"}[case])
+    elif case == "bad vehicle":
+        rewrite(good, "vehicle", lambda t: set_value(t, "wheelbase", 1, -1.0))  # c_empty
+    else:
+        rewrite(good, "ego_poses", lambda t: set_value(
+            t, "x", rows_of(t, "b_novehicle")[1], float("nan")))
+    ds = CanonicalDataset(good)
+    got, ref = _outcome(ds.iter_clips()), _outcome(stream_clips(ds, None))
+    assert got == ref and ref[1] is not None
+    assert ref[0] == {"orphan first": [], "orphan between": ["a_full"],
+                      "orphan last": ds.clip_ids, "bad vehicle": ["a_full", "b_novehicle"],
+                      "bad ego": ["a_full"]}[case]
