@@ -89,8 +89,8 @@ def _reads(ds: CanonicalDataset, wanted: list[str]) -> list[list[str]] | None:
     def rows(a: str, b: str) -> int:
         n = 0
         for fp in files:  # the row groups from the first ending at or after a to the last
-            lo, hi = bisect_left(fp.maxes, a), bisect_right(fp.mins, b)  # starting by b
-            n += int(fp.cum[hi] - fp.cum[lo]) if hi > lo else 0
+            lo, hi = bisect_left(fp.kmaxes, a), bisect_right(fp.kmins, b)  # starting by b
+            n += int(fp.kcum[hi] - fp.kcum[lo]) if hi > lo else 0
         return n
 
     out, i = [], 0

@@ -86,25 +86,29 @@ def _dict_file(path: str, mtime_ns: int, size: int,  # noqa: ARG001 (cache key)
 @dataclass(frozen=True)
 class _FilePlan:
     """One file of a table, from its footer: per row group the min and max clip_id (None
-    without statistics), the rows and the cumulative rows; ``monotone`` when every row group
-    has statistics and both the mins and the maxes never decrease (so bisection finds the
-    row groups of a clip range)."""
+    without statistics) and the rows; for the non-empty row groups (``keep``) their mins,
+    maxes and cumulative rows, and ``monotone`` when they all have statistics and neither the
+    mins nor the maxes decrease (then bisection finds the row groups of a clip range). Empty
+    row groups (the writer's, for a clip without rows in a table) hold nothing to read."""
 
     path: Path
     mins: tuple
     maxes: tuple
     sizes: tuple
-    cum: np.ndarray
+    keep: tuple
+    kmins: tuple
+    kmaxes: tuple
+    kcum: np.ndarray
     monotone: bool
 
     def groups(self, start: str, end: str | None) -> list[int]:
-        """The row groups the streaming reader reads for the range [start, end]: from the
-        first that may hold a clip >= start to the last whose first clip is <= end (None: to
-        the last)."""
+        """The non-empty row groups the streaming reader reads for the range [start, end]:
+        from the first that may hold a clip >= start to the last whose first clip is <= end
+        (None: to the last)."""
         if self.monotone:
-            g0 = bisect_left(self.maxes, start)
-            g1 = len(self.mins) if end is None else bisect_right(self.mins, end)
-            return list(range(g0, max(g0, g1)))
+            p0 = bisect_left(self.kmaxes, start)
+            p1 = len(self.keep) if end is None else bisect_right(self.kmins, end)
+            return list(self.keep[p0:max(p0, p1)])
         groups: list[int] = []
         for g, (lo, hi) in enumerate(zip(self.mins, self.maxes)):
             if hi is not None and hi < start and not groups:
@@ -112,7 +116,7 @@ class _FilePlan:
             if lo is not None and end is not None and lo > end:
                 break
             groups.append(g)
-        return groups
+        return [g for g in groups if self.sizes[g]]
 
 
 def table_plan(files: list[Path]) -> tuple[tuple[_FilePlan, ...], int]:
@@ -124,12 +128,14 @@ def table_plan(files: list[Path]) -> tuple[tuple[_FilePlan, ...], int]:
 def _table_plan(key: tuple) -> tuple[tuple[_FilePlan, ...], int]:
     out = []
     for f, mins, maxes, sizes in _row_group_index_of(key):
-        stats = not any(v is None for v in mins + maxes)
-        monotone = stats and all(a <= b for a, b in zip(mins, mins[1:])) and \
-            all(a <= b for a, b in zip(maxes, maxes[1:]))
-        cum = np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)])
-        out.append(_FilePlan(f, mins, maxes, sizes, cum, monotone))
-    return tuple(out), sum(int(p.cum[-1]) for p in out)
+        keep = tuple(g for g, n in enumerate(sizes) if n)
+        kmins, kmaxes = tuple(mins[g] for g in keep), tuple(maxes[g] for g in keep)
+        monotone = not any(v is None for v in kmins + kmaxes) and \
+            all(a <= b for a, b in zip(kmins, kmins[1:])) and \
+            all(a <= b for a, b in zip(kmaxes, kmaxes[1:]))
+        kcum = np.concatenate([[0], np.cumsum([sizes[g] for g in keep], dtype=np.int64)])
+        out.append(_FilePlan(f, mins, maxes, sizes, keep, kmins, kmaxes, kcum, monotone))
+    return tuple(out), sum(int(p.kcum[-1]) for p in out)
 
 
 class _Table:
@@ -203,7 +209,7 @@ def _read(ds, name: str, start: str, end: str | None, index: dict[str, int],
     reads, nulls, single, runs = [], set(optional), True, []
     for fp in table_plan(ds.files[name])[0]:
         mins, maxes, sizes = fp.mins, fp.maxes, fp.sizes
-        groups = list(range(len(mins))) if whole else fp.groups(start, end)
+        groups = list(fp.keep) if whole else fp.groups(start, end)
         if not groups:
             continue
         st = os.stat(fp.path)

@@ -377,18 +377,22 @@ def test_files_without_statistics_are_read_like_the_stream(good, tmp_path):
     check_same(ds, ds.clip_ids[1:])
 
 
-def test_row_groups_found_by_bisection_are_those_of_the_scan(synthetic, tmp_path):
+def test_row_groups_found_by_bisection_are_those_of_the_scan(synthetic, good, tmp_path):
     """Monotone statistics: bisection picks the same row groups as the streaming reader's scan
     (a clip spread over several row groups, several clips in one)."""
     import dataclasses as dc
 
     from data_adapters.canonical_parts import table_plan
 
+    _split_into_parts(good, tmp_path / "parts", rows_per_part=3)
     t = _t(synthetic, "obstacles")
     pq.write_table(t, tmp_path / "o.parquet", row_group_size=37)
     (fp,), _ = table_plan([tmp_path / "o.parquet"])
     assert fp.monotone and len(fp.sizes) > 10
     scan = dc.replace(fp, monotone=False)
+    for root in (good, tmp_path / "parts"):  # empty row groups are left out
+        plans = table_plan(CanonicalDataset(root).files["obstacles"])[0]
+        assert all(p.monotone for p in plans) and any(0 in p.sizes for p in plans)
     ids = sorted(set(t.column("clip_id").to_pylist()))
     probes = ids + ["", "zzzz", ids[0] + "0", ids[-1] + "0"]
     for a in probes:
