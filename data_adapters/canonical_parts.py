@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from .canonical_stream import _files_key, _parquet_file, _row_group_index_of
@@ -309,22 +308,19 @@ def _strings(t: _Table, col: str, nullable: bool = False
     arr = t.tbl.column(col)
     if arr.null_count and not nullable:
         raise _Decline
-    if not pa.types.is_dictionary(arr.type):
-        arr = arr.dictionary_encode()
-    arr = arr.unify_dictionaries()
-    uniq = arr.chunk(0).dictionary.cast(pa.string()) if arr.num_chunks else \
-        pa.array([], pa.string())
-    order = pc.array_sort_indices(uniq).to_numpy()
-    rank = np.empty(len(uniq) + 1, np.int64)  # + null
-    rank[order] = np.arange(len(uniq), dtype=np.int64)
-    rank[-1] = len(uniq)
+    chunks = [ch if pa.types.is_dictionary(ch.type) else ch.dictionary_encode()
+              for ch in arr.chunks]
+    local = [ch.dictionary.to_pylist() for ch in chunks]  # a few strings per row group
+    names = sorted({v for d in local for v in d})  # code point order, as Arrow sorts
+    rank = {v: i for i, v in enumerate(names)}
     codes, a = _empty(len(arr), np.int64), 0
-    for ch in arr.chunks:
-        idx = ch.indices.fill_null(len(uniq)) if ch.null_count else ch.indices
+    for ch, d in zip(chunks, local):
         if len(ch):
-            np.take(rank, idx.to_numpy(), out=codes[a:a + len(ch)], mode="wrap")
+            remap = np.array([rank[v] for v in d] + [len(names)], np.int64)  # + null
+            idx = ch.indices.fill_null(len(d)) if ch.null_count else ch.indices
+            np.take(remap, idx.to_numpy(), out=codes[a:a + len(ch)], mode="wrap")
         a += len(ch)
-    names = np.array(uniq.take(pa.array(order)).to_pylist() + [None], dtype=object)
+    names = np.array(names + [None], dtype=object)
     return names, names[:-1], codes
 
 
