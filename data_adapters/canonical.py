@@ -2,9 +2,10 @@
 
 A dataset is a directory holding four tables, each a Parquet file (``clips.parquet``) or a
 directory of Parquet parts (``clips/``): ``clips``, ``vehicle``, ``ego_poses`` and ``obstacles``.
-Rows are sorted by ``(clip_id, t_us)``. :class:`CanonicalDataset` reads a requested set of clips
-as one part (``canonical_parts``) and a full pass as a stream (``canonical_stream``), one
-:class:`Clip` at a time, so memory is bounded by a part or a batch, never the dataset.
+Rows are sorted by ``(clip_id, t_us)``. :class:`CanonicalDataset` reads clips in parts of
+consecutive clips (``canonical_parts``; a scoring part is one), streaming the tables from a part
+that holds bad input on (``canonical_stream``), so memory is bounded by a part or a record
+batch, never the dataset.
 
 This module is the public face: the types and schemas live in ``canonical_types``, the column
 checks in ``canonical_checks``; everything is importable from here.
@@ -195,15 +196,16 @@ class CanonicalDataset:
         return cols
 
     def iter_clips(self, clip_ids: Iterable[str] | None = None) -> Iterator[Clip]:
-        """Yield clips in clip_id order.
+        """Yield clips in clip_id order: all of them, or those of ``clip_ids`` (the others in
+        their range are read past).
 
-        ``clip_ids``, when given, restricts which clips are built (the others in their range
-        are read past): they are read in parts of at most about ``ROWS_PER_READ`` rows (one
-        part for a scoring part), all the row groups of a part's clips of each table in one
-        call, checked column by column for the whole part (``canonical_parts``); from a part
-        holding a problem on, the tables are streamed, and the error names its file, row and
-        field. Without ``clip_ids``, all four tables are streamed side by side, one record
-        batch at a time (``canonical_stream``)."""
+        Clips are read in parts of at most about ``ROWS_PER_READ`` rows (one part for a
+        scoring part): per table, the row groups of a part's clips in one call, checked column
+        by column for the whole part, every row up to the next part's first clip included
+        (``canonical_parts``). From a part holding a problem on, all four tables are streamed
+        side by side, one record batch at a time (``canonical_stream``), which raises
+        :class:`InputError` naming the file, row and field of the first bad value after
+        yielding the clips before it."""
         if clip_ids is None:
             yield from self._full_pass()
             return

@@ -1,9 +1,11 @@
-"""The part reader of a canonical dataset (docs/adapters.md#0-the-canonical-dataset): the clips of
-one request (a scoring part: whole clips, ~1000 observations) read together.
+"""The part reader of a canonical dataset (docs/adapters.md#0-the-canonical-dataset): consecutive
+clips read together (a scoring part: whole clips, ~1000 observations).
 
-Per table and file, the row groups of the requested clip range (chosen from the footer's
-``clip_id`` statistics exactly as the streaming reader chooses them) are read in one call, string
-columns as dictionaries. Every check the streaming reader makes on these rows is then made once
+Per table and file, the row groups of the part's clip range (chosen from the footer's
+``clip_id`` statistics as the streaming reader chooses them, by bisection where they are in
+order; empty row groups left out) are read in one call, string columns as dictionaries;
+columns that the statistics show null in every row, and ``clip_id`` where each row group holds
+one clip, are not read but made. Every check the streaming reader makes on these rows is then made once
 for the whole part with numpy (rows grouped and sorted by clip_id and listed in ``clips``, no
 nulls in required columns, finite values, positive box sizes, ego time stamps strictly
 increasing per clip, obstacle rows by time with no track twice at one time stamp, the ego speed
