@@ -1,5 +1,5 @@
 """Randomized: the part reader against the streaming reader on random small datasets, random
-row-group layouts, one random fault (a null, a non-finite or non-positive value, two rows
+row-group layouts (and folders of parts), one random fault (a null, a non-finite or non-positive value, two rows
 swapped, a row repeated, an unlisted clip id, dictionary-encoded clip ids) and random
 requests. Same clips (bytes, dtypes, types) and the same error; the part reader may yield more
 good clips before the error (it reads less than a whole row group batch at a time), never
@@ -27,6 +27,7 @@ from data_adapters.canonical import (
 )
 from data_adapters.canonical_writer import write_dataset
 from data_adapters.errors import InputError
+from tests.test_canonical import _split_into_parts
 from tests.test_canonical_parts import assert_identical
 
 
@@ -106,6 +107,9 @@ def _run(seed: int, tmp_path, monkeypatch) -> None:
     name = r.choice(["ego_poses", "obstacles", "vehicle", "clips"])
     t = _fault(pq.read_table(root / f"{name}.parquet"), r)
     pq.write_table(t, root / f"{name}.parquet", row_group_size=r.choice([1, 3, 7, 1000]))
+    if r.random() < 0.3:  # every table as a folder of parts
+        _split_into_parts(root, tmp_path / f"p{seed}", rows_per_part=r.choice([2, 5, 50]))
+        root = tmp_path / f"p{seed}"
     try:
         ds = CanonicalDataset(root)
     except InputError:
