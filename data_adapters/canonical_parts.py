@@ -345,7 +345,8 @@ def _floats(t: _Table, col: str, required: bool) -> np.ndarray:
     if required and arr.null_count:
         raise _Decline
     out = _numpy(arr if arr.type == pa.float64() else arr.cast(pa.float64()), np.float64)
-    if required and not bool(np.isfinite(out).all()):
+    if required and out.size and not np.isfinite(np.add.reduce(out)) and \
+            not bool(np.isfinite(out).all()):  # (a sum is NaN or infinite where a value is)
         raise _Decline
     return out
 
@@ -389,8 +390,9 @@ def _ego_columns(ds, ego: _Table) -> dict[str, np.ndarray]:
     if ego.n == 0:
         return {}
     cols = {"t_us": _ints(ego, "t_us")}
-    for c in _EGO_REQ + tuple(ds.optional["ego_poses"]):
-        cols[c] = _floats(ego, c, c in _EGO_REQ)
+    with np.errstate(over="ignore", invalid="ignore"):  # (the finiteness sums)
+        for c in _EGO_REQ + tuple(ds.optional["ego_poses"]):
+            cols[c] = _floats(ego, c, c in _EGO_REQ)
     t, same = cols["t_us"], ego.clip[1:] == ego.clip[:-1]
     if not bool(np.all((t[1:] > t[:-1]) | ~same)):
         raise _Decline  # egomotion time stamps not strictly increasing
@@ -416,9 +418,10 @@ def _obstacle_columns(ds, obs: _Table) -> dict:
     if obs.n == 0:
         return {}
     cols: dict = {"t_us": _ints(obs, "t_us")}
-    for c in _OBS_REQ + tuple(c for c in ds.optional["obstacles"] if c != "source"):
-        cols[c] = _floats(obs, c, c in _OBS_REQ)
-    if not (bool(np.all(cols["length"] > 0)) and bool(np.all(cols["width"] > 0))):
+    with np.errstate(over="ignore", invalid="ignore"):  # (the finiteness sums)
+        for c in _OBS_REQ + tuple(c for c in ds.optional["obstacles"] if c != "source"):
+            cols[c] = _floats(obs, c, c in _OBS_REQ)
+    if not (cols["length"].min() > 0 and cols["width"].min() > 0):  # (False for a NaN)
         raise _Decline
     cols["track_id"] = _strings(obs, "track_id")
     cols["label_class"] = _strings(obs, "label_class")

@@ -470,3 +470,12 @@ def test_full_pass_problems_are_the_stream_outcome(good, case, budget, monkeypat
     assert ref[0] == {"orphan first": [], "orphan between": ["a_full"],
                       "orphan last": ds.clip_ids, "bad vehicle": ["a_full", "b_novehicle"],
                       "bad ego": ["a_full"]}[case]
+
+
+def test_huge_finite_values_are_not_taken_for_infinite(good):
+    """The finiteness check sums a column first; a sum that overflows is checked value by
+    value, so 1e308 twice is read (by the part reader) like any finite value."""
+    rewrite(good, "ego_poses", lambda t: set_value(set_value(t, "x", 0, 1e308), "x", 1, 1e308))
+    ds = CanonicalDataset(good)
+    a = check_same(ds, ds.clip_ids)[0]
+    assert list(a.ego.x[:2]) == [1e308, 1e308]
