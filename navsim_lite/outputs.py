@@ -19,11 +19,12 @@ from metrics.pdms import aggregate
 from . import __version__, plausibility
 from . import coverage as cov
 from .errors import RunError
+from .manifests import Collected
 from .parts import (
     RUN_META,
-    Collected,
     assemble,
     part_meta,
+    read_done_marker,
     read_part_table,
     write_json_atomic,
 )
@@ -90,7 +91,9 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
     if not cols or sum(c.num_rows for c in cols) == 0:
         raise RunError("zero observations were scored")
     table = pa.concat_tables(cols)
-    skips = Counter(r for r in table.column("skip_reason").to_pylist() if r is not None)
+    skip_col = table.column("skip_reason")
+    skips = Counter({v["values"]: int(v["counts"]) for v in pc.value_counts(
+        skip_col.filter(pc.is_valid(skip_col))).to_pylist()})
     if sum(v for k, v in skips.items() if k != MISSING_REASON) == table.num_rows - \
             skips.get(MISSING_REASON, 0):
         why = ", ".join(f"{r}: {c}" for r, c in sorted(skips.items()))
@@ -119,8 +122,10 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "coverage": cov.coverage_block(None if obs is None else obs.get("n_listed"),
                                        n_missing + n_failed_missing,
                                        run.run_key.get("missing")),
+        # the counts are in each part's done marker (older parts: also in their metadata)
         "plausibility": plausibility.merge_counts(
-            [(part_meta(p.scores_path) or {}).get("plausibility") for p in run.parts]),
+            [(read_done_marker(p) or {}).get("plausibility")
+             or (part_meta(p.scores_path) or {}).get("plausibility") for p in run.parts]),
     })
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"navsim_lite.version": __version__.encode(),

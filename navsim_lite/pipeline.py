@@ -24,12 +24,12 @@ from . import __version__, inputs, plausibility
 from . import coverage as cov
 from .backends import Backend, get_backend
 from .errors import RunError
+from .manifests import Collected, write_manifest
 from .obslist import ObservationList, _runs, read_observations  # noqa: F401 (re-exported)
 from .outdir import check_out_dir, refuse_dataset_folder
 from .outlock import OutLock
 from .outputs import MISSING_REASON, clear_outputs, finalize, summarize, write_summary
 from .parts import (
-    Collected,
     assign_shards,
     drop_kept_parts,
     file_sha256,
@@ -38,7 +38,6 @@ from .parts import (
     run_key_id,
     shard_tag,
     write_json_atomic,
-    write_manifest,
 )
 from .protocol_lock import resolve_protocol
 from .worker import ClipWork, PartTask, init_worker, open_dataset, score_part
@@ -61,8 +60,9 @@ class RunResult:
 def check_keys(preds: Predictions, clip_ids: list[str]) -> None:
     """Every prediction row must name a clip of the dataset."""
     known = set(clip_ids)
-    for i, cid in enumerate(preds.clip_id):
+    for cid in dict.fromkeys(preds.clip_id.tolist()):  # each id once, by its first row
         if cid not in known:
+            i = int(np.flatnonzero(preds.clip_id == cid)[0])
             raise InputError(f"clip_id '{cid}' is not in the dataset", file=preds.file, row=i,
                              field="clip_id")
 
@@ -203,21 +203,26 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
 
     fail_clip = os.environ.get("NAVSIM_LITE_FAIL_CLIP") or None
     read_s = [0.0]
+    tasks_s = [0.0]
 
     def tasks():
         for p in todo:
+            t_task = time.perf_counter()
             work = []
             for cid in p.clip_ids:
                 idx = rows.get(cid, empty)
                 path_xy, speed_xy = preds.waypoints(idx)  # read back one row group at a time
                 work.append(ClipWork(cid, preds.t0_us[idx], path_xy, speed_xy,
                                      missing.get(cid, empty)))
-            yield PartTask(p, work, preds.model, run_key, fail_clip,
-                           "skip" if missing_mode == "error" else missing_mode)
+            task = PartTask(p, work, preds.model, run_key, fail_clip,
+                            "skip" if missing_mode == "error" else missing_mode)
+            tasks_s[0] += time.perf_counter() - t_task
+            yield task
 
     errors: list[dict] = []
     score_cpu = 0.0
     stages: Counter[str] = Counter()
+    worker_s: Counter[str] = Counter()  # the workers' own stages, summed over parts
     t_score = time.perf_counter()
     be = backend if isinstance(backend, Backend) else get_backend(
         backend, workers, ray_address=ray_address)
@@ -230,6 +235,7 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
                 score_cpu += res["score_s"]
                 read_s[0] += res.get("read_s", 0.0)
                 stages.update(res.get("stages") or {})
+                worker_s.update(res.get("timings") or {})
                 if res["error"] is not None:
                     errors.append(res)
                 elif update is not None:
@@ -237,6 +243,10 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     timings["read_clips_s"] = read_s[0]  # summed over workers
     timings["score_s"] = time.perf_counter() - t_score  # wall, incl. reading clips
     timings["score_cpu_s"] = score_cpu
+    timings["tasks_s"] = tasks_s[0]  # the coordinator's shipping of waypoints to the parts
+    for k in ("self_detection_s", "plausibility_s", "part_tables_s", "write_parts_s"):
+        if k in worker_s:
+            timings[k] = worker_s[k]
     if stages:
         timings["engine_stages_s"] = {k: round(v, 6) for k, v in sorted(stages.items())}
     if errors:

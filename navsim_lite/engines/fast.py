@@ -19,29 +19,27 @@ from data_adapters.canonical import Clip
 from metrics.comfort import CHECKS, savgol_coefficients
 from metrics.config import ProtocolConfig
 from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
-from metrics.types import ROLLOUT_NOT_FINITE, Boxes, Rollout, rollout_states_finite
+from metrics.types import ROLLOUT_NOT_FINITE, rollout_states_finite
 
-from ..results import SCORES_SCHEMA, failure_row
+from ..results import SCORES_SCHEMA
 from ..scene import (
     EGO_SHORT_H,
     EGO_SHORT_PATH,
     SKIP_NO_EGO_T0,
     SKIP_NO_SPEED,
-    Pose,
-    Scene,
     box_time_offsets,
-    interp_pose,
 )
 from ..timing import StageTimer
 from .columns import Columns, FailureRows
-from .flat import BLOCK, FlatClips
-from .kernels import boxes as kb
+from .failure_rows import failure_table
+from .flat import BUCKET_US, EGO_BLOCK, FlatClips
 from .kernels import comfort as kc
 from .kernels import contacts as kn
 from .kernels import ego as ke
 from .kernels.rollout import simulate_batch
 
-DEFAULT_WINDOW_OBS = 1024  # observations per window: bounds the per-window arrays
+DEFAULT_WINDOW_OBS = 2048  # observations per window: bounds the per-window arrays; one window
+# holds a default part (docs/runs.md: 1,000 observations or more, whole clips)
 _NO_LABELS = "no obstacle labels"
 _NC_COVER = "labels do not cover [t0, t0+H]"
 _TTC_COVER = "labels do not cover [t0, t0+H+0.9 s]"
@@ -95,16 +93,15 @@ class FastEngine:
         t0 = np.concatenate([np.asarray(j[1], dtype=np.int64) for j in jobs]) if n else \
             np.zeros(0, np.int64)
         cols["t0_us"][:] = t0
-        cols["clip_id"][:] = fc.clip_ids[obs_clip]
-        cols["model"][:] = model
+        cols.set_indexed("clip_id", slice(None), obs_clip, fc.clip_ids)
+        cols.set_str("model", slice(None), model)
         failures = [FailureRows() for _ in jobs]
         tm.lap("box preparation")
         for lo in range(0, n, self.window_obs):
             hi = min(n, lo + self.window_obs)
             self._window(fc, jobs, bounds, obs_clip, t0, lo, hi, cols, failures)
-        out = []
-        for c in range(len(jobs)):
-            out.append((cols.table(int(bounds[c]), int(bounds[c + 1])), failures[c]))
+        table = cols.table()  # one conversion for the call, a zero-copy slice per clip
+        out = [(table.slice(int(bounds[c]), sizes[c]), failures[c]) for c in range(len(jobs))]
         tm.lap("rows")
         return out
 
@@ -129,14 +126,15 @@ class FastEngine:
         ke.ego_at_t0(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, fc.E_v, fc.ego_lo[oc], fc.ego_hi[oc], t0,
                      pose, code)
         no_veh = ~fc.has_vehicle[oc]
-        skip = np.full(len(t0), None, dtype=object)
-        skip[code == ke.NO_EGO_T0] = SKIP_NO_EGO_T0
-        skip[code == ke.NO_SPEED] = SKIP_NO_SPEED
-        skip[no_veh] = fc.vehicle_reason[oc[no_veh]]
+        # the skip reason: no vehicle metadata first (the clip's reason), then egomotion
+        reason = np.where(no_veh, oc, len(fc.clip_ids))  # clip index, or a code below
+        reason[~no_veh & (code == ke.NO_EGO_T0)] = len(fc.clip_ids) + 1
+        reason[~no_veh & (code == ke.NO_SPEED)] = len(fc.clip_ids) + 2
+        words = np.concatenate([fc.vehicle_reason, [None, SKIP_NO_EGO_T0, SKIP_NO_SPEED]])
         for name in ("skip_reason", "nc_reason", "ttc_reason", "ep_reason", "comfort_reason",
                      "pdms_reason", "speed_de_reason", "path_de_reason"):
-            cols[name][idx] = skip
-        ok = np.flatnonzero(skip == None)  # noqa: E711
+            cols.set_indexed(name, idx, reason, words)
+        ok = np.flatnonzero(reason == len(fc.clip_ids))
         if ok.size == 0:
             return
         rows = idx[ok]
@@ -165,12 +163,13 @@ class FastEngine:
         has_h = ~np.isnan(de[:, 0])
         for j, name in enumerate(("ade_speed", "fde_speed", "ade_path", "fde_path")):
             cols.set_float(name, rows, de[:, j], ~np.isnan(de[:, j]))
-        cols["speed_de_reason"][rows] = np.where(has_h, None, EGO_SHORT_H)
-        cols["path_de_reason"][rows] = np.where(np.isnan(de[:, 2]), EGO_SHORT_PATH, None)
+        cols.choose("speed_de_reason", rows, [(~has_h, EGO_SHORT_H)])
+        cols.choose("path_de_reason", rows, [(np.isnan(de[:, 2]), EGO_SHORT_PATH)])
 
         ep_code = np.zeros(m, dtype=np.int64)
         ep_out = np.empty((m, 3))
-        ke.ego_progress(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, fc.E_arc, ego_lo, ego_hi, act, st0, spose,
+        ke.ego_progress(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, fc.E_arc, fc.E_box, EGO_BLOCK, ego_lo,
+                        ego_hi, act, st0, spose,
                         cfg.num_speed * cfg.dt_us, rear_x, rear_y,
                         0 if cfg.ep_start == "origin" else 1, cfg.ep_min_reference_m, ep_code,
                         ep_out)
@@ -179,9 +178,8 @@ class FastEngine:
         cols.set_float("ep", rows, ep, ep_ok)
         cols.set_float("ep_progress_m", rows, ep_out[:, 1], ep_ok)
         cols.set_float("ep_reference_length_m", rows, ep_out[:, 2], ep_code != ke.EP_SHORT_H)
-        cols["ep_reason"][rows] = np.where(
-            ep_ok, None, np.where(ep_code == ke.EP_SHORT_H, EGO_SHORT_H,
-                                  _EP_STILL.format(cfg.ep_min_reference_m)))
+        cols.choose("ep_reason", rows, [(ep_ok, None), (ep_code == ke.EP_SHORT_H, EGO_SHORT_H)],
+                    _EP_STILL.format(cfg.ep_min_reference_m))
 
         c_val = np.full(m, np.nan)
         if cfg.num_speed >= cfg.comfort_window:
@@ -196,10 +194,10 @@ class FastEngine:
                 cols.set_float(name, rows, c_facts[:, j])
             cols.set_float("comfort_yaw_rate_max_abs", rows, c_facts[:, 3],
                            ~np.isnan(c_facts[:, 3]))
-            cols["comfort_failed"][rows] = _FAILED[c_failed]
-            cols["comfort_reason"][rows] = None
+            cols.set_indexed("comfort_failed", rows, c_failed, _FAILED)
+            cols.set_str("comfort_reason", rows, None)
         else:
-            cols["comfort_reason"][rows] = _C_SHORT
+            cols.set_str("comfort_reason", rows, _C_SHORT)
         cols.set_float("comfort", rows, c_val, ~np.isnan(c_val))
         tm.lap("comfort/EP/ADE")
 
@@ -214,8 +212,8 @@ class FastEngine:
                                              int(self._offsets[-1]))
         res = np.empty((m, 12), dtype=np.int64)
         kn.nc_ttc(fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY, fc.start, fc.cnt,
-                  fc.t_first, fc.t_last, fc.r_track, fc.blk_start, fc.BX0, fc.BX1, fc.BY0,
-                  fc.BY1, BLOCK, fc.gap_us[sc], alive, a_lo, a_hi, nc_ok, st0,
+                  fc.t_first, fc.t_last, fc.r_track, fc.b_first, fc.b_slot, fc.BX0, fc.BX1,
+                  fc.BY0, fc.BY1, BUCKET_US, fc.gap_us[sc], alive, a_lo, a_hi, nc_ok, st0,
                   spose[:, 0], spose[:, 1], spose[:, 2], cg_x, cg_y, yaw, v, fc.length[sc],
                   fc.width[sc], self._offsets, self._step_row, self._ttc_row, self._ttc_dt,
                   cfg.stopped_speed_mps, cfg.ttc_min_speed_mps, res)
@@ -223,9 +221,8 @@ class FastEngine:
         ttc = np.where(ttc_ok, res[:, 8].astype(np.float64), np.nan)
         cols.set_float("nc", rows, nc, nc_ok)
         cols.set_float("ttc", rows, ttc, ttc_ok)
-        cols["nc_reason"][rows] = np.where(nc_ok, None, np.where(has_lab, _NC_COVER, _NO_LABELS))
-        cols["ttc_reason"][rows] = np.where(ttc_ok, None,
-                                            np.where(has_lab, _TTC_COVER, _NO_LABELS))
+        cols.choose("nc_reason", rows, [(nc_ok, None), (has_lab, _NC_COVER)], _NO_LABELS)
+        cols.choose("ttc_reason", rows, [(ttc_ok, None), (has_lab, _TTC_COVER)], _NO_LABELS)
         self._contact_facts(cols, rows, res, nc_ok, ttc_ok, fc)
         tm.lap("collision+TTC")
 
@@ -236,17 +233,16 @@ class FastEngine:
         # PDMS and failure details -----------------------------------------------------------
         p = combine_pdms_arrays(nc, ep, ttc, c_val, cfg)
         cols.set_float("pdms", rows, p, ~np.isnan(p))
-        cols["pdms_reason"][rows] = np.where(~finite, ROLLOUT_NOT_FINITE,
-                                             np.where(np.isnan(p), NO_ADDITIVE, None))
+        cols.choose("pdms_reason", rows, [(~finite, ROLLOUT_NOT_FINITE),
+                                          (np.isnan(p), NO_ADDITIVE)])
         fail = np.flatnonzero((nc == 0.0) | (ttc == 0.0) | (c_val == 0.0))
-        details: dict[int, list[dict]] = {}
-        for i in fail:
-            c = int(sc[i])
-            details.setdefault(c, []).append(self._failure(
-                fc, jobs[c][0], cols, int(rows[i]), i, spose, roll, path_ok[i], speed_ok[i],
-                alive, a_lo, a_hi, int(st0[i])))
-        for c, rows_c in details.items():  # to Arrow per window: no Python floats pile up
-            failures[c].add(rows_c)
+        if fail.size:
+            tab = failure_table(fc, cols, cfg, rows, fail, sc, spose, roll, path_ok, speed_ok,
+                                alive, a_lo, a_hi, st0)
+            clip_of = sc[fail]  # observations are in clip order
+            for c in np.unique(clip_of):
+                at = np.flatnonzero(clip_of == c)
+                failures[c].add_table(tab.slice(int(at[0]), len(at)))
         tm.lap("rows")
 
     @staticmethod
@@ -268,51 +264,13 @@ class FastEngine:
         cols.set_float("ttc_dt_s", rows, dts[np.clip(t_d, 0, None)] if len(dts) else 0.0, t_ok)
         for name, trk, ok_ in (("nc_contact", c_track, c_ok), ("nc_fault", f_track, f_ok),
                                ("ttc", t_track, t_ok)):
-            tid = np.full(len(rows), None, dtype=object)
-            cls = np.full(len(rows), None, dtype=object)
-            tid[ok_] = fc.track_id[trk[ok_]]
-            cls[ok_] = fc.label_class[trk[ok_]]
-            cols[f"{name}_track"][rows] = tid
-            cols[f"{name}_class"][rows] = cls
-        at_fault = np.full(len(rows), None, dtype=object)
-        at_fault[c_ok] = c_fault[c_ok] == 1
-        cols["nc_contact_at_fault"][rows] = at_fault
-        kind = np.full(len(rows), None, dtype=object)
-        kind[f_ok] = _KINDS[f_kind[f_ok]]
-        cols["nc_fault_kind"][rows] = kind
-
-    # ---------------------------------------------------------------------------------------
-    def _failure(self, fc: FlatClips, clip: Clip, cols: Columns, row: int, i: int, pose, roll,
-                 path_xy, speed_xy, alive, a_lo, a_hi, t0: int) -> dict:
-        """Failure detail row through the shared ``results.failure_row``: the boxes at the
-        snapshot time only, the EP reference polyline from the recorded egomotion."""
-        cfg = self.config
-        rd = {name: _py(cols, name, row) for name in cols.data}
-        rear_x, rear_y, yaw, cg_x, cg_y, v, accel, steer = roll
-        r = Rollout(cfg.speed_dt_s, np.stack([rear_x[i], rear_y[i]], -1), yaw[i],
-                    np.stack([cg_x[i], cg_y[i]], -1), v[i], accel[i], steer[i],
-                    clip.vehicle.length, clip.vehicle.width)
-        if rd["nc"] == 0.0:
-            off = rd["nc_fault_step"] * cfg.dt_us
-        elif rd["ttc"] == 0.0:
-            off = rd["ttc_step"] * cfg.dt_us + int(round(rd["ttc_dt_s"] * 1e6))
-        else:
-            off = cfg.num_speed * cfg.dt_us
-        x0, y0, yaw0 = float(pose[i, 0]), float(pose[i, 1]), float(pose[i, 2])
-        trk = alive[a_lo[i]:a_hi[i]]
-        c = fc.clip_of_track(trk)
-        present, b = kb.boxes_at(fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY,
-                                 fc.start, fc.cnt, trk, t0 + off, float(fc.gap_us[c]), x0, y0,
-                                 yaw0)
-        nanrow = np.full((1, len(trk)), np.nan)
-        boxes = Boxes(np.array([off], dtype=np.int64), fc.track_id[trk], fc.label_class[trk],
-                      present[None, :], b[0][None], b[1][None], b[2][None], b[3][None],
-                      b[4][None], nanrow, None)
-        ref = _ep_reference(clip, t0, cfg)
-        scene = Scene(clip.clip_id, t0, Pose(x0, y0, yaw0), float(pose[i, 3]), clip.vehicle,
-                      boxes, None, None, np.zeros((1, 2)), ref, None)
-        return failure_row(scene, rd, r, path_xy, speed_xy, cfg)
-
+            if not ok_.any():  # the columns hold null already
+                continue
+            sel = np.where(ok_, trk, -1)
+            cols.set_indexed(f"{name}_track", rows, sel, fc.track_id)
+            cols.set_indexed(f"{name}_class", rows, sel, fc.label_class)
+        cols["nc_contact_at_fault"][rows] = np.where(c_ok, c_fault == 1, -1)
+        cols.set_indexed("nc_fault_kind", rows, np.where(f_ok, f_kind, -1), _KINDS)
 
 # Every column computed from the rollout: null, with the reason, when a rollout is not finite.
 _ROLLOUT_FACTS = tuple(n for n in SCORES_SCHEMA.names if n.startswith(
@@ -325,49 +283,13 @@ def _void_rollouts(cols: Columns, bad_rows, bad, nc, ep, ttc, c_val):
     as a mask over the window's scored observations), their diagnostics null; returns the four
     value arrays."""
     for name in _ROLLOUT_FACTS:
-        a = cols[name]
         if name in cols.valid:
             cols.valid[name][bad_rows] = False
-        elif a.dtype == object:
-            a[bad_rows] = None
-        else:
-            a[bad_rows] = -1
+        else:  # integer, string code or boolean: −1 is null
+            cols[name][bad_rows] = -1
     out = []
     for name, val in (("nc", nc), ("ep", ep), ("ttc", ttc), ("comfort", c_val)):
         cols.valid[name][bad_rows] = False
-        cols[f"{name}_reason"][bad_rows] = ROLLOUT_NOT_FINITE
+        cols.set_str(f"{name}_reason", bad_rows, ROLLOUT_NOT_FINITE)
         out.append(np.where(bad, np.nan, val))
     return out
-
-
-def _ep_reference(clip: Clip, t0: int, cfg: ProtocolConfig):
-    """``scene.ego_future``'s EP reference polyline (ego frame), or None without t0 + H."""
-    ego = clip.ego
-    t_end = t0 + cfg.num_speed * cfg.dt_us
-    if t_end > int(ego.t_us[-1]):
-        return None
-    p0 = interp_pose(ego, t0)
-    c, s = np.cos(p0.yaw), np.sin(p0.yaw)
-
-    def xy(xw, yw):
-        dx = np.asarray(xw, dtype=np.float64) - p0.x
-        dy = np.asarray(yw, dtype=np.float64) - p0.y
-        return np.stack([np.atleast_1d(c * dx + s * dy), np.atleast_1d(-s * dx + c * dy)], -1)
-
-    g0 = int(np.searchsorted(ego.t_us, t0, side="right"))
-    g1 = int(np.searchsorted(ego.t_us, t_end, side="left"))
-    pe = interp_pose(ego, t_end)
-    return np.concatenate([xy(p0.x, p0.y), xy(ego.x[g0:g1], ego.y[g0:g1]), xy(pe.x, pe.y)])
-
-
-def _py(cols: Columns, name: str, row: int):
-    """One cell as the Python value ``results.score_row`` would hold."""
-    v = cols.data[name][row]
-    if name in cols.valid:
-        return float(v) if cols.valid[name][row] else None
-    if isinstance(v, np.integer):
-        return None if v < 0 and name != "t0_us" else int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
-
