@@ -102,9 +102,7 @@ class Columns:
             if f.name in INT_COLS:
                 arrays.append(pa.array(a, type=f.type, mask=a < 0))
             elif f.name in STR_COLS:
-                codes = pa.array(a, type=pa.int32(), mask=a < 0)
-                words = pa.array(self.vocab[f.name], type=pa.string())
-                arrays.append(pa.DictionaryArray.from_arrays(codes, words).cast(f.type))
+                arrays.append(_strings(a, self.vocab[f.name], f.type))
             elif f.name in BOOL_COLS:
                 arrays.append(pa.array(a == 1, type=f.type, mask=a < 0))
             elif f.name == "t0_us":
@@ -112,6 +110,18 @@ class Columns:
             else:
                 arrays.append(pa.array(a, type=f.type, mask=~self.valid[f.name][s]))
         return pa.Table.from_arrays(arrays, schema=SCORES_SCHEMA)
+
+
+def _strings(codes: np.ndarray, vocab: list[str], typ: pa.DataType) -> pa.Array:
+    """A string column from codes into ``vocab`` (−1: null); all-null and one-value columns
+    (most reason and contact columns of a window) without the dictionary."""
+    lo, hi = (int(codes.min()), int(codes.max())) if len(codes) else (-1, -1)
+    if hi < 0:
+        return pa.nulls(len(codes), typ)
+    if lo == hi:
+        return pa.repeat(pa.scalar(vocab[lo], typ), len(codes))
+    words = pa.array(vocab, type=typ)
+    return pa.DictionaryArray.from_arrays(pa.array(codes, mask=codes < 0), words).cast(typ)
 
 
 class FailureRows(Sequence):
