@@ -154,3 +154,29 @@ def test_time_buckets_hold_every_interpolated_centre():
             k = q // width - b_first[0]
             e = 1e-9 * (1.0 + abs(px) + abs(py))  # interpolation rounding
             assert box[0][k] - e <= px <= box[1][k] + e and box[2][k] - e <= py <= box[3][k] + e
+
+
+def test_track_layout_is_the_lexsort_order_with_the_majority_class():
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        n = int(rng.integers(1, 300))
+        n_names, n_cls = int(rng.integers(1, 40)), int(rng.integers(1, 5))
+        t = np.sort(rng.integers(0, 50, n)).astype(np.int64)  # time-sorted, with ties
+        codes = rng.integers(0, n_names, n).astype(np.int64)
+        cls = rng.integers(0, n_cls, n).astype(np.int64)
+        order, starts, cnt, label = (np.empty(n, np.int64) for _ in range(4))
+        iv = np.empty(n, np.int64)
+        n_tr, n_iv = kt.track_layout(codes, t, cls, n_names, n_cls, order, starts, cnt, label,
+                                     iv)
+        want = np.lexsort((t, codes))
+        np.testing.assert_array_equal(order, want)
+        present = np.unique(codes)
+        assert n_tr == len(present) and n_iv == n - n_tr
+        for k, code in enumerate(present):
+            rows = want[starts[k]:starts[k] + cnt[k]]
+            assert (codes[rows] == code).all() and cnt[k] == (codes == code).sum()
+            counts = np.bincount(cls[rows], minlength=n_cls)
+            assert label[k] == int(np.argmax(counts))  # most frequent, ties to the first
+        d = np.diff(t[want])
+        np.testing.assert_array_equal(np.sort(iv[:n_iv]), np.sort(d[codes[want][1:] ==
+                                                                    codes[want][:-1]]))

@@ -149,34 +149,27 @@ def _clip_tracks(clip: Clip) -> dict:
                 "track_id": np.zeros(0, object), "label_class": np.zeros(0, object),
                 "intervals": np.zeros(0, _I64)}
     tnames, codes = string_codes(o, "track_id")  # the order scene.clip_tracks uses
-    t = np.asarray(o.t_us, dtype=_I64)
-    if n > 1 and bool(np.all(t[1:] >= t[:-1])) and len(tnames) <= np.iinfo(np.uint16).max:
-        order = np.argsort(codes.astype(np.uint16), kind="stable")  # radix sort; rows by time
-    else:
-        order = np.lexsort((t, codes))
-    sc = codes[order]
-    first = np.concatenate([[True], sc[1:] != sc[:-1]])
-    starts = np.flatnonzero(first).astype(_I64)
-    cnt = np.diff(np.append(starts, n)).astype(_I64)
     classes, cls_code = string_codes(o, "label_class")
-    lc = cls_code[order]
-    if n < 2 or bool(np.all((lc[1:] == lc[:-1]) | first[1:])):  # one class per track
-        label = classes[lc[starts]]
+    t = np.asarray(o.t_us, dtype=_I64)
+    if n > 1 and not bool(np.all(t[1:] >= t[:-1])):  # rows out of time order: sort them
+        keep = np.lexsort((t, codes))
+        t, codes, cls_code = t[keep], codes[keep], cls_code[keep]
     else:
-        trk = np.repeat(np.arange(len(starts), dtype=_I64), cnt)  # track of each sorted row
-        pair = trk * len(classes) + cls_code[order]
-        up, counts = np.unique(pair, return_counts=True)
-        ut, uc = up // len(classes), up % len(classes)
-        best = np.lexsort((uc, -counts, ut))  # per track: most frequent, then the first class
-        keep = np.concatenate([[True], ut[best][1:] != ut[best][:-1]])
-        label = classes[uc[best][keep]].astype(object)
-    T = t[order]
-    d = np.diff(T)
-    intervals = d[~first[1:]]
+        keep = None
+    order = np.empty(n, dtype=_I64)
+    starts, cnt, label = (np.empty(min(n, len(tnames)), dtype=_I64) for _ in range(3))
+    intervals = np.empty(n, dtype=_I64)
+    n_tr, n_iv = kt.track_layout(np.ascontiguousarray(codes, dtype=_I64), t,
+                                 np.ascontiguousarray(cls_code, dtype=_I64), len(tnames),
+                                 len(classes), order, starts, cnt, label, intervals)
+    starts, cnt, label = starts[:n_tr], cnt[:n_tr], label[:n_tr]
+    track_codes = codes[order[starts]]
+    if keep is not None:  # back to the clip's own row numbers
+        order = keep[order]
     return {"order": order, "cnt": cnt, "start": starts,
-            "track_id": np.array([str(t) for t in tnames[sc[starts]]], dtype=object),
-            "label_class": np.array([str(c) for c in label], dtype=object),
-            "intervals": intervals}
+            "track_id": np.array([str(v) for v in tnames[track_codes]], dtype=object),
+            "label_class": np.array([str(c) for c in classes[label]], dtype=object),
+            "intervals": intervals[:n_iv]}
 
 
 def _arclength(x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -7,7 +7,54 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
+
+
+@njit(cache=True, error_model="numpy")
+def track_layout(codes, t, cls, n_names, n_cls, order, starts, cnt, label, intervals):
+    """A clip's rows in track order for rows sorted by time: a stable counting sort by the
+    track code (the ``np.lexsort((t, codes))`` order). Fills ``order`` (n), per track its
+    first sorted row, row count and class (``label``: the most frequent code in ``cls``,
+    ties to the smallest, i.e. alphabetically first) and the same-track time intervals;
+    returns (number of tracks, number of intervals)."""
+    n = codes.shape[0]
+    pos = np.zeros(n_names + 1, dtype=np.int64)
+    for i in range(n):
+        pos[codes[i] + 1] += 1
+    for k in range(n_names):
+        pos[k + 1] += pos[k]
+    fill = pos[:n_names].copy()
+    for i in range(n):
+        order[fill[codes[i]]] = i
+        fill[codes[i]] += 1
+    hist = np.zeros(n_cls, dtype=np.int64)
+    n_tr = 0
+    n_iv = 0
+    for k in range(n_names):
+        a, b = pos[k], pos[k + 1]
+        if a == b:
+            continue
+        starts[n_tr], cnt[n_tr] = a, b - a
+        best = cls[order[a]]
+        mixed = False
+        for j in range(a + 1, b):
+            if cls[order[j]] != best:
+                mixed = True
+            intervals[n_iv] = t[order[j]] - t[order[j - 1]]
+            n_iv += 1
+        if mixed:
+            for j in range(a, b):
+                hist[cls[order[j]]] += 1
+            top = -1
+            for c in range(n_cls):
+                if hist[c] > top:
+                    top, best = hist[c], c
+            for j in range(a, b):
+                hist[cls[order[j]]] = 0
+        label[n_tr] = best
+        n_tr += 1
+    return n_tr, n_iv
 
 
 @njit(cache=True, error_model="numpy")
