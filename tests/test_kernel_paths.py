@@ -180,3 +180,18 @@ def test_track_layout_is_the_lexsort_order_with_the_majority_class():
         d = np.diff(t[want])
         np.testing.assert_array_equal(np.sort(iv[:n_iv]), np.sort(d[codes[want][1:] ==
                                                                     codes[want][:-1]]))
+
+
+def test_states_finite_is_rollout_states_finite():
+    from metrics.types import rollout_states_finite
+    from navsim_lite.engines.kernels.rollout import states_finite
+
+    rng = np.random.default_rng(5)
+    z = [rng.normal(size=(50, 31)) for _ in range(6)]
+    for state in range(6):
+        for k, bad in ((0, np.nan), (17, np.inf), (30, -np.inf)):
+            z[state][rng.integers(0, 50), k] = bad
+    out = np.empty(50, dtype=np.bool_)
+    states_finite(*z, out)
+    np.testing.assert_array_equal(out, rollout_states_finite(*z))
+    assert 0 < out.sum() < 50

@@ -19,7 +19,7 @@ from data_adapters.canonical import Clip
 from metrics.comfort import CHECKS, savgol_coefficients
 from metrics.config import ProtocolConfig
 from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
-from metrics.types import ROLLOUT_NOT_FINITE, rollout_states_finite
+from metrics.types import ROLLOUT_NOT_FINITE
 
 from ..results import SCORES_SCHEMA
 from ..scene import (
@@ -36,7 +36,7 @@ from .flat import BUCKET_US, EGO_BLOCK, FlatClips
 from .kernels import comfort as kc
 from .kernels import contacts as kn
 from .kernels import ego as ke
-from .kernels.rollout import simulate_batch
+from .kernels.rollout import simulate_batch, states_finite
 
 DEFAULT_WINDOW_OBS = 4096  # observations per window: bounds the per-window arrays; one window
 # holds a default part (docs/runs.md: 2,000 observations or more, whole clips)
@@ -114,12 +114,13 @@ class FastEngine:
         idx = np.arange(lo, hi)
         oc = obs_clip[lo:hi]
         t0 = t0_all[lo:hi]
+        in_window = np.unique(oc)
         path = np.concatenate([jobs[c][2][max(lo, bounds[c]) - bounds[c]:
                                           min(hi, bounds[c + 1]) - bounds[c]]
-                               for c in np.unique(oc)])
+                               for c in in_window], dtype=np.float64)
         speed = np.concatenate([jobs[c][3][max(lo, bounds[c]) - bounds[c]:
                                            min(hi, bounds[c + 1]) - bounds[c]]
-                                for c in np.unique(oc)])
+                                for c in in_window], dtype=np.float64)
         # Ego at t0 and skips (vehicle first, then egomotion, then speed) ------------------
         pose = np.zeros((len(t0), 4))
         code = np.zeros(len(t0), dtype=np.int64)
@@ -146,12 +147,15 @@ class FastEngine:
         tm.lap("comfort/EP/ADE")
 
         # Rollout ------------------------------------------------------------------------------
-        path_ok = np.ascontiguousarray(path[ok])  # once per window (also for failure rows)
-        speed_ok = np.ascontiguousarray(speed[ok])
+        if ok.size == len(t0):  # once per window (also for failure rows)
+            path_ok, speed_ok = path, speed
+        else:
+            path_ok, speed_ok = path[ok], speed[ok]
         roll = simulate_batch(path_ok, speed_ok, spose[:, 3], fc.wheelbase[sc], fc.lr[sc], cfg)
         rear_x, rear_y, yaw, cg_x, cg_y, v, accel, steer = roll
         # docs/protocol.md: a rollout with any non-finite state scores no NC, TTC, EP, C, PDMS
-        finite = rollout_states_finite(rear_x, rear_y, yaw, cg_x, cg_y, v)
+        finite = np.empty(len(ok), dtype=np.bool_)
+        states_finite(rear_x, rear_y, yaw, cg_x, cg_y, v, finite)
         tm.lap("rollout")
 
         # ADE/FDE, EP, comfort ---------------------------------------------------------------

@@ -124,6 +124,21 @@ def rollout(path, speed, v0, wheelbase, lr, dt_s, substeps, min_lookahead, looka
             acc_out[o, i + 1], steer_out[o, i + 1] = a, delta
 
 
+@njit(cache=True, error_model="numpy")
+def states_finite(rear_x, rear_y, yaw, cg_x, cg_y, v, out):
+    """``metrics.rollout_states_finite`` of each rollout row: every state finite at every
+    step."""
+    for o in range(rear_x.shape[0]):
+        ok = True
+        for k in range(rear_x.shape[1]):
+            if not (math.isfinite(rear_x[o, k]) and math.isfinite(rear_y[o, k])
+                    and math.isfinite(yaw[o, k]) and math.isfinite(cg_x[o, k])
+                    and math.isfinite(cg_y[o, k]) and math.isfinite(v[o, k])):
+                ok = False
+                break
+        out[o] = ok
+
+
 def simulate_batch(path, speed, v0, wheelbase, lr, config):
     """``navsim_lite.rollout.simulate`` for a batch of observations: path (m, Np, 2), speed
     (m, Ns, 2) ego frame, initial speed ``v0`` (m,), wheelbase and ℓr per observation.
