@@ -23,6 +23,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from ..errors import RunError
+from .doctor_labels import sample_ids
 
 # The self-test set: pinned here (not synthetic.SCENARIOS) so adding a scenario elsewhere does
 # not move the golden values.
@@ -184,11 +185,7 @@ def check_data(rep: Report, args: argparse.Namespace) -> None:
     if not ids:
         rep.check(False, "dataset has clips", "it has none")
         return
-    if args.max_clips and len(ids) > args.max_clips:
-        pick = np.unique(np.linspace(0, len(ids) - 1, args.max_clips).round().astype(int))
-        sample = [ids[i] for i in pick]
-    else:
-        sample = ids
+    sample = sample_ids(ids, args.max_clips)
     rep.info(f"{len(ids)} clip(s); checking {len(sample)}")
     cfg = DEFAULT
     h_us = cfg.num_speed * cfg.dt_us

@@ -28,7 +28,7 @@ CLOSE_STAMP_US = 1000  # ego intervals under 1 ms make finite-difference speeds 
 
 
 def sample_ids(ids: list[str], max_clips: int) -> list[str]:
-    """The clips doctor checks: all, or ``max_clips`` spread evenly (as check_data does)."""
+    """The clips doctor checks: all, or ``max_clips`` spread evenly."""
     if max_clips and len(ids) > max_clips:
         pick = np.unique(np.linspace(0, len(ids) - 1, max_clips).round().astype(int))
         return [ids[i] for i in pick]
