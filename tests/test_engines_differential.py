@@ -162,3 +162,34 @@ def test_single_observation_track_anywhere_in_the_track_order(position):
     t0 = np.array([0, 100_000, 200_000], dtype=np.int64)
     tab = compare(clip, t0, np.repeat(wp[None], 3, 0), np.repeat(wp[None], 3, 0))
     assert tab.num_rows == 3
+
+
+def test_engines_agree_after_self_detection_removal():
+    """The pipeline removes ego self-detections before either engine sees a clip: a track
+    riding on the ego's box is gone (else every observation would collide at t0), and both
+    engines agree on what remains."""
+    from data_adapters.canonical import Obstacles
+    from navsim_lite.selfdetect import remove_self_detections
+
+    rng = np.random.default_rng(21)
+    for c in range(3):
+        clip = random_clip(rng, f"self{c}", n_tracks=12)
+        e, o = clip.ego, clip.obstacles
+        lr = clip.vehicle.rear_axle_to_bbox_center
+        cx = e.x + lr * np.cos(e.yaw)  # the ego box centre, as a detector would report it
+        cy = e.y + lr * np.sin(e.yaw)
+        n = len(e)
+        clip.obstacles = Obstacles(
+            np.concatenate([o.t_us, e.t_us]), np.concatenate([o.track_id, ["ego"] * n]),
+            np.concatenate([o.label_class, ["car"] * n]), np.concatenate([o.x, cx]),
+            np.concatenate([o.y, cy]), np.concatenate([o.yaw, e.yaw]),
+            np.concatenate([o.length, np.full(n, clip.vehicle.length)]),
+            np.concatenate([o.width, np.full(n, clip.vehicle.width)]))
+        order = np.argsort(clip.obstacles.t_us, kind="stable")
+        ob = clip.obstacles
+        clip.obstacles = Obstacles(*(getattr(ob, f)[order] for f in (
+            "t_us", "track_id", "label_class", "x", "y", "yaw", "length", "width")))
+        cleaned, removed = remove_self_detections(clip, DEFAULT)
+        assert removed == ["ego"]
+        tab = compare(cleaned, *random_predictions(rng, cleaned, 20))
+        assert "ego" not in set(tab.column("nc_contact_track").to_pylist())
