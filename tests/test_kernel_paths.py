@@ -195,3 +195,27 @@ def test_states_finite_is_rollout_states_finite():
     states_finite(*z, out)
     np.testing.assert_array_equal(out, rollout_states_finite(*z))
     assert 0 < out.sum() < 50
+
+
+@pytest.mark.parametrize("columns", [(), ("speed",), ("vx",), ("speed", "vx")])
+def test_ego_profile_is_sample_speeds_and_the_arc_length(columns):
+    from data_adapters.canonical import EgoPoses
+    from navsim_lite.scene import sample_speeds
+
+    rng = np.random.default_rng(len(columns))
+    for n in (0, 1, 2, 7, 300):
+        t = np.cumsum(rng.integers(1, 60_000, n)).astype(np.int64)
+        t[1:3] = t[1] if n > 3 else t[1:3]  # a repeated stamp: a zero interval
+        x, y = np.cumsum(rng.normal(0, 1, n)), np.cumsum(rng.normal(0, 1, n))
+        col = {k: np.where(rng.random(n) < 0.3, np.nan, rng.uniform(0, 30, n)) for k in columns}
+        if "vx" in col:
+            col["vy"] = rng.uniform(-3, 3, n)
+        ego = EgoPoses(t, x, y, np.zeros(n), **col)
+        v, arc = np.empty(n + 3), np.empty(n + 3)
+        f64 = [col.get(k, np.zeros(0)) for k in ("speed", "vx", "vy")]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ke.ego_profile(t, x, y, *f64, "speed" in col, "vx" in col, 3, v, arc)
+            want = sample_speeds(ego)
+        np.testing.assert_array_equal(v[3:], want)
+        np.testing.assert_array_equal(arc[3:], np.concatenate([[0.0], np.cumsum(
+            np.hypot(np.diff(x), np.diff(y)))])[:n])

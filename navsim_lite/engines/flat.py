@@ -10,7 +10,8 @@ import numpy as np
 from data_adapters.canonical import Clip, string_codes
 from metrics.config import ProtocolConfig
 
-from ..scene import sample_speeds, vehicle_skip_reason
+from ..scene import vehicle_skip_reason
+from .kernels import ego as ke
 from .kernels import tracks as kt
 
 _I64 = np.int64
@@ -53,8 +54,15 @@ class FlatClips:
         self.E_x = cat([c.ego.x for c in clips])
         self.E_y = cat([c.ego.y for c in clips])
         self.E_yaw = cat([c.ego.yaw for c in clips])
-        self.E_arc = cat([_arclength(c.ego.x, c.ego.y) for c in clips])
-        self.E_v = cat([sample_speeds(c.ego) if len(c.ego) else np.zeros(0) for c in clips])
+        self.E_arc = np.empty(len(self.E_t))
+        self.E_v = np.empty(len(self.E_t))
+        for c, lo in zip(clips, self.ego_lo):
+            e = c.ego
+            f64 = [np.zeros(0) if a is None else np.asarray(a, dtype=np.float64)
+                   for a in (e.speed, e.vx, e.vy)]
+            ke.ego_profile(self.E_t[lo:lo + len(e)], self.E_x[lo:lo + len(e)],
+                           self.E_y[lo:lo + len(e)], *f64, e.speed is not None,
+                           e.vx is not None and e.vy is not None, int(lo), self.E_v, self.E_arc)
         # bounding boxes of EGO_BLOCK-row blocks of the whole flat egomotion (a block may
         # reach into the next clip: a larger box, still a bound)
         ne = len(self.E_t)
@@ -170,10 +178,3 @@ def _clip_tracks(clip: Clip) -> dict:
             "track_id": np.array([str(v) for v in tnames[track_codes]], dtype=object),
             "label_class": np.array([str(c) for c in classes[label]], dtype=object),
             "intervals": intervals[:n_iv]}
-
-
-def _arclength(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Cumulative world-frame arc length along the egomotion samples (0 at the first)."""
-    if len(x) == 0:
-        return np.zeros(0)
-    return np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
