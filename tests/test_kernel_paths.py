@@ -154,3 +154,68 @@ def test_time_buckets_hold_every_interpolated_centre():
             k = q // width - b_first[0]
             e = 1e-9 * (1.0 + abs(px) + abs(py))  # interpolation rounding
             assert box[0][k] - e <= px <= box[1][k] + e and box[2][k] - e <= py <= box[3][k] + e
+
+
+def test_track_layout_is_the_lexsort_order_with_the_majority_class():
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        n = int(rng.integers(1, 300))
+        n_names, n_cls = int(rng.integers(1, 40)), int(rng.integers(1, 5))
+        t = np.sort(rng.integers(0, 50, n)).astype(np.int64)  # time-sorted, with ties
+        codes = rng.integers(0, n_names, n).astype(np.int64)
+        cls = rng.integers(0, n_cls, n).astype(np.int64)
+        order, starts, cnt, label = (np.empty(n, np.int64) for _ in range(4))
+        iv = np.empty(n, np.int64)
+        n_tr, n_iv = kt.track_layout(codes, t, cls, n_names, n_cls, order, starts, cnt, label,
+                                     iv)
+        want = np.lexsort((t, codes))
+        np.testing.assert_array_equal(order, want)
+        present = np.unique(codes)
+        assert n_tr == len(present) and n_iv == n - n_tr
+        for k, code in enumerate(present):
+            rows = want[starts[k]:starts[k] + cnt[k]]
+            assert (codes[rows] == code).all() and cnt[k] == (codes == code).sum()
+            counts = np.bincount(cls[rows], minlength=n_cls)
+            assert label[k] == int(np.argmax(counts))  # most frequent, ties to the first
+        d = np.diff(t[want])
+        np.testing.assert_array_equal(np.sort(iv[:n_iv]), np.sort(d[codes[want][1:] ==
+                                                                    codes[want][:-1]]))
+
+
+def test_states_finite_is_rollout_states_finite():
+    from metrics.types import rollout_states_finite
+    from navsim_lite.engines.kernels.rollout import states_finite
+
+    rng = np.random.default_rng(5)
+    z = [rng.normal(size=(50, 31)) for _ in range(6)]
+    for state in range(6):
+        for k, bad in ((0, np.nan), (17, np.inf), (30, -np.inf)):
+            z[state][rng.integers(0, 50), k] = bad
+    out = np.empty(50, dtype=np.bool_)
+    states_finite(*z, out)
+    np.testing.assert_array_equal(out, rollout_states_finite(*z))
+    assert 0 < out.sum() < 50
+
+
+@pytest.mark.parametrize("columns", [(), ("speed",), ("vx",), ("speed", "vx")])
+def test_ego_profile_is_sample_speeds_and_the_arc_length(columns):
+    from data_adapters.canonical import EgoPoses
+    from navsim_lite.scene import sample_speeds
+
+    rng = np.random.default_rng(len(columns))
+    for n in (0, 1, 2, 7, 300):
+        t = np.cumsum(rng.integers(1, 60_000, n)).astype(np.int64)
+        t[1:3] = t[1] if n > 3 else t[1:3]  # a repeated stamp: a zero interval
+        x, y = np.cumsum(rng.normal(0, 1, n)), np.cumsum(rng.normal(0, 1, n))
+        col = {k: np.where(rng.random(n) < 0.3, np.nan, rng.uniform(0, 30, n)) for k in columns}
+        if "vx" in col:
+            col["vy"] = rng.uniform(-3, 3, n)
+        ego = EgoPoses(t, x, y, np.zeros(n), **col)
+        v, arc = np.empty(n + 3), np.empty(n + 3)
+        f64 = [col.get(k, np.zeros(0)) for k in ("speed", "vx", "vy")]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ke.ego_profile(t, x, y, *f64, "speed" in col, "vx" in col, 3, v, arc)
+            want = sample_speeds(ego)
+        np.testing.assert_array_equal(v[3:], want)
+        np.testing.assert_array_equal(arc[3:], np.concatenate([[0.0], np.cumsum(
+            np.hypot(np.diff(x), np.diff(y)))])[:n])
