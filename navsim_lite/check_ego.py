@@ -47,52 +47,16 @@ def _seek(xp: np.ndarray, j: int, x: float) -> int:
     return lo
 
 
-@njit(cache=True, error_model="numpy")
-def _lerp2(xp: np.ndarray, f1: np.ndarray, f2: np.ndarray, j: int,
-           x: float) -> tuple[float, float]:
-    """np.interp's values of ``f1`` and ``f2`` at x (xp[0] <= x <= xp[-1], j from
-    :func:`_seek`), its NaN rules included ."""
-    if j == xp.size - 1 or xp[j] == x:
-        return f1[j], f2[j]
-    out1 = out2 = 0.0
-    for k in range(2):
-        f = f1 if k == 0 else f2
-        slope = (f[j + 1] - f[j]) / (xp[j + 1] - xp[j])
-        v = slope * (x - xp[j]) + f[j]
-        if v != v:
-            v = slope * (x - xp[j + 1]) + f[j + 1]
-            if v != v and f[j] == f[j + 1]:
-                v = f[j]
-        if k == 0:
-            out1 = v
-        else:
-            out2 = v
-    return out1, out2
-
-
 @njit(cache=True, inline="always")
-def _speed_at(k: int, t_us: np.ndarray, x: np.ndarray, y: np.ndarray, sp: np.ndarray,
-              vx: np.ndarray, vy: np.ndarray, has_sp: bool, has_v: bool) -> float:
-    """``np.nan_to_num(scene.sample_speeds(ego))[k]`` (float64 columns): the speed column
-    where finite, else |(vx, vy)| where finite, else the central difference of positions."""
-    n = t_us.size
-    s = np.nan
-    if has_sp and math.isfinite(sp[k]):
-        s = sp[k]
-    if has_v and s != s:
-        h = math.hypot(vx[k], vy[k])
-        if math.isfinite(h):
-            s = h
-    if s != s and n >= 2:
-        lo, hi = max(k - 1, 0), min(k + 1, n - 1)
-        s = math.hypot(x[hi] - x[lo], y[hi] - y[lo]) / (float(t_us[hi] - t_us[lo]) * 1e-6)
-    if s != s:
-        return 0.0
-    if s == np.inf:
-        return _DBL_MAX
-    if s == -np.inf:
-        return -_DBL_MAX
-    return s
+def _nan_fallback(v: float, slope: float, h1: float, fa: float, fb: float) -> float:
+    """np.interp's value when slope·(q − xp[j]) + f[j] is NaN: from the right end, else
+    f[j] where both ends are equal."""
+    if v == v:
+        return v
+    v = slope * h1 + fb
+    if v != v and fa == fb:
+        v = fa
+    return v
 
 
 @njit(cache=True, error_model="numpy")
@@ -132,34 +96,55 @@ def clip_ego_queries(t0_us: np.ndarray, full: np.ndarray, offsets: np.ndarray,
         dx = xp[k + 1] - xp[k]
         sx[k] = (x[k + 1] - x[k]) / dx
         sy[k] = (y[k + 1] - y[k]) / dx
+    spd = np.full(n, np.nan)
     t_first, t_last = xp[0], xp[n - 1]
     j = 0
     r = r0
     ns = offsets.size
     for i in range(t0_us.size):
         q = float(t0_us[i])
+        # the samples np.interp reads: the end sample outside the span, j (and j + 1) inside
         if q > t_last:
-            v0[i] = _speed_at(n - 1, t_us, x, y, sp, vx, vy, has_sp, has_v)
+            ja = jb = n - 1
         elif q < t_first:
-            v0[i] = _speed_at(0, t_us, x, y, sp, vx, vy, has_sp, has_v)
+            ja = jb = 0
         else:
             j = _seek(xp, j, q)
-            fa = _speed_at(j, t_us, x, y, sp, vx, vy, has_sp, has_v)
-            if j == n - 1 or xp[j] == q:
-                v0[i] = fa
-            else:
-                fb = _speed_at(j + 1, t_us, x, y, sp, vx, vy, has_sp, has_v)
-                slope = (fb - fa) / (xp[j + 1] - xp[j])
-                v = slope * (q - xp[j]) + fa
-                if v != v:
-                    v = slope * (q - xp[j + 1]) + fb
-                    if v != v and fa == fb:
-                        v = fa
-                v0[i] = v
+            ja, jb = j, (j if j == n - 1 or xp[j] == q else j + 1)
+        for k in range(ja, jb + 1):  # their speeds, once each (NaN: not computed yet)
+            if spd[k] == spd[k]:
+                continue
+            # scene.sample_speeds: the speed column where finite, else |(vx, vy)| where
+            # finite, else the central difference of positions; then np.nan_to_num
+            s = np.nan
+            if has_sp and math.isfinite(sp[k]):
+                s = sp[k]
+            if has_v and s != s:
+                hv = math.hypot(vx[k], vy[k])
+                if math.isfinite(hv):
+                    s = hv
+            if s != s and n >= 2:
+                lo, hi = max(k - 1, 0), min(k + 1, n - 1)
+                s = math.hypot(x[hi] - x[lo], y[hi] - y[lo]) / (float(t_us[hi] - t_us[lo])
+                                                                 * 1e-6)
+            spd[k] = 0.0 if s != s else (_DBL_MAX if s == np.inf else (
+                -_DBL_MAX if s == -np.inf else s))
+        if ja == jb:
+            v0[i] = spd[ja]
+        else:
+            slope = (spd[jb] - spd[ja]) / (xp[jb] - xp[ja])
+            v0[i] = _nan_fallback(slope * (q - xp[ja]) + spd[ja], slope, q - xp[jb], spd[ja],
+                                  spd[jb])
         if not full[i]:
             continue
-        x0[r], y0[r] = _lerp2(xp, x, y, j, q)
-        yaw0[r] = _lerp2(xp, uyaw, uyaw, j, q)[0]
+        if j == n - 1 or xp[j] == q:
+            x0[r], y0[r], yaw0[r] = x[j], y[j], uyaw[j]
+        else:
+            h, h1 = q - xp[j], q - xp[j + 1]
+            x0[r] = _nan_fallback(sx[j] * h + x[j], sx[j], h1, x[j], x[j + 1])
+            y0[r] = _nan_fallback(sy[j] * h + y[j], sy[j], h1, y[j], y[j + 1])
+            syaw = (uyaw[j + 1] - uyaw[j]) / (xp[j + 1] - xp[j])
+            yaw0[r] = _nan_fallback(syaw * h + uyaw[j], syaw, h1, uyaw[j], uyaw[j + 1])
         jq, gap = j, 0
         for k in range(ns):
             qq = float(t0_us[i] + offsets[k])
@@ -197,18 +182,13 @@ def clip_ego_queries(t0_us: np.ndarray, full: np.ndarray, offsets: np.ndarray,
             if jq == n - 1 or xp[jq] == qq:
                 xw[r, k], yw[r, k] = x[jq], y[jq]
                 continue
-            for lane in range(2):
-                f = x if lane == 0 else y
-                slope = sx[jq] if lane == 0 else sy[jq]
-                v = slope * (qq - xp[jq]) + f[jq]
-                if v != v:
-                    v = slope * (qq - xp[jq + 1]) + f[jq + 1]
-                    if v != v and f[jq] == f[jq + 1]:
-                        v = f[jq]
-                if lane == 0:
-                    xw[r, k] = v
-                else:
-                    yw[r, k] = v
+            h = qq - xp[jq]  # np.interp: slope·(q − xp[j]) + f[j], then its NaN fallbacks
+            vx_, vy_ = sx[jq] * h + x[jq], sy[jq] * h + y[jq]
+            if vx_ != vx_ or vy_ != vy_:
+                vx_ = _nan_fallback(vx_, sx[jq], qq - xp[jq + 1], x[jq], x[jq + 1])
+                vy_ = _nan_fallback(vy_, sy[jq], qq - xp[jq + 1], y[jq], y[jq + 1])
+            xw[r, k] = vx_
+            yw[r, k] = vy_
         r += 1
     return r
 

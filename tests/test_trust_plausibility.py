@@ -241,6 +241,9 @@ def _random_ego(rng, n, trial):
     x, y = np.cumsum(rng.normal(0, 0.3, (2, n)), axis=1) + 3e5
     if trial % 8 == 2 and n > 4:  # a finite difference that overflows: nan_to_num's max
         x[n // 2], x[n // 2 + 1] = 1.7e308, -1.7e308
+    if trial % 8 == 6 and n > 4:  # an infinite sample: np.interp's NaN fallbacks beside it
+        x[rng.random(n) < 0.1] = np.inf
+        x[n // 3:n // 3 + 2] = np.inf  # two in a row: NaN slope, equal ends
     kind = trial % 4
     sp = vx = vy = None
     if kind in (0, 3):
