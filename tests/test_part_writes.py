@@ -99,3 +99,30 @@ def test_a_failing_fsync_fails_the_part_without_a_marker(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="Input/output error"):
         partwrite.finish_part(pending)
     assert not list(tmp_path.iterdir())  # no temp file, no part file, no marker
+
+
+@pytest.mark.parametrize("size", [0, 1, (1 << 20) - 1, 1 << 20, (1 << 20) + 1, 3 * (1 << 20) + 5])
+def test_file_sha256_is_the_sha256_of_the_bytes(tmp_path, size):
+    """The reused read buffer never hashes stale bytes (sizes around its 1 MiB)."""
+    data = os.urandom(size)
+    f = tmp_path / "f.bin"
+    f.write_bytes(data)
+    assert parts.file_sha256(f) == hashlib.sha256(data).hexdigest()
+
+
+def test_assembled_outputs_dictionary_encode_only_strings(tmp_path):
+    """docs/outputs.md, "File format": string columns (also inside lists) dictionary-encoded,
+    numbers plain; the content reads back unchanged."""
+    scores = _scores(50).set_column(4, "nc", pa.array([0.5] * 50, pa.float64()))
+    spec = parts.PartSpec("p-00000", ["a"], 50, tmp_path / "parts")
+    partwrite.write_part(spec, scores, FAILURES_SCHEMA.empty_table(), {"k": 1})
+    parts.drop_kept_parts()
+    parts.assemble([spec], tmp_path, {b"m": b"1"})
+    f = pq.ParquetFile(tmp_path / "scores.parquet")
+    rg = f.metadata.row_group(0)
+    enc = {rg.column(i).path_in_schema: rg.column(i).encodings for i in range(rg.num_columns)}
+    assert "RLE_DICTIONARY" in enc["clip_id"] and "RLE_DICTIONARY" not in enc["nc"]
+    assert "RLE_DICTIONARY" not in enc["t0_us"]
+    assert f.read().select(scores.column_names).equals(scores)
+    assert "box_track.list.element" in parts.dictionary_columns(FAILURES_SCHEMA)
+    assert "box_x.list.element" not in parts.dictionary_columns(FAILURES_SCHEMA)
