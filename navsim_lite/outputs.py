@@ -207,5 +207,9 @@ def _value_counts(values: pa.ChunkedArray) -> dict[str, int]:
 
 
 def _float_col(t: pa.Table, name: str) -> np.ndarray:
-    col = t.column(name).cast(pa.float64())
-    return np.asarray(pc.fill_null(col, np.nan).to_numpy(), dtype=np.float64)
+    """A column as float64, null as NaN (``to_numpy`` writes NaN for a float column's nulls:
+    no fill_null pass)."""
+    col = t.column(name)
+    if col.type != pa.float64():
+        col = col.cast(pa.float64())
+    return np.asarray(col.to_numpy(), dtype=np.float64)

@@ -180,8 +180,13 @@ def count_removed(scores: pa.Table) -> dict[str, int] | None:
         codes = (clip.combine_chunks() if clip.num_chunks != 1 else clip.chunk(0)) \
             .dictionary_encode().indices.to_numpy(zero_copy_only=False)
         vals = np.asarray(pc.fill_null(col, -1).to_numpy(), dtype=np.int64)
-        n = np.full(int(codes.max()) + 1 if codes.size else 0, -1, dtype=np.int64)
-        np.maximum.at(n, codes, vals)
+        if codes.size > 1 and bool(np.any(codes[1:] < codes[:-1])):  # not in clip order
+            order = np.argsort(codes, kind="stable")
+            codes, vals = codes[order], vals[order]
+        # codes are 0..k-1, each present: one max per run of equal codes
+        starts = np.flatnonzero(np.concatenate([[True], codes[1:] != codes[:-1]])) \
+            if codes.size else np.zeros(0, np.int64)
+        n = np.maximum.reduceat(vals, starts) if codes.size else np.zeros(0, np.int64)
     else:  # outputs verify is checking, whatever their types
         per_clip = scores.select(["clip_id", SELF_DETECTIONS_COLUMN]).group_by("clip_id") \
             .aggregate([(SELF_DETECTIONS_COLUMN, "max")]).column(f"{SELF_DETECTIONS_COLUMN}_max")

@@ -297,3 +297,39 @@ def test_no_real_traffic_is_removed_on_the_argoverse_logs():
         assert self_detection_tracks(clip) == []
         # widened to 2 m it still finds nothing: the margin is real
         assert self_detection_tracks(clip, DEFAULT.replace(self_detection_radius_m=2.0)) == []
+
+
+def test_count_removed_in_any_row_order():
+    """summary.json's self_detections counts each clip once by its largest count (null: the
+    rule was not applied), whatever the row order: the fast path by dictionary codes equals the
+    group-by path (taken for other column types) and a hand count."""
+    import numpy as np
+    import pyarrow as pa
+
+    from navsim_lite.results import SELF_DETECTIONS_COLUMN
+    from navsim_lite.selfdetect import count_removed
+
+    def table(clips, vals, string=None):
+        return pa.table({"clip_id": pa.array(clips, string or pa.string()),
+                         SELF_DETECTIONS_COLUMN: pa.array(vals, pa.int64())})
+
+    # a: 2 removed, b: rule not applied, c: checked, none removed; d: 1 removed
+    clips = ["a", "a", "b", "c", "c", "d"]
+    vals = [2, 2, None, 0, 0, 1]
+    want = {"tracks_removed": 3, "clips_affected": 2, "clips_checked": 3}
+    assert count_removed(table(clips, vals)) == want
+    assert count_removed(table(clips[::-1], vals[::-1])) == want
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        k = int(rng.integers(1, 30))
+        per = rng.integers(-1, 4, k)
+        rows = rng.integers(0, k, 200)
+        rows = np.concatenate([np.arange(k), rows])
+        rng.shuffle(rows)
+        clips = [f"c{r:03d}" for r in rows]
+        vals = [None if per[r] < 0 else int(per[r]) for r in rows]
+        got = count_removed(table(clips, vals))
+        assert got == count_removed(table(clips, vals, pa.large_string()))
+        assert got == {"tracks_removed": int(per[per > 0].sum()),
+                       "clips_affected": int((per > 0).sum()),
+                       "clips_checked": int((per >= 0).sum())}
