@@ -243,3 +243,59 @@ def axis_flags(speed_xy: np.ndarray, rows: np.ndarray, xw: np.ndarray, yw: np.nd
             else:
                 undecided[q] = True
     return swapped, mirrored, undecided
+
+
+@njit(cache=True, error_model="numpy")
+def speed_accel_flags(speed_xy: np.ndarray, v0: np.ndarray, idx: np.ndarray, win_dt: float,
+                      steps: np.ndarray, dt: float, max_speed: float, max_accel: float,
+                      tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The speed and acceleration flags of :func:`check_kernels.speed_accel_max`'s values
+    (flagged: a step between consecutive speed waypoints / ``dt`` above ``max_speed``; a
+    |Δv| / step over the windows ``idx`` above ``max_accel``), decided with sqrt(dx² + dy²)
+    for hypot where every value is clear of its threshold by ``tol``·(1 + the magnitudes it
+    comes from), else ``undecided`` (also where a value is not finite): those rows need the
+    exact loop. Returns (speed, acceleration, undecided), each (n,) bool."""
+    n, ns = speed_xy.shape[0], speed_xy.shape[1]
+    fast = np.zeros(n, dtype=np.bool_)
+    accel = np.zeros(n, dtype=np.bool_)
+    undecided = np.zeros(n, dtype=np.bool_)
+    w = idx.size - 1
+    for i in range(n):
+        # numpy's max is NaN when a value is; the flag is then False: left to the exact loop
+        above = unsure = False
+        px, py = 0.0, 0.0
+        for j in range(ns):
+            x, y = speed_xy[i, j, 0], speed_xy[i, j, 1]
+            s = math.sqrt((x - px) * (x - px) + (y - py) * (y - py)) / dt
+            px, py = x, y
+            slack = tol * (1.0 + s)
+            if s > max_speed + slack:
+                above = True
+            elif not s < max_speed - slack:  # near the threshold, or NaN
+                unsure = True
+        if unsure:
+            undecided[i] = True
+            continue
+        fast[i] = above
+        if w < 1:
+            continue
+        above = False
+        prev = v0[i]
+        for q in range(w):
+            a, b = idx[q], idx[q + 1]
+            ax = 0.0 if a == 0 else speed_xy[i, a - 1, 0]
+            ay = 0.0 if a == 0 else speed_xy[i, a - 1, 1]
+            dx, dy = speed_xy[i, b - 1, 0] - ax, speed_xy[i, b - 1, 1] - ay
+            v = math.sqrt(dx * dx + dy * dy) / win_dt
+            acc = abs(v - prev) / steps[q]
+            slack = tol * (1.0 + acc + (v + abs(prev)) / steps[q])
+            prev = v
+            if acc > max_accel + slack:
+                above = True
+            elif not acc < max_accel - slack:
+                unsure = True
+        if unsure:
+            undecided[i] = True
+        else:
+            accel[i] = above
+    return fast, accel, undecided

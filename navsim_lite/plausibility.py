@@ -173,12 +173,11 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
     steps = np.full(max(idx.size - 1, 0), m * dt)
     if steps.size:
         steps[0] = m * dt / 2  # v0 is at t0, the first window's mean speed at its middle
-    seg_max, acc_max = kern.speed_accel_max(np.ascontiguousarray(speed_xy, dtype=np.float64),
-                                            np.ascontiguousarray(v0, dtype=np.float64), idx,
-                                            m * dt, steps)
-    out["speed"] = (seg_max / dt > MAX_SPEED_MPS) & checked
+    speed_xy = np.ascontiguousarray(speed_xy, dtype=np.float64)
+    fast, accel = speed_accel(speed_xy, v0, idx, m * dt, steps, dt)
+    out["speed"] = fast & checked
     if idx.size >= 2:
-        out["acceleration"] = (acc_max > MAX_ACCEL_MPS2) & checked
+        out["acceleration"] = accel & checked
     d_speed = np.hypot(speed_xy[:, 0, 0], speed_xy[:, 0, 1])
     far = d_speed > v0 * dt + FIRST_WAYPOINT_SLACK_M
     if path_xy.shape[1]:
@@ -193,7 +192,6 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
     out["first_waypoint"] = far & checked
     if not rows.size:
         return out
-    speed_xy = np.ascontiguousarray(speed_xy, dtype=np.float64)
     swapped, mirrored, undecided = check_ego.axis_flags(speed_xy, rows, xw, yw, x0, y0, yaw0,
                                                    AXIS_GAIN, AXIS_MIN_M, check_ego.AXIS_DECIDE_TOL)
     out["swapped_axes"][rows] = swapped
@@ -205,6 +203,25 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
                                                 yaw0[u])):
             out[name][rows[u]] = flags
     return out
+
+
+def speed_accel(speed_xy, v0, idx, win_dt, steps, dt) -> tuple[np.ndarray, np.ndarray]:
+    """Per observation: a step between speed waypoints above ``MAX_SPEED_MPS``, a windowed
+    acceleration above ``MAX_ACCEL_MPS2``; decided quickly where clear of the thresholds
+    (:func:`check_ego.speed_accel_flags`), else by the exact loop."""
+    fast, accel, undecided = check_ego.speed_accel_flags(
+        speed_xy, v0, idx, win_dt, steps, dt, MAX_SPEED_MPS, MAX_ACCEL_MPS2,
+        check_ego.AXIS_DECIDE_TOL)
+    if undecided.any():
+        u = np.flatnonzero(undecided)
+        fast[u], accel[u] = speed_accel_exact(speed_xy[u], v0[u], idx, win_dt, steps, dt)
+    return fast, accel
+
+
+def speed_accel_exact(speed_xy, v0, idx, win_dt, steps, dt) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`speed_accel` from the exact values (:func:`check_kernels.speed_accel_max`)."""
+    seg_max, acc_max = kern.speed_accel_max(speed_xy, v0, idx, win_dt, steps)
+    return seg_max / dt > MAX_SPEED_MPS, acc_max > MAX_ACCEL_MPS2
 
 
 def axis_flags_exact(speed_xy, rows, xw, yw, x0, y0, yaw0) -> tuple[np.ndarray, np.ndarray]:

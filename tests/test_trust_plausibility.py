@@ -350,3 +350,55 @@ def test_axis_flags_leave_a_row_at_a_threshold_undecided():
     sw, mi, und = check_ego.axis_flags(speed, rows, xw, yw, x0, y0, yaw0, 0.5, 1.0,
                                   check_ego.AXIS_DECIDE_TOL)
     assert not (und[5] or sw[5] or mi[5])
+
+
+def test_speed_accel_quick_decision_equals_the_exact_loop():
+    """``plausibility.speed_accel`` (the quick sqrt pass of ``check_ego.speed_accel_flags``,
+    the exact loop where it is unsure) flags exactly what the exact loop flags, NaN rows
+    included; a row exactly at a threshold is left to the exact loop."""
+    from navsim_lite import check_ego
+    from navsim_lite.plausibility import speed_accel, speed_accel_exact
+
+    rng = np.random.default_rng(8)
+    n_flagged = [0, 0]
+    n_rows = 0
+    for trial in range(40):
+        n, ns = int(rng.integers(1, 80)), int(rng.integers(1, 50))
+        dt = float(rng.choice([0.05, 0.1, 0.25]))
+        # steps near 70 m/s·dt and accelerations near 15 m/s², both sides
+        speed = np.cumsum(rng.uniform(0.6, 1.1, (n, ns, 2)) * 70 * dt / np.sqrt(2), axis=1)
+        v0 = rng.uniform(0, 80, n)
+        if trial % 5 == 0:
+            speed[0, -1, 0] = np.nan
+            v0[-1] = np.nan
+        m = max(1, round(0.5 / dt))
+        idx = np.arange(0, ns + 1, m)
+        steps = np.full(max(idx.size - 1, 0), m * dt)
+        if steps.size:
+            steps[0] = m * dt / 2
+        got = speed_accel(speed, v0, idx, m * dt, steps, dt)
+        want = speed_accel_exact(speed, v0, idx, m * dt, steps, dt)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]), trial
+        n_rows += n
+        n_flagged[0] += int(want[0].sum())
+        n_flagged[1] += int(want[1].sum())
+        # exactly at the thresholds: never decided by the quick pass
+        seg, acc = kern_speed_accel_max(speed, v0, idx, m * dt, steps)
+        for q in range(n):
+            if np.isfinite(seg[q]):
+                _, _, und = check_ego.speed_accel_flags(speed[q:q + 1], v0[q:q + 1], idx,
+                                                        m * dt, steps, dt, seg[q] / dt, 1e9,
+                                                        check_ego.AXIS_DECIDE_TOL)
+                assert und[0]
+            if idx.size >= 2 and np.isfinite(acc[q]) and np.all(seg[q] / dt < 1e8):
+                _, _, und = check_ego.speed_accel_flags(speed[q:q + 1], v0[q:q + 1], idx,
+                                                        m * dt, steps, dt, 1e9, acc[q],
+                                                        check_ego.AXIS_DECIDE_TOL)
+                assert und[0]
+    assert 10 < min(n_flagged) and max(n_flagged) < n_rows - 10  # both outcomes seen
+
+
+def kern_speed_accel_max(*args):
+    from navsim_lite import check_kernels
+
+    return check_kernels.speed_accel_max(*args)
