@@ -1,11 +1,18 @@
-"""Compiled loops of the plausibility checks' egomotion side
-(docs/protocol.md#10-plausibility-checks, :func:`navsim_lite.plausibility.part_flags`): per
-clip, one pass that gives the recorded speed at each observation's t0 and, for the observations
-the axis checks use, the recorded pose at t0 and positions at t0 + iΔ — np.interp's,
-np.unwrap's and ``scene.sample_speeds``' values bit for bit (tested against them in
-tests/test_trust_plausibility.py), with each search starting from the previous answer; and the
-axis checks' quick decision (:func:`axis_flags`), which leaves the rows near a threshold to the
-exact numpy expressions. Metres, radians, int64 µs.
+"""Compiled loops of the plausibility checks (docs/protocol.md#10-plausibility-checks,
+:func:`navsim_lite.plausibility.part_flags`), beside :mod:`navsim_lite.check_kernels`:
+
+- per clip, one pass over the egomotion (:func:`clip_ego_queries`) that gives the recorded
+  speed at each observation's t0 and, for the observations the axis checks use, the recorded
+  pose at t0 and positions at t0 + iΔ — np.interp's, np.unwrap's and ``scene.sample_speeds``'
+  values bit for bit (tested against them in tests/test_trust_plausibility.py), each search
+  starting from the previous answer;
+- quick decisions of the axis checks (:func:`axis_flags`) and of the speed/acceleration checks
+  (:func:`speed_accel_flags`) with libm cos/sin and sqrt(dx² + dy²), which leave every
+  observation within ``DECIDE_TOL`` of a threshold (or with a non-finite value) to the exact
+  numpy expressions, so the flags are exactly theirs.
+
+No array is assigned to a variable inside a loop here: numba reference-counts each such
+assignment, which made an earlier version of the pass 4× slower. Metres, radians, int64 µs.
 """
 
 from __future__ import annotations
@@ -193,10 +200,10 @@ def clip_ego_queries(t0_us: np.ndarray, full: np.ndarray, offsets: np.ndarray,
     return r
 
 
-# Relative slack of the axis checks' quick decision: far above the rounding differences between
+# Relative slack of the quick decisions: far above the rounding differences between
 # this loop (libm cos/sin, sqrt(dx² + dy²), sums in order) and numpy's exact expressions (SVML
 # cos/sin, hypot, pairwise means), which are ~1e-15 relative per term.
-AXIS_DECIDE_TOL = 1e-9
+DECIDE_TOL = 1e-9
 
 
 @njit(cache=True, error_model="numpy")

@@ -193,7 +193,7 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
     if not rows.size:
         return out
     swapped, mirrored, undecided = check_ego.axis_flags(speed_xy, rows, xw, yw, x0, y0, yaw0,
-                                                   AXIS_GAIN, AXIS_MIN_M, check_ego.AXIS_DECIDE_TOL)
+                                                   AXIS_GAIN, AXIS_MIN_M, check_ego.DECIDE_TOL)
     out["swapped_axes"][rows] = swapped
     out["mirrored_y"][rows] = mirrored
     if undecided.any():  # near a threshold: numpy's exact expressions decide
@@ -211,7 +211,7 @@ def speed_accel(speed_xy, v0, idx, win_dt, steps, dt) -> tuple[np.ndarray, np.nd
     (:func:`check_ego.speed_accel_flags`), else by the exact loop."""
     fast, accel, undecided = check_ego.speed_accel_flags(
         speed_xy, v0, idx, win_dt, steps, dt, MAX_SPEED_MPS, MAX_ACCEL_MPS2,
-        check_ego.AXIS_DECIDE_TOL)
+        check_ego.DECIDE_TOL)
     if undecided.any():
         u = np.flatnonzero(undecided)
         fast[u], accel[u] = speed_accel_exact(speed_xy[u], v0[u], idx, win_dt, steps, dt)

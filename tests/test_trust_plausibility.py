@@ -320,7 +320,7 @@ def test_axis_flags_quick_decision_equals_the_exact_expressions():
         r, ns = int(rng.integers(1, 80)), int(rng.integers(1, 40))
         speed, rows, xw, yw, x0, y0, yaw0 = _axis_case(rng, r, ns)
         sw, mi, und = kern.axis_flags(speed, rows, xw, yw, x0, y0, yaw0, AXIS_GAIN,
-                                      AXIS_MIN_M, kern.AXIS_DECIDE_TOL)
+                                      AXIS_MIN_M, kern.DECIDE_TOL)
         want_sw, want_mi = axis_flags_exact(speed, rows, xw, yw, x0, y0, yaw0)
         d = ~und
         assert np.array_equal(sw[d], want_sw[d]) and np.array_equal(mi[d], want_mi[d])
@@ -343,12 +343,12 @@ def test_axis_flags_leave_a_row_at_a_threshold_undecided():
     assert e2[q] < 0.5 * e[q] and e[q] - e2[q] > 1.0
     for gain, min_m in ((e2[q] / e[q], 1.0), (0.5, e[q] - e2[q])):
         _, _, und = check_ego.axis_flags(speed, rows, xw, yw, x0, y0, yaw0, gain, min_m,
-                                    check_ego.AXIS_DECIDE_TOL)
+                                    check_ego.DECIDE_TOL)
         assert und[q]
     # a stopped ego with a stopped prediction (all distances 0) is decided: not flagged
     speed[5], xw[5], yw[5] = 0.0, x0[5], y0[5]
     sw, mi, und = check_ego.axis_flags(speed, rows, xw, yw, x0, y0, yaw0, 0.5, 1.0,
-                                  check_ego.AXIS_DECIDE_TOL)
+                                  check_ego.DECIDE_TOL)
     assert not (und[5] or sw[5] or mi[5])
 
 
@@ -388,12 +388,12 @@ def test_speed_accel_quick_decision_equals_the_exact_loop():
             if np.isfinite(seg[q]):
                 _, _, und = check_ego.speed_accel_flags(speed[q:q + 1], v0[q:q + 1], idx,
                                                         m * dt, steps, dt, seg[q] / dt, 1e9,
-                                                        check_ego.AXIS_DECIDE_TOL)
+                                                        check_ego.DECIDE_TOL)
                 assert und[0]
             if idx.size >= 2 and np.isfinite(acc[q]) and np.all(seg[q] / dt < 1e8):
                 _, _, und = check_ego.speed_accel_flags(speed[q:q + 1], v0[q:q + 1], idx,
                                                         m * dt, steps, dt, 1e9, acc[q],
-                                                        check_ego.AXIS_DECIDE_TOL)
+                                                        check_ego.DECIDE_TOL)
                 assert und[0]
     assert 10 < min(n_flagged) and max(n_flagged) < n_rows - 10  # both outcomes seen
 
