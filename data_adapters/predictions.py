@@ -55,6 +55,19 @@ class Predictions:
     _groups: np.ndarray = field(repr=False, default=None)  # first row of each row group
     _cache: dict = field(repr=False, default_factory=dict)  # group -> (px, py, sx, sy)
     identity: tuple | None = None  # (size, mtime_ns, inode) of the file when it was read
+    # (clip_id, t0_us) order of the rows: clip codes that sort like the ids (int64), and whether
+    # the rows are in that order already (set by the reader; None: unknown)
+    clip_codes: np.ndarray | None = field(repr=False, default=None)
+    in_key_order: bool | None = None
+
+    def key_order(self) -> np.ndarray:
+        """Row indices in (clip_id, t0_us) order (the keys are unique: one order)."""
+        n = len(self)
+        if self.in_key_order:
+            return np.arange(n)
+        if self.clip_codes is not None:
+            return np.lexsort((self.t0_us, self.clip_codes))
+        return np.lexsort((self.t0_us, self.clip_id.astype(str)))
 
     def __len__(self) -> int:
         return int(self.t0_us.shape[0])
@@ -227,9 +240,13 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
     codes = rank[idx]
     t0 = t_col.to_numpy().astype(np.int64)
 
-    order = np.lexsort((t0, codes))
-    dup = np.flatnonzero((codes[order][1:] == codes[order][:-1])
-                         & (t0[order][1:] == t0[order][:-1]))
+    # rows already in (clip_id, t0_us) order (the usual file): strictly increasing keys, no
+    # duplicate and no sort
+    c0, c1, a0, a1 = codes[:-1], codes[1:], t0[:-1], t0[1:]
+    in_order = bool(np.all((c1 > c0) | ((c1 == c0) & (a1 > a0))))
+    order = np.arange(len(t0)) if in_order else np.lexsort((t0, codes))
+    dup = np.zeros(0, np.int64) if in_order else np.flatnonzero(
+        (codes[order][1:] == codes[order][:-1]) & (t0[order][1:] == t0[order][:-1]))
     if dup.size:
         a, b = sorted((int(order[dup[0]]), int(order[dup[0] + 1])))
         raise InputError(f"duplicate key (clip_id='{clip_id[b]}', t0_us={t0[b]}); first seen "
@@ -285,7 +302,7 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
                          field="path_x")
     model = model_of(table, f) if "model" in names else None
     return Predictions(clip_id, t0, np_, ns, model, dt, spacing, f, _groups=groups,
-                       _cache=cache)
+                       _cache=cache, clip_codes=codes, in_key_order=in_order)
 
 
 def key_columns(table: pa.Table, f: str) -> tuple[pa.ChunkedArray, pa.ChunkedArray]:

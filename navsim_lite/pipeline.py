@@ -153,7 +153,7 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     timings["load_predictions_s"] = time.perf_counter() - t
 
     # per clip: prediction rows (sorted by t0) and listed observations without one
-    order = np.lexsort((preds.t0_us, preds.clip_id.astype(str)))
+    order = preds.key_order()
     cids = preds.clip_id[order]
     rows: dict[str, np.ndarray] = {str(cids[a]): order[a:b] for a, b in _runs(cids)}
     missing: dict[str, np.ndarray] = {}

@@ -328,3 +328,29 @@ def test_non_numeric_waypoint_list(tmp_path):
     with pytest.raises(InputError) as exc:
         read_predictions(f)
     check_error(exc, f, field="speed_x")
+
+
+@pytest.mark.parametrize("shuffle", [False, True])
+def test_key_order_is_clip_then_t0(tmp_path, shuffle):
+    """``Predictions.key_order``: the rows in (clip_id, t0_us) order whether the file is sorted
+    (no sort: the reader saw the keys increase) or not; adjacent duplicates in a sorted file
+    are still an error."""
+    rng = np.random.default_rng(4)
+    clips = np.array([f"c{int(c):02d}" for c in rng.integers(0, 12, 300)], dtype=object)
+    t0 = rng.choice(np.arange(-10**7, 10**7, 1000), 300, replace=False)
+    order = np.lexsort((t0, clips.astype(str)))
+    if not shuffle:
+        clips, t0 = clips[order], t0[order]
+    path, speed = arrays(300)
+    f = tmp_path / "p.parquet"
+    write_predictions(f, clips, t0, path, speed)
+    p = read_predictions(f)
+    assert p.in_key_order is (not shuffle)
+    want = np.lexsort((p.t0_us, p.clip_id.astype(str)))
+    assert np.array_equal(p.key_order(), want)
+    if not shuffle:  # a duplicate next to its twin in a sorted file
+        t0[5] = t0[4]
+        clips[5] = clips[4]
+        write_predictions(f, clips, t0, path, speed)
+        with pytest.raises(InputError, match="duplicate"):
+            read_predictions(f)
