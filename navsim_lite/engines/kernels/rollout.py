@@ -17,17 +17,18 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy")
-def _target(wps, x, y, c, s, lookahead):
-    """``rollout.pure_pursuit_target`` for one waypoint array (M, 2): (found, lx, ly, d) of the
+def _target(wps, o, x, y, c, s, lookahead):
+    """``rollout.pure_pursuit_target`` for the waypoints ``wps[o]`` (M, 2; indexed in place, no
+    view per call): (found, lx, ly, d) of the
     first usable waypoint (finite, x > 0 in the vehicle frame) at distance ≥ lookahead, else the
     farthest usable one (the first of equals)."""
     far_j = -1
     far_d = 0.0
     far_x = 0.0
     far_y = 0.0
-    for j in range(wps.shape[0]):
-        dx = wps[j, 0] - x
-        dy = wps[j, 1] - y
+    for j in range(wps.shape[1]):
+        dx = wps[o, j, 0] - x
+        dy = wps[o, j, 1] - y
         lx = c * dx + s * dy
         ly = -s * dx + c * dy
         if not (math.isfinite(lx) and math.isfinite(ly) and lx > 0.0):
@@ -78,9 +79,9 @@ def rollout(path, speed, v0, wheelbase, lr, dt_s, substeps, min_lookahead, looka
             if not la > min_lookahead:  # Python's max(Ld_min, t·v)
                 la = min_lookahead
             if (rx, ry, psi, la) != last:  # a standing car searches once, not every interval
-                f, lx, ly, d = _target(path[o], rx, ry, c, s, la)
+                f, lx, ly, d = _target(path, o, rx, ry, c, s, la)
                 if f == 0:
-                    f, lx, ly, d = _target(speed[o], rx, ry, c, s, la)
+                    f, lx, ly, d = _target(speed, o, rx, ry, c, s, la)
                 last = (rx, ry, psi, la)
             delta = 0.0
             if f:
