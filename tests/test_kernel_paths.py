@@ -219,3 +219,16 @@ def test_ego_profile_is_sample_speeds_and_the_arc_length(columns):
         np.testing.assert_array_equal(v[3:], want)
         np.testing.assert_array_equal(arc[3:], np.concatenate([[0.0], np.cumsum(
             np.hypot(np.diff(x), np.diff(y)))])[:n])
+
+
+def test_unwrap_row_is_np_unwrap():
+    from navsim_lite.engines.kernels.comfort import unwrap_row
+
+    rng = np.random.default_rng(8)
+    p = np.cumsum(rng.normal(0, 2.0, (20, 31)), axis=1)
+    p[3, 5] = p[3, 4] + np.pi  # a jump of exactly π
+    p = (p + np.pi) % (2 * np.pi) - np.pi
+    up = np.empty(30)
+    for o in range(20):
+        unwrap_row(p, o, 1, up)
+        np.testing.assert_array_equal(up, np.unwrap(p[o, 1:]))

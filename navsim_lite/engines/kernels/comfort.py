@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 TWO_PI = 2.0 * np.pi
 # bits of the failed checks, in metrics.comfort.CHECKS order
@@ -16,13 +16,13 @@ A_LONG_LOWER, A_LONG_UPPER, A_LAT, YAW_RATE = 1, 2, 4, 8
 
 
 @njit(cache=True, error_model="numpy")
-def unwrap(p):
-    """``np.unwrap`` (period 2π, discontinuity π) of a 1-D series."""
-    n = p.shape[0]
-    up = p.copy()
+def unwrap_row(p, o, first, up):
+    """``np.unwrap`` (period 2π, discontinuity π) of ``p[o, first:]`` into ``up``."""
+    n = p.shape[1] - first
+    up[0] = p[o, first]
     cum = 0.0
     for i in range(1, n):
-        dd = p[i] - p[i - 1]
+        dd = p[o, first + i] - p[o, first + i - 1]
         ddmod = (dd - (-np.pi)) % TWO_PI + (-np.pi)
         if ddmod == -np.pi and dd > 0:
             ddmod = np.pi
@@ -30,8 +30,7 @@ def unwrap(p):
         if abs(dd) < np.pi:
             corr = 0.0
         cum += corr
-        up[i] = p[i] + cum
-    return up
+        up[i] = p[o, first + i] + cum
 
 
 @njit(cache=True, error_model="numpy")
@@ -52,11 +51,13 @@ def comfort(active, yaw, v, taps_s, taps_d, a_long_min, a_long_max, a_lat_max, y
     ns = v.shape[1] - 1
     w = taps_s.shape[0]
     n = ns - w + 1
-    for o in prange(v.shape[0]):
+    spd, hd = np.empty(ns), np.empty(ns)  # scratch, refilled per observation
+    for o in range(v.shape[0]):
         if not active[o]:
             continue
-        spd = v[o, 1:].copy()
-        hd = unwrap(yaw[o, 1:].copy())
+        for i in range(ns):
+            spd[i] = v[o, i + 1]
+        unwrap_row(yaw, o, 1, hd)
         n_lo = n_hi = n_lat = n_yaw = 0
         lmin, lmax, latmax, ymax = np.inf, -np.inf, -np.inf, -np.inf
         any_yaw = False
