@@ -13,9 +13,10 @@ fastmath, ``error_model="numpy"``), so decisions and facts are bit-identical to
 ``engines/reference.py``. Trigonometric functions are the C library's on both sides (the
 reference calls ``math`` where numpy's vectorised versions would differ in the last bit).
 
-The loops over observations are ``prange`` loops, compiled without ``parallel=True``: runs
-scale out with worker processes of one thread each (docs/runs.md), and threads inside a worker
-would only compete with them; the benchmark's per-core figures measure exactly that.
+The loops over observations are plain loops (several share scratch arrays from one observation
+to the next), compiled without ``parallel=True``: runs scale out with worker processes of one
+thread each (docs/runs.md), and threads inside a worker would only compete with them; the
+benchmark's per-core figures measure exactly that.
 
 Compiled code is cached next to these modules; when this directory is not writable (a read-only
 install) and the user has not chosen a cache directory, ``NUMBA_CACHE_DIR`` is set to

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .boxes import gallop_right, search_left, search_right, wrap
 
@@ -67,7 +67,7 @@ def ego_profile(t, x, y, speed, vx, vy, has_speed, has_v, lo, out_v, out_arc):
 def ego_at_t0(t, x, y, yaw, spd, lo, hi, t0, out_pose, out_code):
     """Pose (x0, y0, yaw0) and recorded speed at t0 for each observation into ``out_pose``
     (m, 4); ``out_code``: OK, NO_EGO_T0 (egomotion does not cover t0) or NO_SPEED."""
-    for o in prange(t0.shape[0]):
+    for o in range(t0.shape[0]):
         a, b, q = lo[o], hi[o], t0[o]
         if b <= a or q < t[a] or q > t[b - 1]:
             out_code[o] = NO_EGO_T0
@@ -99,7 +99,7 @@ def displacement(t, x, y, yaw, arc, lo, hi, active, t0, pose, dt_us, speed_wps, 
     interpolated at i·spacing (NaN when shorter than Np·spacing). ``arc``: cumulative
     world-frame arc length of the egomotion samples. ``out`` (m, 4)."""
     ns = speed_wps.shape[1]
-    for o in prange(t0.shape[0]):
+    for o in range(t0.shape[0]):
         out[o, :] = np.nan
         if not active[o]:
             continue
