@@ -169,3 +169,24 @@ def test_longest_horizon_matches_the_reference():
     tab = compare(clip, t0, np.repeat(path, 2, 0), np.repeat(speed, 2, 0), cfg)
     assert tab.column("nc").to_pylist() == [0.0, 0.0]
     assert tab.column("nc_fault_track").to_pylist() == ["slow", "slow"]
+
+
+def test_candidates_beyond_the_scratch_rows_are_scored_in_a_second_call(monkeypatch):
+    """The broad phase's per-candidate scratch is bounded (not tracks × horizon); observations
+    with more candidates than it holds are scored by a second call with room for them, and the
+    table is the same."""
+    import navsim_lite.engines.fast as fast_mod
+
+    rng = np.random.default_rng(12)
+    n_hits = 0
+    for c in range(3):
+        clip = random_clip(rng, f"cap{c}", n_tracks=40)
+        t0, path, speed = random_predictions(rng, clip, 40)
+        monkeypatch.setattr(fast_mod, "SCRATCH_BYTES", 64 << 20)
+        want, fw = FastEngine(DEFAULT).score_clip(clip, t0, path, speed, "m")
+        monkeypatch.setattr(fast_mod, "SCRATCH_BYTES", 1)  # one candidate row
+        got, fg = FastEngine(DEFAULT).score_clip(clip, t0, path, speed, "m")
+        assert got.equals(want) and fg == fw
+        n_hits += sum(v == 0.0 for v in want.column("ttc").to_pylist() +
+                      want.column("nc").to_pylist())
+    assert n_hits > 0  # contacts and TTC failures went through the second call

@@ -38,6 +38,7 @@ from .kernels import contacts as kn
 from .kernels import ego as ke
 from .kernels.rollout import simulate_batch, states_finite
 
+SCRATCH_BYTES = 64 << 20  # the broad phase's per-candidate grids at most, per window
 DEFAULT_WINDOW_OBS = 4096  # observations per window: bounds the per-window arrays; one window
 # holds a default part (docs/runs.md: 2,000 observations or more, whole clips)
 _NO_LABELS = "no obstacle labels"
@@ -215,12 +216,19 @@ class FastEngine:
         alive, a_lo, a_hi = fc.alive_tracks(sc, st0, int(self._offsets[0]),
                                              int(self._offsets[-1]))
         res = np.empty((m, 12), dtype=np.int64)
-        kn.nc_ttc(fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY, fc.start, fc.cnt,
-                  fc.t_first, fc.t_last, fc.r_track, fc.b_first, fc.b_slot, fc.BX0, fc.BX1,
-                  fc.BY0, fc.BY1, BUCKET_US, fc.gap_us[sc], alive, a_lo, a_hi, nc_ok, st0,
-                  spose[:, 0], spose[:, 1], spose[:, 2], cg_x, cg_y, yaw, v, fc.length[sc],
-                  fc.width[sc], self._offsets, self._step_row, self._ttc_row, self._ttc_dt,
-                  cfg.stopped_speed_mps, cfg.ttc_min_speed_mps, res)
+        args = (fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY, fc.start, fc.cnt,
+                fc.t_first, fc.t_last, fc.r_track, fc.b_first, fc.b_slot, fc.BX0, fc.BX1,
+                fc.BY0, fc.BY1, BUCKET_US, fc.gap_us[sc], alive, a_lo, a_hi)
+        rest = (st0, spose[:, 0], spose[:, 1], spose[:, 2], cg_x, cg_y, yaw, v,
+                fc.length[sc], fc.width[sc], self._offsets, self._step_row, self._ttc_row,
+                self._ttc_dt, cfg.stopped_speed_mps, cfg.ttc_min_speed_mps)
+        rows_cap = SCRATCH_BYTES // (80 * len(self._offsets))  # ~80 B a candidate grid cell
+        kn.nc_ttc(*args, nc_ok, *rest, rows_cap, res)
+        over = nc_ok & (res[:, 0] == kn.OVERFLOW)
+        if over.any():  # observations with more candidates than that: room for them
+            again = np.empty_like(res)
+            kn.nc_ttc(*args, over, *rest, int(res[over, 1].max()), again)
+            res[over] = again[over]
         nc = np.where(nc_ok, res[:, 1].astype(np.float64), np.nan)
         ttc = np.where(ttc_ok, res[:, 8].astype(np.float64), np.nan)
         cols.set_float("nc", rows, nc, nc_ok)

@@ -19,6 +19,7 @@ from .boxes import search_left, search_right, track_speed, wrap
 
 KIND_AHEAD = 1
 KIND_STOPPED = 2  # a fault kind is the bit set: 3 = ahead+stopped
+OVERFLOW = -2  # nc_ttc: more candidates than its scratch rows (out_i[o, 1]: how many)
 
 
 @njit(cache=True, error_model="numpy")
@@ -157,7 +158,7 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
            b_first, b_slot, BX0, BX1, BY0, BY1, bucket_us, gap_us,
            alive, alive_lo, alive_hi, active, t0, x0, y0, yaw0, cg_x, cg_y, yaw, v,
            ego_len, ego_wid, offsets, step_row, ttc_row, ttc_dt, stopped_speed, ttc_min_speed,
-           out_i):
+           cap_rows, out_i):
     """NC and TTC of each ``active`` observation o (rollout row o; tracks ``alive[alive_lo[o]:
     alive_hi[o]]`` in track order; ``gap_us``, ``ego_len``, ``ego_wid`` per observation;
     ``r_track``: each track's largest half-diagonal).
@@ -184,17 +185,20 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
     cand = np.empty(width, dtype=np.int64)
     cj0 = np.empty(width, dtype=np.int64)
     cj1 = np.empty(width, dtype=np.int64)
-    reach = np.empty(width)
-    half_l, half_w = np.empty(width), np.empty(width)
-    st_all = np.zeros((width, M), dtype=np.int8)
-    G = np.empty((width, M), dtype=np.int64)
-    WT = np.empty((width, M))
-    bx, by = np.empty((width, M)), np.empty((width, M))
-    bc, bs = np.empty((width, M)), np.empty((width, M))
-    bl, bw = np.empty((width, M)), np.empty((width, M))
-    excluded = np.empty(width, dtype=np.bool_)
-    ignored = np.empty(width, dtype=np.bool_)
-    touched = np.empty(width, dtype=np.bool_)
+    # per-candidate scratch (candidates × grid rows) for at most ``cap_rows`` candidates: an
+    # observation with more is marked OVERFLOW (with its count) for a call with room for them
+    cap = max(1, min(width, cap_rows))
+    reach = np.empty(cap)
+    half_l, half_w = np.empty(cap), np.empty(cap)
+    st_all = np.zeros((cap, M), dtype=np.int8)
+    G = np.empty((cap, M), dtype=np.int64)
+    WT = np.empty((cap, M))
+    bx, by = np.empty((cap, M)), np.empty((cap, M))
+    bc, bs = np.empty((cap, M)), np.empty((cap, M))
+    bl, bw = np.empty((cap, M)), np.empty((cap, M))
+    excluded = np.empty(cap, dtype=np.bool_)
+    ignored = np.empty(cap, dtype=np.bool_)
+    touched = np.empty(cap, dtype=np.bool_)
     hint0 = np.full(alive.shape[0], -1, dtype=np.int64)
     hint1 = np.full(alive.shape[0], -1, dtype=np.int64)
     ck_all, sk_all = np.empty(K + 1), np.empty(K + 1)
@@ -249,6 +253,9 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
                            sy1, r_ego):
                 cand[C], cj0[C], cj1[C] = n, j0, j1
                 C += 1
+        if C > cap:
+            out_i[o, 0], out_i[o, 1] = OVERFLOW, C
+            continue
         st = st_all[:C]
         st[:, :] = 0
         for c in range(C):
