@@ -4,7 +4,11 @@ run (docs/runs.md, "Throughput").
 1. cold start: a fresh process scores a small dataset with an empty kernel cache (compilation
    included), then again with the cache filled (a normal first run after the first one);
 2. end to end per data kind (Parquet load → scoring → outputs written) through
-   ``pipeline.score``, single process, serial backend, kernels already loaded: (a) ``dense``
+   ``pipeline.score``, single process, serial backend, in a fresh process per kind (the heap
+   of a ``score`` command, not this one's with every dataset generated), after one warm-up
+   run that loads the kernels; twice: the process's first pass over the dataset (cold file,
+   footer and allocator caches, as one command) and the same run again (the rate a long run
+   settles at): (a) ``dense``
    10 Hz 40-track clips, (b) ``irregular`` 20–50 Hz egomotion scored for three models (one
    predictions file each, one after the other), (c) ``reallog`` ~200 Hz egomotion (some stamps 1 µs apart), ~130 tracks
    of limited lifetime incl. single-observation tracks, (d) ``failures`` the demo's scenarios
@@ -136,9 +140,10 @@ def cold_start(root: Path) -> None:
               f"{r['wall_s']:6.2f} s in score()")
 
 
-def _print_e2e(kind: str, e: dict) -> None:
+def _print_e2e(kind: str, e: dict, name: str = "") -> None:
     extra = f"  {e['n_failures']} failure rows" if kind == "failures" else ""
-    print(f"  {LABELS[kind]:<30} {e['n']:>7} obs  {e['obs_per_s']:>8,.0f} obs/s wall  "
+    label = f"{LABELS[kind]}, {name}" if name else LABELS[kind]
+    print(f"  {label:<38} {e['n']:>7} obs  {e['obs_per_s']:>8,.0f} obs/s wall  "
           f"{e['obs_per_cpu_s']:>8,.0f} obs/s CPU{extra}")
     tm = e["timings"]
     # the run's stages in the order they happen; the engine's inside "score"
@@ -197,9 +202,17 @@ def main() -> None:
     ap.add_argument("--long-obs", type=int, default=16_000)
     ap.add_argument("--many-tracks", type=int, default=5_000)
     ap.add_argument("--child", nargs=2, metavar=("DATA", "PREDS"), help=argparse.SUPPRESS)
+    ap.add_argument("--warm-child", nargs="+", metavar="PATH", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         print(json.dumps(end_to_end(Path(args.child[0]), Path(args.child[1]))))
+        return
+    if args.warm_child:  # WARM_DATA WARM_PREDS DATA PREDS...: a fresh process's two passes
+        warm_fast_engine()
+        end_to_end(Path(args.warm_child[0]), Path(args.warm_child[1]))
+        data, preds = Path(args.warm_child[2]), [Path(x) for x in args.warm_child[3:]]
+        first = end_to_end(data, preds)
+        print(json.dumps({"first": first, "again": end_to_end(data, preds)}))
         return
 
     import numba
@@ -217,11 +230,19 @@ def main() -> None:
             built[kind] = D.write_kind(root / kind, kind, n_clips, args.duration_s)
         print(f"\ndatasets generated in {time.perf_counter() - t:.1f} s; {args.clips} clips × "
               f"{args.duration_s:.0f} s for (a), (b) and (d), half as many for (c)")
-        warm_fast_engine()  # every kernel loaded, as the process backend's fork server does
-        end_to_end(root / "cold" / "data", root / "cold" / "preds_never_brakes.parquet")
-        print("\nend to end (load + score + write), per core:")
+        print("\nend to end (load + score + write), per core, each kind in a fresh process with "
+              "the kernels loaded:\n  first: the process's first pass over the dataset (cold "
+              "caches, as one `score` command);\n  again: the same run repeated in that "
+              "process (the rate a long run settles at)")
+        warm = [str(root / "cold" / "data"), str(root / "cold" / "preds_never_brakes.parquet")]
         for kind in D.KINDS:
-            _print_e2e(kind, end_to_end(*built[kind]))
+            data, preds = built[kind]
+            r = subprocess.run([sys.executable, __file__, "--warm-child", *warm, str(data),
+                                *map(str, preds)], check=True, capture_output=True, text=True)
+            passes = json.loads(r.stdout.strip().splitlines()[-1])
+            for name in ("first", "again"):
+                _print_e2e(kind, passes[name], name)
+        warm_fast_engine()  # every kernel loaded here too, for the per-stage comparison
 
         data, preds = built["dense"]
         nf, tf, sf = per_stage("fast", data, preds[0], args.ref_clips)
