@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from .engines import kernels as _kernels  # noqa: F401 (chooses the numba cache directory)
+from .engines.kernels.boxes import search_right
 
 
 @njit(cache=True, error_model="numpy")
@@ -114,14 +115,7 @@ def any_near_ego(t: np.ndarray, ex: np.ndarray, ey: np.ndarray, eyaw: np.ndarray
         if q < t0 or q > t1:
             continue
         if a < 0 or t[a] > q or (a < n - 1 and t[a + 1] <= q):
-            lo, hi = 0, n  # first sample later than q (searchsorted side="right")
-            while lo < hi:
-                mid = (lo + hi) >> 1
-                if t[mid] <= q:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            a = lo - 1
+            a = search_right(t, 0, n, q) - 1  # the last sample at or before q
             cx = ex[a] + lr * math.cos(eyaw[a])
             cy = ey[a] + lr * math.sin(eyaw[a])
             reach = 0.0
