@@ -190,3 +190,20 @@ def test_candidates_beyond_the_scratch_rows_are_scored_in_a_second_call(monkeypa
         n_hits += sum(v == 0.0 for v in want.column("ttc").to_pylist() +
                       want.column("nc").to_pylist())
     assert n_hits > 0  # contacts and TTC failures went through the second call
+
+
+def test_failure_rows_built_in_chunks_are_the_same(monkeypatch):
+    import navsim_lite.engines.fast as fast_mod
+
+    rng = np.random.default_rng(13)
+    for c in range(3):
+        clip = random_clip(rng, f"chunk{c}", n_tracks=30)
+        t0, path, speed = random_predictions(rng, clip, 40)
+        monkeypatch.setattr(fast_mod, "FAILURE_CHUNK", 256)
+        want, fw = FastEngine(DEFAULT).score_clip(clip, t0, path, speed, "m")
+        monkeypatch.setattr(fast_mod, "FAILURE_CHUNK", 2)
+        got, fg = FastEngine(DEFAULT).score_clip(clip, t0, path, speed, "m")
+        assert got.equals(want) and fg.table.equals(fw.table)
+        if len(fw) > 2:
+            return
+    raise AssertionError("no clip with more than two failure rows: the test checks nothing")

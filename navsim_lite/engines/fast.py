@@ -39,6 +39,7 @@ from .kernels import ego as ke
 from .kernels.rollout import simulate_batch, states_finite
 
 SCRATCH_BYTES = 64 << 20  # the broad phase's per-candidate grids at most, per window
+FAILURE_CHUNK = 256  # failure detail rows built at a time (their boxes: alive tracks each)
 DEFAULT_WINDOW_OBS = 4096  # observations per window: bounds the per-window arrays; one window
 # holds a default part (docs/runs.md: 2,000 observations or more, whole clips)
 _NO_LABELS = "no obstacle labels"
@@ -248,10 +249,11 @@ class FastEngine:
         cols.choose("pdms_reason", rows, [(~finite, ROLLOUT_NOT_FINITE),
                                           (np.isnan(p), NO_ADDITIVE)])
         fail = np.flatnonzero((nc == 0.0) | (ttc == 0.0) | (c_val == 0.0))
-        if fail.size:
-            tab = failure_table(fc, cols, cfg, rows, fail, sc, spose, roll, path_ok, speed_ok,
+        for lo_f in range(0, fail.size, FAILURE_CHUNK):  # chunks bound the snapshot boxes
+            chunk = fail[lo_f:lo_f + FAILURE_CHUNK]
+            tab = failure_table(fc, cols, cfg, rows, chunk, sc, spose, roll, path_ok, speed_ok,
                                 alive, a_lo, a_hi, st0)
-            clip_of = sc[fail]  # observations are in clip order
+            clip_of = sc[chunk]  # observations are in clip order
             for c in np.unique(clip_of):
                 at = np.flatnonzero(clip_of == c)
                 failures[c].add_table(tab.slice(int(at[0]), len(at)))
