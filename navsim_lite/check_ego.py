@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from .engines import kernels as _kernels  # noqa: F401 (chooses the numba cache directory)
+from .engines.kernels.ego import sample_speed
 
 _DBL_MAX = 1.7976931348623157e308
 
@@ -121,19 +122,7 @@ def clip_ego_queries(t0_us: np.ndarray, full: np.ndarray, offsets: np.ndarray,
         for k in range(ja, jb + 1):  # their speeds, once each (NaN: not computed yet)
             if spd[k] == spd[k]:
                 continue
-            # scene.sample_speeds: the speed column where finite, else |(vx, vy)| where
-            # finite, else the central difference of positions; then np.nan_to_num
-            s = np.nan
-            if has_sp and math.isfinite(sp[k]):
-                s = sp[k]
-            if has_v and s != s:
-                hv = math.hypot(vx[k], vy[k])
-                if math.isfinite(hv):
-                    s = hv
-            if s != s and n >= 2:
-                lo, hi = max(k - 1, 0), min(k + 1, n - 1)
-                s = math.hypot(x[hi] - x[lo], y[hi] - y[lo]) / (float(t_us[hi] - t_us[lo])
-                                                                 * 1e-6)
+            s = sample_speed(k, t_us, x, y, sp, vx, vy, has_sp, has_v)  # then np.nan_to_num
             spd[k] = 0.0 if s != s else (_DBL_MAX if s == np.inf else (
                 -_DBL_MAX if s == -np.inf else s))
         if ja == jb:

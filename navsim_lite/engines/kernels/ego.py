@@ -33,31 +33,31 @@ def interp_pose(t, x, y, yaw, lo, hi, q):
 
 
 @njit(cache=True, error_model="numpy")
-def ego_profile(t, x, y, speed, vx, vy, has_speed, has_v, lo, out_v, out_arc):
-    """``scene.sample_speeds`` and the cumulative world-frame arc length (0 at the first
-    sample) of one clip's egomotion, into ``out_v``/``out_arc`` from row ``lo``: the recorded
-    speed where finite, else |(vx, vy)| where finite, else a central difference of positions
-    (one-sided at the ends)."""
+def sample_speed(i, t, x, y, speed, vx, vy, has_speed, has_v):
+    """``scene.sample_speeds`` at sample i of one clip's egomotion (``t`` int64 µs): the
+    recorded speed where finite, else |(vx, vy)| where finite, else the central difference of
+    positions (one-sided at the ends; NaN with a single sample)."""
+    v = np.nan
+    if has_speed and math.isfinite(speed[i]):
+        v = speed[i]
+    if has_v and math.isnan(v):
+        hv = math.hypot(vx[i], vy[i])
+        if math.isfinite(hv):
+            v = hv
     n = t.shape[0]
-    missing = False
-    for i in range(n):
-        v = np.nan
-        if has_speed and math.isfinite(speed[i]):
-            v = speed[i]
-        if has_v and math.isnan(v):
-            hv = math.hypot(vx[i], vy[i])
-            if math.isfinite(hv):
-                v = hv
-        out_v[lo + i] = v
-        missing = missing or math.isnan(v)
-    if missing and n >= 2:
-        for i in range(n):
-            if math.isnan(out_v[lo + i]):
-                a, b = max(i - 1, 0), min(i + 1, n - 1)
-                dt = (t[b] - t[a]) * 1e-6
-                out_v[lo + i] = math.hypot(x[b] - x[a], y[b] - y[a]) / dt
+    if math.isnan(v) and n >= 2:
+        a, b = max(i - 1, 0), min(i + 1, n - 1)
+        v = math.hypot(x[b] - x[a], y[b] - y[a]) / ((t[b] - t[a]) * 1e-6)
+    return v
+
+
+@njit(cache=True, error_model="numpy")
+def ego_profile(t, x, y, speed, vx, vy, has_speed, has_v, lo, out_v, out_arc):
+    """:func:`sample_speed` of every sample and the cumulative world-frame arc length (0 at
+    the first sample) of one clip's egomotion, into ``out_v``/``out_arc`` from row ``lo``."""
     acc = 0.0
-    for i in range(n):
+    for i in range(t.shape[0]):
+        out_v[lo + i] = sample_speed(i, t, x, y, speed, vx, vy, has_speed, has_v)
         if i:
             acc += math.hypot(x[i] - x[i - 1], y[i] - y[i - 1])
         out_arc[lo + i] = acc
