@@ -122,7 +122,10 @@ def clip_ego_queries(t0_us: np.ndarray, full: np.ndarray, offsets: np.ndarray,
         for k in range(ja, jb + 1):  # their speeds, once each (NaN: not computed yet)
             if spd[k] == spd[k]:
                 continue
-            s = sample_speed(k, t_us, x, y, sp, vx, vy, has_sp, has_v)  # then np.nan_to_num
+            ka, kb = max(k - 1, 0), min(k + 1, n - 1)
+            s = sample_speed(sp[k] if has_sp else np.nan, vx[k] if has_v else np.nan,
+                             vy[k] if has_v else np.nan, has_sp, has_v, x[kb] - x[ka],
+                             y[kb] - y[ka], t_us[kb] - t_us[ka], n)  # then np.nan_to_num
             spd[k] = 0.0 if s != s else (_DBL_MAX if s == np.inf else (
                 -_DBL_MAX if s == -np.inf else s))
         if ja == jb:

@@ -33,21 +33,20 @@ def interp_pose(t, x, y, yaw, lo, hi, q):
 
 
 @njit(cache=True, error_model="numpy")
-def sample_speed(i, t, x, y, speed, vx, vy, has_speed, has_v):
-    """``scene.sample_speeds`` at sample i of one clip's egomotion (``t`` int64 µs): the
-    recorded speed where finite, else |(vx, vy)| where finite, else the central difference of
-    positions (one-sided at the ends; NaN with a single sample)."""
+def sample_speed(speed, vx, vy, has_speed, has_v, dx, dy, dt_us, n):
+    """``scene.sample_speeds`` of one sample of a clip's ``n`` egomotion samples: the recorded
+    ``speed`` where finite, else |(vx, vy)| where finite, else the central difference of
+    positions, displacement (dx, dy) over dt_us µs (one-sided at the ends; NaN when n < 2).
+    Scalars only: a helper taking arrays costs reference counting on every call."""
     v = np.nan
-    if has_speed and math.isfinite(speed[i]):
-        v = speed[i]
+    if has_speed and math.isfinite(speed):
+        v = speed
     if has_v and math.isnan(v):
-        hv = math.hypot(vx[i], vy[i])
+        hv = math.hypot(vx, vy)
         if math.isfinite(hv):
             v = hv
-    n = t.shape[0]
     if math.isnan(v) and n >= 2:
-        a, b = max(i - 1, 0), min(i + 1, n - 1)
-        v = math.hypot(x[b] - x[a], y[b] - y[a]) / ((t[b] - t[a]) * 1e-6)
+        v = math.hypot(dx, dy) / (dt_us * 1e-6)
     return v
 
 
@@ -55,9 +54,13 @@ def sample_speed(i, t, x, y, speed, vx, vy, has_speed, has_v):
 def ego_profile(t, x, y, speed, vx, vy, has_speed, has_v, lo, out_v, out_arc):
     """:func:`sample_speed` of every sample and the cumulative world-frame arc length (0 at
     the first sample) of one clip's egomotion, into ``out_v``/``out_arc`` from row ``lo``."""
+    n = t.shape[0]
     acc = 0.0
-    for i in range(t.shape[0]):
-        out_v[lo + i] = sample_speed(i, t, x, y, speed, vx, vy, has_speed, has_v)
+    for i in range(n):
+        a, b = max(i - 1, 0), min(i + 1, n - 1)
+        out_v[lo + i] = sample_speed(speed[i] if has_speed else np.nan,
+                                     vx[i] if has_v else np.nan, vy[i] if has_v else np.nan,
+                                     has_speed, has_v, x[b] - x[a], y[b] - y[a], t[b] - t[a], n)
         if i:
             acc += math.hypot(x[i] - x[i - 1], y[i] - y[i - 1])
         out_arc[lo + i] = acc
