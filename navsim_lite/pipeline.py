@@ -45,8 +45,9 @@ from .worker import ClipWork, PartTask, init_worker, open_dataset, score_part
 __all__ = ["open_dataset", "file_sha256", "RunResult", "check_keys", "score",
            "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
 
-DEFAULT_PART_OBS = 2000  # observations per part (whole clips; a clip is never split): a part's
-# files and fsyncs are a fixed cost (~2 ms), halved per observation from 1,000 (docs/runs.md)
+DEFAULT_PART_OBS = 4000  # observations per part (whole clips; a clip is never split): a part
+# costs ~10 ms beyond its observations (its reads, window, tables, files), so 4,000 leave
+# ~2.5 µs/obs of it; peak memory barely grows with it (docs/runs.md)
 
 
 @dataclass
