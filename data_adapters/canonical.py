@@ -68,11 +68,15 @@ from .table_files import check_order, check_unique_columns, discover
 
 __all__ = ["CanonicalDataset", "Clip", "EgoPoses", "EGO_SPEED_NOISE_MPS", "MAX_EGO_SPEED_MPS",
            "Obstacles", "OPTIONAL", "REQUIRED", "SCHEMA_VERSION", "SCHEMA_VERSION_KEY", "TABLES",
-           "VEHICLE_FIELDS", "VehicleGeometry", "string_codes", "track_codes",
+           "UNSCORED", "VEHICLE_FIELDS", "VehicleGeometry", "string_codes", "track_codes",
            "vehicle_from_row"]
 
 
 ROWS_PER_READ = 1 << 19  # rows (of the four tables) read at once by iter_clips
+# Optional columns the protocol never reads (boxes are 2-D; an obstacle's source only names
+# where a label came from): a scoring run leaves them unread (docs/adapters.md).
+UNSCORED: dict[str, tuple[str, ...]] = {"ego_poses": ("z",),
+                                         "obstacles": ("z", "height", "source")}
 
 
 def _reads(ds: CanonicalDataset, wanted: list[str]) -> list[list[str]] | None:
@@ -163,6 +167,17 @@ class CanonicalDataset:
 
     def __len__(self) -> int:
         return len(self.clip_ids)
+
+    def leave_unread(self, columns: dict[str, tuple[str, ...]]) -> None:
+        """From now on read clips without these optional columns (table -> names; their
+        fields come back None), e.g. ``UNSCORED`` for a scoring run. Their files are still
+        pinned and fingerprinted whole; the columns' types were checked when the dataset
+        was opened."""
+        for name, cols in columns.items():
+            if name not in ("ego_poses", "obstacles"):
+                raise ValueError(f"only egomotion and obstacle columns can be left unread, "
+                                 f"not {name}")
+            self.optional[name] = [c for c in self.optional[name] if c not in cols]
 
     def check_rows(self) -> None:
         """One streaming pass over the ``clip_id`` column of every table: rows grouped and

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from data_adapters.canonical import UNSCORED
 from data_adapters.errors import InputError
 from metrics.config import ProtocolConfig
 
@@ -77,6 +78,8 @@ def init_worker(engine: str, config: ProtocolConfig, data: tuple | None = None) 
     _WORKER["config"] = config
     if data is not None:
         _WORKER["data"] = open_dataset(*data[:3])
+        if hasattr(_WORKER["data"], "leave_unread"):  # the canonical layout's reader
+            _WORKER["data"].leave_unread(UNSCORED)
         _WORKER["pins"] = data[3] if len(data) > 3 else None
 
 

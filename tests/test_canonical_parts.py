@@ -479,3 +479,49 @@ def test_huge_finite_values_are_not_taken_for_infinite(good):
     ds = CanonicalDataset(good)
     a = check_same(ds, ds.clip_ids)[0]
     assert list(a.ego.x[:2]) == [1e308, 1e308]
+
+
+def test_unscored_columns_are_left_unread(good, synthetic):
+    """A scoring run's reader leaves the columns the protocol never reads unread (their fields
+    None), in the part reader and the stream alike; every other field is unchanged."""
+    from data_adapters.canonical import UNSCORED
+
+    for root in (good, synthetic):
+        full = list(CanonicalDataset(root).iter_clips())
+        ds = CanonicalDataset(root)
+        ds.leave_unread(UNSCORED)
+        got = check_same(ds, ds.clip_ids)
+        assert len(got) == len(full)
+        for g, f in zip(got, full):
+            assert g.ego.z is None
+            assert_identical(g.ego, dataclasses.replace(f.ego, z=None))
+            if len(f.obstacles.t_us):
+                assert g.obstacles.z is None and g.obstacles.height is None
+                assert g.obstacles.source is None
+                assert_identical(g.obstacles, dataclasses.replace(
+                    f.obstacles, z=None, height=None, source=None))
+    with pytest.raises(ValueError, match="vehicle"):
+        CanonicalDataset(good).leave_unread({"vehicle": ("height",)})
+
+
+def test_scores_do_not_depend_on_the_unscored_columns(synthetic, tmp_path):
+    """The same scores from a copy of the dataset without those columns at all."""
+    from data_adapters.canonical import UNSCORED
+    from navsim_lite.baselines import write_baseline
+    from navsim_lite.pipeline import score
+
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for f in synthetic.iterdir():
+        t = pq.read_table(f)
+        name = f.name.removesuffix(".parquet")
+        drop = [c for c in UNSCORED.get(name, ()) if c in t.column_names]
+        pq.write_table(t.drop_columns(drop) if drop else t, bare / f.name)
+    assert "height" not in pq.read_schema(bare / "obstacles.parquet").names
+    preds = tmp_path / "preds.parquet"
+    write_baseline(CanonicalDataset(synthetic), "constant_velocity", preds)
+    tables = []
+    for i, root in enumerate((synthetic, bare)):
+        res = score(preds, root, tmp_path / f"out{i}", backend="serial")
+        tables.append(pq.read_table(res.out_dir / "scores.parquet").replace_schema_metadata())
+    assert tables[0].num_rows > 0 and tables[0].equals(tables[1])
