@@ -17,10 +17,15 @@ from .canonical import OPTIONAL, REQUIRED, SCHEMA_VERSION, SCHEMA_VERSION_KEY, T
 
 
 def _schema(name: str, optional: list[str], extra: list[tuple[str, pa.DataType]] = ()):
-    fields = [pa.field(c, t) for c, t in REQUIRED[name]]
+    """Required columns are written as required (non-null) Parquet fields: the reader decodes
+    no definition levels for them (any other valid layout reads the same)."""
+    fields = [pa.field(c, t, nullable=False) for c, t in REQUIRED[name]]
     fields += [pa.field(c, t) for c, t in OPTIONAL[name] if c in optional]
     fields += [pa.field(c, t) for c, t in extra]
     return pa.schema(fields, metadata={SCHEMA_VERSION_KEY: SCHEMA_VERSION.encode()})
+
+
+_DICTIONARY_TYPES = (pa.string(), pa.int64())
 
 
 def _attr_type(v: Any) -> pa.DataType:
@@ -60,8 +65,10 @@ def write_dataset(root: str | os.PathLike, clips: Iterable[Clip]) -> int:
                     "ego_poses": _schema("ego_poses", ["z", "vx", "vy", "speed"]),
                     "obstacles": _schema("obstacles", ["z", "height", "vx", "vy", "source"]),
                 }
-                for name in TABLES:
-                    writers[name] = pq.ParquetWriter(str(tmp[name]), schemas[name])
+                for name in TABLES:  # dictionaries for strings and times (they repeat)
+                    dict_cols = [f.name for f in schemas[name] if f.type in _DICTIONARY_TYPES]
+                    writers[name] = pq.ParquetWriter(str(tmp[name]), schemas[name],
+                                                     use_dictionary=dict_cols)
             for name in TABLES:
                 w = writers[name]
                 w.write_table(pa.Table.from_pydict(tables[name], schema=w.schema))

@@ -95,10 +95,16 @@ def load_all(root) -> list[Clip]:
     return list(CanonicalDataset(root).iter_clips())
 
 
+def nullable(t: pa.Table) -> pa.Table:
+    """``t`` with every field nullable (the writer's required fields are not), so that edits
+    and concatenations with new columns line up; written back, the layout of other writers."""
+    return t.cast(pa.schema([f.with_nullable(True) for f in t.schema], metadata=t.schema.metadata))
+
+
 def rewrite(root: Path, name: str, fn) -> Path:
     """Replace table ``name`` by ``fn(table)``; returns the table's path."""
     p = root / f"{name}.parquet"
-    t = pq.read_table(p)
+    t = nullable(pq.read_table(p))
     pq.write_table(fn(t), p)
     return p
 

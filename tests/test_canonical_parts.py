@@ -17,7 +17,14 @@ from data_adapters.canonical import CanonicalDataset, stream_clips, string_codes
 from data_adapters.canonical_parts import read_part
 from data_adapters.canonical_writer import write_dataset
 from data_adapters.errors import InputError
-from tests.test_canonical import _split_into_parts, make_clips, rewrite, rows_of, set_value
+from tests.test_canonical import (
+    _split_into_parts,
+    make_clips,
+    nullable,
+    rewrite,
+    rows_of,
+    set_value,
+)
 
 
 def assert_identical(a, b, path="clip") -> None:
@@ -177,7 +184,7 @@ def test_unknown_requested_clips_are_left_out_as_by_the_stream(good):
 
 
 def _t(root, name):
-    return pq.read_table(root / f"{name}.parquet")
+    return nullable(pq.read_table(root / f"{name}.parquet"))
 
 
 def _ghost(t):
@@ -525,3 +532,28 @@ def test_scores_do_not_depend_on_the_unscored_columns(synthetic, tmp_path):
         res = score(preds, root, tmp_path / f"out{i}", backend="serial")
         tables.append(pq.read_table(res.out_dir / "scores.parquet").replace_schema_metadata())
     assert tables[0].num_rows > 0 and tables[0].equals(tables[1])
+
+
+def test_writer_layout_and_the_default_layout_read_the_same(good, tmp_path):
+    """The writer's layout (required columns non-null, dictionaries for strings and times
+    only) and pyarrow's default one (everything nullable, dictionaries everywhere): the same
+    clips, from both readers."""
+    import data_adapters.canonical_writer as cw
+
+    schema = pq.read_schema(good / "obstacles.parquet")
+    assert not schema.field("x").nullable and schema.field("z").nullable
+    md = pq.read_metadata(good / "obstacles.parquet").row_group(0)
+    enc = {md.column(i).path_in_schema: md.column(i).encodings for i in range(md.num_columns)}
+    assert "RLE_DICTIONARY" in enc["track_id"] and "RLE_DICTIONARY" in enc["t_us"]
+    assert "RLE_DICTIONARY" not in enc["x"]
+    other = tmp_path / "other"
+    other.mkdir()
+    for f in good.iterdir():
+        pq.write_table(nullable(pq.read_table(f)), other / f.name)
+    assert pq.read_schema(other / "obstacles.parquet").field("x").nullable
+    a = check_same(CanonicalDataset(good), CanonicalDataset(good).clip_ids)
+    b = check_same(CanonicalDataset(other), CanonicalDataset(other).clip_ids)
+    assert len(a) == len(b) == len(make_clips())
+    for x, y in zip(a, b):
+        assert_identical(x, y)
+    assert cw._DICTIONARY_TYPES  # (the writer's choice, named)

@@ -89,6 +89,33 @@ def test_round_trip_keeps_values_and_metadata(tmp_path):
     assert float(meta[SPEED_DT_KEY]) == 0.2 and float(meta[PATH_SPACING_KEY]) == 2.0
 
 
+def test_writer_layout_and_the_default_layout_read_the_same(tmp_path):
+    """The writer's layout (required non-null fields of non-null values, dictionaries only for
+    the strings) and pyarrow's default one (everything nullable, dictionaries everywhere) give
+    the same predictions."""
+    p, s = arrays()
+    f = tmp_path / "preds.parquet"
+    write_predictions(f, CLIPS, T0, p, s, model="m")
+    schema = pq.read_schema(f)
+    for name in ("clip_id", "t0_us", "path_x", "speed_y"):
+        assert not schema.field(name).nullable, name
+    assert not schema.field("path_x").type.value_field.nullable
+    md = pq.read_metadata(f).row_group(0)
+    enc = {md.column(i).path_in_schema: md.column(i).encodings for i in range(md.num_columns)}
+    assert "RLE_DICTIONARY" in enc["clip_id"]
+    assert "RLE_DICTIONARY" not in enc["path_x.list.element"]
+    t = pq.read_table(f)
+    other = tmp_path / "other.parquet"
+    pq.write_table(t.cast(pa.schema([pa.field(x.name, pa.list_(pa.float64())
+                                              if x.name.startswith(("path", "speed")) else x.type)
+                                     for x in t.schema], metadata=t.schema.metadata)), other)
+    assert pq.read_schema(other).field("path_x").nullable
+    a, b = read_predictions(f), read_predictions(other)
+    assert list(a.clip_id) == list(b.clip_id) and a.model == b.model
+    for x, y in ((a.t0_us, b.t0_us), (a.path, b.path), (a.speed, b.speed)):
+        assert x.dtype == y.dtype and x.tobytes() == y.tobytes()
+
+
 def test_defaults_without_metadata_or_model(tmp_path):
     f = write(tmp_path / "p.parquet", table())
     got = read_predictions(f)
