@@ -8,11 +8,14 @@ run (docs/runs.md, "Throughput").
    of a ``score`` command, not this one's with every dataset generated), after one warm-up
    run that loads the kernels; twice: the process's first pass over the dataset (cold file,
    footer and allocator caches, as one command) and the same run again (the rate a long run
-   settles at): (a) ``dense``
+   settles at; the best of ``--again`` repeats, with their median): (a) ``dense``
    10 Hz 40-track clips, (b) ``irregular`` 20–50 Hz egomotion scored for three models (one
-   predictions file each, one after the other), (c) ``reallog`` ~200 Hz egomotion (some stamps 1 µs apart), ~130 tracks
-   of limited lifetime incl. single-observation tracks, (d) ``failures`` the demo's scenarios
-   with the never-brakes baseline (about one observation in ten has a failure detail row);
+   predictions file each, one after the other), (c) ``reallog`` ~200 Hz egomotion (some
+   stamps 1 µs apart), ~130 tracks of limited lifetime incl. single-observation tracks,
+   (d) ``failures`` the demo's scenarios with the never-brakes baseline (about one observation
+   in ten has a failure detail row), (e) ``av2`` the two real Argoverse 2 logs of
+   ``../shared/realdata/av2`` through the adapter, repeated under new clip ids (only when the
+   folder is there); every kind ``--clips`` clips;
    obs/s from wall time and from the process's CPU time (the two differ when other
    processes share the cores or the run waits for the disk), per stage;
 3. fast / reference on the same observations of (a), per stage;
@@ -20,6 +23,7 @@ run (docs/runs.md, "Throughput").
    observations and 40 tracks, and of one clip with 5,000 tracks over 800 observations.
 
     python benchmarks/bench_engines.py [--clips 40] [--duration-s 20] [--ref-clips 2] [--rss]
+        [--again 3]
 """
 
 from __future__ import annotations
@@ -54,7 +58,8 @@ STAGES = ("load clips", "box preparation", "rollout", "collision+TTC", "comfort/
 LABELS = {"dense": "(a) dense 10 Hz, 40 tracks",
           "irregular": "(b) 20–50 Hz ego, 3 model files",
           "reallog": "(c) real-log density",
-          "failures": "(d) demo scenarios, failures"}
+          "failures": "(d) demo scenarios, failures",
+          "av2": "(e) real AV2 logs, repeated"}
 
 
 def end_to_end(data: Path, preds, engine: str = "fast") -> dict:
@@ -143,6 +148,8 @@ def cold_start(root: Path) -> None:
 def _print_e2e(kind: str, e: dict, name: str = "") -> None:
     extra = f"  {e['n_failures']} failure rows" if kind == "failures" else ""
     label = f"{LABELS[kind]}, {name}" if name else LABELS[kind]
+    if "median_obs_per_s" in e:
+        extra += f"  (best of {e['repeats']}; median {e['median_obs_per_s']:,.0f} obs/s wall)"
     print(f"  {label:<38} {e['n']:>7} obs  {e['obs_per_s']:>8,.0f} obs/s wall  "
           f"{e['obs_per_cpu_s']:>8,.0f} obs/s CPU{extra}")
     tm = e["timings"]
@@ -199,6 +206,9 @@ def main() -> None:
     ap.add_argument("--duration-s", type=float, default=20.0)
     ap.add_argument("--ref-clips", type=int, default=2)
     ap.add_argument("--rss", action="store_true", help="peak RSS probes (fresh processes)")
+    ap.add_argument("--again", type=int, default=3,
+                    help="repeats of each kind after its first pass (the best is shown, with "
+                         "the median: the machine's speed varies from run to run)")
     ap.add_argument("--long-obs", type=int, default=16_000)
     ap.add_argument("--many-tracks", type=int, default=5_000)
     ap.add_argument("--child", nargs=2, metavar=("DATA", "PREDS"), help=argparse.SUPPRESS)
@@ -212,7 +222,11 @@ def main() -> None:
         end_to_end(Path(args.warm_child[0]), Path(args.warm_child[1]))
         data, preds = Path(args.warm_child[2]), [Path(x) for x in args.warm_child[3:]]
         first = end_to_end(data, preds)
-        print(json.dumps({"first": first, "again": end_to_end(data, preds)}))
+        again = [end_to_end(data, preds) for _ in range(max(1, args.again))]
+        best = min(again, key=lambda e: e["wall_s"])
+        best["median_obs_per_s"] = float(np.median([e["obs_per_s"] for e in again]))
+        best["repeats"] = len(again)
+        print(json.dumps({"first": first, "again": best}))
         return
 
     import numba
@@ -225,20 +239,25 @@ def main() -> None:
         cold_start(root)
         built = {}
         t = time.perf_counter()
-        for kind in D.KINDS:
-            n_clips = args.clips if kind != "reallog" else max(1, args.clips // 2)
-            built[kind] = D.write_kind(root / kind, kind, n_clips, args.duration_s)
+        kinds = D.KINDS + D.real_kinds()
+        for kind in kinds:
+            built[kind] = D.write_kind(root / kind, kind, args.clips, args.duration_s)
         print(f"\ndatasets generated in {time.perf_counter() - t:.1f} s; {args.clips} clips × "
-              f"{args.duration_s:.0f} s for (a), (b) and (d), half as many for (c)")
+              f"{args.duration_s:.0f} s for (a)–(d)" + (
+                  f"; (e) the two real Argoverse 2 logs (Argoverse 2, Argo AI; CC BY-NC-SA "
+                  f"4.0) from {D.REALDATA / 'av2'}, {args.clips} clips of them"
+                  if "av2" in kinds else "; (e) skipped: the real Argoverse 2 logs are not "
+                  f"in {D.REALDATA / 'av2'}"))
         print("\nend to end (load + score + write), per core, each kind in a fresh process with "
               "the kernels loaded:\n  first: the process's first pass over the dataset (cold "
               "caches, as one `score` command);\n  again: the same run repeated in that "
               "process (the rate a long run settles at)")
         warm = [str(root / "cold" / "data"), str(root / "cold" / "preds_never_brakes.parquet")]
-        for kind in D.KINDS:
+        for kind in kinds:
             data, preds = built[kind]
             r = subprocess.run([sys.executable, __file__, "--warm-child", *warm, str(data),
-                                *map(str, preds)], check=True, capture_output=True, text=True)
+                                *map(str, preds), "--again", str(args.again)], check=True,
+                               capture_output=True, text=True)
             passes = json.loads(r.stdout.strip().splitlines()[-1])
             for name in ("first", "again"):
                 _print_e2e(kind, passes[name], name)

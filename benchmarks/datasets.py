@@ -13,6 +13,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import os
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +25,16 @@ from navsim_lite.observations import observation_times
 from navsim_lite.synthetic import SCENARIOS, dense_traffic_clip, make_clip
 
 KINDS = ("dense", "irregular", "reallog", "failures")
+# The two real Argoverse 2 logs beside the repository clone (not part of the project; read in
+# place, never copied): kind "av2" when they are there.
+REALDATA = Path(os.environ.get("NAVSIM_LITE_REALDATA")
+                or Path(__file__).resolve().parents[1].parent / "shared" / "realdata")
+
+
+def real_kinds() -> tuple[str, ...]:
+    """("av2",) when the real Argoverse 2 logs are present, else ()."""
+    return ("av2",) if len(list((REALDATA / "av2").glob("*/*/city_SE3_egovehicle.feather"))) \
+        >= 2 else ()
 
 
 def _resample_ego(ego: EgoPoses, t_new: np.ndarray) -> EgoPoses:
@@ -82,6 +94,8 @@ def write_kind(root: Path, kind: str, n_clips: int, duration_s: float
                ) -> tuple[Path, list[Path]]:
     """Write the dataset and the predictions file(s) of one data kind under ``root``."""
     data = root / "data"
+    if kind == "av2":
+        return _write_av2(root, n_clips)
     make = {"dense": lambda i: dense_traffic_clip(f"dense_{i:05d}", seed=i,
                                                   duration_s=duration_s),
             "irregular": lambda i: irregular_clip(f"irr_{i:05d}", i, duration_s),
@@ -117,3 +131,19 @@ def write_straight(ds: CanonicalDataset, out: Path, stride_s: float = 0.1) -> in
     speed = np.stack([v[:, None] * 0.1 * i[None], np.zeros((len(t0), 30))], -1)
     write_predictions(out, cids, t0, path, speed, model="straight")
     return len(t0)
+
+
+def _write_av2(root: Path, n_clips: int) -> tuple[Path, list[Path]]:
+    """The real Argoverse 2 logs converted to the canonical layout (the adapter's clips:
+    single-sweep tracks, ~200 Hz egomotion with stamps 1 ns apart, 100+ tracks), each repeated
+    under new clip ids until there are ``n_clips`` clips (the same real structure, enough
+    observations for a rate), with the never-brakes baseline every 0.1 s."""
+    from data_adapters.av2 import AV2Dataset
+
+    logs = list(AV2Dataset(REALDATA / "av2").iter_clips())
+    data = root / "data"
+    write_dataset(data, (dataclasses.replace(logs[i % len(logs)], clip_id=f"av2_{i:05d}")
+                         for i in range(n_clips)))
+    preds = root / "preds_never_brakes.parquet"
+    write_baseline(CanonicalDataset(data), "never_brakes", preds, stride_s=0.1)
+    return data, [preds]
