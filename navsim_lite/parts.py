@@ -55,6 +55,10 @@ ROW_GROUP_ROWS = 65536
 # KB each): written in groups of 1,024 rows, so assembling buffers a few MB of them, not
 # 65,536 rows (hundreds of MB).
 FAILURES_ROW_GROUP_ROWS = 1024
+# Compression of the assembled outputs (docs/outputs.md, "File format"): the failure details'
+# polylines and box lists compress ~6× with zstd (1.9 vs 11.8 MB for 1,160 rows of real
+# Argoverse 2 logs) at no more encoding time than snappy; the scores stay snappy (cheaper there).
+OUTPUT_COMPRESSION = {"scores": "snappy", "failures": "zstd"}
 RUN_KEY_FIELDS = ("toolkit_version", "protocol_hash", "engine", "preds_sha256",
                   "data_fingerprint", "observations_sha256")
 
@@ -305,10 +309,11 @@ class _FixedRowGroupWriter:
     """Parquet writer that emits row groups of exactly ``rows`` rows (the last may be
     shorter), whatever the sizes of the tables fed to it."""
 
-    def __init__(self, path: Path, schema: pa.Schema, rows: int) -> None:
+    def __init__(self, path: Path, schema: pa.Schema, rows: int,
+                 compression: str = "snappy") -> None:
         self.path = path
         self.tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        self.writer = pq.ParquetWriter(str(self.tmp), schema,
+        self.writer = pq.ParquetWriter(str(self.tmp), schema, compression=compression,
                                        use_dictionary=dictionary_columns(schema))
         self.schema = schema
         self.rows = rows
@@ -386,7 +391,8 @@ def assemble(parts: list[PartSpec], out_dir: Path, file_meta: dict[bytes, bytes]
             w = _FixedRowGroupWriter(out_dir / f"{which}.parquet",
                                      schema.with_metadata(file_meta),
                                      ROW_GROUP_ROWS if which == "scores"
-                                     else FAILURES_ROW_GROUP_ROWS)
+                                     else FAILURES_ROW_GROUP_ROWS,
+                                     OUTPUT_COMPRESSION[which])
             writers.append(w)
             for p, t in zip(parts, iter_part_tables(parts, which)):
                 if which == "scores":
