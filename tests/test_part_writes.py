@@ -126,3 +126,22 @@ def test_assembled_outputs_dictionary_encode_only_strings(tmp_path):
     assert f.read().select(scores.column_names).equals(scores)
     assert "box_track.list.element" in parts.dictionary_columns(FAILURES_SCHEMA)
     assert "box_x.list.element" not in parts.dictionary_columns(FAILURES_SCHEMA)
+
+
+def test_assembled_failures_are_zstd_and_scores_snappy(tmp_path):
+    """docs/outputs.md, "File format": failures.parquet zstd-compressed, scores.parquet snappy;
+    the content reads back unchanged."""
+    n = 3
+    cols = {f.name: pa.nulls(n, f.type) for f in FAILURES_SCHEMA}
+    cols["clip_id"] = pa.array(["a"] * n, pa.string())
+    cols["t0_us"] = pa.array(range(n), pa.int64())
+    cols["box_x"] = pa.array([[1.0, 2.0]] * n, pa.list_(pa.float64()))
+    fails = pa.table(cols, schema=FAILURES_SCHEMA)
+    spec = parts.PartSpec("p-00000", ["a"], n, tmp_path / "parts")
+    partwrite.write_part(spec, _scores(n), fails, {"k": 1})
+    parts.drop_kept_parts()
+    parts.assemble([spec], tmp_path, {b"m": b"1"})
+    for name, want in (("failures", "ZSTD"), ("scores", "SNAPPY")):
+        md = pq.ParquetFile(tmp_path / f"{name}.parquet").metadata.row_group(0)
+        assert {md.column(i).compression for i in range(md.num_columns)} == {want}, name
+    assert pq.read_table(tmp_path / "failures.parquet").select(fails.column_names).equals(fails)
