@@ -16,6 +16,7 @@ from data_adapters.canonical import CanonicalDataset
 from data_adapters.errors import InputError
 
 from .reliability_data import clip_ids, make_env, rows, run_cli, score, split_table, summary
+from .test_canonical import nullable
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +70,7 @@ def test_hidden_files_are_ignored_like_pyarrow_dataset(env, tmp_path, capsys):
     ids = clip_ids(data)
     _eleven_parts(data, ids)
     # boxes on top of the ego in every clip: read, they would make every NC 0
-    ego = pq.read_table(data / "ego_poses.parquet")
+    ego = nullable(pq.read_table(data / "ego_poses.parquet"))
     n = ego.num_rows
     fake = pa.table({"clip_id": ego.column("clip_id"), "t_us": ego.column("t_us"),
                      "track_id": pa.array(["ghost"] * n), "label_class": pa.array(["car"] * n),
@@ -100,7 +101,7 @@ def test_parts_with_overlapping_clip_ranges_are_an_error(env, tmp_path, capsys):
 
 def test_rows_out_of_order_inside_one_file_name_file_and_row(env, tmp_path, capsys):
     data = _copy(env, tmp_path)
-    t = pq.read_table(data / "obstacles.parquet")
+    t = nullable(pq.read_table(data / "obstacles.parquet"))
     ids = t.column("clip_id").to_pylist()
     # move the first clip's rows to the end of the file
     first = ids[0]
@@ -116,7 +117,7 @@ def test_rows_out_of_order_inside_one_file_name_file_and_row(env, tmp_path, caps
 @pytest.mark.parametrize("where", ["middle", "end"])
 def test_orphan_rows_are_an_error_wherever_they_are(env, tmp_path, capsys, where):
     data = _copy(env, tmp_path)
-    t = pq.read_table(data / "vehicle.parquet")
+    t = nullable(pq.read_table(data / "vehicle.parquet"))
     ids = t.column("clip_id").to_pylist()
     orphan = (ids[len(ids) // 2] + "~orphan") if where == "middle" else "zzz~orphan"
     extra = t.slice(0, 1).set_column(0, "clip_id", pa.array([orphan]))
@@ -132,7 +133,7 @@ def test_orphan_rows_are_an_error_wherever_they_are(env, tmp_path, capsys, where
 @pytest.mark.parametrize("bad", [-3.0, 1e308, 151.0])
 def test_absurd_ego_speed_is_an_input_error(env, tmp_path, bad):
     data = _copy(env, tmp_path)
-    t = pq.read_table(data / "ego_poses.parquet")
+    t = nullable(pq.read_table(data / "ego_poses.parquet"))
     sp = t.column("speed").to_pylist()
     sp[7] = bad
     t = t.set_column(t.schema.get_field_index("speed"), "speed", pa.array(sp, pa.float64()))
@@ -148,7 +149,7 @@ def test_absurd_ego_speed_is_an_input_error(env, tmp_path, bad):
 
 def test_duplicate_column_in_a_table_is_an_input_error(env, tmp_path, capsys):
     data = _copy(env, tmp_path)
-    t = pq.read_table(data / "clips.parquet")
+    t = nullable(pq.read_table(data / "clips.parquet"))
     t = pa.Table.from_arrays([*t.columns, t.column("source")], names=[*t.column_names, "source"])
     pq.write_table(t, data / "clips.parquet")
     rc, err = score(capsys, env["preds"], data, tmp_path / "out")
@@ -170,7 +171,7 @@ def test_one_clip_per_row_group_is_checked_from_the_footer(env, tmp_path, capsys
     """write_dataset's layout (one row group per clip): the footer statistics are checked
     without reading the column, with the same errors."""
     data = _copy(env, tmp_path)
-    t = pq.read_table(data / "ego_poses.parquet")
+    t = nullable(pq.read_table(data / "ego_poses.parquet"))
     ids = sorted(set(t.column("clip_id").to_pylist()))
     groups = [t.filter(pa.compute.equal(t.column("clip_id"), c)) for c in ids]
     if fault == "swapped":
@@ -197,7 +198,7 @@ def test_a_clip_split_across_two_parts_is_read_whole(env, tmp_path, capsys):
     """Parts ordered by their first (clip_id, t_us): the second half of a clip in a file whose
     name sorts first still comes after the first half."""
     data = _copy(env, tmp_path)
-    t = pq.read_table(data / "obstacles.parquet")
+    t = nullable(pq.read_table(data / "obstacles.parquet"))
     ids = t.column("clip_id").to_pylist()
     mid_clip = ids[len(ids) // 2]
     first = ids.index(mid_clip)

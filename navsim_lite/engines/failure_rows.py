@@ -16,7 +16,7 @@ from numba import njit
 from metrics.config import ProtocolConfig
 
 from ..results import FAILURES_SCHEMA, failure_snapshot
-from .kernels.boxes import search_left, search_right, track_state
+from .kernels.boxes import search_left, search_right, track_box
 from .kernels.ego import _to_ego, interp_pose
 
 # the score-row cells ``failure_snapshot`` reads
@@ -63,21 +63,20 @@ def expert_sizes(t, lo, hi, t0, horizon_us, out):
 
 
 @njit(cache=True, error_model="numpy")
-def snapshot_boxes(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, alive, a_lo, a_hi, q, gap_us,
-                   pose, offsets, track, box):
+def snapshot_boxes(T, X, Y, YAW, LEN, WID, start, cnt, alive, a_lo, a_hi, q, gap_us, pose,
+                   offsets, track, box):
     """The boxes present at ``q[f]`` among failure f's tracks ``alive[a_lo[f]:a_hi[f]]`` (in
     track order), in the ego frame of ``pose[f]``: from row ``offsets[f]`` on, ``track`` (the
     track) and ``box`` (x, y, yaw − yaw0, length, width); returns each failure's count."""
     n_out = np.zeros(q.shape[0], dtype=np.int64)
-    st = np.empty(6)
+    st = np.empty(5)
     for f in range(q.shape[0]):
         x0, y0, yaw0 = pose[f, 0], pose[f, 1], pose[f, 2]
         c0, s0 = math.cos(yaw0), math.sin(yaw0)
         k = offsets[f]
         for a in range(a_lo[f], a_hi[f]):
             n = alive[a]
-            if track_state(T, X, Y, YAW, LEN, WID, VX, VY, start[n], cnt[n], q[f], gap_us[f],
-                           st):
+            if track_box(T, X, Y, YAW, LEN, WID, start[n], cnt[n], q[f], gap_us[f], st):
                 dx = st[0] - x0
                 dy = st[1] - y0
                 track[k] = n
@@ -96,6 +95,15 @@ def _lists(values: np.ndarray, sizes: np.ndarray, typ: pa.DataType, null=None) -
     mask = None if null is None else pa.array(null)
     return pa.ListArray.from_arrays(pa.array(offsets), pa.array(values, type=typ.value_type),
                                     type=typ, mask=mask)
+
+
+def _string_lists(names: np.ndarray, idx: np.ndarray, sizes: np.ndarray,
+                  typ: pa.DataType) -> pa.Array:
+    """A list-of-strings column of ``names[idx]`` (row sizes ``sizes``): the names converted
+    to Arrow once and taken there (no Python string and no fixed-width numpy copy per box)."""
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int32)
+    values = pa.array(names, type=typ.value_type).take(pa.array(idx, pa.int64()))
+    return pa.ListArray.from_arrays(pa.array(offsets), values, type=typ)
 
 
 def _fixed(a: np.ndarray, typ: pa.DataType) -> pa.Array:
@@ -133,9 +141,8 @@ def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, 
     track = np.empty(int(b_off[-1]), dtype=np.int64)
     box = np.empty((int(b_off[-1]), 5))
     q = t0_f + np.asarray(off, dtype=np.int64)
-    n_box = snapshot_boxes(fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY, fc.start,
-                           fc.cnt, alive, b_lo, b_hi, q, fc.gap_us[c].astype(np.float64), p,
-                           b_off, track, box)
+    n_box = snapshot_boxes(fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.start, fc.cnt, alive,
+                           b_lo, b_hi, q, fc.gap_us[c].astype(np.float64), p, b_off, track, box)
     keep = np.concatenate([np.arange(b_off[j], b_off[j] + n_box[j]) for j in range(m)]) \
         if m else np.zeros(0, np.int64)
     track, box = track[keep], box[keep]
@@ -160,8 +167,8 @@ def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, 
         "expert_x": _lists(xs, n_exp, lf, no_exp), "expert_y": _lists(ys, n_exp, lf, no_exp),
         "snapshot_time_s": t_s, "snapshot_ego_x": ex, "snapshot_ego_y": ey,
         "snapshot_ego_yaw": eyaw,
-        "box_track": _lists(fc.track_id[track].astype(str), n_box, ls),
-        "box_class": _lists(fc.label_class[track].astype(str), n_box, ls),
+        "box_track": _string_lists(fc.track_id, track, n_box, ls),
+        "box_class": _string_lists(fc.label_class, track, n_box, ls),
         **{name: _lists(box[:, k], n_box, lf) for k, name in enumerate(
             ("box_x", "box_y", "box_yaw", "box_length", "box_width"))},
         "highlight_track": highlight, "explanation": text,

@@ -1,5 +1,6 @@
 """Obstacle boxes at the times the metrics need (docs/protocol.md, "Recorded traffic"), the
-kernel form of ``scene.track_state`` / ``scene.track_speed`` / ``scene.boxes_for_observation``.
+kernel form of ``scene.track_state`` (its box) / ``scene.track_speed`` /
+``scene.boxes_for_observation``.
 
 Tracks are flat arrays (all observations of all tracks, each track's rows contiguous and sorted
 by time): ``T`` (µs), ``X``, ``Y``, ``YAW`` (world frame, box centre), ``LEN``, ``WID``, recorded
@@ -73,18 +74,18 @@ def track_speed(T, X, Y, VX, VY, a0, n, q, j):
 
 
 @njit(cache=True, error_model="numpy")
-def track_state(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, q, gap_us, out):
-    """World-frame box of the track at ``q`` into ``out`` = (x, y, yaw, length, width, speed);
-    False when absent (before the first, after the last observation, or strictly inside a gap
-    longer than ``gap_us``). Centre linear, yaw on the shortest arc, size from the nearest
-    observation (the earlier on a tie)."""
+def track_box(T, X, Y, YAW, LEN, WID, a0, n, q, gap_us, out):
+    """``scene.track_state``'s box (without the speed, which only the "stopped" rule needs:
+    :func:`track_speed`) of the track at ``q`` into ``out`` = (x, y, yaw, length, width),
+    world frame; False when absent (before the first, after the last observation, or strictly
+    inside a gap longer than ``gap_us``). Centre linear, yaw on the shortest arc, size from
+    the nearest observation (the earlier on a tie)."""
     j = search_right(T, a0, a0 + n, q) - 1 - a0
     if j < 0 or (j == n - 1 and q > T[a0 + j]):
         return False
     g = a0 + j
-    speed = track_speed(T, X, Y, VX, VY, a0, n, q, j)
     if q == T[g]:
-        out[0], out[1], out[2], out[3], out[4], out[5] = X[g], Y[g], YAW[g], LEN[g], WID[g], speed
+        out[0], out[1], out[2], out[3], out[4] = X[g], Y[g], YAW[g], LEN[g], WID[g]
         return True
     if T[g + 1] - T[g] > gap_us:
         return False
@@ -93,5 +94,5 @@ def track_state(T, X, Y, YAW, LEN, WID, VX, VY, a0, n, q, gap_us, out):
     out[0] = X[g] + w * (X[g + 1] - X[g])
     out[1] = Y[g] + w * (Y[g + 1] - Y[g])
     out[2] = YAW[g] + w * wrap(YAW[g + 1] - YAW[g])
-    out[3], out[4], out[5] = LEN[near], WID[near], speed
+    out[3], out[4] = LEN[near], WID[near]
     return True
