@@ -14,7 +14,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from .errors import RunError
-from .parts import RUN_META, read_part_meta, run_key_id
+from .parts import PART_SUFFIX, RUN_META, read_part_meta, run_key_id
 
 
 def _other_run_key(d: Path) -> dict | None:
@@ -24,7 +24,7 @@ def _other_run_key(d: Path) -> dict | None:
             return json.loads(f.read_text()).get("run")
         except (OSError, ValueError):
             continue
-    for f in sorted(d.glob("*.scores.parquet")):
+    for f in sorted(d.glob(f"*.scores{PART_SUFFIX}")):
         meta = read_part_meta(f)
         if meta and meta.get("run"):
             return meta["run"]

@@ -3,17 +3,19 @@
 A run is split into *parts*, each a group of consecutive clips (clip_id order) of one shard.
 A worker scores a part and writes two files atomically (temp + rename)::
 
-    OUT/parts/<run key>/<shard tag>-<k>.failures.parquet   (written first)
-    OUT/parts/<run key>/<shard tag>-<k>.scores.parquet
-    OUT/parts/<run key>/<shard tag>-<k>.done.json          (written last: marks the part done)
+    OUT/parts/<run key>/<shard tag>-<k>.failures.arrow   (written first)
+    OUT/parts/<run key>/<shard tag>-<k>.scores.arrow
+    OUT/parts/<run key>/<shard tag>-<k>.done.json        (written last: marks the part done)
 
-The scores part carries, in its Parquet key-value metadata (``navsim_lite.part``), the run key
+Part files are Arrow IPC files (zstd-compressed buffers; intermediate, never read by users:
+``partwrite.PART_FORMAT``). The scores part carries, in its schema metadata
+(``navsim_lite.part``), the run key
 (toolkit version, protocol hash, engine, input fingerprints) and its clip list; the done marker
 repeats them with the sha256 and size of both part files, what the part read (the inputs'
 size/mtime digest) and its plausibility counts (writing a part: ``partwrite.py``). A rerun
 skips every part whose marker matches and whose files still hash to it (a corrupted or edited
-part is rescored); ``merge`` refuses parts or shard manifests whose run key differs. The final ``scores.parquet`` and
-``failures.parquet`` are streamed from the parts in (clip_id, t0_us) order with a fixed
+part is rescored); ``merge`` refuses parts or shard manifests whose run key differs. The final
+``scores.parquet`` and ``failures.parquet`` are streamed from the parts in (clip_id, t0_us) order with a fixed
 row-group size, so their bytes do not depend on how the run was split.
 """
 
@@ -35,7 +37,7 @@ from .results import FAILURES_SCHEMA, SCORES_SCHEMA
 
 _MOVED = {"manifest_path": "manifests", "write_manifest": "manifests",
           "Collected": "manifests", "collect": "manifests", "write_part": "partwrite",
-          "parquet_bytes": "partwrite", "PART_WRITE_OPTIONS": "partwrite"}
+          "part_bytes": "partwrite", "PART_FORMAT": "partwrite"}
 
 
 def __getattr__(name: str):
@@ -48,6 +50,7 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 PART_META = b"navsim_lite.part"
+PART_SUFFIX = ".arrow"  # part files: Arrow IPC (partwrite.PART_FORMAT)
 RUN_META = b"navsim_lite.run"
 # Rows per row group of the assembled outputs: fixed, so the bytes are the same for any split.
 ROW_GROUP_ROWS = 65536
@@ -125,11 +128,11 @@ class PartSpec:
 
     @property
     def scores_path(self) -> Path:
-        return self.directory / f"{self.name}.scores.parquet"
+        return self.directory / f"{self.name}.scores{PART_SUFFIX}"
 
     @property
     def failures_path(self) -> Path:
-        return self.directory / f"{self.name}.failures.parquet"
+        return self.directory / f"{self.name}.failures{PART_SUFFIX}"
 
     @property
     def done_path(self) -> Path:
@@ -198,8 +201,14 @@ def read_part_table(path: Path, columns: list[str] | None = None) -> pa.Table:
     wrote the file and the file is unchanged since, else read from disk."""
     t = _kept(path)
     if t is None:
-        return pq.read_table(str(path), columns=columns)
+        t = read_part_file(path)
     return t.select(columns) if columns is not None else t
+
+
+def read_part_file(path: Path) -> pa.Table:
+    """The table of a part file on disk (an Arrow IPC file; its schema metadata kept)."""
+    with pa.OSFile(str(path)) as fh:
+        return pa.ipc.open_file(fh).read_all()
 
 
 def part_meta(path: Path) -> dict | None:
@@ -225,7 +234,8 @@ def read_done_marker(spec: PartSpec) -> dict | None:
 def read_part_meta(path: Path) -> dict | None:
     """The metadata of a scores part file, or None when it is missing or unreadable."""
     try:
-        meta = pq.read_schema(str(path)).metadata or {}
+        with pa.OSFile(str(path)) as fh:
+            meta = pa.ipc.open_file(fh).schema.metadata or {}
         return json.loads(meta[PART_META])
     except (OSError, KeyError, ValueError, pa.ArrowException):
         return None

@@ -1,4 +1,4 @@
-"""How a part is written (docs/runs.md, "Resume"): both files fsynced before they are renamed
+"""How a part is written (docs/runs.md, "Resume"): both files (Arrow IPC) fsynced before they are renamed
 into place, the done marker only after both renames, its hashes those of the files' bytes, and
 a part abandoned half-way (an error while its files were being fsynced) leaves no temp file
 and no marker."""
@@ -77,7 +77,7 @@ def test_files_are_on_disk_before_the_marker_names_them(tmp_path, monkeypatch):
     meta = parts.read_part_meta(spec.scores_path)
     assert "plausibility" not in meta and meta["self_detections"] == {}
     assert parts.part_is_done(spec, {"k": 1})
-    assert pq.read_table(spec.scores_path).column("t0_us").to_pylist() == [0, 1, 2]
+    assert parts.read_part_file(spec.scores_path).column("t0_us").to_pylist() == [0, 1, 2]
     assert not list(tmp_path.glob(".*.tmp"))
 
 

@@ -8,7 +8,6 @@ import os
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 import pytest
 
 from data_adapters.canonical import (
@@ -25,7 +24,7 @@ from data_adapters.canonical import (
 )
 from data_adapters.canonical_writer import write_dataset
 from data_adapters.errors import InputError
-from navsim_lite import parts
+from navsim_lite import parts, partwrite
 from navsim_lite.backends import forkserver_preload
 from navsim_lite.results import SCORES_SCHEMA
 
@@ -115,8 +114,8 @@ def test_part_tables_come_from_memory_only_while_the_file_is_unchanged(tmp_path)
     assert parts.read_part_table(spec.scores_path, ["t0_us"]).column_names == ["t0_us"]
     assert parts.part_meta(spec.scores_path)["clip_ids"] == ["a"]
     # another writer replaces the file: it is read from disk
-    pq.write_table(_scores(["a", "a"], [3, 4]), str(tmp_path / "other.parquet"))
-    os.replace(tmp_path / "other.parquet", spec.scores_path)
+    (tmp_path / "other.arrow").write_bytes(partwrite.part_bytes(_scores(["a", "a"], [3, 4])))
+    os.replace(tmp_path / "other.arrow", spec.scores_path)
     assert parts._kept(spec.scores_path) is None
     assert parts.read_part_table(spec.scores_path).column("t0_us").to_pylist() == [3, 4]
     parts.write_part(spec, _scores(["a", "a"], [1, 2]), fails, {"k": 1})

@@ -50,7 +50,7 @@ def test_workers_exit_when_the_coordinator_is_killed(tmp_path):
     survivors: list[int] = []
     try:
         deadline = time.monotonic() + 60
-        while (len(list(out.glob("parts/*/*.scores.parquet"))) < 2 and proc.poll() is None
+        while (len(list(out.glob("parts/*/*.scores.arrow"))) < 2 and proc.poll() is None
                and time.monotonic() < deadline):
             time.sleep(0.01)
         assert proc.poll() is None, "the run finished before it could be killed"

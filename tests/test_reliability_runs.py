@@ -22,7 +22,8 @@ import pytest
 
 from navsim_lite import outputs, pipeline
 from navsim_lite import parts as parts_mod
-from navsim_lite.parts import assign_shards
+from navsim_lite.parts import assign_shards, read_part_file
+from navsim_lite.partwrite import part_bytes
 
 from .reliability_data import clip_ids, make_env, rows, run_cli, score, summary
 
@@ -38,17 +39,17 @@ def env(tmp_path_factory):
 
 
 def _parts(out):
-    return sorted(out.glob("parts/*/*.scores.parquet"))
+    return sorted(out.glob("parts/*/*.scores.arrow"))
 
 
 def test_edited_part_is_rescored_on_resume(env, tmp_path, capsys):
     out = tmp_path / "out"
     assert score(capsys, env["preds"], env["data"], out, "--part-size", "10")[0] == 0
     victim = _parts(out)[1]
-    t = pq.read_table(victim)  # keeps the part's metadata (run key, clip list)
+    t = read_part_file(victim)  # keeps the part's metadata (run key, clip list)
     fde = pa.array([9.2e205] * t.num_rows, pa.float64())
     t = t.set_column(t.schema.get_field_index("fde_path"), "fde_path", fde)
-    pq.write_table(t, victim)
+    victim.write_bytes(part_bytes(t))
     rc, err = score(capsys, env["preds"], env["data"], out, "--part-size", "10")
     assert rc == 0, err
     assert rows(out) == rows(env["ref"])

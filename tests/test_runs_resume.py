@@ -12,12 +12,13 @@ import sys
 import time
 from pathlib import Path
 
-import pyarrow.parquet as pq
+import pyarrow as pa
 import pytest
 
 from data_adapters.canonical import CanonicalDataset
 from navsim_lite.baselines import write_baseline
 from navsim_lite.cli import main
+from navsim_lite.parts import read_part_file
 from navsim_lite.synthetic import SCENARIOS, write_synthetic_dataset
 
 REPO = Path(__file__).resolve().parents[1]
@@ -52,7 +53,7 @@ def _same(a: Path, b: Path) -> None:
 
 
 def _done_parts(out: Path) -> list[Path]:
-    return sorted(out.glob("parts/*/*.scores.parquet"))
+    return sorted(out.glob("parts/*/*.scores.arrow"))
 
 
 def _cmd(env, out, *extra):
@@ -148,9 +149,13 @@ def test_tampered_part_is_redone(env, tmp_path, capsys):
             "--quiet", "--backend", "serial", "--part-size", "30"]
     assert main(argv) == 0
     first = (out / "scores.parquet").read_bytes()
-    f = sorted(out.glob("parts/*/*.failures.parquet"))[0]
-    t = pq.read_table(f)
-    pq.write_table(t.slice(0, max(0, t.num_rows - 1)), f)  # no longer matches its checksum
+    f = next(p for p in sorted(out.glob("parts/*/*.failures.arrow"))
+             if read_part_file(p).num_rows)
+    t = read_part_file(f)  # a row fewer: a readable part file that no longer matches its
+    sink = pa.BufferOutputStream()  # checksum
+    with pa.ipc.new_file(sink, t.schema) as w:
+        w.write_table(t.slice(0, t.num_rows - 1))
+    f.write_bytes(sink.getvalue().to_pybytes())
     capsys.readouterr()
     assert main(argv) == 0
     n = len(_done_parts(out))
@@ -205,7 +210,7 @@ def test_merge_refuses_incomplete_or_duplicate_shards(env, tmp_path, capsys):
 def test_merge_refuses_a_tampered_part(env, tmp_path, capsys):
     for i in range(2):
         _shard(env, tmp_path / f"s{i}", i, 2)
-    f = sorted((tmp_path / "s1").glob("parts/*/*.failures.parquet"))[0]
+    f = sorted((tmp_path / "s1").glob("parts/*/*.failures.arrow"))[0]
     f.write_bytes(f.read_bytes() + b"x")
     err = _merge_error(capsys, tmp_path / "s0", tmp_path / "s1", out=tmp_path / "m")
     assert str(f.name.replace(".failures", ".scores")) in err and "does not match" in err
