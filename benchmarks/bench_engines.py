@@ -155,8 +155,10 @@ def _print_e2e(kind: str, e: dict, name: str = "") -> None:
     tm = e["timings"]
     # the run's stages in the order they happen; the engine's inside "score"
     order = ["load_predictions_s", "read_clips_s", "self_detection_s", "tasks_s",
-             "plausibility_s", "part_tables_s", "write_parts_s", "write_s", "assemble_s"]
+             "plausibility_s", "part_tables_s", "write_parts_s", "write_s"]
     parts = [(k.removesuffix("_s").replace("_", " "), tm.get(k)) for k in order]
+    parts[-1] = ("write outputs", tm.get("write_s"))  # the Parquet outputs, inside assemble_s
+    parts.append(("summary", (tm.get("assemble_s") or 0.0) - (tm.get("write_s") or 0.0)))
     parts[3:3] = [(k, v) for k, v in (tm.get("engine_stages_s") or {}).items()]
     known = sum(v for _, v in parts if v)
     parts.append(("other", e["wall_s"] - known))
