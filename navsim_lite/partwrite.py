@@ -45,7 +45,10 @@ def part_bytes(table: pa.Table) -> bytes:
         return _EMPTY_PART[key]
     sink = pa.BufferOutputStream()
     with pa.ipc.new_file(sink, table.schema, options=PART_FORMAT) as w:
-        w.write_table(table)
+        # one record batch: a part's failures come in many small chunks (clip by clip), each
+        # of which would be a batch of its own with a compressed buffer per column (slow),
+        # and the bytes would depend on how the table was put together
+        w.write_table(table.combine_chunks())
     data = sink.getvalue().to_pybytes()
     if key is not None:
         _EMPTY_PART[key] = data
