@@ -244,6 +244,7 @@ def main() -> None:
         kinds = D.KINDS + D.real_kinds()
         for kind in kinds:
             built[kind] = D.write_kind(root / kind, kind, args.clips, args.duration_s)
+        os.sync()  # the datasets' write-back now, not during the first kinds' runs
         print(f"\ndatasets generated in {time.perf_counter() - t:.1f} s; {args.clips} clips × "
               f"{args.duration_s:.0f} s for (a)–(d)" + (
                   f"; (e) the two real Argoverse 2 logs (Argoverse 2, Argo AI; CC BY-NC-SA "
