@@ -323,8 +323,12 @@ class _FixedRowGroupWriter:
                  compression: str = "snappy") -> None:
         self.path = path
         self.tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        # statistics for the top-level scalar columns (the keys a reader filters on); the
+        # failure details' list elements would cost a fifth of the writing time for none
+        stats = [f.name for f in schema if not pa.types.is_list(f.type)]
         self.writer = pq.ParquetWriter(str(self.tmp), schema, compression=compression,
-                                       use_dictionary=dictionary_columns(schema))
+                                       use_dictionary=dictionary_columns(schema),
+                                       write_statistics=stats)
         self.schema = schema
         self.rows = rows
         self.buf: list[pa.Table] = []

@@ -145,3 +145,24 @@ def test_assembled_failures_are_zstd_and_scores_snappy(tmp_path):
         md = pq.ParquetFile(tmp_path / f"{name}.parquet").metadata.row_group(0)
         assert {md.column(i).compression for i in range(md.num_columns)} == {want}, name
     assert pq.read_table(tmp_path / "failures.parquet").select(fails.column_names).equals(fails)
+
+
+def test_assembled_outputs_have_statistics_for_scalar_columns_only(tmp_path):
+    """docs/outputs.md, "File format": min/max for the top-level scalar columns (clip_id,
+    t0_us, ...), none for list elements."""
+    n = 3
+    cols = {f.name: pa.nulls(n, f.type) for f in FAILURES_SCHEMA}
+    cols["clip_id"] = pa.array(["a"] * n, pa.string())
+    cols["t0_us"] = pa.array(range(n), pa.int64())
+    cols["box_x"] = pa.array([[1.0, 2.0]] * n, pa.list_(pa.float64()))
+    spec = parts.PartSpec("p-00000", ["a"], n, tmp_path / "parts")
+    partwrite.write_part(spec, _scores(n), pa.table(cols, schema=FAILURES_SCHEMA), {"k": 1})
+    parts.drop_kept_parts()
+    parts.assemble([spec], tmp_path, {b"m": b"1"})
+    md = pq.ParquetFile(tmp_path / "failures.parquet").metadata.row_group(0)
+    by = {md.column(i).path_in_schema: md.column(i) for i in range(md.num_columns)}
+    assert by["t0_us"].is_stats_set and by["t0_us"].statistics.max == n - 1
+    assert by["clip_id"].is_stats_set
+    assert not by["box_x.list.element"].is_stats_set
+    md = pq.ParquetFile(tmp_path / "scores.parquet").metadata.row_group(0)
+    assert all(md.column(i).is_stats_set for i in range(md.num_columns))
