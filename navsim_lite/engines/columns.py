@@ -81,16 +81,18 @@ class Columns:
         table = np.array([self.code(name, v) for v in values] + [-1], dtype=np.int32)
         self.data[name][rows] = table[np.where(index < 0, len(values), index)]
 
-    def cell(self, name: str, row: int):
-        """One cell as the Python value ``results.score_row`` would hold."""
-        v = self.data[name][row]
+    def cells(self, name: str, rows: np.ndarray) -> list:
+        """The cells at ``rows`` as the Python values ``results.score_row`` would hold (float
+        or None, str or None, bool or None, int or None), converted column-wise."""
+        v = self.data[name][rows].tolist()
         if name in self.valid:
-            return float(v) if self.valid[name][row] else None
+            return [x if ok else None for x, ok in zip(v, self.valid[name][rows].tolist())]
         if name in STR_COLS:
-            return None if v < 0 else self.vocab[name][int(v)]
+            vocab = self.vocab[name]
+            return [None if x < 0 else vocab[x] for x in v]
         if name in BOOL_COLS:
-            return None if v < 0 else bool(v == 1)
-        return None if v < 0 and name != "t0_us" else int(v)
+            return [None if x < 0 else x == 1 for x in v]
+        return v if name == "t0_us" else [None if x < 0 else x for x in v]
 
     # -------------------------------------------------------------------------------------------
     def table(self, lo: int = 0, hi: int | None = None) -> pa.Table:

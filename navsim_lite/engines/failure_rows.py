@@ -119,9 +119,10 @@ def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, 
     rear_x, rear_y, yaw, cg_x, cg_y, v, _, _ = roll
     r, c = rows[i], sc[i]
     m = len(i)
+    fields = {name: cols.cells(name, r) for name in SNAPSHOT_FIELDS}
     snaps = []
     for j in range(m):
-        cell = {name: cols.cell(name, int(r[j])) for name in SNAPSHOT_FIELDS}
+        cell = {name: values[j] for name, values in fields.items()}
         f = int(i[j])
         snaps.append(failure_snapshot(cell, cg_x[f], cg_y[f], yaw[f], v[f], cfg))
     t_s, off, ex, ey, eyaw, highlight, text = (list(z) for z in zip(*snaps))
@@ -148,7 +149,7 @@ def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, 
     track, box = track[keep], box[keep]
 
     def scores(name):
-        return [cols.cell(name, int(rr)) for rr in r]
+        return fields[name] if name in fields else cols.cells(name, r)
 
     F = FAILURES_SCHEMA
     lf = F.field("rollout_x").type
