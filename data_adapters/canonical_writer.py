@@ -28,6 +28,17 @@ def _schema(name: str, optional: list[str], extra: list[tuple[str, pa.DataType]]
 _DICTIONARY_TYPES = (pa.string(), pa.int64())
 
 
+def _check_required(table: pa.Table, name: str, clip_id: str) -> None:
+    """A null in a required column is an error here: the Parquet writer would store a required
+    field's null slot as a value."""
+    for f in table.schema:
+        col = table.column(f.name)
+        if not f.nullable and col.null_count:
+            row = next(i for i, v in enumerate(col.is_null().to_pylist()) if v)
+            raise ValueError(f"clip '{clip_id}': {name}.{f.name} is null at row {row} of the "
+                             f"clip; a required column cannot hold nulls")
+
+
 def _attr_type(v: Any) -> pa.DataType:
     if isinstance(v, bool):
         return pa.bool_()
@@ -71,7 +82,9 @@ def write_dataset(root: str | os.PathLike, clips: Iterable[Clip]) -> int:
                                                      use_dictionary=dict_cols)
             for name in TABLES:
                 w = writers[name]
-                w.write_table(pa.Table.from_pydict(tables[name], schema=w.schema))
+                table = pa.Table.from_pydict(tables[name], schema=w.schema)
+                _check_required(table, name, clip.clip_id)
+                w.write_table(table)
             n += 1
         if not writers:
             raise ValueError("no clips to write")

@@ -557,3 +557,18 @@ def test_writer_layout_and_the_default_layout_read_the_same(good, tmp_path):
     for x, y in zip(a, b):
         assert_identical(x, y)
     assert cw._DICTIONARY_TYPES  # (the writer's choice, named)
+
+
+def test_writer_refuses_a_null_in_a_required_column(tmp_path):
+    """A required field's null slot would be stored as a value: the writer names the clip,
+    table, column and row instead, and leaves no dataset behind."""
+    clips = make_clips()
+    clips[0] = dataclasses.replace(clips[0], vehicle=dataclasses.replace(clips[0].vehicle,
+                                                                         wheelbase=None))
+    with pytest.raises(ValueError, match=r"clip 'a_full': vehicle.wheelbase is null at row 0"):
+        write_dataset(tmp_path / "d", clips)
+    assert not (tmp_path / "d" / "vehicle.parquet").exists()
+    clips = make_clips()
+    clips[2] = dataclasses.replace(clips[2], source=None)
+    with pytest.raises(ValueError, match=r"clip 'c_empty': clips.source is null"):
+        write_dataset(tmp_path / "d", clips)
