@@ -1,7 +1,7 @@
-"""How a part is written (docs/runs.md, "Resume"): both files (Arrow IPC) fsynced before they are renamed
-into place, the done marker only after both renames, its hashes those of the files' bytes, and
-a part abandoned half-way (an error while its files were being fsynced) leaves no temp file
-and no marker."""
+"""How a part is written (docs/runs.md, "Resume"): both files (Arrow IPC) fsynced before they
+are renamed into place, the done marker only after both renames, its hashes those of the
+files' bytes, and a part abandoned half-way (an error while its files were being fsynced)
+leaves no temp file and no marker; how the outputs are assembled (docs/outputs.md)."""
 
 from __future__ import annotations
 
