@@ -43,11 +43,24 @@ from .protocol_lock import resolve_protocol
 from .worker import ClipWork, PartTask, init_worker, open_dataset, score_part
 
 __all__ = ["open_dataset", "file_sha256", "RunResult", "check_keys", "score",
-           "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS"]
+           "summarize", "finalize", "write_json_atomic", "MISSING_REASON", "DEFAULT_PART_OBS",
+           "auto_part_obs"]
 
 DEFAULT_PART_OBS = 4000  # observations per part (whole clips; a clip is never split): a part
 # costs ~10 ms beyond its observations (its reads, window, tables, files), so 4,000 leave
 # ~2.5 µs/obs of it; peak memory barely grows with it (docs/runs.md)
+MIN_AUTO_PART_OBS = 500  # the automatic part size never goes below this
+
+
+def auto_part_obs(total_obs: int, workers: int | None) -> int:
+    """The default part size for ``total_obs`` observations on ``workers`` workers (None: not
+    known before the backend starts, e.g. Ray on a cluster): ``DEFAULT_PART_OBS``, or fewer,
+    down to ``MIN_AUTO_PART_OBS``, so that each of several workers gets at least two parts
+    (a free worker takes the next one, so none waits on a single large part)."""
+    if not workers or workers <= 1:
+        return DEFAULT_PART_OBS
+    return min(DEFAULT_PART_OBS, max(MIN_AUTO_PART_OBS, -(-total_obs // (2 * workers))))
+
 
 
 @dataclass
@@ -91,7 +104,7 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
           data_options: dict | None = None, command: list[str] | None = None, progress=None,
           backend: str | Backend = "serial", workers: int | None = None,
           ray_address: str | None = None, shard: tuple[int, int] = (0, 1),
-          part_obs: int = DEFAULT_PART_OBS,
+          part_obs: int | None = None,
           observations: str | os.PathLike | None = None, protocol_from_preds: bool = False,
           missing: str = "error", strict: bool = False, overwrite: bool = False) -> RunResult:
     """Score a predictions file against a dataset (or one shard of it) and write the outputs.
@@ -193,6 +206,10 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     # summary in OUT must not look current once OUT holds other parts)
     clear_outputs(out)
     pdir = out / "parts" / run_key_id(run_key)
+    be = backend if isinstance(backend, Backend) else get_backend(
+        backend, workers, ray_address=ray_address)
+    if part_obs is None:
+        part_obs = auto_part_obs(sum(k for _, k in clip_obs), be.workers)
     specs = plan_parts(clip_obs, max(1, int(part_obs)), pdir, shard_tag(*shard))
     done = [p for p in specs if part_is_done(p, run_key)]
     done_names = {p.name for p in done}
@@ -225,8 +242,6 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     stages: Counter[str] = Counter()
     worker_s: Counter[str] = Counter()  # the workers' own stages, summed over parts
     t_score = time.perf_counter()
-    be = backend if isinstance(backend, Backend) else get_backend(
-        backend, workers, ray_address=ray_address)
     if todo:
         pdir.mkdir(parents=True, exist_ok=True)
         with be:
@@ -262,8 +277,8 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     # the outputs are assembled from parts scored from exactly the hashed inputs
     inputs.check_snapshot(pins, "during the run")
     preds.check_unchanged()
-    stats = {"parts": len(specs), "parts_reused": len(done), "parts_scored": len(todo),
-             "observations": total, **be.describe()}
+    stats = {"parts": len(specs), "part_size": int(part_obs), "parts_reused": len(done),
+             "parts_scored": len(todo), "observations": total, **be.describe()}
     info = {"engine": engine, "model": preds.model,
             "inputs": {"preds": {"path": str(preds_path), "sha256": preds_sha,
                                  "n_rows": len(preds)},

@@ -149,3 +149,28 @@ def test_ray_backend_agrees_bitwise(env, tmp_path, ray_session):
                   "--part-size", "3") == 0
     assert_same(env["ref"], out)
     assert ray_session.is_initialized()  # the run reused the session, did not shut it down
+
+
+def test_automatic_part_size_gives_each_worker_two_parts():
+    from navsim_lite.pipeline import DEFAULT_PART_OBS, MIN_AUTO_PART_OBS, auto_part_obs
+
+    assert auto_part_obs(100_000, 1) == DEFAULT_PART_OBS  # one worker: no split for balance
+    assert auto_part_obs(100_000, None) == DEFAULT_PART_OBS  # workers not known yet
+    assert auto_part_obs(100_000, 2) == DEFAULT_PART_OBS
+    assert auto_part_obs(8_000, 2) == 2_000 and auto_part_obs(7_241, 2) == 1_811
+    assert auto_part_obs(1_000, 4) == MIN_AUTO_PART_OBS
+
+
+def test_default_part_size_follows_the_workers_and_keeps_the_outputs(env, tmp_path,
+                                                                    monkeypatch):
+    from navsim_lite import pipeline
+    from navsim_lite.pipeline import auto_part_obs, score
+
+    monkeypatch.setattr(pipeline, "MIN_AUTO_PART_OBS", 10)  # this dataset is small
+    res = score(env["preds"], env["data"], tmp_path / "out", backend="process", workers=2)
+    total = res.stats["observations"]
+    assert res.stats["part_size"] == auto_part_obs(total, 2) == -(-total // 4)
+    assert res.stats["parts"] >= 4
+    assert_same(env["ref"], tmp_path / "out")
+    res = score(env["preds"], env["data"], tmp_path / "serial", backend="serial")
+    assert res.stats["part_size"] == 4000 and res.stats["parts"] == 1 + (total - 1) // 4000

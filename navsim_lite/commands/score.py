@@ -13,7 +13,7 @@ from ..backends import BACKENDS
 from ..display import result_tables, run_header, unavailable_lines
 from ..engines import ENGINES
 from ..parts import parse_shard
-from ..pipeline import DEFAULT_PART_OBS, MISSING_REASON, score
+from ..pipeline import DEFAULT_PART_OBS, MIN_AUTO_PART_OBS, MISSING_REASON, score
 from ..progress import Progress
 
 _PROTOCOL_FLAGS = {"num_speed": "num_speed", "speed_dt_s": "speed_dt_s",
@@ -65,8 +65,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--shard", default="0/1", metavar="I/N",
                    help="score only shard I of N (contiguous clip ranges of about equal observation counts); "
                         "combine the shards with navsim-lite merge")
-    p.add_argument("--part-size", type=int, default=DEFAULT_PART_OBS, metavar="OBS",
-                   help="observations per part file (whole clips; default %(default)s)")
+    p.add_argument("--part-size", type=int, default=None, metavar="OBS",
+                   help=f"observations per part file (whole clips; default {DEFAULT_PART_OBS}, "
+                        f"or fewer, down to {MIN_AUTO_PART_OBS}, so that each of several "
+                        "workers gets at least two parts; docs/runs.md)")
     p.add_argument("--observations", default=None, metavar="FILE",
                    help="observation list (navsim-lite observations): score exactly these "
                         "(default: DATA/observations.parquet when the dataset folder holds "
@@ -106,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise RunError("--workers must be at least 1")
-    if args.part_size < 1:
+    if args.part_size is not None and args.part_size < 1:
         raise RunError(f"--part-size must be at least 1 observation, got {args.part_size}")
     shard = parse_shard(args.shard)
     base = DEFAULT.replace(ep_start=args.ep_start, **_explicit_protocol(args))
