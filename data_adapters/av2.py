@@ -46,6 +46,7 @@ import pyarrow.feather as feather
 from . import _rigid
 from .canonical import Clip, EgoPoses, Obstacles, VehicleGeometry
 from .errors import InputError
+from .hashing import update_with_file
 from .int_columns import int_column
 from .vehicle_option import parse_vehicle_option
 
@@ -208,9 +209,7 @@ class AV2Dataset:
             for name in (EGO_FILE, ann):
                 p = folder / name
                 h.update(str(p.relative_to(self.root)).encode())
-                with open(p, "rb") as fh:
-                    for chunk in iter(lambda: fh.read(1 << 20), b""):
-                        h.update(chunk)
+                update_with_file(h, p)
         h.update(repr(sorted(self.skipped)).encode())
         return h.hexdigest()
 

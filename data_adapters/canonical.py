@@ -64,6 +64,7 @@ from .canonical_types import (  # noqa: F401 (re-exported)
     vehicle_from_row,
 )
 from .errors import InputError
+from .hashing import update_with_file
 from .table_files import check_order, check_unique_columns, discover
 
 __all__ = ["CanonicalDataset", "Clip", "EgoPoses", "EGO_SPEED_NOISE_MPS", "MAX_EGO_SPEED_MPS",
@@ -197,9 +198,7 @@ class CanonicalDataset:
         for name in TABLES:
             for f in self.files[name]:
                 h.update(str(f.relative_to(self.root)).encode())
-                with open(f, "rb") as fh:
-                    for chunk in iter(lambda: fh.read(1 << 20), b""):
-                        h.update(chunk)
+                update_with_file(h, f)
         return h.hexdigest()
 
     def columns(self, name: str) -> list[str]:

@@ -32,6 +32,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from data_adapters.hashing import update_with_file
+
 from .errors import RunError
 from .results import FAILURES_SCHEMA, SCORES_SCHEMA
 
@@ -73,14 +75,9 @@ def run_key_id(run_key: dict) -> str:
 
 
 def file_sha256(path: str | os.PathLike) -> str:
-    """sha256 of a file's bytes, read into one reused 1 MiB buffer (no new bytes object per
-    chunk: ~30 % less time than ``read()`` in chunks)."""
+    """sha256 of a file's bytes (``data_adapters.hashing.update_with_file``)."""
     h = hashlib.sha256()
-    buf = bytearray(1 << 20)
-    view = memoryview(buf)
-    with open(path, "rb", buffering=0) as fh:
-        while n := fh.readinto(buf):
-            h.update(view[:n])
+    update_with_file(h, path)
     return h.hexdigest()
 
 

@@ -18,6 +18,7 @@ from typing import Any
 
 from ..canonical import Clip, VehicleGeometry
 from ..errors import InputError
+from ..hashing import update_with_file
 from ..sources import parse_bool
 from ..vehicle_option import parse_vehicle_option
 from .container import clip_id_from_metadata, is_mcap_name, read_metadata, stem
@@ -205,7 +206,5 @@ class McapDataset:
             f, split = self.files[cid]
             for part in split or [str(f)]:
                 h.update(str(Path(part).relative_to(base)).encode())
-                with open(part, "rb") as fh:
-                    for chunk in iter(lambda: fh.read(1 << 20), b""):  # noqa: B023
-                        h.update(chunk)
+                update_with_file(h, part)
         return h.hexdigest()
