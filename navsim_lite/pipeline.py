@@ -62,7 +62,6 @@ def auto_part_obs(total_obs: int, workers: int | None) -> int:
     return min(DEFAULT_PART_OBS, max(MIN_AUTO_PART_OBS, -(-total_obs // (2 * workers))))
 
 
-
 @dataclass
 class RunResult:
     out_dir: Path
@@ -111,8 +110,9 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
 
     Resumable: parts already written by an earlier run with the same settings and inputs are
     reused. With ``shard=(i, n)``, n > 1, only shard i's parts and its manifest are written;
-    ``merge`` assembles the outputs. ``progress``: a callable taking a count of observations,
-    optionally with ``start(total, initial)``.
+    ``merge`` assembles the outputs. ``part_obs``: observations per part (None:
+    :func:`auto_part_obs` for the backend's workers). ``progress``: a callable taking a count
+    of observations, optionally with ``start(total, initial)``.
 
     One run per ``out_dir`` at a time (``outlock``); the inputs are pinned (``inputs``).
 

@@ -538,8 +538,6 @@ def test_writer_layout_and_the_default_layout_read_the_same(good, tmp_path):
     """The writer's layout (required columns non-null, dictionaries for strings and times
     only) and pyarrow's default one (everything nullable, dictionaries everywhere): the same
     clips, from both readers."""
-    import data_adapters.canonical_writer as cw
-
     schema = pq.read_schema(good / "obstacles.parquet")
     assert not schema.field("x").nullable and schema.field("z").nullable
     md = pq.read_metadata(good / "obstacles.parquet").row_group(0)
@@ -556,7 +554,6 @@ def test_writer_layout_and_the_default_layout_read_the_same(good, tmp_path):
     assert len(a) == len(b) == len(make_clips())
     for x, y in zip(a, b):
         assert_identical(x, y)
-    assert cw._DICTIONARY_TYPES  # (the writer's choice, named)
 
 
 def test_writer_refuses_a_null_in_a_required_column(tmp_path):
