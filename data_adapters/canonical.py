@@ -56,6 +56,7 @@ from .canonical_types import (  # noqa: F401 (re-exported)
     TABLES,
     VEHICLE_FIELDS,
     Clip,
+    CodedStrings,
     EgoPoses,
     Obstacles,
     VehicleGeometry,
@@ -69,7 +70,7 @@ from .table_files import check_order, check_unique_columns, discover
 
 __all__ = ["CanonicalDataset", "Clip", "EgoPoses", "EGO_SPEED_NOISE_MPS", "MAX_EGO_SPEED_MPS",
            "Obstacles", "OPTIONAL", "REQUIRED", "SCHEMA_VERSION", "SCHEMA_VERSION_KEY", "TABLES",
-           "UNSCORED", "VEHICLE_FIELDS", "VehicleGeometry", "string_codes", "track_codes",
+           "CodedStrings", "UNSCORED", "VEHICLE_FIELDS", "VehicleGeometry", "string_codes", "track_codes",
            "vehicle_from_row"]
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from .canonical_types import OPTIONAL, REQUIRED, _ranked
+from .canonical_types import OPTIONAL, REQUIRED, CodedStrings, _ranked
 from .errors import InputError
 
 
@@ -120,11 +120,10 @@ def _str_col(tbl: pa.Table, col: str, path: str, row0: int, nullable: bool = Fal
     return names[idx.to_numpy(zero_copy_only=False)]
 
 
-def _str_codes(tbl: pa.Table, col: str, path: str, row0: int
-               ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    """A required string column as an object array plus its sorted codes (``string_codes``),
-    built from one dictionary encoding: each distinct string becomes one Python object, shared
-    by its rows (no Python object per row)."""
+def _str_codes(tbl: pa.Table, col: str, path: str, row0: int) -> CodedStrings:
+    """A required string column as sorted names and a code per row (``string_codes``), from
+    one dictionary encoding: each distinct string becomes one Python object, and the object
+    array of the rows is made only when asked for."""
     arr = tbl.column(col)
     if arr.null_count:
         i = pc.index(pc.is_null(arr), True).as_py()
@@ -133,5 +132,4 @@ def _str_codes(tbl: pa.Table, col: str, path: str, row0: int
     if pa.types.is_dictionary(arr.type):
         arr = arr.cast(pa.string())
     arr = arr.combine_chunks() if arr.num_chunks != 1 else arr.chunk(0)
-    names, codes = _ranked(arr.dictionary_encode())
-    return names[codes], (names, codes)
+    return CodedStrings(*_ranked(arr.dictionary_encode()))

@@ -33,12 +33,12 @@ import pyarrow.parquet as pq
 
 from .canonical_stream import _files_key, _parquet_file, _row_group_index_of
 from .canonical_types import (
-    CODE_BOOK,
     EGO_SPEED_NOISE_MPS,
     MAX_EGO_SPEED_MPS,
     REQUIRED,
     TABLES,
     Clip,
+    CodedStrings,
     EgoPoses,
     Obstacles,
     vehicle_from_row,
@@ -450,22 +450,20 @@ def _check_track_times(t: np.ndarray, track: np.ndarray, clip: np.ndarray) -> No
 
 
 def _obstacles(cols: dict, a: int, b: int) -> Obstacles:
-    """One clip's obstacles: views of the part's numeric arrays; its own object arrays of
-    strings (clip-sized allocations are cheaper than part-sized ones), whose sorted codes are
-    kept for ``string_codes`` (the part's names, the clip's codes)."""
+    """One clip's obstacles: views of the part's numeric arrays; the strings as
+    :class:`CodedStrings` (the part's sorted names, the clip's codes), an object array only
+    when read."""
     if a == b:
         return Obstacles.empty()
     s = slice(a, b)
-    names, tsorted, codes = cols["track_id"]
-    lnames, lsorted, lcodes = cols["label_class"]
+    _, tsorted, codes = cols["track_id"]
+    _, lsorted, lcodes = cols["label_class"]
     opt = {c: cols[c][s] for c in ("z", "height", "vx", "vy") if c in cols}
     if "source" in cols:
         snames, _, scodes = cols["source"]
         opt["source"] = np.empty(b - a, dtype=object) if len(snames) == 1 else \
             snames.take(scodes[s])  # all null: None everywhere
-    o = Obstacles(t_us=cols["t_us"][s], track_id=names.take(codes[s]),
-                  label_class=lnames.take(lcodes[s]), x=cols["x"][s], y=cols["y"][s],
-                  yaw=cols["yaw"][s], length=cols["length"][s], width=cols["width"][s], **opt)
-    CODE_BOOK.keep(o.track_id, tsorted, codes[s])
-    CODE_BOOK.keep(o.label_class, lsorted, lcodes[s])
-    return o
+    return Obstacles(t_us=cols["t_us"][s], track_id=CodedStrings(tsorted, codes[s]),
+                     label_class=CodedStrings(lsorted, lcodes[s]), x=cols["x"][s],
+                     y=cols["y"][s], yaw=cols["yaw"][s], length=cols["length"][s],
+                     width=cols["width"][s], **opt)

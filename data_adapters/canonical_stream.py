@@ -26,7 +26,6 @@ from .canonical_types import (
     EgoPoses,
     Obstacles,
     VehicleGeometry,
-    _keep_codes,
     vehicle_from_row,
 )
 from .errors import InputError
@@ -303,17 +302,14 @@ def _obstacles(ds, cid: str, group) -> Obstacles:
         if bad.size:
             raise InputError(f"box {key} must be positive, got {cols[key][bad[0]]}",
                              file=path, row=_row(row0, bad[0]), field=key)
-    track, track_enc = _str_codes(tbl, "track_id", path, row0)
-    cls, cls_enc = _str_codes(tbl, "label_class", path, row0)
-    codes = track_enc[1]
-    if not _tracks_ok_fast(cols["t_us"], codes):  # find the first bad row
-        _check_track_times(cols["t_us"], codes, track, path, row0)
+    track = _str_codes(tbl, "track_id", path, row0)
+    cls = _str_codes(tbl, "label_class", path, row0)
+    if not _tracks_ok_fast(cols["t_us"], track.codes):  # find the first bad row
+        _check_track_times(cols["t_us"], track.codes, track.values(), path, row0)
     src = _str_col(tbl, "source", path, row0, nullable=True) \
         if "source" in ds.optional["obstacles"] else None
     obs = Obstacles(t_us=cols["t_us"], track_id=track, label_class=cls, x=cols["x"],
                     y=cols["y"], yaw=cols["yaw"], length=cols["length"],
                     width=cols["width"], z=cols.get("z"), height=cols.get("height"),
                     vx=cols.get("vx"), vy=cols.get("vy"), source=src)
-    _keep_codes(track, track_enc)
-    _keep_codes(cls, cls_enc)
     return obs

@@ -8,7 +8,6 @@ are centred on the box centre.
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -94,8 +93,8 @@ class Obstacles:
     """Recorded obstacle boxes, world frame, one row per (track, observation time)."""
 
     t_us: np.ndarray  # int64
-    track_id: np.ndarray  # object array of str
-    label_class: np.ndarray  # object array of str
+    track_id: np.ndarray  # object array of str (a reader may give ``CodedStrings``)
+    label_class: np.ndarray  # object array of str (likewise)
     x: np.ndarray  # box centre
     y: np.ndarray
     yaw: np.ndarray
@@ -180,47 +179,62 @@ def track_codes(track_id: np.ndarray) -> np.ndarray:
     return rank[enc.indices.to_numpy(zero_copy_only=False)]
 
 
-class _CodeBook:
-    """Sorted codes of the string arrays the canonical reader built (``track_id``,
-    ``label_class``), computed while the strings were still dictionary-encoded Arrow.
+class CodedStrings:
+    """A string column of ``Obstacles`` (``track_id``, ``label_class``) as a canonical reader
+    holds it: sorted distinct strings ``names`` and an int64 code per row (``names[codes]``
+    are the values; the codes sort like the strings). Given to ``Obstacles`` in place of the
+    object array, it becomes that array on first access (a Python reference per row costs
+    ~15 ns to make and again to free: the fast engine only needs the codes)."""
 
-    Kept beside ``Obstacles`` (whose fields stay exactly the public ones): keyed by the array's
-    id, checked to be that very array (a weak reference), dropped when the array goes. A
-    replaced attribute is therefore never answered with stale codes."""
+    __slots__ = ("names", "codes")
 
-    def __init__(self) -> None:
-        self._kept: dict[int, tuple[weakref.ref, np.ndarray, np.ndarray]] = {}
+    def __init__(self, names: np.ndarray, codes: np.ndarray) -> None:
+        self.names, self.codes = names, codes
 
-    def keep(self, values: np.ndarray, names: np.ndarray, codes: np.ndarray) -> None:
-        key = id(values)
-        self._kept[key] = (weakref.ref(values), names, codes)
-        weakref.finalize(values, self._kept.pop, key, None)
+    def __len__(self) -> int:
+        return int(self.codes.shape[0])
 
-    def get(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        kept = self._kept.get(id(values))
-        if kept is None or kept[0]() is not values or len(kept[2]) != len(values):
-            return None
-        return kept[1], kept[2]
+    def values(self) -> np.ndarray:
+        return self.names.take(self.codes)
 
 
-CODE_BOOK = _CodeBook()
+class _StringField:
+    """``Obstacles.track_id`` / ``.label_class``: always an object array of str when read. A
+    :class:`CodedStrings` given instead (kept in the instance dict under the field's own name)
+    is made into that array on first access."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        v = obj.__dict__[self.name]
+        if type(v) is CodedStrings:
+            v = obj.__dict__[self.name] = v.values()
+        return v
+
+    def __set__(self, obj, value) -> None:
+        obj.__dict__[self.name] = value
 
 
-def _keep_codes(values: np.ndarray, enc: tuple[np.ndarray, np.ndarray]) -> None:
-    CODE_BOOK.keep(values, *enc)
+Obstacles.track_id = _StringField("track_id")  # after @dataclass: its __init__ assigns them
+Obstacles.label_class = _StringField("label_class")
 
 
 def string_codes(obstacles: Obstacles, name: str) -> tuple[np.ndarray, np.ndarray]:
     """(sorted names, int64 code of each row in them) of ``obstacles.track_id`` or
     ``.label_class``: ``names[codes]`` are the row values and the codes sort like the strings
-    (``track_codes``). ``names`` holds at least the distinct values of the rows: the canonical
-    reader shares one sorted names array across the clips of what it read together, so it may
-    hold values of other clips too (then some codes have no row here). Taken from what the
-    reader kept when the attribute is still the array it built, else computed (then the names
-    are exactly the distinct values)."""
-    values = getattr(obstacles, name)
-    kept = CODE_BOOK.get(values)
-    return kept if kept is not None else _sorted_codes(values)
+    (``track_codes``). The reader's codes while the field is still the :class:`CodedStrings`
+    it built (its ``names`` are shared by the clips read together, so they may hold values of
+    other clips: then some codes have no row here), else computed (then the names are
+    exactly the distinct values)."""
+    v = obstacles.__dict__.get(name)
+    if type(v) is CodedStrings:
+        return v.names, v.codes
+    return _sorted_codes(getattr(obstacles, name))
+
+
 def _sorted_codes(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(sorted distinct strings, code of each value in them), by one dictionary encoding."""
     enc = pa.array(values, type=pa.string()).dictionary_encode()

@@ -26,6 +26,10 @@ def _schema(name: str, optional: list[str], extra: list[tuple[str, pa.DataType]]
 
 
 _DICTIONARY_TYPES = (pa.string(), pa.int64())
+# egomotion time stamps are distinct (a dictionary as large as the column): deltas instead
+_DELTA_COLUMNS = {"ego_poses": ["t_us"]}
+# LZ4 (raw) decodes ~2× faster than Snappy at about the same size: reading is part of scoring
+COMPRESSION = "lz4"
 
 
 def _check_required(table: pa.Table, name: str, clip_id: str) -> None:
@@ -77,9 +81,13 @@ def write_dataset(root: str | os.PathLike, clips: Iterable[Clip]) -> int:
                     "obstacles": _schema("obstacles", ["z", "height", "vx", "vy", "source"]),
                 }
                 for name in TABLES:  # dictionaries for strings and times (they repeat)
-                    dict_cols = [f.name for f in schemas[name] if f.type in _DICTIONARY_TYPES]
-                    writers[name] = pq.ParquetWriter(str(tmp[name]), schemas[name],
-                                                     use_dictionary=dict_cols)
+                    delta = _DELTA_COLUMNS.get(name, [])
+                    dict_cols = [f.name for f in schemas[name]
+                                 if f.type in _DICTIONARY_TYPES and f.name not in delta]
+                    writers[name] = pq.ParquetWriter(
+                        str(tmp[name]), schemas[name], use_dictionary=dict_cols,
+                        column_encoding=dict.fromkeys(delta, "DELTA_BINARY_PACKED"),
+                        compression=COMPRESSION)
             for name in TABLES:
                 w = writers[name]
                 table = pa.Table.from_pydict(tables[name], schema=w.schema)

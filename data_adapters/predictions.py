@@ -98,7 +98,8 @@ class Predictions:
                 self._cache.pop(next(iter(self._cache)))
             self.check_unchanged()
             try:
-                tbl = pq.ParquetFile(self.file).read_row_group(g, columns=list(_LISTS))
+                tbl = _open(self.file).read_row_group(g, columns=list(_LISTS),
+                                                       use_threads=False)
             except (OSError, pa.ArrowException) as exc:
                 raise InputError(f"not a readable Parquet file ({exc})", file=self.file) \
                     from None
@@ -192,7 +193,7 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
                          "predictions path is not a file", file=f)
     ident = _identity(f)
     try:
-        pf = pq.ParquetFile(str(path))
+        pf = _open(str(path))
     except Exception as exc:  # pyarrow raises several types for a corrupt file
         raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
     try:
@@ -203,6 +204,12 @@ def read_predictions(path: str | os.PathLike, *, expect_np: int | None = None,
         raise InputError("predictions file changed while it was being read", file=f)
     preds.identity = ident
     return preds
+
+
+def _open(f: str) -> pq.ParquetFile:
+    """The file for reading its columns whole, in this thread: without pre-buffering (which
+    coalesces reads through the I/O thread pool, ~30 % slower for a local file read whole)."""
+    return pq.ParquetFile(f, pre_buffer=False)
 
 
 def _identity(f: str) -> tuple:
@@ -234,7 +241,7 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
     keys_cols = ["clip_id", "t0_us"] + (["model"] if "model" in names else [])
     # one row group (the usual file): keys and waypoints in one read
     single = pf.num_row_groups == 1
-    table = pf.read(columns=keys_cols + (list(_LISTS) if single else []))
+    table = pf.read(columns=keys_cols + (list(_LISTS) if single else []), use_threads=False)
 
     cid_col, t_col = key_columns(table, f)
     # one dictionary encoding: a Python string per distinct clip, integer codes that sort
@@ -269,7 +276,8 @@ def _read(pf: pq.ParquetFile, f: str, expect_np: int | None,
     lengths: dict[str, int] = {}
     cache: dict[int, tuple[np.ndarray, ...]] = {}
     for g in range(pf.num_row_groups):
-        tbl = table if single else pf.read_row_group(g, columns=list(_LISTS))
+        tbl = table if single else pf.read_row_group(g, columns=list(_LISTS),
+                                                      use_threads=False)
         a = {}
         for name in _LISTS:
             try:

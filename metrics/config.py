@@ -117,13 +117,18 @@ class ProtocolConfig:
         ``intervals_us``: the explicit ``max_track_gap_s`` when set, else
         max(track_gap_min_s, track_gap_factor × median interval) (the minimum when no track
         has two observations). A float: compared as ``interval > limit``."""
+        if self.max_track_gap_s is not None or len(intervals_us) == 0:
+            return self.gap_limit_for_median_us(None)
+        return self.gap_limit_for_median_us(
+            float(np.median(np.asarray(intervals_us, dtype=np.float64))))
+
+    def gap_limit_for_median_us(self, median_us: float | None) -> float:
+        """:meth:`track_gap_limit_us` from the median interval (µs; None: no track has two
+        observations), for callers that compute the median themselves."""
         if self.max_track_gap_s is not None:
             return float(round(self.max_track_gap_s * 1e6))
         floor = float(round(self.track_gap_min_s * 1e6))
-        if len(intervals_us) == 0:
-            return floor
-        median = float(np.median(np.asarray(intervals_us, dtype=np.float64)))
-        return max(floor, self.track_gap_factor * median)
+        return floor if median_us is None else max(floor, self.track_gap_factor * median_us)
 
     @property
     def ttc_offsets_us(self) -> tuple[int, ...]:

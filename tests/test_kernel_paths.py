@@ -232,3 +232,22 @@ def test_unwrap_row_is_np_unwrap():
     for o in range(20):
         unwrap_row(p, o, 1, up)
         np.testing.assert_array_equal(up, np.unwrap(p[o, 1:]))
+
+
+def test_median_kernel_is_np_median_of_the_intervals():
+    rng = np.random.default_rng(5)
+    cases = [np.array([7]), np.array([3, 1]), np.full(9, 100_000), np.arange(10)[::-1],
+             np.array([2**52, 2**52 - 1, -(2**52)])]
+    for trial in range(3000):
+        n = int(rng.integers(1, 80))
+        cases.append(rng.integers(-10**15, 10**15, n) if trial % 3 == 0 else
+                     rng.integers(0, 4, n) * 500_000 + (trial % 3 == 1) * rng.integers(-9, 9, n))
+    for a in cases:
+        a = np.ascontiguousarray(a, dtype=np.int64)
+        before = a.copy()
+        assert kt.median(a) == float(np.median(a.astype(np.float64))), a
+        np.testing.assert_array_equal(a, before)  # a copy is reordered, never the input
+    # the gap limit from it is the config's own
+    iv = rng.integers(400_000, 600_000, 101).astype(np.int64)
+    assert DEFAULT.gap_limit_for_median_us(kt.median(iv)) == DEFAULT.track_gap_limit_us(iv)
+    assert DEFAULT.gap_limit_for_median_us(None) == DEFAULT.track_gap_limit_us([]) == 500_000.0

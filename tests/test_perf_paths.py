@@ -5,6 +5,7 @@ while their files are unchanged, the vectorised key-order check, the fork server
 from __future__ import annotations
 
 import os
+import pickle
 
 import numpy as np
 import pyarrow as pa
@@ -13,6 +14,7 @@ import pytest
 from data_adapters.canonical import (
     CanonicalDataset,
     Clip,
+    CodedStrings,
     EgoPoses,
     Obstacles,
     VehicleGeometry,
@@ -38,9 +40,9 @@ def test_string_columns_from_one_encoding():
         _str_col(t, "s", "f.parquet", 10)
     assert e.value.row == 11 and e.value.field == "s"
     d = pa.table({"s": pa.array(["y", "x", "y"]).dictionary_encode()})
-    values, (names, codes) = _str_codes(d, "s", "f.parquet", 0)
-    assert list(values) == ["y", "x", "y"]
-    assert list(names) == ["x", "y"] and list(codes) == [1, 0, 1]  # codes sort like the ids
+    coded = _str_codes(d, "s", "f.parquet", 0)
+    assert list(coded.values()) == ["y", "x", "y"] and len(coded) == 3
+    assert list(coded.names) == ["x", "y"] and list(coded.codes) == [1, 0, 1]  # sorted codes
 
 
 def test_track_time_check_by_one_sort():
@@ -75,18 +77,24 @@ def test_reader_reports_the_first_repeated_track_time(tmp_path):
     assert e.value.field == "t_us" and e.value.row is not None
 
 
-def test_kept_codes_are_those_of_the_array_and_recomputed_when_it_is_replaced(tmp_path):
+def test_reader_codes_until_the_strings_are_read_then_computed(tmp_path):
     write_dataset(tmp_path / "d", [_clip(["z", "m", "a", "m"], [0, 0, 0, 100_000])])
     o = next(CanonicalDataset(tmp_path / "d").iter_clips()).obstacles
+    assert isinstance(o.__dict__["track_id"], CodedStrings)  # no object array made yet
     names, codes = string_codes(o, "track_id")
+    assert names is o.__dict__["track_id"].names  # the reader's own codes
+    copy = Obstacles(**o.__dict__)  # the instance holds only the public fields
     # written in (t_us, track_id) order: a, m, z at t=0, then m
-    assert list(o.track_id) == ["a", "m", "z", "m"]
+    assert list(o.track_id) == ["a", "m", "z", "m"] and o.track_id.dtype == object
+    assert o.track_id is o.track_id  # made once
     assert list(names) == ["a", "m", "z"] and list(codes) == [0, 1, 2, 1]
+    np.testing.assert_array_equal(string_codes(o, "track_id")[1], codes)  # now computed
     np.testing.assert_array_equal(codes, track_codes(o.track_id))
-    o.track_id = np.array(["q", "p", "q", "p"], dtype=object)  # replaced: not the kept array
+    o.track_id = np.array(["q", "p", "q", "p"], dtype=object)  # replaced
     names, codes = string_codes(o, "track_id")
     assert list(names) == ["p", "q"] and list(codes) == [1, 0, 1, 0]
-    Obstacles(**o.__dict__)  # the dataclass fields are only the public ones
+    assert list(copy.track_id) == ["a", "m", "z", "m"]  # the copy kept its own
+    assert list(pickle.loads(pickle.dumps(copy)).label_class) == list(copy.label_class)
 
 
 def _scores(clip_ids: list[str], t0: list[int]) -> pa.Table:

@@ -116,8 +116,9 @@ class FlatClips:
             np.zeros(0, object)
         self.label_class = np.concatenate([p["label_class"] for p in parts]) if nc else \
             np.zeros(0, object)
-        self.gap_us = np.array([config.track_gap_limit_us(p["intervals"]) for p in parts],
-                               dtype=np.float64)
+        self.gap_us = np.array([config.gap_limit_for_median_us(
+            kt.median(p["intervals"]) if len(p["intervals"]) else None) for p in parts],
+            dtype=np.float64)
         self._track_clip = np.repeat(np.arange(nc, dtype=_I64), n_tr)
 
     def clip_of_track(self, tracks: np.ndarray) -> int:
