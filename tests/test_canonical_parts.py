@@ -535,15 +535,18 @@ def test_scores_do_not_depend_on_the_unscored_columns(synthetic, tmp_path):
 
 
 def test_writer_layout_and_the_default_layout_read_the_same(good, tmp_path):
-    """The writer's layout (required columns non-null, dictionaries for strings and times
-    only) and pyarrow's default one (everything nullable, dictionaries everywhere): the same
-    clips, from both readers."""
+    """The writer's layout (required columns non-null, dictionaries for strings and obstacle
+    times only, egomotion times delta-encoded, LZ4) and pyarrow's default one (everything
+    nullable, dictionaries everywhere, Snappy): the same clips, from both readers."""
     schema = pq.read_schema(good / "obstacles.parquet")
     assert not schema.field("x").nullable and schema.field("z").nullable
     md = pq.read_metadata(good / "obstacles.parquet").row_group(0)
     enc = {md.column(i).path_in_schema: md.column(i).encodings for i in range(md.num_columns)}
     assert "RLE_DICTIONARY" in enc["track_id"] and "RLE_DICTIONARY" in enc["t_us"]
-    assert "RLE_DICTIONARY" not in enc["x"]
+    assert "RLE_DICTIONARY" not in enc["x"] and md.column(0).compression == "LZ4_RAW"
+    ego = pq.read_metadata(good / "ego_poses.parquet").row_group(0)
+    enc = {ego.column(i).path_in_schema: ego.column(i).encodings for i in range(ego.num_columns)}
+    assert "DELTA_BINARY_PACKED" in enc["t_us"] and "RLE_DICTIONARY" not in enc["t_us"]
     other = tmp_path / "other"
     other.mkdir()
     for f in good.iterdir():
