@@ -29,7 +29,7 @@ _DICTIONARY_TYPES = (pa.string(), pa.int64())
 # egomotion time stamps are distinct (a dictionary as large as the column): deltas instead
 _DELTA_COLUMNS = {"ego_poses": ["t_us"]}
 # LZ4 (raw) decodes ~2× faster than Snappy at about the same size: reading is part of scoring
-COMPRESSION = "lz4"
+COMPRESSION = "lz4"  # pyarrow writes it as the LZ4_RAW codec (and reports it as "LZ4")
 
 
 def _check_required(table: pa.Table, name: str, clip_id: str) -> None:

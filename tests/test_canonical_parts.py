@@ -543,7 +543,7 @@ def test_writer_layout_and_the_default_layout_read_the_same(good, tmp_path):
     md = pq.read_metadata(good / "obstacles.parquet").row_group(0)
     enc = {md.column(i).path_in_schema: md.column(i).encodings for i in range(md.num_columns)}
     assert "RLE_DICTIONARY" in enc["track_id"] and "RLE_DICTIONARY" in enc["t_us"]
-    assert "RLE_DICTIONARY" not in enc["x"] and md.column(0).compression == "LZ4_RAW"
+    assert "RLE_DICTIONARY" not in enc["x"] and md.column(0).compression == "LZ4"
     ego = pq.read_metadata(good / "ego_poses.parquet").row_group(0)
     enc = {ego.column(i).path_in_schema: ego.column(i).encodings for i in range(ego.num_columns)}
     assert "DELTA_BINARY_PACKED" in enc["t_us"] and "RLE_DICTIONARY" not in enc["t_us"]
