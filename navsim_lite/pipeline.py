@@ -227,11 +227,16 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
         for p in todo:
             t_task = time.perf_counter()
             work = []
-            for cid in p.clip_ids:
-                idx = rows.get(cid, empty)
-                path_xy, speed_xy = preds.waypoints(idx)  # read back one row group at a time
-                work.append(ClipWork(cid, preds.t0_us[idx], path_xy, speed_xy,
+            idx = [rows.get(cid, empty) for cid in p.clip_ids]
+            # the part's waypoints in one array (read back one row group at a time), each
+            # clip's a view of it: the engine's windows then join them without copying
+            path_xy, speed_xy = preds.waypoints(np.concatenate(idx))
+            a = 0
+            for cid, ix in zip(p.clip_ids, idx):
+                b = a + len(ix)
+                work.append(ClipWork(cid, preds.t0_us[ix], path_xy[a:b], speed_xy[a:b],
                                      missing.get(cid, empty)))
+                a = b
             task = PartTask(p, work, preds.model, run_key, fail_clip,
                             "skip" if missing_mode == "error" else missing_mode)
             tasks_s[0] += time.perf_counter() - t_task

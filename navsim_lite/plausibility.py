@@ -23,6 +23,7 @@ from metrics.config import ProtocolConfig
 
 from . import check_ego
 from . import check_kernels as kern
+from .arrays import joined
 from .scene import sample_speeds
 
 
@@ -154,8 +155,8 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
         per = [part_flags([j], config) for j in jobs]
         return {k: np.concatenate([f[k] for f in per]) for k in out}
     t0_us = np.concatenate([j[1] for j in jobs])
-    speed_xy = np.concatenate([j[3] for j in live]) if len(live) > 1 else live[0][3]
-    path_xy = np.concatenate([j[2] for j in live]) if len(live) > 1 else live[0][2]
+    speed_xy = joined([j[3] for j in live])  # a view when the jobs share one array
+    path_xy = joined([j[2] for j in live])
     spans = [_span(j[0], len(j[1])) for j in jobs]
     lo = np.repeat(np.array([e[0] for e in spans], dtype=np.int64), sizes)
     hi = np.repeat(np.array([e[1] for e in spans], dtype=np.int64), sizes)

@@ -141,3 +141,21 @@ def test_preload_scores_its_made_up_clip():
     from navsim_lite.engines.preload import warm_fast_engine
 
     warm_fast_engine()  # raises if any kernel call fails
+
+
+def test_joined_is_a_view_only_of_consecutive_pieces_of_one_array():
+    from navsim_lite.arrays import joined
+
+    r = np.arange(60.0).reshape(10, 3, 2)
+    a, b, c = r[0:2], r[2:5], r[5:9]
+    v = joined([a, b[1:2], b[2:], c])  # gaps are not consecutive: a copy
+    np.testing.assert_array_equal(v, np.concatenate([a, b[1:2], b[2:], c]))
+    assert not np.shares_memory(v, r)
+    v = joined([a, b, r[5:5], c])
+    np.testing.assert_array_equal(v, r[0:9])
+    assert np.shares_memory(v, r) and not v.flags.writeable  # one view, read-only
+    for pieces in ([c, a], [r[:, :1][0:2], r[:, :1][2:4]], [r[::2][0:2], r[::2][2:3]],
+                   [a.astype(np.float32), b.astype(np.float32)], [a, b.copy()]):
+        v = joined(pieces)
+        np.testing.assert_array_equal(v, np.concatenate(pieces, dtype=np.float64))
+        assert v.dtype == np.float64 and not np.shares_memory(v, r)

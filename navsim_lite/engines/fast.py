@@ -21,6 +21,7 @@ from metrics.config import ProtocolConfig
 from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
 from metrics.types import ROLLOUT_NOT_FINITE
 
+from ..arrays import joined
 from ..results import SCORES_SCHEMA
 from ..scene import (
     EGO_SHORT_H,
@@ -117,12 +118,10 @@ class FastEngine:
         oc = obs_clip[lo:hi]
         t0 = t0_all[lo:hi]
         in_window = np.unique(oc)
-        path = np.concatenate([jobs[c][2][max(lo, bounds[c]) - bounds[c]:
-                                          min(hi, bounds[c + 1]) - bounds[c]]
-                               for c in in_window], dtype=np.float64)
-        speed = np.concatenate([jobs[c][3][max(lo, bounds[c]) - bounds[c]:
-                                           min(hi, bounds[c + 1]) - bounds[c]]
-                                for c in in_window], dtype=np.float64)
+        path = joined([jobs[c][2][max(lo, bounds[c]) - bounds[c]:
+                                  min(hi, bounds[c + 1]) - bounds[c]] for c in in_window])
+        speed = joined([jobs[c][3][max(lo, bounds[c]) - bounds[c]:
+                                   min(hi, bounds[c + 1]) - bounds[c]] for c in in_window])
         # Ego at t0 and skips (vehicle first, then egomotion, then speed) ------------------
         pose = np.zeros((len(t0), 4))
         code = np.zeros(len(t0), dtype=np.int64)
