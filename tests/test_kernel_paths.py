@@ -6,6 +6,8 @@ optional limit."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -119,6 +121,9 @@ def test_one_kernel_rollout_is_the_reference_rollout(limits):
         for got, want in zip(fast, (r.rear_xy[:, 0], r.rear_xy[:, 1], r.yaw, r.cg_xy[:, 0],
                                     r.cg_xy[:, 1], r.speed, r.accel, r.steer)):
             np.testing.assert_array_equal(got[o], want)
+        # the headings' cos and sin, as NC/TTC's math.cos/math.sin give them
+        np.testing.assert_array_equal(fast[8][o], [math.cos(y) for y in r.yaw])
+        np.testing.assert_array_equal(fast[9][o], [math.sin(y) for y in r.yaw])
 
 
 def test_galloping_search_is_searchsorted_from_any_start_below_the_answer():

@@ -116,7 +116,7 @@ def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, 
     """``failures.parquet`` rows of the failing observations ``i`` (indices into the window's
     scored observations: score rows ``rows[i]``, clips ``sc[i]``, t0 poses ``pose[i]``,
     rollout arrays ``roll`` and waypoints ``path``/``speed`` row i)."""
-    rear_x, rear_y, yaw, cg_x, cg_y, v, _, _ = roll
+    rear_x, rear_y, yaw, cg_x, cg_y, v = roll[:6]
     r, c = rows[i], sc[i]
     m = len(i)
     fields = {name: cols.cells(name, r) for name in SNAPSHOT_FIELDS}

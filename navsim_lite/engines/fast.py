@@ -153,7 +153,7 @@ class FastEngine:
         else:
             path_ok, speed_ok = path[ok], speed[ok]
         roll = simulate_batch(path_ok, speed_ok, spose[:, 3], fc.wheelbase[sc], fc.lr[sc], cfg)
-        rear_x, rear_y, yaw, cg_x, cg_y, v, accel, steer = roll
+        rear_x, rear_y, yaw, cg_x, cg_y, v, accel, steer, cos_yaw, sin_yaw = roll
         # docs/protocol.md: a rollout with any non-finite state scores no NC, TTC, EP, C, PDMS
         finite = np.empty(len(ok), dtype=np.bool_)
         states_finite(rear_x, rear_y, yaw, cg_x, cg_y, v, finite)
@@ -219,7 +219,7 @@ class FastEngine:
         args = (fc.T, fc.X, fc.Y, fc.YAW, fc.LEN, fc.WID, fc.VX, fc.VY, fc.start, fc.cnt,
                 fc.t_first, fc.t_last, fc.r_track, fc.b_first, fc.b_slot, fc.BX0, fc.BX1,
                 fc.BY0, fc.BY1, BUCKET_US, fc.gap_us[sc], alive, a_lo, a_hi)
-        rest = (st0, spose[:, 0], spose[:, 1], spose[:, 2], cg_x, cg_y, yaw, v,
+        rest = (st0, spose[:, 0], spose[:, 1], spose[:, 2], cg_x, cg_y, cos_yaw, sin_yaw, v,
                 fc.length[sc], fc.width[sc], self._offsets, self._step_row, self._ttc_row,
                 self._ttc_dt, cfg.stopped_speed_mps, cfg.ttc_min_speed_mps)
         rows_cap = SCRATCH_BYTES // (80 * len(self._offsets))  # ~80 B a candidate grid cell

@@ -156,12 +156,13 @@ def _details(T, YAW, LEN, WID, q, yaw0, c, i, st, G, WT, bc, bs, bl, bw):
 @njit(cache=True, error_model="numpy")
 def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
            b_first, b_slot, BX0, BX1, BY0, BY1, bucket_us, gap_us,
-           alive, alive_lo, alive_hi, active, t0, x0, y0, yaw0, cg_x, cg_y, yaw, v,
+           alive, alive_lo, alive_hi, active, t0, x0, y0, yaw0, cg_x, cg_y, cos_yaw, sin_yaw, v,
            ego_len, ego_wid, offsets, step_row, ttc_row, ttc_dt, stopped_speed, ttc_min_speed,
            cap_rows, out_i):
     """NC and TTC of each ``active`` observation o (rollout row o; tracks ``alive[alive_lo[o]:
     alive_hi[o]]`` in track order; ``gap_us``, ``ego_len``, ``ego_wid`` per observation;
-    ``r_track``: each track's largest half-diagonal).
+    ``r_track``: each track's largest half-diagonal; ``cos_yaw``/``sin_yaw``: of the rollout's
+    headings, as the rollout computed them).
 
     ``offsets``: the box time grid (µs from t0); ``step_row[k]``: its row at step k;
     ``ttc_row[k, d]``: at step k + Δt_d. Writes ``out_i[o]`` = (n_excluded_t0, NC, contact step,
@@ -201,7 +202,6 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
     touched = np.empty(cap, dtype=np.bool_)
     hint0 = np.full(alive.shape[0], -1, dtype=np.int64)
     hint1 = np.full(alive.shape[0], -1, dtype=np.int64)
-    ck_all, sk_all = np.empty(K + 1), np.empty(K + 1)
     for o in range(t0.shape[0]):  # in order: the scratch and the row hints are shared
         out_i[o, :] = -1
         if not active[o]:
@@ -211,8 +211,7 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
         sx0, sx1, sy0, sy1 = np.inf, -np.inf, np.inf, -np.inf
         for k in range(K + 1):
             ex, ey = cg_x[o, k], cg_y[o, k]
-            ck, sk = math.cos(yaw[o, k]), math.sin(yaw[o, k])
-            ck_all[k], sk_all[k] = ck, sk
+            ck, sk = cos_yaw[o, k], sin_yaw[o, k]
             for dt in (dt_lo, dt_hi):  # the projections lie between these two
                 px = ex + v[o, k] * dt * ck
                 py = ey + v[o, k] * dt * sk
@@ -281,7 +280,7 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
             i = step_row[k]
             q = t0[o] + offsets[i]
             ex, ey = cg_x[o, k], cg_y[o, k]
-            ec, es = ck_all[k], sk_all[k]
+            ec, es = cos_yaw[o, k], sin_yaw[o, k]
             # k = 0: tracks touching or overlapping the ego box at t0 are excluded;
             # k ≥ 1: NC contacts in track order.
             for c in range(C):

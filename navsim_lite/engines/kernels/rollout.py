@@ -46,10 +46,11 @@ def _target(wps, o, x, y, c, s, lookahead):
 @njit(cache=True, error_model="numpy")
 def rollout(path, speed, v0, wheelbase, lr, dt_s, substeps, min_lookahead, lookahead_time,
             kp, ki, kd, window, max_accel, max_decel, max_steer,
-            rear_x, rear_y, yaw_out, cg_x, cg_y, v_out, acc_out, steer_out):
+            rear_x, rear_y, yaw_out, cg_x, cg_y, v_out, acc_out, steer_out, cos_out, sin_out):
     """Roll out observation o from rear axle at the origin, heading 0, speed ``v0[o]``:
     path (m, Np, 2), speed (m, Ns, 2) ego frame; ``wheelbase``, ``lr`` (ℓr) per observation.
-    Fills the (m, Ns + 1) outputs, index 0 the t0 state (accel and steer NaN there).
+    Fills the (m, Ns + 1) outputs, index 0 the t0 state (accel and steer NaN there), with
+    cos ψ and sin ψ of every state (computed once: the next interval and NC/TTC reuse them).
 
     Targets v*_i = ‖S_i − S_{i−1}‖ / Δ (S_0 = origin). PID: e = v* − v;
     a = K_P·e + K_I·mean(last ≤ ``window`` errors) + K_D·(e − e_prev) (0 at the first update);
@@ -66,6 +67,8 @@ def rollout(path, speed, v0, wheelbase, lr, dt_s, substeps, min_lookahead, looka
         rear_x[o, 0], rear_y[o, 0] = 0.0, 0.0
         cg_x[o, 0], cg_y[o, 0], yaw_out[o, 0], v_out[o, 0] = cgx, cgy, psi, v
         acc_out[o, 0], steer_out[o, 0] = np.nan, np.nan
+        c, s = math.cos(psi), math.sin(psi)
+        cos_out[o, 0], sin_out[o, 0] = c, s
         n = 0  # PID errors so far (the ring holds the last ``window``)
         px, py = 0.0, 0.0
         last = (np.nan, np.nan, np.nan, np.nan)  # the rear axle and lookahead of the last search
@@ -73,7 +76,6 @@ def rollout(path, speed, v0, wheelbase, lr, dt_s, substeps, min_lookahead, looka
         for i in range(ns):
             target = math.hypot(speed[o, i, 0] - px, speed[o, i, 1] - py) / dt_s
             px, py = speed[o, i, 0], speed[o, i, 1]
-            c, s = math.cos(psi), math.sin(psi)
             rx, ry = cgx - l_r * c, cgy - l_r * s
             la = lookahead_time * v
             if not la > min_lookahead:  # Python's max(Ld_min, t·v)
@@ -118,8 +120,10 @@ def rollout(path, speed, v0, wheelbase, lr, dt_s, substeps, min_lookahead, looka
                 v = v + a * h
                 if v < 0.0:
                     v = 0.0
-            rear_x[o, i + 1] = cgx - l_r * math.cos(psi)
-            rear_y[o, i + 1] = cgy - l_r * math.sin(psi)
+            c, s = math.cos(psi), math.sin(psi)  # also the next interval's heading
+            rear_x[o, i + 1] = cgx - l_r * c
+            rear_y[o, i + 1] = cgy - l_r * s
+            cos_out[o, i + 1], sin_out[o, i + 1] = c, s
             cg_x[o, i + 1], cg_y[o, i + 1] = cgx, cgy
             yaw_out[o, i + 1], v_out[o, i + 1] = psi, v
             acc_out[o, i + 1], steer_out[o, i + 1] = a, delta
@@ -144,11 +148,11 @@ def simulate_batch(path, speed, v0, wheelbase, lr, config):
     """``navsim_lite.rollout.simulate`` for a batch of observations: path (m, Np, 2), speed
     (m, Ns, 2) ego frame, initial speed ``v0`` (m,), wheelbase and ℓr per observation.
 
-    Returns (rear_x, rear_y, yaw, cg_x, cg_y, v, accel, steer), each (m, Ns + 1), index 0 the
-    t0 state (accel and steer NaN there)."""
+    Returns (rear_x, rear_y, yaw, cg_x, cg_y, v, accel, steer, cos yaw, sin yaw), each
+    (m, Ns + 1), index 0 the t0 state (accel and steer NaN there)."""
     cfg = config
     m, ns = speed.shape[0], speed.shape[1]
-    out = [np.empty((m, ns + 1)) for _ in range(8)]
+    out = [np.empty((m, ns + 1)) for _ in range(10)]
 
     def limit(x):
         return np.nan if x is None else float(x)
