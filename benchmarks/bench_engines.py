@@ -48,6 +48,7 @@ import datasets as D  # noqa: E402
 
 from data_adapters import CanonicalDataset, Obstacles, write_dataset  # noqa: E402
 from data_adapters.predictions import read_predictions  # noqa: E402
+from navsim_lite.allocator import keep_freed_memory  # noqa: E402
 from navsim_lite.engines import get_engine  # noqa: E402
 from navsim_lite.engines.preload import warm_fast_engine  # noqa: E402
 from navsim_lite.pipeline import score  # noqa: E402
@@ -216,6 +217,8 @@ def main() -> None:
     ap.add_argument("--child", nargs=2, metavar=("DATA", "PREDS"), help=argparse.SUPPRESS)
     ap.add_argument("--warm-child", nargs="+", metavar="PATH", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child or args.warm_child:  # a scoring process, as the CLI sets it up
+        keep_freed_memory()
     if args.child:
         print(json.dumps(end_to_end(Path(args.child[0]), Path(args.child[1]))))
         return

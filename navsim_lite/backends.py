@@ -21,6 +21,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
+from .allocator import keep_freed_memory
 from .errors import RunError
 
 BACKENDS = ("serial", "process", "ray")
@@ -90,6 +91,7 @@ def _worker_bootstrap(init: Callable, args: tuple, coordinator: tuple | None = N
         pa.set_cpu_count(1)  # one scoring process per core: no nested thread pools
     except Exception:  # pragma: no cover - best effort
         pass
+    keep_freed_memory()  # a process of ours: freed memory is reused, not faulted in again
     init(*args)
 
 

@@ -8,6 +8,7 @@ import importlib
 import sys
 
 from . import __version__
+from .allocator import keep_freed_memory
 from .errors import USER_ERRORS
 
 # Order shown in --help.
@@ -33,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    keep_freed_memory()  # a scoring process: freed memory is reused, not faulted in again
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv if argv is None else ["navsim-lite", *argv])

@@ -159,3 +159,22 @@ def test_joined_is_a_view_only_of_consecutive_pieces_of_one_array():
         v = joined(pieces)
         np.testing.assert_array_equal(v, np.concatenate(pieces, dtype=np.float64))
         assert v.dtype == np.float64 and not np.shares_memory(v, r)
+
+
+def test_scoring_processes_keep_freed_memory_unless_told_otherwise():
+    import subprocess
+    import sys
+
+    code = ("from navsim_lite.allocator import keep_freed_memory as k; "
+            "print(k(), k())")
+
+    def run(**env):
+        base = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+        return subprocess.run([sys.executable, "-c", code], env={**base, **env}, check=True,
+                              capture_output=True, text=True).stdout.split()
+
+    import platform
+    if platform.libc_ver()[0] == "glibc":
+        assert run() == ["True", "True"]  # applied once, then reported
+    assert run(MALLOC_ARENA_MAX="2") == ["False", "False"]  # the user's own glibc tuning
+    assert run(NAVSIM_LITE_KEEP_FREED_MEMORY="0") == ["False", "False"]
