@@ -23,7 +23,7 @@ run (docs/runs.md, "Throughput").
    observations and 40 tracks, and of one clip with 5,000 tracks over 800 observations.
 
     python benchmarks/bench_engines.py [--clips 40] [--duration-s 20] [--ref-clips 2] [--rss]
-        [--again 3]
+        [--again 3] [--kinds dense reallog]
 """
 
 from __future__ import annotations
@@ -212,6 +212,8 @@ def main() -> None:
     ap.add_argument("--again", type=int, default=3,
                     help="repeats of each kind after its first pass (the best is shown, with "
                          "the median: the machine's speed varies from run to run)")
+    ap.add_argument("--kinds", nargs="+", metavar="KIND",
+                    help="only these data kinds (dense irregular reallog failures av2)")
     ap.add_argument("--long-obs", type=int, default=16_000)
     ap.add_argument("--many-tracks", type=int, default=5_000)
     ap.add_argument("--child", nargs=2, metavar=("DATA", "PREDS"), help=argparse.SUPPRESS)
@@ -244,7 +246,9 @@ def main() -> None:
         cold_start(root)
         built = {}
         t = time.perf_counter()
-        kinds = D.KINDS + D.real_kinds()
+        kinds = [k for k in D.KINDS + D.real_kinds() if not args.kinds or k in args.kinds]
+        if "dense" not in kinds:
+            kinds.insert(0, "dense")  # the fast / reference comparison runs on it
         for kind in kinds:
             built[kind] = D.write_kind(root / kind, kind, args.clips, args.duration_s)
         os.sync()  # the datasets' write-back now, not during the first kinds' runs

@@ -146,14 +146,14 @@ def test_preload_scores_its_made_up_clip():
 def test_joined_is_a_view_only_of_consecutive_pieces_of_one_array():
     from navsim_lite.arrays import joined
 
-    r = np.arange(60.0).reshape(10, 3, 2)
+    r = np.arange(60.0).reshape(10, 3, 2).copy()  # owns its rows, as waypoints do
     a, b, c = r[0:2], r[2:5], r[5:9]
     v = joined([a, b[1:2], b[2:], c])  # gaps are not consecutive: a copy
     np.testing.assert_array_equal(v, np.concatenate([a, b[1:2], b[2:], c]))
     assert not np.shares_memory(v, r)
     v = joined([a, b, r[5:5], c])
     np.testing.assert_array_equal(v, r[0:9])
-    assert np.shares_memory(v, r) and not v.flags.writeable  # one view, read-only
+    assert np.shares_memory(v, r) and v.flags.writeable  # one view (the kernels' array type)
     for pieces in ([c, a], [r[:, :1][0:2], r[:, :1][2:4]], [r[::2][0:2], r[::2][2:3]],
                    [a.astype(np.float32), b.astype(np.float32)], [a, b.copy()]):
         v = joined(pieces)
@@ -178,3 +178,43 @@ def test_scoring_processes_keep_freed_memory_unless_told_otherwise():
         assert run() == ["True", "True"]  # applied once, then reported
     assert run(MALLOC_ARENA_MAX="2") == ["False", "False"]  # the user's own glibc tuning
     assert run(NAVSIM_LITE_KEEP_FREED_MEMORY="0") == ["False", "False"]
+
+
+_NO_NEW_KERNEL_TYPES = """
+import sys, tempfile
+from pathlib import Path
+import numba
+from data_adapters.canonical import CanonicalDataset
+from navsim_lite.baselines import write_baseline
+from navsim_lite.engines.preload import warm_fast_engine
+from navsim_lite.pipeline import score
+from navsim_lite.synthetic import write_synthetic_dataset
+
+def kernels():
+    return {f"{m}.{n}": len(f.signatures) for m, mod in list(sys.modules.items())
+            if m.startswith(("navsim_lite", "data_adapters"))
+            for n, f in vars(mod).items() if isinstance(f, numba.core.registry.CPUDispatcher)}
+
+warm_fast_engine()
+before = kernels()
+with tempfile.TemporaryDirectory() as tmp:
+    data, preds = Path(tmp) / "data", Path(tmp) / "preds.parquet"
+    write_synthetic_dataset(data, scenarios=("straight", "braking_lead", "cut_in"), repeats=2,
+                            duration_s=8.0)
+    write_baseline(CanonicalDataset(data), "never_brakes", preds, stride_s=0.1)
+    score(preds, data, Path(tmp) / "out", backend="serial")
+after = kernels()
+print({k: (before.get(k, 0), v) for k, v in after.items() if v != before.get(k, 0)})
+"""
+
+
+def test_the_preload_leaves_no_kernel_type_to_compile_or_load_for_a_real_run():
+    """A part of several clips gives the kernels the argument types of the preload's one clip
+    (no read-only views, no other layouts): a run's first part loads nothing more (each new
+    type costs a compile, or a cache load, in every process)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _NO_NEW_KERNEL_TYPES], check=True,
+                         capture_output=True, text=True).stdout.strip().splitlines()[-1]
+    assert out == "{}"

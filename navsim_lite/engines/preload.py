@@ -1,5 +1,5 @@
-"""Importing this module loads the fast engine's compiled kernels (from numba's cache, or by
-compiling them) by scoring one tiny made-up clip.
+"""Importing this module loads the compiled kernels of scoring a part with the fast engine
+(from numba's cache, or by compiling them) by scoring one tiny made-up clip.
 
 The process backend names it in ``multiprocessing.set_forkserver_preload`` for fast-engine
 runs (docs/runs.md): the fork server then loads the kernels once, and every worker forked from
@@ -16,11 +16,14 @@ import numpy as np
 
 def warm_fast_engine() -> None:
     """Score a 12 s, 10 Hz straight-road clip with one car ahead, two observations (one
-    following it, one running into it), with the default protocol: every kernel of the fast
-    engine runs once, the failure detail rows' too."""
+    following it, one running into it), with the default protocol, as a worker scores a part:
+    self-detection removal, every kernel of the fast engine (the failure detail rows' too) and
+    the plausibility checks run once."""
     from data_adapters.canonical import Clip, EgoPoses, Obstacles, VehicleGeometry
     from metrics.config import DEFAULT
 
+    from .. import plausibility
+    from ..selfdetect import remove_self_detections
     from .fast import FastEngine
 
     n = 121
@@ -41,8 +44,11 @@ def warm_fast_engine() -> None:
     k = np.arange(1, cfg.num_speed + 1, dtype=np.float64) * 0.5 * cfg.speed_dt_s * 10.0
     k = np.stack([k, 3.0 * k])  # 5 m/s behind the car; 15 m/s: a collision and its detail row
     speed = np.stack([k, np.zeros((2, cfg.num_speed))], -1)
-    _, fails = FastEngine(cfg).score_clips([(clip, t0, path, speed)], "warm-up")[0]
+    clip, _ = remove_self_detections(clip, cfg)
+    jobs = [(clip, t0, path, speed)]
+    _, fails = FastEngine(cfg).score_clips(jobs, "warm-up")[0]
     assert len(fails) == 1
+    plausibility.part_counts(jobs, cfg)
 
 
 try:
