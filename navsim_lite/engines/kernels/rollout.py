@@ -70,6 +70,7 @@ def rollout(path, speed, v0, wheelbase, lr, dt_s, substeps, min_lookahead, looka
         c, s = math.cos(psi), math.sin(psi)
         cos_out[o, 0], sin_out[o, 0] = c, s
         n = 0  # PID errors so far (the ring holds the last ``window``)
+        pos = 0  # the ring slot of the next error (n mod window)
         px, py = 0.0, 0.0
         last = (np.nan, np.nan, np.nan, np.nan)  # the rear axle and lookahead of the last search
         f, lx, ly, d = 0, 0.0, 0.0, 0.0
@@ -100,13 +101,16 @@ def rollout(path, speed, v0, wheelbase, lr, dt_s, substeps, min_lookahead, looka
             a = 0.0
             for _ in range(substeps):
                 e = target - v
-                prev = errors[(n - 1) % window] if n > 0 else 0.0
-                errors[n % window] = e
+                prev = errors[pos - 1 if pos > 0 else window - 1] if n > 0 else 0.0
+                errors[pos] = e
+                pos = pos + 1 if pos + 1 < window else 0
                 n += 1
                 cnt = n if n < window else window
                 acc = 0.0
-                for q in range(n - cnt, n):  # oldest first, as Python's sum over the window
-                    acc += errors[q % window]
+                q = pos - cnt if pos >= cnt else pos - cnt + window  # the oldest error's slot
+                for _ in range(cnt):  # oldest first, as Python's sum over the window
+                    acc += errors[q]
+                    q = q + 1 if q + 1 < window else 0
                 derivative = e - prev if n > 1 else 0.0
                 a = kp * e + ki * (acc / cnt) + kd * derivative
                 if max_accel < a:
