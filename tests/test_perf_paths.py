@@ -159,6 +159,17 @@ def test_joined_is_a_view_only_of_consecutive_pieces_of_one_array():
         v = joined(pieces)
         np.testing.assert_array_equal(v, np.concatenate(pieces, dtype=np.float64))
         assert v.dtype == np.float64 and not np.shares_memory(v, r)
+    assert joined([r[:, 0]]).flags.c_contiguous  # one strided piece: a contiguous copy
+    assert joined([], np.int64).shape == (0,)
+    # views of a buffer that is not an ndarray (Arrow's, as the canonical reader's columns)
+    import pyarrow as pa
+    buf = np.frombuffer(pa.allocate_buffer(800), np.int64)
+    buf[:] = np.arange(100)
+    v = joined([buf[3:10], buf[10:50]], np.int64)
+    np.testing.assert_array_equal(v, np.arange(3, 50))
+    assert np.shares_memory(v, buf) and v.flags.writeable
+    ro = np.frombuffer(pa.py_buffer(np.arange(10.0).tobytes()), np.float64)
+    assert not joined([ro[0:3], ro[3:7]]).flags.writeable  # as its pieces
 
 
 def test_scoring_processes_keep_freed_memory_unless_told_otherwise():

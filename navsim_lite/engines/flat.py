@@ -10,6 +10,7 @@ import numpy as np
 from data_adapters.canonical import Clip, string_codes
 from metrics.config import ProtocolConfig
 
+from ..arrays import joined
 from ..scene import vehicle_skip_reason
 from .kernels import ego as ke
 from .kernels import tracks as kt
@@ -50,10 +51,11 @@ class FlatClips:
         def cat(arrs, dtype=np.float64):
             return np.ascontiguousarray(np.concatenate(arrs) if arrs else np.zeros(0), dtype)
 
-        self.E_t = cat([c.ego.t_us for c in clips], _I64)
-        self.E_x = cat([c.ego.x for c in clips])
-        self.E_y = cat([c.ego.y for c in clips])
-        self.E_yaw = cat([c.ego.yaw for c in clips])
+        # (views of the reader's part-wide columns when the clips were read together)
+        self.E_t = joined([np.asarray(c.ego.t_us) for c in clips], _I64)
+        self.E_x = joined([np.asarray(c.ego.x) for c in clips])
+        self.E_y = joined([np.asarray(c.ego.y) for c in clips])
+        self.E_yaw = joined([np.asarray(c.ego.yaw) for c in clips])
         self.E_arc = np.empty(len(self.E_t))
         self.E_v = np.empty(len(self.E_t))
         for c, lo in zip(clips, self.ego_lo):
