@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -135,14 +136,16 @@ class ProtocolConfig:
         return tuple(int(round(o * 1e6)) for o in self.ttc_offsets_s)
 
     def as_dict(self) -> dict:
-        d = dataclasses.asdict(self)
+        """Every setting by name (a new dict; the TTC offsets as a list). The fields are all
+        scalars or tuples of scalars: a shallow copy is ``dataclasses.asdict``'s result."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["ttc_offsets_s"] = list(self.ttc_offsets_s)
         return d
 
     def hash(self) -> str:
-        """sha256 of the canonical JSON of all settings (and the protocol name)."""
-        blob = json.dumps({"protocol": PROTOCOL_NAME, **self.as_dict()}, sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()
+        """sha256 of the canonical JSON of all settings (and the protocol name); computed once
+        per distinct configuration (it is frozen)."""
+        return _config_hash(self)
 
     def __repr__(self) -> str:
         """Only the settings that differ from the defaults (``ProtocolConfig()`` for the
@@ -153,6 +156,12 @@ class ProtocolConfig:
 
     def replace(self, **changes) -> ProtocolConfig:
         return dataclasses.replace(self, **changes)
+
+
+@functools.lru_cache(maxsize=64)
+def _config_hash(config: ProtocolConfig) -> str:
+    blob = json.dumps({"protocol": PROTOCOL_NAME, **config.as_dict()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
 
 
 DEFAULT = ProtocolConfig()
