@@ -256,8 +256,9 @@ def main() -> None:
               f"{args.duration_s:.0f} s for (a)–(d)" + (
                   f"; (e) the two real Argoverse 2 logs (Argoverse 2, Argo AI; CC BY-NC-SA "
                   f"4.0) from {D.REALDATA / 'av2'}, {args.clips} clips of them"
-                  if "av2" in kinds else "; (e) skipped: the real Argoverse 2 logs are not "
-                  f"in {D.REALDATA / 'av2'}"))
+                  if "av2" in kinds else "" if args.kinds and "av2" not in args.kinds
+                  else f"; (e) skipped: the real Argoverse 2 logs are not in "
+                  f"{D.REALDATA / 'av2'}"))
         print("\nend to end (load + score + write), per core, each kind in a fresh process with "
               "the kernels loaded:\n  first: the process's first pass over the dataset (cold "
               "caches, as one `score` command);\n  again: the same run repeated in that "
