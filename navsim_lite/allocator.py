@@ -15,7 +15,6 @@ tuning), when ``NAVSIM_LITE_KEEP_FREED_MEMORY=0``, or when the C library is not 
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 
 # mallopt(3) parameters (malloc.h)
@@ -38,10 +37,10 @@ def keep_freed_memory() -> bool:
             any(k.startswith("MALLOC_") for k in os.environ):
         return False
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc = ctypes.CDLL(None)  # the process's own symbols: the C library it runs on
         mallopt = libc.mallopt
         libc.gnu_get_libc_version  # glibc only  # noqa: B018
-    except (OSError, AttributeError):
+    except (OSError, AttributeError, TypeError):
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     _applied = bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and \
