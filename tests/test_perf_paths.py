@@ -191,6 +191,36 @@ def test_scoring_processes_keep_freed_memory_unless_told_otherwise():
     assert run(NAVSIM_LITE_KEEP_FREED_MEMORY="0") == ["False", "False"]
 
 
+_REUSE = """
+import resource, numpy as np
+from navsim_lite.allocator import keep_freed_memory
+assert keep_freed_memory()
+faults = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for n in (1 << 20, 3 << 20, 6 << 20):
+    a = np.ones(n // 8); del a
+f = faults()
+for _ in range(10):  # a part's arrays, allocated, written and freed part after part
+    for n in (1 << 20, 3 << 20, 6 << 20):
+        a = np.ones(n // 8); del a
+print(faults() - f)
+"""
+
+
+def test_kept_memory_is_reused_without_page_faults():
+    """Freed arrays of 1–6 MiB come back without faulting their pages in again (untuned glibc
+    maps and unmaps them: ~1,000 faults for these 30 arrays on the machines measured)."""
+    import platform
+    import subprocess
+    import sys
+
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("the tuning is glibc's")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    out = subprocess.run([sys.executable, "-c", _REUSE], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    assert int(out.split()[-1]) < 20
+
+
 _NO_NEW_KERNEL_TYPES = """
 import sys, tempfile
 from pathlib import Path
