@@ -213,7 +213,8 @@ def main() -> None:
                     help="repeats of each kind after its first pass (the best is shown, with "
                          "the median: the machine's speed varies from run to run)")
     ap.add_argument("--kinds", nargs="+", metavar="KIND",
-                    help="only these data kinds (dense irregular reallog failures av2)")
+                    help="only these data kinds (dense irregular reallog failures av2); dense "
+                         "always runs: the fast / reference comparison uses it")
     ap.add_argument("--long-obs", type=int, default=16_000)
     ap.add_argument("--many-tracks", type=int, default=5_000)
     ap.add_argument("--child", nargs=2, metavar=("DATA", "PREDS"), help=argparse.SUPPRESS)
