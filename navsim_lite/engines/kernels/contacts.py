@@ -136,21 +136,16 @@ def _positions(T, X, Y, j0, j1, t0, offsets, gap_us, x0, y0, c0, s0, c, st, G, W
 
 
 @njit(cache=True, error_model="numpy")
-def _details(T, YAW, LEN, WID, q, yaw0, c, i, st, G, WT, bc, bs, bl, bw):
-    """Heading (as cos, sin), length and width of candidate c at row i (st[c, i] becomes 3)."""
-    j = G[c, i]
-    w = WT[c, i]
+def _heading_size(T, YAW, LEN, WID, j, w, q):
+    """World heading, length and width of a track at ``q``: row j's when ``w`` < 0 (q is that
+    observation's time), else between rows j and j + 1 at weight w (heading on the shortest
+    arc, size from the nearest row, the earlier on a tie). Scalars in and out, small enough
+    to be inlined: a kernel called with arrays to fill pays an atomic reference count per
+    array and call."""
     if w < 0.0:
-        yw = YAW[j]
-        bl[c, i], bw[c, i] = LEN[j], WID[j]
-    else:
-        yw = YAW[j] + w * wrap(YAW[j + 1] - YAW[j])
-        near = j if (q - T[j]) <= (T[j + 1] - q) else j + 1
-        bl[c, i], bw[c, i] = LEN[near], WID[near]
-    yw = yw - yaw0
-    bc[c, i] = math.cos(yw)
-    bs[c, i] = math.sin(yw)
-    st[c, i] = 3
+        return YAW[j], LEN[j], WID[j]
+    near = j if (q - T[j]) <= (T[j + 1] - q) else j + 1
+    return YAW[j] + w * wrap(YAW[j + 1] - YAW[j]), LEN[near], WID[near]
 
 
 @njit(cache=True, error_model="numpy")
@@ -293,8 +288,10 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
                     continue
                 if _apart(ddx, ddy, ec, es, half_l[c], half_w[c]):
                     continue
-                if st[c, i] == 2:
-                    _details(T, YAW, LEN, WID, q, yaw0[o], c, i, st, G, WT, bc, bs, bl, bw)
+                if st[c, i] == 2:  # this box's heading and size, once
+                    yw, bl[c, i], bw[c, i] = _heading_size(T, YAW, LEN, WID, G[c, i], WT[c, i], q)
+                    bc[c, i], bs[c, i] = math.cos(yw - yaw0[o]), math.sin(yw - yaw0[o])
+                    st[c, i] = 3
                 if not boxes_intersect(ex, ey, ec, es, L, W, bx[c, i], by[c, i], bc[c, i],
                                        bs[c, i], bl[c, i], bw[c, i]):
                     continue
@@ -343,7 +340,10 @@ def nc_ttc(T, X, Y, YAW, LEN, WID, VX, VY, start, cnt, t_first, t_last, r_track,
                     if _apart(ddx, ddy, ec, es, half_l[c], half_w[c]):
                         continue
                     if st[c, j] == 2:
-                        _details(T, YAW, LEN, WID, qd, yaw0[o], c, j, st, G, WT, bc, bs, bl, bw)
+                        yw, bl[c, j], bw[c, j] = _heading_size(T, YAW, LEN, WID, G[c, j],
+                                                               WT[c, j], qd)
+                        bc[c, j], bs[c, j] = math.cos(yw - yaw0[o]), math.sin(yw - yaw0[o])
+                        st[c, j] = 3
                     if boxes_intersect(px, py, ec, es, L, W, bx[c, j], by[c, j], bc[c, j],
                                        bs[c, j], bl[c, j], bw[c, j]) \
                             and (bx[c, j] - ex) * ec + (by[c, j] - ey) * es > 0.0:
