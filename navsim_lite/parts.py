@@ -7,8 +7,8 @@ A worker scores a part and writes two files atomically (temp + rename)::
     OUT/parts/<run key>/<shard tag>-<k>.scores.arrow
     OUT/parts/<run key>/<shard tag>-<k>.done.json        (written last: marks the part done)
 
-Part files are Arrow IPC files (zstd-compressed buffers; intermediate, never read by users:
-``partwrite.PART_FORMAT``). The scores part carries, in its schema metadata
+Part files are Arrow IPC files (compressed buffers, zstd for the failure details and LZ4 for the
+scores; intermediate, never read by users: ``partwrite.PART_FORMAT``). The scores part carries, in its schema metadata
 (``navsim_lite.part``), the run key (toolkit version, protocol hash, engine, input
 fingerprints) and its clip list; the done marker repeats them with the sha256 and size of both
 part files, what the part read (the inputs' size/mtime digest) and its plausibility counts

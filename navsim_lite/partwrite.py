@@ -28,23 +28,28 @@ import pyarrow as pa
 from .parts import PART_META, PartSpec, _keep, write_json_atomic
 
 # Part files are intermediate (the assembled outputs are what users read): Arrow IPC files with
-# zstd-compressed buffers. Encoding is close to a copy (a part's failure details: 5.6 ms for
-# 1,160 rows of real Argoverse 2 logs, 44 ms as Parquet), the bytes to hash and fsync are few
-# (1.4 vs 12.3 MB) and reading one back is nearly free. The same bytes for any backend.
-PART_FORMAT = pa.ipc.IpcWriteOptions(compression="zstd")
-_EMPTY_PART: dict[bytes, bytes] = {}  # serialized schema -> bytes of a 0-row part file
+# compressed buffers. Encoding is close to a copy (a part's failure details: 5.6 ms for 1,160
+# rows of real Argoverse 2 logs, 44 ms as Parquet), the bytes to hash and fsync are few (1.4 vs
+# 12.3 MB) and reading one back is nearly free. The same bytes for any backend. Failure details
+# (polylines, box lists) are zstd: LZ4 made them 7× larger. The scores are LZ4: zstd sets up a
+# compression context per buffer (45 columns), LZ4 encodes and hashes a 4,000-row part in
+# about 60 % of the time for 17 % more bytes.
+PART_FORMAT = pa.ipc.IpcWriteOptions(compression="zstd")  # the failure details
+SCORES_PART_FORMAT = pa.ipc.IpcWriteOptions(compression="lz4")
+_EMPTY_PART: dict[tuple, bytes] = {}  # (serialized schema, codec) -> a 0-row part file
 
 
-def part_bytes(table: pa.Table) -> bytes:
-    """The part file of ``table`` (``PART_FORMAT``), in memory, so that its sha256 and size
-    come from the bytes written instead of reading the file back. A 0-row table without
-    metadata (most parts' failures) is encoded once per schema and process."""
-    key = table.schema.serialize().to_pybytes() \
+def part_bytes(table: pa.Table, options: pa.ipc.IpcWriteOptions = PART_FORMAT) -> bytes:
+    """The part file of ``table`` (``options``: ``PART_FORMAT`` or ``SCORES_PART_FORMAT``), in
+    memory, so that its sha256 and size come from the bytes written instead of reading the
+    file back. A 0-row table without metadata (most parts' failures) is encoded once per
+    schema, format and process."""
+    key = (table.schema.serialize().to_pybytes(), options.compression) \
         if table.num_rows == 0 and not table.schema.metadata else None
     if key is not None and key in _EMPTY_PART:
         return _EMPTY_PART[key]
     sink = pa.BufferOutputStream()
-    with pa.ipc.new_file(sink, table.schema, options=PART_FORMAT) as w:
+    with pa.ipc.new_file(sink, table.schema, options=options) as w:
         # one record batch: a part's failures come in many small chunks (clip by clip), each
         # of which would be a batch of its own with a compressed buffer per column (slow),
         # and the bytes would depend on how the table was put together
@@ -117,7 +122,7 @@ def start_part(spec: PartSpec, scores: pa.Table, failures: pa.Table, run_key: di
     pending = PendingPart(spec, meta, scores, failures, {}, tmps, [], None)
     try:
         pending.fds.append(_write_tmp(tmps[0], fbytes))
-        sbytes = part_bytes(scores)
+        sbytes = part_bytes(scores, SCORES_PART_FORMAT)
         pending.fds.append(_write_tmp(tmps[1], sbytes))
         pending.synced = _syncer().submit(_fsync_all, list(pending.fds))
     except BaseException:
