@@ -103,19 +103,31 @@ def _select(a, k):
 
 
 @njit(cache=True, error_model="numpy")
+def _take(order, r0, src, dst):
+    """``dst[r0 + i] = src[order[i]]`` for every i."""
+    for i in range(order.shape[0]):
+        dst[r0 + i] = src[order[i]]
+
+
+@njit(cache=True, error_model="numpy")
 def gather(order, r0, t, x, y, yaw, length, width, vx, vy, has_v, T, X, Y, YAW, LEN, WID, VX,
            VY):
     """Row ``order[i]`` of the clip's columns into flat row ``r0 + i`` (``VX``/``VY`` NaN
-    when the clip has no recorded velocity, ``has_v`` False)."""
-    for i in range(order.shape[0]):
-        g = order[i]
-        k = r0 + i
-        T[k], X[k], Y[k], YAW[k] = t[g], x[g], y[g], yaw[g]
-        LEN[k], WID[k] = length[g], width[g]
-        if has_v:
-            VX[k], VY[k] = vx[g], vy[g]
-        else:
-            VX[k], VY[k] = math.nan, math.nan
+    when the clip has no recorded velocity, ``has_v`` False). Column by column: one source
+    column at a time stays in cache, where eight read row by row missed it on real logs
+    (tracks interleaved in time order: ~2× slower there, alike elsewhere)."""
+    _take(order, r0, t, T)
+    _take(order, r0, x, X)
+    _take(order, r0, y, Y)
+    _take(order, r0, yaw, YAW)
+    _take(order, r0, length, LEN)
+    _take(order, r0, width, WID)
+    if has_v:
+        _take(order, r0, vx, VX)
+        _take(order, r0, vy, VY)
+    else:
+        VX[r0:r0 + order.shape[0]] = math.nan
+        VY[r0:r0 + order.shape[0]] = math.nan
 
 
 @njit(cache=True, error_model="numpy")
