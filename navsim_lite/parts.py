@@ -7,14 +7,14 @@ A worker scores a part and writes two files atomically (temp + rename)::
     OUT/parts/<run key>/<shard tag>-<k>.scores.arrow
     OUT/parts/<run key>/<shard tag>-<k>.done.json        (written last: marks the part done)
 
-Part files are Arrow IPC files (compressed buffers, zstd for the failure details and LZ4 for the
-scores; intermediate, never read by users: ``partwrite.PART_FORMAT``). The scores part carries, in its schema metadata
-(``navsim_lite.part``), the run key (toolkit version, protocol hash, engine, input
-fingerprints) and its clip list; the done marker repeats them with the sha256 and size of both
-part files, what the part read (the inputs' size/mtime digest) and its plausibility counts
-(writing a part: ``partwrite.py``). A rerun skips every part whose marker matches and whose
-files still hash to it (a corrupted or edited part is rescored); ``merge`` refuses parts or
-shard manifests whose run key differs. The final ``scores.parquet`` and ``failures.parquet``
+Part files are Arrow IPC files (compressed buffers: zstd for the failure details, LZ4 for the
+scores; intermediate, never read by users: ``partwrite.PART_FORMAT``). The scores part carries,
+in its schema metadata (``navsim_lite.part``), the run key (toolkit version, protocol hash,
+engine, input fingerprints) and its clip list; the done marker repeats them with the sha256 and
+size of both part files, what the part read (the inputs' size/mtime digest) and its plausibility
+counts (writing a part: ``partwrite.py``). A rerun skips every part whose marker matches and
+whose files still hash to it (a corrupted or edited part is rescored); ``merge`` refuses parts
+or shard manifests whose run key differs. The final ``scores.parquet`` and ``failures.parquet``
 are streamed from the parts in (clip_id, t0_us) order with a fixed row-group size, so their
 bytes do not depend on how the run was split.
 """

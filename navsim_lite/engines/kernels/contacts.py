@@ -139,9 +139,9 @@ def _positions(T, X, Y, j0, j1, t0, offsets, gap_us, x0, y0, c0, s0, c, st, G, W
 def _heading_size(T, YAW, LEN, WID, j, w, q):
     """World heading, length and width of a track at ``q``: row j's when ``w`` < 0 (q is that
     observation's time), else between rows j and j + 1 at weight w (heading on the shortest
-    arc, size from the nearest row, the earlier on a tie). Scalars in and out, small enough
-    to be inlined: a kernel called with arrays to fill pays an atomic reference count per
-    array and call."""
+    arc, size from the nearest row, the earlier on a tie). It returns scalars and is small
+    enough for LLVM to inline: a helper that is not inlined pays an atomic reference count
+    per array argument and call, here on every box the tests reach."""
     if w < 0.0:
         return YAW[j], LEN[j], WID[j]
     near = j if (q - T[j]) <= (T[j + 1] - q) else j + 1
