@@ -69,21 +69,22 @@ def snapshot_boxes(T, X, Y, YAW, LEN, WID, start, cnt, alive, a_lo, a_hi, q, gap
     track order), in the ego frame of ``pose[f]``: from row ``offsets[f]`` on, ``track`` (the
     track) and ``box`` (x, y, yaw − yaw0, length, width); returns each failure's count."""
     n_out = np.zeros(q.shape[0], dtype=np.int64)
-    st = np.empty(5)
     for f in range(q.shape[0]):
         x0, y0, yaw0 = pose[f, 0], pose[f, 1], pose[f, 2]
         c0, s0 = math.cos(yaw0), math.sin(yaw0)
         k = offsets[f]
         for a in range(a_lo[f], a_hi[f]):
             n = alive[a]
-            if track_box(T, X, Y, YAW, LEN, WID, start[n], cnt[n], q[f], gap_us[f], st):
-                dx = st[0] - x0
-                dy = st[1] - y0
+            present, bx, by, byaw, blen, bwid = track_box(T, X, Y, YAW, LEN, WID, start[n],
+                                                          cnt[n], q[f], gap_us[f])
+            if present:
+                dx = bx - x0
+                dy = by - y0
                 track[k] = n
                 box[k, 0] = c0 * dx + s0 * dy
                 box[k, 1] = -s0 * dx + c0 * dy
-                box[k, 2] = st[2] - yaw0
-                box[k, 3], box[k, 4] = st[3], st[4]
+                box[k, 2] = byaw - yaw0
+                box[k, 3], box[k, 4] = blen, bwid
                 k += 1
         n_out[f] = k - offsets[f]
     return n_out

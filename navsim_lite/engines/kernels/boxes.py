@@ -74,25 +74,22 @@ def track_speed(T, X, Y, VX, VY, a0, n, q, j):
 
 
 @njit(cache=True, error_model="numpy")
-def track_box(T, X, Y, YAW, LEN, WID, a0, n, q, gap_us, out):
+def track_box(T, X, Y, YAW, LEN, WID, a0, n, q, gap_us):
     """``scene.track_state``'s box (without the speed, which only the "stopped" rule needs:
-    :func:`track_speed`) of the track at ``q`` into ``out`` = (x, y, yaw, length, width),
-    world frame; False when absent (before the first, after the last observation, or strictly
-    inside a gap longer than ``gap_us``). Centre linear, yaw on the shortest arc, size from
-    the nearest observation (the earlier on a tie)."""
+    :func:`track_speed`) of the track at ``q``: (present, x, y, yaw, length, width), world
+    frame; ``present`` False when absent (before the first, after the last observation, or
+    strictly inside a gap longer than ``gap_us``). Centre linear, yaw on the shortest arc, size
+    from the nearest observation (the earlier on a tie). Scalars out: a helper filling an
+    array is not inlined, and then pays a reference count per array and call."""
     j = search_right(T, a0, a0 + n, q) - 1 - a0
     if j < 0 or (j == n - 1 and q > T[a0 + j]):
-        return False
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
     g = a0 + j
     if q == T[g]:
-        out[0], out[1], out[2], out[3], out[4] = X[g], Y[g], YAW[g], LEN[g], WID[g]
-        return True
+        return True, X[g], Y[g], YAW[g], LEN[g], WID[g]
     if T[g + 1] - T[g] > gap_us:
-        return False
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
     w = (q - T[g]) / (T[g + 1] - T[g])
     near = g if (q - T[g]) <= (T[g + 1] - q) else g + 1
-    out[0] = X[g] + w * (X[g + 1] - X[g])
-    out[1] = Y[g] + w * (Y[g + 1] - Y[g])
-    out[2] = YAW[g] + w * wrap(YAW[g + 1] - YAW[g])
-    out[3], out[4] = LEN[near], WID[near]
-    return True
+    return (True, X[g] + w * (X[g + 1] - X[g]), Y[g] + w * (Y[g + 1] - Y[g]),
+            YAW[g] + w * wrap(YAW[g + 1] - YAW[g]), LEN[near], WID[near])
