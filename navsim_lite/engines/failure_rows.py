@@ -98,12 +98,12 @@ def _lists(values: np.ndarray, sizes: np.ndarray, typ: pa.DataType, null=None) -
                                     type=typ, mask=mask)
 
 
-def _string_lists(names: np.ndarray, idx: np.ndarray, sizes: np.ndarray,
+def _string_lists(names: pa.Array, idx: np.ndarray, sizes: np.ndarray,
                   typ: pa.DataType) -> pa.Array:
-    """A list-of-strings column of ``names[idx]`` (row sizes ``sizes``): the names converted
-    to Arrow once and taken there (no Python string and no fixed-width numpy copy per box)."""
+    """A list-of-strings column of ``names[idx]`` (row sizes ``sizes``), taken from the names
+    already in Arrow (no Python string and no fixed-width numpy copy per box)."""
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int32)
-    values = pa.array(names, type=typ.value_type).take(pa.array(idx, pa.int64()))
+    values = names.take(pa.array(idx, pa.int64()))
     return pa.ListArray.from_arrays(pa.array(offsets), values, type=typ)
 
 
@@ -169,8 +169,8 @@ def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, 
         "expert_x": _lists(xs, n_exp, lf, no_exp), "expert_y": _lists(ys, n_exp, lf, no_exp),
         "snapshot_time_s": t_s, "snapshot_ego_x": ex, "snapshot_ego_y": ey,
         "snapshot_ego_yaw": eyaw,
-        "box_track": _string_lists(fc.track_id, track, n_box, ls),
-        "box_class": _string_lists(fc.label_class, track, n_box, ls),
+        "box_track": _string_lists(fc.arrow_names("track_id"), track, n_box, ls),
+        "box_class": _string_lists(fc.arrow_names("label_class"), track, n_box, ls),
         **{name: _lists(box[:, k], n_box, lf) for k, name in enumerate(
             ("box_x", "box_y", "box_yaw", "box_length", "box_width"))},
         "highlight_track": highlight, "explanation": text,

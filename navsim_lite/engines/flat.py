@@ -6,6 +6,7 @@ vehicle, label coverage and track gap limit (``scene.track_gap_limit_us``)."""
 from __future__ import annotations
 
 import numpy as np
+import pyarrow as pa
 
 from data_adapters.canonical import Clip, string_codes
 from metrics.config import ProtocolConfig
@@ -122,6 +123,16 @@ class FlatClips:
             kt.median(p["intervals"]) if len(p["intervals"]) else None) for p in parts],
             dtype=np.float64)
         self._track_clip = np.repeat(np.arange(nc, dtype=_I64), n_tr)
+        self._arrow_names: dict[str, pa.Array] = {}
+
+    def arrow_names(self, field: str) -> pa.Array:
+        """``track_id`` or ``label_class`` of every track as one Arrow string array, converted
+        once per call's clips (the failure details of each window take their boxes' names
+        from it)."""
+        arr = self._arrow_names.get(field)
+        if arr is None:
+            arr = self._arrow_names[field] = pa.array(getattr(self, field), type=pa.string())
+        return arr
 
     def clip_of_track(self, tracks: np.ndarray) -> int:
         """The clip index of tracks (all of one clip); 0 when there are none."""
