@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import json
 import math
@@ -158,10 +157,22 @@ class ProtocolConfig:
         return dataclasses.replace(self, **changes)
 
 
-@functools.lru_cache(maxsize=64)
+_HASHES: dict[tuple, str] = {}  # exact settings (type and repr of each) -> protocol hash
+
+
 def _config_hash(config: ProtocolConfig) -> str:
-    blob = json.dumps({"protocol": PROTOCOL_NAME, **config.as_dict()}, sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()
+    """Keyed by each setting's type and repr, not by ``==``: configurations that compare equal
+    can still differ in their JSON (``kp=5`` and ``kp=5.0``, ``0.0`` and ``-0.0``), and the hash
+    must not depend on which of them was hashed first."""
+    key = tuple((type(v), repr(v)) for v in
+                (getattr(config, f.name) for f in dataclasses.fields(config)))
+    h = _HASHES.get(key)
+    if h is None:
+        blob = json.dumps({"protocol": PROTOCOL_NAME, **config.as_dict()}, sort_keys=True)
+        h = hashlib.sha256(blob.encode()).hexdigest()
+        if len(_HASHES) < 256:
+            _HASHES[key] = h
+    return h
 
 
 DEFAULT = ProtocolConfig()

@@ -146,3 +146,22 @@ def test_protocol_hash_is_pinned_and_the_settings_dict_is_asdicts():
         assert got == want and list(got) == list(want)
         got["kp"] = -1.0
         assert cfg.as_dict()["kp"] == cfg.kp and cfg.hash() == cfg.replace().hash()
+
+
+def test_protocol_hash_does_not_depend_on_what_was_hashed_first():
+    """Configurations that compare equal can differ in their canonical JSON (an int where the
+    default is a float, -0.0): each keeps its own hash whatever was hashed before it."""
+    import hashlib
+    import json
+
+    from metrics.config import PROTOCOL_NAME
+
+    def uncached(cfg):
+        blob = json.dumps({"protocol": PROTOCOL_NAME, **cfg.as_dict()}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    for a, b in ((DEFAULT, DEFAULT.replace(kp=5)), (DEFAULT.replace(kd=0.0),
+                                                     DEFAULT.replace(kd=-0.0))):
+        assert a == b
+        for cfg in (a, b, a, b):
+            assert cfg.hash() == uncached(cfg)
