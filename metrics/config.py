@@ -23,6 +23,12 @@ SPEED_DT_RANGE_S = (0.01, 1.0)  # Δ
 PATH_SPACING_RANGE_M = (0.01, 10.0)
 
 
+# Settings outside the paper's protocol (the map terms and the named protocol variants,
+# docs/protocol.md): each enters ``as_dict()`` and the hash only when it differs from its default,
+# so a run under the paper's protocol keeps the settings and the hash it has always had.
+EXTENSION_SETTINGS: frozenset[str] = frozenset()
+
+
 @dataclass(frozen=True, repr=False)
 class ProtocolConfig:
     """Evaluation settings. Times in seconds, distances in metres, speeds in m/s."""
@@ -135,9 +141,11 @@ class ProtocolConfig:
         return tuple(int(round(o * 1e6)) for o in self.ttc_offsets_s)
 
     def as_dict(self) -> dict:
-        """Every setting by name (a new dict; the TTC offsets as a list). The fields are all
-        scalars or tuples of scalars: a shallow copy is ``dataclasses.asdict``'s result."""
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        """Every setting by name (a new dict; the TTC offsets as a list), except the extension
+        settings (:data:`EXTENSION_SETTINGS`) left at their defaults. The fields are all scalars
+        or tuples of scalars: a shallow copy is ``dataclasses.asdict``'s result."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+             if f.name not in EXTENSION_SETTINGS or getattr(self, f.name) != f.default}
         d["ttc_offsets_s"] = list(self.ttc_offsets_s)
         return d
 

@@ -12,8 +12,11 @@ from data_adapters.canonical.types import (
     SCHEMA_VERSION,
     SCHEMA_VERSION_KEY,
     Clip,
+    ClipMap,
     CodedStrings,
     EgoPoses,
+    MapArea,
+    MapLane,
     Obstacles,
     VehicleGeometry,
     string_codes,
@@ -22,6 +25,7 @@ from data_adapters.canonical.types import (
 )
 from data_adapters.canonical.writer import write_dataset
 
-__all__ = ["CanonicalDataset", "Clip", "CodedStrings", "EgoPoses", "Obstacles", "SCHEMA_VERSION",
+__all__ = ["CanonicalDataset", "Clip", "ClipMap", "CodedStrings", "EgoPoses", "MapArea", "MapLane",
+           "Obstacles", "SCHEMA_VERSION",
            "SCHEMA_VERSION_KEY", "UNSCORED", "VehicleGeometry", "string_codes", "track_codes",
            "vehicle_from_row", "write_dataset"]

@@ -117,6 +117,50 @@ class Obstacles:
                          f.copy(), f.copy())
 
 
+@dataclass(frozen=True)
+class MapArea:
+    """One drivable-area polygon of a map, in the clip's world frame (metres): ``outer`` (k, 2),
+    k ≥ 3 vertices in order, the first not repeated at the end; ``holes``: inner rings alike.
+    The polygon is a closed set: its boundary (outer ring and hole rings) belongs to it."""
+
+    element_id: str
+    outer: np.ndarray
+    holes: tuple[np.ndarray, ...] = ()
+
+
+@dataclass(frozen=True)
+class MapLane:
+    """One lane segment, world frame (metres): ``centerline``, ``left`` and ``right`` boundaries,
+    each (k, 2) in travel order (the centreline's point order is the direction of travel). Its
+    polygon is ``left`` followed by ``right`` reversed (a closed set)."""
+
+    element_id: str
+    centerline: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    is_intersection: bool = False
+
+    def polygon(self) -> np.ndarray:
+        """The lane's polygon ring (k, 2): the left boundary, then the right one reversed."""
+        return np.concatenate([self.left, self.right[::-1]])
+
+
+@dataclass(frozen=True)
+class ClipMap:
+    """A clip's map (docs/protocol.md, map terms): drivable areas and lane segments in the
+    clip's world frame. Many clips may share one (``map_id``); ``file`` names where it was read
+    from, for messages."""
+
+    map_id: str
+    areas: tuple[MapArea, ...] = ()
+    lanes: tuple[MapLane, ...] = ()
+    file: str | None = None
+
+    @property
+    def is_empty(self) -> bool:
+        return not self.areas and not self.lanes
+
+
 @dataclass
 class Clip:
     """One logged clip in canonical form.
@@ -136,6 +180,7 @@ class Clip:
     label_t_max_us: int | None = None
     attrs: dict[str, Any] = field(default_factory=dict)
     vehicle_issue: str | None = None  # why ``vehicle`` is None although a row exists
+    map: ClipMap | None = None  # None: the clip has no map (map terms unavailable)
 
     @property
     def has_labels(self) -> bool:
