@@ -137,10 +137,13 @@ ADE_PATH = MetricEntry("ade_path", "Path ADE", "path_de_reason", "displacement",
 FDE_PATH = MetricEntry("fde_path", "Path FDE", "path_de_reason", "displacement",
                        figures=(_metres("fde_path", "Path FDE"),))
 
+# map terms (docs/protocol.md, "Map terms"): null with reason "no map" where a clip has none
 DAC = MetricEntry(
     "dac", "DAC", "dac_reason", "map", from_rollout=True, failure=True,
     facts=(_i("dac_outside_step", "outside_step"), _f("dac_outside_time_s", "outside_time_s"),
-           _s("dac_outside_corner", "outside_corner")),
+           _s("dac_outside_corner", "outside_corner"),
+           # the clip's map (null: none), filled by the engines; summary.json's "map" block
+           _s("map_id")),
     figures=(_score("dac", "DAC"),))
 DDC = MetricEntry(
     "ddc", "DDC", "ddc_reason", "map", from_rollout=True, failure=True,

@@ -1,7 +1,9 @@
 """Bird's-eye-view pictures of one failure row (failures.parquet), like the paper's qualitative
 figure: ego footprints along the rollout, predicted path and speed waypoints, the recorded expert
 path, the obstacle boxes at the snapshot time (the first infraction), and the contact marked with
-a cross labelled with its time. Everything is in the ego frame of the observation; the picture
+a cross labelled with its time. Where the row has map geometry, the drivable areas (filled,
+light) and lane segments (outlines) lie under everything, and a DAC or DDC failure marks the ego
+box at its first step outside (with the corner) or its CG at the first step against traffic. Everything is in the ego frame of the observation; the picture
 shows x (forward) up and y (left) to the left. matplotlib with the Agg backend, PNG bytes out.
 """
 
@@ -26,6 +28,10 @@ SPEED = "#ff7f0e"
 EXPERT = "#222222"
 HIT = "#d62728"
 OTHER = "#8c8c8c"
+AREA = "#e3f1dc"  # drivable area fill
+LANE = "#a9a9a9"  # lane segment outlines
+OFF_MAP = "#ff7f0e"  # DAC / DDC marks
+CORNER_INDEX = {"front_left": 0, "rear_left": 1, "rear_right": 2, "front_right": 3}  # box_corners
 ASPECT = 0.75  # picture width / height (forward is up)
 
 
@@ -150,10 +156,63 @@ def _draw(ax, row: Mapping[str, Any]) -> None:
     L, W = _f(row, "ego_length", 4.5), _f(row, "ego_width", 1.9)
     ra = _f(row, "ego_rear_axle_to_center", L / 4.0)
     pts = [np.array([[0.0, 0.0]])]  # every drawn point, for the view limits
+    _draw_map(ax, row)
     _draw_plans(ax, row, pts)
     _draw_rollout(ax, row, L, W, ra, pts)
     _draw_snapshot(ax, row, pts)
+    _draw_map_failure(ax, row, L, W)
     _frame(ax, pts)
+
+
+def _rings(row: Mapping[str, Any], kx: str, ky: str) -> list[np.ndarray]:
+    """The rings (k, 2) of a list<list<float64>> pair of columns (none when null)."""
+    xs, ys = row.get(kx) or [], row.get(ky) or []
+    out = []
+    for rx, ry in zip(xs, ys):
+        if rx is not None and ry is not None and len(rx) >= 3 and len(rx) == len(ry):
+            out.append(np.column_stack([np.asarray(rx, float), np.asarray(ry, float)]))
+    return out
+
+
+def _draw_map(ax, row: Mapping[str, Any]) -> None:
+    """Drivable areas (opaque light fill, so overlapping areas read as one) and lane polygons
+    (outlines) under everything else; they do not widen the view."""
+    for k, ring in enumerate(_rings(row, "map_areas_x", "map_areas_y")):
+        _patch(ax, ring, fill=True, fc=AREA, ec="none", zorder=0.5,
+               label="drivable area" if k == 0 else None)
+    for k, ring in enumerate(_rings(row, "map_lanes_x", "map_lanes_y")):
+        _patch(ax, ring, fill=False, ec=LANE, lw=0.6, zorder=1,
+               label="lane segments" if k == 0 else None)
+
+
+def _step_pose(row: Mapping[str, Any], step) -> tuple[float, float, float] | None:
+    """CG pose (x, y, ψ) of rollout step ``step`` (1..Ns; the arrays hold steps 1..Ns)."""
+    cx, cy, cyaw = _arr(row, "rollout_cg_x"), _arr(row, "rollout_cg_y"), _arr(row, "rollout_yaw")
+    if step is None or not 1 <= int(step) <= min(len(cx), len(cy), len(cyaw)):
+        return None
+    k = int(step) - 1
+    pose = (float(cx[k]), float(cy[k]), float(cyaw[k]))
+    return pose if all(math.isfinite(v) for v in pose) else None
+
+
+def _draw_map_failure(ax, row: Mapping[str, Any], L: float, W: float) -> None:
+    """DAC = 0: the ego box at its first step outside, the first outside corner as a dot;
+    DDC < 1: the CG at the first step against traffic."""
+    if row.get("dac") == 0.0:
+        pose = _step_pose(row, row.get("dac_outside_step"))
+        if pose is not None:
+            box = box_corners(*pose, L, W)
+            _patch(ax, box, fill=False, ec=OFF_MAP, lw=1.8, zorder=8,
+                   label=f"off the drivable area (step {int(row['dac_outside_step'])})")
+            j = CORNER_INDEX.get(str(row.get("dac_outside_corner")))
+            if j is not None:
+                ax.plot(*_uv(box[j, 0], box[j, 1]), "o", color=OFF_MAP, ms=6, zorder=10)
+    ddc = row.get("ddc")
+    if ddc is not None and ddc < 1.0:
+        pose = _step_pose(row, row.get("ddc_first_against_step"))
+        if pose is not None:
+            ax.plot(*_uv(pose[0], pose[1]), "D", color=OFF_MAP, ms=6, zorder=10,
+                    label="first step against traffic")
 
 
 def _draw_plans(ax, row: Mapping[str, Any], pts: list[np.ndarray]) -> None:

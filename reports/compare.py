@@ -27,7 +27,7 @@ import numpy as np
 
 from data_adapters.errors import InputError
 from metrics.entries import BY_NAME, FAILURE_METRICS
-from reports.loading import SCORES_FILE, Run, metric
+from reports.loading import MAP_METRICS, SCORES_FILE, Run, metric
 from reports.mixed import mixed_reasons, notes
 from reports.tables import NA, latex_escape
 
@@ -188,6 +188,8 @@ def compare_runs(runs: list[Run], metrics=COMPARE_METRICS, resamples: int = 2000
         raise InputError("--resamples must be at least 1")
     if not 0.0 < confidence < 1.0:
         raise InputError("--confidence must be in (0, 1)")
+    if metrics is COMPARE_METRICS and all(r.has_map for r in runs):
+        metrics = (*COMPARE_METRICS, *MAP_METRICS)  # PDMS+map, DAC, DDC where every run has a map
     ms = [metric(k) for k in metrics]
     idx, clips = match_observations(runs)
     uniq, codes = np.unique(clips.astype(str), return_inverse=True) if len(clips) else \
@@ -224,7 +226,8 @@ def _flips(a: Run, b: Run, ia: np.ndarray, ib: np.ndarray, clips: np.ndarray) ->
     out = {}
     t0 = a.column("t0_us")[ia]
     for key in FLIP_METRICS:
-        if not (a.has_column(key) and b.has_column(key)):
+        if not (a.has_column(key) and b.has_column(key)) or (
+                key in MAP_METRICS and not (a.has_map and b.has_map)):
             continue
         va, vb = a.column(key)[ia], b.column(key)[ib]
         ok = np.isfinite(va) & np.isfinite(vb)

@@ -1,7 +1,8 @@
 """The failure gallery: pick the worst observations of a run and explain each in words.
 
-Order (worst first): PDMS ascending, then NC ascending, then TTC ascending (nulls after every
-number), then clip_id and t0_us, so the choice is deterministic. Each item joins its
+Order (worst first): PDMS ascending (PDMS+map where the observation has it), then NC ascending,
+then TTC ascending (nulls after every number), then clip_id and t0_us, so the choice is
+deterministic. Each item joins its
 failures.parquet row (the picture) with its scores.parquet row (the diagnostics) and turns them
 into sentences: which metric failed, against which track, when, and by how much.
 """
@@ -26,6 +27,9 @@ SCORE_DETAIL = ("nc_contact_step", "nc_contact_time_s", "nc_contact_track", "nc_
                 "ttc_track", "ttc_class", "comfort_a_long_min", "comfort_a_long_max",
                 "comfort_a_lat_max_abs", "comfort_yaw_rate_max_abs", "comfort_failed",
                 "ep_progress_m", "ep_reference_length_m", "speed_t0", "n_excluded_t0")
+# the map terms' values and facts (docs/protocol.md, map terms), joined into the failure row
+MAP_DETAIL = ("dac", "ddc", "pdms_map", "dac_outside_step", "dac_outside_time_s",
+              "dac_outside_corner", "ddc_against_m", "ddc_first_against_step")
 
 
 @dataclass
@@ -44,8 +48,11 @@ def _key(v) -> float:
 
 def worst_order(failures: list[dict[str, Any]]) -> list[int]:
     """Indices of failure rows, worst first (pdms, nc, ttc ascending; nulls last)."""
+    def score(f):
+        return f.get("pdms") if f.get("pdms_map") is None else f["pdms_map"]
+
     return sorted(range(len(failures)), key=lambda i: (
-        _key(failures[i].get("pdms")), _key(failures[i].get("nc")), _key(failures[i].get("ttc")),
+        _key(score(failures[i])), _key(failures[i].get("nc")), _key(failures[i].get("ttc")),
         str(failures[i].get("clip_id")), int(failures[i].get("t0_us") or 0)))
 
 
@@ -55,7 +62,8 @@ def _score_rows(run: Run, keys: list[tuple[str, int]]) -> list[dict[str, Any]]:
     for i, k in enumerate(zip(cid.tolist(), t0.tolist())):
         if k in want and want[k] is None:
             want[k] = i
-    cols = [c for c in ("nc", "ttc", "ep", "comfort", "pdms", *SCORE_DETAIL) if run.has_column(c)]
+    cols = [c for c in ("nc", "ttc", "ep", "comfort", "pdms", *SCORE_DETAIL, *MAP_DETAIL)
+            if run.has_column(c)]
     out = []
     for k in keys:
         i = want[k]
@@ -81,9 +89,19 @@ def worst_failures(run: Run, k: int = 12) -> list[GalleryItem]:
     if tbl.num_rows == 0 or k <= 0:
         return []
     light = tbl.select([c for c in ("clip_id", "t0_us", "pdms", "nc", "ttc")]).to_pylist()
+    if run.has_map:
+        pm = {k: v for k, v in zip(zip(run.column("clip_id").tolist(),
+                                       run.column("t0_us").tolist()), run.column("pdms_map"))}
+        for r in light:
+            v = pm.get((r["clip_id"], int(r["t0_us"])))
+            r["pdms_map"] = None if v is None or not math.isfinite(v) else float(v)
     order = worst_order(light)[:k]
     rows = tbl.take(order).to_pylist()
     scores = _score_rows(run, [(r["clip_id"], int(r["t0_us"])) for r in rows])
+    for r, s in zip(rows, scores):  # the map facts beside the picture's geometry
+        for c in MAP_DETAIL:
+            if r.get(c) is None and s.get(c) is not None:
+                r[c] = s[c]
     bounds = comfort_bounds(run.summary.get("protocol") or {})
     return [GalleryItem(run.name, i + 1, r, s, str(r.get("explanation") or "").strip(),
                         explain(r, s, bounds))
@@ -155,6 +173,7 @@ def explain(f: dict[str, Any], s: dict[str, Any],
             parts = [", ".join(failed)]
         lines.append("Comfort = 0: " + ("; ".join(parts) if parts else "a comfort bound was "
                                         "exceeded on more than one sample") + ".")
+    lines += map_lines(f)
     ep = f.get("ep")
     if ep is not None:
         prog, ref = s.get("ep_progress_m"), s.get("ep_reference_length_m")
@@ -164,3 +183,36 @@ def explain(f: dict[str, Any], s: dict[str, Any],
     if s.get("speed_t0") is not None:
         lines.append(f"Recorded speed at t0: {s['speed_t0']:.1f} m/s.")
     return lines
+
+
+def _corner(c) -> str:
+    return str(c).replace("_", " ") if c else "a"
+
+
+def map_failure(f: dict[str, Any]) -> str | None:
+    """What failed of the map terms, in a few words for a card title (None: neither DAC nor
+    DDC failed): the first step outside the drivable area and its corner; the metres driven
+    against the traffic direction."""
+    parts = []
+    if f.get("dac") == 0.0:
+        parts.append(f"off the drivable area at step {f.get('dac_outside_step')} "
+                     f"({_corner(f.get('dac_outside_corner'))} corner)")
+    if f.get("ddc") is not None and f["ddc"] < 1.0:
+        parts.append(f"{_num(f.get('ddc_against_m'), '.1f')} m against traffic")
+    return "; ".join(parts) or None
+
+
+def map_lines(f: dict[str, Any]) -> list[str]:
+    """One sentence per failed map term (DAC = 0; DDC = 0 or 0.5), from its facts."""
+    out = []
+    if f.get("dac") == 0.0:
+        out.append(f"DAC = 0: the ego box leaves the drivable area at "
+                   f"+{_num(f.get('dac_outside_time_s'), '.1f')} s (step "
+                   f"{f.get('dac_outside_step')}), its {_corner(f.get('dac_outside_corner'))} "
+                   "corner first. PDMS+map is gated to 0; the paper's PDMS is not.")
+    ddc = f.get("ddc")
+    if ddc is not None and ddc < 1.0:
+        out.append(f"DDC = {ddc:g}: {_num(f.get('ddc_against_m'), '.1f')} m driven against the "
+                   f"traffic direction within 1 s (first at step "
+                   f"{f.get('ddc_first_against_step')}); DDC is 1 up to 2 m, 0.5 up to 6 m.")
+    return out

@@ -1,14 +1,16 @@
 """``--fail-under`` / ``--fail-over`` regression gates for CI.
 
-``--fail-under METRIC=VALUE`` fails when a run's figure is *below* VALUE; it is accepted only for
-higher-is-better metrics (nc, ep, ttc, comfort, pdms: 0–100 scale). ``--fail-over METRIC=VALUE``
-fails when the figure is *above* VALUE; it is accepted only for lower-is-better metrics (nc_v,
-ttc_v in percent; ade_speed, fde_speed, ade_path, fde_path in metres). A gate in the wrong
-direction is a usage error rather than a silently inverted check. Figures are the unrounded
-overall means on the report scale; a threshold must be a finite number on that scale (0–100
-for scores and percentages). An unavailable figure (no valid observation) fails the gate: a gate
-that cannot be checked must not pass. So does a run whose plausibility checks fired (its scores
-may be meaningless: world-frame or mis-scaled predictions) unless ``allow_flagged``.
+``--fail-under METRIC=VALUE`` fails when a run's figure is *below* VALUE; it is accepted only
+for higher-is-better metrics (nc, ep, ttc, comfort, pdms and, with a map, dac, ddc, pdms_map:
+0–100 scale). ``--fail-over METRIC=VALUE`` fails when the figure is *above* VALUE; it is
+accepted only for lower-is-better metrics (nc_v, ttc_v in percent; ade_speed, fde_speed,
+ade_path, fde_path in metres). A gate in the wrong direction is a usage error rather than a
+silently inverted check. Figures are the unrounded overall means on the report scale; a
+threshold must be a finite number on that scale (0–100 for scores and percentages). An
+unavailable figure (no valid observation) fails the gate: a gate that cannot be checked must not
+pass. So does a run whose plausibility checks fired (its scores may be meaningless: world-frame
+or mis-scaled predictions) unless ``allow_flagged``. A gate on a map figure (dac, ddc, pdms_map)
+of a run without a map is an error saying so, never a pass.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import math
 from dataclasses import dataclass
 
 from data_adapters.errors import InputError
-from reports.loading import METRICS, Run, metric
+from reports.loading import MAP_METRICS, METRICS, Run, metric
 
 
 @dataclass(frozen=True)
@@ -93,6 +95,12 @@ def check_gates(runs: list[Run], gates: list[Gate], min_coverage: float = 100.0,
     ``allow_flagged`` (docs/protocol.md#10-plausibility-checks)."""
     from reports.mixed import coverage_percent, plausibility_flags
 
+    for g in gates:
+        no_map = [r.name for r in runs if g.key in MAP_METRICS and not r.has_map]
+        if no_map:
+            raise InputError(f"{g.flag}: run '{no_map[0]}' has no map, so {metric(g.key).label} "
+                             f"is unavailable on every observation (reason 'no map'); a map "
+                             f"gate needs a dataset with a map (docs/protocol.md, map terms)")
     failures = []
     for r in runs:
         why = plausibility_flags(r) if gates and not allow_flagged else []

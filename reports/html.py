@@ -20,17 +20,20 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from metrics.entries import FAILURE_METRICS  # noqa: E402
+from metrics.entries import BY_NAME, FAILURE_METRICS  # noqa: E402
 from reports.bev import render_bev  # noqa: E402
 from reports.compare import compare_runs, flip_lines  # noqa: E402
-from reports.gallery import worst_failures  # noqa: E402
-from reports.loading import Run, load_runs, metric  # noqa: E402
+from reports.gallery import map_failure, worst_failures  # noqa: E402
+from reports.loading import MAP_COLUMNS, Run, load_runs, metric  # noqa: E402
 from reports.mixed import mixed_marker, notes  # noqa: E402
 from reports.slicing import DEFAULT_SPEED_EDGES, Slicer, read_clip_attrs  # noqa: E402
-from reports.tables import NA, build_table, coverage_lines, render_html  # noqa: E402
+from reports.tables import KINDS, NA, build_table, coverage_lines, kinds_for, render_html  # noqa: E402
 
 CONTINUOUS = ("pdms", "ep", "ade_speed", "fde_speed", "ade_path", "fde_path")
-BINARY = FAILURE_METRICS
+BINARY = tuple(k for k in FAILURE_METRICS if k not in MAP_COLUMNS)
+# with a map: PDMS+map's distribution and DAC's violations (DDC takes 0.5 too: not binary)
+MAP_CONTINUOUS = ("pdms_map",)
+MAP_BINARY = ("dac",)
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2")
 MAX_CLIP_ROWS = 300
 
@@ -114,13 +117,15 @@ def distribution_png(runs: list[Run], key: str) -> bytes:
 
 
 def violations_png(runs: list[Run]) -> bytes:
-    """Bar chart of the binary metrics' violation percentages (NC-V, TTC-V, 100 − Comfort)."""
+    """Bar chart of the binary metrics' violation percentages (NC-V, TTC-V, 100 − Comfort, and
+    100 − DAC where a run had a map)."""
     fig, ax = plt.subplots(figsize=(9.0, 3.1), dpi=110)
     width = 0.8 / max(len(runs), 1)
-    labels = ["NC-V", "TTC-V", "Comfort-V"]
+    keys = BINARY + (MAP_BINARY if any(r.has_map for r in runs) else ())
+    labels = [f"{BY_NAME[k].label}-V" for k in keys]
     for i, r in enumerate(runs):
         vals, ns = [], []
-        for key in BINARY:
+        for key in keys:
             v, n = r.aggregate(key)
             vals.append(math.nan if v is None else 100.0 - v)
             ns.append(n)
@@ -278,27 +283,34 @@ def _gallery(run: Run, top_k: int) -> str:
         return f'<p class="note">{e(run.name)}: no failures.parquet in {e(str(run.path))}.</p>'
     items = worst_failures(run, top_k)
     total = run.failures.num_rows
+    with_map = run.has_map
     if not items:
-        return f'<p class="note">{e(run.name)}: no failures (no observation with NC, TTC or ' \
-               "Comfort = 0).</p>"
+        what = "NC, TTC, Comfort, DAC or DDC" if with_map else "NC, TTC or Comfort"
+        return f'<p class="note">{e(run.name)}: no failures (no observation with {what} = 0).</p>'
     parts = [f'<p class="note">{e(run.name)}: the {len(items)} worst of {total} failure rows '
-             "(PDMS ascending, then NC, then TTC). Ego frame at t0: x forward (up), y left; "
-             "blue outlines are ego footprints every 0.5 s, the filled blue box is the ego at "
-             "the first infraction, red the involved track, the cross the contact with its "
-             "time.</p>"]
+             f"({'PDMS+map' if with_map else 'PDMS'} ascending, then NC, then TTC). Ego frame "
+             "at t0: x forward (up), y left; blue outlines are ego footprints every 0.5 s, the "
+             "filled blue box is the ego at the first infraction, red the involved track, the "
+             "cross the contact with its time."
+             + (" Light green: the mapped drivable area; grey outlines: lane segments; an "
+                "orange box and dot: the ego leaving the drivable area or driving against "
+                "traffic." if with_map else "") + "</p>"]
+    labels = (("NC", "nc"), ("TTC", "ttc"), ("C", "comfort"), ("EP", "ep"), ("PDMS", "pdms"))
+    if with_map:
+        labels += (("DAC", "dac"), ("DDC", "ddc"), ("PDMS+map", "pdms_map"))
     for it in items:
         f = it.failure
         title = f"#{it.rank} {f['clip_id']} @ t0 = {int(f['t0_us']) / 1e6:.2f} s"
         png = render_bev(f, title=title)
-        scores = " · ".join(
-            f"{lab} {NA if f.get(k) is None else format(f[k], '.2f')}"
-            for lab, k in (("NC", "nc"), ("TTC", "ttc"), ("C", "comfort"), ("EP", "ep"),
-                           ("PDMS", "pdms")))
+        what = map_failure(f)
+        scores = " · ".join(f"{lab} {NA if f.get(k) is None else format(f[k], '.2f')}"
+                            for lab, k in labels)
         head = f"<p class=\"why\">{e(it.headline)}</p>" if it.headline else ""
         lis = "".join(f"<li>{e(s)}</li>" for s in it.lines)
+        h4 = title + (f" · {what}" if what else "")
         parts.append(
             f'<div class="card">{_img(png, "BEV of " + title, "bev")}<div>'
-            f"<h4>{e(title)}</h4><div class=\"note\">{e(scores)}</div>{head}<ul>{lis}</ul>"
+            f"<h4>{e(h4)}</h4><div class=\"note\">{e(scores)}</div>{head}<ul>{lis}</ul>"
             "</div></div>")
     return "\n".join(parts)
 
@@ -316,7 +328,7 @@ def _nav(slices: bool, compare: bool) -> str:
 def build_html(runs: list[Run], *, by: str | None = None,
                clip_attrs: dict[str, dict[str, object]] | None = None,
                speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES, top_k: int = 12,
-               kinds: Sequence[str] = ("main", "five"), title: str = "navsim-lite report",
+               kinds: Sequence[str] = KINDS, title: str = "navsim-lite report",
                compare: bool = True, resamples: int = 2000, seed: int = 0) -> str:
     """The report as one HTML string (see :func:`write_html_report`)."""
     e = html.escape
@@ -329,6 +341,7 @@ def build_html(runs: list[Run], *, by: str | None = None,
             _nav(by is not None, compare and len(runs) >= 2),
             "<h2 id=\"runs\">Runs</h2>", _runs_table(runs),
             "<h2 id=\"tables\">Summary tables</h2>"]
+    kinds = kinds_for(runs, kinds)
     for kind in kinds:
         body.append(render_html(build_table(kind, runs)))
     if slicer is not None:
@@ -340,7 +353,7 @@ def build_html(runs: list[Run], *, by: str | None = None,
                  _compare_html(runs, resamples, seed)]
     body.append("<h2 id=\"distributions\">Distributions</h2>")
     body.append(_img(violations_png(runs), "violation percentages"))
-    for key in CONTINUOUS:
+    for key in CONTINUOUS + (MAP_CONTINUOUS if any(r.has_map for r in runs) else ()):
         body.append(_img(distribution_png(runs, key), f"{metric(key).label} distribution"))
     body += ["<h2 id=\"clips\">Per-clip table</h2>", _clip_table(runs, clip_attrs)]
     body.append("<h2 id=\"gallery\">Failure gallery</h2>")
@@ -356,7 +369,7 @@ def write_html_report(runs: Sequence[str | Path | Run], out_path: str | Path, *,
                       by: str | None = None, data: str | Path | None = None,
                       clip_attrs: dict[str, dict[str, object]] | None = None,
                       speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES, top_k: int = 12,
-                      kinds: Sequence[str] = ("main", "five"),
+                      kinds: Sequence[str] = KINDS,
                       title: str = "navsim-lite report", compare: bool = True,
                       resamples: int = 2000, seed: int = 0) -> Path:
     """Write a self-contained HTML report for result directories and return its path.

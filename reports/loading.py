@@ -21,13 +21,17 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from data_adapters.errors import InputError
-from metrics.entries import METRIC_COLUMNS, REPORT_FIGURES, Figure
+from metrics.entries import ENTRIES, REPORT_FIGURES, Figure
 
 SCORES_FILE = "scores.parquet"
 FAILURES_FILE = "failures.parquet"
 SUMMARY_FILE = "summary.json"
 
-SCORE_COLUMNS = ("clip_id", "t0_us", *METRIC_COLUMNS)
+# The map terms (docs/protocol.md, map terms) sit in their own family: a run scored without
+# them (an older toolkit) has none of their columns and reads as a run without a map.
+MAP_FAMILY = "map"
+MAP_COLUMNS = tuple(e.name for e in ENTRIES if e.family == MAP_FAMILY)
+SCORE_COLUMNS = ("clip_id", "t0_us", *(e.name for e in ENTRIES if e.family != MAP_FAMILY))
 FAILURE_COLUMNS = ("clip_id", "t0_us", "nc", "ttc", "comfort", "ep", "pdms",
                    "ego_length", "ego_width", "rollout_x", "rollout_y", "rollout_yaw",
                    "rollout_cg_x", "rollout_cg_y", "pred_path_x", "pred_path_y",
@@ -39,6 +43,8 @@ FAILURE_COLUMNS = ("clip_id", "t0_us", "nc", "ttc", "comfort", "ep", "pdms",
 
 Metric = Figure  # one reported figure (``metrics.entries``: key, label, column, kind, ...)
 METRICS: dict[str, Metric] = {f.key: f for f in REPORT_FIGURES}
+# the figures of the map terms (DAC, DDC, PDMS+map): shown only for runs with a map
+MAP_METRICS: tuple[str, ...] = tuple(k for k, m in METRICS.items() if m.column in MAP_COLUMNS)
 
 
 def metric(key: str) -> Metric:
@@ -76,25 +82,39 @@ class Run:
     def has_column(self, name: str) -> bool:
         return name in self.scores.column_names
 
+    @property
+    def has_map(self) -> bool:
+        """Whether any observation of the run had a map: ``summary.json``'s ``map.n_clips`` > 0
+        or a valid value in a map-term column. A run without them (no map, or scored before
+        the map terms existed) reports exactly the tables and figures of the paper."""
+        if int(((self.summary.get("map") or {}).get("n_clips")) or 0) > 0:
+            return True
+        return any(self.has_column(c) and np.isfinite(self.column(c)).any() for c in MAP_COLUMNS)
+
     def column(self, name: str) -> np.ndarray:
-        """A scores column as numpy: floats with NaN for nulls, object arrays for strings."""
+        """A scores column as numpy: floats with NaN for nulls, object arrays for strings. A
+        map-term value column the run does not have reads as all null (no map)."""
         if name not in self._cache:
-            if name not in self.scores.column_names:
-                raise InputError(f"no column '{name}'", file=str(self.path / SCORES_FILE))
-            col = self.scores.column(name)
-            t = col.type
-            if name == "t0_us":
-                arr = np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.int64)
-            elif pa.types.is_floating(t) or pa.types.is_integer(t):
-                arr = np.asarray(col.cast(pa.float64()).to_numpy(zero_copy_only=False),
-                                 dtype=np.float64)
-            elif pa.types.is_boolean(t):
-                arr = np.array([None if v is None else bool(v) for v in col.to_pylist()],
-                               dtype=object)
+            if name in MAP_COLUMNS and name not in self.scores.column_names:
+                self._cache[name] = np.full(self.scores.num_rows, np.nan)
             else:
-                arr = np.array(col.to_pylist(), dtype=object)
-            self._cache[name] = arr
+                self._cache[name] = self._read_column(name)
         return self._cache[name]
+
+    def _read_column(self, name: str) -> np.ndarray:
+        if name not in self.scores.column_names:
+            raise InputError(f"no column '{name}'", file=str(self.path / SCORES_FILE))
+        col = self.scores.column(name)
+        t = col.type
+        if name == "t0_us":
+            return np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.int64)
+        if pa.types.is_floating(t) or pa.types.is_integer(t):
+            return np.asarray(col.cast(pa.float64()).to_numpy(zero_copy_only=False),
+                              dtype=np.float64)
+        if pa.types.is_boolean(t):
+            return np.array([None if v is None else bool(v) for v in col.to_pylist()],
+                            dtype=object)
+        return np.array(col.to_pylist(), dtype=object)
 
     def values(self, key: str) -> np.ndarray:
         """Per-observation values of a reported metric on its report scale (NaN = not valid)."""

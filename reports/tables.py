@@ -1,10 +1,12 @@
 """The paper's tables, for one or many runs: terminal text, Markdown, LaTeX (booktabs), HTML.
 
-Two layouts (docs/reports.md):
+Three layouts (docs/reports.md):
 - ``main`` — the FIVE-VLA NVIDIA table: speed ADE/FDE over the speed horizon (3 s), path ADE/FDE
   over the path length (30 m), NC-V and TTC-V in percent;
 - ``five`` — the NAVSIM-style appendix table: NC-V, TTC-V and the five-score suite NC, EP, TTC,
-  Comfort, PDMS on 0–100.
+  Comfort, PDMS on 0–100;
+- ``map`` — NAVSIM-style with map: NC, DAC, DDC, EP, TTC, Comfort, PDMS+map on 0–100; only
+  where a run had a map (the paper's two tables never change).
 
 One row per run, followed by a count row ``n`` giving the valid observations behind every mean.
 The best value of each column is bold (minimum for ↓, maximum for ↑), compared at the displayed
@@ -19,13 +21,15 @@ import textwrap
 from collections import Counter
 from dataclasses import dataclass, field
 
+from data_adapters.errors import InputError
 from reports.loading import Metric, Run, metric
 from reports.mixed import coverage_percent, mixed_marker, notes
 from reports.slicing import Slicer
 
 MAIN = ("ade_speed", "fde_speed", "ade_path", "fde_path", "nc_v", "ttc_v")
 FIVE = ("nc_v", "ttc_v", "nc", "ep", "ttc", "comfort", "pdms")
-KINDS = ("main", "five")
+MAP = ("nc", "dac", "ddc", "ep", "ttc", "comfort", "pdms_map")
+KINDS = ("main", "five", "map")  # "map" only where a run had a map (:func:`kinds_for`)
 NA = "n/a"
 
 
@@ -89,6 +93,15 @@ def _layout(kind: str, runs: list[Run]):
         title = "NAVSIM-style evaluation: violations (%) and the five-score suite (0-100)"
         caption = ("NC/TTC report compliance; PDMS = NC·(5·EP + 5·TTC + 2·C)/12 per "
                    "observation, then averaged (not the official NAVSIM score: no map term).")
+    elif kind == "map":
+        keys = MAP
+        groups = [("NAVSIM-style scores with map (0-100)", 7)]
+        short = ["NC", "DAC", "DDC", "EP", "TTC", "C", "PDMS+map"]
+        flat = short
+        title = "NAVSIM-style with map: drivable area (DAC) and driving direction (DDC)"
+        caption = ("PDMS+map = NC·DAC·DDC·(5·EP + 5·TTC + 2·C)/12 per observation, then "
+                   "averaged; DAC/DDC and PDMS+map only on clips with a map (the paper's PDMS "
+                   "above is unchanged).")
     else:
         raise ValueError(f"unknown table kind '{kind}'")
     ms = [metric(k) for k in keys]
@@ -376,9 +389,21 @@ def coverage_lines(runs: list[Run]) -> list[str]:
     return out
 
 
+def kinds_for(runs: list[Run], kinds=KINDS) -> tuple[str, ...]:
+    """The requested layouts that apply: ``map`` only when a run had a map. Asking for the map
+    table alone of runs without a map is an error (it would be all n/a)."""
+    with_map = any(r.has_map for r in runs)
+    if tuple(kinds) == ("map",) and not with_map:
+        raise InputError("no run has a map, so there is no map table (DAC and DDC need a map: "
+                         "docs/protocol.md, map terms)")
+    return tuple(k for k in kinds if k != "map" or with_map)
+
+
 def render_tables(runs: list[Run], fmt: str, kinds=KINDS, slicer: Slicer | None = None,
                   color: bool = False) -> str:
-    """Every requested layout, overall and (with a slicer) per slice, in one document."""
+    """Every requested layout that applies (:func:`kinds_for`), overall and (with a slicer)
+    per slice, in one document."""
+    kinds = kinds_for(runs, kinds)
     parts = []
     top = notes(runs)
     if top and fmt != "html":

@@ -12,7 +12,7 @@ from reports.gates import check_gates, parse_gates, scale_warnings
 from reports.loading import load_runs
 from reports.mixed import check_mixed
 from reports.slicing import Slicer, parse_edges, read_clip_attrs
-from reports.tables import render_tables
+from reports.tables import KINDS, render_tables
 
 _SUFFIX_FORMAT = {".html": "html", ".htm": "html", ".md": "md", ".tex": "latex"}
 
@@ -29,8 +29,9 @@ def add_parser(sub) -> None:
                    help="output format (default: from --out's suffix, else text)")
     p.add_argument("--out", metavar="PATH", help="write here instead of stdout "
                    "(html default: report.html)")
-    p.add_argument("--table", choices=("both", "main", "five"), default="both",
-                   help="which layout(s) to print (default both)")
+    p.add_argument("--table", choices=("both", "main", "five", "map"), default="both",
+                   help="which layout(s) to print (default both: main and five, and the "
+                        "NAVSIM-style table with map when a run had a map)")
     p.add_argument("--by", metavar="COLUMN", help="add breakdowns by a scores column, a clips "
                    "column of --data (e.g. scenario) or speed_bin")
     p.add_argument("--data", metavar="DATA", help="canonical dataset, to slice by its clips "
@@ -41,7 +42,8 @@ def add_parser(sub) -> None:
                    help="html: failures shown per run in the gallery (default 12)")
     p.add_argument("--fail-under", action="append", default=[], metavar="METRIC=VALUE",
                    help="exit 1 if a run's higher-is-better figure (nc, ep, ttc, comfort, pdms; "
-                        "on the 0-100 scale: pdms=85) is below VALUE; repeatable")
+                        "with a map dac, ddc, pdms_map; on the 0-100 scale: pdms=85) is below "
+                        "VALUE; repeatable")
     p.add_argument("--fail-over", action="append", default=[], metavar="METRIC=VALUE",
                    help="exit 1 if a run's lower-is-better figure (nc_v, ttc_v in percent, "
                         "0-100: nc_v=1 means 1 %%; ade_speed, fde_speed, ade_path, fde_path "
@@ -101,7 +103,7 @@ def run(args) -> int:
             if r.failures_path is None:
                 print(f"navsim-lite report: warning: {r.path}: no failures.parquet, so the "
                       f"report has no failure gallery for {r.name}", file=sys.stderr)
-    kinds = ("main", "five") if args.table == "both" else (args.table,)
+    kinds = KINDS if args.table == "both" else (args.table,)
     if fmt == "html":
         try:
             from reports.html import write_html_report
