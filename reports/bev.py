@@ -30,7 +30,7 @@ HIT = "#d62728"
 OTHER = "#8c8c8c"
 AREA = "#e3f1dc"  # drivable area fill
 LANE = "#a9a9a9"  # lane segment outlines
-OFF_MAP = "#ff7f0e"  # DAC / DDC marks
+OFF_MAP = "#d4007a"  # DAC / DDC marks (magenta: orange is the speed waypoints)
 CORNER_INDEX = {"front_left": 0, "rear_left": 1, "rear_right": 2, "front_right": 3}  # box_corners
 ASPECT = 0.75  # picture width / height (forward is up)
 
@@ -277,8 +277,10 @@ def _draw_snapshot(ax, row: Mapping[str, Any], pts: list[np.ndarray]) -> None:
         ax.annotate(f"{hi} ({geo.get('class') or '?'})", (u, v), xytext=(6, 6),
                     textcoords="offset points", fontsize=9, color=HIT, zorder=9)
     t_snap = _f(row, "snapshot_time_s")
-    # NC fault first, else TTC (the ego box is then the constant-velocity projection)
-    what = "NC" if row.get("nc") == 0.0 else ("TTC" if row.get("ttc") == 0.0 else "C")
+    # NC fault first, else TTC (the ego box is then the constant-velocity projection), else
+    # the map terms, else comfort
+    what = next((w for w, k in (("NC", "nc"), ("TTC", "ttc"), ("DAC", "dac"), ("DDC", "ddc"))
+                 if row.get(k) == 0.0), "C")
     if not math.isfinite(t_snap):
         ego_label = "ego at snapshot"
     elif what == "TTC":
@@ -292,7 +294,7 @@ def _draw_snapshot(ax, row: Mapping[str, Any], pts: list[np.ndarray]) -> None:
         u, v = _uv(geo["contact"][0], geo["contact"][1])
         ax.plot([u], [v], marker="x", color=HIT, ms=11, mew=2.5, zorder=10)
         if math.isfinite(t_snap):
-            tag = {"NC": "", "TTC": "TTC ", "C": "comfort "}[what]
+            tag = {"NC": "", "TTC": "TTC ", "DAC": "", "DDC": "", "C": "comfort "}[what]
             ax.annotate(f"{tag}+{t_snap:.1f} s", (u, v), xytext=(8, -12), textcoords="offset points",
                         fontsize=9, color=HIT, fontweight="bold", zorder=10)
 

@@ -293,7 +293,7 @@ def _gallery(run: Run, top_k: int) -> str:
              "filled blue box is the ego at the first infraction, red the involved track, the "
              "cross the contact with its time."
              + (" Light green: the mapped drivable area; grey outlines: lane segments; an "
-                "orange box and dot: the ego leaving the drivable area or driving against "
+                "magenta box and dot: the ego leaving the drivable area or driving against "
                 "traffic." if with_map else "") + "</p>"]
     labels = (("NC", "nc"), ("TTC", "ttc"), ("C", "comfort"), ("EP", "ep"), ("PDMS", "pdms"))
     if with_map:

@@ -54,6 +54,16 @@ FAILURES_SCHEMA = pa.schema([
 
 METRIC_COLS = ("nc", "ttc", "ep", "comfort", "pdms", "ade_speed", "fde_speed", "ade_path",
                "fde_path")
+LLF = pa.list_(LF)
+# the map terms' columns (docs/outputs.md): a run with a map carries them
+MAP_SCORE_FIELDS = [("dac", F), ("ddc", F), ("pdms_map", F), ("dac_reason", S), ("ddc_reason", S),
+                    ("pdms_map_reason", S), ("dac_outside_step", I), ("dac_outside_time_s", F),
+                    ("dac_outside_corner", S), ("map_id", S), ("ddc_against_m", F),
+                    ("ddc_first_against_step", I)]
+MAP_FAILURE_FIELDS = [("map_areas_x", LLF), ("map_areas_y", LLF), ("map_lanes_x", LLF),
+                      ("map_lanes_y", LLF)]
+MAP_SCORES_SCHEMA = pa.schema(list(SCORES_SCHEMA) + MAP_SCORE_FIELDS)
+MAP_FAILURES_SCHEMA = pa.schema(list(FAILURES_SCHEMA) + MAP_FAILURE_FIELDS)
 
 
 def pdms_of(nc, ep, ttc, comfort):
@@ -78,6 +88,19 @@ def score_row(clip_id: str, t0_us: int, model: str = "m", **kw) -> dict:
     if row["nc"] is not None and row["comfort_failed"] is None and row["comfort"] == 1.0:
         row["comfort_failed"] = ""
     return row
+
+
+def with_map(row: dict, dac=None, ddc=None, map_id: str | None = "city", **facts) -> dict:
+    """``row`` with the map-term columns: ``pdms_map`` = PDMS·DAC·DDC (an unavailable multiplier
+    dropped; null without a map, i.e. ``map_id`` None)."""
+    out = {**row, **{name: None for name, _ in MAP_SCORE_FIELDS}, **facts}
+    out.update(dac=dac, ddc=ddc, map_id=map_id)
+    if map_id is None:
+        out.update(dac_reason="no map", ddc_reason="no map", pdms_map_reason="no map")
+    elif row["pdms"] is not None:
+        out["pdms_map"] = row["pdms"] * (1.0 if dac is None else dac) * (1.0 if ddc is None
+                                                                          else ddc)
+    return out
 
 
 def failure_row(score: dict, *, speed: float = 8.0, obstacle=None, explanation: str | None = None,
@@ -144,6 +167,14 @@ def summarise(rows: list[dict], model: str) -> dict:
     for c in ("nc", "ttc"):
         out[f"{c}_v"] = None if out[c] is None else 100.0 - out[c]
         out["n_valid"][f"{c}_v"] = out["n_valid"][c]
+    if rows and "dac" in rows[0]:
+        for c in ("dac", "ddc", "pdms_map"):
+            vals = [r[c] for r in rows if r[c] is not None]
+            out[c] = 100.0 * sum(vals) / len(vals) if vals else None
+            out["n_valid"][c] = len(vals)
+        ids = sorted({r["map_id"] for r in rows if r["map_id"] is not None})
+        out["map"] = {"n_clips": len({r["clip_id"] for r in rows if r["map_id"] is not None}),
+                      "map_ids": ids}
     return out
 
 
@@ -153,9 +184,11 @@ def write_run(d: str | Path, rows: list[dict], failures: list[dict] | None = Non
     d = Path(d)
     d.mkdir(parents=True, exist_ok=True)
     model = model or (rows[0]["model"] if rows else "m")
-    pq.write_table(pa.Table.from_pylist(rows, schema=SCORES_SCHEMA), d / "scores.parquet")
-    pq.write_table(pa.Table.from_pylist(failures or [], schema=FAILURES_SCHEMA),
-                   d / "failures.parquet")
+    mapped = bool(rows) and "dac" in rows[0]
+    pq.write_table(pa.Table.from_pylist(rows, schema=MAP_SCORES_SCHEMA if mapped
+                                        else SCORES_SCHEMA), d / "scores.parquet")
+    pq.write_table(pa.Table.from_pylist(failures or [], schema=MAP_FAILURES_SCHEMA if mapped
+                                        else FAILURES_SCHEMA), d / "failures.parquet")
     (d / "summary.json").write_text(json.dumps(summary or summarise(rows, model), indent=1))
     return d
 
