@@ -5,6 +5,10 @@
 - ``constant_velocity``: straight ahead at the recorded t0 speed.
 - ``never_brakes``: the recorded path, driven at a speed that never decreases below the highest
   recorded speed so far.
+- ``straight``: the expert's speed profile laid on the straight line of the t0 heading: speed
+  waypoint k lies at the expert's recorded distance along its route at k·Δ, straight ahead; the
+  path is straight ahead as well. It ignores the road's curve, so on a curved road it leaves
+  the lane (what the map terms catch, docs/protocol.md).
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from metrics.geometry import polyline_arclength
 from navsim_lite.protocol.observations import observation_times
 from navsim_lite.protocol.scene import ObservationSkipped, ego_future, sample_speeds
 
-BASELINES = ("expert", "constant_velocity", "never_brakes")
+BASELINES = ("expert", "constant_velocity", "never_brakes", "straight")
 
 
 def _resample(poly: np.ndarray, s_query: np.ndarray) -> np.ndarray:
@@ -36,6 +40,12 @@ def _resample(poly: np.ndarray, s_query: np.ndarray) -> np.ndarray:
     beyond = s_query > s[-1]
     out[beyond] = poly[-1] + (s_query[beyond] - s[-1])[:, None] * d
     return out
+
+
+def _expert_distance(expert_xy: np.ndarray) -> np.ndarray:
+    """Distance (m) the expert has driven along its route at t0 and at each speed waypoint
+    (n + 1 values, the first 0): the arc length of the ego-frame polyline origin → waypoints."""
+    return polyline_arclength(np.concatenate([np.zeros((1, 2)), expert_xy]))
 
 
 def predict_clip(clip: Clip, name: str, t0s: np.ndarray,
@@ -61,12 +71,14 @@ def predict_clip(clip: Clip, name: str, t0s: np.ndarray,
             speed = np.stack([v * times, np.zeros_like(times)], axis=-1)
             path = np.stack([s_path, np.zeros_like(s_path)], axis=-1)
         elif name == "never_brakes":
-            expert_s = np.concatenate([[0.0], polyline_arclength(
-                np.concatenate([np.zeros((1, 2)), scene.expert_speed_xy]))[1:]])
-            v_exp = np.diff(expert_s) / config.speed_dt_s
+            v_exp = np.diff(_expert_distance(scene.expert_speed_xy)) / config.speed_dt_s
             v = np.maximum.accumulate(np.maximum(v_exp, scene.speed0))
             s_t = np.cumsum(v * config.speed_dt_s)
             speed = _resample(poly, s_t)
+        elif name == "straight":
+            s_t = _expert_distance(scene.expert_speed_xy)[1:]
+            speed = np.stack([s_t, np.zeros_like(s_t)], axis=-1)
+            path = np.stack([s_path, np.zeros_like(s_path)], axis=-1)
         else:
             raise ValueError(f"unknown baseline {name!r}; choose from {', '.join(BASELINES)}")
         out_t.append(int(t0))

@@ -3,6 +3,11 @@
 Each scenario is built in a local road frame (lane along +x, left lane at y = +3.5 m) and then
 placed in the clip's world frame by a seeded rigid transform, so every test also exercises the
 world → ego transforms. Clips are sampled at 10 Hz from t = −1 s (history) to ``duration_s``.
+
+Every scenario clip carries its road as a map (``Clip.map``, docs/protocol.md, map terms): three
+3.5 m lanes along the ego's path (the ego's, the left one, the right one where parked cars
+stand), their union as the drivable area, from 30 m behind the ego's first pose to 60 m beyond
+its last. The lanes run in the ego's direction, except the left lane of ``oncoming``.
 """
 
 from __future__ import annotations
@@ -12,7 +17,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from data_adapters.canonical import Clip, EgoPoses, Obstacles, VehicleGeometry, write_dataset
+from data_adapters.canonical import (
+    Clip,
+    ClipMap,
+    EgoPoses,
+    MapArea,
+    MapLane,
+    Obstacles,
+    VehicleGeometry,
+    write_dataset,
+)
 
 SCENARIOS = (
     "straight", "curve", "stopped_lead", "braking_lead", "cut_in", "crossing_pedestrian",
@@ -22,6 +36,10 @@ EGO = VehicleGeometry(length=4.8, width=1.9, wheelbase=2.9, rear_axle_to_bbox_ce
                       height=1.6)
 DT_US = 100_000
 _FINE = 0.001  # s, integration step of the generator
+LANE_WIDTH = 3.5  # m; lane centres at y = −3.5, 0, +3.5 of the road frame
+MAP_BEHIND, MAP_AHEAD = 30.0, 60.0  # m of road before the ego's first and after its last pose
+AREA_PIECE, LANE_PIECE = 50.0, 25.0  # m: drivable-area polygons and lane segments, along the road
+ARC_STEP = 2.0  # m between vertices along a curve (chord sag ≤ 1 cm at the 60 m radius)
 
 
 def _ramp(t, t0, t1, v0, v1):
@@ -197,6 +215,57 @@ def scenario_road(name: str, seed: int = 0):
     return Road.arc(float(ox), float(oy), float(oth), curv)
 
 
+def _road_points(s: np.ndarray, d: float, curvature: float) -> tuple[np.ndarray, np.ndarray]:
+    """Road-frame points at arc length ``s`` along the ego lane's centre and lateral offset
+    ``d`` (m, left +), on a road of constant ``curvature`` (1/m) through the origin along +x."""
+    if curvature == 0.0:
+        return s, np.full_like(s, d)
+    r = 1.0 / curvature
+    th = s * curvature
+    return (r - d) * np.sin(th), r - (r - d) * np.cos(th)
+
+
+def _stations(s0: float, s1: float, curvature: float) -> np.ndarray:
+    """Arc lengths from ``s0`` to ``s1`` (both included): the two ends on a straight road,
+    vertices every ≤ ARC_STEP m on a curve."""
+    n = 1 if curvature == 0.0 else max(1, int(np.ceil((s1 - s0) / ARC_STEP)))
+    return np.linspace(s0, s1, n + 1)
+
+
+def _pieces(s_lo: float, s_hi: float, length: float) -> list[tuple[float, float]]:
+    edges = np.append(np.arange(s_lo, s_hi, length), s_hi)
+    return [(float(a), float(b)) for a, b in zip(edges[:-1], edges[1:]) if b - a > 1e-6]
+
+
+def scenario_map(name: str, clip_id: str, s_range: tuple[float, float], curvature: float,
+                 place) -> ClipMap:
+    """The road of a scenario as a map in the clip's world frame: drivable areas over the three
+    lanes (|d| ≤ 1.5 lane widths) in ``AREA_PIECE`` m pieces that touch end to end, and lane
+    segments of ``LANE_PIECE`` m (left boundary, centreline, right boundary in travel order).
+    ``s_range``: the arc lengths (m) the map covers along the ego lane; ``place``: road frame →
+    world."""
+    def world(s, d):
+        x, y = _road_points(s, d, curvature)
+        wx, wy, _ = place(x, y, np.zeros_like(x))
+        return np.column_stack([wx, wy])
+
+    half = 1.5 * LANE_WIDTH
+    areas = []
+    for k, (a, b) in enumerate(_pieces(*s_range, AREA_PIECE)):
+        st = _stations(a, b, curvature)
+        areas.append(MapArea(f"area_{k}", np.concatenate([world(st, -half),
+                                                          world(st[::-1], half)])))
+    lanes = []
+    for centre, tag in ((-LANE_WIDTH, "right"), (0.0, "ego"), (LANE_WIDTH, "left")):
+        backwards = tag == "left" and name == "oncoming"
+        for k, (a, b) in enumerate(_pieces(*s_range, LANE_PIECE)):
+            st = _stations(a, b, curvature)[::-1 if backwards else 1]
+            w = -LANE_WIDTH / 2 if backwards else LANE_WIDTH / 2  # left of the travel direction
+            lanes.append(MapLane(f"{tag}_{k}", world(st, centre), world(st, centre + w),
+                                 world(st, centre - w)))
+    return ClipMap(f"synthetic/{clip_id}", tuple(areas), tuple(lanes))
+
+
 def make_clip(name: str, clip_id: str, seed: int = 0, duration_s: float = 12.0,
               speed_source: str = "speed") -> Clip:
     """One scenario clip. ``speed_source``: which ego speed columns to record: ``speed``,
@@ -215,11 +284,14 @@ def make_clip(name: str, clip_id: str, seed: int = 0, duration_s: float = 12.0,
         raise ValueError(f"unknown speed_source {speed_source!r}")
     labels = name != "no_labels"
     obstacles = _record(tracks, t_us, place) if labels else Obstacles.empty()
+    s_ego = ex if curv == 0.0 else eyaw / curv  # arc length along the lane (yaw = s·κ)
+    road = scenario_map(name, clip_id, (float(s_ego[0]) - MAP_BEHIND,
+                                        float(s_ego[-1]) + MAP_AHEAD), curv, place)
     return Clip(clip_id=clip_id, source="synthetic", ego=ego, obstacles=obstacles,
                 vehicle=None if name == "no_vehicle" else EGO,
                 label_t_min_us=int(t_us[0]) if labels else None,
                 label_t_max_us=int(t_us[-1]) if labels else None,
-                attrs={"scenario": name})
+                attrs={"scenario": name}, map=road)
 
 
 def _items(scenarios, repeats: int, seed: int):

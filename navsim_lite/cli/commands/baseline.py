@@ -1,6 +1,7 @@
-"""``navsim-lite baseline {expert,constant-velocity,never-brakes} --data DATA --out preds.parquet``:
-the first check on new data. Expert replay should score NC ≈ 100 and speed ADE = 0; the other two
-are the reference numbers a planner should beat (navsim_lite.tools.baselines, docs/adapters.md)."""
+"""``navsim-lite baseline {expert,constant-velocity,never-brakes,straight} --data DATA --out
+preds.parquet``: the first check on new data. Expert replay should score NC ≈ 100 and speed ADE =
+0; the others are the reference numbers a planner should beat (navsim_lite.tools.baselines,
+docs/adapters.md)."""
 
 from __future__ import annotations
 
@@ -16,21 +17,23 @@ from navsim_lite.protocol.observations import no_observations_message
 from navsim_lite.tools.baselines import write_baseline
 
 CHOICES = {"expert": "expert", "constant-velocity": "constant_velocity",
-           "never-brakes": "never_brakes"}
+           "never-brakes": "never_brakes", "straight": "straight"}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "baseline", help="write a baseline's predictions (expert replay, constant velocity, "
-                         "never brakes) for a dataset",
+                         "never brakes, straight) for a dataset",
         description="Write preds.parquet for a baseline planner over every observation of a "
                     "dataset: expert (replays the recorded future: should score NC near 100 "
                     "and speed ADE 0), constant-velocity (straight ahead at the t0 speed), "
-                    "never-brakes (the recorded path, never slowing down). Observation times "
+                    "never-brakes (the recorded path, never slowing down), straight (the "
+                    "expert's speed profile on the straight line of the t0 heading: leaves a "
+                    "curved road, for the map terms). Observation times "
                     "follow the rule of navsim-lite observations (docs/adapters.md).")
     p.add_argument("name", choices=tuple(CHOICES) + tuple(v for v in CHOICES.values()
                                                           if v not in CHOICES),
-                   metavar="{expert,constant-velocity,never-brakes}", help="baseline")
+                   metavar="{expert,constant-velocity,never-brakes,straight}", help="baseline")
     p.add_argument("--data", required=True, help="dataset: canonical directory, MCAP "
                                                  "file/folder, Physical AI AV root or "
                                                  "Argoverse 2 logs")
