@@ -26,7 +26,8 @@ PATH_SPACING_RANGE_M = (0.01, 10.0)
 # Settings outside the paper's protocol (the map terms and the named protocol variants,
 # docs/protocol.md): each enters ``as_dict()`` and the hash only when it differs from its default,
 # so a run under the paper's protocol keeps the settings and the hash it has always had.
-EXTENSION_SETTINGS: frozenset[str] = frozenset()
+EXTENSION_SETTINGS: frozenset[str] = frozenset({
+    "ddc_window_s", "ddc_full_m", "ddc_half_m", "ddc_direction_tolerance_rad"})
 
 
 @dataclass(frozen=True, repr=False)
@@ -75,6 +76,11 @@ class ProtocolConfig:
     weight_ep: float = 5.0
     weight_ttc: float = 5.0
     weight_comfort: float = 2.0
+    # A.8 map terms (extension settings: in the hash only when changed)
+    ddc_window_s: float = 1.0  # DDC window, round(ddc_window_s / Δ) steps
+    ddc_full_m: float = 2.0  # DDC = 1 up to this distance against traffic in a window
+    ddc_half_m: float = 6.0  # DDC = 0.5 up to this, else 0
+    ddc_direction_tolerance_rad: float = math.pi / 2  # a lane differing by more is against
 
     def __post_init__(self) -> None:
         if self.ep_start not in ("first_pose", "origin"):
@@ -91,6 +97,18 @@ class ProtocolConfig:
                 raise ValueError(f"{name} must be a positive finite number, got "
                                  f"{getattr(self, name)}")
         self._check_horizon()
+        self._check_map_terms()
+
+    def _check_map_terms(self) -> None:
+        if not 0 < self.ddc_window_s < math.inf:
+            raise ValueError(f"ddc_window_s must be a positive finite number, got "
+                             f"{self.ddc_window_s}")
+        if not 0 <= self.ddc_full_m <= self.ddc_half_m < math.inf:
+            raise ValueError(f"need 0 <= ddc_full_m <= ddc_half_m < inf, got "
+                             f"{self.ddc_full_m}, {self.ddc_half_m}")
+        if not 0 <= self.ddc_direction_tolerance_rad <= math.pi:
+            raise ValueError(f"ddc_direction_tolerance_rad must lie in [0, π], got "
+                             f"{self.ddc_direction_tolerance_rad}")
 
     def _check_horizon(self) -> None:
         """The bounds of the scored horizon (module constants above)."""

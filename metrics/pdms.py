@@ -33,6 +33,7 @@ from metrics.collision import no_at_fault_collision
 from metrics.comfort import comfort
 from metrics.config import DEFAULT, ProtocolConfig
 from metrics.entries import FIGURES
+from metrics.map_terms import NO_MAP
 from metrics.progress import ego_progress
 from metrics.ttc import time_to_collision
 from metrics.types import ROLLOUT_NOT_FINITE, Boxes, MetricResult, Rollout
@@ -45,16 +46,34 @@ def combine_pdms_arrays(nc, ep, ttc, c, config: ProtocolConfig = DEFAULT) -> np.
     the NC gate is dropped when NC is unavailable. Arrays of any common shape, NaN =
     unavailable; the result is NaN where no additive component is available (NC alone is a
     gate, not a score). The one place this formula lives."""
-    nc, ep, ttc, c = (np.asarray(a, dtype=np.float64) for a in (nc, ep, ttc, c))
-    num = np.zeros(np.broadcast(nc, ep, ttc, c).shape)
+    return _gated(_additive(ep, ttc, c, config), nc)
+
+
+def combine_pdms_map_arrays(nc, dac, ddc, ep, ttc, c,
+                            config: ProtocolConfig = DEFAULT) -> np.ndarray:
+    """PDMS+map = NC · DAC · DDC · (w_EP·EP + w_TTC·TTC + w_C·C) / Σw (docs/protocol.md, "Map
+    terms"): :func:`combine_pdms_arrays` with the two map multipliers, each dropped when
+    unavailable (NaN) like NC; computed as ((additive · NC) · DAC) · DDC."""
+    return _gated(_gated(_gated(_additive(ep, ttc, c, config), nc), dac), ddc)
+
+
+def _additive(ep, ttc, c, config: ProtocolConfig) -> np.ndarray:
+    """The weighted mean of the available additive components (NaN where none is)."""
+    ep, ttc, c = (np.asarray(a, dtype=np.float64) for a in (ep, ttc, c))
+    num = np.zeros(np.broadcast(ep, ttc, c).shape)
     den = np.zeros_like(num)
     for w, v in ((config.weight_ep, ep), (config.weight_ttc, ttc), (config.weight_comfort, c)):
         ok = ~np.isnan(v)
         num = num + np.where(ok, w * np.where(ok, v, 0.0), 0.0)
         den = den + np.where(ok, w, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        score = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
-    return np.where(np.isnan(nc), score, nc * score)
+        return np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
+
+
+def _gated(score: np.ndarray, gate) -> np.ndarray:
+    """``gate · score`` where the gate is available, ``score`` where it is NaN."""
+    gate = np.asarray(gate, dtype=np.float64)
+    return np.where(np.isnan(gate), score, gate * score)
 
 
 def combine_pdms(nc: float | None, ep: float | None, ttc: float | None, c: float | None,
@@ -76,6 +95,25 @@ class PDMSResult:
     ep: MetricResult
     comfort: MetricResult
     pdms: MetricResult
+
+
+def pdms_map(result: PDMSResult, dac: MetricResult, ddc: MetricResult,
+             config: ProtocolConfig | None = None) -> MetricResult:
+    """PDMS+map of one observation from its :func:`pdms` result and its DAC and DDC
+    (``metrics.dac``/``metrics.ddc``): unavailable when the rollout is not finite, when the
+    clip has no map (DAC's reason ``no map``) or when no additive component is available;
+    an unavailable DAC or DDC is dropped (:func:`combine_pdms_map_arrays`)."""
+    config = DEFAULT if config is None else config
+    if result.pdms.reason == ROLLOUT_NOT_FINITE:
+        return MetricResult.unavailable(ROLLOUT_NOT_FINITE)
+    if dac.reason == NO_MAP:
+        return MetricResult.unavailable(NO_MAP)
+
+    def f(m: MetricResult) -> float:
+        return np.nan if m.value is None else m.value
+    value = float(combine_pdms_map_arrays(f(result.nc), f(dac), f(ddc), f(result.ep),
+                                          f(result.ttc), f(result.comfort), config))
+    return MetricResult.unavailable(NO_ADDITIVE) if np.isnan(value) else MetricResult(value)
 
 
 def box_times_us(config: ProtocolConfig | None = None) -> np.ndarray:

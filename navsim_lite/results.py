@@ -17,6 +17,7 @@ from navsim_lite.protocol.scene import Scene
 
 _S, _F, _I, _B = pa.string(), pa.float64(), pa.int64(), pa.bool_()
 _LF, _LS = pa.list_(pa.float64()), pa.list_(pa.string())
+_LLF = pa.list_(_LF)
 ARROW_TYPES = {"string": _S, "float64": _F, "int64": _I, "bool": _B}
 
 # scores.parquet: the observation columns and every metric entry's columns (metrics.entries)
@@ -34,7 +35,13 @@ FAILURES_SCHEMA = pa.schema([
     ("snapshot_ego_yaw", _F),
     ("box_track", _LS), ("box_class", _LS), ("box_x", _LF), ("box_y", _LF), ("box_yaw", _LF),
     ("box_length", _LF), ("box_width", _LF), ("highlight_track", _S), ("explanation", _S),
+    ("dac", _F), ("ddc", _F), ("pdms_map", _F),
+    # the local map (rings within 80 m of the t0 pose, ego frame at t0); null without a map
+    ("map_areas_x", _LLF), ("map_areas_y", _LLF), ("map_lanes_x", _LLF), ("map_lanes_y", _LLF),
 ])
+# failure rows' score cells next to NC, TTC, C, EP, PDMS
+FAILURE_SCORES = ("nc", "ttc", "comfort", "ep", "pdms", "dac", "ddc", "pdms_map")
+NO_LOCAL_MAP = dict.fromkeys(("map_areas_x", "map_areas_y", "map_lanes_x", "map_lanes_y"))
 
 # Filled by the pipeline, not the engines: the clip's number of ego self-detection tracks
 # removed before scoring (docs/protocol.md), null when the rule was not applied.
@@ -54,7 +61,7 @@ def skipped_row(clip_id: str, t0_us: int, model: str | None, reason: str) -> dic
 
 
 def is_failure(row: dict[str, Any]) -> bool:
-    """An observation with a failure detail row: NC, TTC or C is 0."""
+    """An observation with a failure detail row: NC, TTC, C, DAC or DDC is 0."""
     return any(row[m] == 0.0 for m in FAILURE_METRICS)
 
 
@@ -63,9 +70,16 @@ def failure_snapshot(row: dict[str, Any], cg_x: np.ndarray, cg_y: np.ndarray,
     """The moment a failure detail row shows and its explanation: (snapshot time s, its
     offset µs from t0, ego CG x, y and heading there (ego frame; at a TTC failure the
     projected box), highlighted track, text). ``row``: the observation's score row; the
-    rollout's CG, heading and speed per step (index 0 = t0)."""
+    rollout's CG, heading and speed per step (index 0 = t0). The first failure of NC, TTC,
+    DAC, DDC, C is shown."""
     dt = config.speed_dt_s
     highlight = None
+    map_step = _map_failure_step(row)
+    if map_step is not None and row["nc"] != 0.0 and row["ttc"] != 0.0:
+        k, text = map_step
+        t_s, off_us = k * dt, k * config.dt_us
+        return (float(t_s), int(off_us), float(cg_x[k]), float(cg_y[k]), float(yaw[k]), None,
+                text.format(t=t_s))
     if row["nc"] == 0.0:
         k = row["nc_fault_step"]
         t_s, off_us = k * dt, k * config.dt_us
@@ -99,6 +113,19 @@ def failure_snapshot(row: dict[str, Any], cg_x: np.ndarray, cg_y: np.ndarray,
     return float(t_s), int(off_us), float(ex), float(ey), float(eyaw), highlight, text
 
 
+def _map_failure_step(row: dict[str, Any]) -> tuple[int, str] | None:
+    """The step and text (``{t}``: its time) of a DAC or DDC failure, else None."""
+    if row["dac"] == 0.0:
+        k = row["dac_outside_step"]
+        return k, (f"DAC = 0: the {row['dac_outside_corner'].replace('_', '-')} corner of the "
+                   f"ego box leaves the drivable area at t0+{{t:.1f}} s (step {k}).")
+    if row["ddc"] == 0.0:
+        k = row["ddc_first_against_step"]
+        return k, (f"DDC = 0: {row['ddc_against_m']:.1f} m against traffic within one DDC "
+                   f"window; first against traffic at t0+{{t:.1f}} s (step {k}).")
+    return None
+
+
 def failure_row(scene: Scene, row: dict[str, Any], rollout: Rollout, path_xy: np.ndarray,
                 speed_xy: np.ndarray, config: ProtocolConfig) -> dict[str, Any]:
     """Detail row for the report's bird's-eye view of a failing observation."""
@@ -109,7 +136,7 @@ def failure_row(scene: Scene, row: dict[str, Any], rollout: Rollout, path_xy: np
     keep = b.present[i]
     return {
         "clip_id": row["clip_id"], "t0_us": row["t0_us"], "model": row["model"],
-        **{m: row[m] for m in ("nc", "ttc", "comfort", "ep", "pdms")},
+        **{m: row[m] for m in FAILURE_SCORES},
         "ego_length": scene.vehicle.length, "ego_width": scene.vehicle.width,
         "ego_rear_axle_to_center": scene.vehicle.rear_axle_to_bbox_center,
         "rollout_x": rollout.rear_xy[1:, 0].tolist(), "rollout_y": rollout.rear_xy[1:, 1].tolist(),
@@ -127,4 +154,15 @@ def failure_row(scene: Scene, row: dict[str, Any], rollout: Rollout, path_xy: np
         "box_yaw": b.yaw[i, keep].tolist(), "box_length": b.length[i, keep].tolist(),
         "box_width": b.width[i, keep].tolist(), "highlight_track": highlight,
         "explanation": text,
+        **local_map(scene),
     }
+
+
+def local_map(scene: Scene) -> dict[str, Any]:
+    """The map columns of a failure row (:data:`NO_LOCAL_MAP` without a map): the index's
+    ``local_map`` at the t0 pose, as the fast engine's rows."""
+    if scene.map is None:
+        return NO_LOCAL_MAP
+    from navsim_lite.engines.fast.map_index import map_index  # the engines import this module
+
+    return map_index(scene.map).local_map(scene.pose0.x, scene.pose0.y, scene.pose0.yaw)

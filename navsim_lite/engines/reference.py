@@ -12,7 +12,8 @@ from data_adapters.canonical import Clip
 from metrics.config import ProtocolConfig
 from metrics.displacement import displacement_errors, path_ground_truth
 from metrics.entries import ENTRIES
-from metrics.pdms import pdms
+from metrics.map_terms import dac, ddc
+from metrics.pdms import pdms, pdms_map
 from navsim_lite.engines.fast.columns import Columns, FailureRows
 from navsim_lite.protocol.rollout import simulate
 from navsim_lite.protocol.scene import (
@@ -69,12 +70,17 @@ class ReferenceEngine:
                                                scene.expert_speed_reason)
             gt_path = path_ground_truth(scene.path_polyline_xy, cfg.num_path, cfg.path_spacing_m)
             ade_p, fde_p = displacement_errors(path_xy[i], gt_path, EGO_SHORT_PATH)
+            m, pose0 = scene.map, (scene.pose0.x, scene.pose0.y, scene.pose0.yaw)
+            r_dac = dac(rollout, None if m is None else m.areas, pose0, cfg)
+            r_ddc = ddc(rollout, None if m is None else m.lanes, pose0, cfg)
             results = {"nc": res.nc, "ttc": res.ttc, "ep": res.ep, "comfort": res.comfort,
                        "pdms": res.pdms, "ade_speed": ade_s, "fde_speed": fde_s,
-                       "ade_path": ade_p, "fde_path": fde_p}
+                       "ade_path": ade_p, "fde_path": fde_p, "dac": r_dac, "ddc": r_ddc,
+                       "pdms_map": pdms_map(res, r_dac, r_ddc, cfg)}
             for entry in ENTRIES:
                 cols.write_result(i, entry, results[entry.name], scene.boxes.track_id,
                                   scene.boxes.label_class)
+            cols.set_str("map_id", i, None if m is None else m.map_id)
             cols.set_float("speed_t0", i, float(scene.speed0))
             row = cols.row(i)
             if is_failure(row):

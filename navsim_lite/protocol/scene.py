@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from data_adapters.canonical import Clip, EgoPoses, VehicleGeometry, string_codes
+from data_adapters.canonical import Clip, ClipMap, EgoPoses, VehicleGeometry, string_codes
 from metrics.config import DEFAULT, ProtocolConfig
 from metrics.geometry import lerp_angle, to_frame
 from metrics.pdms import box_times_us as box_time_offsets  # the grid pdms reads boxes at
@@ -62,6 +62,7 @@ class Scene:
     path_polyline_xy: np.ndarray  # t0 position, then every later recorded sample
     ep_reference_xy: np.ndarray | None  # recorded path over [t0, t0+H]
     ep_reference_reason: str | None
+    map: ClipMap | None = None  # the clip's map, world frame (None: none; map terms unavailable)
 
 
 # Ego -----------------------------------------------------------------------------------------
@@ -287,4 +288,10 @@ def build_scene(clip: Clip, tracks: list[Track], t0_us: int, speeds: np.ndarray,
     boxes = boxes_for_observation(clip, tracks, t0_us, fut.pose0, config, gap_us)
     return Scene(clip.clip_id, t0_us, fut.pose0, fut.speed0, clip.vehicle, boxes,
                  fut.expert_speed_xy, fut.reason, fut.path_polyline_xy, fut.ep_reference_xy,
-                 fut.reason)
+                 fut.reason, clip_map(clip))
+
+
+def clip_map(clip: Clip) -> ClipMap | None:
+    """The clip's map for the map terms; an empty map is no map."""
+    m = clip.map
+    return None if m is None or m.is_empty else m

@@ -27,11 +27,13 @@ from navsim_lite.run.files.outputs import summarize
 ORDER = (
     "clip_id t0_us model skip_reason nc ttc ep comfort pdms nc_reason ttc_reason ep_reason "
     "comfort_reason pdms_reason ade_speed fde_speed ade_path fde_path speed_de_reason "
-    "path_de_reason nc_contact_step nc_contact_time_s nc_contact_track nc_contact_class "
+    "path_de_reason dac ddc pdms_map dac_reason ddc_reason pdms_map_reason nc_contact_step nc_contact_time_s nc_contact_track nc_contact_class "
     "nc_contact_at_fault nc_fault_step nc_fault_time_s nc_fault_track nc_fault_class "
     "nc_fault_kind n_excluded_t0 self_detections_removed ttc_step ttc_time_s ttc_dt_s ttc_track "
     "ttc_class comfort_a_long_min comfort_a_long_max comfort_a_lat_max_abs "
-    "comfort_yaw_rate_max_abs comfort_failed ep_progress_m ep_reference_length_m speed_t0").split()
+    "comfort_yaw_rate_max_abs comfort_failed ep_progress_m ep_reference_length_m dac_outside_step "
+    "dac_outside_time_s dac_outside_corner map_id ddc_against_m ddc_first_against_step "
+    "speed_t0").split()
 
 
 def test_schema_is_the_entries_columns_in_the_files_order():
@@ -60,7 +62,8 @@ def test_summary_keys_are_the_entries_figures():
     s = summarize(pa.Table.from_pydict(cols, schema=SCORES_SCHEMA), DEFAULT)
     keys = [f.key for f in FIGURES]
     assert keys == ["nc", "ep", "ttc", "comfort", "pdms", "nc_v", "ttc_v", "ade_speed",
-                    "fde_speed", "ade_path", "fde_path"]  # summary.json's order
+                    "fde_speed", "ade_path", "fde_path", "dac", "ddc",
+                    "pdms_map"]  # summary.json's order
     assert list(s["n_valid"]) == keys
     assert all(k in s for k in keys)
     assert list(s["unavailable"]) == list(METRIC_COLUMNS)
@@ -79,7 +82,7 @@ def test_reports_list_the_entries_figures_without_importing_navsim_lite():
     subprocess.run([sys.executable, "-c", code], check=True)
     assert [f.key for f in REPORT_FIGURES] == ["ade_speed", "fde_speed", "ade_path", "fde_path",
                                                "nc_v", "ttc_v", "nc", "ep", "ttc", "comfort",
-                                               "pdms"]
+                                               "pdms", "dac", "ddc", "pdms_map"]
 
 
 def test_both_engines_implement_the_engine_interface():

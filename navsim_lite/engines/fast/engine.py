@@ -21,7 +21,8 @@ from data_adapters.canonical import Clip
 from metrics.comfort import CHECKS
 from metrics.config import ProtocolConfig
 from metrics.entries import BY_NAME, ENTRIES, FAILURE_METRICS, ROLLOUT_FACTS
-from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
+from metrics.map_terms import CORNERS, NO_AREAS, NO_LANES, NO_MAP, STARTS_OUTSIDE, ddc_window_steps
+from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays, combine_pdms_map_arrays
 from metrics.types import ROLLOUT_NOT_FINITE
 from navsim_lite.engines.fast.columns import Columns, FailureRows
 from navsim_lite.engines.fast.failure_rows import failure_table
@@ -29,6 +30,7 @@ from navsim_lite.engines.fast.flat import EGO_BLOCK, FlatClips
 from navsim_lite.engines.fast.kernels import comfort as kc
 from navsim_lite.engines.fast.kernels import contacts as kn
 from navsim_lite.engines.fast.kernels import ego as ke
+from navsim_lite.engines.fast.kernels import map_terms as km
 from navsim_lite.engines.fast.kernels.rollout import RolloutStates, simulate_batch, states_finite
 from navsim_lite.protocol.scene import (
     EGO_SHORT_H,
@@ -49,6 +51,7 @@ _NC_COVER = "labels do not cover [t0, t0+H]"
 _TTC_COVER = "labels do not cover [t0, t0+H+0.9 s]"
 _EP_STILL = "expert did not move (reference path shorter than {} m)"
 _C_SHORT = "rollout shorter than the comfort filter window"
+_CORNERS = np.array([c[0] for c in CORNERS], dtype=object)
 _KINDS = np.array([None, "ahead", "stopped", "ahead+stopped"], dtype=object)
 _FAILED = np.array([",".join(c for b, c in zip((1, 2, 4, 8), CHECKS) if m & b)
                     for m in range(16)], dtype=object)
@@ -154,6 +157,7 @@ class FastEngine:
         tm.lap("comfort/EP/ADE")
         alive = self._contacts(fc, w, cols)
         tm.lap("collision+TTC")
+        self._map_terms(fc, w, cols)
         if not w.finite.all():
             _void_rollouts(cols, w)
         self._pdms_and_failures(fc, w, alive, cols, failures)
@@ -288,6 +292,56 @@ class FastEngine:
         cols.choose("ttc_reason", w.rows, [(ttc_ok, None), (has_lab, _TTC_COVER)], _NO_LABELS)
         _contact_facts(cols, w.rows, res, nc_ok, ttc_ok, fc)
         return window
+
+    def _map_terms(self, fc: FlatClips, w: _Scored, cols: Columns) -> None:
+        """DAC, DDC and PDMS+map (docs/protocol.md, "Map terms"), one kernel call per map of
+        the window (rollouts not finite are voided after)."""
+        cfg = self.config
+        slot = fc.map_slot[w.clip]
+        has_map = slot >= 0
+        res = km.map_results(w.m)
+        r = w.roll
+        n_areas = np.array([ix.n_areas for ix in fc.maps] + [0], dtype=np.int64)[slot]
+        n_lanes = np.array([ix.n_lanes for ix in fc.maps] + [0], dtype=np.int64)[slot]
+        dist = np.empty(cfg.num_speed)
+        for s in np.unique(slot[has_map]):
+            ix = fc.maps[s]
+            obs = np.flatnonzero((slot == s) & w.finite)
+            if ix.n_areas:
+                km.dac(ix.arrays, obs, w.pose, r.cg_x, r.cg_y, r.cos_yaw, r.sin_yaw,
+                       fc.length[w.clip], fc.width[w.clip], res)
+            if ix.n_lanes:
+                km.ddc(ix.arrays, obs, w.pose, r.cg_x, r.cg_y, r.cos_yaw, r.sin_yaw,
+                       cfg.ddc_direction_tolerance_rad, ddc_window_steps(cfg), cfg.ddc_full_m,
+                       cfg.ddc_half_m, dist, res)
+        code = res.dac_code
+        out = code == km.DAC_OUTSIDE
+        v = w.values
+        v["dac"] = np.where(code == km.DAC_OK, 1.0, np.where(out, 0.0, np.nan))
+        v["ddc"] = res.ddc
+        cols.set_float("dac", w.rows, v["dac"], ~np.isnan(v["dac"]))
+        cols.set_float("ddc", w.rows, v["ddc"], ~np.isnan(v["ddc"]))
+        cols.choose("dac_reason", w.rows, [(~np.isnan(v["dac"]), None), (~has_map, NO_MAP),
+                                           (n_areas == 0, NO_AREAS),
+                                           (code == km.DAC_STARTS_OUTSIDE, STARTS_OUTSIDE)],
+                    ROLLOUT_NOT_FINITE)
+        cols.choose("ddc_reason", w.rows, [(~np.isnan(res.ddc), None), (~has_map, NO_MAP),
+                                           (n_lanes == 0, NO_LANES)], ROLLOUT_NOT_FINITE)
+        cols["dac_outside_step"][w.rows] = np.where(out, res.dac_step, -1)
+        cols.set_float("dac_outside_time_s", w.rows, res.dac_step * cfg.speed_dt_s, out)
+        cols.set_indexed("dac_outside_corner", w.rows, np.where(out, res.dac_corner, -1),
+                         _CORNERS)
+        cols.set_float("ddc_against_m", w.rows, res.ddc_against_m, ~np.isnan(res.ddc))
+        cols["ddc_first_against_step"][w.rows] = res.ddc_first
+        cols.set_indexed("map_id", w.rows, slot, fc.map_ids)
+        p = combine_pdms_map_arrays(v["nc"], v["dac"], v["ddc"], v["ep"], v["ttc"],
+                                    v["comfort"], cfg)
+        v["pdms_map"] = p = np.where(has_map & w.finite, p, np.nan)
+        cols.set_float("pdms_map", w.rows, p, ~np.isnan(p))
+        cols.choose("pdms_map_reason", w.rows, [(~w.finite, ROLLOUT_NOT_FINITE),
+                                                (~has_map, NO_MAP), (np.isnan(p), NO_ADDITIVE)])
+        if has_map.any():
+            self.timer.lap("map terms")
 
     def _pdms_and_failures(self, fc: FlatClips, w: _Scored, window: kn.TrackWindow,
                            cols: Columns, failures: list[FailureRows]) -> None:

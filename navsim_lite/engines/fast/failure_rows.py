@@ -16,13 +16,15 @@ from numba import njit
 from metrics.config import ProtocolConfig
 from navsim_lite.engines.fast.kernels.boxes import search_left, search_right, track_box
 from navsim_lite.engines.fast.kernels.ego import _to_ego, interp_pose
-from navsim_lite.results import FAILURES_SCHEMA, failure_snapshot
+from navsim_lite.results import FAILURE_SCORES, FAILURES_SCHEMA, NO_LOCAL_MAP, failure_snapshot
 
 # the score-row cells ``failure_snapshot`` reads
 SNAPSHOT_FIELDS = ("nc", "ttc", "nc_fault_step", "nc_fault_kind", "nc_fault_track",
                    "nc_fault_class", "ttc_step", "ttc_dt_s", "ttc_track", "ttc_class",
                    "comfort_failed", "comfort_a_long_min", "comfort_a_long_max",
-                   "comfort_a_lat_max_abs", "comfort_yaw_rate_max_abs")
+                   "comfort_a_lat_max_abs", "comfort_yaw_rate_max_abs", "dac",
+                   "dac_outside_step", "dac_outside_corner", "ddc", "ddc_first_against_step",
+                   "ddc_against_m")
 
 
 @njit(cache=True, error_model="numpy")
@@ -111,6 +113,18 @@ def _fixed(a: np.ndarray, typ: pa.DataType) -> pa.Array:
     return _lists(np.ascontiguousarray(a).ravel(), np.full(a.shape[0], a.shape[1]), typ)
 
 
+def _local_maps(fc, clips: np.ndarray, pose: np.ndarray) -> dict[str, list]:
+    """The map columns of each failure row (``results.local_map``): the clip's map index's
+    ``local_map`` at the t0 pose, null without a map."""
+    out: dict[str, list] = {k: [] for k in NO_LOCAL_MAP}
+    for c, (x0, y0, yaw0) in zip(clips, pose[:, :3].tolist()):
+        s = fc.map_slot[c]
+        cells = NO_LOCAL_MAP if s < 0 else fc.maps[s].local_map(x0, y0, yaw0)
+        for k in out:
+            out[k].append(cells[k])
+    return out
+
+
 def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, speed,
                   alive, a_lo, a_hi, t0) -> pa.Table:
     """``failures.parquet`` rows of the failing observations ``i`` (indices into the window's
@@ -157,7 +171,7 @@ def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, 
     no_exp = n_exp == 0
     data = {
         "clip_id": scores("clip_id"), "t0_us": t0_f, "model": scores("model"),
-        **{name: scores(name) for name in ("nc", "ttc", "comfort", "ep", "pdms")},
+        **{name: scores(name) for name in FAILURE_SCORES},
         "ego_length": fc.length[c], "ego_width": fc.width[c],
         "ego_rear_axle_to_center": fc.lr[c],
         "rollout_x": _fixed(rear_x[i, 1:], lf), "rollout_y": _fixed(rear_y[i, 1:], lf),
@@ -173,7 +187,8 @@ def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, 
         **{name: _lists(box[:, k], n_box, lf) for k, name in enumerate(
             ("box_x", "box_y", "box_yaw", "box_length", "box_width"))},
         "highlight_track": highlight, "explanation": text,
+        **_local_maps(fc, c, p),
     }
-    arrays = [a if isinstance(a, pa.Array) else pa.array(a, type=F.field(name).type)
-              for name, a in data.items()]
+    arrays = [a if isinstance(a, pa.Array) else pa.array(a, type=f.type)
+              for f, a in ((f, data[f.name]) for f in F)]
     return pa.Table.from_arrays(arrays, schema=F)

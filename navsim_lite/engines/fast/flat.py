@@ -1,7 +1,8 @@
 """The clips of one engine call as flat arrays for the kernels: egomotion of all clips
 concatenated (clip c owns rows ``ego_lo[c]:ego_hi[c]``), tracks of all clips concatenated in
 each clip's track order (``scene.clip_tracks``: sorted track id, rows by time), per-clip
-vehicle, label coverage and track gap limit (``scene.track_gap_limit_us``)."""
+vehicle, label coverage and track gap limit (``scene.track_gap_limit_us``), and the clips' maps
+(one index per distinct map, ``map_index``)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from metrics.config import ProtocolConfig
 from navsim_lite.engines.fast.kernels import ego as ke
 from navsim_lite.engines.fast.kernels import tracks as kt
 from navsim_lite.engines.fast.kernels.contacts import Tracks
-from navsim_lite.protocol.scene import vehicle_skip_reason
+from navsim_lite.engines.fast.map_index import MapIndex, map_index
+from navsim_lite.protocol.scene import clip_map, vehicle_skip_reason
 
 _I64 = np.int64
 BUCKET_US = 1_000_000  # the broad phase's time buckets of each track (µs of the clip clock)
@@ -40,6 +42,7 @@ class FlatClips:
             float(np.median(p["intervals"])) if len(p["intervals"]) else None) for p in parts],
             dtype=np.float64)
         self._arrow_names: dict[str, pa.Array] = {}
+        self._maps(clips)
         self.tracks = Tracks(self.T, self.X, self.Y, self.YAW, self.LEN, self.WID, self.VX,
                              self.VY, self.start, self.cnt, self.t_first, self.t_last,
                              self.r_track, self.b_first, self.b_slot, self.BX0, self.BX1,
@@ -61,6 +64,22 @@ class FlatClips:
                                  dtype=_I64)
         self.label_hi = np.array([int(c.label_t_max_us) if c.has_labels else 0 for c in clips],
                                  dtype=_I64)
+
+    def _maps(self, clips: list[Clip]) -> None:
+        """The distinct maps of the clips (``maps``: their indexes, ``map_ids``) and each
+        clip's slot among them (``map_slot``, −1: no map)."""
+        slots: dict[int, int] = {}
+        self.maps: list[MapIndex] = []
+        self.map_slot = np.full(len(clips), -1, dtype=_I64)
+        for c, clip in enumerate(clips):
+            m = clip_map(clip)
+            if m is None:
+                continue
+            if id(m) not in slots:
+                slots[id(m)] = len(self.maps)
+                self.maps.append(map_index(m))
+            self.map_slot[c] = slots[id(m)]
+        self.map_ids = np.array([idx.map_id for idx in self.maps], dtype=object)
 
     def _egomotion(self, clips: list[Clip]) -> None:
         """The egomotion of all clips concatenated, with speed and arc length per row and the

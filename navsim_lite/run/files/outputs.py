@@ -72,7 +72,7 @@ def clear_outputs(out: Path) -> None:
 
 
 _SUMMARY_COLUMNS = ("clip_id", SELF_DETECTIONS_COLUMN, "skip_reason", *METRIC_COLUMNS,
-                    *REASON_COLUMNS, "nc_fault_kind")
+                    *REASON_COLUMNS, "nc_fault_kind", "map_id")
 
 
 def finalize(run: Collected, out: Path, *, command: list[str] | None,
@@ -188,7 +188,17 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
     summary["n_valid"] = {k: counts[k] for k in keys}
     summary["unavailable"] = unavailable
     summary["self_detections"] = count_removed(scores)
+    summary["map"] = map_block(scores)
     return summary
+
+
+def map_block(scores: pa.Table) -> dict:
+    """``summary.json``'s ``map``: the clips scored with a map and the map ids (sorted)."""
+    col = scores.column("map_id")
+    with_map = pc.is_valid(col)
+    clips = pc.unique(scores.column("clip_id").filter(with_map))
+    return {"n_clips": len(clips),
+            "map_ids": sorted(pc.unique(col.filter(with_map)).to_pylist())}
 
 
 def _value_counts(values: pa.ChunkedArray) -> dict[str, int]:
