@@ -151,21 +151,6 @@ DDC = MetricEntry(
 PDMS_MAP = MetricEntry("pdms_map", "PDMS+map", "pdms_map_reason", "map",
                        figures=(_score("pdms_map", "PDMS+map"),))
 
-# map terms (docs/protocol.md, "Map terms"): null with reason "no map" where a clip has none
-DAC = MetricEntry(
-    "dac", "DAC", "dac_reason", "map", from_rollout=True, failure=True,
-    facts=(_i("dac_outside_step", "outside_step"), _f("dac_outside_time_s", "outside_time_s"),
-           _s("dac_outside_corner", "outside_corner"),
-           # the clip's map (null: none), filled by the engines; summary.json's "map" block
-           _s("map_id")),
-    figures=(_score("dac", "DAC"),))
-DDC = MetricEntry(
-    "ddc", "DDC", "ddc_reason", "map", from_rollout=True, failure=True,
-    facts=(_f("ddc_against_m", "against_m"), _i("ddc_first_against_step", "first_against_step")),
-    figures=(_score("ddc", "DDC"),))
-PDMS_MAP = MetricEntry("pdms_map", "PDMS+map", "pdms_map_reason", "map",
-                       figures=(_score("pdms_map", "PDMS+map"),))
-
 ENTRIES: tuple[MetricEntry, ...] = (NC, TTC, EP, COMFORT, PDMS, ADE_SPEED, FDE_SPEED, ADE_PATH,
                                     FDE_PATH, DAC, DDC, PDMS_MAP)
 BY_NAME: dict[str, MetricEntry] = {e.name: e for e in ENTRIES}
