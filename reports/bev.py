@@ -20,6 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
+from matplotlib.path import Path as MplPath  # noqa: E402
 from matplotlib.ticker import FuncFormatter  # noqa: E402
 
 EGO = "#1f5fbf"
@@ -174,12 +175,23 @@ def _rings(row: Mapping[str, Any], kx: str, ky: str) -> list[np.ndarray]:
     return out
 
 
+def _holes(rings: list[np.ndarray]) -> list[bool]:
+    """Which rings are holes: every vertex strictly inside another ring (the rows list outer
+    rings and holes alike)."""
+    paths = [MplPath(r) for r in rings]
+    return [any(j != i and paths[j].contains_points(r).all() for j in range(len(rings)))
+            for i, r in enumerate(rings)]
+
+
 def _draw_map(ax, row: Mapping[str, Any]) -> None:
-    """Drivable areas (opaque light fill, so overlapping areas read as one) and lane polygons
-    (outlines) under everything else; they do not widen the view."""
-    for k, ring in enumerate(_rings(row, "map_areas_x", "map_areas_y")):
-        _patch(ax, ring, fill=True, fc=AREA, ec="none", zorder=0.5,
-               label="drivable area" if k == 0 else None)
+    """Drivable areas (opaque light fill, so overlapping areas read as one; holes blank) and
+    lane polygons (outlines) under everything else; they do not widen the view."""
+    rings = _rings(row, "map_areas_x", "map_areas_y")
+    holes = _holes(rings)
+    first = holes.index(False) if False in holes else -1
+    for k, (ring, hole) in enumerate(zip(rings, holes)):
+        _patch(ax, ring, fill=True, fc="white" if hole else AREA, ec="none",
+               zorder=0.6 if hole else 0.5, label="drivable area" if k == first else None)
     for k, ring in enumerate(_rings(row, "map_lanes_x", "map_lanes_y")):
         _patch(ax, ring, fill=False, ec=LANE, lw=0.6, zorder=1,
                label="lane segments" if k == 0 else None)

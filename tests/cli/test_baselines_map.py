@@ -143,3 +143,33 @@ def test_baseline_cli_straight(tmp_path, capsys):
     tbl = pq.read_table(out)
     assert tbl.num_rows > 0 and set(tbl.column("model").to_pylist()) == {"straight"}
     assert all(y == 0.0 for row in tbl.column("speed_y").to_pylist() for y in row)
+
+
+def scored(clips, name: str, engine: str):
+    """``name``'s predictions for every 1 s observation of ``clips``, scored with the map."""
+    import pandas as pd
+
+    from navsim_lite.api import score_frame
+
+    rows = []
+    for clip in clips:
+        t0s = clip.ego.t_us[(clip.ego.t_us >= 0) & (clip.ego.t_us % 1_000_000 == 0)]
+        t, path, speed = predict_clip(clip, name, t0s)
+        rows += [dict(clip_id=clip.clip_id, t0_us=int(k), path_x=p[:, 0], path_y=p[:, 1],
+                      speed_x=s[:, 0], speed_y=s[:, 1]) for k, p, s in zip(t, path, speed)]
+    return score_frame(pd.DataFrame(rows), clips, engine=engine)
+
+
+def test_expert_keeps_dac_and_ddc_and_straight_loses_dac_on_the_curve():
+    pytest.importorskip("pandas")
+    clips = [make_clip(n, f"{n}_000", seed=11, duration_s=6.0)
+             for n in ("curve", "oncoming", "parked_cars", "cut_in", "stopped_lead")]
+    for engine in ("reference", "fast"):
+        ex = scored(clips, "expert", engine)
+        assert ex["dac"].notna().all() and ex["ddc"].notna().all(), engine
+        assert (ex["dac"] == 1.0).all() and (ex["ddc"] == 1.0).all(), engine
+        np.testing.assert_allclose(ex["pdms_map"], ex["pdms"])
+        st = scored([c for c in clips if c.clip_id == "curve_000"], "straight", engine)
+        assert (st["dac"] == 0.0).mean() > 0.5, engine
+        assert st.loc[st["dac"] == 0.0, "dac_outside_corner"].notna().all()
+        assert (st.loc[st["dac"] == 0.0, "pdms_map"] == 0.0).all()
