@@ -18,10 +18,11 @@ from test_reports_helpers import failure_row, score_row, with_map, write_run  # 
 from data_adapters.errors import InputError  # noqa: E402
 from navsim_lite.cli import main  # noqa: E402
 from reports.bev import render_bev  # noqa: E402
+from reports.browser import check_page, find_chromium  # noqa: E402
 from reports.compare import COMPARE_METRICS, compare_runs, render_compare  # noqa: E402
 from reports.gallery import worst_failures  # noqa: E402
 from reports.gates import check_gates, parse_gates  # noqa: E402
-from reports.html import build_html  # noqa: E402
+from reports.html import build_html, write_html_report  # noqa: E402
 from reports.loading import load_run, load_runs  # noqa: E402
 from reports.tables import render_tables  # noqa: E402
 
@@ -169,3 +170,29 @@ def test_bev_draws_map_under_the_boxes_and_marks_the_outside_corner(tmp_path):
     bare = {k: v for k, v in item.failure.items() if not k.startswith(("map_", "dac"))}
     png = render_bev(bare)
     assert not _has_colour(png, area) and not _has_colour(png, mark)
+
+
+def test_bev_leaves_the_holes_of_a_drivable_area_blank(tmp_path):
+    run = load_run(map_run(tmp_path))
+    f = next(i for i in worst_failures(run, k=10) if i.failure["clip_id"] == "c1").failure
+    area = (0xE3, 0xF1, 0xDC)
+
+    def area_pixels(png):
+        img = mpimg.imread(io.BytesIO(png))[..., :3]
+        return int((np.abs(img - np.array(area) / 255.0).max(axis=-1) < 3 / 255).sum())
+
+    full = area_pixels(render_bev(f))
+    f = {**f, "map_areas_x": f["map_areas_x"] + [[20.0, 30.0, 30.0, 20.0]],
+         "map_areas_y": f["map_areas_y"] + [[-4.5, -4.5, -3.0, -3.0]]}
+    assert area_pixels(render_bev(f)) < full - 50  # a 10 m × 1.5 m hole
+
+
+@pytest.mark.integration
+@pytest.mark.skipif(find_chromium() is None, reason="chromium not installed (Debian/Ubuntu: "
+                                                     "apt-get install -y chromium)")
+def test_map_report_renders_in_chromium(tmp_path):
+    out = write_html_report([map_run(tmp_path, "alpha"), map_run(tmp_path, "beta")],
+                            tmp_path / "report.html", resamples=100)
+    res = check_page(out)
+    assert res.console_errors == [] and res.broken_images == []
+    assert all(i["naturalWidth"] > 100 for i in res.images)
