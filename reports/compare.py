@@ -179,17 +179,20 @@ def paired_bootstrap(diffs: list[np.ndarray], clip_codes: np.ndarray, n_clips: i
     return out
 
 
-def compare_runs(runs: list[Run], metrics=COMPARE_METRICS, resamples: int = 2000,
+def compare_runs(runs: list[Run], metrics=None, resamples: int = 2000,
                  seed: int = 0, confidence: float = 0.95) -> CompareResult:
-    """Per-metric deltas of every run against the first, on the common observations."""
+    """Per-metric deltas of every run against the first, on the common observations.
+    ``metrics`` None: :data:`COMPARE_METRICS`, then DAC, DDC and PDMS+map where every run had a
+    map."""
     if len(runs) < 2:
         raise InputError("compare needs at least two result directories")
     if resamples < 1:
         raise InputError("--resamples must be at least 1")
     if not 0.0 < confidence < 1.0:
         raise InputError("--confidence must be in (0, 1)")
-    if metrics is COMPARE_METRICS and all(r.has_map for r in runs):
-        metrics = (*COMPARE_METRICS, *MAP_METRICS)  # PDMS+map, DAC, DDC where every run has a map
+    if metrics is None:
+        with_map = all(r.has_map for r in runs)
+        metrics = (*COMPARE_METRICS, *(MAP_METRICS if with_map else ()))
     ms = [metric(k) for k in metrics]
     idx, clips = match_observations(runs)
     uniq, codes = np.unique(clips.astype(str), return_inverse=True) if len(clips) else \

@@ -292,7 +292,7 @@ def _gallery(run: Run, top_k: int) -> str:
              "at t0: x forward (up), y left; blue outlines are ego footprints every 0.5 s, the "
              "filled blue box is the ego at the first infraction, red the involved track, the "
              "cross the contact with its time."
-             + (" Light green: the mapped drivable area; grey outlines: lane segments; an "
+             + (" Light green: the mapped drivable area; grey outlines: lane segments; a "
                 "magenta box and dot: the ego leaving the drivable area or driving against "
                 "traffic." if with_map else "") + "</p>"]
     labels = (("NC", "nc"), ("TTC", "ttc"), ("C", "comfort"), ("EP", "ep"), ("PDMS", "pdms"))

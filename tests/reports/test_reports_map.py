@@ -123,7 +123,7 @@ def test_gates_on_map_figures(tmp_path, capsys):
     assert main(["report", str(d), "--fail-over", "dac=1"]) == 2  # higher is better
 
 
-def test_compare_shows_map_figures_where_both_runs_have_them(tmp_path):
+def test_compare_shows_map_figures_where_both_runs_have_them(tmp_path, capsys):
     a, b = map_run(tmp_path, "alpha"), map_run(tmp_path, "beta")
     res = compare_runs(load_runs([a, b]), resamples=50)
     keys = [d.metric for d in res.comparisons[0].deltas]
@@ -132,6 +132,9 @@ def test_compare_shows_map_figures_where_both_runs_have_them(tmp_path):
     assert (dac.n, dac.baseline, dac.delta) == (4, pytest.approx(75.0), pytest.approx(0.0))
     assert {"dac", "ddc"} <= set(res.comparisons[0].flips)
     assert "PDMS+map" in render_compare(res, "text")
+    assert main(["compare", str(a), str(b), "--resamples", "50"]) == 0
+    out = capsys.readouterr().out
+    assert "DAC ↑" in out and "PDMS+map ↑" in out and "DAC: 0 new failures" in out
     plain = write_run(tmp_path / "plain", base_rows("gamma"))
     res = compare_runs(load_runs([a, plain]), resamples=50)
     assert [d.metric for d in res.comparisons[0].deltas] == list(COMPARE_METRICS)

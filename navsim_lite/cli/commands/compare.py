@@ -26,8 +26,9 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=seed, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--confidence", type=float_open(0.0, 1.0), default=0.95,
                    help="interval level (default 0.95)")
-    p.add_argument("--metrics", default=",".join(COMPARE_METRICS), metavar="M1,M2,...",
-                   help=f"metrics to compare (default {','.join(COMPARE_METRICS)})")
+    p.add_argument("--metrics", default=None, metavar="M1,M2,...",
+                   help=f"metrics to compare (default {','.join(COMPARE_METRICS)}, then "
+                        f"dac,ddc,pdms_map where every run had a map)")
     p.add_argument("--format", choices=("text", "md", "latex", "json"), default="text",
                    help="output format (default: text)")
     p.add_argument("--out", metavar="PATH", help="write here instead of stdout")
@@ -45,7 +46,8 @@ def run(args) -> int:
         raise InputError("compare needs at least two result directories (baseline first)")
     runs = load_runs(args.runs)
     check_mixed(runs, args.allow_mixed, "compare", inputs=True)
-    metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
+    metrics = None if args.metrics is None else [m.strip() for m in args.metrics.split(",")
+                                                 if m.strip()]
     res = compare_runs(runs, metrics, resamples=args.resamples, seed=args.seed,
                        confidence=args.confidence)
     if res.n_matched == 0:
