@@ -173,3 +173,14 @@ def test_expert_keeps_dac_and_ddc_and_straight_loses_dac_on_the_curve():
         assert (st["dac"] == 0.0).mean() > 0.5, engine
         assert st.loc[st["dac"] == 0.0, "dac_outside_corner"].notna().all()
         assert (st.loc[st["dac"] == 0.0, "pdms_map"] == 0.0).all()
+
+
+def test_terminal_lists_map_reasons_only_where_a_clip_had_a_map():
+    from navsim_lite.cli.display import unavailable_lines
+
+    s = {"unavailable": {"nc": {"no obstacle labels": 2}, "dac": {"no map": 5},
+                         "pdms_map": {"no map": 5}}, "map": {"n_clips": 0, "map_ids": []}}
+    assert unavailable_lines(s) == "  nc unavailable: no obstacle labels (2)"
+    s["map"] = {"n_clips": 1, "map_ids": ["city"]}
+    lines = unavailable_lines(s).splitlines()
+    assert lines[1:] == ["  dac unavailable: no map (5)", "  pdms_map unavailable: no map (5)"]
