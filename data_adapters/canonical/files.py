@@ -47,7 +47,7 @@ def stat_key(f: Path) -> tuple[str, int, int]:
 
 def content_key(f: Path) -> tuple:
     """(0, clip_id, t_us) of the file's first row ((1,) for an empty file: it sorts last and
-    holds nothing)."""
+    holds nothing); for a ``map`` table keyed by map_id, (0, map_id, minimum)."""
     return _content_key(*stat_key(f))
 
 
@@ -55,7 +55,8 @@ def content_key(f: Path) -> tuple:
 def _content_key(f: str, mtime_ns: int, size: int) -> tuple:  # noqa: ARG001 (cache key)
     pf = _cached_parquet(f, mtime_ns, size)
     names = pf.schema_arrow.names
-    cols = [c for c in ("clip_id", "t_us") if c in names]
+    cols = [c for c in ("clip_id", "t_us") if c in names] or [c for c in ("map_id",)
+                                                              if c in names]
     for g in range(pf.metadata.num_row_groups):
         if pf.metadata.row_group(g).num_rows:
             fast = _key_from_statistics(pf, g, cols)
@@ -65,7 +66,7 @@ def _content_key(f: str, mtime_ns: int, size: int) -> tuple:  # noqa: ARG001 (ca
                 first = pf.read_row_group(g, columns=cols).slice(0, 1).to_pylist()[0]
             except (OSError, pa.ArrowException) as exc:
                 raise InputError(f"not a readable Parquet file ({exc})", file=f) from None
-            cid, t = first.get("clip_id"), first.get("t_us")
+            cid, t = first.get(cols[0]) if cols else None, first.get("t_us")
             return (0, "" if cid is None else str(cid), -(2 ** 63) if t is None else int(t))
     return (1,)
 

@@ -40,6 +40,7 @@ from data_adapters.canonical.files import (
     stat_key,
 )
 from data_adapters.canonical.index import TableIndex, table_index
+from data_adapters.canonical.map_reader import MapTable
 from data_adapters.canonical.rows import Rows, read_rows
 from data_adapters.canonical.types import (
     OPTIONAL,
@@ -117,6 +118,13 @@ class CanonicalDataset:
                         f"'{self.clip_ids[-1]}')", file=str(f), row=i, field="clip_id")
                 self.clip_ids.append(str(cid))
         self.clip_index = {c: i for i, c in enumerate(self.clip_ids)}  # clip_id → position
+        map_path = _table_path(self.root, "map")
+        self.maps = None if map_path is None else MapTable(map_path)  # the optional map table
+        if self.maps is not None and self.maps.key == "map_id" \
+                and "map_id" not in self.optional["clips"]:
+            raise InputError("the map table is keyed by map_id but the clips table has no "
+                             "map_id column naming each clip's map", file=str(map_path),
+                             field="map_id")
         self._indexes: dict[str, tuple[tuple, TableIndex]] = {}
         self._rows: tuple[tuple, np.ndarray] | None = None  # rows per clip, all tables
 
@@ -150,18 +158,33 @@ class CanonicalDataset:
         naming the file and row; memory is ~64k clip ids, or one larger row group's."""
         for name in ("vehicle", "ego_poses", "obstacles"):
             self.index(name)
+        self.map_keys()
+
+    def map_keys(self) -> set[str]:
+        """The keys of the ``map`` table (map ids, or clip ids when it is keyed by clip_id),
+        its key column checked (``map_reader.MapTable.index``); empty without a table."""
+        if self.maps is None:
+            return set()
+        named = {}
+        if self.maps.key == "map_id":
+            keys = tuple(stat_key(f) for f in self.files["clips"])
+            rows, _ = _whole(keys, tuple(self.columns("clips")))
+            named = {r["map_id"]: i for i, r in enumerate(rows) if r.get("map_id") is not None}
+        return set(self.maps.index(self.clip_ids, named))
 
     def input_files(self) -> list[Path]:
         """Every file this dataset reads (for pinning a run's inputs)."""
-        return [f for name in TABLES for f in self.files[name]]
+        return [f for name in TABLES for f in self.files[name]] + self._map_files()
+
+    def _map_files(self) -> list[Path]:
+        return [] if self.maps is None else list(self.maps.files)
 
     def fingerprint(self) -> str:
         """sha256 over every Parquet file's relative path, size and content."""
         h = hashlib.sha256()
-        for name in TABLES:
-            for f in self.files[name]:
-                h.update(str(f.relative_to(self.root)).encode())
-                update_with_file(h, f)
+        for f in [f for name in TABLES for f in self.files[name]] + self._map_files():
+            h.update(str(f.relative_to(self.root)).encode())
+            update_with_file(h, f)
         return h.hexdigest()
 
     def columns(self, name: str) -> list[str]:
@@ -233,6 +256,8 @@ class CanonicalDataset:
         stop = len(want) if p.clip is None else int(np.searchsorted(want, p.clip))
         e0, e1 = (np.searchsorted(ego.clip, want, s) for s in ("left", "right"))
         o0, o1 = (np.searchsorted(obs.clip, want, s) for s in ("left", "right"))
+        maps = self._clip_maps(want[:stop], crows, p)
+        stop = min(stop, len(want) if p.clip is None else int(np.searchsorted(want, p.clip)))
         out = []
         for k in range(stop):
             crow = crows[k]
@@ -243,8 +268,27 @@ class CanonicalDataset:
                             vehicle=veh, label_t_min_us=crow.get("label_t_min_us"),
                             label_t_max_us=crow.get("label_t_max_us"),
                             attrs={c: crow.get(c) for c in self.clip_attr_columns},
-                            vehicle_issue=issue))
+                            vehicle_issue=issue, map=maps[k]))
         return out, p
+
+    def _clip_maps(self, want: np.ndarray, crows: list[dict], p: Problems) -> list:
+        """Each clip's map (None: no map), parsed on first use; a map with a bad row is a
+        problem of the first clip that uses it."""
+        out: list = [None] * len(want)
+        if self.maps is None:
+            return out
+        keys = self.map_keys()
+        for k in range(len(want)):
+            key = (self.clip_ids[want[k]] if self.maps.key == "clip_id"
+                   else crows[k].get("map_id"))
+            if key is None or key not in keys:
+                continue  # (a named map_id without rows is a clips-row problem)
+            try:
+                out[k] = self.maps.get(key)
+            except InputError as exc:
+                p.add(np.array([k]), want, lambda _, e=exc: e)
+                break
+        return out
 
 
 @lru_cache(maxsize=8)
@@ -264,10 +308,11 @@ def _whole(keys: tuple, columns: tuple[str, ...]) -> tuple[list[dict], np.ndarra
 
 def _clip_rows(ds: CanonicalDataset, want: np.ndarray, p: Problems) -> list[dict]:
     """The ``clips`` rows of ``want``, checked: label coverage both set or both null and not
-    reversed, a source."""
+    reversed, a source, a map_id with rows in the map table."""
     keys = tuple(stat_key(f) for f in ds.files["clips"])
     rows, starts = _whole(keys, tuple(ds.columns("clips")))
     crows = [rows[k] for k in want.tolist()]
+    map_keys = ds.map_keys() if ds.maps is not None and ds.maps.key == "map_id" else set()
     at = lambda k, msg, field: lambda _: _file_error(  # noqa: E731
         ds.files["clips"], starts, int(want[k]), msg, field)
     rules = [
@@ -277,6 +322,8 @@ def _clip_rows(ds: CanonicalDataset, want: np.ndarray, p: Problems) -> list[dict
          and r["label_t_max_us"] < r["label_t_min_us"], "label_t_max_us < label_t_min_us",
          "label_t_max_us"),
         (lambda r: r["source"] is None, "null value in a required column", "source"),
+        (lambda r: r.get("map_id") is not None and r["map_id"] not in map_keys,
+         "the clip names a map_id that has no rows in the map table", "map_id"),
     ]
     for rule, msg, field in rules:
         bad = np.array([bool(rule(r)) for r in crows], bool)

@@ -47,7 +47,7 @@ REQUIRED: dict[str, list[tuple[str, pa.DataType]]] = {
     ],
 }
 OPTIONAL: dict[str, list[tuple[str, pa.DataType]]] = {
-    "clips": [("label_t_min_us", _I64), ("label_t_max_us", _I64)],
+    "clips": [("label_t_min_us", _I64), ("label_t_max_us", _I64), ("map_id", _STR)],
     "vehicle": [("height", _F64)],
     "ego_poses": [("z", _F64), ("vx", _F64), ("vy", _F64), ("speed", _F64)],
     "obstacles": [("z", _F64), ("height", _F64), ("vx", _F64), ("vy", _F64), ("source", _STR)],

@@ -13,6 +13,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from data_adapters.canonical.map_table import map_rows, map_schema
 from data_adapters.canonical.types import (
     OPTIONAL,
     REQUIRED,
@@ -20,6 +21,7 @@ from data_adapters.canonical.types import (
     SCHEMA_VERSION_KEY,
     TABLES,
     Clip,
+    ClipMap,
 )
 
 
@@ -63,15 +65,21 @@ def _attr_type(v: Any) -> pa.DataType:
 def write_dataset(root: str | os.PathLike, clips: Iterable[Clip]) -> int:
     """Write clips (in increasing clip_id order) as a canonical dataset; returns the clip count.
 
-    Streams: each clip is written as it arrives, one row group per clip and table. Files are
-    written under temporary names and renamed at the end, so a failed write leaves no dataset
-    that looks complete."""
+    Streams: each clip is written as it arrives, one row group per clip and table; only the
+    ``clips`` rows are kept until the end (one small row each, so the ``map_id`` column is
+    there exactly when some clip has a map). Each distinct map (by ``map_id``) is written once,
+    one row group, to the ``map`` table; clips sharing it name it in ``clips.map_id``. Files
+    are written under temporary names and renamed at the end, so a failed write leaves no
+    dataset that looks complete."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     writers: dict[str, pq.ParquetWriter] = {}
-    tmp = {n: root / f".{n}.parquet.tmp" for n in TABLES}
+    tmp = {n: root / f".{n}.parquet.tmp" for n in (*TABLES, "map")}
     n = 0
     last = None
+    clip_rows: list[dict[str, list]] = []
+    clips_schema = None
+    maps: dict[str, ClipMap] = {}
     try:
         for clip in clips:
             if last is not None and clip.clip_id <= last:
@@ -87,7 +95,8 @@ def write_dataset(root: str | os.PathLike, clips: Iterable[Clip]) -> int:
                     "ego_poses": _schema("ego_poses", ["z", "vx", "vy", "speed"]),
                     "obstacles": _schema("obstacles", ["z", "height", "vx", "vy", "source"]),
                 }
-                for name in TABLES:  # dictionaries for strings and times (they repeat)
+                clips_schema = schemas["clips"]
+                for name in TABLES[1:]:  # dictionaries for strings and times (they repeat)
                     delta = _DELTA_COLUMNS.get(name, [])
                     dict_cols = [f.name for f in schemas[name]
                                  if f.type in _DICTIONARY_TYPES and f.name not in delta]
@@ -95,24 +104,72 @@ def write_dataset(root: str | os.PathLike, clips: Iterable[Clip]) -> int:
                         str(tmp[name]), schemas[name], use_dictionary=dict_cols,
                         column_encoding=dict.fromkeys(delta, "DELTA_BINARY_PACKED"),
                         compression=COMPRESSION)
-            for name in TABLES:
+            for name in TABLES[1:]:
                 w = writers[name]
                 table = pa.Table.from_pydict(tables[name], schema=w.schema)
                 _check_required(table, name, clip.clip_id)
                 w.write_table(table)
+            clip_rows.append(tables["clips"])
+            if clip.map is not None:
+                _write_map(clip, maps, writers, tmp["map"])
             n += 1
         if not writers:
             raise ValueError("no clips to write")
+        _write_clips(writers, clips_schema, clip_rows, tmp["clips"], bool(maps))
     except BaseException:
         for w in writers.values():
             w.close()
         for p in tmp.values():
             p.unlink(missing_ok=True)
         raise
-    for name in TABLES:
+    for name in writers:
         writers[name].close()
         os.replace(tmp[name], root / f"{name}.parquet")
+    if not maps:
+        (root / "map.parquet").unlink(missing_ok=True)  # an earlier dataset's map table
     return n
+
+
+def _write_clips(writers: dict, base: pa.Schema, rows: list[dict[str, list]], path: Path,
+                 with_map: bool) -> None:
+    """The kept ``clips`` rows, one row group per clip; ``map_id`` only when some clip has
+    a map."""
+    schema = base if not with_map else base.insert(
+        len(REQUIRED["clips"]) + 2, pa.field("map_id", pa.string()))
+    w = writers["clips"] = pq.ParquetWriter(
+        str(path), schema, use_dictionary=[f.name for f in schema
+                                           if f.type in _DICTIONARY_TYPES],
+        compression=COMPRESSION)
+    for r in rows:
+        table = pa.Table.from_pydict(r, schema=w.schema)
+        _check_required(table, "clips", r["clip_id"][0])
+        w.write_table(table)
+
+
+def _write_map(clip: Clip, maps: dict[str, ClipMap], writers: dict, path: Path) -> None:
+    """The clip's map, once per ``map_id`` (a second, different map under one id is an
+    error); the map table's writer opens with the first map."""
+    m = clip.map
+    seen = maps.get(m.map_id)
+    if seen is not None:
+        if seen is not m and not _same_map(seen, m):
+            raise ValueError(f"clip '{clip.clip_id}': two different maps share map_id "
+                             f"'{m.map_id}'")
+        return
+    maps[m.map_id] = m
+    if "map" not in writers:
+        writers["map"] = pq.ParquetWriter(str(path), map_schema().with_metadata(
+            {SCHEMA_VERSION_KEY: SCHEMA_VERSION.encode()}),
+            use_dictionary=["map_id", "kind"], compression=COMPRESSION)
+    writers["map"].write_table(pa.Table.from_pydict(map_rows(m), schema=writers["map"].schema))
+
+
+def _same_map(a: ClipMap, b: ClipMap) -> bool:
+    ra, rb = map_rows(a), map_rows(b)
+    return all(len(ra[c]) == len(rb[c]) and all(
+        (x is None and y is None) or (x is not None and y is not None
+                                      and np.array_equal(x, y)) for x, y in zip(ra[c], rb[c]))
+        for c in ra if c != "map_id")
 
 
 def _opt(a: np.ndarray | None, n: int) -> list:
@@ -124,7 +181,8 @@ def _opt(a: np.ndarray | None, n: int) -> list:
 def _clip_tables(c: Clip) -> dict[str, dict[str, list]]:
     ne, no = len(c.ego), len(c.obstacles)
     clips = {"clip_id": [c.clip_id], "source": [c.source],
-             "label_t_min_us": [c.label_t_min_us], "label_t_max_us": [c.label_t_max_us]}
+             "label_t_min_us": [c.label_t_min_us], "label_t_max_us": [c.label_t_max_us],
+             "map_id": [None if c.map is None else c.map.map_id]}
     for k, v in c.attrs.items():
         clips[k] = [v]
     if c.vehicle is None:
