@@ -29,6 +29,8 @@ docs/adapters.md#4-argoverse-2-data_adaptersav2:
   labels** (NC and TTC unavailable), never an empty road.
 - vehicle: the dataset records none; :data:`FORD_FUSION_HYBRID` unless the ``vehicle`` option
   overrides it.
+- map: ``map/log_map_archive_*.json`` when the log has one (:mod:`data_adapters.av2_map`), in
+  the city frame like the poses; a map no ego pose comes near is an input error.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ import pyarrow.compute as pc
 import pyarrow.feather as feather
 
 from data_adapters import _rigid
+from data_adapters.av2_map import check_map_frame, find_map_file, read_av2_map
 from data_adapters.canonical import Clip, EgoPoses, Obstacles, VehicleGeometry
 from data_adapters.errors import InputError
 from data_adapters.hashing import update_with_file
@@ -144,6 +147,7 @@ class AV2Dataset:
                              + (f"; skipped {detail}" if detail else ""), file=str(self.root))
         self.clip_ids: list[str] = sorted(self.logs)
         self.stats: dict[str, dict[str, int]] = {}  # per log read: dropped-row counts
+        self.maps_read: dict[str, str | None] = {}  # per log read: its map file (None: none)
 
     def __len__(self) -> int:
         return len(self.clip_ids)
@@ -178,11 +182,17 @@ class AV2Dataset:
         obstacles, span, n_ego_rows = read_annotations(folder / ann_name, track)
         self.stats[clip_id] = {"ego_duplicates_dropped": n_dup,
                                "ego_vehicle_rows_dropped": n_ego_rows}
+        map_file = find_map_file(folder)
+        clip_map = None if map_file is None else read_av2_map(map_file)
+        if clip_map is not None:
+            check_map_frame(clip_map, ego.x, ego.y)
+        self.maps_read[clip_id] = None if clip_map is None else map_file.name
         attrs = {"split": split, "annotations_file": ann_name,
                  "vehicle_source": self.vehicle_source, **self.stats[clip_id]}
         return Clip(clip_id=clip_id, source=SOURCE, ego=ego, obstacles=obstacles,
                     vehicle=self.vehicle, label_t_min_us=None if span is None else span[0],
-                    label_t_max_us=None if span is None else span[1], attrs=attrs)
+                    label_t_max_us=None if span is None else span[1], attrs=attrs,
+                    map=clip_map)
 
     def conversion_report(self) -> list[str]:
         """Human-readable lines on what was assumed, skipped and dropped (after reading)."""
@@ -195,18 +205,24 @@ class AV2Dataset:
         lines.append(f"{len(self.stats)} log(s) read: {dup} egomotion row(s) dropped as "
                      f"same-microsecond duplicates (poses within 1 mm and 1 mrad of the kept "
                      f"row), {ego} EGO_VEHICLE annotation row(s) dropped")
+        with_map = sum(m is not None for m in self.maps_read.values())
+        lines.append(f"maps: {with_map} of {len(self.maps_read)} log(s) read have one "
+                     f"(map/log_map_archive_*.json)")
         for log_id, why in sorted(self.skipped.items()):
             lines.append(f"skipped log '{log_id}': {why}")
         return lines
 
     def fingerprint(self) -> str:
         """sha256 over the reading options and, per log, the relative paths and contents of
-        the two files read."""
+        the files read (egomotion, annotations, the map where there is one)."""
         h = hashlib.sha256()
         h.update(repr(sorted(self.options.items())).encode())
         for cid in self.clip_ids:
             folder, _, ann = self.logs[cid]
-            for name in (EGO_FILE, ann):
+            map_file = find_map_file(folder)
+            names = (EGO_FILE, ann) + (() if map_file is None else
+                                       (str(map_file.relative_to(folder)),))
+            for name in names:
                 p = folder / name
                 h.update(str(p.relative_to(self.root)).encode())
                 update_with_file(h, p)
