@@ -16,8 +16,10 @@ from navsim_lite.engines.fast.kernels import map_terms as km
 
 SLAB_EDGES = 4  # edges per slab of a ring, on average
 MAX_SLABS = 256  # slabs of one ring at most
-CELL_M = 8.0  # grid cell side (m), larger for maps wider than MAX_CELLS cells
+CELL_M = 4.0  # grid cell side (m), larger for maps wider than MAX_CELLS cells
 MAX_CELLS = 1024  # cells along each side at most
+FINE_CELL_M = 1.0  # the drivable areas' fine grid (kernels/map_terms.py), at most
+MAX_FINE_CELLS = 4096  # cells along each side
 DRAW_RADIUS_M = 80.0  # failure rows draw the rings whose bounding box comes this close
 MAX_CACHED = 32  # maps whose index a process keeps (the most recently built)
 
@@ -38,14 +40,21 @@ class MapIndex:
         lanes = _rings([ln.polygon() for ln in m.lanes])
         n_c = np.array([len(ln.centerline) for ln in m.lanes], dtype=np.int64)
         c_hi = np.cumsum(n_c).astype(np.int64)
+        c_lo = c_hi - n_c
         cl = _cat([ln.centerline for ln in m.lanes])
+        cx, cy = cl[:, 0].copy(), cl[:, 1].copy()
+        n_k = (np.maximum(n_c - 1, 0) + km.CHUNK - 1) // km.CHUNK
+        k_hi = np.cumsum(n_k).astype(np.int64)
+        k_lo = k_hi - n_k
+        kb = np.empty((4, int(n_k.sum())))
+        km.chunk_boxes(cx, cy, c_lo, c_hi, k_lo, kb)
         first = ring_hi - per_area
+        outer = tuple(areas.rf[row, first] for row in (km.BX0, km.BX1, km.BY0, km.BY1))
         self.arrays = km.MapArrays(
-            areas, first, ring_hi,
-            _grid(areas.bx0[first], areas.bx1[first], areas.by0[first], areas.by1[first]),
-            lanes, cl[:, 0].copy(), cl[:, 1].copy(), c_hi - n_c, c_hi,
+            areas, first, ring_hi, _grid(*outer, CELL_M, MAX_CELLS), _cells(areas, *outer),
+            lanes, cx, cy, c_lo, c_hi, k_lo, k_hi, kb,
             np.array([ln.is_intersection for ln in m.lanes], dtype=np.bool_),
-            _grid(lanes.bx0, lanes.bx1, lanes.by0, lanes.by1))
+            _grid(*lanes.rf[:4], CELL_M, MAX_CELLS))
 
     def local_map(self, x0: float, y0: float, yaw0: float) -> dict[str, list]:
         """``map_areas_x/_y`` (every ring of the drivable areas, outer and holes) and
@@ -54,12 +63,12 @@ class MapIndex:
         pose (x0, y0, yaw0) (``metrics.geometry.to_frame``)."""
         out = {}
         for name, rg in (("areas", self.arrays.areas), ("lanes", self.arrays.lanes)):
-            near = np.flatnonzero((rg.bx1 >= x0 - DRAW_RADIUS_M) & (rg.bx0 <= x0 + DRAW_RADIUS_M)
-                                  & (rg.by1 >= y0 - DRAW_RADIUS_M)
-                                  & (rg.by0 <= y0 + DRAW_RADIUS_M))
+            bx0, bx1, by0, by1 = rg.rf[:4]
+            near = np.flatnonzero((bx1 >= x0 - DRAW_RADIUS_M) & (bx0 <= x0 + DRAW_RADIUS_M)
+                                  & (by1 >= y0 - DRAW_RADIUS_M) & (by0 <= y0 + DRAW_RADIUS_M))
             xs, ys = [], []
             for r in near:
-                a, b = rg.lo[r], rg.hi[r]
+                a, b = rg.ri[km.LO, r], rg.ri[km.HI, r]
                 ex, ey = to_frame(rg.vx[a:b], rg.vy[a:b], x0, y0, yaw0)
                 xs.append(ex.tolist())
                 ys.append(ey.tolist())
@@ -102,23 +111,41 @@ def _rings(rings: list[np.ndarray]) -> km.Rings:
     height = by1 - by0
     inv = np.where(height > 0, nslab / np.where(height > 0, height, 1.0), 0.0)
     slab0 = (np.cumsum(nslab) - nslab).astype(np.int64)
+    ri = np.ascontiguousarray(np.stack([lo, hi, slab0, nslab]).reshape(4, len(rings)))
+    rf = np.ascontiguousarray(np.stack([bx0, bx1, by0, by1, inv]).reshape(5, len(rings)))
     counts = np.zeros(int(nslab.sum()), dtype=np.int64)
-    km.slab_edges(vx, vy, lo, hi, by0, inv, slab0, nslab, counts, counts, counts, False)
+    km.slab_edges(vx, vy, ri, rf, counts, counts, counts, False)
     elo = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     edges = np.empty(int(elo[-1]), dtype=np.int64)
-    km.slab_edges(vx, vy, lo, hi, by0, inv, slab0, nslab, counts, edges, elo, True)
-    return km.Rings(vx, vy, lo, hi, bx0, bx1, by0, by1, slab0, nslab, inv, elo, edges)
+    km.slab_edges(vx, vy, ri, rf, counts, edges, elo, True)
+    return km.Rings(vx, vy, ri.astype(np.int64), rf.astype(np.float64), elo, edges)
 
 
-def _grid(bx0, bx1, by0, by1) -> km.Grid:
+def _layout(bx0, bx1, by0, by1, cell_m: float, max_cells: int):
+    """(x0, y0, 1 / side, nx, ny) of a grid over the union of the boxes, cells of ``cell_m``
+    or larger to stay within ``max_cells`` a side."""
+    x0, y0 = float(bx0.min()), float(by0.min())
+    wx, wy = float(bx1.max()) - x0, float(by1.max()) - y0
+    inv = 1.0 / max(cell_m, wx / max_cells, wy / max_cells)
+    return x0, y0, inv, int(wx * inv) + 1, int(wy * inv) + 1
+
+
+def _cells(areas: km.Rings, bx0, bx1, by0, by1) -> km.Cells:
+    """The drivable areas' fine grid, the cells near an edge marked mixed."""
+    if len(bx0) == 0:
+        return km.Cells(0.0, 0.0, -1.0, -1.0, 1.0, 1, 1, np.zeros(1, np.int8))
+    x0, y0, inv, nx, ny = _layout(bx0, bx1, by0, by1, FINE_CELL_M, MAX_FINE_CELLS)
+    cells = km.Cells(x0, y0, x0 + nx / inv, y0 + ny / inv, inv, nx, ny,
+                     np.zeros(nx * ny, np.int8))
+    km.mark_mixed(areas.vx, areas.vy, areas.ri, cells)
+    return cells
+
+
+def _grid(bx0, bx1, by0, by1, cell_m: float, max_cells: int) -> km.Grid:
     """A grid over the items' bounding boxes listing, per cell, the items overlapping it."""
     if len(bx0) == 0:
         return km.Grid(0.0, 0.0, 0.0, 1, 1, np.zeros(2, np.int64), np.zeros(0, np.int64))
-    x0, y0 = float(bx0.min()), float(by0.min())
-    wx, wy = float(bx1.max()) - x0, float(by1.max()) - y0
-    cell = max(CELL_M, wx / MAX_CELLS, wy / MAX_CELLS)
-    inv = 1.0 / cell
-    nx, ny = int(wx * inv) + 1, int(wy * inv) + 1
+    x0, y0, inv, nx, ny = _layout(bx0, bx1, by0, by1, cell_m, max_cells)
     counts = np.zeros(nx * ny, dtype=np.int64)
     dummy = np.zeros(0, np.int64)
     km.grid_items(bx0, bx1, by0, by1, x0, y0, inv, nx, ny, counts, dummy, counts, False)
