@@ -50,6 +50,7 @@ BASELINE_TEXT = {
     "expert": "replays the recorded drive (the ceiling: ADE = 0)",
     "constant_velocity": "drives straight ahead at the t0 speed (brakes for nothing)",
     "never_brakes": "follows the recorded path without ever slowing down",
+    "straight": "keeps its t0 heading at the expert's speed (leaves the curve: DAC catches it)",
 }
 
 
