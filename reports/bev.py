@@ -1,10 +1,11 @@
 """Bird's-eye-view pictures of one failure row (failures.parquet), like the paper's qualitative
-figure: ego footprints along the rollout, predicted path and speed waypoints, the recorded expert
-path, the obstacle boxes at the snapshot time (the first infraction), and the contact marked with
-a cross labelled with its time. Where the row has map geometry, the drivable areas (filled,
-light) and lane segments (outlines) lie under everything, and a DAC or DDC failure marks the ego
-box at its first step outside (with the corner) or its CG at the first step against traffic. Everything is in the ego frame of the observation; the picture
-shows x (forward) up and y (left) to the left. matplotlib with the Agg backend, PNG bytes out.
+figure: ego footprints along the rollout, predicted path and speed waypoints, the recorded
+expert path, the obstacle boxes at the snapshot time (the first infraction), and the contact
+marked with a cross labelled with its time. Where the row has map geometry, the drivable areas
+(filled, light) and lane segments (outlines) lie under everything, and a DAC or DDC failure
+marks the ego box at its first step outside (with the corner) or its CG at the first step
+against traffic. Everything is in the ego frame of the observation; the picture shows x
+(forward) up and y (left) to the left. matplotlib with the Agg backend, PNG bytes out.
 """
 
 from __future__ import annotations

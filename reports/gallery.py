@@ -2,9 +2,9 @@
 
 Order (worst first): PDMS ascending (PDMS+map where the observation has it), then NC ascending,
 then TTC ascending (nulls after every number), then clip_id and t0_us, so the choice is
-deterministic. Each item joins its
-failures.parquet row (the picture) with its scores.parquet row (the diagnostics) and turns them
-into sentences: which metric failed, against which track, when, and by how much.
+deterministic. Each item joins its failures.parquet row (the picture) with its scores.parquet
+row (the diagnostics) and turns them into sentences: which metric failed, against which track,
+when, and by how much.
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ def _key(v) -> float:
 
 
 def worst_order(failures: list[dict[str, Any]]) -> list[int]:
-    """Indices of failure rows, worst first (pdms, nc, ttc ascending; nulls last)."""
+    """Indices of failure rows, worst first (pdms_map where not null, else pdms; then nc, ttc;
+    ascending, nulls last)."""
     def score(f):
         return f.get("pdms") if f.get("pdms_map") is None else f["pdms_map"]
 
@@ -90,8 +91,8 @@ def worst_failures(run: Run, k: int = 12) -> list[GalleryItem]:
         return []
     light = tbl.select([c for c in ("clip_id", "t0_us", "pdms", "nc", "ttc")]).to_pylist()
     if run.has_map:
-        pm = {k: v for k, v in zip(zip(run.column("clip_id").tolist(),
-                                       run.column("t0_us").tolist()), run.column("pdms_map"))}
+        pm = dict(zip(zip(run.column("clip_id").tolist(), run.column("t0_us").tolist()),
+                      run.column("pdms_map")))
         for r in light:
             v = pm.get((r["clip_id"], int(r["t0_us"])))
             r["pdms_map"] = None if v is None or not math.isfinite(v) else float(v)
