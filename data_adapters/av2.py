@@ -46,8 +46,9 @@ import pyarrow.compute as pc
 import pyarrow.feather as feather
 
 from data_adapters import _rigid
-from data_adapters.av2_map import check_map_frame, find_map_file, read_av2_map
+from data_adapters.av2_map import find_map_file, read_av2_map
 from data_adapters.canonical import Clip, EgoPoses, Obstacles, VehicleGeometry
+from data_adapters.canonical.map_geometry import check_map_frame
 from data_adapters.errors import InputError
 from data_adapters.hashing import update_with_file
 from data_adapters.int_columns import int_column

@@ -15,14 +15,11 @@ import json
 import warnings
 from pathlib import Path
 
-import numpy as np
-
 from data_adapters.canonical import ClipMap, MapArea, MapLane
 from data_adapters.canonical.map_geometry import first_crossing, midline, polyline_array, ring_array
 from data_adapters.errors import InputError
 
 MAP_GLOB = "log_map_archive_*.json"
-FRAME_MARGIN_M = 50.0  # an ego pose this close to the map's bounding box counts as overlap
 
 
 def find_map_file(log_folder: Path) -> Path | None:
@@ -76,21 +73,6 @@ def read_av2_map(path: Path) -> ClipMap | None:
                       f"has no map", UserWarning, stacklevel=2)
         return None
     return ClipMap(path.stem, tuple(areas), tuple(lanes), where)
-
-
-def check_map_frame(m: ClipMap, x: np.ndarray, y: np.ndarray) -> None:
-    """InputError naming the map file when no ego pose (x, y; world frame, metres) lies within
-    the map's bounding box inflated by :data:`FRAME_MARGIN_M`: the map is in another frame."""
-    pts = np.concatenate([a.outer for a in m.areas] + [ln.left for ln in m.lanes]
-                         + [ln.right for ln in m.lanes])
-    lo, hi = pts.min(axis=0) - FRAME_MARGIN_M, pts.max(axis=0) + FRAME_MARGIN_M
-    inside = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
-    if x.size and not inside.any():
-        raise InputError(
-            f"the map does not overlap the ego poses (map x {lo[0] + FRAME_MARGIN_M:.1f}.."
-            f"{hi[0] - FRAME_MARGIN_M:.1f}, y {lo[1] + FRAME_MARGIN_M:.1f}.."
-            f"{hi[1] - FRAME_MARGIN_M:.1f} m; first ego pose ({x[0]:.1f}, {y[0]:.1f}) m): "
-            f"map in another frame?", file=m.file)
 
 
 def _fail(where: str, base: str):

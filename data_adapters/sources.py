@@ -72,7 +72,19 @@ def open_dataset(path: str | os.PathLike, fmt: str = "auto", **options: Any):
     """Open ``path`` as a clip source. ``fmt``: ``auto`` (see :func:`detect_format`),
     ``canonical``, ``mcap`` or ``physical-ai-av`` (alias ``pai``). ``options`` go to the
     format's reader (see McapDataset / PhysicalAIAVDataset); options of another format, or any
-    option for a canonical dataset, raise TypeError."""
+    option for a canonical dataset, raise TypeError. The map options of any format (``map``,
+    ``map_origin``, ``map_projector``; :mod:`data_adapters.map_option`) give every clip the
+    map of that file."""
+    from data_adapters.map_option import WithMap, load_map, split_map_options
+
+    options, map_opts = split_map_options(options)
+    if map_opts:
+        clip_map, files = load_map(map_opts)
+        return WithMap(_open(path, fmt, options), clip_map, files, map_opts)
+    return _open(path, fmt, options)
+
+
+def _open(path: str | os.PathLike, fmt: str, options: dict[str, Any]):
     options = {k: parse_bool(k, v) if k in BOOL_OPTIONS else v for k, v in options.items()}
     name = _ALIASES.get(fmt, fmt)
     if name == "auto":

@@ -9,9 +9,16 @@ vertices in order, the first not repeated at the end (a repeated closing vertex 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from data_adapters.errors import InputError
+
+if TYPE_CHECKING:
+    from data_adapters.canonical.types import ClipMap
+
+FRAME_MARGIN_M = 50.0  # an ego pose this close to the map's bounding box counts as overlap
 CENTERLINE_POINTS = 50  # Argoverse 2 convention: each boundary resampled to 50 points
 _PAIRS_PER_CHUNK = 1 << 21  # candidate edge pairs tested at once (memory bound)
 
@@ -145,3 +152,25 @@ def midline(left: np.ndarray, right: np.ndarray, n: int = CENTERLINE_POINTS) -> 
     """A lane's centreline (n, 2): the mean of its left and right boundaries, each resampled to
     ``n`` points equally spaced in arc length (Argoverse 2's convention; travel order)."""
     return 0.5 * (resample(left, n) + resample(right, n))
+
+
+def map_bounds(m: ClipMap) -> np.ndarray:
+    """[[x_min, y_min], [x_max, y_max]] of every vertex of the map (metres)."""
+    pts = [a.outer for a in m.areas] + [ln.left for ln in m.lanes] + [ln.right for ln in m.lanes]
+    return np.stack([np.min([p.min(axis=0) for p in pts], axis=0),
+                     np.max([p.max(axis=0) for p in pts], axis=0)])
+
+
+def check_map_frame(m: ClipMap, x: np.ndarray, y: np.ndarray,
+                    bounds: np.ndarray | None = None) -> None:
+    """InputError naming the map file when no ego pose (x, y; world frame, metres) lies within
+    the map's bounding box (``bounds``, else :func:`map_bounds`) inflated by
+    :data:`FRAME_MARGIN_M`: the map is in another frame."""
+    b = map_bounds(m) if bounds is None else bounds
+    lo, hi = b[0] - FRAME_MARGIN_M, b[1] + FRAME_MARGIN_M
+    inside = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
+    if x.size and not inside.any():
+        raise InputError(
+            f"the map does not overlap the ego poses (map x {b[0, 0]:.1f}..{b[1, 0]:.1f}, "
+            f"y {b[0, 1]:.1f}..{b[1, 1]:.1f} m; first ego pose ({x[0]:.1f}, {y[0]:.1f}) m): "
+            f"map in another frame?", file=m.file)

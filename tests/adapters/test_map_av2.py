@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from data_adapters.av2 import AV2Dataset
-from data_adapters.av2_map import check_map_frame, read_av2_map
+from data_adapters.av2_map import read_av2_map
 from data_adapters.canonical import CanonicalDataset
+from data_adapters.canonical.map_geometry import check_map_frame
 from data_adapters.errors import InputError
 from navsim_lite.cli import main
 from tests.fixtures.map_data import AV2_LOGS, REALDATA, assert_same_map

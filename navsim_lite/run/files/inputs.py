@@ -26,18 +26,19 @@ def input_files(data, data_path: str | os.PathLike,
     starting with ``.``, e.g. a download cache) and those under ``exclude`` (a run's own
     ``--out`` inside the data folder)."""
     files = getattr(data, "input_files", None)
+    extra = [Path(f) for f in getattr(data, "map_files", list)()]  # a map given with -o map=
     if callable(files):
-        return [Path(f) for f in files()]
+        return [Path(f) for f in files()] + extra
     p = Path(data_path)
     if p.is_file():
-        return [p]
+        return [p] + extra
     skip = None if exclude is None else os.path.realpath(exclude)
     out = []
     for dirpath, dirnames, filenames in os.walk(p):
         dirnames[:] = sorted(d for d in dirnames if not d.startswith(".") and (
             skip is None or os.path.realpath(os.path.join(dirpath, d)) != skip))
         out += [Path(dirpath) / f for f in sorted(filenames) if not f.startswith(".")]
-    return out
+    return out + extra
 
 
 def identity(path: str | os.PathLike) -> list[int]:

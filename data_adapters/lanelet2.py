@@ -1,0 +1,210 @@
+"""Lanelet2 / Autoware maps (``lanelet2_map.osm``, OSM XML) → :class:`ClipMap`
+(docs/adapters.md, "Lanelet2 / Autoware maps"), read with a streaming stdlib parser.
+
+- Nodes: ``local_x``/``local_y`` tags (Autoware writes them: the map frame) when present, else
+  ``lat``/``lon`` projected with the projector given (``-o map_origin=LAT,LON`` or
+  ``-o map_projector=map_projector_info.yaml``; :mod:`data_adapters.projection`).
+- Lanes: relations ``type=lanelet`` of a vehicle subtype (:data:`LANE_SUBTYPES`; no subtype is
+  ``road``, Lanelet2's default), with ``left`` and ``right`` way members. The travel direction is
+  the left way's node order; the right way is reversed when it runs the other way. The
+  centreline is the midline of the two bounds resampled to 50 points (as Argoverse 2). A lanelet
+  tagged ``turn_direction`` or ``intersection_area`` (Autoware tags every intersection lanelet
+  so) is an intersection lane. A lanelet tagged ``one_way=no`` is also given reversed (element
+  id ``<id>:reverse``), so either direction is with its traffic. Crosswalks, walkways, bicycle
+  lanes and other subtypes are not lanes and not drivable.
+- Drivable area: each lane's polygon (left bound, then the right bound reversed) and each
+  intersection area: a way ``type=intersection_area`` (Autoware's polygon) or a relation
+  ``type=multipolygon`` with ``subtype=intersection_area`` (outer ways chained into one ring,
+  inner ways as holes).
+"""
+
+from __future__ import annotations
+
+import warnings
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from data_adapters.canonical import ClipMap, MapArea, MapLane
+from data_adapters.canonical.map_geometry import first_crossing, midline, polyline_array, ring_array
+from data_adapters.errors import InputError
+from data_adapters.projection import Projector
+
+LANE_SUBTYPES = ("road", "highway", "road_shoulder", "bus_lane", "emergency_lane",
+                 "play_street")
+INTERSECTION = "intersection_area"
+
+
+class _Osm:
+    """The parts of an OSM file the map needs: node coordinates, ways, relations."""
+
+    def __init__(self) -> None:
+        self.local: dict[str, tuple[float, float]] = {}
+        self.latlon: dict[str, tuple[float, float]] = {}
+        self.ways: dict[str, tuple[list[str], dict[str, str]]] = {}
+        self.relations: dict[str, tuple[list[tuple[str, str, str]], dict[str, str]]] = {}
+
+
+def _parse(path: Path) -> _Osm:
+    where = str(path)
+    osm = _Osm()
+    try:
+        for _, el in ET.iterparse(where, events=("end",)):
+            if el.tag == "node":
+                _node(osm, el, where)
+            elif el.tag == "way":
+                osm.ways[el.get("id")] = ([nd.get("ref") for nd in el.iter("nd")], _tags(el))
+            elif el.tag == "relation":
+                osm.relations[el.get("id")] = (
+                    [(m.get("type"), m.get("ref"), m.get("role")) for m in el.iter("member")],
+                    _tags(el))
+            else:
+                continue
+            el.clear()
+    except ET.ParseError as exc:
+        raise InputError(f"not a readable OSM XML file ({exc})", file=where) from None
+    except OSError as exc:
+        raise InputError(f"cannot read the map file ({exc})", file=where) from None
+    return osm
+
+
+def _tags(el: ET.Element) -> dict[str, str]:
+    return {t.get("k"): t.get("v") for t in el.iter("tag")}
+
+
+def _node(osm: _Osm, el: ET.Element, where: str) -> None:
+    nid, tags = el.get("id"), _tags(el)
+    try:
+        if "local_x" in tags and "local_y" in tags:
+            osm.local[nid] = (float(tags["local_x"]), float(tags["local_y"]))
+        elif el.get("lat") is not None and el.get("lon") is not None:
+            osm.latlon[nid] = (float(el.get("lat")), float(el.get("lon")))
+    except ValueError as exc:
+        raise InputError(f"a coordinate is not a number ({exc})", file=where,
+                         field=f"node {nid}") from None
+
+
+def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> ClipMap | None:
+    """The checked map of a Lanelet2 OSM file, in the frame of its ``local_x``/``local_y``
+    tags or of ``projector`` (metres). None, with a warning, when it holds no lane and no
+    intersection area. InputError naming the file and the element (``relation 12``) for a
+    node without coordinates, a missing member or way, too few points or crossing edges."""
+    path = Path(path)
+    where = str(path)
+    osm = _parse(path)
+    xy = _coordinates(osm, projector, where)
+
+    def way(wid: str, what: str) -> np.ndarray:
+        if wid not in osm.ways:
+            raise InputError(f"{what} way {wid} is not in the file", file=where, field=what)
+        refs = osm.ways[wid][0]
+        missing = [r for r in refs if r not in xy]
+        if missing:
+            raise InputError(f"way {wid} names node {missing[0]}, which is not in the file",
+                             file=where, field=what)
+        return np.array([xy[r] for r in refs], np.float64).reshape(-1, 2)
+
+    areas: list[tuple[MapArea, str]] = []  # (area, the element it comes from)
+    lanes: list[MapLane] = []
+    for rid, (members, tags) in osm.relations.items():
+        kind, what = tags.get("type"), f"relation {rid}"
+        if kind == "lanelet" and tags.get("subtype", "road") in LANE_SUBTYPES:
+            new = _lanelet(rid, members, tags, way, where)
+            lanes += new
+            areas.append((MapArea(f"lanelet:{rid}", _ring(new[0].polygon(), where, what)),
+                          what))
+        elif kind == "multipolygon" and tags.get("subtype") == INTERSECTION:
+            areas.append((_multipolygon(rid, members, way, where), what))
+    for wid, (_, tags) in osm.ways.items():
+        if tags.get("type") == INTERSECTION:
+            areas.append((MapArea(f"{INTERSECTION}:{wid}",
+                                  _ring(way(wid, f"way {wid}"), where, f"way {wid}")),
+                          f"way {wid}"))
+    _check_crossings(areas, where)
+    if not lanes and not areas:
+        warnings.warn(f"{where}: the map has no lanelet of a vehicle subtype and no "
+                      f"intersection area; no map", UserWarning, stacklevel=2)
+        return None
+    return ClipMap(path.stem, tuple(a for a, _ in areas), tuple(lanes), where)
+
+
+def _coordinates(osm: _Osm, projector: Projector | None, where: str
+                 ) -> dict[str, tuple[float, float]]:
+    xy = dict(osm.local)
+    if osm.latlon:
+        if projector is None:
+            nid = next(iter(osm.latlon))
+            raise InputError("node has lat/lon but no local_x/local_y: give the projection "
+                             "with -o map_origin=LAT,LON or -o map_projector=map_projector_"
+                             "info.yaml", file=where, field=f"node {nid}")
+        ids = list(osm.latlon)
+        ll = np.array([osm.latlon[i] for i in ids], np.float64)
+        x, y = projector.project(ll[:, 0], ll[:, 1])
+        xy.update(zip(ids, zip(x.tolist(), y.tolist())))
+    return xy
+
+
+def _lanelet(rid: str, members, tags: dict[str, str], way, where: str) -> list[MapLane]:
+    """The lane of one lanelet relation (and its reverse when ``one_way=no``)."""
+    bounds = {}
+    for role in ("left", "right"):
+        refs = [ref for typ, ref, r in members if r == role and typ == "way"]
+        if len(refs) != 1:
+            raise InputError(f"a lanelet needs one '{role}' way member, found {len(refs)}",
+                             file=where, field=f"relation {rid}")
+        pts = way(refs[0], f"relation {rid}")
+        bounds[role] = polyline_array(pts[:, 0], pts[:, 1], "x", "y", _fail(where, rid))
+    left, right = bounds["left"], bounds["right"]
+    same = np.hypot(*(right[0] - left[0])) + np.hypot(*(right[-1] - left[-1]))
+    flipped = np.hypot(*(right[-1] - left[0])) + np.hypot(*(right[0] - left[-1]))
+    if flipped < same:
+        right = right[::-1]
+    inter = "turn_direction" in tags or INTERSECTION in tags
+    lane = MapLane(rid, midline(left, right), left, right, inter)
+    if tags.get("one_way", "yes") == "no":
+        return [lane, MapLane(f"{rid}:reverse", lane.centerline[::-1].copy(), right[::-1].copy(),
+                              left[::-1].copy(), inter)]
+    return [lane]
+
+
+def _multipolygon(rid: str, members, way, where: str) -> MapArea:
+    """A ``type=multipolygon`` area: outer ways chained end to end into one ring (each
+    reversed as needed), inner ways each a hole."""
+    what = f"relation {rid}"
+    outer = [way(ref, what) for typ, ref, r in members if typ == "way" and r == "outer"]
+    inner = [way(ref, what) for typ, ref, r in members if typ == "way" and r == "inner"]
+    if not outer:
+        raise InputError("a multipolygon needs 'outer' way members", file=where, field=what)
+    ring = outer[0]
+    rest = outer[1:]
+    while rest:
+        end = ring[-1]
+        k = next((i for i, w in enumerate(rest)
+                  if np.array_equal(w[0], end) or np.array_equal(w[-1], end)), None)
+        if k is None:
+            raise InputError("the outer ways do not join end to end into one ring",
+                             file=where, field=what)
+        w = rest.pop(k)
+        ring = np.concatenate([ring, (w if np.array_equal(w[0], end) else w[::-1])[1:]])
+    return MapArea(f"{INTERSECTION}:{rid}", _ring(ring, where, what),
+                   tuple(_ring(h, where, what) for h in inner))
+
+
+def _ring(pts: np.ndarray, where: str, what: str) -> np.ndarray:
+    return ring_array(pts[:, 0], pts[:, 1], "x", "y",
+                      lambda msg, _f: InputError(msg, file=where, field=what))
+
+
+def _fail(where: str, rid: str):
+    return lambda msg, _f: InputError(msg, file=where, field=f"relation {rid}")
+
+
+def _check_crossings(areas: list[tuple[MapArea, str]], where: str) -> None:
+    """Every ring simple (a lanelet's ring is also its lane's polygon)."""
+    rings = [(r, what) for a, what in areas for r in (a.outer, *a.holes)]
+    hit = first_crossing([r for r, _ in rings])
+    if hit is not None:
+        k, e1, e2, p = hit
+        raise InputError(f"the polygon crosses itself: edges {e1} and {e2} cross at "
+                         f"({p[0]:.3f}, {p[1]:.3f})", file=where, field=rings[k][1])
