@@ -36,8 +36,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "obstacles_topic, world_frame, rig_frame, label_key, duplicate_ids, "
                         "vehicle, vehicle_info, clip_defaults, allow_truncated, skip_bad_files; "
                         "Physical AI AV: egomotion, labels, velocity_frame, split, splits, "
-                        "clips, include_invalid, strict; Argoverse 2: vehicle=L,W,WB,LR). "
-                        "Values are JSON when they parse; see docs/adapters.md.")
+                        "clips, include_invalid, strict; Argoverse 2: vehicle=L,W,WB,LR; any "
+                        "source: map=lanelet2_map.osm or log_map_archive_*.json, map_origin="
+                        "LAT,LON, map_projector=map_projector_info.yaml). Values are JSON when "
+                        "they parse; see docs/adapters.md.")
     p.add_argument("--skip-bad-files", action="store_true",
                    help="MCAP folders: leave out files that fail to read, listing each and "
                         "why (default: stop at the first bad file)")

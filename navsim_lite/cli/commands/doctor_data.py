@@ -32,6 +32,7 @@ class _Replay:
     why_none: Counter[str] = field(default_factory=Counter)  # clips without observations
     why_none_labels: Counter[str] = field(default_factory=Counter)  # ... with label coverage
     n_labels: int = 0  # clips with obstacle labels
+    n_map: int = 0  # clips with a map (docs/adapters.md, "The map table")
     n_obs: int = 0
     n_obs_labels: int = 0  # observations with label coverage
     cids: list[str] = field(default_factory=list)  # one per prediction row
@@ -90,6 +91,7 @@ def _expert_replay(ds, sample: list[str], cfg) -> _Replay:
         r.self_dets[clip.clip_id] = found_self_detections(clip, cfg)
         r.drops[clip.clip_id] = clip.attrs.get("labels_dropped_reason")
         r.n_labels += bool(clip.has_labels)
+        r.n_map += clip.map is not None
         t_ign, why = observation_times(clip, horizon_us=h_us, labels="ignore")
         if why:
             r.why_none[why] += 1
@@ -121,6 +123,9 @@ def _coverage_section(rep: Report, r: _Replay, sample: list[str]) -> None:
               + ("; clips short of it: " + ", ".join(f"{w} ({n})" for w, n in
                                                     r.why_none_labels.most_common())
                  if r.why_none_labels else ""), warn=True)
+    rep.info(f"clips with a map: {r.n_map} of {len(sample)}"
+             + ("" if r.n_map else " (the map terms DAC and DDC are unavailable without one; "
+                "-o map=lanelet2_map.osm gives one)"))
     hit = {c: why for c, why in r.drops.items() if why}
     if hit:
         rep.check(False, "label rows dropped by the reader", f"in {len(hit)} of {len(r.drops)} "

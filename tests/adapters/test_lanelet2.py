@@ -1,0 +1,157 @@
+"""Lanelet2 / Autoware maps: a small map the test writes (two lanelets, an intersection area, a
+crosswalk) read from local_x/local_y, from lat/lon with map_origin and with a projector yaml;
+bad files; the map given to a source with -o map= (docs/adapters.md, "Lanelet2 / Autoware
+maps")."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from data_adapters.canonical import CanonicalDataset, write_dataset
+from data_adapters.errors import InputError
+from data_adapters.lanelet2 import read_lanelet2_map
+from data_adapters.projection import mgrs_square, tm_inverse, utm, utm_zone
+from data_adapters.sources import open_dataset
+from navsim_lite.cli import main
+from navsim_lite.run.files.inputs import input_files
+from tests.fixtures.canonical_data import make_clips
+from tests.fixtures.map_data import OSM_NODES, OSM_RELATIONS, OSM_WAYS, write_small_osm
+
+
+def test_small_map_from_local_coordinates(tmp_path):
+    m = read_lanelet2_map(write_small_osm(tmp_path / "lanelet2_map.osm"))
+    assert m.map_id == "lanelet2_map" and m.file == str(tmp_path / "lanelet2_map.osm")
+    assert [ln.element_id for ln in m.lanes] == ["100", "101", "101:reverse"]  # no crosswalk
+    assert [a.element_id for a in m.areas] == ["lanelet:100", "lanelet:101",
+                                               "intersection_area:16"]
+    east, inter, back = m.lanes
+    assert not east.is_intersection and inter.is_intersection and back.is_intersection
+    # direction = the left way's order; the right way 11 (stored 5 → 4) is turned to match
+    np.testing.assert_array_equal(east.left, [[0.0, 1.75], [30.0, 1.75]])
+    np.testing.assert_array_equal(east.right, [[0.0, -1.75], [30.0, -1.75]])
+    assert east.centerline.shape == (50, 2)
+    np.testing.assert_allclose(east.centerline, np.stack([np.linspace(0, 30, 50),
+                                                          np.zeros(50)], axis=1), atol=1e-12)
+    # one_way=no: the reverse lane runs west with the south bound on its left
+    np.testing.assert_allclose(back.centerline[0], [60.0, 0.0])
+    np.testing.assert_allclose(back.centerline[-1], [30.0, 0.0])
+    np.testing.assert_array_equal(back.left, [[60.0, -1.75], [30.0, -1.75]])
+    # drivable areas: each lanelet's polygon, and the intersection ring without its repeat
+    np.testing.assert_array_equal(m.areas[0].outer, [[0.0, 1.75], [30.0, 1.75],
+                                                     [30.0, -1.75], [0.0, -1.75]])
+    np.testing.assert_array_equal(m.areas[2].outer, [[30.0, -5.0], [60.0, -5.0], [60.0, 5.0],
+                                                     [30.0, 5.0]])
+
+
+def test_latlon_with_map_origin_and_projector_files(tmp_path):
+    lat0, lon0 = 35.6250, 139.7800  # an origin in Tokyo Bay (UTM 54N, MGRS square 54SUE)
+    zone = utm_zone(lon0)
+    e0, n0 = utm(lat0, lon0, zone, False)
+
+    def to_latlon(x, y):  # local metres = UTM relative to the origin
+        return tm_inverse((e0 + x - 500_000.0) / 0.9996, (n0 + y) / 0.9996, 6.0 * zone - 183)
+
+    osm = write_small_osm(tmp_path / "ll.osm", latlon=to_latlon)
+    with pytest.raises(InputError, match="map_origin") as exc:
+        read_lanelet2_map(osm)  # lat/lon only and no projection
+    assert exc.value.file == str(osm) and exc.value.field == "node 1"
+    ds_opts = {"map": str(osm), "map_origin": f"{lat0},{lon0}"}
+    from data_adapters.map_option import load_map
+    m, _ = load_map(ds_opts)
+    np.testing.assert_allclose(m.lanes[0].left, [[0.0, 1.75], [30.0, 1.75]], atol=1e-6)
+    # the same nodes with MGRS: x, y within the 100 km square 54SUE
+    _, _, es, ns = mgrs_square("54SUE")
+    proj = tmp_path / "map_projector_info.yaml"
+    proj.write_text("projector_type: MGRS\nvertical_datum: WGS84\nmgrs_grid: 54SUE\n")
+    m2, files = load_map({"map": str(osm), "map_projector": str(proj)})
+    assert files == [osm, proj]
+    np.testing.assert_allclose(m2.lanes[0].left, [[e0 - es, n0 - ns + 1.75],
+                                                  [e0 - es + 30.0, n0 - ns + 1.75]], atol=1e-6)
+
+
+def _bad(tmp_path, **edits):
+    return write_small_osm(tmp_path / "bad.osm", **edits)
+
+
+BAD = [
+    (lambda: {"relations": {**OSM_RELATIONS, 100: ({"left": 10}, OSM_RELATIONS[100][1])}},
+     "relation 100", "one 'right' way"),
+    (lambda: {"relations": {**OSM_RELATIONS, 100: ({"left": 10, "right": 99},
+                                                   OSM_RELATIONS[100][1])}},
+     "relation 100", "way 99 is not in the file"),
+    (lambda: {"ways": {**OSM_WAYS, 10: ([1, 77], {})}}, "relation 100", "node 77"),
+    (lambda: {"ways": {**OSM_WAYS, 10: ([1], {})}}, "relation 100", "at least 2"),
+    # the left bound crosses over the right one: the lanelet's polygon crosses itself
+    (lambda: {"nodes": {**OSM_NODES, 30: (15.0, -4.0)}, "ways": {**OSM_WAYS, 10: ([1, 30, 2], {})}},
+     "relation 100", "crosses itself"),
+    (lambda: {"ways": {**OSM_WAYS, 16: ([7, 8, 7], {"type": "intersection_area"})}}, "way 16",
+     "at least 3"),
+]
+
+
+@pytest.mark.parametrize("edit,field,msg", BAD)
+def test_bad_maps_name_file_and_element(tmp_path, edit, field, msg):
+    p = _bad(tmp_path, **edit())
+    with pytest.raises(InputError) as exc:
+        read_lanelet2_map(p)
+    assert exc.value.file == str(p) and exc.value.field == field, str(exc.value)
+    assert msg in str(exc.value)
+
+
+def test_unreadable_and_empty_maps(tmp_path):
+    p = tmp_path / "broken.osm"
+    p.write_text('<osm><node id="1" lat="1" lon="2"></osm>')
+    with pytest.raises(InputError, match="not a readable OSM XML file") as exc:
+        read_lanelet2_map(p)
+    assert exc.value.file == str(p)
+    p.write_text('<osm><node id="1" lat="" lon=""><tag k="local_x" v="abc"/>'
+                 '<tag k="local_y" v="1"/></node></osm>')
+    with pytest.raises(InputError, match="not a number"):
+        read_lanelet2_map(p)
+    only_crosswalk = {102: OSM_RELATIONS[102]}
+    ways = {k: v for k, v in OSM_WAYS.items() if k != 16}
+    with pytest.warns(UserWarning, match="no map"):
+        assert read_lanelet2_map(_bad(tmp_path, relations=only_crosswalk, ways=ways)) is None
+
+
+def test_map_option_on_a_canonical_dataset(tmp_path):
+    # the canonical test clips drive near (100, -20): a map over x 0..60, y -5..5 overlaps
+    # (within 50 m of its bounding box); one moved 1 km away does not
+    write_dataset(tmp_path / "data", make_clips())
+    osm = write_small_osm(tmp_path / "lanelet2_map.osm")
+    plain = open_dataset(tmp_path / "data")
+    ds = open_dataset(tmp_path / "data", map=str(osm))
+    clips = list(ds.iter_clips())
+    assert all(c.map is clips[0].map for c in clips) and clips[0].map.map_id == "lanelet2_map"
+    assert ds.read_clip("c_empty").map is clips[0].map
+    assert ds.fingerprint() != plain.fingerprint()
+    assert osm in input_files(ds, tmp_path / "data")
+    assert len(ds) == 3 and ds.clip_ids == plain.clip_ids  # the rest is the reader's
+    far = {k: (x + 1000.0, y) for k, (x, y) in OSM_NODES.items()}
+    write_small_osm(osm, nodes=far)
+    with pytest.raises(InputError, match="map in another frame") as exc:
+        next(open_dataset(tmp_path / "data", map=str(osm)).iter_clips())
+    assert exc.value.file == str(osm)
+    with pytest.raises(InputError, match="without map=PATH"):
+        open_dataset(tmp_path / "data", map_origin="35,139")
+
+
+def test_convert_writes_the_map_table(tmp_path, capsys):
+    write_dataset(tmp_path / "data", make_clips())
+    osm = write_small_osm(tmp_path / "lanelet2_map.osm")
+    assert main(["convert", str(tmp_path / "data"), "--out", str(tmp_path / "out"),
+                 "-o", f"map={osm}"]) == 0
+    assert "map: " in capsys.readouterr().err
+    clips = list(CanonicalDataset(tmp_path / "out").iter_clips())
+    assert all(c.map is clips[0].map for c in clips)
+    assert [ln.element_id for ln in clips[0].map.lanes] == ["100", "101", "101:reverse"]
+
+
+def test_doctor_says_whether_clips_have_maps(tmp_path, capsys):
+    write_dataset(tmp_path / "data", make_clips())
+    osm = write_small_osm(tmp_path / "lanelet2_map.osm")
+    main(["doctor", "--data", str(tmp_path / "data"), "--skip-self-test"])
+    assert "clips with a map: 0 of 3" in capsys.readouterr().out
+    main(["doctor", "--data", str(tmp_path / "data"), "--skip-self-test", "-o", f"map={osm}"])
+    assert "clips with a map: 3 of 3" in capsys.readouterr().out
