@@ -187,12 +187,24 @@ def _check_lists(lists: dict[str, _Lists], is_area: np.ndarray, fail_at) -> None
             check(lists[cx].row(i), lists[cy].row(i), cx, cy, fail)
 
 
-def _xy(lists: dict[str, _Lists], cx: str, cy: str, i: int) -> np.ndarray:
-    return np.stack([lists[cx].row(i), lists[cy].row(i)], axis=1)
+class _Points:
+    """The (k, 2) points of one x/y list pair per row: views of one stacked array when the
+    two lists share their offsets (any table written by this toolkit), else stacked per row."""
+
+    def __init__(self, lists: dict[str, _Lists], cx: str, cy: str) -> None:
+        self.x, self.y = lists[cx], lists[cy]
+        self.xy = (np.stack([self.x.values, self.y.values], axis=1)
+                   if np.array_equal(self.x.off, self.y.off) else None)
+
+    def row(self, i: int) -> np.ndarray:
+        if self.xy is not None:
+            return self.xy[self.x.off[i]:self.x.off[i + 1]]
+        return np.stack([self.x.row(i), self.y.row(i)], axis=1)
 
 
 def _areas(lists, rows: np.ndarray, eid, ring, fail_at) -> list[tuple[MapArea, list[int]]]:
     """Drivable areas (outer ring and holes by ``ring``), each with its rows (outer first)."""
+    points = _Points(lists, *POLYGON)
     by_id: dict[str, dict[int, int]] = {}
     for i in rows.tolist():
         k = ring[i]
@@ -209,7 +221,7 @@ def _areas(lists, rows: np.ndarray, eid, ring, fail_at) -> list[tuple[MapArea, l
             raise fail_at(min(rs.values()))(f"drivable area {e!r} has holes but no outer ring "
                                             f"(ring 0)", "ring")
         order = [rs[k] for k in sorted(rs)]
-        r = [_closed(_xy(lists, *POLYGON, i)) for i in order]
+        r = [_closed(points.row(i)) for i in order]
         out.append((MapArea(e, r[0], tuple(r[1:])), order))
     return out
 
@@ -219,12 +231,13 @@ def _closed(pts: np.ndarray) -> np.ndarray:
 
 
 def _lanes(lists, rows: np.ndarray, eid, inter, fail_at) -> list[tuple[MapLane, int]]:
+    points = [_Points(lists, cx, cy) for cx, cy in LANE_LINES]
     seen: set[str] = set()
     out = []
     for i in rows.tolist():
         if eid[i] in seen:
             raise fail_at(i)(f"lane {eid[i]!r} appears twice", "element_id")
         seen.add(eid[i])
-        c, left, right = (_xy(lists, cx, cy, i) for cx, cy in LANE_LINES)
+        c, left, right = (p.row(i) for p in points)
         out.append((MapLane(eid[i], c, left, right, bool(inter[i])), i))
     return out
