@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+from data_adapters.canonical.checks import Problems
 from data_adapters.canonical.files import cached_parquet, check_unique_columns, discover, stat_key
 from data_adapters.canonical.map_table import check_map_schema, parse_map
 from data_adapters.canonical.types import ClipMap
@@ -38,17 +39,39 @@ class MapTable:
                                  f"({self.columns})", file=str(f))
             self.key, self.columns = key, cols
         self._ranges: dict[str, list[tuple[int, int, int]]] | None = None  # key → (file, a, b)
+        self._keys: set[str] = set()
         self._maps: dict[str, ClipMap] = {}
         self._stat = tuple(stat_key(f) for f in self.files)
 
-    def index(self, clip_ids: list[str], named: dict[str, tuple[int, str]]
-              ) -> dict[str, list[tuple[int, int, int]]]:
-        """Row ranges of each key, checked once: a key's rows are consecutive (across parts in
-        content order), non-null, and each key is a clip of the dataset (``clip_id`` keys) or
-        a map some clip names (``map_id`` keys; ``named``: map_id → (clips row, file))."""
-        if self._ranges is not None:
-            return self._ranges
-        known = set(clip_ids) if self.key == "clip_id" else set(named)
+    def keys(self, clip_ids: list[str], clip_rows: list[dict]) -> set[str]:
+        """The keys with rows (map ids, or clip ids for a table keyed by clip_id), checked
+        once: a key's rows are consecutive (across parts in content order), non-null, and
+        each key is a clip of the dataset (``clip_id`` keys) or a map some clip names
+        (``map_id`` keys; ``clip_rows``: the ``clips`` table's rows)."""
+        if self._ranges is None:
+            known = set(clip_ids) if self.key == "clip_id" else {
+                r.get("map_id") for r in clip_rows} - {None}
+            self._ranges = self._index(known)
+        return self._keys
+
+    def clip_maps(self, clip_ids: list[str], clip_rows: list[dict], keys: set[str],
+                  p: Problems, want: np.ndarray) -> list[ClipMap | None]:
+        """The map of each clip (None: no map), parsed on first use; a map with a bad row
+        is a problem of the first clip that uses it (``want``: the clips' positions). A
+        map_id without rows is left to the ``clips`` row checks."""
+        out: list[ClipMap | None] = [None] * len(clip_ids)
+        for k, (cid, row) in enumerate(zip(clip_ids, clip_rows)):
+            key = cid if self.key == "clip_id" else row.get("map_id")
+            if key is None or key not in keys:
+                continue
+            try:
+                out[k] = self.get(key)
+            except InputError as exc:
+                p.add(np.array([k]), want, lambda _, e=exc: e)
+                break
+        return out
+
+    def _index(self, known: set[str]) -> dict[str, list[tuple[int, int, int]]]:
         ranges: dict[str, list[tuple[int, int, int]]] = {}
         last = None
         for fi, f in enumerate(self.files):
@@ -79,11 +102,11 @@ class MapTable:
                                      field=self.key)
                 ranges.setdefault(k, []).append((fi, a, b))
                 last = k
-        self._ranges = ranges
+        self._keys = set(ranges)
         return ranges
 
     def get(self, key: str) -> ClipMap:
-        """The parsed map of ``key`` (after :meth:`index`); InputError naming file, row and
+        """The parsed map of ``key`` (after :meth:`keys`); InputError naming file, row and
         field for a bad row."""
         m = self._maps.get(key)
         if m is None:

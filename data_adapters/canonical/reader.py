@@ -1,7 +1,8 @@
 """The canonical dataset reader (docs/adapters.md#0-the-canonical-dataset).
 
 A dataset is a directory holding four tables, each a Parquet file (``clips.parquet``) or a
-directory of Parquet parts (``clips/``): ``clips``, ``vehicle``, ``ego_poses`` and ``obstacles``.
+directory of Parquet parts (``clips/``): ``clips``, ``vehicle``, ``ego_poses`` and ``obstacles``,
+and optionally a ``map`` table (``map_reader``: each map parsed once, on first use).
 Opening one checks the schemas and reads the ``clips`` table's clip ids. The first read indexes
 the other tables (``index``: every row's clip, checked grouped, sorted and listed); clips are then
 read in parts of consecutive clips of at most ``ROWS_PER_READ`` rows, each table's rows of a part
@@ -161,16 +162,13 @@ class CanonicalDataset:
         self.map_keys()
 
     def map_keys(self) -> set[str]:
-        """The keys of the ``map`` table (map ids, or clip ids when it is keyed by clip_id),
-        its key column checked (``map_reader.MapTable.index``); empty without a table."""
+        """The keys of the ``map`` table, its key column checked (``MapTable.keys``); empty
+        without a table."""
         if self.maps is None:
             return set()
-        named = {}
-        if self.maps.key == "map_id":
-            keys = tuple(stat_key(f) for f in self.files["clips"])
-            rows, _ = _whole(keys, tuple(self.columns("clips")))
-            named = {r["map_id"]: i for i, r in enumerate(rows) if r.get("map_id") is not None}
-        return set(self.maps.index(self.clip_ids, named))
+        rows, _ = _whole(tuple(stat_key(f) for f in self.files["clips"]),
+                         tuple(self.columns("clips")))
+        return self.maps.keys(self.clip_ids, rows)
 
     def input_files(self) -> list[Path]:
         """Every file this dataset reads (for pinning a run's inputs)."""
@@ -256,7 +254,8 @@ class CanonicalDataset:
         stop = len(want) if p.clip is None else int(np.searchsorted(want, p.clip))
         e0, e1 = (np.searchsorted(ego.clip, want, s) for s in ("left", "right"))
         o0, o1 = (np.searchsorted(obs.clip, want, s) for s in ("left", "right"))
-        maps = self._clip_maps(want[:stop], crows, p)
+        maps = ([None] * stop if self.maps is None else self.maps.clip_maps(
+            [self.clip_ids[k] for k in want[:stop]], crows, self.map_keys(), p, want))
         stop = min(stop, len(want) if p.clip is None else int(np.searchsorted(want, p.clip)))
         out = []
         for k in range(stop):
@@ -270,25 +269,6 @@ class CanonicalDataset:
                             attrs={c: crow.get(c) for c in self.clip_attr_columns},
                             vehicle_issue=issue, map=maps[k]))
         return out, p
-
-    def _clip_maps(self, want: np.ndarray, crows: list[dict], p: Problems) -> list:
-        """Each clip's map (None: no map), parsed on first use; a map with a bad row is a
-        problem of the first clip that uses it."""
-        out: list = [None] * len(want)
-        if self.maps is None:
-            return out
-        keys = self.map_keys()
-        for k in range(len(want)):
-            key = (self.clip_ids[want[k]] if self.maps.key == "clip_id"
-                   else crows[k].get("map_id"))
-            if key is None or key not in keys:
-                continue  # (a named map_id without rows is a clips-row problem)
-            try:
-                out[k] = self.maps.get(key)
-            except InputError as exc:
-                p.add(np.array([k]), want, lambda _, e=exc: e)
-                break
-        return out
 
 
 @lru_cache(maxsize=8)
