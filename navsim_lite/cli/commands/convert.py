@@ -150,7 +150,12 @@ def _write_mcap(clips, out: Path, args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     n = 0
     written: dict[str, str] = {}
+    warned = False
     for clip in clips:
+        if clip.map is not None and not warned:
+            warned = True
+            print("navsim-lite convert: warning: MCAP files carry no map; convert to the "
+                  "canonical layout to keep it (docs/adapters.md)", file=sys.stderr)
         name = mcap.file_name_for(clip.clip_id)  # unique and reversible; the id is inside
         dst = out / name
         if name in written:  # only two ids with one shortened name and hash could get here
