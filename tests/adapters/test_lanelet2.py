@@ -155,3 +155,32 @@ def test_doctor_says_whether_clips_have_maps(tmp_path, capsys):
     assert "clips with a map: 0 of 3" in capsys.readouterr().out
     main(["doctor", "--data", str(tmp_path / "data"), "--skip-self-test", "-o", f"map={osm}"])
     assert "clips with a map: 3 of 3" in capsys.readouterr().out
+
+
+def test_multipolygon_intersection_area_with_a_hole(tmp_path):
+    # outer ring from two ways (the second stored backwards), one inner way: a 2 × 2 m island
+    nodes = {**OSM_NODES, 40: (70.0, -5.0), 41: (90.0, -5.0), 42: (90.0, 5.0), 43: (70.0, 5.0),
+             44: (79.0, -1.0), 45: (81.0, -1.0), 46: (81.0, 1.0), 47: (79.0, 1.0)}
+    ways = {**OSM_WAYS, 30: ([40, 41, 42], {}), 31: ([40, 43, 42], {}),
+            32: ([44, 45, 46, 47, 44], {})}
+    rel = {**OSM_RELATIONS, 200: ({"outer": 30, "inner": 32},
+                                  {"type": "multipolygon", "subtype": "intersection_area"})}
+    text = write_small_osm(tmp_path / "mp.osm", nodes=nodes, ways=ways,
+                           relations=rel).read_text()
+    # a second outer member (the fixture writes one way per role)
+    text = text.replace('<member type="way" role="inner" ref="32"/>',
+                        '<member type="way" role="outer" ref="31"/>'
+                        '<member type="way" role="inner" ref="32"/>')
+    (tmp_path / "mp.osm").write_text(text)
+    m = read_lanelet2_map(tmp_path / "mp.osm")
+    a = next(a for a in m.areas if a.element_id == "intersection_area:200")
+    np.testing.assert_array_equal(a.outer, [[70.0, -5.0], [90.0, -5.0], [90.0, 5.0],
+                                            [70.0, 5.0]])
+    np.testing.assert_array_equal(a.holes[0], [[79.0, -1.0], [81.0, -1.0], [81.0, 1.0],
+                                               [79.0, 1.0]])
+    text = text.replace('<member type="way" role="outer" ref="31"/>', "")
+    (tmp_path / "mp.osm").write_text(text.replace('ref="30"/>', 'ref="30"/><member type="way" '
+                                                  'role="outer" ref="32"/>'))
+    with pytest.raises(InputError, match="do not join") as exc:
+        read_lanelet2_map(tmp_path / "mp.osm")
+    assert exc.value.field == "relation 200"
