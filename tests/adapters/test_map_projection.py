@@ -44,6 +44,19 @@ def test_mgrs_coordinate_of_a_public_test_suite():
     assert x == pytest.approx(17146.0, abs=0.01) and y == pytest.approx(96655.0, abs=0.01)
 
 
+@pytest.mark.parametrize("lat,lon,x,y", [
+    # nodes 8, 42 and 46 of a public Autoware map in MGRS square 54SUE (the AI Challenge 2025
+    # course, Te2hi-ro/aichallenge_2025 lanelet2_map.osm): lat/lon and Vector Map Builder's
+    # local_x/local_y, written to 0.1 mm
+    (35.62581953015, 139.78142932763, 89653.9564, 43131.2322),
+    (35.62637784709, 139.78149161858, 89660.3646, 43193.0885),
+    (35.62609596158, 139.78175691852, 89684.0022, 43161.5253),
+])
+def test_mgrs_matches_a_real_autoware_map(lat, lon, x, y):
+    gx, gy = mgrs_projector("54SUE").project(np.array(lat), np.array(lon))
+    assert (gx, gy) == pytest.approx((x, y), abs=2e-4)
+
+
 @pytest.mark.parametrize("lat,lon,grid", [
     # Tokyo Station, zone 54 (54 mod 3 = 0: columns S..Z), E 388 km → 3rd column 'U'; N 3 949 km
     # → 39, even zone: row (39 + 5) mod 20 = 4 → 'E'
