@@ -69,6 +69,8 @@ class WithMap:
         self._bounds = None if clip_map is None else map_bounds(clip_map)
 
     def __getattr__(self, name: str):
+        if name.startswith("__") or name == "inner":  # (copy and pickle probe before init)
+            raise AttributeError(name)
         return getattr(self.inner, name)
 
     def __len__(self) -> int:
