@@ -184,3 +184,16 @@ def test_multipolygon_intersection_area_with_a_hole(tmp_path):
     with pytest.raises(InputError, match="do not join") as exc:
         read_lanelet2_map(tmp_path / "mp.osm")
     assert exc.value.field == "relation 200"
+
+
+def test_map_option_on_mcap_files(tmp_path, capsys):
+    pytest.importorskip("mcap")
+    write_dataset(tmp_path / "data", make_clips())
+    osm = write_small_osm(tmp_path / "lanelet2_map.osm")
+    assert main(["convert", str(tmp_path / "data"), "--to", "mcap", "--out",
+                 str(tmp_path / "logs"), "-o", f"map={osm}"]) == 0
+    assert "MCAP files carry no map" in capsys.readouterr().err
+    ds = open_dataset(tmp_path / "logs", map=str(osm))
+    clips = list(ds.iter_clips())
+    assert len(clips) == 3 and all(c.map is clips[0].map for c in clips)
+    assert osm in input_files(ds, tmp_path / "logs")
