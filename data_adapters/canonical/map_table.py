@@ -203,12 +203,13 @@ class _Points:
 
 
 def _areas(lists, rows: np.ndarray, eid, ring, fail_at) -> list[tuple[MapArea, list[int]]]:
-    """Drivable areas (outer ring and holes by ``ring``), each with its rows (outer first)."""
+    """Drivable areas (outer ring and holes by ``ring``; null is 0), each with its rows
+    (outer first)."""
     points = _Points(lists, *POLYGON)
     by_id: dict[str, dict[int, int]] = {}
     for i in rows.tolist():
-        k = ring[i]
-        if k is None or k < 0:
+        k = 0 if ring[i] is None else ring[i]  # null, like an absent column: the outer ring
+        if k < 0:
             raise fail_at(i)(f"ring must be 0 (outer) or a positive hole number, got {k}",
                              "ring")
         got = by_id.setdefault(eid[i], {})

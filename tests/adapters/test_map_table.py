@@ -107,6 +107,14 @@ def test_bad_rows_name_file_row_and_field(data, edit, row, field, msg):
     assert msg in check_error(exc, p, row=row, field=field)
 
 
+def test_null_ring_is_the_outer_ring(data):
+    rewrite(data, "map", lambda t: set_value(t, "ring", 2, None))
+    m = CanonicalDataset(data).read_clip("a_full").map
+    np.testing.assert_array_equal(m.areas[1].outer, rect(100.0, -10.0, 120.0, 10.0))
+    rewrite(data, "map", lambda t: set_value(t, "ring", 0, None))  # road's outer ring: still 0
+    assert len(CanonicalDataset(data).read_clip("a_full").map.areas[0].holes) == 1
+
+
 def test_repeated_closing_vertex_is_dropped(data):
     rewrite(data, "map", lambda t: _ring(t, 2, [100.0, 120.0, 120.0, 100.0, 100.0],
                                          [-10.0, -10.0, 10.0, 10.0, -10.0]))
