@@ -15,8 +15,18 @@ import json
 import warnings
 from pathlib import Path
 
+import numpy as np
+
 from data_adapters.canonical import ClipMap, MapArea, MapLane
-from data_adapters.canonical.map_geometry import first_crossing, midline, polyline_array, ring_array
+from data_adapters.canonical.map_geometry import (
+    ElementDefect,
+    SourceDefects,
+    defect,
+    midline,
+    polyline_array,
+    settle_crossings,
+    source_ring,
+)
 from data_adapters.errors import InputError
 
 MAP_GLOB = "log_map_archive_*.json"
@@ -33,9 +43,12 @@ def find_map_file(log_folder: Path) -> Path | None:
 
 
 def read_av2_map(path: Path) -> ClipMap | None:
-    """The checked map of one JSON file (None, with a warning, when it has no drivable area
-    and no lane segment). InputError naming the file and the element's field
-    (``drivable_areas.<id>.area_boundary``) for bad coordinates, crossing edges, missing keys."""
+    """The checked map of one JSON file (None, with a warning, when no drivable area and no
+    lane segment is left). Elements with a defect (docs/adapters.md, "Defects in source
+    maps") are left out or cleaned, with one warning for the file. InputError naming the file
+    and the element's field (``lane_segments.<id>.left_lane_boundary``) where the file is not
+    of the format: a section or element that is not an object, a point without numbers x and
+    y, an ``is_intersection`` that is not true or false."""
     where = str(path)
     try:
         with open(path, encoding="utf-8") as fh:
@@ -44,30 +57,28 @@ def read_av2_map(path: Path) -> ClipMap | None:
         raise InputError(f"cannot read the map JSON ({exc})", file=where) from None
     if not isinstance(doc, dict):
         raise InputError("the map JSON is not an object", file=where)
-    areas, lanes, fields = [], [], []
+    defects = SourceDefects(where)
+    areas, lanes = [], []
     for eid, el in _section(doc, "drivable_areas", where).items():
-        f = f"drivable_areas.{eid}.area_boundary"
-        x, y = _xy(el, "area_boundary", where, f)
-        areas.append(MapArea(str(eid), ring_array(x, y, "x", "y", _fail(where, f))))
-        fields.append(f)
+        try:
+            areas.append(MapArea(eid, source_ring(*_xy(el, "area_boundary", where,
+                                                       f"drivable_areas.{eid}"))))
+        except ElementDefect as exc:
+            defects.add("drivable area", eid, f"area_boundary: {exc}")
     for eid, el in _section(doc, "lane_segments", where).items():
-        bounds = []
-        for side in ("left_lane_boundary", "right_lane_boundary"):
-            f = f"lane_segments.{eid}.{side}"
-            x, y = _xy(el, side, where, f)
-            bounds.append(polyline_array(x, y, "x", "y", _fail(where, f)))
         inter = el.get("is_intersection", False)
-        if not isinstance(inter, bool):
+        if not isinstance(inter, bool | None):
             raise InputError(f"is_intersection must be true or false, got {inter!r}",
                              file=where, field=f"lane_segments.{eid}.is_intersection")
-        lanes.append(MapLane(str(eid), midline(*bounds), bounds[0], bounds[1], inter))
-        fields.append(f"lane_segments.{eid}.left_lane_boundary")
-    hit = first_crossing([a.outer for a in areas] + [ln.polygon() for ln in lanes])
-    if hit is not None:
-        k, e1, e2, p = hit
-        raise InputError(f"the {'ring' if k < len(areas) else 'lane polygon'} crosses itself: "
-                         f"edges {e1} and {e2} cross at ({p[0]:.3f}, {p[1]:.3f})", file=where,
-                         field=fields[k])
+        try:
+            left, right = (_bound(el, side, where, f"lane_segments.{eid}")
+                           for side in ("left_lane_boundary", "right_lane_boundary"))
+        except ElementDefect as exc:
+            defects.add("lane segment", eid, str(exc))
+            continue
+        lanes.append(MapLane(eid, midline(left, right), left, right, bool(inter)))
+    areas, lanes = settle_crossings(areas, lanes, defects)
+    defects.warn()
     if not areas and not lanes:
         warnings.warn(f"{where}: the map has no drivable area and no lane segment; the log "
                       f"has no map", UserWarning, stacklevel=2)
@@ -75,26 +86,35 @@ def read_av2_map(path: Path) -> ClipMap | None:
     return ClipMap(path.stem, tuple(areas), tuple(lanes), where)
 
 
-def _fail(where: str, base: str):
-    return lambda msg, field: InputError(msg, file=where, field=base)
+def _bound(el: dict, side: str, where: str, base: str) -> np.ndarray:
+    """A lane boundary (k, 2), k ≥ 2; ElementDefect naming the side."""
+    try:
+        return polyline_array(*_xy(el, side, where, base), "x", "y", defect)
+    except ElementDefect as exc:
+        raise ElementDefect(f"{side}: {exc}") from None
 
 
-def _section(doc: dict, key: str, where: str) -> dict:
+def _section(doc: dict, key: str, where: str) -> dict[str, dict]:
+    """A section's elements by their JSON key (Argoverse 2 repeats it, as a number, in the
+    element's ``id``, which is not read); a missing section has none."""
     sec = doc.get(key, {})
     if not isinstance(sec, dict):
         raise InputError(f"'{key}' must be an object of elements by id", file=where, field=key)
     for eid, el in sec.items():
         if not isinstance(el, dict):
             raise InputError("an element must be an object", file=where, field=f"{key}.{eid}")
-    return sec
+    return {str(eid): el for eid, el in sec.items()}
 
 
-def _xy(el: dict, key: str, where: str, field: str) -> tuple[list, list]:
+def _xy(el: dict, key: str, where: str, base: str) -> tuple[list, list]:
+    """The x and y lists of the points of ``el[key]`` (z and any other key ignored).
+    ElementDefect when there is no list or it is empty; InputError naming ``base.key``
+    for a point that is not an object with numbers x and y."""
     pts = el.get(key)
-    if not isinstance(pts, list):
-        raise InputError("missing list of points", file=where, field=field)
+    if not isinstance(pts, list) or not pts:
+        raise ElementDefect("no list of points (missing, null or empty)")
     try:
         return [float(p["x"]) for p in pts], [float(p["y"]) for p in pts]
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"a point is not an object with numbers x and y ({exc!r})",
-                         file=where, field=field) from None
+                         file=where, field=f"{base}.{key}") from None

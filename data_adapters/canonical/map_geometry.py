@@ -8,15 +8,13 @@ vertices in order, the first not repeated at the end (a repeated closing vertex 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from data_adapters.canonical.types import ClipMap, MapArea, MapLane
 from data_adapters.errors import InputError
-
-if TYPE_CHECKING:
-    from data_adapters.canonical.types import ClipMap
 
 FRAME_MARGIN_M = 50.0  # an ego pose this close to the map's bounding box counts as overlap
 CENTERLINE_POINTS = 50  # Argoverse 2 convention: each boundary resampled to 50 points
@@ -66,7 +64,17 @@ def _points(x, y, fx: str, fy: str, fail: Fail) -> np.ndarray:
 
 def first_crossing(rings: Sequence[np.ndarray]) -> tuple[int, int, int, np.ndarray] | None:
     """The first ring (index) with two edges that properly cross, with the two edge indices
-    and the crossing point; None when every ring is simple.
+    and the crossing point; None when every ring is simple (see :func:`crossings`)."""
+    hits = crossings(rings)
+    if not hits:
+        return None
+    r = min(hits)
+    return (r, *hits[r])
+
+
+def crossings(rings: Sequence[np.ndarray]) -> dict[int, tuple[int, int, np.ndarray]]:
+    """Every ring (index) with two edges that properly cross → its first crossing pair (the
+    two edge indices, lowest first, and the crossing point); empty when every ring is simple.
 
     Edge e of a ring runs from vertex e to vertex e+1 (the last back to vertex 0). Only a
     proper crossing counts (each edge's end points strictly on opposite sides of the other):
@@ -74,7 +82,7 @@ def first_crossing(rings: Sequence[np.ndarray]) -> tuple[int, int, int, np.ndarr
     touches itself). All rings are tested in one pass: edges are shifted apart per ring along
     x, sorted by their left end, and only pairs whose x and y extents overlap are tested."""
     if not rings:
-        return None
+        return {}
     n = np.array([len(r) for r in rings], np.int64)
     a = np.concatenate(rings)
     start = np.concatenate([[0], np.cumsum(n)[:-1]])
@@ -92,7 +100,7 @@ def first_crossing(rings: Sequence[np.ndarray]) -> tuple[int, int, int, np.ndarr
     reach = np.searchsorted(s_lo, s_hi, "right")  # sorted edges j < reach[i] may overlap i
     count = np.maximum(reach - np.arange(order.size) - 1, 0)
     lo_y, hi_y = np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1])
-    best = None
+    found: list[tuple[np.ndarray, np.ndarray]] = []
     csum = np.cumsum(count)
     i0 = 0
     while i0 < order.size:
@@ -108,16 +116,19 @@ def first_crossing(rings: Sequence[np.ndarray]) -> tuple[int, int, int, np.ndarr
         hit = _proper(a[p], b[p], a[q], b[q])
         if hit.any():
             p, q = p[hit], q[hit]
-            e1, e2 = np.minimum(p, q), np.maximum(p, q)
-            k = int(np.lexsort((e2, e1))[0])
-            cand = (int(e1[k]), int(e2[k]))
-            best = cand if best is None or cand < best else best
+            found.append((np.minimum(p, q), np.maximum(p, q)))
         i0 = i1
-    if best is None:
-        return None
-    e1, e2 = best
-    r = int(ring_of[e1])
-    return r, e1 - int(start[r]), e2 - int(start[r]), _intersection(a[e1], b[e1], a[e2], b[e2])
+    if not found:
+        return {}
+    e1 = np.concatenate([f[0] for f in found])
+    e2 = np.concatenate([f[1] for f in found])
+    k = np.lexsort((e2, e1))  # by global edge index: rings in order, then edges
+    e1, e2 = e1[k], e2[k]
+    r = ring_of[e1]
+    first = np.flatnonzero(np.concatenate([[True], r[1:] != r[:-1]]))
+    return {int(r[i]): (int(e1[i] - start[r[i]]), int(e2[i] - start[r[i]]),
+                        _intersection(a[e1[i]], b[e1[i]], a[e2[i]], b[e2[i]]))
+            for i in first.tolist()}
 
 
 def _orient(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -174,3 +185,135 @@ def check_map_frame(m: ClipMap, x: np.ndarray, y: np.ndarray,
             f"the map does not overlap the ego poses (map x {b[0, 0]:.1f}..{b[1, 0]:.1f}, "
             f"y {b[0, 1]:.1f}..{b[1, 1]:.1f} m; first ego pose ({x[0]:.1f}, {y[0]:.1f}) m): "
             f"map in another frame?", file=m.file)
+
+
+# ---- Source maps (Argoverse 2 JSON, Lanelet2 OSM): elements with a defect are left out ------
+
+class ElementDefect(Exception):
+    """A defect of one element of a source map (docs/adapters.md, "Defects in source maps"):
+    the reader leaves the element out (or keeps a drivable area it can clean)."""
+
+
+def defect(msg: str, _field: str) -> ElementDefect:
+    """The :data:`Fail` of source-map readers: a per-element defect, not an error."""
+    return ElementDefect(msg)
+
+
+def distinct_vertices(ring: np.ndarray) -> int:
+    """How many different points a ring (k, 2) has."""
+    return int(np.unique(ring, axis=0).shape[0])
+
+
+def clean_ring(ring: np.ndarray) -> np.ndarray:
+    """The ring (k, 2) without what encloses no area: repeated consecutive vertices (the
+    closing one too) and zero-area spikes (a vertex whose edges run exactly back along each
+    other, as A → S → A), removed until none is left. The enclosed region is unchanged."""
+    pts = [tuple(p) for p in ring.tolist()]
+    changed = True
+    while changed and len(pts) >= 3:
+        changed = False
+        for i in range(len(pts)):
+            p, c, q = pts[i - 1], pts[i], pts[(i + 1) % len(pts)]
+            u, v = (c[0] - p[0], c[1] - p[1]), (q[0] - c[0], q[1] - c[1])
+            if c == p or (u[0] * v[1] - u[1] * v[0] == 0.0 and u[0] * v[0] + u[1] * v[1] < 0):
+                del pts[i]  # a repeat of its predecessor, or the tip of a spike
+                changed = True
+                break
+    return np.array(pts, np.float64).reshape(-1, 2)
+
+
+class SourceDefects:
+    """The elements of one source map file left out or cleaned, reported by :meth:`warn` as
+    one warning naming the file, the counts and the first few element ids with the reason."""
+
+    SHOWN = 3  # element ids named per group
+
+    def __init__(self, file: str) -> None:
+        self.file = file
+        self.groups: dict[tuple[str, str], list[str]] = {}  # (kind, action) → "id (why)"
+
+    def add(self, kind: str, element_id: str, why: str, action: str = "left out") -> None:
+        """Record ``kind`` (``lane segment``, ``drivable area``) ``element_id``: ``action``
+        (``left out``, ``kept, cleaned``) because of ``why``."""
+        self.groups.setdefault((kind, action), []).append(f"{element_id} ({why})")
+
+    def count(self, kind: str, action: str = "left out") -> int:
+        return len(self.groups.get((kind, action), []))
+
+    def warn(self, stacklevel: int = 3) -> None:
+        """One UserWarning for the whole file (none when every element was read as given)."""
+        if not self.groups:
+            return
+        parts = []
+        for (kind, action), items in sorted(self.groups.items()):
+            more = f", and {len(items) - self.SHOWN} more" if len(items) > self.SHOWN else ""
+            parts.append(f"{len(items)} {kind}(s) {action}: {'; '.join(items[:self.SHOWN])}"
+                         f"{more}")
+        warnings.warn(f"{self.file}: map elements with defects: {'. '.join(parts)} "
+                      f"(docs/adapters.md, \"Defects in source maps\")", UserWarning,
+                      stacklevel=stacklevel)
+
+
+def source_ring(x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray) -> np.ndarray:
+    """:func:`ring_array` of a source map's ring; ElementDefect where it has non-finite
+    coordinates or fewer than 3 distinct vertices."""
+    ring = ring_array(x, y, "x", "y", defect)
+    n = distinct_vertices(ring)
+    if n < 3:
+        raise ElementDefect(f"a polygon ring needs at least 3 distinct vertices, got {n}")
+    return ring
+
+
+def settle_crossings(areas: list[MapArea], lanes: list[MapLane], defects: SourceDefects
+                     ) -> tuple[list[MapArea], list[MapLane]]:
+    """The areas and lanes of a source map without self-crossing rings, each change recorded
+    in ``defects``. A lane whose polygon crosses itself is left out (its DDC evidence only).
+    A drivable area's crossing ring is cleaned (:func:`clean_ring`) when that makes it
+    simple, which keeps the area; otherwise the area is left out (its outer ring) or kept
+    without that hole (a hole): a missing area can put the expert outside."""
+    rings = [r for a in areas for r in (a.outer, *a.holes)]
+    owner = [(i, k) for i, a in enumerate(areas) for k in range(1 + len(a.holes))]
+    hits = crossings(rings + [ln.polygon() for ln in lanes])
+    if not hits:
+        return areas, lanes
+    bad: dict[int, dict[int, str]] = {}
+    lane_out = set()
+    for j, (e1, e2, p) in sorted(hits.items()):
+        why = f"edges {e1} and {e2} cross at ({p[0]:.3f}, {p[1]:.3f})"
+        if j < len(rings):
+            bad.setdefault(owner[j][0], {})[owner[j][1]] = why
+        else:
+            lane_out.add(j - len(rings))
+            defects.add("lane segment", lanes[j - len(rings)].element_id,
+                        f"its polygon crosses itself: {why}")
+    kept = []
+    for i, a in enumerate(areas):
+        if i not in bad:
+            kept.append(a)
+            continue
+        rs = [a.outer, *a.holes]
+        fixed = {k: _cleaned(rs[k]) for k in bad[i]}
+        if fixed.get(0, a.outer) is None:
+            defects.add("drivable area", a.element_id, f"its ring crosses itself ({bad[i][0]}) "
+                        f"and no repeated vertex or zero-area spike explains it")
+            continue
+        for k, why in sorted(bad[i].items()):
+            which = f"hole {k}" if k else "its ring"
+            if fixed[k] is None:
+                defects.add("drivable area", a.element_id, f"{which} crosses itself ({why}) "
+                            f"beyond a clean fix", "kept without that hole")
+            else:
+                defects.add("drivable area", a.element_id, f"{which} crossed itself ({why}); "
+                            f"repeated vertices and zero-area spikes removed", "kept, cleaned")
+        holes = tuple(h for h in (fixed.get(k, rs[k]) for k in range(1, len(rs)))
+                      if h is not None)
+        kept.append(MapArea(a.element_id, fixed.get(0, a.outer), holes))
+    return kept, [ln for j, ln in enumerate(lanes) if j not in lane_out]
+
+
+def _cleaned(ring: np.ndarray) -> np.ndarray | None:
+    """The cleaned ring when it is simple with at least 3 distinct vertices, else None."""
+    c = clean_ring(ring)
+    if len(c) < 3 or distinct_vertices(c) < 3 or crossings([c]):
+        return None
+    return c

@@ -6,16 +6,18 @@ from __future__ import annotations
 
 import json
 import shutil
+import warnings
 
 import numpy as np
 import pytest
 
 from data_adapters.av2 import AV2Dataset
 from data_adapters.av2_map import read_av2_map
-from data_adapters.canonical import CanonicalDataset
+from data_adapters.canonical import CanonicalDataset, write_dataset
 from data_adapters.canonical.map_geometry import check_map_frame
 from data_adapters.errors import InputError
 from navsim_lite.cli import main
+from tests.fixtures.canonical_data import make_clips
 from tests.fixtures.map_data import AV2_LOGS, REALDATA, assert_same_map
 
 needs_logs = pytest.mark.skipif(len(AV2_LOGS) < 2, reason=f"Argoverse 2 test logs not found "
@@ -54,22 +56,15 @@ def test_json_map_reads_with_midline_centreline(tmp_path):
 
 
 @pytest.mark.parametrize("edit,field,msg", [
-    (lambda d: d["drivable_areas"]["7"]["area_boundary"][1].update(x=float("nan")),
-     "drivable_areas.7.area_boundary", "non-finite"),
-    (lambda d: d["drivable_areas"]["7"].update(area_boundary=_pts([(0, 0), (1, 1), (0, 0)])),
-     "drivable_areas.7.area_boundary", "at least 3"),
-    (lambda d: d["drivable_areas"]["7"].update(area_boundary=_pts(
-        [(0, 0), (10, 10), (10, 0), (0, 10)])), "drivable_areas.7.area_boundary", "crosses"),
-    (lambda d: d["lane_segments"]["11"].update(right_lane_boundary=_pts([(0, -2)])),
-     "lane_segments.11.right_lane_boundary", "at least 2"),
-    (lambda d: d["lane_segments"]["11"].pop("left_lane_boundary"),
-     "lane_segments.11.left_lane_boundary", "missing"),
     (lambda d: d["lane_segments"]["11"]["left_lane_boundary"][0].pop("y"),
      "lane_segments.11.left_lane_boundary", "numbers x and y"),
+    (lambda d: d["drivable_areas"]["7"]["area_boundary"][0].update(x="1,5"),
+     "drivable_areas.7.area_boundary", "numbers x and y"),
     (lambda d: d["lane_segments"]["11"].update(is_intersection="yes"),
      "lane_segments.11.is_intersection", "true or false"),
+    (lambda d: d.update(lane_segments=[]), "lane_segments", "object of elements"),
 ])
-def test_bad_json_names_file_and_element(tmp_path, edit, field, msg):
+def test_json_not_of_the_format_names_file_and_element(tmp_path, edit, field, msg):
     doc = _doc()
     edit(doc)
     p = _write(tmp_path, doc)
@@ -77,6 +72,99 @@ def test_bad_json_names_file_and_element(tmp_path, edit, field, msg):
         read_av2_map(p)
     assert exc.value.file == str(p) and exc.value.field == field
     assert msg in str(exc.value)
+
+
+@pytest.mark.parametrize("edit,kind,why", [
+    (lambda d: d["drivable_areas"]["7"]["area_boundary"][1].update(x=float("nan")),
+     "drivable area(s) left out: 7", "non-finite coordinate nan at index 1"),
+    (lambda d: d["drivable_areas"]["7"].update(area_boundary=_pts(
+        [(0, 0), (1, 1), (1, 1), (0, 0)])), "drivable area(s) left out: 7", "3 distinct"),
+    (lambda d: d["drivable_areas"]["7"].update(area_boundary=_pts(
+        [(0, 0), (10, 10), (10, 0), (0, 10)])), "drivable area(s) left out: 7",
+     "edges 0 and 2 cross at (5.000, 5.000)) and no repeated vertex"),
+    (lambda d: d["drivable_areas"]["7"].pop("area_boundary"), "drivable area(s) left out: 7",
+     "no list of points"),
+    (lambda d: d["lane_segments"]["11"].update(right_lane_boundary=_pts([(0, -2)])),
+     "lane segment(s) left out: 11", "right_lane_boundary: a lane polyline needs at least 2"),
+    (lambda d: d["lane_segments"]["11"].pop("left_lane_boundary"),
+     "lane segment(s) left out: 11", "left_lane_boundary: no list of points"),
+    (lambda d: d["lane_segments"]["11"].update(left_lane_boundary=[]),
+     "lane segment(s) left out: 11", "left_lane_boundary: no list of points"),
+])
+def test_element_with_a_defect_is_left_out_with_a_warning(tmp_path, edit, kind, why):
+    doc = _doc()
+    doc["lane_segments"]["12"] = {"left_lane_boundary": _pts([(0, 6), (50, 6)]),  # kept
+                                  "right_lane_boundary": _pts([(0, 3), (50, 3)])}
+    doc["drivable_areas"]["9"] = {"area_boundary": _pts([(0, 5), (50, 5), (50, 9)])}  # kept
+    edit(doc)
+    p = _write(tmp_path, doc)
+    with pytest.warns(UserWarning) as rec:
+        m = read_av2_map(p)
+    assert len(rec) == 1
+    text = str(rec[0].message)
+    assert text.startswith(f"{p}: map elements with defects: 1 {kind} (") and why in text
+    left_out = kind.rsplit(" ", 1)[1]
+    assert left_out not in [a.element_id for a in m.areas] + [ln.element_id for ln in m.lanes]
+    assert {"9", "12"} <= {a.element_id for a in m.areas} | {ln.element_id for ln in m.lanes}
+
+
+def _bowtie_doc():
+    """A bowtie lane (its boundaries cross at (25, 0)) and a square area with a zero-area
+    spike (70, 5) → (70, -8) → (70, 5) poking through its south edge at (70, -5)."""
+    doc = _doc()
+    doc["lane_segments"]["12"] = {"id": 12, "left_lane_boundary": _pts([(0, 2), (50, -2)]),
+                                  "right_lane_boundary": _pts([(0, -2), (50, 2)])}
+    doc["drivable_areas"]["8"] = {"id": 8, "area_boundary": _pts(
+        [(60, -5), (80, -5), (80, 5), (70, 5), (70, -8), (70, 5), (60, 5), (60, -5)])}
+    return doc
+
+
+def test_bowtie_lane_left_out_and_spiked_area_cleaned(tmp_path):
+    p = _write(tmp_path, _bowtie_doc())
+    with pytest.warns(UserWarning) as rec:
+        m = read_av2_map(p)
+    assert len(rec) == 1
+    text = str(rec[0].message)
+    assert text.startswith(f"{p}: map elements with defects: ")
+    assert "1 drivable area(s) kept, cleaned: 8 (its ring crossed itself (edges 0 and 3 " \
+           "cross at (70.000, -5.000))" in text
+    assert "1 lane segment(s) left out: 12 (its polygon crosses itself: edges 0 and 2 cross " \
+           "at (25.000, 0.000))" in text
+    assert [ln.element_id for ln in m.lanes] == ["11"]
+    assert [a.element_id for a in m.areas] == ["7", "8"]
+    np.testing.assert_array_equal(m.areas[1].outer, [[60, -5], [80, -5], [80, 5], [70, 5],
+                                                     [60, 5]])
+
+
+def test_bowtie_map_converts_and_reads_back(tmp_path, capsys):
+    # the canonical test clips drive near (100, -20): within 50 m of the map's bounding box
+    write_dataset(tmp_path / "data", make_clips())
+    p = _write(tmp_path, _bowtie_doc())
+    assert main(["convert", str(tmp_path / "data"), "--out", str(tmp_path / "out"),
+                 "-o", f"map={p}"]) == 0
+    assert capsys.readouterr().err.count(f"warning: {p}: map elements with defects") == 1
+    clips = list(CanonicalDataset(tmp_path / "out").iter_clips())
+    got = clips[0].map
+    assert [ln.element_id for ln in got.lanes] == ["11"]
+    np.testing.assert_array_equal(got.areas[1].outer, [[60, -5], [80, -5], [80, 5], [70, 5],
+                                                       [60, 5]])
+
+
+def test_optional_fields_and_extra_keys(tmp_path):
+    doc = _doc()
+    lane = doc["lane_segments"]["11"]
+    lane.pop("is_intersection")
+    lane["left_lane_boundary"] = [{"x": p["x"], "y": p["y"]} for p in lane["left_lane_boundary"]]
+    lane["a_key_of_a_later_release"] = {"any": [1, 2]}
+    doc["lane_segments"]["13"] = {**lane, "is_intersection": None}
+    doc["drivable_areas"]["7"]["area_boundary"][0]["extra"] = "ignored"
+    del doc["pedestrian_crossings"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m = read_av2_map(_write(tmp_path, doc))
+    assert [(ln.element_id, ln.is_intersection) for ln in m.lanes] == [("11", False),
+                                                                        ("13", False)]
+    np.testing.assert_array_equal(m.areas[0].outer, [[0, -5], [50, -5], [50, 5], [0, 5]])
 
 
 def test_empty_map_is_no_map_with_a_warning(tmp_path):
