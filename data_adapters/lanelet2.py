@@ -27,7 +27,15 @@ from pathlib import Path
 import numpy as np
 
 from data_adapters.canonical import ClipMap, MapArea, MapLane
-from data_adapters.canonical.map_geometry import first_crossing, midline, polyline_array, ring_array
+from data_adapters.canonical.map_geometry import (
+    ElementDefect,
+    SourceDefects,
+    defect,
+    midline,
+    polyline_array,
+    settle_crossings,
+    source_ring,
+)
 from data_adapters.errors import InputError
 from data_adapters.projection import Projector
 
@@ -87,9 +95,12 @@ def _node(osm: _Osm, el: ET.Element, where: str) -> None:
 
 def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> ClipMap | None:
     """The checked map of a Lanelet2 OSM file, in the frame of its ``local_x``/``local_y``
-    tags or of ``projector`` (metres). None, with a warning, when it holds no lane and no
-    intersection area. InputError naming the file and the element (``relation 12``) for a
-    node without coordinates, a missing member or way, too few points or crossing edges."""
+    tags or of ``projector`` (metres). None, with a warning, when no lane and no
+    intersection area is left. Elements with a defect (too few points, non-finite
+    coordinates, crossing edges: docs/adapters.md, "Defects in source maps") are left out or
+    cleaned, with one warning for the file. InputError naming the file and the element
+    (``relation 12``) where the file does not hold together: a node without coordinates, a
+    missing member, way or node, outer ways that do not join."""
     path = Path(path)
     where = str(path)
     osm = _parse(path)
@@ -105,28 +116,51 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
                              file=where, field=what)
         return np.array([xy[r] for r in refs], np.float64).reshape(-1, 2)
 
-    areas: list[tuple[MapArea, str]] = []  # (area, the element it comes from)
+    defects = SourceDefects(where)
+    areas: list[MapArea] = []
     lanes: list[MapLane] = []
     for rid, (members, tags) in osm.relations.items():
-        kind, what = tags.get("type"), f"relation {rid}"
+        kind = tags.get("type")
         if kind == "lanelet" and tags.get("subtype", "road") in LANE_SUBTYPES:
-            new = _lanelet(rid, members, tags, way, where)
+            try:
+                new = _lanelet(rid, members, tags, way, where)
+            except ElementDefect as exc:
+                defects.add("lane segment", rid, str(exc))
+                defects.add("drivable area", f"lanelet:{rid}", str(exc))
+                continue
             lanes += new
-            areas.append((MapArea(f"lanelet:{rid}", _ring(new[0].polygon(), where, what)),
-                          what))
+            _add_area(areas, f"lanelet:{rid}", new[0].polygon(), (), defects)
         elif kind == "multipolygon" and tags.get("subtype") == INTERSECTION:
-            areas.append((_multipolygon(rid, members, way, where), what))
+            outer, holes = _multipolygon(rid, members, way, where)
+            _add_area(areas, f"{INTERSECTION}:{rid}", outer, holes, defects)
     for wid, (_, tags) in osm.ways.items():
         if tags.get("type") == INTERSECTION:
-            areas.append((MapArea(f"{INTERSECTION}:{wid}",
-                                  _ring(way(wid, f"way {wid}"), where, f"way {wid}")),
-                          f"way {wid}"))
-    _check_crossings(areas, where)
+            _add_area(areas, f"{INTERSECTION}:{wid}", way(wid, f"way {wid}"), (), defects)
+    areas, lanes = settle_crossings(areas, lanes, defects)
+    defects.warn()
     if not lanes and not areas:
         warnings.warn(f"{where}: the map has no lanelet of a vehicle subtype and no "
                       f"intersection area; no map", UserWarning, stacklevel=2)
         return None
-    return ClipMap(path.stem, tuple(a for a, _ in areas), tuple(lanes), where)
+    return ClipMap(path.stem, tuple(areas), tuple(lanes), where)
+
+
+def _add_area(areas: list[MapArea], eid: str, outer: np.ndarray, holes: tuple, defects
+              ) -> None:
+    """The area (outer ring and hole rings, (k, 2) each) checked as a source ring: left out
+    when its outer ring has a defect, kept without a hole that has one."""
+    try:
+        ring = source_ring(outer[:, 0], outer[:, 1])
+    except ElementDefect as exc:
+        defects.add("drivable area", eid, str(exc))
+        return
+    kept = []
+    for k, h in enumerate(holes, 1):
+        try:
+            kept.append(source_ring(h[:, 0], h[:, 1]))
+        except ElementDefect as exc:
+            defects.add("drivable area", eid, f"hole {k}: {exc}", "kept without that hole")
+    areas.append(MapArea(eid, ring, tuple(kept)))
 
 
 def _coordinates(osm: _Osm, projector: Projector | None, where: str
@@ -154,7 +188,10 @@ def _lanelet(rid: str, members, tags: dict[str, str], way, where: str) -> list[M
             raise InputError(f"a lanelet needs one '{role}' way member, found {len(refs)}",
                              file=where, field=f"relation {rid}")
         pts = way(refs[0], f"relation {rid}")
-        bounds[role] = polyline_array(pts[:, 0], pts[:, 1], "x", "y", _fail(where, rid))
+        try:
+            bounds[role] = polyline_array(pts[:, 0], pts[:, 1], "x", "y", defect)
+        except ElementDefect as exc:
+            raise ElementDefect(f"{role} way {refs[0]}: {exc}") from None
     left, right = bounds["left"], bounds["right"]
     same = np.hypot(*(right[0] - left[0])) + np.hypot(*(right[-1] - left[-1]))
     flipped = np.hypot(*(right[-1] - left[0])) + np.hypot(*(right[0] - left[-1]))
@@ -168,9 +205,10 @@ def _lanelet(rid: str, members, tags: dict[str, str], way, where: str) -> list[M
     return [lane]
 
 
-def _multipolygon(rid: str, members, way, where: str) -> MapArea:
-    """A ``type=multipolygon`` area: outer ways chained end to end into one ring (each
-    reversed as needed), inner ways each a hole."""
+def _multipolygon(rid: str, members, way, where: str
+                  ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """The outer ring and holes (unchecked points) of a ``type=multipolygon`` area: outer
+    ways chained end to end into one ring (each reversed as needed), inner ways each a hole."""
     what = f"relation {rid}"
     outer = [way(ref, what) for typ, ref, r in members if typ == "way" and r == "outer"]
     inner = [way(ref, what) for typ, ref, r in members if typ == "way" and r == "inner"]
@@ -187,24 +225,4 @@ def _multipolygon(rid: str, members, way, where: str) -> MapArea:
                              file=where, field=what)
         w = rest.pop(k)
         ring = np.concatenate([ring, (w if np.array_equal(w[0], end) else w[::-1])[1:]])
-    return MapArea(f"{INTERSECTION}:{rid}", _ring(ring, where, what),
-                   tuple(_ring(h, where, what) for h in inner))
-
-
-def _ring(pts: np.ndarray, where: str, what: str) -> np.ndarray:
-    return ring_array(pts[:, 0], pts[:, 1], "x", "y",
-                      lambda msg, _f: InputError(msg, file=where, field=what))
-
-
-def _fail(where: str, rid: str):
-    return lambda msg, _f: InputError(msg, file=where, field=f"relation {rid}")
-
-
-def _check_crossings(areas: list[tuple[MapArea, str]], where: str) -> None:
-    """Every ring simple (a lanelet's ring is also its lane's polygon)."""
-    rings = [(r, what) for a, what in areas for r in (a.outer, *a.holes)]
-    hit = first_crossing([r for r, _ in rings])
-    if hit is not None:
-        k, e1, e2, p = hit
-        raise InputError(f"the polygon crosses itself: edges {e1} and {e2} cross at "
-                         f"({p[0]:.3f}, {p[1]:.3f})", file=where, field=rings[k][1])
+    return ring, tuple(inner)

@@ -81,12 +81,6 @@ BAD = [
                                                    OSM_RELATIONS[100][1])}},
      "relation 100", "way 99 is not in the file"),
     (lambda: {"ways": {**OSM_WAYS, 10: ([1, 77], {})}}, "relation 100", "node 77"),
-    (lambda: {"ways": {**OSM_WAYS, 10: ([1], {})}}, "relation 100", "at least 2"),
-    # the left bound crosses over the right one: the lanelet's polygon crosses itself
-    (lambda: {"nodes": {**OSM_NODES, 30: (15.0, -4.0)}, "ways": {**OSM_WAYS, 10: ([1, 30, 2], {})}},
-     "relation 100", "crosses itself"),
-    (lambda: {"ways": {**OSM_WAYS, 16: ([7, 8, 7], {"type": "intersection_area"})}}, "way 16",
-     "at least 3"),
 ]
 
 
@@ -97,6 +91,59 @@ def test_bad_maps_name_file_and_element(tmp_path, edit, field, msg):
         read_lanelet2_map(p)
     assert exc.value.file == str(p) and exc.value.field == field, str(exc.value)
     assert msg in str(exc.value)
+
+
+DEFECTS = [  # (edit, what the warning says, lanes left, areas left)
+    (lambda: {"ways": {**OSM_WAYS, 10: ([1], {})}},
+     "1 drivable area(s) left out: lanelet:100 (left way 10: a lane polyline needs at least 2 "
+     "points, got 1). 1 lane segment(s) left out: 100 (left way 10",
+     ["101", "101:reverse"], ["lanelet:101", "intersection_area:16"]),
+    (lambda: {"nodes": {**OSM_NODES, 1: (float("nan"), 1.75)}},
+     "lanelet:100 (left way 10: non-finite coordinate nan at index 0)",
+     ["101", "101:reverse"], ["lanelet:101", "intersection_area:16"]),
+    # the left bound crosses the right one: edge 0, (0, 1.75) → (15, -4), meets y = -1.75 at
+    # x = 15 · 3.5 / 5.75 = 9.130
+    (lambda: {"nodes": {**OSM_NODES, 30: (15.0, -4.0)}, "ways": {**OSM_WAYS, 10: ([1, 30, 2], {})}},
+     "1 drivable area(s) left out: lanelet:100 (its ring crosses itself (edges 0 and 3 cross "
+     "at (9.130, -1.750)) and no repeated vertex or zero-area spike explains it). 1 lane "
+     "segment(s) left out: 100 (its polygon crosses itself: edges 0 and 3",
+     ["101", "101:reverse"], ["lanelet:101", "intersection_area:16"]),
+    (lambda: {"ways": {**OSM_WAYS, 16: ([7, 8, 7], {"type": "intersection_area"})}},
+     "1 drivable area(s) left out: intersection_area:16 (a polygon ring needs at least 3 "
+     "distinct vertices, got 2)", ["100", "101", "101:reverse"], ["lanelet:100", "lanelet:101"]),
+]
+
+
+@pytest.mark.parametrize("edit,says,lanes,areas", DEFECTS)
+def test_elements_with_defects_are_left_out_with_one_warning(tmp_path, edit, says, lanes,
+                                                             areas):
+    p = _bad(tmp_path, **edit())
+    with pytest.warns(UserWarning) as rec:
+        m = read_lanelet2_map(p)
+    assert len(rec) == 1 and str(rec[0].message).startswith(f"{p}: map elements with defects")
+    assert says in str(rec[0].message)
+    assert [ln.element_id for ln in m.lanes] == lanes
+    assert [a.element_id for a in m.areas] == areas
+
+
+def test_spiked_intersection_area_is_cleaned_and_converts(tmp_path, capsys):
+    # a zero-area spike (45, 5) → (45, -9) → (45, 5) through the area's south edge at y = -5
+    nodes = {**OSM_NODES, 25: (45.0, -9.0), 26: (45.0, 5.0)}
+    ways = {**OSM_WAYS, 16: ([7, 8, 9, 26, 25, 26, 20, 7], {"type": "intersection_area"})}
+    osm = _bad(tmp_path, nodes=nodes, ways=ways)
+    with pytest.warns(UserWarning) as rec:
+        m = read_lanelet2_map(osm)
+    assert len(rec) == 1
+    assert "1 drivable area(s) kept, cleaned: intersection_area:16 (its ring crossed itself " \
+           "(edges 0 and 3 cross at (45.000, -5.000))" in str(rec[0].message)
+    want = [[30.0, -5.0], [60.0, -5.0], [60.0, 5.0], [45.0, 5.0], [30.0, 5.0]]
+    np.testing.assert_array_equal(m.areas[2].outer, want)
+    write_dataset(tmp_path / "data", make_clips())
+    assert main(["convert", str(tmp_path / "data"), "--out", str(tmp_path / "out"),
+                 "-o", f"map={osm}"]) == 0
+    assert capsys.readouterr().err.count("map elements with defects") == 1
+    back = next(CanonicalDataset(tmp_path / "out").iter_clips()).map
+    np.testing.assert_array_equal(back.areas[2].outer, want)
 
 
 def test_unreadable_and_empty_maps(tmp_path):
