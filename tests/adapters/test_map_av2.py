@@ -240,3 +240,36 @@ def test_convert_carries_the_maps(tmp_path, capsys):
     got = {c.clip_id: c.map for c in CanonicalDataset(tmp_path / "c").iter_clips()}
     for clip in AV2Dataset(REALDATA / "av2").iter_clips():
         assert_same_map(got[clip.clip_id], clip.map)
+
+
+@needs_logs
+def test_real_log_with_a_bowtie_lane_and_a_spiked_area_reads_and_converts(tmp_path, capsys):
+    log = AV2_LOGS[0]
+    dst = tmp_path / "val" / log.name
+    (dst / "map").mkdir(parents=True)
+    for f in log.glob("*.feather"):
+        (dst / f.name).symlink_to(f)
+    src_map = next((log / "map").glob("*.json"))
+    doc = json.loads(src_map.read_text())
+    ego = AV2Dataset(REALDATA / "av2").read_clip(log.name).ego
+    bowtie = _bowtie_doc()  # its two bad elements, moved to the log's first pose
+    for key, eid, new in (("lane_segments", "12", "bowtie"), ("drivable_areas", "8", "spiked")):
+        el = bowtie[key][eid]
+        for pts in (v for v in el.values() if isinstance(v, list)):
+            for p in pts:
+                p["x"] += float(ego.x[0])
+                p["y"] += float(ego.y[0])
+        doc[key][new] = el
+    (dst / "map" / src_map.name).write_text(json.dumps(doc))
+    with pytest.warns(UserWarning) as rec:
+        m = AV2Dataset(tmp_path).read_clip(log.name).map
+    assert len(rec) == 1
+    text = str(rec[0].message)
+    assert text.startswith(f"{dst / 'map' / src_map.name}: map elements with defects: 1 "
+                           f"drivable area(s) kept, cleaned: spiked (")
+    assert "1 lane segment(s) left out: bowtie (" in text
+    assert len(m.lanes) == len(doc["lane_segments"]) - 1
+    assert [a.element_id for a in m.areas][-1] == "spiked" and len(m.areas[-1].outer) == 5
+    assert main(["convert", str(tmp_path), "--out", str(tmp_path / "c")]) == 0
+    assert capsys.readouterr().err.count("map elements with defects") == 1
+    assert_same_map(next(CanonicalDataset(tmp_path / "c").iter_clips()).map, m)
