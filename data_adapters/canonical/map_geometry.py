@@ -1,6 +1,7 @@
 """Map element geometry shared by every map reader (docs/adapters.md, "The map table"):
 rings and polylines checked into (k, 2) float64 arrays, a vectorised test for rings whose edges
-cross, and lane centrelines as the midline of the two boundaries.
+cross, lane centrelines as the midline of the two boundaries, and, for source maps only
+(docs/adapters.md, "Defects in source maps"), leaving out or cleaning elements with a defect.
 
 Coordinates are metres in the clip's world frame. A ring is a polygon boundary given by its
 vertices in order, the first not repeated at the end (a repeated closing vertex is dropped).

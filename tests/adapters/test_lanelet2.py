@@ -244,3 +244,19 @@ def test_map_option_on_mcap_files(tmp_path, capsys):
     clips = list(ds.iter_clips())
     assert len(clips) == 3 and all(c.map is clips[0].map for c in clips)
     assert osm in input_files(ds, tmp_path / "logs")
+
+
+def test_multipolygon_hole_with_a_defect_is_dropped_and_the_area_kept(tmp_path):
+    nodes = {**OSM_NODES, 40: (70.0, -5.0), 41: (90.0, -5.0), 42: (90.0, 5.0), 43: (70.0, 5.0),
+             44: (79.0, -1.0), 45: (81.0, -1.0)}
+    ways = {**OSM_WAYS, 30: ([40, 41, 42, 43, 40], {}), 32: ([44, 45, 44], {})}
+    rel = {**OSM_RELATIONS, 200: ({"outer": 30, "inner": 32},
+                                  {"type": "multipolygon", "subtype": "intersection_area"})}
+    p = write_small_osm(tmp_path / "mp.osm", nodes=nodes, ways=ways, relations=rel)
+    with pytest.warns(UserWarning) as rec:
+        m = read_lanelet2_map(p)
+    assert len(rec) == 1
+    assert "1 drivable area(s) kept without that hole: intersection_area:200 (hole 1: a " \
+           "polygon ring needs at least 3 distinct vertices, got 2)" in str(rec[0].message)
+    a = next(a for a in m.areas if a.element_id == "intersection_area:200")
+    assert a.holes == () and a.outer.shape == (4, 2)
