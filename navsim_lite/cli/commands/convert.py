@@ -36,8 +36,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "obstacles_topic, world_frame, rig_frame, label_key, duplicate_ids, "
                         "vehicle, vehicle_info, clip_defaults, allow_truncated, skip_bad_files; "
                         "Physical AI AV: egomotion, labels, velocity_frame, split, splits, "
-                        "clips, include_invalid, strict; Argoverse 2: vehicle=L,W,WB,LR). "
-                        "Values are JSON when they parse; see docs/adapters.md.")
+                        "clips, include_invalid, strict; Argoverse 2: vehicle=L,W,WB,LR; any "
+                        "source: map=lanelet2_map.osm or log_map_archive_*.json, map_origin="
+                        "LAT,LON, map_projector=map_projector_info.yaml). Values are JSON when "
+                        "they parse; see docs/adapters.md.")
     p.add_argument("--skip-bad-files", action="store_true",
                    help="MCAP folders: leave out files that fail to read, listing each and "
                         "why (default: stop at the first bad file)")
@@ -148,7 +150,12 @@ def _write_mcap(clips, out: Path, args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     n = 0
     written: dict[str, str] = {}
+    warned = False
     for clip in clips:
+        if clip.map is not None and not warned:
+            warned = True
+            print("navsim-lite convert: warning: MCAP files carry no map; convert to the "
+                  "canonical layout to keep it (docs/adapters.md)", file=sys.stderr)
         name = mcap.file_name_for(clip.clip_id)  # unique and reversible; the id is inside
         dst = out / name
         if name in written:  # only two ids with one shortened name and hash could get here
