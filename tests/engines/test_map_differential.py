@@ -157,3 +157,45 @@ def test_ddc_kernel_equals_the_reference(v, lanes):
     assert got.ddc[0] == want.value
     assert got.ddc_against_m[0] == want.facts["against_m"]
     assert got.ddc_first[0] == want.facts.get("first_against_step", -1)
+
+
+def test_kernels_equal_the_reference_at_random_points_of_random_maps():
+    """Boxes and CG paths at random places and headings over random maps (not physical), so
+    that the grids' kept cell answers meet every kind of point: DAC of 1-state rollouts (each
+    box alone: inside, or the start outside) and DDC of 30-step ones."""
+    from metrics.types import Rollout
+
+    rng = np.random.default_rng(31)
+    seen = set()
+    for trial in range(4):
+        clip = random_clip(rng, f"m{trial}", n_tracks=0)
+        m = random_map(rng, clip, f"m{trial}")
+        pts = np.concatenate([a.outer for a in m.areas])
+        lo, hi = pts.min(axis=0) - 3.0, pts.max(axis=0) + 3.0
+        for n_obs, ns in ((1500, 0), (60, 30)):
+            cg = rng.uniform(lo, hi, size=(n_obs, ns + 1, 2))
+            yaw = rng.uniform(-np.pi, np.pi, size=(n_obs, ns + 1))
+            cos_yaw, sin_yaw = np.vectorize(math.cos)(yaw), np.vectorize(math.sin)(yaw)
+            fast = km.map_results(n_obs)
+            ix = map_index(m).arrays
+            args = (ix, np.arange(n_obs), np.zeros((n_obs, 4)), cg[..., 0].copy(),
+                    cg[..., 1].copy(), cos_yaw, sin_yaw)
+            km.dac(*args, np.full(n_obs, 4.5), np.full(n_obs, 1.9), fast)
+            if m.lanes:
+                km.ddc(*args, math.pi / 2, 10, 2.0, 6.0, np.empty(max(ns, 1)), fast)
+            for f in range(n_obs):
+                roll = Rollout(0.1, cg[f], yaw[f], cg[f], np.zeros(ns + 1), np.zeros(ns + 1),
+                               np.zeros(ns + 1), 4.5, 1.9)
+                want = dac(roll, m.areas, (0.0, 0.0, 0.0))
+                code = {1.0: km.DAC_OK, 0.0: km.DAC_OUTSIDE, None: km.DAC_STARTS_OUTSIDE}
+                assert fast.dac_code[f] == code[want.value], (trial, f)
+                seen.add(("dac", want.value))
+                if want.value == 0.0:
+                    assert fast.dac_step[f] == want.facts["outside_step"]
+                if m.lanes and ns:
+                    w = ddc(roll, m.lanes, (0.0, 0.0, 0.0))
+                    assert fast.ddc[f] == w.value
+                    assert fast.ddc_against_m[f] == w.facts["against_m"]
+                    assert fast.ddc_first[f] == w.facts.get("first_against_step", -1)
+                    seen.add(("ddc", w.value))
+    assert {("dac", 1.0), ("dac", None), ("ddc", 0.0), ("ddc", 1.0)} <= seen, seen

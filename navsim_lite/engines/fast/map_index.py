@@ -52,9 +52,9 @@ class MapIndex:
         outer = tuple(areas.rf[row, first] for row in (km.BX0, km.BX1, km.BY0, km.BY1))
         self.arrays = km.MapArrays(
             areas, first, ring_hi, _grid(*outer, CELL_M, MAX_CELLS), _cells(areas, *outer),
-            lanes, cx, cy, c_lo, c_hi, k_lo, k_hi, kb,
+            lanes, cx, cy, c_lo, c_hi, k_lo, k_hi, kb, _directions(m),
             np.array([ln.is_intersection for ln in m.lanes], dtype=np.bool_),
-            _grid(*lanes.rf[:4], CELL_M, MAX_CELLS))
+            *_lane_grid(lanes))
 
     def local_map(self, x0: float, y0: float, yaw0: float) -> dict[str, list]:
         """``map_areas_x/_y`` (every ring of the drivable areas, outer and holes) and
@@ -89,6 +89,26 @@ def map_index(m: ClipMap) -> MapIndex:
     return idx
 
 
+def _directions(m: ClipMap) -> np.ndarray:
+    """(3, lanes): each lane's unit mean direction (of its unit segment directions) and the
+    largest angle between it and a segment of nonzero length (inf: no such segment)."""
+    out = np.zeros((3, len(m.lanes)))
+    out[2] = np.inf
+    for i, ln in enumerate(m.lanes):
+        d = np.diff(np.asarray(ln.centerline, dtype=np.float64), axis=0)
+        n = np.hypot(d[:, 0], d[:, 1])
+        d = d[n > 0] / n[n > 0, None]
+        mean = d.sum(axis=0)
+        norm = float(np.hypot(*mean)) if len(d) else 0.0
+        if norm == 0.0:
+            continue
+        mx, my = mean / norm
+        out[0, i], out[1, i] = mx, my
+        out[2, i] = float(np.max(np.arctan2(np.abs(mx * d[:, 1] - my * d[:, 0]),
+                                            mx * d[:, 0] + my * d[:, 1])))
+    return out
+
+
 def _cat(rings: list[np.ndarray]) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate(rings), dtype=np.float64) if rings else \
         np.zeros((0, 2))
@@ -119,6 +139,15 @@ def _rings(rings: list[np.ndarray]) -> km.Rings:
     edges = np.empty(int(elo[-1]), dtype=np.int64)
     km.slab_edges(vx, vy, ri, rf, counts, edges, elo, True)
     return km.Rings(vx, vy, ri.astype(np.int64), rf.astype(np.float64), elo, edges)
+
+
+def _lane_grid(lanes: km.Rings) -> tuple[km.Grid, np.ndarray]:
+    """The lanes' fine grid and its entries' flags (near an edge of the lane: mixed)."""
+    grid = _grid(*lanes.rf[:4], FINE_CELL_M, MAX_FINE_CELLS)
+    flags = np.zeros(len(grid.items), np.int8)
+    if lanes.ri.shape[1]:
+        km.mark_entries(lanes.vx, lanes.vy, lanes.ri, *grid, flags)
+    return grid, flags
 
 
 def _layout(bx0, bx1, by0, by1, cell_m: float, max_cells: int):

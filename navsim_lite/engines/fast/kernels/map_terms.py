@@ -21,6 +21,14 @@ known exactly, so every decision equals the reference's plain loops:
   box and skips a chunk whose box is more than ``MARGIN_M`` farther than the best distance so
   far (its segments cannot be nearer, nor equal); ties go to the lower index, as the
   reference's first of equals.
+- the lane grid's cells are fine too, and each (cell, lane) entry that no edge of the lane
+  comes within ``MARGIN_M`` of is answered once, at the cell centre, for every point of the
+  cell (the same argument, lane by lane).
+- a lane whose centreline segments all lie within δ of its mean direction m (δ measured once,
+  ``dirs``) is with traffic when angle(m, h) + δ + DIR_MARGIN ≤ the tolerance, and against
+  when angle(m, h) − δ − DIR_MARGIN > it, whichever segment is nearest (angles obey the
+  triangle inequality, and an angle computed as the reference does errs by a few 1e-16 rad);
+  only in between is the nearest segment searched.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ DAC_OK, DAC_OUTSIDE, DAC_STARTS_OUTSIDE = 0, 1, 2
 CELL_UNKNOWN, CELL_MIXED, CELL_IN, CELL_OUT = 0, 1, 2, 3  # fine-grid cell states
 MARGIN_M = 1e-4  # a cell an edge passes this close to is tested point by point
 CHUNK = 8  # centreline segments per chunk
+DIR_MARGIN = 1e-9  # rad: far more than an angle's rounding error
 
 # Rings (drivable-area outer rings and holes, or lane polygons) as flat vertices: ring r owns
 # ``vx/vy[lo[r]:hi[r]]`` (``ri[LO, r]``, ``ri[HI, r]``); its bounding box (``rf[BX0..BY1, r]``);
@@ -52,11 +61,15 @@ Grid = namedtuple("Grid", ("x0", "y0", "inv", "nx", "ny", "lo", "items"))
 Cells = namedtuple("Cells", ("x0", "y0", "x1", "y1", "inv", "nx", "ny", "state"))
 # A map: drivable areas (area a: rings ``ring_lo[a]`` (outer) .. ``ring_hi[a]`` (its holes)),
 # lane polygons (lane l: ring l) with centrelines ``cx/cy[c_lo[l]:c_hi[l]]``, their chunks of
-# CHUNK segments ``k_lo[l]:k_hi[l]`` with bounding boxes ``kb`` (4, chunks: x0, x1, y0, y1), and
-# ``intersection[l]``; a grid over each, and the areas' fine grid.
+# CHUNK segments ``k_lo[l]:k_hi[l]`` with bounding boxes ``kb`` (4, chunks: x0, x1, y0, y1),
+# ``dirs`` (3, lanes: the unit mean direction mx, my and δ, the largest angle between it and a
+# segment; δ = inf for a lane without a segment of nonzero length) and ``intersection[l]``; a
+# grid over each, the areas' fine grid, and per lane-grid entry (cell, lane) its state
+# ``lane_flags``: mixed when an edge of the lane passes near the cell, else whether the lane
+# holds the cell (unknown until first used).
 MapArrays = namedtuple("MapArrays", ("areas", "ring_lo", "ring_hi", "area_grid", "area_cells",
                                      "lanes", "cx", "cy", "c_lo", "c_hi", "k_lo", "k_hi", "kb",
-                                     "intersection", "lane_grid"))
+                                     "dirs", "intersection", "lane_grid", "lane_flags"))
 # Per observation (−1: none): DAC code, first outside step and corner; DDC (1, 0.5, 0), its
 # worst window (m) and first flagged step.
 MapResults = namedtuple("MapResults", ("dac_code", "dac_step", "dac_corner", "ddc",
@@ -143,6 +156,36 @@ def mark_mixed(vx, vy, ri, cells):
                     qx, qy = ax + u * ux - px, ay + u * uy - py
                     if qx * qx + qy * qy <= reach * reach:
                         cells.state[ci * cells.ny + cj] = CELL_MIXED
+
+
+@njit(cache=True, error_model="numpy")
+def mark_entries(vx, vy, ri, x0, y0, inv, nx, ny, glo, items, flags):
+    """:func:`mark_mixed` per lane: the entries (cell, r) of the lane grid whose cell an edge
+    of ring r comes near are marked CELL_MIXED."""
+    side = 1.0 / inv
+    reach = 0.5 * math.sqrt(2.0) * side + MARGIN_M + 1e-6
+    for r in range(ri.shape[1]):
+        for i in range(ri[LO, r], ri[HI, r]):
+            j = i + 1 if i + 1 < ri[HI, r] else ri[LO, r]
+            ax, ay, bx, by = vx[i], vy[i], vx[j], vy[j]
+            i0 = cell_of(min(ax, bx) - reach, x0, inv, nx)
+            i1 = cell_of(max(ax, bx) + reach, x0, inv, nx)
+            j0 = cell_of(min(ay, by) - reach, y0, inv, ny)
+            j1 = cell_of(max(ay, by) + reach, y0, inv, ny)
+            ux, uy = bx - ax, by - ay
+            den = ux * ux + uy * uy
+            for ci in range(i0, i1 + 1):
+                px = x0 + (ci + 0.5) * side
+                for cj in range(j0, j1 + 1):
+                    py = y0 + (cj + 0.5) * side
+                    u = 0.0 if den == 0.0 else min(max(((px - ax) * ux + (py - ay) * uy) / den,
+                                                       0.0), 1.0)
+                    qx, qy = ax + u * ux - px, ay + u * uy - py
+                    if qx * qx + qy * qy <= reach * reach:
+                        c = ci * ny + cj
+                        for t in range(glo[c], glo[c + 1]):
+                            if items[t] == r:
+                                flags[t] = CELL_MIXED
 
 
 @njit(cache=True, error_model="numpy")
@@ -265,14 +308,19 @@ def ddc(mp, obs, pose, cg_x, cg_y, cos_yaw, sin_yaw, tolerance, window, full_m, 
     Against traffic (``metrics.map_terms.against_traffic``) at each step's CG over the lanes of
     its grid cell, with the ring test (:func:`ring_location`) and the nearest centreline
     segment written out in the loop: this runs for every step, and a call would pass every
-    array with its reference counting. The nearest segment: the chunk of CHUNK segments
+    array with its reference counting. A lane clearly with or against the heading (its
+    ``dirs``) needs no nearest segment. The nearest segment: the chunk of CHUNK segments
     nearest by its box first, then the others unless their box is more than MARGIN_M farther
     than the best so far; least squared distance, ties to the lower index (the reference's
     first of equals)."""
     vx, vy, ri, rf, elo, edges = mp.lanes
     lx0, ly0, linv, lnx, lny, glo, items = mp.lane_grid
+    flags = mp.lane_flags
+    lside = 1.0 / linv
+    lx1, ly1 = lx0 + lnx * lside, ly0 + lny * lside
+    ci = cj = 0
     cx, cy, c_lo, c_hi, k_lo, k_hi, kb = mp.cx, mp.cy, mp.c_lo, mp.c_hi, mp.k_lo, mp.k_hi, mp.kb
-    inter = mp.intersection
+    inter, dirs = mp.intersection, mp.dirs
     ns = cg_x.shape[1] - 1
     for f in obs:
         x0, y0 = pose[f, 0], pose[f, 1]
@@ -283,30 +331,50 @@ def ddc(mp, obs, pose, cg_x, cg_y, cos_yaw, sin_yaw, tolerance, window, full_m, 
             c, s = cos_yaw[f, step_k], sin_yaw[f, step_k]
             px, py = x0 + c0 * gx - s0 * gy, y0 + s0 * gx + c0 * gy
             hx, hy = c0 * c - s0 * s, s0 * c + c0 * s
-            cell = cell_of(px, lx0, linv, lnx) * lny + cell_of(py, ly0, linv, lny)
             against = False
-            for t in range(glo[cell], glo[cell + 1]):
+            lo_t = hi_t = 0
+            if lx0 <= px <= lx1 and ly0 <= py <= ly1:  # else in no lane's box
+                ci, cj = cell_of(px, lx0, linv, lnx), cell_of(py, ly0, linv, lny)
+                lo_t, hi_t = glo[ci * lny + cj], glo[ci * lny + cj + 1]
+            for t in range(lo_t, hi_t):
                 r = items[t]
-                if not (rf[BX0, r] <= px <= rf[BX1, r] and rf[BY0, r] <= py <= rf[BY1, r]):
+                flag = flags[t]
+                if flag == CELL_OUT:
                     continue
-                sl = ri[SLAB0, r] + cell_of(py, rf[BY0, r], rf[INV, r], ri[NSLAB, r])
-                lo, hi = ri[LO, r], ri[HI, r]
-                wn, on = 0, False
-                for e in range(elo[sl], elo[sl + 1]):
-                    i = edges[e]
-                    j = i + 1 if i + 1 < hi else lo
-                    ax, ay, bx, by = vx[i], vy[i], vx[j], vy[j]
-                    o = (bx - ax) * (py - ay) - (px - ax) * (by - ay)
-                    if o == 0.0 and min(ax, bx) <= px <= max(ax, bx) and \
-                            min(ay, by) <= py <= max(ay, by):
-                        on = True
-                        break
-                    if ay <= py:
-                        if by > py and o > 0.0:
-                            wn += 1
-                    elif by <= py and o < 0.0:
-                        wn -= 1
-                if not on and wn == 0:
+                if flag != CELL_IN:  # the ring test at the point, or once at the cell centre
+                    qx, qy = px, py
+                    if flag == CELL_UNKNOWN:
+                        qx, qy = lx0 + (ci + 0.5) * lside, ly0 + (cj + 0.5) * lside
+                    wn, on = 0, False
+                    if rf[BX0, r] <= qx <= rf[BX1, r] and rf[BY0, r] <= qy <= rf[BY1, r]:
+                        sl = ri[SLAB0, r] + cell_of(qy, rf[BY0, r], rf[INV, r], ri[NSLAB, r])
+                        lo, hi = ri[LO, r], ri[HI, r]
+                        for e in range(elo[sl], elo[sl + 1]):
+                            i = edges[e]
+                            j = i + 1 if i + 1 < hi else lo
+                            ax, ay, bx, by = vx[i], vy[i], vx[j], vy[j]
+                            o = (bx - ax) * (qy - ay) - (qx - ax) * (by - ay)
+                            if o == 0.0 and min(ax, bx) <= qx <= max(ax, bx) and \
+                                    min(ay, by) <= qy <= max(ay, by):
+                                on = True
+                                break
+                            if ay <= qy:
+                                if by > qy and o > 0.0:
+                                    wn += 1
+                            elif by <= qy and o < 0.0:
+                                wn -= 1
+                    held = on or wn != 0
+                    if flag == CELL_UNKNOWN:
+                        flags[t] = CELL_IN if held else CELL_OUT
+                    if not held:
+                        continue
+                am = math.atan2(abs(dirs[0, r] * hy - dirs[1, r] * hx),
+                                dirs[0, r] * hx + dirs[1, r] * hy)
+                if am + dirs[2, r] + DIR_MARGIN <= tolerance:
+                    against = False
+                    break
+                if am - dirs[2, r] - DIR_MARGIN > tolerance:
+                    against = against or not inter[r]
                     continue
                 near, gap = k_lo[r], math.inf
                 for k in range(k_lo[r], k_hi[r]):
