@@ -92,13 +92,15 @@ def main() -> None:
     if not root.is_dir():
         sys.exit(f"the real Argoverse 2 logs are not in {root}")
     cfg = DEFAULT
-    for clip in AV2Dataset(root).iter_clips():
+    clips = list(AV2Dataset(root).iter_clips())
+    MapIndex(clips[0].map)  # the index kernels loaded (compiled or from the cache)
+    for clip in clips:
         m = clip.map
         t = time.perf_counter()
         ix = MapIndex(m)
         build_ms = (time.perf_counter() - t) * 1e3
         pose, roll, length, width = observations(clip, cfg)
-        kernels(ix, pose, roll, length, width, cfg)  # compiled / loaded from the cache
+        kernels(ix, pose, roll, length, width, cfg)  # compiled / loaded; the cells' answers kept
         best = np.inf
         for _ in range(args.repeats):
             t = time.perf_counter()

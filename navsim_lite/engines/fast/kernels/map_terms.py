@@ -25,10 +25,11 @@ known exactly, so every decision equals the reference's plain loops:
   comes within ``MARGIN_M`` of is answered once, at the cell centre, for every point of the
   cell (the same argument, lane by lane).
 - a lane whose centreline segments all lie within δ of its mean direction m (δ measured once,
-  ``dirs``) is with traffic when angle(m, h) + δ + DIR_MARGIN ≤ the tolerance, and against
-  when angle(m, h) − δ − DIR_MARGIN > it, whichever segment is nearest (angles obey the
-  triangle inequality, and an angle computed as the reference does errs by a few 1e-16 rad);
-  only in between is the nearest segment searched.
+  ``dirs``) is with traffic when m · h ≥ cos(τ − δ − 2·DIR_MARGIN) + 1e-12, and against when
+  m · h < cos(τ + δ + 2·DIR_MARGIN) − 1e-12 (τ the tolerance, h the unit heading), whichever
+  segment is nearest: the angle to m is then below τ − δ − 2·DIR_MARGIN (above τ + δ + …),
+  angles obey the triangle inequality, and an angle computed as the reference does errs by a
+  few 1e-16 rad. Only in between is the nearest segment searched.
 """
 
 from __future__ import annotations
@@ -300,6 +301,19 @@ def dac(mp, obs, pose, cg_x, cg_y, cos_yaw, sin_yaw, length, width, out):
 
 # DDC ---------------------------------------------------------------------------------------
 @njit(cache=True, error_model="numpy")
+def clear_directions(dirs, tolerance):
+    """(2, lanes): the dot products m · h at or above which a lane is surely with traffic and
+    below which it is surely against (module docstring); ±inf where no heading is clear."""
+    out = np.empty((2, dirs.shape[1]))
+    for r in range(dirs.shape[1]):
+        lo = tolerance - dirs[2, r] - 2.0 * DIR_MARGIN
+        hi = tolerance + dirs[2, r] + 2.0 * DIR_MARGIN
+        out[0, r] = math.cos(lo) + 1e-12 if lo >= 0.0 else math.inf
+        out[1, r] = math.cos(hi) - 1e-12 if hi <= math.pi else -math.inf
+    return out
+
+
+@njit(cache=True, error_model="numpy")
 def ddc(mp, obs, pose, cg_x, cg_y, cos_yaw, sin_yaw, tolerance, window, full_m, half_m, dist,
         out):
     """DDC of the observations ``obs`` (``metrics.map_terms.ddc``): ``out.ddc``,
@@ -321,6 +335,7 @@ def ddc(mp, obs, pose, cg_x, cg_y, cos_yaw, sin_yaw, tolerance, window, full_m, 
     ci = cj = 0
     cx, cy, c_lo, c_hi, k_lo, k_hi, kb = mp.cx, mp.cy, mp.c_lo, mp.c_hi, mp.k_lo, mp.k_hi, mp.kb
     inter, dirs = mp.intersection, mp.dirs
+    clear = clear_directions(dirs, tolerance)
     ns = cg_x.shape[1] - 1
     for f in obs:
         x0, y0 = pose[f, 0], pose[f, 1]
@@ -368,12 +383,11 @@ def ddc(mp, obs, pose, cg_x, cg_y, cos_yaw, sin_yaw, tolerance, window, full_m, 
                         flags[t] = CELL_IN if held else CELL_OUT
                     if not held:
                         continue
-                am = math.atan2(abs(dirs[0, r] * hy - dirs[1, r] * hx),
-                                dirs[0, r] * hx + dirs[1, r] * hy)
-                if am + dirs[2, r] + DIR_MARGIN <= tolerance:
+                dot = dirs[0, r] * hx + dirs[1, r] * hy
+                if dot >= clear[0, r]:
                     against = False
                     break
-                if am - dirs[2, r] - DIR_MARGIN > tolerance:
+                if dot < clear[1, r]:
                     against = against or not inter[r]
                     continue
                 near, gap = k_lo[r], math.inf
