@@ -61,7 +61,8 @@ from navsim_lite.run.allocator import keep_freed_memory  # noqa: E402
 from navsim_lite.run.files.parts import plan_parts  # noqa: E402
 from navsim_lite.run.pipeline import DEFAULT_PART_OBS, score  # noqa: E402
 
-STAGES = ("load clips", "box preparation", "rollout", "collision+TTC", "comfort/EP/ADE", "rows",
+STAGES = ("load clips", "box preparation", "rollout", "collision+TTC", "map terms",
+          "comfort/EP/ADE", "rows",
           "metrics (NC, TTC, EP, C)", "ADE/FDE, rows")
 LABELS = {"dense": "(a) dense 10 Hz, 40 tracks",
           "irregular": "(b) 20–50 Hz ego, 3 model files",

@@ -5,8 +5,10 @@
   dataset.
 
 Both return a ``pandas.DataFrame`` with exactly the columns of ``scores.parquet``
-(docs/outputs.md), one row per observation sorted by (clip_id, t0_us), computed by the same
-engines as ``navsim-lite score``, after the same trust checks: the waypoint counts must match
+(docs/outputs.md), one row per observation sorted by (clip_id, t0_us) — the map terms ``dac``,
+``ddc`` and ``pdms_map`` among them, scored where a clip has a map (``Clip.map``; null with the
+reason ``no map`` elsewhere; docs/protocol.md, "Map terms") — computed by the same engines as
+``navsim-lite score``, after the same trust checks: the waypoint counts must match
 the protocol (docs/protocol.md#8-protocol-lock), and the plausibility checks
 (docs/protocol.md#10-plausibility-checks) run on the predictions. Their block is
 ``df.attrs["plausibility"]`` (as in ``summary.json``), their messages ``df.attrs["warnings"]``,

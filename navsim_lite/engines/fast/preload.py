@@ -17,11 +17,20 @@ import numpy as np
 
 
 def warm_fast_engine() -> None:
-    """Score a 12 s, 10 Hz straight-road clip with one car ahead, two observations (one
-    following it, one running into it), with the default protocol, as a worker scores a part:
-    self-detection removal, every kernel of the fast engine (the failure detail rows' too) and
-    the plausibility checks run once."""
-    from data_adapters.canonical import Clip, EgoPoses, Obstacles, VehicleGeometry
+    """Score a 12 s, 10 Hz straight-road clip with one car ahead and a map of its road (one
+    drivable area, one lane), two observations (one following it, one running into it), with
+    the default protocol, as a worker scores a part: self-detection removal, every kernel of
+    the fast engine (the map terms' and the failure detail rows' too) and the plausibility
+    checks run once."""
+    from data_adapters.canonical import (
+        Clip,
+        ClipMap,
+        EgoPoses,
+        MapArea,
+        MapLane,
+        Obstacles,
+        VehicleGeometry,
+    )
     from metrics.config import DEFAULT
     from navsim_lite.checks import plausibility
     from navsim_lite.engines.fast.engine import FastEngine
@@ -35,9 +44,14 @@ def warm_fast_engine() -> None:
     obst = Obstacles(t_us=t.copy(), track_id=np.array(["lead"] * n, dtype=object),
                      label_class=np.array(["car"] * n, dtype=object), x=x + 12.0,
                      y=z.copy(), yaw=z.copy(), length=np.full(n, 4.5), width=np.full(n, 1.9))
+    road = ClipMap("warm-up", (MapArea("road", np.array([[-10.0, -6.0], [150.0, -6.0],
+                                                           [150.0, 6.0], [-10.0, 6.0]])),),
+                   (MapLane("lane", np.array([[-10.0, 0.0], [150.0, 0.0]]),
+                            np.array([[-10.0, 3.0], [150.0, 3.0]]),
+                            np.array([[-10.0, -3.0], [150.0, -3.0]])),))
     clip = Clip(clip_id="warm-up", source="preload", ego=ego, obstacles=obst,
                 vehicle=VehicleGeometry(4.8, 1.9, 2.9, 1.4), label_t_min_us=0,
-                label_t_max_us=int(t[-1]))
+                label_t_max_us=int(t[-1]), map=road)
     cfg = DEFAULT
     t0 = np.array([1_000_000, 2_000_000], dtype=np.int64)
     i = np.arange(1, cfg.num_path + 1, dtype=np.float64) * cfg.path_spacing_m
