@@ -48,10 +48,17 @@ def is_ahead(ox, oy, ex, ey, ec, es):
     return (ox - ex) * ec + (oy - ey) * es > 0.0
 
 
+def _ego_stopped(rollout: Rollout, k: int, config: ProtocolConfig) -> bool:
+    """The variant ``stopped_ego_not_at_fault``: the simulated ego at step k is slower than
+    ``stopped_speed_mps``, so none of its contacts is at fault (NAVSIM, nuPlan)."""
+    return config.stopped_ego_not_at_fault and bool(rollout.speed[k] < config.stopped_speed_mps)
+
+
 def no_at_fault_collision(rollout: Rollout, boxes: Boxes,
                           config: ProtocolConfig = DEFAULT) -> MetricResult:
     """NC ∈ {0, 1}: 0 at the first contact with an obstacle ahead of the ego box centre or
-    stopped (speed < ``stopped_speed_mps``) at the contact time. A non-at-fault contact leaves
+    stopped (speed < ``stopped_speed_mps``) at the contact time; with ``stopped_ego_not_at_fault``
+    no contact is at fault while the ego itself is that slow. A non-at-fault contact leaves
     NC unchanged and that track is ignored for the rest of the rollout. Tracks overlapping the ego
     at t0 are excluded. Unavailable without labels or when labels do not cover [t0, t0+H].
 
@@ -75,7 +82,7 @@ def no_at_fault_collision(rollout: Rollout, boxes: Boxes,
         for n in np.flatnonzero(hits):
             ahead = bool(is_ahead(boxes.x[i, n], boxes.y[i, n], ex, ey, ec, es))
             stopped = bool(boxes.speed[i, n] < config.stopped_speed_mps)
-            at_fault = ahead or stopped
+            at_fault = (ahead or stopped) and not _ego_stopped(rollout, k, config)
             if "contact_step" not in facts:
                 facts.update(contact_step=k, contact_time_s=k * rollout.dt_s,
                              contact_track=str(boxes.track_id[n]), contact_track_index=int(n),

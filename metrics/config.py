@@ -26,7 +26,9 @@ PATH_SPACING_RANGE_M = (0.01, 10.0)
 # Settings outside the paper's protocol (the map terms and the named protocol variants,
 # docs/protocol.md): each enters ``as_dict()`` and the hash only when it differs from its default,
 # so a run under the paper's protocol keeps the settings and the hash it has always had.
-EXTENSION_SETTINGS: frozenset[str] = frozenset()
+EXTENSION_SETTINGS: frozenset[str] = frozenset({
+    "stopped_ego_not_at_fault", "ep_min_recorded_motion_m",  # docs/protocol.md, "Protocol variants"
+})
 
 
 @dataclass(frozen=True, repr=False)
@@ -54,6 +56,9 @@ class ProtocolConfig:
     track_gap_min_s: float = 0.5  # adaptive limit g = max(min, factor × median interval)
     track_gap_factor: float = 1.5
     stopped_speed_mps: float = 0.005
+    # variant: a contact while the simulated ego is slower than stopped_speed_mps is not at
+    # fault (NAVSIM / nuPlan)
+    stopped_ego_not_at_fault: bool = False
     # A.4 ego self-detections removed before scoring
     self_detection_min_obs: int = 3
     self_detection_radius_m: float = 1.0
@@ -63,6 +68,8 @@ class ProtocolConfig:
     ttc_min_speed_mps: float = 0.005
     ep_min_reference_m: float = 0.1
     ep_start: str = "first_pose"  # or "origin": project the t0 position instead of t0+Δ
+    # variant: EP unavailable unless the recorded ego's t0 → t0+H displacement is >= this (m)
+    ep_min_recorded_motion_m: float | None = None
     comfort_window: int = 9
     comfort_order: int = 2
     comfort_a_long_min: float = -4.05
@@ -79,6 +86,12 @@ class ProtocolConfig:
     def __post_init__(self) -> None:
         if self.ep_start not in ("first_pose", "origin"):
             raise ValueError(f"ep_start must be 'first_pose' or 'origin', got {self.ep_start!r}")
+        if not isinstance(self.stopped_ego_not_at_fault, bool):
+            raise ValueError("stopped_ego_not_at_fault must be true or false, got "
+                             f"{self.stopped_ego_not_at_fault!r}")
+        m = self.ep_min_recorded_motion_m
+        if m is not None and not 0 < m < math.inf:
+            raise ValueError(f"ep_min_recorded_motion_m must be > 0 m (or None), got {m}")
         if self.comfort_window % 2 != 1 or self.comfort_window <= self.comfort_order:
             raise ValueError("comfort_window must be odd and larger than comfort_order")
         for name in ("num_speed", "substeps", "integral_window"):

@@ -22,6 +22,7 @@ from metrics.comfort import CHECKS
 from metrics.config import ProtocolConfig
 from metrics.entries import BY_NAME, ENTRIES, FAILURE_METRICS, ROLLOUT_FACTS
 from metrics.pdms import NO_ADDITIVE, combine_pdms_arrays
+from metrics.progress import ep_stayed_reason
 from metrics.types import ROLLOUT_NOT_FINITE
 from navsim_lite.engines.fast.columns import Columns, FailureRows
 from navsim_lite.engines.fast.failure_rows import failure_table
@@ -98,7 +99,8 @@ class FastEngine:
             self._offsets, np.searchsorted(self._offsets, steps).astype(np.int64),
             np.searchsorted(self._offsets, steps[:, None] + offs[None, :]).astype(np.int64),
             np.asarray(cfg.ttc_offsets_s, dtype=np.float64), float(cfg.stopped_speed_mps),
-            float(cfg.ttc_min_speed_mps))
+            float(cfg.ttc_min_speed_mps),
+            float(cfg.stopped_speed_mps) if cfg.stopped_ego_not_at_fault else -np.inf)
         self._comfort_settings = kc.comfort_settings(cfg)
 
     # ---------------------------------------------------------------------------------------
@@ -227,14 +229,17 @@ class FastEngine:
         ke.ego_progress(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, fc.E_arc, fc.E_box, EGO_BLOCK,
                         w.ego_lo, w.ego_hi, np.ones(w.m, dtype=np.bool_), w.t0, w.pose,
                         cfg.num_speed * cfg.dt_us, w.roll.rear_x, w.roll.rear_y,
-                        0 if cfg.ep_start == "origin" else 1, cfg.ep_min_reference_m, code, out)
+                        0 if cfg.ep_start == "origin" else 1, cfg.ep_min_reference_m,
+                        cfg.ep_min_recorded_motion_m or 0.0, code, out)
         ok = code == ke.EP_OK
         w.values["ep"] = np.where(ok, out[:, 0], np.nan)
         cols.set_float("ep", w.rows, w.values["ep"], ok)
         cols.set_float("ep_progress_m", w.rows, out[:, 1], ok)
         cols.set_float("ep_reference_length_m", w.rows, out[:, 2], code != ke.EP_SHORT_H)
-        cols.choose("ep_reason", w.rows, [(ok, None), (code == ke.EP_SHORT_H, EGO_SHORT_H)],
-                    _EP_STILL.format(cfg.ep_min_reference_m))
+        cases = [(ok, None), (code == ke.EP_SHORT_H, EGO_SHORT_H)]
+        if cfg.ep_min_recorded_motion_m is not None:
+            cases.append((code == ke.EP_STAYED, ep_stayed_reason(cfg)))
+        cols.choose("ep_reason", w.rows, cases, _EP_STILL.format(cfg.ep_min_reference_m))
 
     def _comfort(self, w: _Scored, cols: Columns) -> None:
         """C: the comfort checks on the rollout (unavailable when it is shorter than the

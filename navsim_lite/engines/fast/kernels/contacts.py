@@ -36,9 +36,11 @@ TrackWindow = namedtuple("TrackWindow", ("alive", "lo", "hi", "gap_us"))
 EgoStates = namedtuple("EgoStates", ("t0", "x0", "y0", "yaw0", "cg_x", "cg_y", "cos_yaw",
                                      "sin_yaw", "v", "length", "width"))
 # The box time grid (µs from t0, sorted, holds 0), its row at step k (``step_row[k]``) and at
-# step k + Δt_d (``ttc_row[k, d]``), the Δt (s), the stopped and TTC minimum speeds (m/s).
+# step k + Δt_d (``ttc_row[k, d]``), the Δt (s), the stopped and TTC minimum speeds (m/s), and
+# the ego speed below which no contact is at fault (m/s; −inf: the paper's rule, no such speed).
 ContactSettings = namedtuple("ContactSettings", ("offsets", "step_row", "ttc_row", "ttc_dt",
-                                                 "stopped_speed", "ttc_min_speed"))
+                                                 "stopped_speed", "ttc_min_speed",
+                                                 "stopped_ego_speed"))
 # Per observation, −1 for "none": tracks excluded at t0, NC (1/0), the first contact (step,
 # track, at fault 1/0), the at-fault contact (step, track, kind bits), TTC (1/0) and its hit
 # (step, Δt index, track); ``need_rows`` > 0: not decided, more candidates than the scratch
@@ -338,7 +340,8 @@ def _box_known(T, YAW, LEN, WID, G, WT, bc, bs, bl, bw, st, c, i, q, yaw0):
 def _decide(tracks, ego, settings, scr, out, o, C):
     """NC and TTC of observation o over the steps k = 0..K (docs/protocol.md, "NC", "TTC").
     NC: at k = 0 the tracks touching the ego box are excluded; at k ≥ 1 a contact is at fault
-    when the obstacle is ahead or stopped; the first at-fault contact of a track not ignored
+    when the obstacle is ahead or stopped (and the ego not slower than ``stopped_ego_speed``);
+    the first at-fault contact of a track not ignored
     (a track once touched not at fault is ignored) sets NC = 0. TTC, at k ≥ 1 and speed ≥ the
     minimum: the ego box projected along its heading by each Δt; the first projection touching
     a track ahead that was neither excluded nor touched at this step's NC test sets TTC = 0."""
@@ -381,7 +384,7 @@ def _decide(tracks, ego, settings, scr, out, o, C):
             ahead = (bx[c, i] - ex) * ec + (by[c, i] - ey) * es > 0.0
             stopped = track_speed(T, X, Y, VX, VY, start[n], cnt[n], q,
                                   G[c, i] - start[n]) < settings.stopped_speed
-            at_fault = ahead or stopped
+            at_fault = (ahead or stopped) and not v[o, k] < settings.stopped_ego_speed
             if c_step < 0:
                 c_step, c_track, c_fault = k, n, 1 if at_fault else 0
             if ignored[c]:

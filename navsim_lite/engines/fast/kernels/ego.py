@@ -25,7 +25,7 @@ from navsim_lite.engines.fast.kernels.boxes import (
 from navsim_lite.engines.fast.kernels.path import path_exact, path_fast
 
 OK, NO_EGO_T0, NO_SPEED = 0, 1, 2  # ego_at_t0 codes
-EP_OK, EP_SHORT_H, EP_STILL = 0, 1, 2  # ego_progress codes
+EP_OK, EP_SHORT_H, EP_STILL, EP_STAYED = 0, 1, 2, 3  # ego_progress codes
 
 
 @njit(cache=True, error_model="numpy")
@@ -341,11 +341,12 @@ def _exact_polyline(x, y, g0, n, x0, y0, c0, s0, ends):
 
 @njit(cache=True, error_model="numpy")
 def ego_progress(t, x, y, yaw, arc, box, block, lo, hi, active, t0, pose, horizon_us,
-                 rear_x, rear_y, first, min_length, out_code, out):
+                 rear_x, rear_y, first, min_length, min_motion, out_code, out):
     """EP per observation: the recorded rear-axle polyline [t0, samples strictly inside,
     t0 + H] (ego frame), the projections of the rollout's rear axle at step ``first`` (1: the
     paper, 0: the origin) and at the last step; ``out`` (m, 3) = (EP, progress m, reference
-    length m); ``out_code``: EP_OK, EP_SHORT_H or EP_STILL (length < ``min_length``).
+    length m); ``out_code``: EP_OK, EP_SHORT_H, EP_STILL (length < ``min_length``) or
+    EP_STAYED (``metrics.progress.recorded_motion_m`` < ``min_motion``; 0: never).
     ``arc``: cumulative world-frame arc length of the egomotion samples; ``box`` (4, ·): the
     world-frame bounding boxes of its blocks of ``block`` samples (:func:`_project_blocks`).
 
@@ -378,6 +379,9 @@ def ego_progress(t, x, y, yaw, arc, box, block, lo, hi, active, t0, pose, horizo
         out[o, 2] = length
         if length < min_length:
             out_code[o] = EP_STILL
+            continue
+        if math.hypot(ends[2] - ends[0], ends[3] - ends[1]) < min_motion:
+            out_code[o] = EP_STAYED
             continue
         pa_x, pa_y = rear_x[o, first], rear_y[o, first]
         pb_x, pb_y = rear_x[o, K], rear_y[o, K]
