@@ -13,7 +13,7 @@ from navsim_lite.run.allocator import keep_freed_memory
 
 # Order shown in --help.
 COMMANDS = ("score", "demo", "convert", "observations", "baseline", "import_preds", "report",
-            "compare", "merge", "verify", "doctor")
+            "compare", "merge", "verify", "doctor", "variants", "sensitivity")
 
 
 # Arguments that name a file or folder: never the empty string.

@@ -39,6 +39,23 @@ def _explicit_protocol(args: argparse.Namespace) -> dict:
     return out
 
 
+def _base_config(args: argparse.Namespace):
+    """The paper's protocol with the explicit settings and the ``--variant``s applied; two of
+    them setting one setting differently is an error."""
+    from metrics import variants
+    from metrics.config import DEFAULT
+    from navsim_lite.errors import RunError
+
+    explicit = _explicit_protocol(args)
+    if args.ep_start is not None:
+        explicit["ep_start"] = args.ep_start
+    try:
+        changes = variants.combined_changes(args.variant, explicit)
+        return DEFAULT.replace(**{**explicit, **changes})
+    except ValueError as exc:
+        raise RunError(f"--variant: {exc}") from None
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("score", help="score a predictions file against a dataset",
                        description="Roll out every prediction and score it (the protocol: "
@@ -102,14 +119,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace another run's results in --out (or write into the dataset "
                         "folder); the same run always resumes")
-    p.add_argument("--ep-start", choices=("first_pose", "origin"), default="first_pose",
+    p.add_argument("--ep-start", choices=("first_pose", "origin"), default=None,
                    help="EP start point: first simulated pose (paper, default) or t0 origin")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME",
+                   help="apply a named protocol variant, repeatable (navsim-lite variants "
+                        "lists them; docs/protocol.md#13-protocol-variants)")
     p.add_argument("--quiet", action="store_true", help="no table, no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from metrics.config import DEFAULT
     from navsim_lite.errors import RunError
 
     if args.workers is not None and args.workers < 1:
@@ -123,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     if args.part_size is not None and args.part_size < 1:
         raise RunError(f"--part-size must be at least 1 observation, got {args.part_size}")
     shard = parse_shard(args.shard)
-    base = DEFAULT.replace(ep_start=args.ep_start, **_explicit_protocol(args))
+    base = _base_config(args)
     with Progress(enabled=not args.quiet) as bar:
         result = score(args.preds, args.data, args.out, engine=args.engine, base_config=base,
                        data_format=args.data_format,

@@ -16,6 +16,7 @@ import pyarrow.compute as pc
 from metrics.config import PROTOCOL_NAME, ProtocolConfig
 from metrics.entries import FIGURES, METRIC_COLUMNS, REASON_COLUMNS, REASON_OF
 from metrics.pdms import aggregate
+from metrics.variants import matching as matching_variants
 from navsim_lite import __version__
 from navsim_lite.checks import coverage as cov
 from navsim_lite.checks import plausibility
@@ -172,6 +173,8 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
         "protocol_name": PROTOCOL_NAME,
         "protocol": config.as_dict(),
         "protocol_hash": config.hash(),
+        # the named variants the settings hold, only when there are any (docs/protocol.md#13)
+        **({"protocol_variants": names} if (names := matching_variants(config)) else {}),
         "n_observations": scores.num_rows,
         "n_scored": int(pc.sum(scored.cast(pa.int64())).as_py() or 0),
         "n_skipped": int(sum(skipped.values())),
