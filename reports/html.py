@@ -303,10 +303,11 @@ def _gallery(run: Run, top_k: int) -> str:
     return "\n".join(parts)
 
 
-def _nav(slices: bool, compare: bool) -> str:
+def _nav(slices: bool, compare: bool, sections: Sequence[tuple[str, str, str]] = ()) -> str:
     items = [("runs", "Runs"), ("tables", "Summary tables")]
     items += [("slices", "Breakdown")] if slices else []
     items += [("compare", "Paired comparison")] if compare else []
+    items += [(anchor, title) for anchor, title, _ in sections]
     items += [("distributions", "Distributions"), ("clips", "Per-clip table"),
               ("gallery", "Failure gallery")]
     return '<nav class="toc">' + " · ".join(f'<a href="#{i}">{t}</a>' for i, t in items) + \
@@ -317,7 +318,8 @@ def build_html(runs: list[Run], *, by: str | None = None,
                clip_attrs: dict[str, dict[str, object]] | None = None,
                speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES, top_k: int = 12,
                kinds: Sequence[str] = ("main", "five"), title: str = "navsim-lite report",
-               compare: bool = True, resamples: int = 2000, seed: int = 0) -> str:
+               compare: bool = True, resamples: int = 2000, seed: int = 0,
+               sections: Sequence[tuple[str, str, str]] = ()) -> str:
     """The report as one HTML string (see :func:`write_html_report`)."""
     e = html.escape
     slicer = Slicer(by, clip_attrs, tuple(speed_edges)) if by else None
@@ -326,7 +328,7 @@ def build_html(runs: list[Run], *, by: str | None = None,
             "protocol). Every mean is over its own valid observations; n gives that count; "
             "n/a means no valid observation (never 0). Read-only view of the result files.</p>",
             _warnings_html(runs),
-            _nav(by is not None, compare and len(runs) >= 2),
+            _nav(by is not None, compare and len(runs) >= 2, sections),
             "<h2 id=\"runs\">Runs</h2>", _runs_table(runs),
             "<h2 id=\"tables\">Summary tables</h2>"]
     for kind in kinds:
@@ -338,6 +340,8 @@ def build_html(runs: list[Run], *, by: str | None = None,
     if compare and len(runs) >= 2:
         body += [f"<h2 id=\"compare\">Paired comparison vs {e(runs[0].name)}</h2>",
                  _compare_html(runs, resamples, seed)]
+    for anchor, heading, section in sections:
+        body += [f"<h2 id=\"{e(anchor)}\">{e(heading)}</h2>", section]
     body.append("<h2 id=\"distributions\">Distributions</h2>")
     body.append(_img(violations_png(runs), "violation percentages"))
     for key in CONTINUOUS:
@@ -358,13 +362,16 @@ def write_html_report(runs: Sequence[str | Path | Run], out_path: str | Path, *,
                       speed_edges: Sequence[float] = DEFAULT_SPEED_EDGES, top_k: int = 12,
                       kinds: Sequence[str] = ("main", "five"),
                       title: str = "navsim-lite report", compare: bool = True,
-                      resamples: int = 2000, seed: int = 0) -> Path:
+                      resamples: int = 2000, seed: int = 0,
+                      sections: Sequence[tuple[str, str, str]] = ()) -> Path:
     """Write a self-contained HTML report for result directories and return its path.
 
     ``runs``: result directories of ``navsim-lite score --out DIR`` (or loaded :class:`Run`s),
     the first is the comparison baseline. ``by``: slice column (a scores column, ``speed_bin``
     or a clips column of ``data``). ``data``: canonical dataset whose clips columns (e.g.
     ``scenario``) are shown per clip and can be sliced by. ``top_k``: gallery size per run.
+    ``sections``: further sections (anchor, heading, HTML body) after the comparison, e.g.
+    ``reports.sensitivity_render.render_html_section``'s.
     Raises ``data_adapters.errors.InputError`` for missing or malformed result files."""
     loaded = [r for r in runs if isinstance(r, Run)]
     if len(loaded) != len(runs):
@@ -374,7 +381,8 @@ def write_html_report(runs: Sequence[str | Path | Run], out_path: str | Path, *,
     if clip_attrs is None and data is not None:
         clip_attrs = read_clip_attrs(data)
     doc = build_html(loaded, by=by, clip_attrs=clip_attrs, speed_edges=speed_edges, top_k=top_k,
-                     kinds=kinds, title=title, compare=compare, resamples=resamples, seed=seed)
+                     kinds=kinds, title=title, compare=compare, resamples=resamples, seed=seed,
+                     sections=sections)
     out = Path(out_path)
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
