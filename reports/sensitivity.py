@@ -1,5 +1,5 @@
 """Does a ranking survive the protocol? The analysis behind ``navsim-lite sensitivity``
-(docs/reports.md, "Sensitivity"), from result files only.
+(docs/protocol.md#the-sensitivity-report), from result files only.
 
 Input: the base runs (scored under one protocol) and, per named variant, the same runs rescored
 under that variant (``DIR/<variant>/<run>``). Per variant and per slice (``--by``):

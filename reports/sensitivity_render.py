@@ -26,7 +26,8 @@ def _rows(scope: Scope, view: VariantView) -> list[list[str]]:
     """One row per run: PDMS under the base and the variant, the rank change, the variant's
     sub-scores."""
     out = []
-    for name, vs in view.scores.items():
+    for name in _by_base_rank(scope):
+        vs = view.scores[name]
         out.append([name, _f(scope.base_scores[name]["pdms"]), _f(vs["pdms"]),
                     f"{_rank(scope.base_ranks[name])} → {_rank(view.ranks[name])}",
                     *(_f(vs[k]) for k in ("nc", "ep", "ttc", "comfort"))])
@@ -54,9 +55,14 @@ def _headline(view: VariantView) -> str:
     return f"{view.variant}: Kendall τ-b {tau} ({view.n_pairs} pairs), {flips}"
 
 
+def _by_base_rank(scope: Scope) -> list[str]:
+    """The runs by their base rank (runs without a PDMS last)."""
+    return sorted(scope.base_scores, key=lambda n: (scope.base_ranks[n] is None,
+                                                    scope.base_ranks[n] or 0))
+
+
 def _base_ranking(scope: Scope) -> str:
-    order = sorted(scope.base_scores, key=lambda n: (scope.base_ranks[n] is None,
-                                                     scope.base_ranks[n] or 0))
+    order = _by_base_rank(scope)
     return " · ".join(f"{_rank(scope.base_ranks[n])}. {n} {_f(scope.base_scores[n]['pdms'])}"
                       for n in order)
 
