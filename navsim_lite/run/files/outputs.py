@@ -173,7 +173,8 @@ def summarize(scores: pa.Table, config: ProtocolConfig) -> dict:
         "protocol_name": PROTOCOL_NAME,
         "protocol": config.as_dict(),
         "protocol_hash": config.hash(),
-        # the named variants the settings hold, only when there are any (docs/protocol.md#13)
+        # the named variants the settings hold, only when there are any
+        # (docs/protocol.md#13-protocol-variants)
         **({"protocol_variants": names} if (names := matching_variants(config)) else {}),
         "n_observations": scores.num_rows,
         "n_scored": int(pc.sum(scored.cast(pa.int64())).as_py() or 0),
