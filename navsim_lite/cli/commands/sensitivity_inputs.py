@@ -121,7 +121,7 @@ def finished_under(target: Path, run: RecordedRun, config: ProtocolConfig) -> bo
     try:
         s = json.loads(p.read_text())
         ins = s["inputs"]
-        return (s.get("protocol_hash") == config.hash()
+        return (s.get("protocol_hash") == config.hash() and s.get("engine") == run.engine
                 and ins["preds"]["sha256"] == run.preds_sha256
                 and ins["data"]["fingerprint"] == run.fingerprint
                 and (s.get("observations") or {}).get("sha256") == run.observations_sha256)
