@@ -26,7 +26,10 @@ PATH_SPACING_RANGE_M = (0.01, 10.0)
 # Settings outside the paper's protocol (the map terms and the named protocol variants,
 # docs/protocol.md): each enters ``as_dict()`` and the hash only when it differs from its default,
 # so a run under the paper's protocol keeps the settings and the hash it has always had.
-EXTENSION_SETTINGS: frozenset[str] = frozenset()
+EXTENSION_SETTINGS: frozenset[str] = frozenset({"tracker", "comfort_rule"})
+TRACKERS = ("pure_pursuit_pid", "navsim_lqr")  # docs/protocol.md, "Protocol variants"
+COMFORT_RULES = ("paper", "navsim_v1", "navsim_v2")
+NAVSIM_DT_S = 0.1  # NAVSIM's simulation and comfort interval (proposal_sampling.interval_length)
 
 
 @dataclass(frozen=True, repr=False)
@@ -49,6 +52,7 @@ class ProtocolConfig:
     max_accel_mps2: float | None = None  # optional limits, off by default
     max_decel_mps2: float | None = None
     max_steer_rad: float | None = None
+    tracker: str = "pure_pursuit_pid"  # or "navsim_lqr": NAVSIM's LQR on its bicycle model
     # A.4 boxes
     max_track_gap_s: float | None = None  # None: adaptive per clip (see track_gap_limit_us)
     track_gap_min_s: float = 0.5  # adaptive limit g = max(min, factor × median interval)
@@ -71,6 +75,7 @@ class ProtocolConfig:
     comfort_yaw_rate_max: float = 0.95
     comfort_yaw_rate_min_speed: float = 0.5
     comfort_max_violations: int = 1
+    comfort_rule: str = "paper"  # or "navsim_v1" / "navsim_v2": NAVSIM's comfort checks
     # A.6 PDMS weights
     weight_ep: float = 5.0
     weight_ttc: float = 5.0
@@ -79,6 +84,7 @@ class ProtocolConfig:
     def __post_init__(self) -> None:
         if self.ep_start not in ("first_pose", "origin"):
             raise ValueError(f"ep_start must be 'first_pose' or 'origin', got {self.ep_start!r}")
+        self._check_variants()
         if self.comfort_window % 2 != 1 or self.comfort_window <= self.comfort_order:
             raise ValueError("comfort_window must be odd and larger than comfort_order")
         for name in ("num_speed", "substeps", "integral_window"):
@@ -91,6 +97,22 @@ class ProtocolConfig:
                 raise ValueError(f"{name} must be a positive finite number, got "
                                  f"{getattr(self, name)}")
         self._check_horizon()
+
+    def _check_variants(self) -> None:
+        """The tracker and comfort rule of the named protocol variants."""
+        if self.tracker not in TRACKERS:
+            raise ValueError(f"tracker must be one of {', '.join(TRACKERS)}, got {self.tracker!r}")
+        if self.comfort_rule not in COMFORT_RULES:
+            raise ValueError(f"comfort_rule must be one of {', '.join(COMFORT_RULES)}, got "
+                             f"{self.comfort_rule!r}")
+        steps = self.speed_dt_s / NAVSIM_DT_S  # NAVSIM tracks and filters on a 0.1 s grid
+        if self.tracker == "navsim_lqr" and (abs(steps - round(steps)) > 1e-9
+                                             or round(steps) < 1):
+            raise ValueError(f"tracker 'navsim_lqr' needs Δ (speed_dt_s) to be a multiple of "
+                             f"NAVSIM's {NAVSIM_DT_S} s, got {self.speed_dt_s}")
+        if self.comfort_rule != "paper" and self.dt_us != round(NAVSIM_DT_S * 1e6):
+            raise ValueError(f"comfort_rule {self.comfort_rule!r} needs Δ (speed_dt_s) = "
+                             f"NAVSIM's {NAVSIM_DT_S} s, got {self.speed_dt_s}")
 
     def _check_horizon(self) -> None:
         """The bounds of the scored horizon (module constants above)."""

@@ -90,7 +90,8 @@ def box_times_us(config: ProtocolConfig | None = None) -> np.ndarray:
 
 def pdms(rollout: Rollout, boxes: Boxes, reference_xy: np.ndarray | None = None,
          config: ProtocolConfig | None = None, *,
-         reference_reason: str | None = None) -> PDMSResult:
+         reference_reason: str | None = None,
+         comfort_result: MetricResult | None = None) -> PDMSResult:
     """Score one rollout against boxes already aligned to it (the one-call entry point).
 
     ``rollout``: the simulated ego (``navsim_lite.protocol.rollout.simulate``); ``boxes``: obstacle
@@ -99,7 +100,9 @@ def pdms(rollout: Rollout, boxes: Boxes, reference_xy: np.ndarray | None = None,
     ``reference_xy`` is the recorded expert rear-axle path over [t0, t0+H] in the ego frame for
     EP (None makes EP unavailable with ``reference_reason``). A rollout with any non-finite
     state makes all five unavailable with the reason ``rollout not finite``. ``config``: None =
-    the paper's protocol. Returns NC, TTC, EP, C and PDMS as :class:`MetricResult` (value None =
+    the paper's protocol. ``comfort_result``: C computed by the caller, required under a
+    NAVSIM comfort rule (``metrics.comfort_navsim``: it needs the vehicle and the recorded
+    history). Returns NC, TTC, EP, C and PDMS as :class:`MetricResult` (value None =
     unavailable, with ``reason``; diagnostics in ``facts``, e.g. ``nc.facts['contact_track']``,
     the id of the first track touched)."""
     config = DEFAULT if config is None else config
@@ -109,7 +112,10 @@ def pdms(rollout: Rollout, boxes: Boxes, reference_xy: np.ndarray | None = None,
     nc = no_at_fault_collision(rollout, boxes, config)
     ttc = time_to_collision(rollout, boxes, config)
     ep = ego_progress(rollout, reference_xy, config, reason=reference_reason)
-    c = comfort(rollout, config)
+    if comfort_result is None and config.comfort_rule != "paper":
+        raise ValueError(f"comfort_rule {config.comfort_rule!r}: pass comfort_result "
+                         "(metrics.comfort_navsim.comfort_navsim)")
+    c = comfort(rollout, config) if comfort_result is None else comfort_result
     value, reason = combine_pdms(nc.value, ep.value, ttc.value, c.value, config)
     return PDMSResult(nc, ttc, ep, c, MetricResult(value, reason))
 

@@ -95,7 +95,8 @@ def failure_snapshot(row: dict[str, Any], cg_x: np.ndarray, cg_y: np.ndarray,
         ex, ey = cg_x[k], cg_y[k]
         eyaw = yaw[k]
         text = "C = 0: comfort checks failed: " + "; ".join(
-            f"{c} ({worst[c]})" for c in failed.split(",") if c)
+            f"{c} ({worst[c]})" if c in worst else c  # NAVSIM's jerk / yaw-accel checks
+            for c in failed.split(",") if c)
     return float(t_s), int(off_us), float(ex), float(ey), float(eyaw), highlight, text
 
 

@@ -14,7 +14,9 @@ from metrics.displacement import displacement_errors, path_ground_truth
 from metrics.entries import ENTRIES
 from metrics.pdms import pdms
 from navsim_lite.engines.fast.columns import Columns, FailureRows
-from navsim_lite.protocol.rollout import simulate
+from metrics.comfort_navsim import comfort_navsim, recorded_history
+from metrics.types import MetricResult, Rollout
+from navsim_lite.protocol.lqr import tracker
 from navsim_lite.protocol.scene import (
     EGO_SHORT_PATH,
     ObservationSkipped,
@@ -60,10 +62,11 @@ class ReferenceEngine:
                 cols.set_skipped(i, skip.reason)
                 continue
             tm.lap("box preparation")
-            rollout = simulate(path_xy[i], speed_xy[i], scene.speed0, scene.vehicle, cfg)
+            rollout = tracker(cfg)(path_xy[i], speed_xy[i], scene.speed0, scene.vehicle, cfg)
             tm.lap("rollout")
             res = pdms(rollout, scene.boxes, scene.ep_reference_xy, cfg,
-                       reference_reason=scene.ep_reference_reason)
+                       reference_reason=scene.ep_reference_reason,
+                       comfort_result=_navsim_comfort(clip, speeds, scene, rollout, cfg))
             tm.lap("metrics (NC, TTC, EP, C)")
             ade_s, fde_s = displacement_errors(speed_xy[i], scene.expert_speed_xy,
                                                scene.expert_speed_reason)
@@ -81,3 +84,17 @@ class ReferenceEngine:
                 failures.add([failure_row(scene, row, rollout, path_xy[i], speed_xy[i], cfg)])
             tm.lap("ADE/FDE, rows")
         return cols.table(), failures
+
+
+def _navsim_comfort(clip: Clip, speeds: np.ndarray, scene, rollout: Rollout,
+                    cfg: ProtocolConfig) -> MetricResult | None:
+    """C under a NAVSIM comfort rule (None under the paper's: ``pdms`` computes it), with the
+    recorded ego history before t0 for ``navsim_v2``."""
+    if cfg.comfort_rule == "paper":
+        return None
+    history = None
+    if cfg.comfort_rule == "navsim_v2":
+        history = recorded_history(clip.ego.t_us, clip.ego.yaw, speeds, scene.t0_us,
+                                   scene.pose0.yaw)
+    return comfort_navsim(rollout, scene.vehicle.wheelbase,
+                          scene.vehicle.rear_axle_to_bbox_center, cfg, history)

@@ -30,6 +30,7 @@ from navsim_lite.engines.fast.kernels import comfort as kc
 from navsim_lite.engines.fast.kernels import contacts as kn
 from navsim_lite.engines.fast.kernels import ego as ke
 from navsim_lite.engines.fast.kernels.rollout import RolloutStates, simulate_batch, states_finite
+from navsim_lite.engines.fast.navsim_variants import lqr_rollout, navsim_comfort
 from navsim_lite.protocol.scene import (
     EGO_SHORT_H,
     EGO_SHORT_PATH,
@@ -150,7 +151,10 @@ class FastEngine:
         w.values = {}
         self._displacement(fc, w, cols)
         self._progress(fc, w, cols)
-        self._comfort(w, cols)
+        if self.config.comfort_rule == "paper":
+            self._comfort(w, cols)
+        else:
+            w.values["comfort"] = navsim_comfort(fc, w, cols, self.config)
         tm.lap("comfort/EP/ADE")
         alive = self._contacts(fc, w, cols)
         tm.lap("collision+TTC")
@@ -201,8 +205,10 @@ class FastEngine:
     def _rollout(self, fc: FlatClips, w: _Scored) -> None:
         """The rollout of each scored observation and whether every state is finite
         (docs/protocol.md: one that is not scores no NC, TTC, EP, C, PDMS)."""
-        w.roll = r = simulate_batch(w.path, w.speed, w.pose[:, 3], fc.wheelbase[w.clip],
-                                    fc.lr[w.clip], self.config)
+        simulate = lqr_rollout if self.config.tracker == "navsim_lqr" else simulate_batch
+        args = () if self.config.tracker == "navsim_lqr" else (w.path,)
+        w.roll = r = simulate(*args, w.speed, w.pose[:, 3], fc.wheelbase[w.clip],
+                              fc.lr[w.clip], self.config)
         w.finite = np.empty(w.m, dtype=np.bool_)
         states_finite(r.rear_x, r.rear_y, r.yaw, r.cg_x, r.cg_y, r.v, w.finite)
 
