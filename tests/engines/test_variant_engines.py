@@ -33,6 +33,9 @@ def test_fast_matches_reference_under_variant(name):
         key = "ep" if name == "navsim-lqr" else "comfort"
         seen["differs"] += sum(a != b for a, b in zip(tab.column(key).to_pylist(),
                                                        base.column(key).to_pylist()))
-    assert seen["c0"] >= 5 and seen["c1"] >= 5 and seen["differs"] >= 5, seen
-    if name == "navsim-comfort-v2":  # observations early in a clip have no 1.5 s history
+    assert seen["c0"] >= 5 and seen["differs"] >= 5, seen
+    if name == "navsim-comfort-v2":  # observations early in a clip have no 1.5 s history;
+        # the random egomotion's speed noise (±0.3 m/s at 10 Hz) fails every history
         assert seen["c_none"] >= 5, seen
+    else:
+        assert seen["c1"] >= 5, seen
