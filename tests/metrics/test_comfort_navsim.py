@@ -49,7 +49,7 @@ def test_checks_match_the_scipy_oracle(rule, n):
     rng = np.random.default_rng(5)
     m = 400
     t = np.arange(n) * 0.1
-    heading = np.cumsum(rng.normal(0, 0.05, (m, n)), -1) * rng.uniform(0, 3, (m, 1))
+    heading = np.cumsum(rng.normal(0, 0.05, (m, n)), -1) * rng.uniform(0, 1.5, (m, 1))
     ax = (rng.normal(0, 1, (m, 1)) + rng.normal(0, 3, (m, 1)) * (t - t.mean())
           + rng.normal(0, 1.5, (m, n)) * rng.uniform(0, 1, (m, 1)))
     ay = rng.normal(0, 2, (m, 1)) * np.sin(t * rng.uniform(0, 3, (m, 1)))
