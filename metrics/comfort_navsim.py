@@ -6,8 +6,9 @@ checks of NAVSIM's ``pdm_comfort_metrics.py`` on a per-sample ego state series.
   accelerations; the acceleration checks filter over the whole series.
 - ``navsim_v2``: NAVSIM v2 "history comfort" (commit
   0a380a9063d7162ec93d0f51e9990ebac585f720, ``pdm_scorer.py`` ``_calculate_history_comfort``):
-  the recorded ego 1.5 s before t0 (NAVSIM keeps t0 − 1.5 … t0 − 0.2 s every 0.1 s), then the
-  simulated states, all filtered as if 0.1 s apart; accelerations shifted to the box centre.
+  the recorded ego 1.5 s before t0 (NAVSIM keeps t0 − 1.5 … t0 − 0.2 s every 0.1 s) and at t0,
+  then the simulated states, all filtered as if 0.1 s apart; the longitudinal acceleration
+  shifted to the box centre.
 
 Filters are Savitzky–Golay in scipy's ``interp`` mode (polynomial fits at both ends; an even
 window estimates between samples and is assigned to the left one), values rounded to 8
@@ -151,12 +152,12 @@ def rollout_series(heading, speed, accel, steer, wheelbase) -> tuple[np.ndarray,
     return heading, ax, np.zeros_like(ax), omega, alpha
 
 
-def recorded_history(t_us, yaw, speed, t0_us: int, yaw0: float) -> tuple[np.ndarray, ...] | None:
-    """The recorded ego before t0 as NAVSIM's history states, in the ego frame of t0 (``yaw0``:
-    the world heading at t0): (heading, a_x, a_y, 0, 0) at t0 − 1.5 + 0.1·j s,
-    j = 0..13, with a_x = dv/dt and a_y = v·dψ/dt as central differences (±0.05 s) of the
-    recorded speed and heading (linear in time). Only samples at or before t0 are read; None
-    when the egomotion does not cover [t0 − 1.55 s, t0]."""
+def recorded_history(t_us, yaw, speed, t0_us: int) -> tuple[np.ndarray, ...] | None:
+    """The recorded ego as NAVSIM's history states and its t0 state, in the ego frame of t0:
+    (heading, a_x, a_y, 0, 0), each (15,), at t0 − 1.5 + 0.1·j s (j = 0..13) and at t0.
+    a_x = dv/dt and a_y = v·dψ/dt are differences of the recorded speed and heading (linear
+    in time): central over ±0.05 s in the history, over [t0 − 0.1 s, t0] at t0. Only samples
+    at or before t0 are read; None when the egomotion does not cover [t0 − 1.55 s, t0]."""
     t_us = np.asarray(t_us)
     h_us = int(round(HISTORY_DIFF_S * 1e6))
     first = t0_us - int(round(HISTORY_S * 1e6))
@@ -166,13 +167,16 @@ def recorded_history(t_us, yaw, speed, t0_us: int, yaw0: float) -> tuple[np.ndar
     t = t_us[keep].astype(np.float64)
     head = np.unwrap(np.asarray(yaw, dtype=np.float64)[keep])
     v = np.asarray(speed, dtype=np.float64)[keep]
-    times = first + np.arange(HISTORY_SAMPLES) * int(round(NAVSIM_DT_S * 1e6))
-    psi = np.interp(times, t, head) - yaw0
-    ax = (np.interp(times + h_us, t, v) - np.interp(times - h_us, t, v)) / (2 * HISTORY_DIFF_S)
-    rate = (np.interp(times + h_us, t, head) - np.interp(times - h_us, t, head)) / (
-        2 * HISTORY_DIFF_S)
-    ay = np.interp(times, t, v) * rate
-    zero = np.zeros(HISTORY_SAMPLES)
+    times = np.append(first + np.arange(HISTORY_SAMPLES) * int(round(NAVSIM_DT_S * 1e6)),
+                      t0_us)
+    lo = times - h_us
+    hi = times + h_us
+    lo[-1], hi[-1] = t0_us - 2 * h_us, t0_us  # t0: a one-sided difference, nothing later
+    span = 2 * HISTORY_DIFF_S
+    ax = (np.interp(hi, t, v) - np.interp(lo, t, v)) / span
+    ay = np.interp(times, t, v) * (np.interp(hi, t, head) - np.interp(lo, t, head)) / span
+    psi = np.interp(times, t, head) - np.interp(t0_us, t, head)
+    zero = np.zeros(len(times))
     return psi, ax, ay, zero, zero.copy()
 
 
@@ -198,6 +202,7 @@ def comfort_navsim(rollout: Rollout, wheelbase: float, rear_to_centre: float,
     if config.comfort_rule == "navsim_v2":
         if history is None:
             return MetricResult.unavailable(NO_HISTORY)
-        series = tuple(np.concatenate([h[None], s], axis=-1) for h, s in zip(history, series))
+        series = tuple(np.concatenate([h[None], s[:, 1:]], axis=-1)
+                       for h, s in zip(history, series))
     out = navsim_comfort_batch(*series, np.array([rear_to_centre]), config.comfort_rule)
     return result_from_batch(out, 0)

@@ -9,13 +9,13 @@ import numpy as np
 import pyarrow as pa
 
 from data_adapters.canonical import Clip
+from metrics.comfort_navsim import comfort_navsim, recorded_history
 from metrics.config import ProtocolConfig
 from metrics.displacement import displacement_errors, path_ground_truth
 from metrics.entries import ENTRIES
 from metrics.pdms import pdms
-from navsim_lite.engines.fast.columns import Columns, FailureRows
-from metrics.comfort_navsim import comfort_navsim, recorded_history
 from metrics.types import MetricResult, Rollout
+from navsim_lite.engines.fast.columns import Columns, FailureRows
 from navsim_lite.protocol.lqr import tracker
 from navsim_lite.protocol.scene import (
     EGO_SHORT_PATH,
@@ -94,7 +94,6 @@ def _navsim_comfort(clip: Clip, speeds: np.ndarray, scene, rollout: Rollout,
         return None
     history = None
     if cfg.comfort_rule == "navsim_v2":
-        history = recorded_history(clip.ego.t_us, clip.ego.yaw, speeds, scene.t0_us,
-                                   scene.pose0.yaw)
+        history = recorded_history(clip.ego.t_us, clip.ego.yaw, speeds, scene.t0_us)
     return comfort_navsim(rollout, scene.vehicle.wheelbase,
                           scene.vehicle.rear_axle_to_bbox_center, cfg, history)

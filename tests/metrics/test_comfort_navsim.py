@@ -116,21 +116,34 @@ def test_v2_is_unavailable_without_history_and_v1_needs_none():
 
 def test_recorded_history_reads_only_the_past_and_needs_1_5_s():
     t = np.arange(0, 4_000_001, 100_000)
-    yaw = 0.2 + 0.05 * t * 1e-6
-    speed = 5.0 + 1.0 * t * 1e-6  # 1 m/s² forward, 0.05 rad/s
+    yaw = 0.2 + 0.05 * t * 1e-6  # 0.05 rad/s
+    speed = 5.0 + 1.0 * t * 1e-6  # 1 m/s² forward
     t0 = 2_000_000
-    yaw0 = 0.2 + 0.05 * 2.0
-    h = cn.recorded_history(t, yaw, speed, t0, yaw0)
+    h = cn.recorded_history(t, yaw, speed, t0)
     psi, ax, ay, w, a = h
-    np.testing.assert_allclose(psi, 0.05 * (np.arange(14) * 0.1 - 1.5), atol=1e-12)
+    rel = np.r_[np.arange(14) * 0.1 - 1.5, 0.0]  # t0 − 1.5 … t0 − 0.2 s, then t0
+    np.testing.assert_allclose(psi, 0.05 * rel, atol=1e-12)
+    assert psi[-1] == 0.0
     np.testing.assert_allclose(ax, 1.0, atol=1e-9)
-    np.testing.assert_allclose(ay, 0.05 * (5.0 + 0.5 + np.arange(14) * 0.1), atol=1e-9)
+    np.testing.assert_allclose(ay, 0.05 * (7.0 + rel), atol=1e-9)  # v·ψ'
     assert not w.any() and not a.any()
     later = speed.copy()
     later[t > t0] = 99.0
-    assert all(np.array_equal(x, y) for x, y in
-               zip(cn.recorded_history(t, yaw, later, t0, yaw0), h))
-    assert cn.recorded_history(t, yaw, speed, 1_500_000, 0.0) is None  # starts at t0 − 1.5 s
+    assert all(np.array_equal(x, y) for x, y in zip(cn.recorded_history(t, yaw, later, t0), h))
+    assert cn.recorded_history(t, yaw, speed, 1_500_000) is None  # starts at t0 − 1.5 s
+
+
+def test_v2_series_is_history_then_the_rollout_after_t0():
+    """A steady 10 m/s straight history before a steady straight rollout passes; the same
+    history braking at 5 m/s² breaks the longitudinal bounds only through the history."""
+    t = np.arange(0, 3_000_001, 50_000)
+    cfg = ProtocolConfig(comfort_rule="navsim_v2")
+    steady = cn.recorded_history(t, np.zeros(t.size), np.full(t.size, 10.0), 2_000_000)
+    assert cn.comfort_navsim(_rollout(), 2.9, D, cfg, steady).value == 1.0
+    braking = cn.recorded_history(t, np.zeros(t.size), 20.0 - 5.0 * t * 1e-6, 2_000_000)
+    res = cn.comfort_navsim(_rollout(), 2.9, D, cfg, braking)
+    assert res.value == 0.0 and "a_long_lower" in res.facts["failed"]
+    assert cn.comfort_navsim(_rollout(), 2.9, D, cfg.replace(comfort_rule="navsim_v1")).value == 1.0
 
 
 def test_comfort_rule_is_validated_and_hashed():

@@ -39,14 +39,13 @@ def navsim_comfort(fc, w, cols: Columns, config: ProtocolConfig) -> np.ndarray:
     series = cn.rollout_series(r.yaw, r.v, r.accel, r.steer, fc.wheelbase[w.clip])
     ok = np.ones(w.m, dtype=np.bool_)
     if config.comfort_rule == "navsim_v2":
-        hist = [cn.recorded_history(fc.E_t[lo:hi], fc.E_yaw[lo:hi], fc.E_v[lo:hi], int(t0),
-                                    float(yaw0))
-                for lo, hi, t0, yaw0 in zip(w.ego_lo, w.ego_hi, w.t0, w.pose[:, 2])]
+        hist = [cn.recorded_history(fc.E_t[lo:hi], fc.E_yaw[lo:hi], fc.E_v[lo:hi], int(t0))
+                for lo, hi, t0 in zip(w.ego_lo, w.ego_hi, w.t0)]
         ok = np.array([h is not None for h in hist], dtype=np.bool_)
-        blank = tuple(np.zeros(cn.HISTORY_SAMPLES) for _ in range(5))
+        blank = tuple(np.zeros(cn.HISTORY_SAMPLES + 1) for _ in range(5))
         past = [np.stack([(h if h is not None else blank)[c] for h in hist]) if w.m else
-                np.zeros((0, cn.HISTORY_SAMPLES)) for c in range(5)]
-        series = tuple(np.concatenate([p, s], axis=-1) for p, s in zip(past, series))
+                np.zeros((0, cn.HISTORY_SAMPLES + 1)) for c in range(5)]
+        series = tuple(np.concatenate([p, s[:, 1:]], axis=-1) for p, s in zip(past, series))
     with np.errstate(invalid="ignore", over="ignore"):
         out = cn.navsim_comfort_batch(*series, fc.lr[w.clip], config.comfort_rule)
     failed = out["failed"]
