@@ -28,8 +28,11 @@ PATH_SPACING_RANGE_M = (0.01, 10.0)
 # so a run under the paper's protocol keeps the settings and the hash it has always had.
 EXTENSION_SETTINGS: frozenset[str] = frozenset({
     "ddc_window_s", "ddc_full_m", "ddc_half_m", "ddc_direction_tolerance_rad",
-    "stopped_ego_not_at_fault", "ep_min_recorded_motion_m",  # docs/protocol.md, "Protocol variants"
+    "stopped_ego_not_at_fault", "ep_min_recorded_motion_m", "tracker", "comfort_rule",
 })
+TRACKERS = ("pure_pursuit_pid", "navsim_lqr")  # docs/protocol.md, "Protocol variants"
+COMFORT_RULES = ("paper", "navsim_v1", "navsim_v2")
+NAVSIM_DT_S = 0.1  # NAVSIM's simulation and comfort interval (proposal_sampling.interval_length)
 
 
 @dataclass(frozen=True, repr=False)
@@ -52,6 +55,7 @@ class ProtocolConfig:
     max_accel_mps2: float | None = None  # optional limits, off by default
     max_decel_mps2: float | None = None
     max_steer_rad: float | None = None
+    tracker: str = "pure_pursuit_pid"  # or "navsim_lqr": NAVSIM's LQR on its bicycle model
     # A.4 boxes
     max_track_gap_s: float | None = None  # None: adaptive per clip (see track_gap_limit_us)
     track_gap_min_s: float = 0.5  # adaptive limit g = max(min, factor × median interval)
@@ -79,6 +83,7 @@ class ProtocolConfig:
     comfort_yaw_rate_max: float = 0.95
     comfort_yaw_rate_min_speed: float = 0.5
     comfort_max_violations: int = 1
+    comfort_rule: str = "paper"  # or "navsim_v1" / "navsim_v2": NAVSIM's comfort checks
     # A.6 PDMS weights
     weight_ep: float = 5.0
     weight_ttc: float = 5.0
@@ -98,6 +103,7 @@ class ProtocolConfig:
         m = self.ep_min_recorded_motion_m
         if m is not None and not 0 < m < math.inf:
             raise ValueError(f"ep_min_recorded_motion_m must be > 0 m (or None), got {m}")
+        self._check_variants()
         if self.comfort_window % 2 != 1 or self.comfort_window <= self.comfort_order:
             raise ValueError("comfort_window must be odd and larger than comfort_order")
         for name in ("num_speed", "substeps", "integral_window"):
@@ -122,6 +128,22 @@ class ProtocolConfig:
         if not 0 <= self.ddc_direction_tolerance_rad <= math.pi:
             raise ValueError(f"ddc_direction_tolerance_rad must lie in [0, π], got "
                              f"{self.ddc_direction_tolerance_rad}")
+
+    def _check_variants(self) -> None:
+        """The tracker and comfort rule of the named protocol variants."""
+        if self.tracker not in TRACKERS:
+            raise ValueError(f"tracker must be one of {', '.join(TRACKERS)}, got {self.tracker!r}")
+        if self.comfort_rule not in COMFORT_RULES:
+            raise ValueError(f"comfort_rule must be one of {', '.join(COMFORT_RULES)}, got "
+                             f"{self.comfort_rule!r}")
+        steps = self.speed_dt_s / NAVSIM_DT_S  # NAVSIM tracks and filters on a 0.1 s grid
+        if self.tracker == "navsim_lqr" and (abs(steps - round(steps)) > 1e-9
+                                             or round(steps) < 1):
+            raise ValueError(f"tracker 'navsim_lqr' needs Δ (speed_dt_s) to be a multiple of "
+                             f"NAVSIM's {NAVSIM_DT_S} s, got {self.speed_dt_s}")
+        if self.comfort_rule != "paper" and self.dt_us != round(NAVSIM_DT_S * 1e6):
+            raise ValueError(f"comfort_rule {self.comfort_rule!r} needs Δ (speed_dt_s) = "
+                             f"NAVSIM's {NAVSIM_DT_S} s, got {self.speed_dt_s}")
 
     def _check_horizon(self) -> None:
         """The bounds of the scored horizon (module constants above)."""

@@ -35,9 +35,11 @@ VARIANTS: tuple[Variant, ...] = (
     Variant("navsim-lqr", "NAVSIM's LQR tracker on the kinematic bicycle instead of pure "
             "pursuit + PID", {"tracker": "navsim_lqr"}, "navsim-lqr"),
     Variant("navsim-comfort-v1", "NAVSIM v1 comfort (its thresholds and checks) instead of the "
-            "paper's", {"comfort_rule": "navsim_v1"}, "navsim-comfort-v1"),
+            "paper's", {"comfort_rule": "navsim_v1"},
+            "navsim-comfort-v1-and-navsim-comfort-v2"),
     Variant("navsim-comfort-v2", "NAVSIM v2 comfort, with the recorded 1.5 s history",
-            {"comfort_rule": "navsim_v2"}, "navsim-comfort-v2"),
+            {"comfort_rule": "navsim_v2"},
+            "navsim-comfort-v1-and-navsim-comfort-v2"),
     Variant("stopped-ego-not-at-fault", "a contact while the ego is stopped is not at fault "
             "(NAVSIM, nuPlan)", {"stopped_ego_not_at_fault": True}, "stopped-ego-not-at-fault"),
     Variant("ep-moving-only", "EP unavailable unless the recorded ego moved >= 2 m over the "
