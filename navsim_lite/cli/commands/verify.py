@@ -15,7 +15,8 @@ import pyarrow.parquet as pq
 
 from metrics.config import ProtocolConfig
 from metrics.entries import ENTRIES, FAILURE_METRICS, REASON_OF
-from metrics.pdms import combine_pdms_arrays
+from metrics.map_terms import NO_MAP
+from metrics.pdms import combine_pdms_arrays, combine_pdms_map_arrays
 from navsim_lite.checks.coverage import FAILED_REASON
 from navsim_lite.errors import RunError
 from navsim_lite.results import FAILURES_SCHEMA, SCORES_SCHEMA
@@ -32,7 +33,8 @@ from navsim_lite.run.files.parts import RUN_META, file_sha256
 # Stored PDMS and the recomputed value may differ by float rounding only if an engine used an
 # algebraically equal but differently ordered formula; anything above this is a real change.
 PDMS_TOL = 1e-12
-SCORES = tuple(e.name for e in ENTRIES if e.family == "pdms")  # in [0, 1]; PDMS recomputed
+# in [0, 1]; PDMS and PDMS+map recomputed from their terms
+SCORES = tuple(e.name for e in ENTRIES if e.family in ("pdms", "map"))
 TIMING_KEYS = ("timings_s", "command")
 
 
@@ -135,6 +137,9 @@ def _check_rows(scores: pa.Table, v: dict[str, np.ndarray], config: ProtocolConf
     want = combine_pdms_arrays(v["nc"], v["ep"], v["ttc"], v["comfort"], config)
     skip = scores.column("skip_reason").to_pylist()
     reasons = {m: scores.column(REASON_OF[m]).to_pylist() for m in SCORES}
+    want_map = np.where(np.array([r == NO_MAP for r in reasons["dac"]], dtype=bool), np.nan,
+                        combine_pdms_map_arrays(v["nc"], v["dac"], v["ddc"], v["ep"], v["ttc"],
+                                                v["comfort"], config))  # null without a map
     for i in range(scores.num_rows):
         got, w = v["pdms"][i], want[i]
         if skip[i] is not None:
@@ -148,6 +153,12 @@ def _check_rows(scores: pa.Table, v: dict[str, np.ndarray], config: ProtocolConf
                 f"{where(i)}: field pdms is {_fmt(got)} but NC·(5·EP+5·TTC+2·C)/12 of its stored "
                 f"components (nc={_fmt(v['nc'][i])}, ep={_fmt(v['ep'][i])}, "
                 f"ttc={_fmt(v['ttc'][i])}, comfort={_fmt(v['comfort'][i])}) is {_fmt(w)}")
+        got, w = v["pdms_map"][i], want_map[i]
+        if np.isnan(got) != np.isnan(w) or (not np.isnan(w) and abs(got - w) > PDMS_TOL):
+            problems.append(
+                f"{where(i)}: field pdms_map is {_fmt(got)} but NC·DAC·DDC·(5·EP+5·TTC+2·C)/12 "
+                f"of its stored components (dac={_fmt(v['dac'][i])}, "
+                f"ddc={_fmt(v['ddc'][i])}) is {_fmt(w)}")
         for m in SCORES:
             x = v[m][i]
             if not np.isnan(x) and not 0.0 <= x <= 1.0:
