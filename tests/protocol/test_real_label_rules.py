@@ -135,12 +135,14 @@ def test_protocol_hash_covers_the_new_settings():
 def test_protocol_hash_is_pinned_and_the_settings_dict_is_asdicts():
     """The hash of the default protocol does not move unless a setting does (outputs and
     resumable parts carry it); ``as_dict`` is ``dataclasses.asdict`` with the offsets as a
-    list, a new dict each time."""
+    list (and without the extension settings left at their defaults), a new dict each time."""
     import dataclasses
+
+    from metrics.config import EXTENSION_SETTINGS
 
     assert DEFAULT.hash() == "c29208203a49a8fe64e5687f3633cce71c4e9b7b61d4e8f6091e7fe52c9a526b"
     for cfg in (DEFAULT, DEFAULT.replace(ttc_offsets_s=(0.0, 0.5), max_accel_mps2=2.0)):
-        want = dataclasses.asdict(cfg)
+        want = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in EXTENSION_SETTINGS}
         want["ttc_offsets_s"] = list(cfg.ttc_offsets_s)
         got = cfg.as_dict()
         assert got == want and list(got) == list(want)

@@ -32,7 +32,8 @@ from navsim_lite.run.files.parts import RUN_META, file_sha256
 # Stored PDMS and the recomputed value may differ by float rounding only if an engine used an
 # algebraically equal but differently ordered formula; anything above this is a real change.
 PDMS_TOL = 1e-12
-SCORES = tuple(e.name for e in ENTRIES if e.family == "pdms")  # in [0, 1]; PDMS recomputed
+# in [0, 1]; PDMS recomputed
+SCORES = tuple(e.name for e in ENTRIES if e.family in ("pdms", "map"))
 TIMING_KEYS = ("timings_s", "command")
 
 
