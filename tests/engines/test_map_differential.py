@@ -6,6 +6,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pyarrow as pa
 import pytest
 
 from data_adapters.canonical import ClipMap, MapArea
@@ -14,6 +15,7 @@ from metrics.map_terms import CORNERS, NO_MAP
 from navsim_lite.engines import get_engine
 from navsim_lite.engines.fast.kernels import map_terms as km
 from navsim_lite.engines.fast.map_index import map_index
+from navsim_lite.run.files.outputs import summarize
 from tests.fixtures.engine_compare import compare
 from tests.fixtures.randommaps import random_map
 from tests.fixtures.randomscenes import random_clip, random_predictions
@@ -71,6 +73,15 @@ def test_clips_sharing_a_map_share_its_index_and_score_as_alone():
         assert tab.equals(alone) and fails == alone_fails
         assert set(tab.column("map_id").to_pylist()) <= {"city", None}
     assert map_index(shared) is map_index(shared)
+    # summary.json: the map terms' figures and the clips scored with a map
+    plain = random_clip(rng, "plain", n_tracks=2)
+    no_map, _ = fast.score_clip(plain, *random_predictions(rng, plain, 10), "m")
+    summary = summarize(pa.concat_tables([t for t, _ in together] + [no_map]), DEFAULT)
+    scored = sum(any(r is None for r in t.column("skip_reason").to_pylist())
+                 for t, _ in together)  # a clip without vehicle metadata has no scored row
+    assert scored >= 2 and summary["map"] == {"n_clips": scored, "map_ids": ["city"]}
+    n_dac = sum(v is not None for t, _ in together for v in t.column("dac").to_pylist())
+    assert summary["n_valid"]["dac"] == n_dac > 0
 
 
 def test_a_clip_without_a_map_scores_no_map_terms():
