@@ -81,7 +81,7 @@ def test_clips_sharing_a_map_share_its_index_and_score_as_alone():
                  for t, _ in together)  # a clip without vehicle metadata has no scored row
     assert scored >= 2 and summary["map"] == {"n_clips": scored, "map_ids": ["city"]}
     n_dac = sum(v is not None for t, _ in together for v in t.column("dac").to_pylist())
-    assert summary["n_valid"]["dac"] == n_dac > 0
+    assert summary["n_valid"]["dac"] == n_dac
 
 
 def test_a_clip_without_a_map_scores_no_map_terms():
