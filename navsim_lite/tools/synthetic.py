@@ -4,10 +4,12 @@ Each scenario is built in a local road frame (lane along +x, left lane at y = +3
 placed in the clip's world frame by a seeded rigid transform, so every test also exercises the
 world → ego transforms. Clips are sampled at 10 Hz from t = −1 s (history) to ``duration_s``.
 
-Every scenario clip carries its road as a map (``Clip.map``, docs/protocol.md, map terms): three
-3.5 m lanes along the ego's path (the ego's, the left one, the right one where parked cars
-stand), their union as the drivable area, from 30 m behind the ego's first pose to 60 m beyond
-its last. The lanes run in the ego's direction, except the left lane of ``oncoming``.
+With ``with_map`` a scenario clip carries its road as a map (``Clip.map``, docs/protocol.md, map
+terms): three 3.5 m lanes along the ego's path (the ego's, the left one, the right one where
+parked cars stand), their union as the drivable area, from 30 m behind the ego's first pose to
+60 m beyond its last. The lanes run in the ego's direction, except the left lane of
+``oncoming``. The demo's dataset has it; without it a clip has no map (the default, so a
+dataset written before the map terms is written the same).
 """
 
 from __future__ import annotations
@@ -267,9 +269,10 @@ def scenario_map(name: str, clip_id: str, s_range: tuple[float, float], curvatur
 
 
 def make_clip(name: str, clip_id: str, seed: int = 0, duration_s: float = 12.0,
-              speed_source: str = "speed") -> Clip:
+              speed_source: str = "speed", with_map: bool = False) -> Clip:
     """One scenario clip. ``speed_source``: which ego speed columns to record: ``speed``,
-    ``velocity`` (world vx, vy only) or ``none`` (scorer falls back to finite differences)."""
+    ``velocity`` (world vx, vy only) or ``none`` (scorer falls back to finite differences);
+    ``with_map``: the clip's road as its map (:func:`scenario_map`)."""
     t_us = np.arange(-1_000_000, int(duration_s * 1e6) + 1, DT_US, dtype=np.int64)
     t = t_us * 1e-6
     speed_fn, curv, tracks, place, th = _scene(name, seed)
@@ -284,9 +287,11 @@ def make_clip(name: str, clip_id: str, seed: int = 0, duration_s: float = 12.0,
         raise ValueError(f"unknown speed_source {speed_source!r}")
     labels = name != "no_labels"
     obstacles = _record(tracks, t_us, place) if labels else Obstacles.empty()
-    s_ego = ex if curv == 0.0 else eyaw / curv  # arc length along the lane (yaw = s·κ)
-    road = scenario_map(name, clip_id, (float(s_ego[0]) - MAP_BEHIND,
-                                        float(s_ego[-1]) + MAP_AHEAD), curv, place)
+    road = None
+    if with_map:
+        s_ego = ex if curv == 0.0 else eyaw / curv  # arc length along the lane (yaw = s·κ)
+        road = scenario_map(name, clip_id, (float(s_ego[0]) - MAP_BEHIND,
+                                            float(s_ego[-1]) + MAP_AHEAD), curv, place)
     return Clip(clip_id=clip_id, source="synthetic", ego=ego, obstacles=obstacles,
                 vehicle=None if name == "no_vehicle" else EGO,
                 label_t_min_us=int(t_us[0]) if labels else None,
@@ -301,23 +306,25 @@ def _items(scenarios, repeats: int, seed: int):
 
 
 def generate_clips(scenarios=SCENARIOS, repeats: int = 1, seed: int = 0,
-                   duration_s: float = 12.0) -> Iterator[Clip]:
+                   duration_s: float = 12.0, with_map: bool = False) -> Iterator[Clip]:
     """Clips in clip_id order: ``{scenario}_{k:03d}`` for each scenario and repeat."""
     speed_sources = ("speed", "velocity", "none")
     for i, (cid, name, k, clip_seed) in enumerate(_items(scenarios, repeats, seed)):
         yield make_clip(name, cid, seed=clip_seed, duration_s=duration_s,
-                        speed_source=speed_sources[(i + k) % 3])
+                        speed_source=speed_sources[(i + k) % 3], with_map=with_map)
 
 
 CAMERA_PERIOD_US = 500_000  # the rendered front camera: a frame every 0.5 s of the clip clock
 
 
 def write_synthetic_dataset(root, scenarios=SCENARIOS, repeats: int = 1, seed: int = 0,
-                            duration_s: float = 12.0, camera: bool = False) -> int:
+                            duration_s: float = 12.0, camera: bool = False,
+                            with_map: bool = False) -> int:
     """Generate and write a canonical dataset; returns the number of clips. With ``camera``,
     also its ``camera_frames`` table: a pinhole front camera (``front``, 448×896) rendered
-    from each clip's road and boxes every 0.5 s (``data_adapters.camera.render``)."""
-    n = write_dataset(root, generate_clips(scenarios, repeats, seed, duration_s))
+    from each clip's road and boxes every 0.5 s (``data_adapters.camera.render``); with
+    ``with_map``, each clip's road as its map (the ``map`` table)."""
+    n = write_dataset(root, generate_clips(scenarios, repeats, seed, duration_s, with_map))
     if camera:
         from data_adapters.camera.render import write_rendered_frames
 

@@ -46,7 +46,7 @@ def along(heading: float, yaw: float) -> bool:
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_expert_stays_on_the_mapped_road_in_its_lane_direction(name):
-    clip = make_clip(name, f"{name}_000", seed=7)
+    clip = make_clip(name, f"{name}_000", seed=7, with_map=True)
     area = drivable(clip).buffer(-MARGIN)
     lanes = [(ln, Polygon(ln.polygon())) for ln in clip.map.lanes]
     assert all(poly.is_valid for _, poly in lanes)
@@ -60,7 +60,7 @@ def test_expert_stays_on_the_mapped_road_in_its_lane_direction(name):
 
 
 def test_oncoming_traffic_drives_in_a_lane_against_the_ego():
-    clip = make_clip("oncoming", "oncoming_000", seed=7)
+    clip = make_clip("oncoming", "oncoming_000", seed=7, with_map=True)
     lanes = [(ln, Polygon(ln.polygon())) for ln in clip.map.lanes]
     ob = clip.obstacles
     ego_yaw = float(clip.ego.yaw[0])
@@ -74,14 +74,14 @@ def test_oncoming_traffic_drives_in_a_lane_against_the_ego():
         n += 1
     assert n > 50
     # the other scenarios' left lane runs with the ego
-    straight = make_clip("straight", "straight_000", seed=7)
+    straight = make_clip("straight", "straight_000", seed=7, with_map=True)
     yaw0 = float(straight.ego.yaw[0])
     assert all(along(lane_heading(ln, Point(*ln.centerline[1])), yaw0)
                for ln in straight.map.lanes)
 
 
 def test_road_is_three_lanes_wide():
-    clip = make_clip("straight", "straight_000", seed=3)
+    clip = make_clip("straight", "straight_000", seed=3, with_map=True)
     area = drivable(clip)
     x, y, yaw = clip.ego.x[20], clip.ego.y[20], clip.ego.yaw[20]
     left = (-math.sin(yaw), math.cos(yaw))
@@ -101,7 +101,7 @@ def world_boxes(clip, t0, speed_xy):
 
 
 def test_straight_keeps_the_t0_heading_and_leaves_the_curve():
-    clip = make_clip("curve", "curve_000", seed=5)
+    clip = make_clip("curve", "curve_000", seed=5, with_map=True)
     t0s = clip.ego.t_us[(clip.ego.t_us >= 0) & (clip.ego.t_us % 1_000_000 == 0)][:6]
     area = drivable(clip)
     preds = {n: predict_clip(clip, n, t0s) for n in ("expert", "straight", "constant_velocity")}
@@ -134,15 +134,29 @@ def test_straight_follows_the_expert_speed_profile_on_a_straight_road():
     assert np.max(cv_speed[:, -1, 0] - e_speed[:, -1, 0]) > 5.0  # keeps the t0 speed
 
 
-def test_baseline_cli_straight(tmp_path, capsys):
+def test_baseline_cli_straight_scored_with_the_written_map(tmp_path, capsys):
     data = tmp_path / "data"
-    write_synthetic_dataset(data, scenarios=("curve",), duration_s=6.0)
-    out = tmp_path / "straight.parquet"
-    assert main(["baseline", "straight", "--data", str(data), "--out", str(out)]) == 0
-    assert "straight prediction(s)" in capsys.readouterr().out
-    tbl = pq.read_table(out)
-    assert tbl.num_rows > 0 and set(tbl.column("model").to_pylist()) == {"straight"}
+    write_synthetic_dataset(data, scenarios=("curve", "straight"), duration_s=6.0,
+                            with_map=True)
+    runs = {}
+    for name in ("straight", "expert"):
+        preds = tmp_path / f"{name}.parquet"
+        assert main(["baseline", name, "--data", str(data), "--out", str(preds)]) == 0
+        assert f"{name} prediction(s)" in capsys.readouterr().out
+        runs[name] = tmp_path / "runs" / name
+        assert main(["score", str(preds), "--data", str(data), "--out", str(runs[name]),
+                     "--quiet"]) == 0
+    tbl = pq.read_table(tmp_path / "straight.parquet")
     assert all(y == 0.0 for row in tbl.column("speed_y").to_pylist() for y in row)
+    capsys.readouterr()
+    assert main(["report", str(runs["expert"]), str(runs["straight"]), "--table", "map"]) == 0
+    rows = {ln.split()[0]: ln.split()[1:] for ln in capsys.readouterr().out.splitlines()
+            if ln.startswith(("expert", "straight"))}
+    # NC, DAC, DDC, ...: the expert keeps the road; straight leaves it on the curve only
+    assert rows["expert"][1:3] == ["100.00*", "100.00*"]
+    assert 0.0 < float(rows["straight"][1]) < 100.0
+    assert main(["report", str(runs["expert"]), "--fail-under", "dac=100"]) == 0
+    assert main(["report", str(runs["straight"]), "--fail-under", "dac=100"]) == 1
 
 
 def scored(clips, name: str, engine: str):
@@ -162,7 +176,7 @@ def scored(clips, name: str, engine: str):
 
 def test_expert_keeps_dac_and_ddc_and_straight_loses_dac_on_the_curve():
     pytest.importorskip("pandas")
-    clips = [make_clip(n, f"{n}_000", seed=11, duration_s=6.0)
+    clips = [make_clip(n, f"{n}_000", seed=11, duration_s=6.0, with_map=True)
              for n in ("curve", "oncoming", "parked_cars", "cut_in", "stopped_lead")]
     for engine in ("reference", "fast"):
         ex = scored(clips, "expert", engine)

@@ -87,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
     data = out / "data"
     t = _step(f"writing the synthetic dataset ({args.repeats} clip(s) per scenario) ...")
     camera = not args.no_model and args.input == "camera"
-    n = write_synthetic_dataset(data, repeats=args.repeats, seed=args.seed, camera=camera)
+    n = write_synthetic_dataset(data, repeats=args.repeats, seed=args.seed, camera=camera,
+                                with_map=True)
     print(f"synthetic dataset: {n} clips in {data}{' with a rendered front camera' * camera} "
           f"({time.perf_counter() - t:.1f} s)")
     print("baselines (reference points, docs/protocol.md):")
