@@ -137,9 +137,10 @@ def _check_rows(scores: pa.Table, v: dict[str, np.ndarray], config: ProtocolConf
     want = combine_pdms_arrays(v["nc"], v["ep"], v["ttc"], v["comfort"], config)
     skip = scores.column("skip_reason").to_pylist()
     reasons = {m: scores.column(REASON_OF[m]).to_pylist() for m in SCORES}
-    want_map = np.where(np.array([r == NO_MAP for r in reasons["dac"]], dtype=bool), np.nan,
+    # null without a map, and on a missing prediction's failed row (docs/protocol.md)
+    want_map = np.where(np.array([r in (NO_MAP, FAILED_REASON) for r in reasons["dac"]]), np.nan,
                         combine_pdms_map_arrays(v["nc"], v["dac"], v["ddc"], v["ep"], v["ttc"],
-                                                v["comfort"], config))  # null without a map
+                                                v["comfort"], config))
     for i in range(scores.num_rows):
         got, w = v["pdms"][i], want[i]
         if skip[i] is not None:
