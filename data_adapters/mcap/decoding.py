@@ -193,7 +193,11 @@ def num(o: Any, key: str, ctx: Ctx, where: str = "", *, required: bool = True,
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         full = f"{where}.{key}" if where else key
         raise ctx.error(f"field '{full}' must be a number, got {type(v).__name__} {v!r}", full)
-    return float(v)
+    try:
+        return float(v)
+    except OverflowError:  # a JSON integer beyond the float range
+        full = f"{where}.{key}" if where else key
+        raise ctx.error(f"field '{full}' is out of range ({v!r:.40}…)", full) from None
 
 
 def text(o: Any, key: str, ctx: Ctx, where: str = "", *, required: bool = True) -> str:

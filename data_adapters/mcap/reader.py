@@ -99,14 +99,19 @@ def parse_vehicle(path: str, rec: dict[str, str]) -> VehicleGeometry | None:
 
 
 def _parse_int(path: str, rec: dict[str, str], key: str) -> int:
+    """The integer field ``key`` of the clip record; it must fit in int64 (times are int64)."""
     try:
-        return int(rec[key])
+        v = int(rec[key])
     except KeyError as exc:
         raise InputError(f"metadata record '{CLIP_RECORD}' lacks '{key}'", file=path,
                          field=f"{CLIP_RECORD}.{key}") from exc
     except ValueError as exc:
-        raise InputError(f"'{rec[key]}' is not an integer", file=path,
+        raise InputError(f"'{rec[key]:.40}' is not an integer", file=path,
                          field=f"{CLIP_RECORD}.{key}") from exc
+    if not -(2**63) <= v < 2**63:
+        raise InputError(f"{rec[key]:.40} is out of the int64 range", file=path,
+                         field=f"{CLIP_RECORD}.{key}")
+    return v
 
 
 def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = None,
@@ -138,6 +143,7 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
 
     # metadata records
     off, crec = _clip_record(path, sc, clip_defaults, files)
+    _check_offset(path, off, rows, boxes)
     tree = _tf_tree(rows, off)
     clip_id, attrs = _clip_id_attrs(path, crec)
 
@@ -189,6 +195,15 @@ def _decode_topics(path: str, plan: Plan) -> tuple[Extracted, Extracted, list, s
             _extract(sc, t, "tf", lay.label_key, rows,
                      static=(t == lay.tf_static_topic))
     return rows, boxes, states, seen
+
+
+def _check_offset(path: str, off: int, rows: Extracted, boxes: Extracted) -> None:
+    """Every message time minus ``off`` (ns) must stay in int64, or the µs times wrap."""
+    times = [r.t_ns for r in rows.ego] + [r.t_ns for r in rows.transforms if not r.static]
+    times += [b.t_ns for b in boxes.boxes] + list(boxes.box_msg_times)
+    if times and not (-(2**63) <= min(times) - off and max(times) - off + 500 < 2**63):
+        raise InputError(f"{off} puts the message times ({min(times)}..{max(times)} ns) out "
+                         f"of the int64 range", file=path, field=f"{CLIP_RECORD}.time_offset_ns")
 
 
 def _tf_tree(rows: Extracted, off: int) -> TfTree:

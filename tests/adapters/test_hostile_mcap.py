@@ -138,3 +138,43 @@ def test_chunk_whose_zstd_frame_is_larger_than_it_declares_is_not_inflated(tmp_p
         M.read_clip(p)
     got = int(str(e.value).split("decompressed to ")[1].split()[0])
     assert got < 1 << 20, got  # stopped past the declared size: the 256 MiB frame never inflated
+
+
+def _offset_mcap(path, offset: str):
+    from tests.adapters.test_adapter_mcap_robust import VEH
+    return json_mcap(path, [good_pose(k) for k in range(5)],
+                     metadata={M.CLIP_RECORD: {"clip_id": "o", "time_offset_ns": offset}, **VEH})
+
+
+@pytest.mark.parametrize("offset", [str(2**70), str(-(2**70)), str(2**63)])
+def test_time_offset_out_of_int64_is_an_error_naming_the_field(tmp_path, offset):
+    with pytest.raises(InputError, match="out of the int64 range") as e:
+        M.read_clip(_offset_mcap(tmp_path / "o.mcap", offset))
+    assert e.value.field == "navsim.clip.time_offset_ns"
+    assert str(tmp_path / "o.mcap") in str(e.value)
+
+
+def test_time_offset_that_wraps_the_message_times_is_an_error(tmp_path):
+    """-2⁶³ fits int64, but a message at 0.1 s minus it does not: the µs times would wrap."""
+    with pytest.raises(InputError, match="out of the int64 range") as e:
+        M.read_clip(_offset_mcap(tmp_path / "o.mcap", str(-(2**63))))
+    assert e.value.field == "navsim.clip.time_offset_ns"
+
+
+def test_label_span_out_of_int64_is_an_error(tmp_path):
+    from tests.adapters.test_adapter_mcap_robust import VEH
+    rec = {"clip_id": "o", "time_offset_ns": "0", "labels": "present",
+           "label_t_min_us": "0", "label_t_max_us": str(2**64)}
+    p = json_mcap(tmp_path / "l.mcap", [good_pose(k) for k in range(5)],
+                  metadata={M.CLIP_RECORD: rec, **VEH})
+    with pytest.raises(InputError, match="out of the int64 range") as e:
+        M.read_clip(p)
+    assert e.value.field == "navsim.clip.label_t_max_us"
+
+
+def test_json_number_beyond_the_float_range_is_an_error(tmp_path):
+    poses = [good_pose(k) for k in range(5)]
+    poses[2]["pose"]["position"]["x"] = 10**400
+    with pytest.raises(InputError, match="out of range") as e:
+        M.read_clip(json_mcap(tmp_path / "f.mcap", poses))
+    assert e.value.field == "pose.position.x"
