@@ -18,9 +18,22 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from data_adapters.canonical.types import SCHEMA_VERSION, SCHEMA_VERSION_KEY
 from data_adapters.errors import InputError
 
 IGNORE_PREFIXES = (".", "_")  # pyarrow.dataset's default selector_ignore_prefixes
+
+
+def table_path(root: Path, name: str) -> Path:
+    """The table ``name`` of the dataset at ``root``: ``name.parquet`` or the folder ``name/``;
+    both present is an error (either could be the one the user means)."""
+    present = [p for p in (root / f"{name}.parquet", root / name) if p.exists()]
+    if not present:
+        raise InputError(f"missing table '{name}' ({name}.parquet or {name}/)", file=str(root))
+    if len(present) == 2:
+        raise InputError(f"table '{name}' is both {present[0]} and {present[1]}{os.sep}: keep "
+                         f"one of them", file=str(root))
+    return present[0]
 
 
 def discover(path: Path) -> list[Path]:
@@ -114,3 +127,18 @@ def check_unique_columns(f: Path, schema: pa.Schema) -> None:
         if name in seen:
             raise InputError(f"column '{name}' appears twice", file=str(f), field=name)
         seen.add(name)
+
+
+READ_VERSIONS = (SCHEMA_VERSION,)  # the navsim_lite.schema_version values this reader reads
+
+
+def check_schema_version(f: Path, schema: pa.Schema) -> None:
+    """A part's ``navsim_lite.schema_version`` must be one this reader reads; a part without
+    the key (written by pandas or pyarrow directly) is read as the current version."""
+    v = (schema.metadata or {}).get(SCHEMA_VERSION_KEY)
+    if v is None or v.decode(errors="replace") in READ_VERSIONS:
+        return
+    raise InputError(f"schema version '{v.decode(errors='replace'):.40}' is not one this "
+                     f"toolkit reads (it reads {', '.join(READ_VERSIONS)}): another version of "
+                     f"navsim-lite wrote it; convert the source with this one", file=str(f),
+                     field=SCHEMA_VERSION_KEY.decode())

@@ -35,9 +35,11 @@ from data_adapters.canonical.checks import (
 from data_adapters.canonical.files import (
     _cached_parquet,
     cached_parquet,
+    check_schema_version,
     check_unique_columns,
     discover,
     stat_key,
+    table_path,
 )
 from data_adapters.canonical.index import TableIndex, table_index
 from data_adapters.canonical.rows import Rows, read_rows
@@ -63,13 +65,6 @@ _EGO_REQ = ("t_us", "x", "y", "yaw")
 _OBS_REQ = ("t_us", "x", "y", "yaw", "length", "width")
 
 
-def _table_path(root: Path, name: str) -> Path | None:
-    for cand in (root / f"{name}.parquet", root / name):
-        if cand.exists():
-            return cand
-    return None
-
-
 class CanonicalDataset:
     """A canonical dataset directory, opened and schema-checked; clips are read lazily."""
 
@@ -81,15 +76,13 @@ class CanonicalDataset:
         self.files: dict[str, list[Path]] = {}  # the parts of each table, in content order
         self.optional: dict[str, list[str]] = {}
         for name in TABLES:
-            p = _table_path(self.root, name)
-            if p is None:
-                raise InputError(f"missing table '{name}' ({name}.parquet or {name}/)",
-                                 file=str(self.root))
+            p = table_path(self.root, name)
             files = discover(p)
             present = None
             for f in files:  # every part must have the table's columns and types
                 schema = cached_parquet(f).schema_arrow
                 check_unique_columns(f, schema)
+                check_schema_version(f, schema)
                 opt = check_schema(name, f, schema)
                 if present is not None and opt != present:
                     raise InputError(f"optional columns {opt} differ from those of "

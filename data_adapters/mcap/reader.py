@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from data_adapters.canonical import Clip, VehicleGeometry
+from data_adapters.canonical.files import READ_VERSIONS
 from data_adapters.errors import InputError
 from data_adapters.mcap import foxglove, ros2
 from data_adapters.mcap.assemble import assemble_boxes, assemble_ego, ns_to_us
@@ -265,6 +266,11 @@ def _clip_record(path: str, sc: Scan, clip_defaults: dict | None,
         crec = {"clip_id": Path(path).name if files else stem(Path(path)),
                 "time_offset_ns": "0"}
         crec.update({k: str(v) for k, v in (clip_defaults or {}).items()})
+    version = crec.get("schema_version")
+    if version is not None and version not in READ_VERSIONS:
+        raise InputError(f"schema version '{version:.40}' is not one this toolkit reads (it "
+                         f"reads {', '.join(READ_VERSIONS)}): another version of navsim-lite "
+                         f"wrote it", file=path, field=f"{CLIP_RECORD}.schema_version")
     return _parse_int(path, crec, "time_offset_ns"), crec
 
 

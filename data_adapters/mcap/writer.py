@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from data_adapters import _rigid
-from data_adapters.canonical import Clip, VehicleGeometry
+from data_adapters.canonical import SCHEMA_VERSION, Clip, VehicleGeometry
 from data_adapters.mcap.conventions import McapLayout
 from data_adapters.mcap.schemas import (
     CLIP_RECORD,
@@ -233,7 +233,7 @@ def _ego_messages(clip: Clip, off: int, lay: McapLayout, codec: _Codec, ch_pose:
 
 
 def _clip_record(clip: Clip, off: int) -> dict[str, str]:
-    rec = {"clip_id": clip.clip_id, "source": clip.source, "schema_version": "1",
+    rec = {"clip_id": clip.clip_id, "source": clip.source, "schema_version": SCHEMA_VERSION,
            "time_offset_ns": str(off),
            "frames": "world=clip world frame (z up); rig=rear axle, x forward, y left, z up",
            "labels": "present" if clip.has_labels else "absent"}

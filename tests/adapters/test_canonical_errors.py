@@ -322,3 +322,31 @@ def test_vehicle_row_with_a_missing_field_skips_the_clip(good, col, value):
     from navsim_lite.protocol.scene import vehicle_skip_reason
 
     assert vehicle_skip_reason(clip) == f"incomplete vehicle metadata ({col} missing)"
+
+
+@pytest.mark.parametrize("name", ["clips", "vehicle", "ego_poses", "obstacles"])
+def test_table_both_as_file_and_folder_is_an_error(good, name):
+    """``obstacles.parquet`` and ``obstacles/`` together: the file used to win silently."""
+    (good / name).mkdir()
+    pq.write_table(pq.read_table(good / f"{name}.parquet"), good / name / "part-0.parquet")
+    with pytest.raises(InputError) as exc:
+        CanonicalDataset(good)
+    msg = check_error(exc, good / f"{name}.parquet")
+    assert str(good / name) + "/" in msg and "both" in msg
+
+
+@pytest.mark.parametrize("name", ["clips", "obstacles"])
+def test_unknown_schema_version_is_refused(good, name):
+    def to_v9(t: pa.Table) -> pa.Table:
+        return t.replace_schema_metadata({b"navsim_lite.schema_version": b"9"})
+    p = rewrite(good, name, to_v9)
+    with pytest.raises(InputError) as exc:
+        CanonicalDataset(good)
+    msg = check_error(exc, p, field="navsim_lite.schema_version")
+    assert "'9'" in msg and "reads 1" in msg
+
+
+def test_table_without_a_schema_version_is_read(good):
+    """pandas and pyarrow write no navsim_lite key: such a table is read as the current one."""
+    rewrite(good, "obstacles", lambda t: t.replace_schema_metadata(None))
+    assert len(load_all(good)) == 3

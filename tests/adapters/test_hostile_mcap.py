@@ -178,3 +178,13 @@ def test_json_number_beyond_the_float_range_is_an_error(tmp_path):
     with pytest.raises(InputError, match="out of range") as e:
         M.read_clip(json_mcap(tmp_path / "f.mcap", poses))
     assert e.value.field == "pose.position.x"
+
+
+def test_unknown_schema_version_in_the_clip_record_is_refused(tmp_path):
+    from tests.adapters.test_adapter_mcap_robust import VEH
+    rec = {"clip_id": "v", "time_offset_ns": "0", "schema_version": "9"}
+    p = json_mcap(tmp_path / "v.mcap", [good_pose(k) for k in range(5)],
+                  metadata={M.CLIP_RECORD: rec, **VEH})
+    with pytest.raises(InputError, match="'9' is not one this toolkit reads .it reads 1") as e:
+        M.read_clip(p)
+    assert e.value.field == "navsim.clip.schema_version"
