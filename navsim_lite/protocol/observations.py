@@ -1,5 +1,5 @@
 """Which observations of a clip are scored: recorded ego sample times on a stride grid whose
-egomotion (and, by default, label coverage) spans the horizon."""
+egomotion (and, with ``labels="require"``, label coverage) spans the horizon."""
 
 from __future__ import annotations
 
@@ -7,6 +7,9 @@ import numpy as np
 
 from data_adapters.canonical import Clip
 
+# The one default of ``observations``, ``baseline`` and the coverage of a run without a list
+# (docs/protocol.md §7): every t0 with egomotion; NC/TTC may then be unavailable (with a reason).
+LABELS_DEFAULT = "ignore"
 SHORT_EGO = "egomotion shorter than history + horizon"
 EGO_GAPS = "egomotion gaps longer than the largest allowed break every window"
 # What to change when a reason removed every observation (the options of ``observations``,
@@ -33,7 +36,7 @@ def no_observations_message(reasons: dict[str, int], n_clips: int) -> str:
 
 
 def observation_times(clip: Clip, *, stride_us: int = 500_000, horizon_us: int = 3_000_000,
-                      history_us: int = 0, labels: str = "require",
+                      history_us: int = 0, labels: str = LABELS_DEFAULT,
                       label_margin_us: int = 900_000,
                       max_ego_gap_us: int = 500_000) -> tuple[np.ndarray, str | None]:
     """Observation times t0_us (recorded ego sample times) of one clip, and why there are none

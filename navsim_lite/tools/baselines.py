@@ -85,9 +85,8 @@ def write_baseline(dataset, name: str, out_path: str | os.PathLike, stride_s: fl
 
     Observation times: ``t0_by_clip`` ({clip_id: t0_us array}, e.g. a list written by
     ``navsim-lite observations``) when given, else :func:`observation_times` on a
-    ``stride_s`` grid with ``observation_options`` (default ``labels="ignore"``); ``reasons``,
+    ``stride_s`` grid with ``observation_options`` (the defaults of ``observations``); ``reasons``,
     when given, counts why clips gave no observation."""
-    opts = {"labels": "ignore", **observation_options}
     cids, ts, ps, ss = [], [], [], []
     wanted = None if t0_by_clip is None else sorted(t0_by_clip)
     for clip in dataset.iter_clips(clip_ids=wanted):
@@ -95,7 +94,8 @@ def write_baseline(dataset, name: str, out_path: str | os.PathLike, stride_s: fl
             t0s = np.asarray(t0_by_clip[clip.clip_id], dtype=np.int64)
         else:
             t0s, why = observation_times(clip, stride_us=int(round(stride_s * 1e6)),
-                                         horizon_us=config.num_speed * config.dt_us, **opts)
+                                         horizon_us=config.num_speed * config.dt_us,
+                                         **observation_options)
             if why is not None and reasons is not None:
                 reasons[why] = reasons.get(why, 0) + 1
         t, p, s = predict_clip(clip, name, t0s, config)

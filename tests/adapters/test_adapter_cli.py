@@ -45,7 +45,7 @@ def test_convert_pai(converted, capsys):
 
 def test_observations(converted, tmp_path, capsys):
     out = tmp_path / "obs.parquet"
-    assert main(["observations", str(converted), "--out", str(out)]) == 0
+    assert main(["observations", str(converted), "--out", str(out), "--labels", "require"]) == 0
     assert "1 no obstacle labels" in capsys.readouterr().out
     tbl = pq.read_table(out)
     meta = json.loads(tbl.schema.metadata[b"navsim_lite.observations"])

@@ -214,8 +214,9 @@ def test_scores_with_no_options_and_removes_the_ego_self_detection(tree, convert
         assert main(["score", str(preds), "--data", str(data), "--out", str(out),
                      "--quiet"]) == 0
         s = json.loads((out / "summary.json").read_text())
+        # the observations default (--labels ignore) lists the clip without labels too
         assert s["self_detections"] == {"tracks_removed": 1, "clips_affected": 1,
-                                        "clips_checked": 2}
+                                        "clips_checked": 3}
         assert s["self_detection_tracks"] == {A: ["ego-17"]}
         if name == "pai":  # the selection is in the summary
             assert s["inputs"]["data"]["reader"] == {

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from data_adapters.sources import FORMATS
 from navsim_lite.cli.commands.convert import open_source, print_source_report
-from navsim_lite.cli.commands.observations import check_grid_args, us_of
+from navsim_lite.cli.commands.observations import add_label_args, check_grid_args, us_of
 from navsim_lite.errors import RunError
 from navsim_lite.protocol.observations import no_observations_message
 from navsim_lite.tools.baselines import write_baseline
@@ -45,13 +45,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stride-s", type=float, default=0.5, help="grid spacing (default 0.5)")
     p.add_argument("--history-s", type=float, default=0.0,
                    help="egomotion needed before t0 (default 0)")
-    p.add_argument("--labels", choices=("require", "ignore"), default="ignore",
-                   help="ignore (default: every t0 with egomotion over the horizon; NC/TTC "
-                        "may be unavailable near the end of the labels) or require label "
-                        "coverage of [t0, t0+horizon+margin]")
-    p.add_argument("--label-margin-s", type=float, default=0.9,
-                   help="with --labels require: coverage needed beyond the horizon (default "
-                        "0.9, the TTC projection)")
+    add_label_args(p)
     p.add_argument("--max-ego-gap-s", type=float, default=0.5,
                    help="longest gap between ego samples inside a window (default 0.5)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")

@@ -6,10 +6,11 @@ sample, if one lies within half the median ego sampling interval, that
 
 - has egomotion over [t0 − history, t0 + horizon] (no extrapolation) with no gap between
   consecutive samples longer than ``max_ego_gap``;
-- with ``labels="require"`` (default): lies in a clip with obstacle labels whose coverage
+- with ``labels="require"``: lies in a clip with obstacle labels whose coverage
   [label_t_min_us, label_t_max_us] contains [t0, t0 + horizon + label_margin] (the TTC window by
   default, so NC and TTC are both available); clips without labels give no observation.
-  ``labels="ignore"`` checks egomotion only.
+  ``labels="ignore"`` (default, ``LABELS_DEFAULT``, shared with ``baseline``) checks egomotion
+  only.
 """
 
 from __future__ import annotations
@@ -28,7 +29,11 @@ import pyarrow.parquet as pq
 from data_adapters.sources import FORMATS
 from navsim_lite.cli.commands.convert import open_source
 from navsim_lite.errors import RunError
-from navsim_lite.protocol.observations import no_observations_message, observation_times
+from navsim_lite.protocol.observations import (
+    LABELS_DEFAULT,
+    no_observations_message,
+    observation_times,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -48,17 +53,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="egomotion (and labels) needed after t0 (default 3.0 = Ns·Δ)")
     p.add_argument("--history-s", type=float, default=0.0,
                    help="egomotion needed before t0 (default 0)")
-    p.add_argument("--labels", choices=("require", "ignore"), default="require",
-                   help="require obstacle-label coverage of [t0, t0+horizon+margin] (default), "
-                        "or check egomotion only")
-    p.add_argument("--label-margin-s", type=float, default=0.9,
-                   help="label coverage needed beyond the horizon (default 0.9, the TTC "
-                        "projection)")
+    add_label_args(p)
     p.add_argument("--max-ego-gap-s", type=float, default=0.5,
                    help="longest gap between ego samples inside a window (default 0.5)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing --out file (refused by default)")
     p.set_defaults(func=run)
+
+
+def add_label_args(p: argparse.ArgumentParser) -> None:
+    """``--labels`` and ``--label-margin-s``, the same for ``observations`` and ``baseline``."""
+    p.add_argument("--labels", choices=("require", "ignore"), default=LABELS_DEFAULT,
+                   help=f"ignore: every t0 with egomotion over the horizon (NC/TTC may be "
+                        f"unavailable near the end of the labels); require: also obstacle-label "
+                        f"coverage of [t0, t0+horizon+margin] (default {LABELS_DEFAULT})")
+    p.add_argument("--label-margin-s", type=float, default=0.9,
+                   help="with --labels require: label coverage needed beyond the horizon "
+                        "(default 0.9, the TTC projection)")
 
 
 def us_of(s: float) -> int:
