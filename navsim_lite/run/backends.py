@@ -262,9 +262,17 @@ class RayBackend(Backend):
         @ray.remote(num_cpus=1)
         class _Worker:
             def __init__(self, init, init_args):
-                _worker_bootstrap(init, init_args)
+                # an error here would kill the actor and reach the coordinator only as
+                # ActorDiedError: keep it, and raise it from the first task instead
+                self.error: BaseException | None = None
+                try:
+                    _worker_bootstrap(init, init_args)
+                except Exception as exc:
+                    self.error = exc
 
             def run(self, fn, task):
+                if self.error is not None:
+                    raise self.error
                 return fn(task)
 
         actors = [_Worker.remote(init, init_args) for _ in range(self.workers)]
@@ -288,9 +296,15 @@ class RayBackend(Backend):
                     free.append(busy.pop(ref))
                     try:
                         result = ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:  # the worker's own error
+                        cause = getattr(exc, "cause", None)
+                        if isinstance(cause, Exception):
+                            raise cause from None
+                        raise RunError(f"a Ray worker failed: {exc}") from None
                     except ray.exceptions.RayActorError as exc:
-                        raise RunError(f"a Ray worker died ({exc.__class__.__name__}); "
-                                       "finished parts are kept, rerun to resume") from None
+                        raise RunError(f"a Ray worker died ({exc.__class__.__name__}: "
+                                       f"{_first_line(exc)}); finished parts are kept, rerun "
+                                       f"to resume") from None
                     yield result
         finally:
             for a in actors:
@@ -305,6 +319,31 @@ class RayBackend(Backend):
 
     def describe(self) -> dict:
         return {**super().describe(), "address": self.address or "local"}
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[0] if lines else "no message"
+
+
+def worker_paths(backend: str | Backend, *paths: str | os.PathLike | None) -> tuple:
+    """The run's paths as its workers must see them: absolute for Ray, whose workers start in
+    another working directory (on a cluster, on another node); as given otherwise (they are
+    recorded as given)."""
+    if getattr(backend, "name", backend) != "ray":
+        return paths
+    return tuple(None if p is None else os.path.abspath(p) for p in paths)
+
+
+FILE_OPTIONS = ("vehicle_info", "clips")  # reader options naming a file (MCAP, PAI)
+
+
+def worker_options(backend: str | Backend, options: dict | None) -> dict | None:
+    """The reader options with the files they name as :func:`worker_paths` gives them."""
+    if not options:
+        return options
+    return {k: worker_paths(backend, v)[0] if k in FILE_OPTIONS and isinstance(v, str) else v
+            for k, v in options.items()}
 
 
 def get_backend(name: str, workers: int | None = None, *,

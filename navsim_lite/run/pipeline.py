@@ -21,7 +21,7 @@ from metrics.config import DEFAULT, ProtocolConfig
 from navsim_lite import __version__
 from navsim_lite.checks import plausibility
 from navsim_lite.errors import RunError
-from navsim_lite.run.backends import Backend, get_backend
+from navsim_lite.run.backends import Backend, get_backend, worker_options, worker_paths
 from navsim_lite.run.files import inputs
 from navsim_lite.run.files.manifests import Collected, write_manifest
 from navsim_lite.run.files.obslist import read_observations  # noqa: F401 (re-exported)
@@ -100,6 +100,9 @@ def score(preds_path: str | os.PathLike, data_path: str | os.PathLike,
     observations without a prediction are an error unless ``missing`` is "fail" or "skip";
     with ``strict`` a plausibility check above its threshold is an error; an ``out_dir``
     holding another run (or the dataset) is refused unless ``overwrite``."""
+    preds_path, data_path, out_dir, observations = worker_paths(
+        backend, preds_path, data_path, out_dir, observations)
+    data_options = worker_options(backend, data_options)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise RunError(f"--out {out} is a file, not a folder")

@@ -103,3 +103,12 @@ def test_progress_quiet_when_disabled_or_not_a_terminal(monkeypatch):
     with Progress(enabled=False) as bar:
         bar.update(3)
     assert err.getvalue() == "" and sys.stderr.getvalue() == ""
+
+
+def test_ray_runs_get_absolute_paths_and_file_options(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    got = backends.worker_paths("ray", "preds.parquet", "data", None)
+    assert got == (str(tmp_path / "preds.parquet"), str(tmp_path / "data"), None)
+    assert backends.worker_paths("process", "data") == ("data",)
+    opts = backends.worker_options("ray", {"vehicle_info": "v.yaml", "preset": "autoware"})
+    assert opts == {"vehicle_info": str(tmp_path / "v.yaml"), "preset": "autoware"}
