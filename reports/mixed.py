@@ -63,6 +63,8 @@ def coverage_percent(run: Run) -> float | None:
     observation list (the predictions define the set)."""
     s = run.summary
     c = s.get("coverage")
+    if isinstance(c, dict) and c.get("list") == "implied":  # no list: see implied_note
+        return None
     if isinstance(c, dict) and c.get("percent") is not None:
         return float(c["percent"])
     obs = s.get("observations")
@@ -83,8 +85,27 @@ def notes(runs: list[Run]) -> list[str]:
                                                                         "left out")
             out.append(f"{r.name}: coverage {c:.1f} % of the listed observations "
                        f"({cv.get('n_missing', '?')} without a prediction, {how})")
+        implied = implied_note(r)
+        if implied:
+            out.append(f"{r.name}: {implied}")
         out += [f"{r.name}: {why}" for why in plausibility_flags(r)]
     return out
+
+
+def implied_note(run: Run) -> str | None:
+    """A run without an observation list whose predictions miss observations the data implies
+    (summary.json ``coverage`` with ``list`` = ``implied``, docs/protocol.md#9-coverage)."""
+    c = run.summary.get("coverage")
+    if not isinstance(c, dict) or c.get("list") != "implied":
+        return None
+    pct = c.get("percent")
+    gone = c.get("n_clips_without_predictions") or 0
+    if (pct is None or pct >= 100.0) and not gone:
+        return None
+    share = "n/a" if pct is None else f"{pct:.1f} %"
+    return (f"no observation list: the predictions cover {share} of the observations the "
+            f"data implies on their clips ({c.get('n_missing')} without a prediction), and "
+            f"{gone} of {c.get('n_clips')} clip(s) have none")
 
 
 WORLD_FRAME = ("the predictions look like world-frame coordinates (first waypoints far from "

@@ -5,6 +5,11 @@ the dataset folder holds one), a listed observation without a prediction is an e
 default: dropping it would average over the observations the model did predict, which usually
 raises the score. ``--missing fail`` scores each one as a failed observation; ``--missing
 skip`` leaves it out (a skipped row with reason ``no prediction``) and reports the coverage.
+
+Without a list, the coverage is measured against the observations the data implies: the rule
+and defaults of ``navsim-lite observations`` on the clips the predictions name (counted by
+each part's worker, which reads those clips anyway), and the clips they do not name are
+counted as clips (reading them only to count would cost a pass over the whole dataset).
 """
 
 from __future__ import annotations
@@ -15,8 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from metrics.config import ProtocolConfig
 from metrics.entries import ENTRIES
 from navsim_lite.errors import RunError
+from navsim_lite.protocol.observations import observation_times
 from navsim_lite.results import SCORES_SCHEMA, skipped_row
 
 MISSING_POLICIES = ("error", "fail", "skip")
@@ -86,3 +93,43 @@ def coverage_block(n_listed: int | None, n_missing: int, policy: str | None) -> 
     return {"n_listed": int(n_listed), "n_predicted": int(n_listed - n_missing),
             "n_missing": int(n_missing), "missing": policy,
             "percent": 100.0 * (n_listed - n_missing) / n_listed if n_listed else None}
+
+
+def implied_counts(clips: list[tuple[Any, np.ndarray]], config: ProtocolConfig) -> dict:
+    """One part's ``(clip, predicted t0_us)`` pairs: how many observations the data implies
+    on those clips (``observation_times`` with the defaults of ``navsim-lite observations``
+    and the protocol's horizon Ns·Δ) and how many of them have a prediction."""
+    n = hit = 0
+    for clip, t0_us in clips:
+        t, _ = observation_times(clip, horizon_us=config.num_speed * config.dt_us)
+        n += int(t.size)
+        hit += int(np.isin(t, t0_us).sum())
+    return {"n_implied": n, "n_predicted": hit}
+
+
+def implied_block(counts: list[dict | None], n_clips: int | None,
+                  n_clips_predicted: int) -> dict | None:
+    """summary.json ``coverage`` of a run without a list: the parts' ``implied_counts``
+    summed, and the dataset's clips without any prediction (None when a part lacks them)."""
+    if n_clips is None or any(c is None for c in counts):
+        return None
+    n = sum(c["n_implied"] for c in counts)
+    hit = sum(c["n_predicted"] for c in counts)
+    return {"list": "implied", "n_implied": n, "n_predicted": hit, "n_missing": n - hit,
+            "percent": 100.0 * hit / n if n else None, "n_clips": int(n_clips),
+            "n_clips_without_predictions": int(n_clips - n_clips_predicted)}
+
+
+def implied_warning(c: dict | None) -> str | None:
+    """The warning for an implied coverage under 100 % (or clips without predictions)."""
+    if not c or c.get("list") != "implied":
+        return None
+    short = c["percent"] is not None and c["percent"] < 100.0
+    if not short and not c["n_clips_without_predictions"]:
+        return None
+    pct = "n/a" if c["percent"] is None else f"{c['percent']:.1f} %"
+    return (f"the predictions cover {c['n_predicted']} of the {c['n_implied']} observations "
+            f"the data implies on the clips they name ({pct}), and "
+            f"{c['n_clips_without_predictions']} of {c['n_clips']} clip(s) have no prediction; "
+            f"the figures average over the observations predicted only. To score a fixed set, "
+            f"write it with navsim-lite observations and pass --observations ({DOC})")

@@ -305,7 +305,8 @@ def _run_info(ins: RunInputs, sel: Selection, preds_path, data_path, *, engine: 
                                 **_reader_notes(ins.data)}},
             "observations": None if obs is None else {
                 "path": obs.file, "sha256": obs.sha256, "n_listed": obs.n},
-            "n_not_listed": sel.n_not_listed, "protocol": ins.config.as_dict(),
+            "n_not_listed": sel.n_not_listed, "n_clips": len(ins.data.clip_ids),
+            "protocol": ins.config.as_dict(),
             "command": command, "stats": stats,
             "timings_s": {k: (round(v, 6) if isinstance(v, float) else v)
                           for k, v in timings.items()}}

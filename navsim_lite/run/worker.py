@@ -141,7 +141,9 @@ def score_part(task: PartTask) -> dict:
             raise
         t6 = time.perf_counter()
         tm["plausibility_s"] = t6 - t5
-        finish_part(pending, {"plausibility": checks})
+        implied = cov.implied_counts([(clips[w.clip_id], w.t0_us) for w in task.clips],
+                                     config or eng.config)
+        finish_part(pending, {"plausibility": checks, "implied": implied})
         tm["write_parts_s"] = (t5 - t4) + (time.perf_counter() - t6)
         dt = (t4 - t) + (t6 - t5)  # scoring, without writing the part
         return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,

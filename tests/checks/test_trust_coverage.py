@@ -113,3 +113,60 @@ def test_implied_observation_list(env, tmp_path, capsys):
     rc = main(["score", str(env["partial"]), "--data", str(data), "--out",
                str(tmp_path / "out"), "--quiet", "--backend", "serial"])
     assert rc == 2 and "observations.parquet have no prediction" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------
+# No observation list: coverage against the observations the data implies
+
+
+@pytest.fixture(scope="module")
+def gaps(env):
+    """constant_velocity without the last 10 rows of its first clip and without its last clip
+    entirely (its predictions were written on the observations' defaults: 100 % before)."""
+    t = pq.read_table(env["constant_velocity"])
+    cids = t.column("clip_id").to_pylist()
+    first, last = cids[0], cids[-1]
+    rows = [i for i, c in enumerate(cids) if c != last]
+    first_rows = [i for i in rows if cids[i] == first]
+    drop = set(first_rows[-10:])
+    keep = [i for i in rows if i not in drop]
+    p = env["root"] / "gaps.parquet"
+    pq.write_table(t.take(keep).replace_schema_metadata(t.schema.metadata), p)
+    return {"preds": p, "n_rows": len(keep), "n_clips": len(set(cids)), "first": first}
+
+
+def test_full_predictions_without_a_list_have_full_implied_coverage(env, capsys):
+    out = env["root"] / "full_nolist"
+    assert main(["score", str(env["constant_velocity"]), "--data", str(env["data"]), "--out",
+                 str(out), "--quiet", "--backend", "serial"]) == 0
+    assert "observations the data implies" not in capsys.readouterr().err
+    c = json.loads((out / "summary.json").read_text())["coverage"]
+    assert c["list"] == "implied" and c["percent"] == 100.0
+    assert c["n_implied"] == c["n_predicted"] == pq.read_metadata(
+        env["constant_velocity"]).num_rows
+    assert c["n_clips_without_predictions"] == 0
+
+
+def test_missing_predictions_without_a_list_are_reported(env, gaps, capsys):
+    out = env["root"] / "gaps_nolist"
+    assert main(["score", str(gaps["preds"]), "--data", str(env["data"]), "--out",
+                 str(out), "--quiet", "--backend", "process", "--workers", "2",
+                 "--part-size", "5"]) == 0
+    err = capsys.readouterr().err
+    c = json.loads((out / "summary.json").read_text())["coverage"]
+    # hand-derived: the scored clips imply the rows kept plus the 10 dropped
+    assert c["n_implied"] == gaps["n_rows"] + 10 and c["n_missing"] == 10
+    assert c["n_clips"] == gaps["n_clips"] and c["n_clips_without_predictions"] == 1
+    assert math.isclose(c["percent"], 100.0 * gaps["n_rows"] / (gaps["n_rows"] + 10))
+    assert (f"cover {gaps['n_rows']} of the {gaps['n_rows'] + 10} observations the data "
+            f"implies") in err and "1 of" in err and "--observations" in err
+    assert main(["report", str(out)]) == 0
+    assert "no observation list: the predictions cover" in capsys.readouterr().out
+
+
+def test_doctor_does_not_say_ok_when_predictions_miss_implied_observations(env, gaps, capsys):
+    main(["doctor", "--skip-self-test", "--data", str(env["data"]), "--preds",
+          str(gaps["preds"]), "--workers", "1"])
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if "observations the data implies" in ln)
+    assert "[ok" not in line and "[warn]" in line, out

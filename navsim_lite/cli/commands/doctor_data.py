@@ -225,6 +225,12 @@ def check_preds(rep: Report, args, ds, sample: set, expert: dict) -> None:
         return
     covered = len(set(pc) & known)
     rep.info(f"predictions cover {covered} of {len(known)} clip(s)")
+    hit = len(expert.keys() & set(zip(pc, p.t0_us.tolist())))
+    rep.check(hit == len(expert), "predictions cover the observations the data implies",
+              f"{hit} of {len(expert)} on the checked clips"
+              + (f" ({100.0 * hit / len(expert):.1f} %): without --observations, score "
+                 f"averages over the predicted ones only" if hit < len(expert) else ""),
+              warn=True)
     d, n_key = [], 0
     speed = p.speed  # all rows (doctor checks a sample-sized file)
     for i, (c, t) in enumerate(zip(pc, p.t0_us.tolist())):

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from data_adapters.sources import parse_options
-from navsim_lite.checks import plausibility
+from navsim_lite.checks import coverage, plausibility
 from navsim_lite.cli.display import result_tables, run_header, unavailable_lines
 from navsim_lite.engines import ENGINES
 from navsim_lite.run.backends import BACKENDS
@@ -151,7 +151,9 @@ def run(args: argparse.Namespace) -> int:
     if (s.get("plausibility") or {}).get("world_frame"):
         print(f"navsim-lite score: {plaus[0]}", file=sys.stderr)
     c = s.get("coverage") or {}
-    if c.get("n_missing"):
+    if coverage.implied_warning(c):
+        print(f"navsim-lite score: warning: {coverage.implied_warning(c)}", file=sys.stderr)
+    elif c.get("n_missing"):
         how = ("scored as failed (NC = 0, PDMS = 0)" if c.get("missing") == "fail" else
                f"left out (rows with skip_reason '{MISSING_REASON}')")
         print(f"navsim-lite score: warning: {c['n_missing']} of {c['n_listed']} listed "

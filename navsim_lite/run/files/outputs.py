@@ -115,9 +115,10 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "command": command,
         "model": first["model"],
         "self_detection_tracks": removed_by_clip(part_meta(p.scores_path) for p in run.parts),
-        "coverage": cov.coverage_block(None if obs is None else obs.get("n_listed"),
-                                       n_missing + n_failed_missing,
-                                       run.run_key.get("missing")),
+        "coverage": cov.coverage_block(obs.get("n_listed"), n_missing + n_failed_missing,
+                                       run.run_key.get("missing")) if obs is not None else
+        cov.implied_block([(read_done_marker(p) or {}).get("implied") for p in run.parts],
+                          first.get("n_clips"), len({c for p in run.parts for c in p.clip_ids})),
         # the counts are in each part's done marker (older parts: also in their metadata)
         "plausibility": plausibility.merge_counts(
             [(read_done_marker(p) or {}).get("plausibility")
