@@ -197,7 +197,7 @@ def compare_runs(runs: list[Run], metrics=COMPARE_METRICS, resamples: int = 2000
         rows={r.name: len(r) for r in runs},
         dropped={r.name: len(r) - len(clips) for r in runs},
         resamples=resamples, seed=seed, confidence=confidence,
-        mixed=mixed_reasons(runs, inputs=True), notes=notes(runs))
+        mixed=mixed_reasons(runs), notes=notes(runs))
     base = runs[0]
     base_vals = [base.values(m.key)[idx[0]] for m in ms]
     for r, ri in zip(runs[1:], idx[1:]):

@@ -1,7 +1,7 @@
 """Runs that cannot be put side by side without a warning (docs/reports.md#mixed-runs).
 
-``report`` and ``compare`` refuse runs scored under different protocol hashes (``compare``
-also different datasets or observation lists) unless ``--allow-mixed``; then every affected
+``report`` and ``compare`` refuse runs that are not comparable — another protocol (hash), or
+other data: other clips, labels or ego vehicle — unless ``--allow-mixed``; then every affected
 table carries a marker naming what differs. Also the per-run coverage and plausibility notes
 the reports print at the top."""
 
@@ -20,42 +20,66 @@ def _protocol_diff(runs: list[Run]) -> str:
     return ", ".join(f"{k} " + " vs ".join(str(p.get(k)) for p in ps) for k in keys[:4])
 
 
-def mixed_reasons(runs: list[Run], *, inputs: bool = False) -> list[str]:
-    """What differs between the runs: protocol hash, and with ``inputs`` the dataset
-    fingerprint and the observation list."""
+def mixed_reasons(runs: list[Run]) -> list[str]:
+    """What makes the runs not comparable, by the one rule of ``report`` and ``compare``: the
+    same protocol (hash), and the same data — the same clips (and their egomotion), the same
+    obstacle labels and the same ego vehicle (summary.json ``data_content``). A run without
+    ``data_content`` (an older navsim-lite) is compared by its dataset's file fingerprint."""
     out = []
     hashes = [str(r.summary.get("protocol_hash")) for r in runs]
     if len(set(hashes)) > 1:
         out.append("protocol hashes differ (" + ", ".join(
             f"{r.name}: {h[:12]}" for r, h in zip(runs, hashes)) + "; " +
             _protocol_diff(runs) + ")")
-    if inputs:
+    return out + _data_reasons(runs)
+
+
+def _data_reasons(runs: list[Run]) -> list[str]:
+    contents = [r.summary.get("data_content") for r in runs]
+    if not all(isinstance(c, dict) for c in contents):
         fps = [str(((r.summary.get("inputs") or {}).get("data") or {}).get("fingerprint"))
                for r in runs]
-        if len(set(fps)) > 1:
-            out.append("datasets differ (fingerprints " + ", ".join(
-                f"{r.name}: {f[:12]}" for r, f in zip(runs, fps)) + ")")
-        obs = [str((r.summary.get("observations") or {}).get("sha256")) for r in runs]
-        if len(set(obs)) > 1:
-            out.append("observation lists differ (" + ", ".join(
-                f"{r.name}: {'none' if o == 'None' else o[:12]}" for r, o in zip(runs, obs))
-                + ")")
-    return out
+        if len(set(fps)) == 1:
+            return []
+        old = ", ".join(r.name for r, c in zip(runs, contents) if not isinstance(c, dict))
+        return [f"datasets differ (file fingerprints {', '.join(f'{r.name}: {f[:12]}' for r, f in zip(runs, fps))}; "
+                f"{old} carry no data_content (an older navsim-lite), so the files are "
+                f"compared, not the clips: rescore them to compare by content)"]
+    if len({c.get("clips") for c in contents}) > 1:
+        return ["they scored different clips (or the same clips with other egomotion: " +
+                ", ".join(f"{r.name}: {c.get('n_clips')} clip(s)" for r, c in zip(runs, contents))
+                + "): another dataset, or predictions that leave clips out"]
+    if len({c.get("labels") for c in contents}) > 1:
+        return ["the obstacle labels differ on the same clips (label rows or label spans: "
+                "another conversion or label source)"]
+    if len({c.get("vehicle") for c in contents}) > 1:
+        return ["the ego vehicles differ (" + ", ".join(
+            f"{r.name}: {_vehicles(c.get('vehicles'))}" for r, c in zip(runs, contents)) + ")"]
+    return []
 
 
-def check_mixed(runs: list[Run], allow: bool, command: str, *, inputs: bool = False) -> list[str]:
-    """Refuse mixed runs unless ``allow``; returns the marker lines (empty when not mixed)."""
-    why = mixed_reasons(runs, inputs=inputs)
-    if why and not allow:
-        raise InputError(f"the runs are not comparable: {'; '.join(why)}. Pass "
-                         f"--allow-mixed to show them side by side anyway (every table is "
-                         f"then marked)")
-    return why
+def _vehicles(vs) -> str:
+    """``length × width m, wheelbase ... m`` of each distinct vehicle of a run."""
+    shown = [("none" if v is None else f"{v[0]:g} × {v[1]:g} m, wheelbase {v[2]:g} m, rear "
+              f"axle to centre {v[3]:g} m") for v in vs or []]
+    return " / ".join(shown) or "?"
 
 
-def mixed_marker(runs: list[Run], inputs: bool = False) -> str | None:
-    why = mixed_reasons(runs, inputs=inputs)
+def mixed_marker(runs: list[Run]) -> str | None:
+    why = mixed_reasons(runs)
     return None if not why else "MIXED RUNS, not comparable: " + "; ".join(why)
+
+
+def check_mixed(runs: list[Run], allow: bool, command: str) -> list[str]:
+    """Refuse runs that are not comparable unless ``allow``; returns the marker lines (empty
+    when comparable)."""
+    why = mixed_reasons(runs)
+    if why and not allow:
+        raise InputError(f"the runs are not comparable (runs compare when they share the "
+                         f"protocol, the clips, the labels and the ego vehicle): "
+                         f"{'; '.join(why)}. Pass --allow-mixed to show them side by side "
+                         f"anyway (every table is then marked)")
+    return why
 
 
 def coverage_percent(run: Run) -> float | None:

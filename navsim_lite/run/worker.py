@@ -29,6 +29,7 @@ from navsim_lite.results import (
     SELF_DETECTIONS_COLUMN,
 )
 from navsim_lite.run.files import inputs
+from navsim_lite.run.files.outputs import clip_content
 from navsim_lite.run.files.parts import PartSpec
 from navsim_lite.run.files.partwrite import abort_part, finish_part, start_part
 
@@ -104,6 +105,7 @@ def score_part(task: PartTask) -> dict:
             inputs.check_snapshot(pins, "during the run")
         t1 = time.perf_counter()
         read_s = t1 - t_read
+        content = clip_content(list(clips.values()))
         # ego self-detections leave every clip here, before any engine sees it
         config = _WORKER["config"]
         removed = {}
@@ -143,7 +145,7 @@ def score_part(task: PartTask) -> dict:
         tm["plausibility_s"] = t6 - t5
         implied = cov.implied_counts([(clips[w.clip_id], w.t0_us) for w in task.clips],
                                      config or eng.config)
-        finish_part(pending, {"plausibility": checks, "implied": implied})
+        finish_part(pending, {"plausibility": checks, "implied": implied, "content": content})
         tm["write_parts_s"] = (t5 - t4) + (time.perf_counter() - t6)
         dt = (t4 - t) + (t6 - t5)  # scoring, without writing the part
         return {"part": task.spec.name, "n_rows": scores.num_rows, "score_s": dt,

@@ -106,7 +106,9 @@ def test_same_protocol_is_not_marked(env, capsys):
     assert "MIXED" not in capsys.readouterr().out
 
 
-def test_compare_refuses_different_observation_lists(env, tmp_path, capsys):
+def test_compare_accepts_a_listed_run_of_the_same_data(env, tmp_path, capsys):
+    """With and without an observation list over the same data: the same clips, labels and
+    vehicle, so comparable (compare pairs the common observations)."""
     obs = tmp_path / "obs.parquet"
     assert main(["observations", str(env["data"]), "--out", str(obs)]) == 0
     assert main(["score", str(env["constant_velocity"]), "--data", str(env["data"]), "--out",
@@ -114,5 +116,5 @@ def test_compare_refuses_different_observation_lists(env, tmp_path, capsys):
                  "--observations", str(obs), "--missing", "skip"]) == 0
     capsys.readouterr()
     assert main(["compare", str(env["root"] / "cv"), str(tmp_path / "listed"),
-                 "--resamples", "50"]) == 2
-    assert "observation lists differ" in capsys.readouterr().err
+                 "--resamples", "50"]) == 0
+    assert "MIXED" not in capsys.readouterr().out

@@ -32,9 +32,9 @@ def add_parser(sub) -> None:
                    help="output format (default: text)")
     p.add_argument("--out", metavar="PATH", help="write here instead of stdout")
     p.add_argument("--allow-mixed", action="store_true",
-                   help="compare runs with different protocol hashes, datasets or observation "
-                        "lists anyway (the output is marked); refused by default "
-                        "(docs/reports.md#mixed-runs)")
+                   help="compare runs that are not comparable anyway (another protocol, or "
+                        "other clips, labels or ego vehicle; the output is marked); refused by "
+                        "default (docs/reports.md#mixed-runs)")
     p.set_defaults(func=run)
 
 
@@ -44,7 +44,7 @@ def run(args) -> int:
     if len(args.runs) < 2:
         raise InputError("compare needs at least two result directories (baseline first)")
     runs = load_runs(args.runs)
-    check_mixed(runs, args.allow_mixed, "compare", inputs=True)
+    check_mixed(runs, args.allow_mixed, "compare")
     metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
     res = compare_runs(runs, metrics, resamples=args.resamples, seed=args.seed,
                        confidence=args.confidence)

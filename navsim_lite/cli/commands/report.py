@@ -53,8 +53,9 @@ def add_parser(sub) -> None:
                    help="with gates: check a run whose plausibility checks fired (by default "
                         "such a run fails every gate: its figures may be meaningless)")
     p.add_argument("--allow-mixed", action="store_true",
-                   help="show runs with different protocol hashes side by side (every table "
-                        "is marked); refused by default (docs/reports.md#mixed-runs)")
+                   help="show runs that are not comparable side by side (another protocol, or "
+                        "other clips, labels or ego vehicle; every table is marked); refused "
+                        "by default (docs/reports.md#mixed-runs)")
     p.set_defaults(func=run)
 
 

@@ -4,6 +4,7 @@ share these."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections import Counter
@@ -71,6 +72,54 @@ def clear_outputs(out: Path) -> None:
         (out / f).unlink(missing_ok=True)
 
 
+# summary.json ``data_content``: what the run scored, as cheap content digests that two copies
+# of the same data share whatever their format (raw logs and their converted copy): per scored
+# clip, "clip_id|ego rows|first t_us|last t_us" (clips), "clip_id|obstacle rows|label span"
+# (labels) and "clip_id|length|width|wheelbase|rear axle to centre" (vehicle), each hashed
+# (sha256, first 16 bytes) and summed mod 2**128, so the parts' sums add up in any order.
+_MOD = 1 << 128
+
+
+def _h(text: str) -> int:
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:16], "big")
+
+
+def _vehicle_values(v) -> list[float] | None:
+    return None if v is None else [float(v.length), float(v.width), float(v.wheelbase),
+                                   float(v.rear_axle_to_bbox_center)]
+
+
+def clip_content(clips) -> dict:
+    """One part's content sums over the clips it read (as read, before self-detections leave
+    them), and its distinct vehicles (at most 5)."""
+    acc = {"clips": 0, "labels": 0, "vehicle": 0}
+    vehicles = set()
+    for c in clips:
+        t = c.ego.t_us
+        acc["clips"] += _h(f"{c.clip_id}|{len(t)}|{int(t[0]) if len(t) else ''}|"
+                           f"{int(t[-1]) if len(t) else ''}")
+        acc["labels"] += _h(f"{c.clip_id}|{len(c.obstacles.t_us)}|{c.label_t_min_us}|"
+                            f"{c.label_t_max_us}")
+        vv = _vehicle_values(c.vehicle)
+        acc["vehicle"] += _h(f"{c.clip_id}|{vv}")
+        vehicles.add(None if vv is None else tuple(vv))
+    return {"n_clips": len(clips), **{k: f"{v % _MOD:032x}" for k, v in acc.items()},
+            "vehicles": [list(v) if v else None for v in sorted(vehicles, key=repr)[:5]]}
+
+
+def merge_content(parts: list[dict | None]) -> dict | None:
+    """summary.json ``data_content``: the parts' :func:`clip_content` added up (None when a
+    part lacks it)."""
+    if not parts or any(p is None for p in parts):
+        return None
+    out: dict = {"n_clips": sum(p["n_clips"] for p in parts)}
+    for k in ("clips", "labels", "vehicle"):
+        out[k] = f"{sum(int(p[k], 16) for p in parts) % _MOD:032x}"
+    vehicles = {repr(v): v for p in parts for v in p["vehicles"]}
+    out["vehicles"] = [vehicles[k] for k in sorted(vehicles)][:5]
+    return out
+
+
 _SUMMARY_COLUMNS = ("clip_id", SELF_DETECTIONS_COLUMN, "skip_reason", *METRIC_COLUMNS,
                     *REASON_COLUMNS, "nc_fault_kind")
 
@@ -119,6 +168,8 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
                                        run.run_key.get("missing")) if obs is not None else
         cov.implied_block([(read_done_marker(p) or {}).get("implied") for p in run.parts],
                           first.get("n_clips"), len({c for p in run.parts for c in p.clip_ids})),
+        "data_content": merge_content([(read_done_marker(p) or {}).get("content")
+                                       for p in run.parts]),
         # the counts are in each part's done marker (older parts: also in their metadata)
         "plausibility": plausibility.merge_counts(
             [(read_done_marker(p) or {}).get("plausibility")
