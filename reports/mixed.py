@@ -42,7 +42,8 @@ def _data_reasons(runs: list[Run]) -> list[str]:
         if len(set(fps)) == 1:
             return []
         old = ", ".join(r.name for r, c in zip(runs, contents) if not isinstance(c, dict))
-        return [f"datasets differ (file fingerprints {', '.join(f'{r.name}: {f[:12]}' for r, f in zip(runs, fps))}; "
+        each = ", ".join(f"{r.name}: {f[:12]}" for r, f in zip(runs, fps))
+        return [f"datasets differ (file fingerprints {each}; "
                 f"{old} carry no data_content (an older navsim-lite), so the files are "
                 f"compared, not the clips: rescore them to compare by content)"]
     if len({c.get("clips") for c in contents}) > 1:

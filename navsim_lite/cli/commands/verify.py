@@ -17,6 +17,7 @@ from metrics.config import ProtocolConfig
 from metrics.entries import ENTRIES, FAILURE_METRICS, REASON_OF
 from metrics.pdms import combine_pdms_arrays
 from navsim_lite.checks.coverage import FAILED_REASON
+from navsim_lite.cli.commands.verify_facts import check_facts, check_pinned
 from navsim_lite.errors import RunError
 from navsim_lite.results import FAILURES_SCHEMA, SCORES_SCHEMA
 from navsim_lite.run.files.outputs import (
@@ -79,10 +80,12 @@ def verify_dir(d: Path, check_inputs: bool = False) -> tuple[list[str], dict]:
     problems += _check_order(cid, t0, where)
     v = {m: _float_col(scores, m) for m in SCORES}
     problems += _check_rows(scores, v, config, where)
+    problems += check_facts(scores, v, config, where)
     fails = fails_tbl.select(["clip_id", "t0_us", *SCORES]).to_pylist()
     problems += _check_failures(scores, fails, v, cid, t0, where)
     recomputed = json.loads(json.dumps(summarize(scores, config)))
     problems += _check_aggregates(summary, recomputed, scores)
+    problems += check_pinned(d, summary, meta, scores)
     if check_inputs:
         problems += _check_inputs(summary)
     if scores.num_rows == 0:
@@ -99,6 +102,8 @@ def _read_summary(path: Path) -> tuple[dict | None, ProtocolConfig | None, list[
         summary = json.loads(path.read_text(), parse_constant=_no_constant)
     except ValueError as exc:
         return None, None, [f"summary.json: not valid (strict) JSON ({exc})"]
+    except RecursionError:
+        return None, None, ["summary.json: nested too deeply to be a run's summary"]
     if not isinstance(summary, dict):
         return None, None, [f"summary.json: a JSON {type(summary).__name__}, expected an "
                             f"object"]

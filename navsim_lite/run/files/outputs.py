@@ -27,6 +27,7 @@ from navsim_lite.run.files.assembly import assemble
 from navsim_lite.run.files.manifests import Collected
 from navsim_lite.run.files.parts import (
     RUN_META,
+    file_sha256,
     part_meta,
     read_done_marker,
     read_part_table,
@@ -120,6 +121,21 @@ def merge_content(parts: list[dict | None]) -> dict | None:
     return out
 
 
+# The summary fields no row recomputes are pinned by a digest in scores.parquet's metadata, and
+# the two Parquet files by their sha256 in summary.json (``verify``, docs/outputs.md). Left out:
+# what changes with the invocation (command, timings, input paths as typed) and the file hashes.
+SUMMARY_META = b"navsim_lite.summary_sha256"
+UNPINNED = ("command", "timings_s", "inputs", "outputs_sha256")
+OUTPUT_HASHED = ("scores.parquet", "failures.parquet")
+
+
+def summary_digest(summary: dict) -> str:
+    """sha256 of the summary's pinned fields (all but ``UNPINNED``) as canonical JSON."""
+    pinned = {k: v for k, v in summary.items() if k not in UNPINNED}
+    return hashlib.sha256(json.dumps(pinned, sort_keys=True, allow_nan=False,
+                                     separators=(",", ":")).encode()).hexdigest()
+
+
 _SUMMARY_COLUMNS = ("clip_id", SELF_DETECTIONS_COLUMN, "skip_reason", *METRIC_COLUMNS,
                     *REASON_COLUMNS, "nc_fault_kind")
 
@@ -181,7 +197,9 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
             RUN_META: json.dumps(run.run_key, sort_keys=True).encode(),
             EXPECTED_ROWS_META: str(summary["n_observations"]).encode()}
     t = time.perf_counter()
+    meta[SUMMARY_META] = summary_digest(summary).encode()
     assemble(run.parts, out, meta)
+    summary["outputs_sha256"] = {f: file_sha256(out / f) for f in OUTPUT_HASHED}
     timings = dict(timings)
     timings["write_s"] = time.perf_counter() - t
     n = summary["n_observations"]
