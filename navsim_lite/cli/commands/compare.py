@@ -9,7 +9,7 @@ from reports.compare import COMPARE_METRICS, compare_runs, render_compare
 from reports.loading import load_runs
 from reports.mixed import check_mixed
 
-MAX_RESAMPLES = 1_000_000  # ~8 MB of resampled means per compared metric
+MAX_RESAMPLES = 10_000_000  # streamed (memory stays flat); the time grows with the count
 
 
 def add_parser(sub) -> None:
@@ -21,8 +21,9 @@ def add_parser(sub) -> None:
     p.add_argument("runs", nargs="+", metavar="DIR", help="result directories; the first is the "
                    "baseline")
     p.add_argument("--resamples", type=int_in(1, MAX_RESAMPLES), default=2000,
-                   help=f"bootstrap resamples (default 2000, at most {MAX_RESAMPLES:,}: the "
-                        f"resampled means are held in memory)")
+                   help=f"bootstrap resamples (default 2000, at most {MAX_RESAMPLES:,}; "
+                        f"streamed in chunks, so memory does not grow with the count, time "
+                        f"does)")
     p.add_argument("--seed", type=seed, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--confidence", type=float_open(0.0, 1.0), default=0.95,
                    help="interval level (default 0.95)")
