@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from data_adapters.canonical import Clip, VehicleGeometry
+from data_adapters.canonical.files import READ_VERSIONS
 from data_adapters.errors import InputError
 from data_adapters.mcap import foxglove, ros2
 from data_adapters.mcap.assemble import assemble_boxes, assemble_ego, ns_to_us
@@ -99,14 +100,19 @@ def parse_vehicle(path: str, rec: dict[str, str]) -> VehicleGeometry | None:
 
 
 def _parse_int(path: str, rec: dict[str, str], key: str) -> int:
+    """The integer field ``key`` of the clip record; it must fit in int64 (times are int64)."""
     try:
-        return int(rec[key])
+        v = int(rec[key])
     except KeyError as exc:
         raise InputError(f"metadata record '{CLIP_RECORD}' lacks '{key}'", file=path,
                          field=f"{CLIP_RECORD}.{key}") from exc
     except ValueError as exc:
-        raise InputError(f"'{rec[key]}' is not an integer", file=path,
+        raise InputError(f"'{rec[key]:.40}' is not an integer", file=path,
                          field=f"{CLIP_RECORD}.{key}") from exc
+    if not -(2**63) <= v < 2**63:
+        raise InputError(f"{rec[key]:.40} is out of the int64 range", file=path,
+                         field=f"{CLIP_RECORD}.{key}")
+    return v
 
 
 def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = None,
@@ -138,6 +144,7 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
 
     # metadata records
     off, crec = _clip_record(path, sc, clip_defaults, files)
+    _check_offset(path, off, rows, boxes)
     tree = _tf_tree(rows, off)
     clip_id, attrs = _clip_id_attrs(path, crec)
 
@@ -189,6 +196,15 @@ def _decode_topics(path: str, plan: Plan) -> tuple[Extracted, Extracted, list, s
             _extract(sc, t, "tf", lay.label_key, rows,
                      static=(t == lay.tf_static_topic))
     return rows, boxes, states, seen
+
+
+def _check_offset(path: str, off: int, rows: Extracted, boxes: Extracted) -> None:
+    """Every message time minus ``off`` (ns) must stay in int64, or the µs times wrap."""
+    times = [r.t_ns for r in rows.ego] + [r.t_ns for r in rows.transforms if not r.static]
+    times += [b.t_ns for b in boxes.boxes] + list(boxes.box_msg_times)
+    if times and not (-(2**63) <= min(times) - off and max(times) - off + 500 < 2**63):
+        raise InputError(f"{off} puts the message times ({min(times)}..{max(times)} ns) out "
+                         f"of the int64 range", file=path, field=f"{CLIP_RECORD}.time_offset_ns")
 
 
 def _tf_tree(rows: Extracted, off: int) -> TfTree:
@@ -250,6 +266,11 @@ def _clip_record(path: str, sc: Scan, clip_defaults: dict | None,
         crec = {"clip_id": Path(path).name if files else stem(Path(path)),
                 "time_offset_ns": "0"}
         crec.update({k: str(v) for k, v in (clip_defaults or {}).items()})
+    version = crec.get("schema_version")
+    if version is not None and version not in READ_VERSIONS:
+        raise InputError(f"schema version '{version:.40}' is not one this toolkit reads (it "
+                         f"reads {', '.join(READ_VERSIONS)}): another version of navsim-lite "
+                         f"wrote it", file=path, field=f"{CLIP_RECORD}.schema_version")
     return _parse_int(path, crec, "time_offset_ns"), crec
 
 

@@ -9,7 +9,7 @@ from reports.compare import COMPARE_METRICS, compare_runs, render_compare
 from reports.loading import load_runs
 from reports.mixed import check_mixed
 
-MAX_RESAMPLES = 1_000_000  # ~8 MB of resampled means per compared metric
+MAX_RESAMPLES = 10_000_000  # streamed (memory stays flat); the time grows with the count
 
 
 def add_parser(sub) -> None:
@@ -21,8 +21,9 @@ def add_parser(sub) -> None:
     p.add_argument("runs", nargs="+", metavar="DIR", help="result directories; the first is the "
                    "baseline")
     p.add_argument("--resamples", type=int_in(1, MAX_RESAMPLES), default=2000,
-                   help=f"bootstrap resamples (default 2000, at most {MAX_RESAMPLES:,}: the "
-                        f"resampled means are held in memory)")
+                   help=f"bootstrap resamples (default 2000, at most {MAX_RESAMPLES:,}; "
+                        f"streamed in chunks, so memory does not grow with the count, time "
+                        f"does)")
     p.add_argument("--seed", type=seed, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--confidence", type=float_open(0.0, 1.0), default=0.95,
                    help="interval level (default 0.95)")
@@ -33,9 +34,9 @@ def add_parser(sub) -> None:
                    help="output format (default: text)")
     p.add_argument("--out", metavar="PATH", help="write here instead of stdout")
     p.add_argument("--allow-mixed", action="store_true",
-                   help="compare runs with different protocol hashes, datasets or observation "
-                        "lists anyway (the output is marked); refused by default "
-                        "(docs/reports.md#mixed-runs)")
+                   help="compare runs that are not comparable anyway (another protocol, or "
+                        "other clips, labels or ego vehicle; the output is marked); refused by "
+                        "default (docs/reports.md#mixed-runs)")
     p.set_defaults(func=run)
 
 
@@ -45,7 +46,7 @@ def run(args) -> int:
     if len(args.runs) < 2:
         raise InputError("compare needs at least two result directories (baseline first)")
     runs = load_runs(args.runs)
-    check_mixed(runs, args.allow_mixed, "compare", inputs=True)
+    check_mixed(runs, args.allow_mixed, "compare")
     metrics = None if args.metrics is None else [m.strip() for m in args.metrics.split(",")
                                                  if m.strip()]
     res = compare_runs(runs, metrics, resamples=args.resamples, seed=args.seed,

@@ -4,6 +4,7 @@ share these."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections import Counter
@@ -27,6 +28,7 @@ from navsim_lite.run.files.assembly import assemble
 from navsim_lite.run.files.manifests import Collected
 from navsim_lite.run.files.parts import (
     RUN_META,
+    file_sha256,
     part_meta,
     read_done_marker,
     read_part_table,
@@ -70,6 +72,69 @@ def clear_outputs(out: Path) -> None:
     so a failing rerun cannot leave them looking current. Parts are kept for resuming."""
     for f in OUTPUT_FILES:
         (out / f).unlink(missing_ok=True)
+
+
+# summary.json ``data_content``: what the run scored, as cheap content digests that two copies
+# of the same data share whatever their format (raw logs and their converted copy): per scored
+# clip, "clip_id|ego rows|first t_us|last t_us" (clips), "clip_id|obstacle rows|label span"
+# (labels) and "clip_id|length|width|wheelbase|rear axle to centre" (vehicle), each hashed
+# (sha256, first 16 bytes) and summed mod 2**128, so the parts' sums add up in any order.
+_MOD = 1 << 128
+
+
+def _h(text: str) -> int:
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:16], "big")
+
+
+def _vehicle_values(v) -> list[float] | None:
+    return None if v is None else [float(v.length), float(v.width), float(v.wheelbase),
+                                   float(v.rear_axle_to_bbox_center)]
+
+
+def clip_content(clips) -> dict:
+    """One part's content sums over the clips it read (as read, before self-detections leave
+    them), and its distinct vehicles (at most 5)."""
+    acc = {"clips": 0, "labels": 0, "vehicle": 0}
+    vehicles = set()
+    for c in clips:
+        t = c.ego.t_us
+        acc["clips"] += _h(f"{c.clip_id}|{len(t)}|{int(t[0]) if len(t) else ''}|"
+                           f"{int(t[-1]) if len(t) else ''}")
+        acc["labels"] += _h(f"{c.clip_id}|{len(c.obstacles.t_us)}|{c.label_t_min_us}|"
+                            f"{c.label_t_max_us}")
+        vv = _vehicle_values(c.vehicle)
+        acc["vehicle"] += _h(f"{c.clip_id}|{vv}")
+        vehicles.add(None if vv is None else tuple(vv))
+    return {"n_clips": len(clips), **{k: f"{v % _MOD:032x}" for k, v in acc.items()},
+            "vehicles": [list(v) if v else None for v in sorted(vehicles, key=repr)[:5]]}
+
+
+def merge_content(parts: list[dict | None]) -> dict | None:
+    """summary.json ``data_content``: the parts' :func:`clip_content` added up (None when a
+    part lacks it)."""
+    if not parts or any(p is None for p in parts):
+        return None
+    out: dict = {"n_clips": sum(p["n_clips"] for p in parts)}
+    for k in ("clips", "labels", "vehicle"):
+        out[k] = f"{sum(int(p[k], 16) for p in parts) % _MOD:032x}"
+    vehicles = {repr(v): v for p in parts for v in p["vehicles"]}
+    out["vehicles"] = [vehicles[k] for k in sorted(vehicles)][:5]
+    return out
+
+
+# The summary fields no row recomputes are pinned by a digest in scores.parquet's metadata, and
+# the two Parquet files by their sha256 in summary.json (``verify``, docs/outputs.md). Left out:
+# what changes with the invocation (command, timings, input paths as typed) and the file hashes.
+SUMMARY_META = b"navsim_lite.summary_sha256"
+UNPINNED = ("command", "timings_s", "inputs", "outputs_sha256")
+OUTPUT_HASHED = ("scores.parquet", "failures.parquet")
+
+
+def summary_digest(summary: dict) -> str:
+    """sha256 of the summary's pinned fields (all but ``UNPINNED``) as canonical JSON."""
+    pinned = {k: v for k, v in summary.items() if k not in UNPINNED}
+    return hashlib.sha256(json.dumps(pinned, sort_keys=True, allow_nan=False,
+                                     separators=(",", ":")).encode()).hexdigest()
 
 
 _SUMMARY_COLUMNS = ("clip_id", SELF_DETECTIONS_COLUMN, "skip_reason", *METRIC_COLUMNS,
@@ -116,9 +181,12 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
         "command": command,
         "model": first["model"],
         "self_detection_tracks": removed_by_clip(part_meta(p.scores_path) for p in run.parts),
-        "coverage": cov.coverage_block(None if obs is None else obs.get("n_listed"),
-                                       n_missing + n_failed_missing,
-                                       run.run_key.get("missing")),
+        "coverage": cov.coverage_block(obs.get("n_listed"), n_missing + n_failed_missing,
+                                       run.run_key.get("missing")) if obs is not None else
+        cov.implied_block([(read_done_marker(p) or {}).get("implied") for p in run.parts],
+                          first.get("n_clips"), len({c for p in run.parts for c in p.clip_ids})),
+        "data_content": merge_content([(read_done_marker(p) or {}).get("content")
+                                       for p in run.parts]),
         # the counts are in each part's done marker (older parts: also in their metadata)
         "plausibility": plausibility.merge_counts(
             [(read_done_marker(p) or {}).get("plausibility")
@@ -130,7 +198,9 @@ def finalize(run: Collected, out: Path, *, command: list[str] | None,
             RUN_META: json.dumps(run.run_key, sort_keys=True).encode(),
             EXPECTED_ROWS_META: str(summary["n_observations"]).encode()}
     t = time.perf_counter()
+    meta[SUMMARY_META] = summary_digest(summary).encode()
     assemble(run.parts, out, meta)
+    summary["outputs_sha256"] = {f: file_sha256(out / f) for f in OUTPUT_HASHED}
     timings = dict(timings)
     timings["write_s"] = time.perf_counter() - t
     n = summary["n_observations"]
