@@ -350,3 +350,13 @@ def test_table_without_a_schema_version_is_read(good):
     """pandas and pyarrow write no navsim_lite key: such a table is read as the current one."""
     rewrite(good, "obstacles", lambda t: t.replace_schema_metadata(None))
     assert len(load_all(good)) == 3
+
+
+def test_map_table_both_as_file_and_folder_is_an_error(good):
+    """The optional map table follows the same rule as the required ones."""
+    (good / "map").mkdir()
+    (good / "map.parquet").write_bytes(b"")
+    with pytest.raises(InputError) as exc:
+        CanonicalDataset(good)
+    msg = check_error(exc, good / "map.parquet")
+    assert str(good / "map") + "/" in msg and "both" in msg
