@@ -14,7 +14,7 @@ import pytest
 from data_adapters.canonical import VehicleGeometry
 from metrics.config import DEFAULT
 from metrics.geometry import project_to_polyline
-from navsim_lite.engines.fast.kernels import contacts as kn
+from navsim_lite.engines.fast.kernels import boxes as kb
 from navsim_lite.engines.fast.kernels import ego as ke
 from navsim_lite.engines.fast.kernels import tracks as kt
 from navsim_lite.engines.fast.kernels.rollout import simulate_batch
@@ -94,8 +94,8 @@ def test_hinted_searches_are_searchsorted():
         q = int(rng.integers(-80, 450))
         hint = int(rng.integers(-2, 125))
         sl = slice(lo, hi)
-        assert kn._seek_right(t, lo, hi, q, hint) == lo + np.searchsorted(t[sl], q, "right")
-        assert kn._seek_left(t, lo, hi, q, hint) == lo + np.searchsorted(t[sl], q, "left")
+        assert kb.seek_right(t, lo, hi, q, hint) == lo + np.searchsorted(t[sl], q, "right")
+        assert kb.seek_left(t, lo, hi, q, hint) == lo + np.searchsorted(t[sl], q, "left")
 
 
 @pytest.mark.parametrize("limits", [{}, {"max_steer_rad": 0.05},

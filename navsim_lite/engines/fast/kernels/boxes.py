@@ -57,6 +57,31 @@ def search_left(t, lo, hi, q):
 
 
 @njit(cache=True, error_model="numpy")
+def seek_right(t, lo, hi, q, hint):
+    """``search_right(t, lo, hi, q)``, starting from ``hint`` (the answer for an earlier, usually
+    slightly smaller q): a few steps forward, else a binary search."""
+    if hint < lo or hint > hi or (hint > lo and t[hint - 1] > q):
+        return search_right(t, lo, hi, q)
+    for _ in range(4):
+        if hint == hi or t[hint] > q:
+            return hint
+        hint += 1
+    return search_right(t, hint, hi, q)
+
+
+@njit(cache=True, error_model="numpy")
+def seek_left(t, lo, hi, q, hint):
+    """``search_left(t, lo, hi, q)`` from ``hint``, as :func:`seek_right`."""
+    if hint < lo or hint > hi or (hint > lo and t[hint - 1] >= q):
+        return search_left(t, lo, hi, q)
+    for _ in range(4):
+        if hint == hi or t[hint] >= q:
+            return hint
+        hint += 1
+    return search_left(t, hint, hi, q)
+
+
+@njit(cache=True, error_model="numpy")
 def gallop_right(t, lo, hi, q):
     """``search_right(t, lo, hi, q)`` for an answer expected near ``lo`` (queries walking
     forward): steps of 1, 2, 4, ... from lo, then a binary search inside the last step."""

@@ -16,7 +16,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from navsim_lite.engines.fast.kernels.boxes import search_left, search_right, track_speed, wrap
+from navsim_lite.engines.fast.kernels.boxes import seek_left, seek_right, track_speed, wrap
 
 KIND_AHEAD = 1
 KIND_STOPPED = 2  # a fault kind is the bit set: 3 = ahead+stopped
@@ -46,15 +46,6 @@ ContactSettings = namedtuple("ContactSettings", ("offsets", "step_row", "ttc_row
 ContactResults = namedtuple("ContactResults", (
     "n_excluded", "nc", "contact_step", "contact_track", "contact_at_fault", "fault_step",
     "fault_track", "fault_kind", "ttc", "ttc_step", "ttc_dt_index", "ttc_track", "need_rows"))
-# Scratch shared by the observations: candidates (track, bracketing rows), their reach and SAT
-# bounds, per candidate × grid row the state (1 absent, 2 centre known, 3 box known), row and
-# weight, centre, heading cos/sin and size; per candidate excluded/ignored/touched; per alive
-# slot the row hints.
-ContactScratch = namedtuple("ContactScratch", (
-    "cand", "cj0", "cj1", "reach", "half_l", "half_w", "st", "G", "WT", "bx", "by", "bc", "bs",
-    "bl", "bw", "excluded", "ignored", "touched", "hint0", "hint1"))
-
-
 def contact_results(m: int) -> ContactResults:
     """Result arrays for m observations."""
     return ContactResults(*(np.full(m, -1, dtype=np.int64) for _ in ContactResults._fields))
@@ -118,31 +109,6 @@ def _near_sweep(X, Y, j0, j1, r_obs, x0, y0, c0, s0, sx0, sx1, sy0, sy1, r_ego):
 
 
 @njit(cache=True, error_model="numpy")
-def _seek_right(t, lo, hi, q, hint):
-    """``search_right(t, lo, hi, q)``, starting from ``hint`` (the answer for an earlier, usually
-    slightly smaller q): a few steps forward, else a binary search."""
-    if hint < lo or hint > hi or (hint > lo and t[hint - 1] > q):
-        return search_right(t, lo, hi, q)
-    for _ in range(4):
-        if hint == hi or t[hint] > q:
-            return hint
-        hint += 1
-    return search_right(t, hint, hi, q)
-
-
-@njit(cache=True, error_model="numpy")
-def _seek_left(t, lo, hi, q, hint):
-    """``search_left(t, lo, hi, q)`` from ``hint``, as :func:`_seek_right`."""
-    if hint < lo or hint > hi or (hint > lo and t[hint - 1] >= q):
-        return search_left(t, lo, hi, q)
-    for _ in range(4):
-        if hint == hi or t[hint] >= q:
-            return hint
-        hint += 1
-    return search_left(t, hint, hi, q)
-
-
-@njit(cache=True, error_model="numpy")
 def _positions(T, X, Y, j0, j1, t0, offsets, gap_us, x0, y0, c0, s0, c, st, G, WT, bx, by):
     """Box centres of candidate c at every grid time t0 + offsets[i] in the ego frame, as
     ``boxes.track_state`` computes them, by one merge walk over the track's rows j0..j1 (those
@@ -186,240 +152,232 @@ def _heading_size(T, YAW, LEN, WID, j, w, q):
     return YAW[j] + w * wrap(YAW[j + 1] - YAW[j]), LEN[near], WID[near]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _scratch(window, n_grid, cap_rows):
-    """Scratch for :func:`nc_ttc`: candidate arrays for the most tracks any observation sees,
-    grids (candidates × ``n_grid`` rows) for at most ``cap_rows`` candidates."""
-    width = 0
-    for o in range(window.lo.shape[0]):
-        width = max(width, window.hi[o] - window.lo[o])
-    cap = max(1, min(width, cap_rows))
-    n_alive = window.alive.shape[0]
-    return ContactScratch(
-        np.empty(width, np.int64), np.empty(width, np.int64), np.empty(width, np.int64),
-        np.empty(cap), np.empty(cap), np.empty(cap), np.zeros((cap, n_grid), np.int8),
-        np.empty((cap, n_grid), np.int64), np.empty((cap, n_grid)), np.empty((cap, n_grid)),
-        np.empty((cap, n_grid)), np.empty((cap, n_grid)), np.empty((cap, n_grid)),
-        np.empty((cap, n_grid)), np.empty((cap, n_grid)),
-        np.empty(cap, np.bool_), np.empty(cap, np.bool_), np.empty(cap, np.bool_),
-        np.full(n_alive, -1, np.int64), np.full(n_alive, -1, np.int64))
+
+@njit(cache=True, error_model="numpy")
+def _fault_kind(ahead, stopped):
+    """The at-fault rule of an NC contact (docs/protocol.md, "NC"): at fault when the obstacle
+    is ahead of the ego or stopped. Returns the kind bits (KIND_AHEAD | KIND_STOPPED; 0: not at
+    fault)."""
+    return (KIND_AHEAD if ahead else 0) + (KIND_STOPPED if stopped else 0)
 
 
 @njit(cache=True, error_model="numpy")
 def nc_ttc(tracks, window, ego, settings, active, cap_rows, out):
     """NC and TTC of each ``active`` observation o (rollout row o), into ``out`` (a
-    :class:`ContactResults` from :func:`contact_results`: −1 where not active), one observation after the other (the scratch and the row hints
-    are shared). A candidate's box centres are interpolated at all grid times at once; its
-    heading and size only where a test finds the centres within both half-diagonals (plus a
-    margin).
+    :class:`ContactResults` from :func:`contact_results`: −1 where not active), one
+    observation after the other (the scratch and the row hints are shared). A candidate's box
+    centres are interpolated at all grid times at once; its heading and size only where a test
+    finds the centres within both half-diagonals (plus a margin).
 
-    The steps are inlined into this loop (``inline="always"``) and bind the tuple fields they
-    use once per observation: a field read inside their loops, or a call LLVM does not inline,
-    would pay an atomic reference count per array each time; the box test is inline in
-    :func:`_decide` for the same reason."""
-    scratch = _scratch(window, settings.offsets.shape[0], cap_rows)
-    for o in range(ego.t0.shape[0]):
-        if not active[o]:
-            continue
-        C, c0, s0, r_ego = _broad_phase(tracks, window, ego, settings, scratch, o)
-        if C > scratch.reach.shape[0]:
-            out.need_rows[o] = C
-            continue
-        _candidate_grid(tracks, window, ego, settings, scratch, o, C, c0, s0, r_ego)
-        _decide(tracks, ego, settings, scratch, out, o, C)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _sweep_hull(cg_x, cg_y, cos_yaw, sin_yaw, v, ttc_dt, o):
-    """Hull (x0, x1, y0, y1) of the ego CG over the steps and its TTC projections (ego frame):
-    the projections lie between those at the smallest and the largest Δt (and 0)."""
+    One loop body, fields bound once: numba pays an atomic reference count per array on every
+    call of a helper it does not inline and on every array bound in an inlined one, and the
+    steps of an observation need some 40 arrays (split into helpers, this kernel took 12 %
+    longer on (c); docs/performance.md)."""
+    T, X, Y, YAW, LEN, WID, VX, VY = tracks.T, tracks.X, tracks.Y, tracks.YAW, tracks.LEN, \
+        tracks.WID, tracks.VX, tracks.VY
+    start, cnt, t_first, t_last = tracks.start, tracks.cnt, tracks.t_first, tracks.t_last
+    r_track, b_first, b_slot, bucket_us = tracks.r_track, tracks.b_first, tracks.b_slot, \
+        tracks.bucket_us
+    BX0, BX1, BY0, BY1 = tracks.BX0, tracks.BX1, tracks.BY0, tracks.BY1
+    alive, alive_lo, alive_hi, gap_us = window.alive, window.lo, window.hi, window.gap_us
+    t0, x0, y0, yaw0, ego_len, ego_wid = ego.t0, ego.x0, ego.y0, ego.yaw0, ego.length, \
+        ego.width
+    cg_x, cg_y, cos_yaw, sin_yaw, v = ego.cg_x, ego.cg_y, ego.cos_yaw, ego.sin_yaw, ego.v
+    offsets, step_row, ttc_row, ttc_dt = settings.offsets, settings.step_row, \
+        settings.ttc_row, settings.ttc_dt
+    stopped_speed, ttc_min_speed = settings.stopped_speed, settings.ttc_min_speed
+    n_excluded, nc_out, contact_step, contact_track = out.n_excluded, out.nc, \
+        out.contact_step, out.contact_track
+    contact_at_fault, fault_step, fault_track, fault_kind = out.contact_at_fault, \
+        out.fault_step, out.fault_track, out.fault_kind
+    ttc_out, ttc_step, ttc_dt_index, ttc_track, need_rows = out.ttc, out.ttc_step, \
+        out.ttc_dt_index, out.ttc_track, out.need_rows
+    K = step_row.shape[0] - 1
+    D = ttc_dt.shape[0]
+    M = offsets.shape[0]
+    t_min, t_max = offsets[0], offsets[M - 1]  # the grid is sorted and holds 0
     dt_lo, dt_hi = 0.0, 0.0
-    for d in range(ttc_dt.shape[0]):
+    for d in range(D):
         dt_lo = min(dt_lo, ttc_dt[d])
         dt_hi = max(dt_hi, ttc_dt[d])
-    sx0, sx1, sy0, sy1 = np.inf, -np.inf, np.inf, -np.inf
-    for k in range(cg_x.shape[1]):
-        ex, ey = cg_x[o, k], cg_y[o, k]
-        ck, sk = cos_yaw[o, k], sin_yaw[o, k]
-        for dt in (dt_lo, dt_hi):
-            px = ex + v[o, k] * dt * ck
-            py = ey + v[o, k] * dt * sk
-            sx0 = min(sx0, min(ex, px))
-            sx1 = max(sx1, max(ex, px))
-            sy0 = min(sy0, min(ey, py))
-            sy1 = max(sy1, max(ey, py))
-    return sx0, sx1, sy0, sy1
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _broad_phase(tracks, window, ego, settings, scr, o):
-    """The candidates of observation o (``scr.cand``, with the rows bracketing the grid's span):
-    alive tracks whose time buckets' boxes reach the world-frame bbox of the sweep hull and
-    whose recorded positions reach the hull itself, both padded by the half-diagonals. Returns
-    (count, cos and sin of the t0 heading, the ego box's half-diagonal)."""
-    T, X, Y, start, cnt = tracks.T, tracks.X, tracks.Y, tracks.start, tracks.cnt
-    t_first, t_last, r_track = tracks.t_first, tracks.t_last, tracks.r_track
-    b_first, b_slot, bucket = tracks.b_first, tracks.b_slot, tracks.bucket_us
-    BX0, BX1, BY0, BY1 = tracks.BX0, tracks.BX1, tracks.BY0, tracks.BY1
-    alive, cand, cj0, cj1 = window.alive, scr.cand, scr.cj0, scr.cj1
-    hint0, hint1, offsets = scr.hint0, scr.hint1, settings.offsets
-    c0, s0 = math.cos(ego.yaw0[o]), math.sin(ego.yaw0[o])
-    sx0, sx1, sy0, sy1 = _sweep_hull(ego.cg_x, ego.cg_y, ego.cos_yaw, ego.sin_yaw, ego.v,
-                                     settings.ttc_dt, o)
-    r_ego = math.hypot(0.5 * ego.length[o], 0.5 * ego.width[o])
-    x0, y0 = ego.x0[o], ego.y0[o]
-    wx0, wx1, wy0, wy1 = np.inf, -np.inf, np.inf, -np.inf  # the hull's corners' world bbox
-    for hx in (sx0, sx1):
-        for hy in (sy0, sy1):
-            wx = x0 + c0 * hx - s0 * hy
-            wy = y0 + s0 * hx + c0 * hy
-            wx0, wx1 = min(wx0, wx), max(wx1, wx)
-            wy0, wy1 = min(wy0, wy), max(wy1, wy)
-    slack = 1e-9 * (abs(x0) + abs(y0) + (sx1 - sx0) + (sy1 - sy0)) + 1e-6
-    q_lo, q_hi = ego.t0[o] + offsets[0], ego.t0[o] + offsets[offsets.shape[0] - 1]
-    C = 0
-    for a in range(window.lo[o], window.hi[o]):
-        n = alive[a]
-        if t_first[n] > q_hi or t_last[n] < q_lo:
+    # scratch, sized for the most tracks any observation has; row hints per alive slot
+    width = 0
+    for o in range(t0.shape[0]):
+        width = max(width, alive_hi[o] - alive_lo[o])
+    cand = np.empty(width, dtype=np.int64)
+    cj0 = np.empty(width, dtype=np.int64)
+    cj1 = np.empty(width, dtype=np.int64)
+    # per-candidate scratch (candidates × grid rows) for at most ``cap_rows`` candidates: an
+    # observation with more gets ``need_rows`` (its count) for a call with room for them
+    cap = max(1, min(width, cap_rows))
+    reach = np.empty(cap)
+    half_l, half_w = np.empty(cap), np.empty(cap)
+    st_all = np.zeros((cap, M), dtype=np.int8)
+    G = np.empty((cap, M), dtype=np.int64)
+    WT = np.empty((cap, M))
+    bx, by = np.empty((cap, M)), np.empty((cap, M))
+    bc, bs = np.empty((cap, M)), np.empty((cap, M))
+    bl, bw = np.empty((cap, M)), np.empty((cap, M))
+    excluded = np.empty(cap, dtype=np.bool_)
+    ignored = np.empty(cap, dtype=np.bool_)
+    touched = np.empty(cap, dtype=np.bool_)
+    hint0 = np.full(alive.shape[0], -1, dtype=np.int64)
+    hint1 = np.full(alive.shape[0], -1, dtype=np.int64)
+    for o in range(t0.shape[0]):  # in order: the scratch and the row hints are shared
+        if not active[o]:
             continue
-        # the track's time buckets over [q_lo, q_hi] hold every centre it can have there
-        b0 = b_slot[n] + max(q_lo // bucket - b_first[n], 0)
-        b1 = b_slot[n] + min(q_hi // bucket, t_last[n] // bucket) - b_first[n]
-        pad = (r_ego + r_track[n]) * (1.0 + 1e-9) + slack
-        if not _boxes_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
+        c0, s0 = math.cos(yaw0[o]), math.sin(yaw0[o])
+        # Hull of the ego CG over the steps and the longest TTC projection (ego frame).
+        sx0, sx1, sy0, sy1 = np.inf, -np.inf, np.inf, -np.inf
+        for k in range(K + 1):
+            ex, ey = cg_x[o, k], cg_y[o, k]
+            ck, sk = cos_yaw[o, k], sin_yaw[o, k]
+            for dt in (dt_lo, dt_hi):  # the projections lie between these two
+                px = ex + v[o, k] * dt * ck
+                py = ey + v[o, k] * dt * sk
+                sx0 = min(sx0, min(ex, px))
+                sx1 = max(sx1, max(ex, px))
+                sy0 = min(sy0, min(ey, py))
+                sy1 = max(sy1, max(ey, py))
+        L, W = ego_len[o], ego_wid[o]
+        r_ego = math.hypot(0.5 * L, 0.5 * W)
+        # the hull in the world frame (its corners' bbox) for the blocks' first test
+        wx0, wx1, wy0, wy1 = np.inf, -np.inf, np.inf, -np.inf
+        for hx in (sx0, sx1):
+            for hy in (sy0, sy1):
+                wx = x0[o] + c0 * hx - s0 * hy
+                wy = y0[o] + s0 * hx + c0 * hy
+                wx0, wx1 = min(wx0, wx), max(wx1, wx)
+                wy0, wy1 = min(wy0, wy), max(wy1, wy)
+        slack = 1e-9 * (abs(x0[o]) + abs(y0[o]) + (sx1 - sx0) + (sy1 - sy0)) + 1e-6
+        C = 0
+        q_lo, q_hi = t0[o] + t_min, t0[o] + t_max
+        for a in range(alive_lo[o], alive_hi[o]):
+            n = alive[a]
+            if t_first[n] > q_hi or t_last[n] < q_lo:
+                continue
+            # the track's time buckets over [q_lo, q_hi] hold every centre it can have there
+            b0 = b_slot[n] + max(q_lo // bucket_us - b_first[n], 0)
+            b1 = b_slot[n] + min(q_hi // bucket_us, t_last[n] // bucket_us) - b_first[n]
+            pad = (r_ego + r_track[n]) * (1.0 + 1e-9) + slack
+            if not _boxes_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
+                continue
+            a0, a1 = start[n], start[n] + cnt[n]
+            r0 = seek_right(T, a0, a1, q_lo, hint0[a])
+            r1 = seek_left(T, a0, a1, q_hi, hint1[a])
+            hint0[a], hint1[a] = r0, r1
+            j0 = max(r0 - 1, a0)  # the rows bracketing [q_lo, q_hi]
+            j1 = min(r1, a1 - 1)
+            if _near_sweep(X, Y, j0, j1, r_track[n], x0[o], y0[o], c0, s0, sx0, sx1, sy0,
+                           sy1, r_ego):
+                cand[C], cj0[C], cj1[C] = n, j0, j1
+                C += 1
+        if C > cap:
+            need_rows[o] = C
             continue
-        a0, a1 = start[n], start[n] + cnt[n]
-        r0 = _seek_right(T, a0, a1, q_lo, hint0[a])
-        r1 = _seek_left(T, a0, a1, q_hi, hint1[a])
-        hint0[a], hint1[a] = r0, r1
-        j0 = max(r0 - 1, a0)  # the rows bracketing [q_lo, q_hi]
-        j1 = min(r1, a1 - 1)
-        if _near_sweep(X, Y, j0, j1, r_track[n], x0, y0, c0, s0, sx0, sx1, sy0, sy1, r_ego):
-            cand[C], cj0[C], cj1[C] = n, j0, j1
-            C += 1
-    return C, c0, s0, r_ego
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _candidate_grid(tracks, window, ego, settings, scr, o, C, c0, s0, r_ego):
-    """Per candidate of observation o: its reach² and the SAT bounds on the ego box's own axes
-    (any box of the track lies within its half-diagonal), and its centres at every grid time;
-    the per-observation flags cleared."""
-    T, X, Y, r_track = tracks.T, tracks.X, tracks.Y, tracks.r_track
-    cand, cj0, cj1, reach, half_l, half_w = scr.cand, scr.cj0, scr.cj1, scr.reach, \
-        scr.half_l, scr.half_w
-    st, G, WT, bx, by, offsets = scr.st, scr.G, scr.WT, scr.bx, scr.by, settings.offsets
-    L, W = ego.length[o], ego.width[o]
-    t0, x0, y0, gap_us = ego.t0[o], ego.x0[o], ego.y0[o], window.gap_us[o]
-    st[:C, :] = 0
-    for c in range(C):
-        rr = (r_ego + r_track[cand[c]]) * (1.0 + 1e-9) + 1e-6
-        reach[c] = rr * rr
-        half_l[c] = 0.5 * L + r_track[cand[c]] * (1.0 + 1e-9) + 1e-9
-        half_w[c] = 0.5 * W + r_track[cand[c]] * (1.0 + 1e-9) + 1e-9
-    for c in range(C):
-        _positions(T, X, Y, cj0[c], cj1[c], t0, offsets, gap_us, x0, y0, c0, s0, c, st, G, WT,
-                   bx, by)
-    scr.excluded[:C] = False
-    scr.ignored[:C] = False
-    scr.touched[:C] = False
-
-
-@njit(cache=True, error_model="numpy")
-def _box_known(T, YAW, LEN, WID, G, WT, bc, bs, bl, bw, st, c, i, q, yaw0):
-    """Candidate c's box heading (cos, sin relative to the t0 heading) and size at grid row i
-    (time q), computed once, when a test first finds its centre near enough."""
-    yw, bl[c, i], bw[c, i] = _heading_size(T, YAW, LEN, WID, G[c, i], WT[c, i], q)
-    bc[c, i], bs[c, i] = math.cos(yw - yaw0), math.sin(yw - yaw0)
-    st[c, i] = 3
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _decide(tracks, ego, settings, scr, out, o, C):
-    """NC and TTC of observation o over the steps k = 0..K (docs/protocol.md, "NC", "TTC").
-    NC: at k = 0 the tracks touching the ego box are excluded; at k ≥ 1 a contact is at fault
-    when the obstacle is ahead or stopped; the first at-fault contact of a track not ignored
-    (a track once touched not at fault is ignored) sets NC = 0. TTC, at k ≥ 1 and speed ≥ the
-    minimum: the ego box projected along its heading by each Δt; the first projection touching
-    a track ahead that was neither excluded nor touched at this step's NC test sets TTC = 0."""
-    step_row, ttc_row, offsets, ttc_dt = settings.step_row, settings.ttc_row, \
-        settings.offsets, settings.ttc_dt
-    cg_x, cg_y, cos_yaw, sin_yaw, v = ego.cg_x, ego.cg_y, ego.cos_yaw, ego.sin_yaw, ego.v
-    T, X, Y, VX, VY, start, cnt = tracks.T, tracks.X, tracks.Y, tracks.VX, tracks.VY, \
-        tracks.start, tracks.cnt
-    YAW, LEN, WID = tracks.YAW, tracks.LEN, tracks.WID
-    cand, reach, half_l, half_w, st, G, WT = scr.cand, scr.reach, scr.half_l, scr.half_w, \
-        scr.st, scr.G, scr.WT
-    bx, by, bc, bs, bl, bw = scr.bx, scr.by, scr.bc, scr.bs, scr.bl, scr.bw
-    excluded, ignored, touched = scr.excluded, scr.ignored, scr.touched
-    t0, L, W, yaw0 = ego.t0[o], ego.length[o], ego.width[o], ego.yaw0[o]
-    n_excl, nc, c_step, c_track, c_fault, f_step, f_track, f_kind = 0, 1, -1, -1, -1, -1, -1, -1
-    ttc, t_step, t_d, t_track = 1, -1, -1, -1
-    for k in range(step_row.shape[0]):
-        if nc == 0 and ttc == 0:
-            break  # both decided, with their first contact: later steps change nothing
-        i = step_row[k]
-        q = t0 + offsets[i]
-        ex, ey, ec, es = cg_x[o, k], cg_y[o, k], cos_yaw[o, k], sin_yaw[o, k]
-        for c in range(C):  # NC, in track order (the box test inline: no call per candidate)
-            if excluded[c] or st[c, i] == 1:
-                continue
-            ddx, ddy = bx[c, i] - ex, by[c, i] - ey
-            if ddx * ddx + ddy * ddy > reach[c] or _apart(ddx, ddy, ec, es, half_l[c], half_w[c]):
-                continue
-            if st[c, i] == 2:
-                _box_known(T, YAW, LEN, WID, G, WT, bc, bs, bl, bw, st, c, i, q, yaw0)
-            if not boxes_intersect(ex, ey, ec, es, L, W, bx[c, i], by[c, i], bc[c, i], bs[c, i],
-                                   bl[c, i], bw[c, i]):
-                continue
-            if k == 0:
-                excluded[c] = True
-                n_excl += 1
-                continue
-            touched[c] = True
-            n = cand[c]
-            ahead = (bx[c, i] - ex) * ec + (by[c, i] - ey) * es > 0.0
-            stopped = track_speed(T, X, Y, VX, VY, start[n], cnt[n], q,
-                                  G[c, i] - start[n]) < settings.stopped_speed
-            at_fault = ahead or stopped
-            if c_step < 0:
-                c_step, c_track, c_fault = k, n, 1 if at_fault else 0
-            if ignored[c]:
-                continue
-            if at_fault and nc == 1:
-                nc, f_step, f_track = 0, k, n
-                f_kind = (KIND_AHEAD if ahead else 0) + (KIND_STOPPED if stopped else 0)
-            elif not at_fault:
-                ignored[c] = True
-        vk = v[o, k]
-        if k == 0 or ttc == 0 or vk < settings.ttc_min_speed:
-            continue
-        for d in range(ttc_dt.shape[0]):  # TTC
-            if ttc == 0:
-                break
-            if ttc_dt[d] == 0.0 and math.isfinite(vk):
-                continue  # the NC test of this step: a box it hits is touched, so skipped
-            j = ttc_row[k, d]
-            px, py = ex + vk * ttc_dt[d] * ec, ey + vk * ttc_dt[d] * es
+        st = st_all[:C]
+        st[:, :] = 0
+        for c in range(C):
+            rr = (r_ego + r_track[cand[c]]) * (1.0 + 1e-9) + 1e-6
+            reach[c] = rr * rr
+            # the ego box's own SAT axes bound any box of the track by its half-diagonal
+            half_l[c] = 0.5 * L + r_track[cand[c]] * (1.0 + 1e-9) + 1e-9
+            half_w[c] = 0.5 * W + r_track[cand[c]] * (1.0 + 1e-9) + 1e-9
+        for c in range(C):
+            _positions(T, X, Y, cj0[c], cj1[c], t0[o], offsets, gap_us[o], x0[o], y0[o], c0, s0,
+                       c, st, G, WT, bx, by)
+        excluded[:C] = False
+        ignored[:C] = False
+        touched[:C] = False
+        n_excl = 0
+        nc = 1
+        c_step = c_track = c_fault = f_step = f_track = f_kind = -1
+        ttc = 1
+        t_step = t_d = t_track = -1
+        for k in range(K + 1):
+            if nc == 0 and ttc == 0:
+                break  # both decided, with their first contact: later steps change nothing
+            i = step_row[k]
+            q = t0[o] + offsets[i]
+            ex, ey = cg_x[o, k], cg_y[o, k]
+            ec, es = cos_yaw[o, k], sin_yaw[o, k]
+            # k = 0: tracks touching or overlapping the ego box at t0 are excluded;
+            # k ≥ 1: NC contacts in track order.
             for c in range(C):
-                if excluded[c] or touched[c] or st[c, j] == 1:
+                if excluded[c]:
                     continue
-                ddx, ddy = bx[c, j] - px, by[c, j] - py
-                if ddx * ddx + ddy * ddy > reach[c] or \
-                        _apart(ddx, ddy, ec, es, half_l[c], half_w[c]):
+                if st[c, i] == 1:
                     continue
-                if st[c, j] == 2:
-                    _box_known(T, YAW, LEN, WID, G, WT, bc, bs, bl, bw, st, c, j,
-                               t0 + offsets[j], yaw0)
-                if boxes_intersect(px, py, ec, es, L, W, bx[c, j], by[c, j], bc[c, j], bs[c, j],
-                                   bl[c, j], bw[c, j]) \
-                        and (bx[c, j] - ex) * ec + (by[c, j] - ey) * es > 0.0:
-                    ttc, t_step, t_d, t_track = 0, k, d, cand[c]
+                ddx, ddy = bx[c, i] - ex, by[c, i] - ey
+                if ddx * ddx + ddy * ddy > reach[c]:
+                    continue
+                if _apart(ddx, ddy, ec, es, half_l[c], half_w[c]):
+                    continue
+                if st[c, i] == 2:  # this box's heading and size, once
+                    yw, bl[c, i], bw[c, i] = _heading_size(T, YAW, LEN, WID, G[c, i], WT[c, i], q)
+                    bc[c, i], bs[c, i] = math.cos(yw - yaw0[o]), math.sin(yw - yaw0[o])
+                    st[c, i] = 3
+                if not boxes_intersect(ex, ey, ec, es, L, W, bx[c, i], by[c, i], bc[c, i],
+                                       bs[c, i], bl[c, i], bw[c, i]):
+                    continue
+                if k == 0:
+                    excluded[c] = True
+                    n_excl += 1
+                    continue
+                touched[c] = True
+                n = cand[c]
+                ahead = (bx[c, i] - ex) * ec + (by[c, i] - ey) * es > 0.0
+                stopped = track_speed(T, X, Y, VX, VY, start[n], cnt[n], q,
+                                      G[c, i] - start[n]) < stopped_speed
+                kind = _fault_kind(ahead, stopped)
+                at_fault = kind != 0
+                if c_step < 0:
+                    c_step, c_track, c_fault = k, n, 1 if at_fault else 0
+                if ignored[c]:
+                    continue
+                if at_fault and nc == 1:
+                    nc = 0
+                    f_step, f_track = k, n
+                    f_kind = kind
+                elif not at_fault:
+                    ignored[c] = True
+            # TTC: projections along the heading at the current speed
+            vk = v[o, k]
+            if k == 0 or ttc == 0 or vk < ttc_min_speed:
+                continue
+            for d in range(D):
+                if ttc == 0:
                     break
-    out.n_excluded[o], out.nc[o], out.contact_step[o], out.contact_track[o] = \
-        n_excl, nc, c_step, c_track
-    out.contact_at_fault[o], out.fault_step[o], out.fault_track[o], out.fault_kind[o] = \
-        c_fault, f_step, f_track, f_kind
-    out.ttc[o], out.ttc_step[o], out.ttc_dt_index[o], out.ttc_track[o] = ttc, t_step, t_d, \
-        t_track
-    out.need_rows[o] = 0
+                if ttc_dt[d] == 0.0 and math.isfinite(vk):
+                    # the box tested at Δt = 0 is the NC test of this step: a candidate it
+                    # hits was marked touched just above, and touched candidates are skipped
+                    continue
+                j = ttc_row[k, d]
+                qd = t0[o] + offsets[j]
+                px, py = ex + vk * ttc_dt[d] * ec, ey + vk * ttc_dt[d] * es
+                for c in range(C):
+                    if excluded[c] or touched[c]:
+                        continue
+                    if st[c, j] == 1:
+                        continue
+                    ddx, ddy = bx[c, j] - px, by[c, j] - py
+                    if ddx * ddx + ddy * ddy > reach[c]:
+                        continue
+                    if _apart(ddx, ddy, ec, es, half_l[c], half_w[c]):
+                        continue
+                    if st[c, j] == 2:
+                        yw, bl[c, j], bw[c, j] = _heading_size(T, YAW, LEN, WID, G[c, j],
+                                                               WT[c, j], qd)
+                        bc[c, j], bs[c, j] = math.cos(yw - yaw0[o]), math.sin(yw - yaw0[o])
+                        st[c, j] = 3
+                    if boxes_intersect(px, py, ec, es, L, W, bx[c, j], by[c, j], bc[c, j],
+                                       bs[c, j], bl[c, j], bw[c, j]) \
+                            and (bx[c, j] - ex) * ec + (by[c, j] - ey) * es > 0.0:
+                        ttc, t_step, t_d, t_track = 0, k, d, cand[c]
+                        break
+        n_excluded[o], nc_out[o], contact_step[o], contact_track[o] = n_excl, nc, c_step, \
+            c_track
+        contact_at_fault[o], fault_step[o], fault_track[o], fault_kind[o] = c_fault, f_step, \
+            f_track, f_kind
+        ttc_out[o], ttc_step[o], ttc_dt_index[o], ttc_track[o] = ttc, t_step, t_d, t_track
+        need_rows[o] = 0
