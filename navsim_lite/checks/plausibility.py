@@ -22,6 +22,7 @@ import numpy as np
 
 from data_adapters.canonical import Clip
 from metrics.config import ProtocolConfig
+from navsim_lite.engines.fast.flat import flat_egomotion
 from navsim_lite.engines.fast.kernels import checks as kc
 from navsim_lite.engines.fast.kernels import ego as ke
 
@@ -93,12 +94,15 @@ def part_flags(jobs, config: ProtocolConfig) -> dict[str, np.ndarray]:
 
 
 def recorded_ego(clips: list[Clip], t0_us: list[np.ndarray], ns: int, config: ProtocolConfig
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                 ) -> tuple[np.ndarray, ...]:
     """What :func:`check_flags` reads of the egomotion, from the scoring kernels, for the
     observations ``t0_us[c]`` of each clip c, concatenated: (checked, v0, yaw0, future_xy
     (n, ns, 2), future_ok)."""
     t0 = np.concatenate(t0_us).astype(np.int64)
-    t, x, y, yaw, spd, lo, hi = _flat_ego(clips, [len(s) for s in t0_us])
+    e = flat_egomotion(clips, arc=False)
+    t, x, y, yaw, spd = e.t, e.x, e.y, e.yaw, e.v
+    sizes = [len(s) for s in t0_us]
+    lo, hi = np.repeat(e.lo, sizes), np.repeat(e.hi, sizes)
     pose = np.zeros((t0.size, 4))
     code = np.zeros(t0.size, dtype=np.int64)
     ke.ego_at_t0(t, x, y, yaw, spd, lo, hi, t0, pose, code)
@@ -110,24 +114,6 @@ def recorded_ego(clips: list[Clip], t0_us: list[np.ndarray], ns: int, config: Pr
     ke.recorded_future(t, x, y, yaw, lo, np.where(checked, hi, lo), t0, pose, config.dt_us,
                        future, future_ok)
     return checked, v0, yaw0, future, future_ok
-
-
-def _flat_ego(clips: list[Clip], sizes: list[int]):
-    """The clips' egomotion as the kernels' flat arrays (t, x, y, yaw, per-sample speed) and
-    each observation's rows lo:hi (``sizes``: observations per clip)."""
-    n = np.array([len(c.ego) for c in clips], dtype=np.int64)
-    start = np.concatenate([[0], np.cumsum(n)[:-1]]).astype(np.int64)
-    t = np.ascontiguousarray(np.concatenate([c.ego.t_us for c in clips]), dtype=np.int64)
-    x, y, yaw = (np.ascontiguousarray(np.concatenate([getattr(c.ego, k) for c in clips]),
-                                      dtype=np.float64) for k in ("x", "y", "yaw"))
-    spd = np.empty(t.size)
-    for c, a, m in zip(clips, start, n):
-        e, rows = c.ego, slice(a, a + m)
-        f64 = [np.zeros(0) if v is None else np.asarray(v, dtype=np.float64)
-               for v in (e.speed, e.vx, e.vy)]
-        ke.ego_speeds(t[rows], x[rows], y[rows], *f64, e.speed is not None,
-                      e.vx is not None and e.vy is not None, int(a), spd)
-    return t, x, y, yaw, spd, np.repeat(start, sizes), np.repeat(start + n, sizes)
 
 
 def check_flags(speed_xy: np.ndarray, path_xy: np.ndarray, checked: np.ndarray,

@@ -10,6 +10,7 @@ import pyarrow as pa
 
 from metrics.config import DEFAULT
 from metrics.entries import (
+    BY_NAME,
     ENTRIES,
     FIGURES,
     METRIC_COLUMNS,
@@ -50,13 +51,18 @@ def test_schema_is_the_entries_columns_in_the_files_order():
 
 
 def test_summary_keys_are_the_entries_figures():
+    """Each entry's column gets its own values and each reason column its own text, so a
+    figure read from another entry's column (or a reason from another column) fails."""
     n = 4
     cols = {f.name: pa.nulls(n, f.type) for f in SCORES_SCHEMA}
     cols["clip_id"] = pa.array(["a", "a", "b", "b"])
     cols["t0_us"] = pa.array(np.arange(n), pa.int64())
-    for e in ENTRIES:
-        cols[e.name] = pa.array([1.0, 0.0, None, 1.0])
-        cols[e.reason] = pa.array([None, None, "why", None])
+    valid = {}
+    for j, e in enumerate(ENTRIES):
+        valid[e.name] = [(j + 1) / 16, (j + 3) / 32, 1.0]  # distinct per entry, in [0, 1]
+        a, b, c = valid[e.name]
+        cols[e.name] = pa.array([a, b, None, c])
+        cols[e.reason] = pa.array([None, None, f"why {e.reason}", None])  # may be shared
     s = summarize(pa.Table.from_pydict(cols, schema=SCORES_SCHEMA), DEFAULT)
     keys = [f.key for f in FIGURES]
     assert keys == ["nc", "ep", "ttc", "comfort", "pdms", "nc_v", "ttc_v", "ade_speed",
@@ -65,9 +71,10 @@ def test_summary_keys_are_the_entries_figures():
     assert all(k in s for k in keys)
     assert list(s["unavailable"]) == list(METRIC_COLUMNS)
     for f in FIGURES:
-        want = {"score": 100 * 2 / 3, "violation": 100 / 3, "metres": 2 / 3}[f.kind]
+        mean = sum(valid[f.column]) / 3
+        want = {"score": 100 * mean, "violation": 100 * (1 - mean), "metres": mean}[f.kind]
         assert abs(s[f.key] - want) < 1e-9 and s["n_valid"][f.key] == 3
-        assert s["unavailable"][f.column] == {"why": 1}
+        assert s["unavailable"][f.column] == {f"why {BY_NAME[f.column].reason}": 1}
 
 
 def test_reports_list_the_entries_figures_without_importing_navsim_lite():

@@ -2,20 +2,17 @@
 ``results.failure_row`` for every failing observation of a window, built as Arrow columns.
 
 The snapshot moment and the explanation come from ``results.failure_row``'s own
-``failure_snapshot``; the recorded future (the EP reference polyline) and the boxes at the
-snapshot time from two kernels, one failure after the other."""
+``failure_snapshot``; the recorded future (the EP reference polyline, ``kernels.ego``'s) and
+the boxes at the snapshot time from kernels, one failure after the other."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pyarrow as pa
-from numba import njit
 
 from metrics.config import ProtocolConfig
-from navsim_lite.engines.fast.kernels.boxes import search_left, search_right, track_box
-from navsim_lite.engines.fast.kernels.ego import _to_ego, interp_pose
+from navsim_lite.engines.fast.kernels import ego as ke
+from navsim_lite.engines.fast.kernels.boxes import snapshot_boxes
 from navsim_lite.results import FAILURES_SCHEMA, failure_snapshot
 
 # the score-row cells ``failure_snapshot`` reads
@@ -23,70 +20,6 @@ SNAPSHOT_FIELDS = ("nc", "ttc", "nc_fault_step", "nc_fault_kind", "nc_fault_trac
                    "nc_fault_class", "ttc_step", "ttc_dt_s", "ttc_track", "ttc_class",
                    "comfort_failed", "comfort_a_long_min", "comfort_a_long_max",
                    "comfort_a_lat_max_abs", "comfort_yaw_rate_max_abs")
-
-
-@njit(cache=True, error_model="numpy")
-def expert_polylines(t, x, y, yaw, lo, hi, t0, pose, horizon_us, offsets, xs, ys):
-    """``scene.ego_future``'s EP reference polyline of each observation f (ego frame of
-    ``pose[f]``): the t0 position, the samples strictly inside (t0, t0 + H), the t0 + H
-    position; rows ``offsets[f]:offsets[f + 1]`` of ``xs``, ``ys`` (sized by
-    :func:`expert_sizes`; none where the egomotion ends before t0 + H)."""
-    for f in range(t0.shape[0]):
-        k = offsets[f]
-        if offsets[f + 1] == k:
-            continue
-        a, b = lo[f], hi[f]
-        x0, y0, yaw0 = pose[f, 0], pose[f, 1], pose[f, 2]
-        c0, s0 = math.cos(yaw0), math.sin(yaw0)
-        t_end = t0[f] + horizon_us
-        xs[k], ys[k] = _to_ego(x0, y0, x0, y0, c0, s0)
-        k += 1
-        for g in range(search_right(t, a, b, t0[f]), search_left(t, a, b, t_end)):
-            xs[k], ys[k] = _to_ego(x[g], y[g], x0, y0, c0, s0)
-            k += 1
-        px, py, _ = interp_pose(t, x, y, yaw, a, b, t_end)
-        xs[k], ys[k] = _to_ego(px, py, x0, y0, c0, s0)
-
-
-@njit(cache=True, error_model="numpy")
-def expert_sizes(t, lo, hi, t0, horizon_us, out):
-    """Points of each observation's EP reference polyline (0: the egomotion ends before
-    t0 + H)."""
-    for f in range(t0.shape[0]):
-        a, b = lo[f], hi[f]
-        t_end = t0[f] + horizon_us
-        if t_end > t[b - 1]:
-            out[f] = 0
-        else:
-            out[f] = max(search_left(t, a, b, t_end) - search_right(t, a, b, t0[f]), 0) + 2
-
-
-@njit(cache=True, error_model="numpy")
-def snapshot_boxes(T, X, Y, YAW, LEN, WID, start, cnt, alive, a_lo, a_hi, q, gap_us, pose,
-                   offsets, track, box):
-    """The boxes present at ``q[f]`` among failure f's tracks ``alive[a_lo[f]:a_hi[f]]`` (in
-    track order), in the ego frame of ``pose[f]``: from row ``offsets[f]`` on, ``track`` (the
-    track) and ``box`` (x, y, yaw − yaw0, length, width); returns each failure's count."""
-    n_out = np.zeros(q.shape[0], dtype=np.int64)
-    for f in range(q.shape[0]):
-        x0, y0, yaw0 = pose[f, 0], pose[f, 1], pose[f, 2]
-        c0, s0 = math.cos(yaw0), math.sin(yaw0)
-        k = offsets[f]
-        for a in range(a_lo[f], a_hi[f]):
-            n = alive[a]
-            present, bx, by, byaw, blen, bwid = track_box(T, X, Y, YAW, LEN, WID, start[n],
-                                                          cnt[n], q[f], gap_us[f])
-            if present:
-                dx = bx - x0
-                dy = by - y0
-                track[k] = n
-                box[k, 0] = c0 * dx + s0 * dy
-                box[k, 1] = -s0 * dx + c0 * dy
-                box[k, 2] = byaw - yaw0
-                box[k, 3], box[k, 4] = blen, bwid
-                k += 1
-        n_out[f] = k - offsets[f]
-    return n_out
 
 
 def _lists(values: np.ndarray, sizes: np.ndarray, typ: pa.DataType, null=None) -> pa.Array:
@@ -132,10 +65,10 @@ def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, 
     H_us = cfg.num_speed * cfg.dt_us
     lo, hi = fc.ego_lo[c], fc.ego_hi[c]
     n_exp = np.zeros(m, dtype=np.int64)
-    expert_sizes(fc.E_t, lo, hi, t0_f, H_us, n_exp)
+    ke.ep_sizes(fc.E_t, lo, hi, t0_f, H_us, n_exp)
     e_off = np.concatenate([[0], np.cumsum(n_exp)]).astype(np.int64)
     xs, ys = np.empty(int(e_off[-1])), np.empty(int(e_off[-1]))
-    expert_polylines(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, lo, hi, t0_f, p, H_us, e_off, xs, ys)
+    ke.ep_polylines(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, lo, hi, t0_f, p, H_us, e_off, xs, ys)
     # the boxes at the snapshot time
     b_lo, b_hi = a_lo[i], a_hi[i]
     b_off = np.concatenate([[0], np.cumsum(b_hi - b_lo)]).astype(np.int64)

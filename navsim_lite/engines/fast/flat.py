@@ -5,6 +5,8 @@ vehicle, label coverage and track gap limit (``scene.track_gap_limit_us``)."""
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 import pyarrow as pa
 
@@ -18,6 +20,32 @@ from navsim_lite.protocol.scene import vehicle_skip_reason
 _I64 = np.int64
 BUCKET_US = 1_000_000  # the broad phase's time buckets of each track (µs of the clip clock)
 EGO_BLOCK = 16  # egomotion rows per block of EP's pruned projection
+
+
+# The egomotion of several clips concatenated: time (µs), rear-axle x, y, yaw (world frame),
+# speed per sample (m/s, ``scene.sample_speeds``), cumulative world-frame arc length per clip
+# (m, 0 at its first sample; None when not asked for); clip c owns rows ``lo[c]:hi[c]``.
+FlatEgo = namedtuple("FlatEgo", ("t", "x", "y", "yaw", "v", "arc", "lo", "hi"))
+
+
+def flat_egomotion(clips: list[Clip], arc: bool) -> FlatEgo:
+    """The clips' egomotion as the kernels' flat arrays (with the arc length if ``arc``)."""
+    n_ego = np.array([len(c.ego) for c in clips], dtype=_I64)
+    lo = _starts(n_ego)
+    t = _cat([c.ego.t_us for c in clips], _I64)
+    x, y, yaw = (_cat([getattr(c.ego, k) for c in clips], np.float64) for k in ("x", "y", "yaw"))
+    v = np.empty(len(t))
+    arcs = np.empty(len(t)) if arc else None
+    for c, a in zip(clips, lo):
+        e, rows = c.ego, slice(a, a + len(c.ego))
+        f64 = [np.zeros(0) if u is None else np.asarray(u, dtype=np.float64)
+               for u in (e.speed, e.vx, e.vy)]
+        has = (e.speed is not None, e.vx is not None and e.vy is not None)
+        if arc:
+            ke.ego_profile(t[rows], x[rows], y[rows], *f64, *has, int(a), v, arcs)
+        else:
+            ke.ego_speeds(t[rows], x[rows], y[rows], *f64, *has, int(a), v)
+    return FlatEgo(t, x, y, yaw, v, arcs, lo, lo + n_ego)
 
 
 class FlatClips:
@@ -63,25 +91,13 @@ class FlatClips:
                                  dtype=_I64)
 
     def _egomotion(self, clips: list[Clip]) -> None:
-        """The egomotion of all clips concatenated, with speed and arc length per row and the
-        bounding boxes of its EGO_BLOCK-row blocks (a block may reach into the next clip: a
-        larger box, still a bound)."""
-        n_ego = np.array([len(c.ego) for c in clips], dtype=_I64)
-        self.ego_lo = _starts(n_ego)
-        self.ego_hi = self.ego_lo + n_ego
-        self.E_t = _cat([c.ego.t_us for c in clips], _I64)
-        self.E_x = _cat([c.ego.x for c in clips], np.float64)
-        self.E_y = _cat([c.ego.y for c in clips], np.float64)
-        self.E_yaw = _cat([c.ego.yaw for c in clips], np.float64)
-        self.E_arc = np.empty(len(self.E_t))
-        self.E_v = np.empty(len(self.E_t))
-        for c, lo in zip(clips, self.ego_lo):
-            e = c.ego
-            f64 = [np.zeros(0) if a is None else np.asarray(a, dtype=np.float64)
-                   for a in (e.speed, e.vx, e.vy)]
-            ke.ego_profile(self.E_t[lo:lo + len(e)], self.E_x[lo:lo + len(e)],
-                           self.E_y[lo:lo + len(e)], *f64, e.speed is not None,
-                           e.vx is not None and e.vy is not None, int(lo), self.E_v, self.E_arc)
+        """The egomotion of all clips (:func:`flat_egomotion`) and the bounding boxes of its
+        EGO_BLOCK-row blocks (a block may reach into the next clip: a larger box, still a
+        bound)."""
+        e = flat_egomotion(clips, arc=True)
+        self.E_t, self.E_x, self.E_y, self.E_yaw, self.E_v, self.E_arc = e.t, e.x, e.y, e.yaw, \
+            e.v, e.arc
+        self.ego_lo, self.ego_hi = e.lo, e.hi
         ne = len(self.E_t)
         self.E_box = np.empty((4, (ne + EGO_BLOCK - 1) // EGO_BLOCK))
         kt.row_blocks(self.E_x, self.E_y, 0, ne, EGO_BLOCK, 0, *self.E_box)

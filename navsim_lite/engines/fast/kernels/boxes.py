@@ -1,6 +1,6 @@
 """Obstacle boxes at the times the metrics need (docs/protocol.md, "Recorded traffic"), the
 kernel form of ``scene.track_state`` (its box) / ``scene.track_speed`` /
-``scene.boxes_for_observation``.
+``scene.boxes_for_observation``, and the boxes of a failure detail row (:func:`snapshot_boxes`).
 
 Tracks are flat arrays (all observations of all tracks, each track's rows contiguous and sorted
 by time): ``T`` (µs), ``X``, ``Y``, ``YAW`` (world frame, box centre), ``LEN``, ``WID``, recorded
@@ -127,3 +127,31 @@ def track_box(T, X, Y, YAW, LEN, WID, a0, n, q, gap_us):
     near = g if (q - T[g]) <= (T[g + 1] - q) else g + 1
     return (True, X[g] + w * (X[g + 1] - X[g]), Y[g] + w * (Y[g + 1] - Y[g]),
             YAW[g] + w * wrap(YAW[g + 1] - YAW[g]), LEN[near], WID[near])
+
+
+@njit(cache=True, error_model="numpy")
+def snapshot_boxes(T, X, Y, YAW, LEN, WID, start, cnt, alive, a_lo, a_hi, q, gap_us, pose,
+                   offsets, track, box):
+    """The boxes present at ``q[f]`` among failure f's tracks ``alive[a_lo[f]:a_hi[f]]`` (in
+    track order), in the ego frame of ``pose[f]``: from row ``offsets[f]`` on, ``track`` (the
+    track) and ``box`` (x, y, yaw − yaw0, length, width); returns each failure's count."""
+    n_out = np.zeros(q.shape[0], dtype=np.int64)
+    for f in range(q.shape[0]):
+        x0, y0, yaw0 = pose[f, 0], pose[f, 1], pose[f, 2]
+        c0, s0 = math.cos(yaw0), math.sin(yaw0)
+        k = offsets[f]
+        for a in range(a_lo[f], a_hi[f]):
+            n = alive[a]
+            present, bx, by, byaw, blen, bwid = track_box(T, X, Y, YAW, LEN, WID, start[n],
+                                                          cnt[n], q[f], gap_us[f])
+            if present:
+                dx = bx - x0
+                dy = by - y0
+                track[k] = n
+                box[k, 0] = c0 * dx + s0 * dy
+                box[k, 1] = -s0 * dx + c0 * dy
+                box[k, 2] = byaw - yaw0
+                box[k, 3], box[k, 4] = blen, bwid
+                k += 1
+        n_out[f] = k - offsets[f]
+    return n_out
