@@ -80,6 +80,13 @@ def _apart(dx, dy, ec, es, half_l, half_w):
 
 
 @njit(cache=True, error_model="numpy")
+def _far(dx, dy, ec, es, reach2, half_l, half_w):
+    """Is a box centre at offset (dx, dy) from the ego box's (heading ec, es) beyond the reach
+    ``reach2`` (squared) or the SAT bounds of :func:`_apart`? Then the boxes cannot touch."""
+    return dx * dx + dy * dy > reach2 or _apart(dx, dy, ec, es, half_l, half_w)
+
+
+@njit(cache=True, error_model="numpy")
 def _boxes_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
     """Does any world-frame bounding box b0..b1, padded, overlap [wx0, wx1] × [wy0, wy1]?"""
     for b in range(b0, b1 + 1):
@@ -169,10 +176,10 @@ def nc_ttc(tracks, window, ego, settings, active, cap_rows, out):
     centres are interpolated at all grid times at once; its heading and size only where a test
     finds the centres within both half-diagonals (plus a margin).
 
-    One loop body, fields bound once: numba pays an atomic reference count per array on every
-    call of a helper it does not inline and on every array bound in an inlined one, and the
-    steps of an observation need some 40 arrays (split into helpers, this kernel took 12 %
-    longer on (c); docs/performance.md)."""
+    One loop body, the tuples' fields bound once: numba pays an atomic reference count per
+    array on every call of a helper it does not inline and on every array bound in an inlined
+    one, and an observation's steps need some 40 arrays (split into steps, this kernel took
+    12–37 % longer on (c); docs/performance.md, "No reference counts in hot loops")."""
     T, X, Y, YAW, LEN, WID, VX, VY = tracks.T, tracks.X, tracks.Y, tracks.YAW, tracks.LEN, \
         tracks.WID, tracks.VX, tracks.VY
     start, cnt, t_first, t_last = tracks.start, tracks.cnt, tracks.t_first, tracks.t_last
@@ -304,14 +311,8 @@ def nc_ttc(tracks, window, ego, settings, active, cap_rows, out):
             # k = 0: tracks touching or overlapping the ego box at t0 are excluded;
             # k ≥ 1: NC contacts in track order.
             for c in range(C):
-                if excluded[c]:
-                    continue
-                if st[c, i] == 1:
-                    continue
-                ddx, ddy = bx[c, i] - ex, by[c, i] - ey
-                if ddx * ddx + ddy * ddy > reach[c]:
-                    continue
-                if _apart(ddx, ddy, ec, es, half_l[c], half_w[c]):
+                if excluded[c] or st[c, i] == 1 or _far(bx[c, i] - ex, by[c, i] - ey, ec, es,
+                                                        reach[c], half_l[c], half_w[c]):
                     continue
                 if st[c, i] == 2:  # this box's heading and size, once
                     yw, bl[c, i], bw[c, i] = _heading_size(T, YAW, LEN, WID, G[c, i], WT[c, i], q)
@@ -356,14 +357,9 @@ def nc_ttc(tracks, window, ego, settings, active, cap_rows, out):
                 qd = t0[o] + offsets[j]
                 px, py = ex + vk * ttc_dt[d] * ec, ey + vk * ttc_dt[d] * es
                 for c in range(C):
-                    if excluded[c] or touched[c]:
-                        continue
-                    if st[c, j] == 1:
-                        continue
-                    ddx, ddy = bx[c, j] - px, by[c, j] - py
-                    if ddx * ddx + ddy * ddy > reach[c]:
-                        continue
-                    if _apart(ddx, ddy, ec, es, half_l[c], half_w[c]):
+                    if excluded[c] or touched[c] or st[c, j] == 1 or \
+                            _far(bx[c, j] - px, by[c, j] - py, ec, es, reach[c], half_l[c],
+                                 half_w[c]):
                         continue
                     if st[c, j] == 2:
                         yw, bl[c, j], bw[c, j] = _heading_size(T, YAW, LEN, WID, G[c, j],
