@@ -24,9 +24,13 @@ def ray_elsewhere(tmp_path_factory):
     ray = pytest.importorskip("ray")
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     elsewhere = tmp_path_factory.mktemp("ray_cwd")
+    # the workers import this test module (its failing init) by name, as a cluster's workers
+    # import an installed package: the checkout's root on their path, whatever the caller's
+    repo = str(Path(__file__).resolve().parents[2])
     ray.init(address="local", num_cpus=2, include_dashboard=False,
              _node_ip_address="127.0.0.1", object_store_memory=100 * 1024 ** 2,
-             log_to_driver=False, runtime_env={"working_dir": str(elsewhere)})
+             log_to_driver=False, runtime_env={"working_dir": str(elsewhere),
+                                               "env_vars": {"PYTHONPATH": repo}})
     yield ray
     ray.shutdown()
 
