@@ -360,25 +360,7 @@ def ddc(mp, obs, pose, cg_x, cg_y, cos_yaw, sin_yaw, tolerance, window, full_m, 
                     qx, qy = px, py
                     if flag == CELL_UNKNOWN:
                         qx, qy = lx0 + (ci + 0.5) * lside, ly0 + (cj + 0.5) * lside
-                    wn, on = 0, False
-                    if rf[BX0, r] <= qx <= rf[BX1, r] and rf[BY0, r] <= qy <= rf[BY1, r]:
-                        sl = ri[SLAB0, r] + cell_of(qy, rf[BY0, r], rf[INV, r], ri[NSLAB, r])
-                        lo, hi = ri[LO, r], ri[HI, r]
-                        for e in range(elo[sl], elo[sl + 1]):
-                            i = edges[e]
-                            j = i + 1 if i + 1 < hi else lo
-                            ax, ay, bx, by = vx[i], vy[i], vx[j], vy[j]
-                            o = (bx - ax) * (qy - ay) - (qx - ax) * (by - ay)
-                            if o == 0.0 and min(ax, bx) <= qx <= max(ax, bx) and \
-                                    min(ay, by) <= qy <= max(ay, by):
-                                on = True
-                                break
-                            if ay <= qy:
-                                if by > qy and o > 0.0:
-                                    wn += 1
-                            elif by <= qy and o < 0.0:
-                                wn -= 1
-                    held = on or wn != 0
+                    held = ring_location(vx, vy, ri, rf, elo, edges, r, qx, qy) != OUTSIDE
                     if flag == CELL_UNKNOWN:
                         flags[t] = CELL_IN if held else CELL_OUT
                     if not held:
