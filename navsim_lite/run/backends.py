@@ -335,7 +335,7 @@ def worker_paths(backend: str | Backend, *paths: str | os.PathLike | None) -> tu
     return tuple(None if p is None else os.path.abspath(p) for p in paths)
 
 
-FILE_OPTIONS = ("vehicle_info", "clips")  # reader options naming a file (MCAP, PAI)
+FILE_OPTIONS = ("vehicle_info", "clips", "map")  # reader options naming a file
 
 
 def worker_options(backend: str | Backend, options: dict | None) -> dict | None:

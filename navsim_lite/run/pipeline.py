@@ -173,7 +173,7 @@ def _score(preds_path, data_path, out: Path, *, engine, base_config, data_format
     stats = {"parts": len(plan.specs), "part_size": int(plan.part_obs),
              "parts_reused": len(plan.done), "parts_scored": len(plan.todo),
              "observations": plan.total, **plan.backend.describe()}
-    info = _run_info(ins, sel, preds_path, data_path, engine=engine, command=command,
+    info = _run_info(ins, sel, preds_path, data_spec, engine=engine, command=command,
                      stats=stats, timings=timings)
     plan.pdir.mkdir(parents=True, exist_ok=True)  # an empty shard writes its manifest too
     manifest = write_manifest(plan.pdir, shard[0], shard[1], plan.run_key, plan.specs, info)
@@ -294,15 +294,19 @@ def _raise_part_errors(errors: list[dict], plan: _Plan) -> None:
                    f"{e['error']}; the other parts are kept in {plan.pdir}; {then}")
 
 
-def _run_info(ins: RunInputs, sel: Selection, preds_path, data_path, *, engine: str,
+def _run_info(ins: RunInputs, sel: Selection, preds_path, data_spec: tuple, *, engine: str,
               command: list[str] | None, stats: dict, timings: dict) -> dict:
-    """The manifest's description of this run (inputs, protocol, command, stats, timings)."""
+    """The manifest's description of this run (inputs, protocol, command, stats, timings);
+    the data entry records the format and reader options it was opened with, so that
+    ``verify --inputs`` reopens it the same way."""
     obs = ins.obs
+    data_path, data_format, data_options = data_spec[:3]
     return {"engine": engine, "model": ins.preds.model,
             "inputs": {"preds": {"path": str(preds_path), "sha256": ins.preds_sha,
                                  "n_rows": len(ins.preds)},
-                       "data": {"path": str(data_path), "fingerprint": ins.fingerprint,
-                                **_reader_notes(ins.data)}},
+                       "data": {"path": str(data_path), "format": data_format,
+                                "options": dict(data_options or {}),
+                                "fingerprint": ins.fingerprint, **_reader_notes(ins.data)}},
             "observations": None if obs is None else {
                 "path": obs.file, "sha256": obs.sha256, "n_listed": obs.n},
             "n_not_listed": sel.n_not_listed, "n_clips": len(ins.data.clip_ids),

@@ -77,3 +77,15 @@ def test_a_worker_error_reaches_the_user(env, ray_elsewhere, tmp_path, capsys, m
     assert rc != 0
     assert "/somewhere/clips.parquet: the worker's own message" in err, err
     assert "Traceback" not in err and "ActorDiedError" not in err
+
+
+def test_reader_options_naming_files_become_absolute_for_ray(tmp_path, monkeypatch):
+    from navsim_lite.run.backends import worker_options
+
+    monkeypatch.chdir(tmp_path)
+    opts = {"map": "maps/lanelet2_map.osm", "vehicle_info": "v.json", "vehicle": "4,2,3,1",
+            "map_origin": "35.0,139.0"}
+    got = worker_options("ray", opts)
+    assert got == {**opts, "map": str(tmp_path / "maps/lanelet2_map.osm"),
+                   "vehicle_info": str(tmp_path / "v.json")}
+    assert worker_options("process", opts) == opts

@@ -15,6 +15,7 @@ from data_adapters.canonical import CanonicalDataset
 from navsim_lite.cli import main
 from navsim_lite.tools.baselines import write_baseline
 from navsim_lite.tools.synthetic import write_synthetic_dataset
+from tests.fixtures.map_data import OSM_NODES, write_small_osm
 
 SCENARIOS = ("straight", "stopped_lead", "no_labels", "no_vehicle")
 
@@ -211,3 +212,26 @@ def test_observation_list_from_another_dataset(env, tmp_path, capsys):
                str(tmp_path / "o"), "--observations", str(obs), "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and str(obs) in err and "ghost_000" in err
+
+
+def test_verify_reopens_the_data_with_the_runs_reader_options(tmp_path, capsys):
+    # the run records -o map=...; verify --inputs must reopen the data with it, else the
+    # fingerprint (which covers the map) would read as "changed" on an untouched dataset
+    write_synthetic_dataset(tmp_path / "data", scenarios=("straight",), duration_s=8.0)
+    ds = CanonicalDataset(tmp_path / "data")
+    ego = next(ds.iter_clips()).ego  # the small map, moved under the first pose
+    x0, y0 = float(ego.x[0]), float(ego.y[0])
+    nodes = {k: (x + x0, y + y0) for k, (x, y) in OSM_NODES.items()}
+    osm = write_small_osm(tmp_path / "lanelet2_map.osm", nodes=nodes)
+    preds = tmp_path / "cv.parquet"
+    write_baseline(ds, "constant_velocity", preds)
+    out = tmp_path / "run"
+    assert main(["score", str(preds), "--data", str(tmp_path / "data"), "--out", str(out),
+                 "--quiet", "--backend", "serial", "-o", f"map={osm}"]) == 0
+    data = json.loads((out / "summary.json").read_text())["inputs"]["data"]
+    assert data["format"] == "auto" and data["options"] == {"map": str(osm)}
+    capsys.readouterr()
+    assert main(["verify", str(out), "--inputs"]) == 0, capsys.readouterr().err
+    write_small_osm(osm, nodes={**nodes, 1: (x0 + 0.5, y0 + 1.75)})  # the map itself changed
+    rc, text = _verify(out, capsys, "--inputs")
+    assert rc == 1 and "changed since the run" in text

@@ -309,7 +309,8 @@ def _check_inputs(summary: dict) -> list[str]:
         out.append(f"inputs: predictions file {p.get('path')} not found")
     dd = inp.get("data") or {}
     try:
-        fp = open_dataset(dd.get("path")).fingerprint()
+        fp = open_dataset(dd.get("path"), dd.get("format") or "auto",
+                          dd.get("options") or None).fingerprint()
         if fp != dd.get("fingerprint"):
             out.append(f"inputs: dataset {dd.get('path')} changed since the run (fingerprint "
                        f"differs)")
