@@ -240,18 +240,23 @@ def test_failed_rerun_leaves_no_stale_outputs(env, tmp_path, capsys, monkeypatch
 def test_ctrl_c_prints_no_worker_traceback_and_resumes(env, tmp_path):
     """Ctrl-C reaches the whole process group: only the coordinator reports it (one line, no
     worker's KeyboardInterrupt traceback), and a rerun resumes to the same bytes."""
-    out = tmp_path / "out"
     pyenv = {**os.environ, "PYTHONPATH": os.pathsep.join(
         [str(REPO), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen(_cmd(env, out, "--backend", "process", "--workers", "2"),
-                            env=pyenv, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while len(_done_parts(out)) < 2 and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.005)
-    assert proc.poll() is None, "the run finished before it could be interrupted"
-    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
-    err = proc.communicate(timeout=120)[1]
+    for attempt in range(3):  # on a loaded machine the run may finish before the signal
+        out = tmp_path / f"out{attempt}"
+        proc = subprocess.Popen(_cmd(env, out, "--backend", "process", "--workers", "2"),
+                                env=pyenv, start_new_session=True, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        while not _done_parts(out) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        try:
+            os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
+        except ProcessLookupError:
+            pass  # the whole group has already exited
+        err = proc.communicate(timeout=120)[1]
+        if proc.returncode != 0:
+            break
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     assert "interrupted" in err and "rerun the same command to resume" in err, err
