@@ -11,7 +11,7 @@ under that variant (``DIR/<variant>/<run>``). Per variant and per slice (``--by`
    when one side is all ties or fewer than two runs have a PDMS);
 3. the pairs that flip (strictly ordered both ways, in opposite orders) and, for each, a paired
    bootstrap of the PDMS difference under the base and under the variant
-   (:func:`reports.compare.paired_bootstrap`, same resamples and seed for every pair). The
+   (:func:`reports.bootstrap.paired_bootstrap`, same resamples and seed for every pair). The
    resampling unit is the clip, or, with fewer than :data:`MIN_CLIPS` clips in the slice, a
    block of ``ceil(n^(1/3))`` consecutive observations of one clip (n: the observations
    compared). An order is *significant* when its interval excludes 0 on its side;
@@ -27,7 +27,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from data_adapters.errors import InputError
-from reports.compare import _tol, match_observations, paired_bootstrap
+from reports.bootstrap import paired_bootstrap, zero_tol
+from reports.compare import match_observations
 from reports.loading import Run
 from reports.slicing import Slicer
 
@@ -195,7 +196,7 @@ def _significant(delta, lo, hi, leader_is_b: bool) -> bool:
     excludes 0 on that side."""
     if lo is None:
         return False
-    return lo > _tol(delta) if leader_is_b else hi < -_tol(delta)
+    return lo > zero_tol(delta) if leader_is_b else hi < -zero_tol(delta)
 
 
 def _flips(base: list[Run], var: list[Run], bs: dict, vs: dict, masks: list, vmasks: list,

@@ -1,5 +1,5 @@
-"""``compare``'s bootstrap streams its resamples: the interval and p-value are those of all the
-resamples held at once (``np.quantile``), and memory does not grow with the count."""
+"""The bootstrap (reports/bootstrap.py) streams its resamples: the interval and p-value are
+those of all the resamples held at once (``np.quantile``), and memory does not grow with the count."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from reports import compare as C
+from reports import bootstrap as C
 
 
 def _held(diffs, codes, n_clips, resamples, seed, confidence=0.95):
@@ -26,7 +26,7 @@ def _held(diffs, codes, n_clips, resamples, seed, confidence=0.95):
         delta = S[:, j].sum() / N[:, j].sum()
         b = boot[:, j][np.isfinite(boot[:, j])]
         lo, hi = np.quantile(b, [alpha, 1 - alpha])
-        tol = C._tol(delta)
+        tol = C.zero_tol(delta)
         out.append((float(lo), float(hi),
                     float(min(1.0, 2.0 * min(np.mean(b <= tol), np.mean(b >= -tol))))))
     return out

@@ -13,7 +13,8 @@ sys.path.insert(0, os.path.dirname(__file__))
 from test_reports_helpers import score_row, write_run  # noqa: E402
 
 from navsim_lite.cli import main  # noqa: E402
-from reports.compare import compare_runs, paired_bootstrap  # noqa: E402
+from reports.bootstrap import paired_bootstrap  # noqa: E402
+from reports.compare import compare_runs  # noqa: E402
 from reports.loading import load_runs  # noqa: E402
 
 

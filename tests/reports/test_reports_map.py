@@ -19,7 +19,8 @@ from data_adapters.errors import InputError  # noqa: E402
 from navsim_lite.cli import main  # noqa: E402
 from reports.bev import render_bev  # noqa: E402
 from reports.browser import check_page, find_chromium  # noqa: E402
-from reports.compare import COMPARE_METRICS, compare_runs, render_compare  # noqa: E402
+from reports.compare import COMPARE_METRICS, compare_runs  # noqa: E402
+from reports.compare_render import render_compare  # noqa: E402
 from reports.gallery import worst_failures  # noqa: E402
 from reports.gates import check_gates, parse_gates  # noqa: E402
 from reports.html import build_html, write_html_report  # noqa: E402

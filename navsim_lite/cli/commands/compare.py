@@ -5,7 +5,8 @@ from __future__ import annotations
 import sys
 
 from navsim_lite.cli.commands.common import float_open, int_in, seed, write_output
-from reports.compare import COMPARE_METRICS, compare_runs, render_compare
+from reports.compare import COMPARE_METRICS, compare_runs
+from reports.compare_render import render_compare
 from reports.loading import load_runs
 from reports.mixed import check_mixed
 

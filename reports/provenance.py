@@ -1,0 +1,54 @@
+"""Where the runs come from, shown first in the HTML report: the runs table (directory,
+observations, coverage, toolkit, protocol, hashes) and the "Read this first" box (mixed runs,
+coverage below 100 %, plausibility flags)."""
+
+from __future__ import annotations
+
+import html
+
+from reports.loading import Run
+from reports.mixed import mixed_marker, notes
+from reports.tables import coverage_lines
+
+
+def runs_table(runs: list[Run]) -> str:
+    e = html.escape
+    out = ['<div class="wide"><table class="plain runs"><thead><tr><th>run</th>'
+           "<th>directory</th><th>observations</th><th>coverage</th><th>toolkit</th>"
+           "<th>protocol</th><th>protocol hash</th><th>data fingerprint</th>"
+           "</tr></thead><tbody>"]
+    for r, cov in zip(runs, coverage_lines(runs)):
+        s = r.summary
+        tk = s.get("toolkit") or {}
+        data = (s.get("inputs") or {}).get("data") or {}
+        out.append(
+            f"<tr><td>{e(r.name)}</td><td><code>{e(str(r.path))}</code></td><td>{len(r)}</td>"
+            f"<td>{e(cov.split(': ', 1)[1])}</td>"
+            f"<td>{e(str(tk.get('name', '?')))} {e(str(tk.get('version', '')))}</td>"
+            f"<td>{e(_protocol_text(s.get('protocol') or {}))}</td>"
+            f"<td><code>{e(str(s.get('protocol_hash', 'n/a'))[:12])}</code></td>"
+            f"<td><code>{e(str(data.get('fingerprint', 'n/a'))[:12])}</code></td></tr>")
+    out.append("</tbody></table></div>")
+    return "\n".join(out)
+
+
+def _protocol_text(p: dict) -> str:
+    try:
+        return (f"Ns {p['num_speed']} × {float(p['speed_dt_s']):g} s, "
+                f"Np {p['num_path']} × {float(p['path_spacing_m']):g} m")
+    except (KeyError, TypeError, ValueError):
+        return "n/a"
+
+
+def warnings_html(runs: list[Run]) -> str:
+    """Mixed runs, coverage below 100 % and plausibility flags, shown at the top."""
+    items = []
+    marker = mixed_marker(runs)
+    if marker:
+        items.append(marker)
+    items += notes(runs)
+    if not items:
+        return ""
+    return ('<div class="warnbox"><b>Read this first</b><ul>' +
+            "".join(f"<li>{html.escape(t)}</li>" for t in items) + "</ul></div>")
+
