@@ -10,7 +10,6 @@ against traffic. Everything is in the ego frame of the observation; the picture 
 
 from __future__ import annotations
 
-import io
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -23,6 +22,8 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 from matplotlib.path import Path as MplPath  # noqa: E402
 from matplotlib.ticker import FuncFormatter  # noqa: E402
+
+from reports.plots import fig_png, fit_title, legend_below  # noqa: E402
 
 EGO = "#1f5fbf"
 PRED = "#2ca02c"
@@ -113,7 +114,8 @@ def _uv(x, y):
 
 def _patch(ax, corners, **kw):
     u, v = _uv(corners[:, 0], corners[:, 1])
-    ax.add_patch(Polygon(np.column_stack([u, v]), closed=True, **kw))
+    # clipped at the axes, so no part of the layout (measuring hundreds of map rings is slow)
+    ax.add_patch(Polygon(np.column_stack([u, v]), closed=True, in_layout=False, **kw))
 
 
 def snapshot_geometry(row: Mapping[str, Any]) -> dict[str, Any]:
@@ -135,21 +137,30 @@ def snapshot_geometry(row: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def bev_figure(row: Mapping[str, Any], title: str | None = None, size_in: float = 5.0,
+               dpi: int = 96):
+    """The BEV picture of one failures.parquet row (a dict of its columns) as a matplotlib
+    figure: the title wrapped to the figure's width, the legend under the picture."""
+    fig, ax = plt.subplots(figsize=(size_in * ASPECT, size_in * 1.08), dpi=dpi,
+                           layout="constrained")
+    _draw(ax, row)
+    if title:
+        fit_title(fig, title, fontsize=10)
+    legend_below(fig, *ax.get_legend_handles_labels(), fontsize=8)
+    return fig
+
+
 def render_bev(row: Mapping[str, Any], title: str | None = None, size_in: float = 5.0,
                dpi: int = 96) -> bytes:
-    """PNG bytes of the BEV picture of one failures.parquet row (a dict of its columns)."""
-    fig, ax = plt.subplots(figsize=(size_in * ASPECT, size_in * 1.08), dpi=dpi)
-    try:
-        _draw(ax, row)
-        if title:
-            ax.set_title(title, fontsize=10)
-        fig.subplots_adjust(left=0.17, right=0.97, bottom=0.10, top=0.95)  # no tight_layout:
-        # it draws the figure once more, and the layout is fixed anyway
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png")
-        return buf.getvalue()
-    finally:
-        plt.close(fig)
+    """PNG bytes of :func:`bev_figure`."""
+    return fig_png(bev_figure(row, title, size_in, dpi))
+
+
+def short_track(track) -> str:
+    """A track id short enough for a label in the picture (a UUID: its first 8 characters);
+    the card beside the picture names it in full."""
+    t = str(track)
+    return t if len(t) <= 12 else t[:8] + "…"
 
 
 def _draw(ax, row: Mapping[str, Any]) -> None:
@@ -164,6 +175,22 @@ def _draw(ax, row: Mapping[str, Any]) -> None:
     _draw_snapshot(ax, row, pts)
     _draw_map_failure(ax, row, L, W)
     _frame(ax, pts)
+    _labels_inside(ax)
+
+
+def _labels_inside(ax) -> None:
+    """Labels next to a point run towards the picture's centre (right of the point in the left
+    half, left of it in the right half), so they stay inside the axes; they take no part in the
+    layout and are clipped at the axes rather than at the figure's edge."""
+    x0, x1 = ax.get_xlim()
+    for ann in ax.texts:
+        if not hasattr(ann, "xyann"):
+            continue
+        if ann.xy[0] > (x0 + x1) / 2.0:
+            ann.xyann = (-abs(ann.xyann[0]), ann.xyann[1])
+            ann.set_horizontalalignment("right")
+        ann.set_in_layout(False)
+        ann.set_clip_on(True)
 
 
 def _rings(row: Mapping[str, Any], kx: str, ky: str) -> list[np.ndarray]:
@@ -283,11 +310,11 @@ def _draw_snapshot(ax, row: Mapping[str, Any], pts: list[np.ndarray]) -> None:
         _patch(ax, corners, fill=True, fc=OTHER, alpha=0.35, ec="#555555", lw=0.8, zorder=3)
     if geo["box"] is not None:
         _patch(ax, geo["box"], fill=True, fc=HIT, alpha=0.45, ec=HIT, lw=1.4, zorder=7,
-               label=f"track {hi}")
+               label=f"track {short_track(hi)}")
         pts.append(geo["box"])
         c = geo["box"].mean(axis=0)
         u, v = _uv(c[0], c[1])
-        ax.annotate(f"{hi} ({geo.get('class') or '?'})", (u, v), xytext=(6, 6),
+        ax.annotate(f"{short_track(hi)}\n({geo.get('class') or '?'})", (u, v), xytext=(6, 6),
                     textcoords="offset points", fontsize=9, color=HIT, zorder=9)
     t_snap = _f(row, "snapshot_time_s")
     # NC fault first, else TTC (the ego box is then the constant-velocity projection), else
@@ -313,7 +340,7 @@ def _draw_snapshot(ax, row: Mapping[str, Any], pts: list[np.ndarray]) -> None:
 
 
 def _frame(ax, pts: list[np.ndarray]) -> None:
-    """View limits around every drawn point (in the picture's aspect ratio), axes, legend."""
+    """View limits around every drawn point (in the picture's aspect ratio) and the axes."""
     allp = np.vstack([p for p in pts if len(p)])
     allp = allp[np.all(np.isfinite(allp), axis=1)]
     lo, hi_ = allp.min(axis=0) - 4.0, allp.max(axis=0) + 4.0
@@ -329,4 +356,3 @@ def _frame(ax, pts: list[np.ndarray]) -> None:
     ax.set_ylabel("x (m, forward)", fontsize=9)
     ax.tick_params(labelsize=9)
     ax.grid(True, lw=0.3, alpha=0.5)
-    ax.legend(loc="lower right", fontsize=8, framealpha=0.85)

@@ -1,4 +1,4 @@
-"""The clip-level paired bootstrap of a paired comparison (docs/reports.md, "Paired comparison").
+"""The clip-level paired bootstrap of a comparison (docs/reports.md, "Paired comparison").
 
 Consecutive frames of a clip are correlated, so the bootstrap resamples *clips*: each resample
 draws as many clips as there are, with replacement, keeps all their observations, and recomputes

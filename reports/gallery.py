@@ -126,7 +126,8 @@ def explain(f: dict[str, Any], s: dict[str, Any],
             bounds: tuple[float, float, float, float] = (A_LONG_MIN, A_LONG_MAX, A_LAT_MAX,
                                                          YAW_RATE_MAX)) -> list[str]:
     """One sentence per failed metric (which metric, which track, when, by how much), then EP
-    and the initial speed. The scorer's own sentence is kept separately (the headline)."""
+    and the initial speed; scores on the report's 0–100 scale. The scorer's own sentence is
+    kept separately (the headline)."""
     a_long_min, a_long_max, a_lat_max, yaw_max = bounds
     lines: list[str] = []
     nc, ttc, comfort = f.get("nc"), f.get("ttc"), f.get("comfort")
@@ -145,7 +146,7 @@ def explain(f: dict[str, Any], s: dict[str, Any],
             txt += f"; the boxes overlap by {geo['area']:.2f} m² at the snapshot"
         lines.append(txt + ". PDMS is gated to 0.")
     elif nc == 1.0 and s.get("nc_contact_track") is not None:
-        lines.append(f"NC = 1 although the ego touched {s.get('nc_contact_class') or 'object'} "
+        lines.append(f"NC = 100 although the ego touched {s.get('nc_contact_class') or 'object'} "
                      f"{s['nc_contact_track']} at +{_num(s.get('nc_contact_time_s'), '.1f')} s: "
                      "that contact was not at fault (moving, lateral or rear).")
     if ttc == 0.0:
@@ -180,7 +181,7 @@ def explain(f: dict[str, Any], s: dict[str, Any],
         prog, ref = s.get("ep_progress_m"), s.get("ep_reference_length_m")
         extra = f" ({prog:.1f} m of the expert's {ref:.1f} m)" if prog is not None and \
             ref is not None else ""
-        lines.append(f"EP = {ep:.2f}{extra}.")
+        lines.append(f"EP = {100.0 * ep:.2f}{extra}.")
     if s.get("speed_t0") is not None:
         lines.append(f"Recorded speed at t0: {s['speed_t0']:.1f} m/s.")
     return lines
@@ -204,7 +205,8 @@ def map_failure(f: dict[str, Any]) -> str | None:
 
 
 def map_lines(f: dict[str, Any]) -> list[str]:
-    """One sentence per failed map term (DAC = 0; DDC = 0 or 0.5), from its facts."""
+    """One sentence per failed map term (DAC = 0; DDC = 0 or 50 on the 0–100 scale), from its
+    facts."""
     out = []
     if f.get("dac") == 0.0:
         out.append(f"DAC = 0: the ego box leaves the drivable area at "
@@ -213,7 +215,7 @@ def map_lines(f: dict[str, Any]) -> list[str]:
                    "corner first. PDMS+map is gated to 0; the paper's PDMS is not.")
     ddc = f.get("ddc")
     if ddc is not None and ddc < 1.0:
-        out.append(f"DDC = {ddc:g}: {_num(f.get('ddc_against_m'), '.1f')} m driven against the "
-                   f"traffic direction within 1 s (first at step "
-                   f"{f.get('ddc_first_against_step')}); DDC is 1 up to 2 m, 0.5 up to 6 m.")
+        out.append(f"DDC = {100.0 * ddc:g}: {_num(f.get('ddc_against_m'), '.1f')} m driven "
+                   "against the traffic direction within 1 s (first at step "
+                   f"{f.get('ddc_first_against_step')}); DDC is 100 up to 2 m, 50 up to 6 m.")
     return out

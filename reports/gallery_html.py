@@ -12,7 +12,14 @@ from reports.plots import png_img
 from reports.tables import NA
 
 
+def _score(v: float | None) -> str:
+    """A failures.parquet score (0–1) on the report's 0–100 scale."""
+    return NA if v is None else f"{100.0 * v:.2f}"
+
+
 def gallery_html(run: Run, top_k: int) -> str:
+    """The gallery of one run: its ``top_k`` worst failures as cards (picture, scores and the
+    sentences explaining them)."""
     e = html.escape
     if run.failures_path is None:
         return f'<p class="note">{e(run.name)}: no failures.parquet in {e(str(run.path))}.</p>'
@@ -38,8 +45,8 @@ def gallery_html(run: Run, top_k: int) -> str:
         title = f"#{it.rank} {f['clip_id']} @ t0 = {int(f['t0_us']) / 1e6:.2f} s"
         png = render_bev(f, title=title)
         what = map_failure(f)
-        scores = " · ".join(f"{lab} {NA if f.get(k) is None else format(f[k], '.2f')}"
-                            for lab, k in labels)
+        scores = "Scores (0–100): " + " · ".join(f"{lab} {_score(f.get(k))}"
+                                                 for lab, k in labels)
         head = f"<p class=\"why\">{e(it.headline)}</p>" if it.headline else ""
         lis = "".join(f"<li>{e(s)}</li>" for s in it.lines)
         h4 = title + (f" · {what}" if what else "")

@@ -1,11 +1,13 @@
-"""Where the runs come from, shown first in the HTML report: the runs table (directory,
-observations, coverage, toolkit, protocol, hashes) and the "Read this first" box (mixed runs,
-coverage below 100 %, plausibility flags)."""
+"""Where the runs come from, shown first in the HTML report: the dataset attribution a source
+asks for (:mod:`reports.attribution`), the runs table (directory, observations, coverage,
+toolkit, protocol, hashes) and the "Read this first" box (mixed runs, coverage below 100 %,
+plausibility flags)."""
 
 from __future__ import annotations
 
 import html
 
+from reports.attribution import attributions
 from reports.loading import Run
 from reports.mixed import mixed_marker, notes
 from reports.tables import coverage_lines
@@ -52,3 +54,15 @@ def warnings_html(runs: list[Run]) -> str:
     return ('<div class="warnbox"><b>Read this first</b><ul>' +
             "".join(f"<li>{html.escape(t)}</li>" for t in items) + "</ul></div>")
 
+
+
+def attribution_html(runs: list[Run], clip_sources: dict[str, str] | None = None,
+                     cls: str = "attribution") -> str:
+    """One paragraph per dataset attribution the runs need (credit, licence, its address; the
+    runs concerned when not all of them); empty for synthetic data."""
+    e = html.escape
+    out = []
+    for a, names in attributions(runs, clip_sources):
+        which = "" if len(names) == len(runs) else f" (runs: {', '.join(names)})"
+        out.append(f'<p class="{cls}">{e(a.line)}{e(which)}</p>')
+    return "\n".join(out)

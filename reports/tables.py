@@ -20,6 +20,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 from data_adapters.errors import InputError
+from reports.attribution import attributions
 from reports.loading import Metric, Run, metric
 from reports.mixed import coverage_percent, mixed_marker, notes
 from reports.slicing import Slicer
@@ -122,8 +123,11 @@ def _mark_best(rows: list[Row], hib: list[bool]) -> None:
             c.bold = v is not None and v == best
 
 
-def build_table(kind: str, runs: list[Run], slicer: Slicer | None = None) -> Table:
-    """Aggregate ``runs`` into a table of the given layout (``main`` or ``five``)."""
+def build_table(kind: str, runs: list[Run], slicer: Slicer | None = None,
+                clip_sources: dict[str, str] | None = None) -> Table:
+    """Aggregate ``runs`` into a table of the given layout (``main``, ``five`` or ``map``); the
+    caption carries the attribution a data source asks for (:mod:`reports.attribution`;
+    ``clip_sources``: the dataset's sources by clip id, where known)."""
     ms, groups, short, flat, title, caption = _layout(kind, runs)
     hib = [m.higher_is_better for m in ms]
 
@@ -159,6 +163,8 @@ def build_table(kind: str, runs: list[Run], slicer: Slicer | None = None) -> Tab
     if marker:  # only reachable with --allow-mixed: mark every affected table
         table.title = f"[MIXED] {table.title}"
         table.caption = f"{marker}. {table.caption}"
+    for attribution, _ in attributions(runs, clip_sources):
+        table.caption += f" {attribution.short}"
     if any((coverage_percent(r) or 100.0) < 100.0 for r in runs):
         table.caption += (" Coverage: share of the listed observations with a prediction "
                           "(docs/protocol.md#9-coverage).")
@@ -207,9 +213,10 @@ def kinds_for(runs: list[Run], kinds=KINDS) -> tuple[str, ...]:
 
 
 def render_tables(runs: list[Run], fmt: str, kinds=KINDS, slicer: Slicer | None = None,
-                  color: bool = False) -> str:
+                  color: bool = False, clip_sources: dict[str, str] | None = None) -> str:
     """Every requested layout that applies (:func:`kinds_for`), overall and (with a slicer)
-    per slice, in one document."""
+    per slice, in one document, ending with the coverage lines and the attribution a data
+    source asks for (``clip_sources``: :func:`reports.attribution.read_sources`)."""
     kinds = kinds_for(runs, kinds)
     parts = []
     top = notes(runs)
@@ -217,10 +224,10 @@ def render_tables(runs: list[Run], fmt: str, kinds=KINDS, slicer: Slicer | None 
         lead = {"latex": "% ", "md": "> "}.get(fmt, "")
         parts.append("\n".join(lead + "WARNING " + t for t in top) + "\n")
     for kind in kinds:
-        parts.append(render(build_table(kind, runs), fmt, color))
+        parts.append(render(build_table(kind, runs, None, clip_sources), fmt, color))
         if slicer is not None:
-            parts.append(render(build_table(kind, runs, slicer), fmt, color))
-    cov = coverage_lines(runs)
+            parts.append(render(build_table(kind, runs, slicer, clip_sources), fmt, color))
+    cov = coverage_lines(runs) + [a.line for a, _ in attributions(runs, clip_sources)]
     if fmt == "latex":
         parts.append("\n".join("% " + c for c in cov) + "\n")
     elif fmt == "md":

@@ -68,7 +68,7 @@ def test_explanations_say_metric_track_time_amount(tmp_path):
     assert "NC = 0: at-fault contact with car trk7 at +1.5 s (step 15)" in b
     assert "because it is stopped" in b and "overlap by" in b and "m²" in b
     assert "TTC = 0: at +0.8 s (step 8)" in b and "0.6 s ahead" in b and "truck trk3" in b
-    assert "EP = 0.50 (9.0 m of the expert's 18.0 m)" in b
+    assert "EP = 50.00 (9.0 m of the expert's 18.0 m)" in b  # the report's 0–100 scale
     assert by["b"].headline.startswith("NC = 0: at-fault contact")  # the scorer's sentence
     a = " ".join(by["a"].lines)
     assert "Comfort = 0: braking -5.55 m/s² below -4.05 (by 1.50)" in a

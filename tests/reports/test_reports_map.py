@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import sys
 
 import matplotlib.image as mpimg
@@ -104,7 +105,8 @@ def test_without_a_map_nothing_changes(tmp_path):
         assert "with map" not in render_tables([b], fmt)
     doc_a = build_html([a], compare=False).replace(str(plain), "DIR")
     doc_b = build_html([b], compare=False).replace(str(nomap), "DIR")
-    assert doc_a == doc_b and "PDMS+map" not in doc_b and "DAC" not in doc_b
+    text_b = re.sub(r"base64,[^\"]+", "", doc_b)  # an image's base64 may spell "DAC"
+    assert doc_a == doc_b and "PDMS+map" not in text_b and "DAC" not in text_b
     with pytest.raises(InputError, match="no run has a map"):
         render_tables([a], "text", ("map",))
 
@@ -157,7 +159,7 @@ def test_gallery_has_map_failures_worst_by_pdms_map(tmp_path):
     doc = build_html([run], compare=False)
     assert "off the drivable area at step 14 (front left corner)" in doc
     assert "6.4 m against traffic" in doc and "NAVSIM-style with map" in doc
-    assert "DAC 0.00 · DDC 1.00 · PDMS+map 0.00" in doc
+    assert "DAC 0.00 · DDC 100.00 · PDMS+map 0.00" in doc  # the report's 0–100 scale
 
 
 def _has_colour(png: bytes, rgb: tuple[int, int, int], tol: float = 3 / 255) -> bool:

@@ -8,6 +8,7 @@ from pathlib import Path
 from data_adapters.errors import InputError
 from navsim_lite.cli.commands.common import write_output
 from navsim_lite.errors import RunError
+from reports.attribution import read_sources
 from reports.gates import check_gates, parse_gates, scale_warnings
 from reports.loading import load_runs
 from reports.mixed import check_mixed
@@ -117,14 +118,16 @@ def run(args) -> int:
 
         target = args.out or "report.html"
         try:
-            out = write_html_report(runs, target, by=args.by, clip_attrs=clip_attrs,
+            out = write_html_report(runs, target, by=args.by, data=args.data,
+                                    clip_attrs=clip_attrs,
                                     speed_edges=edges, top_k=args.top_k, kinds=kinds)
         except OSError as exc:
             raise RunError(f"--out {target}: cannot write it ({exc.strerror or exc})") from None
         print(f"wrote {out}")
     else:
         color = args.out is None and fmt == "text" and sys.stdout.isatty()
-        text = render_tables(runs, fmt, kinds, slicer, color=color)
+        text = render_tables(runs, fmt, kinds, slicer, color=color,
+                             clip_sources=read_sources(args.data) if args.data else None)
         if args.out:
             write_output(args.out, text)
             print(f"wrote {args.out}")
