@@ -179,19 +179,16 @@ def test_converted_argoverse_data_is_attributed_from_the_clips_table(tmp_path):
     clips[0] = dataclasses.replace(clips[0], source="av2")
     write_dataset(tmp_path / "data", clips)
     assert read_sources(tmp_path / "data") == {c.clip_id: c.source for c in clips}
-    runs = load_runs(_run_dirs(tmp_path / "r", NAMES[:2]))
-    on_av2 = {"clip00": "av2", "clip01": "synthetic"}
+    runs = load_runs([write_run(tmp_path / name, synthetic_rows(name, n_clips=n, seed=n))
+                      for name, n in (("six_clips", 6), ("five_clips", 5))])
     both = _attribution_paragraphs(build_html(runs, compare=False, top_k=1,
-                                              clip_sources=on_av2))
+                                              clip_sources={"clip00": "av2"}))
     assert both and "Argoverse 2 (Argo AI)" in both[0] and "(runs:" not in both[0]
     elsewhere = build_html(runs, compare=False, top_k=1, clip_sources={"nope": "av2"})
     assert "Argo" not in _text(elsewhere)
-    keep = runs[1].scores.column("clip_id").to_numpy(zero_copy_only=False) != "clip00"
-    runs[1].scores = runs[1].scores.filter(keep)  # the second run no longer has clip00
-    runs[1]._cache.clear()
     first = _attribution_paragraphs(build_html(runs, compare=False, top_k=1,
-                                               clip_sources=on_av2))[0]
-    assert first.endswith(f"(runs: {runs[0].name})")
+                                               clip_sources={"clip05": "av2"}))  # the first run only
+    assert first[0].endswith("(runs: six_clips)")
 
 
 @pytest.mark.skipif(len(AV2_LOGS) < 2, reason=f"Argoverse 2 test logs not found under {REALDATA}")
