@@ -22,7 +22,7 @@ from data_adapters.canonical import EgoPoses, Obstacles
 from data_adapters.errors import InputError
 from data_adapters.mcap.decoding import Ctx, get, num, time_ns
 from data_adapters.mcap.frames import TfTree, unit
-from data_adapters.mcap.rows import BoxRow, EgoRow, Extracted
+from data_adapters.mcap.rows import Extracted, Table
 
 _YAW_TOL = 1e-6  # rad; an explicit yaw must agree with the quaternion's yaw
 _OBS_FIELDS = {f.name for f in dataclasses.fields(Obstacles)}
@@ -33,20 +33,22 @@ def ns_to_us(ns: np.ndarray | int, off: int) -> np.ndarray:
     return (d + 500) // 1000
 
 
-def assemble_ego(path: str, rows: list[EgoRow], tree: TfTree, states: list, world: str,
+def assemble_ego(path: str, table: Table, tree: TfTree, states: list, world: str,
                  rig: str, off: int, topic: str, hint: str) -> tuple[EgoPoses, list[str]]:
     """The ego track in ``world`` (µs on the clip clock: ``off`` ns offset) from the pose rows
     of the rig frame, else sampled from the tf chain ``world``→``rig``; ``states`` override the
     velocities. Also the notes to warn with."""
     notes = tree.finish()
     vel = None
-    if rows and not any(r.child in ("", rig) for r in rows):
-        kids = sorted({r.child for r in rows})
+    rows = table.columns()
+    mine = (rows["child"] == "") | (rows["child"] == rig)
+    if len(table) and not np.any(mine):
+        kids = sorted(set(rows["child"]))
         raise InputError(f"the poses on '{topic}' are of frame(s) {', '.join(kids)}, not the "
                          f"rig frame '{rig}' (set -o rig_frame=…)", file=path,
                          field="child_frame_id")
-    rows = [r for r in rows if r.child in ("", rig)]  # other transforms (sensor extrinsics)
-    if rows:
+    rows = {k: v[mine] for k, v in rows.items()}  # other transforms (sensor extrinsics)
+    if np.any(mine):
         t, pos, q, vel = _ego_from_poses(path, rows, tree, world, off, topic)
     else:
         t, pos, q = _ego_from_tf(path, tree, world, rig, topic, hint, notes)
@@ -71,24 +73,24 @@ def assemble_ego(path: str, rows: list[EgoRow], tree: TfTree, states: list, worl
         vx, vy, speed = _join_states(path, states, t, yaw, z, off, vx, vy, speed)
     ego = EgoPoses(t_us=t, x=pos[:, 0].copy(), y=pos[:, 1].copy(), yaw=yaw,
                    z=None if np.all(np.isnan(z)) else z, vx=vx, vy=vy, speed=speed)
-    if rows:  # boxes in the rig frame resolve through the ego track
+    if np.any(mine):  # boxes in the rig frame resolve through the ego track
         tree.add_track(world, rig, _rigid.PoseTrack(t, pos, q))
     return ego, notes
 
 
-def _ego_from_poses(path: str, rows: list[EgoRow], tree: TfTree, world: str, off: int,
-                    topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+def _ego_from_poses(path: str, rows: dict[str, np.ndarray], tree: TfTree, world: str,
+                    off: int, topic: str
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """Times (µs), positions and quaternions in ``world`` and body velocities (or None) of
-    the pose rows; poses in another parent frame go through the tf tree."""
+    the pose rows (columns, :data:`~.rows.EGO_COLUMNS`); poses in another parent frame go
+    through the tf tree."""
     vel = None
-    t = ns_to_us([r.t_ns for r in rows], off)
-    pos = np.array([r.pos for r in rows], dtype=float)
-    q = np.array([r.quat for r in rows], dtype=float)
-    if any(r.vel_body is not None for r in rows):
-        vel = np.array([r.vel_body if r.vel_body is not None else (np.nan,) * 3
-                        for r in rows], dtype=float)
-    for parent in sorted({r.parent for r in rows} - {world}):
-        sel = np.array([r.parent == parent for r in rows])
+    t = ns_to_us(rows["t_ns"], off)
+    pos, q = rows["pos"].copy(), rows["quat"].copy()
+    if np.any(rows["has_vel_body"]):
+        vel = rows["vel_body"].copy()
+    for parent in sorted(set(rows["parent"]) - {world}):
+        sel = rows["parent"] == parent
         got = tree.lookup(world, parent, t[sel])
         if got is None:
             raise InputError(f"ego poses on '{topic}' are in frame '{parent}', and no "
@@ -245,21 +247,18 @@ def assemble_boxes(path: str, ex: Extracted, tree: TfTree, world: str, off: int,
     span (with the box messages' own, None without any) and the notes to warn with.
     ``duplicate_ids``: "split" reads an id shared by two boxes at one time, or jumping faster
     than :data:`JUMP_SPEED`, as distinct tracks; otherwise two boxes at one time are an error."""
-    rows: list[BoxRow] = ex.boxes
     span = None
     if ex.box_msg_times:
         mt = ns_to_us(ex.box_msg_times, off)
         span = (int(mt.min()), int(mt.max()))
-    if not rows:
+    if not len(ex.boxes):
         return Obstacles.empty(), span, []
-    t = ns_to_us([r.t_ns for r in rows], off)
-    tid = np.array([r.track_id for r in rows], dtype=object)
-    c = np.array([r.center for r in rows], dtype=float)
-    q = np.array([r.quat for r in rows], dtype=float)
-    size = np.array([r.size for r in rows], dtype=float)
-    vel = np.array([r.vel if r.vel is not None else (np.nan,) * 3 for r in rows], dtype=float)
-    hint = np.array([np.nan if r.yaw_hint is None else r.yaw_hint for r in rows])
-    frames = np.array([r.frame for r in rows], dtype=object)
+    rows = ex.boxes.columns()
+    t = ns_to_us(rows["t_ns"], off)
+    tid = rows["track_id"]
+    c, q, size = rows["center"].copy(), rows["quat"].copy(), rows["size"]
+    vel, hint = rows["vel"].copy(), rows["yaw_hint"].copy()
+    frames = rows["frame"]
     norms = np.linalg.norm(q, axis=1)
     bad = ~np.isfinite(c).all(axis=1) | ~np.isfinite(q).all(axis=1) | (norms < 1e-9)
     if np.any(bad):
@@ -267,20 +266,19 @@ def assemble_boxes(path: str, ex: Extracted, tree: TfTree, world: str, off: int,
         raise InputError(f"non-finite box pose or zero quaternion (track '{tid[i]}', "
                          f"t_us={t[i]}) on '{topic}'", file=path, field="pose")
     q = unit(q)
-    local = np.array([r.vel_in_box_axes for r in rows], dtype=bool)
+    local = rows["vel_in_box_axes"]
     if np.any(local):  # a twist along the box's own axes → the message frame's axes
         vel[local] = _rigid.quat_rotate(q[local], vel[local])
     _boxes_to_world(path, topic, tree, world, frames, t, tid, c, q, vel, hint)
     yaw = _box_yaw(path, q, hint, tid, t)
     z = c[:, 2].copy()
     height = size[:, 2].copy()
-    for i, r in enumerate(rows):
-        if r.missing:
-            parts = set(r.missing.split(","))
-            if "z" in parts:
-                z[i] = np.nan
-            if "height" in parts:
-                height[i] = np.nan
+    for i in np.flatnonzero(rows["missing"] != ""):
+        parts = set(rows["missing"][i].split(","))
+        if "z" in parts:
+            z[i] = np.nan
+        if "height" in parts:
+            height[i] = np.nan
     tid, notes = _track_ids(path, topic, tid, t, c, duplicate_ids)
     for key, col in (("length", 0), ("width", 1)):
         badsz = ~(size[:, col] > 0) | ~np.isfinite(size[:, col])
@@ -288,12 +286,12 @@ def assemble_boxes(path: str, ex: Extracted, tree: TfTree, world: str, off: int,
             i = int(np.flatnonzero(badsz)[0])
             raise InputError(f"box {key} must be positive, got {size[i, col]} (track "
                              f"'{tid[i]}', t_us={t[i]}) on '{topic}'", file=path, field="size")
-    src = [r.source for r in rows]
-    kw = dict(t_us=t, track_id=tid, label_class=np.array([r.label for r in rows], dtype=object),
+    src = rows["source"]
+    kw = dict(t_us=t, track_id=tid, label_class=rows["label"],
               x=c[:, 0].copy(), y=c[:, 1].copy(), yaw=yaw, length=size[:, 0].copy(),
               width=size[:, 1].copy(), z=None if np.all(np.isnan(z)) else z,
               height=None if np.all(np.isnan(height)) else height,
-              source=None if all(s is None for s in src) else np.array(src, dtype=object))
+              source=None if all(s is None for s in src) else src)
     if "vx" in _OBS_FIELDS and np.any(np.isfinite(vel[:, :2])):
         kw["vx"], kw["vy"] = vel[:, 0].copy(), vel[:, 1].copy()
     obs = Obstacles(**kw)

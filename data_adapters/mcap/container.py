@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from data_adapters.errors import InputError, lfs_pointer_error
+from data_adapters.mcap.ros2_columns import ChannelColumns, is_column_schema, open_channel
 from data_adapters.mcap.schemas import CLIP_RECORD, KNOWN_SCHEMAS, base_name
 
 MCAP_SUFFIXES = (".mcap", ".mcap.zstd", ".mcap.zst", ".mcap.lz4")
@@ -109,15 +110,22 @@ class Channel:
 @dataclass
 class Scan:
     """What one pass found. ``messages``: channel id → [(log_time ns, payload bytes)] for the
-    channels kept; ``counts``: channel id → number of messages (all channels)."""
+    channels kept; ``columns``: channel id → the rows of a kept channel of a fixed ROS 2
+    layout, decoded during the pass (:mod:`.ros2_columns`; its payloads are not kept);
+    ``counts``: channel id → number of messages (all channels)."""
 
     path: str
     schemas: dict[int, Any] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     messages: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)
+    columns: dict[int, ChannelColumns] = field(default_factory=dict)
     counts: dict[int, int] = field(default_factory=dict)
     truncated: str | None = None
+
+    def kept(self) -> set[int]:
+        """The channels whose messages were kept (as payloads or as decoded rows)."""
+        return set(self.messages) | set(self.columns)
 
     def schema_name(self, ch: Channel) -> str:
         sc = self.schemas.get(ch.schema_id)
@@ -241,13 +249,22 @@ def scan(path: str, keep_topics: set[str], allow_truncated: bool,
                     raise InputError(f"message on unknown channel id {rec.channel_id}",
                                      file=path)
                 out.counts[ch.id] = out.counts.get(ch.id, 0) + 1
-                if keep[ch.id]:
+                cols = out.columns.get(ch.id)
+                if cols is not None:
+                    cols.add(rec.log_time, rec.data)
+                elif keep[ch.id]:
                     out.messages.setdefault(ch.id, []).append((rec.log_time, rec.data))
             elif isinstance(rec, RChannel):
                 ch = Channel(rec.id, rec.topic, rec.message_encoding, rec.schema_id)
                 out.channels[rec.id] = ch
+                schema = base_name(out.schema_name(ch))
                 keep[rec.id] = (rec.topic in keep_topics or (
-                    keep_known and base_name(out.schema_name(ch)) in KNOWN_SCHEMAS))
+                    keep_known and schema in KNOWN_SCHEMAS))
+                if keep[rec.id] and rec.id not in out.columns and \
+                        is_column_schema(ch.message_encoding, schema):  # (chunks repeat it)
+                    cols = open_channel(path, ch, out.schemas.get(ch.schema_id), schema)
+                    if cols is not None:
+                        out.columns[ch.id] = cols
             elif isinstance(rec, Schema):
                 out.schemas[rec.id] = rec
             elif isinstance(rec, Metadata):

@@ -36,20 +36,20 @@ def extract(schema: str, msgs: list[tuple[int, Any]], path: str, topic: str, lab
         if schema == TF_SCHEMA:
             tr = _tf(m, ctx)
             if role == "ego":
-                out.ego.append(EgoRow(tr.t_ns, tr.parent, tr.child, tr.pos, tr.quat))
+                out.ego.add(EgoRow(tr.t_ns, tr.parent, tr.child, tr.pos, tr.quat))
             else:
-                out.transforms.append(tr)
+                out.transforms.add(tr)
         elif schema == TFS_SCHEMA:
             for i, item in enumerate(get(m, "transforms", ctx) or []):
-                out.transforms.append(_tf(item, ctx, f"transforms[{i}]"))
+                out.transforms.add(_tf(item, ctx, f"transforms[{i}]"))
         elif schema == POSE_SCHEMA:
             p, q = pose(submessage(m, "pose", ctx), ctx, "pose")
-            out.ego.append(EgoRow(time_ns(get(m, "timestamp", ctx), ctx, "timestamp"),
+            out.ego.add(EgoRow(time_ns(get(m, "timestamp", ctx), ctx, "timestamp"),
                                   text(m, "frame_id", ctx), "", p, q))
         elif schema == FOX_ODOM_SCHEMA:
             p, q = pose(submessage(m, "pose", ctx), ctx, "pose")
             lv = get(m, "linear_velocity", ctx, required=False)
-            out.ego.append(EgoRow(time_ns(get(m, "timestamp", ctx), ctx, "timestamp"),
+            out.ego.add(EgoRow(time_ns(get(m, "timestamp", ctx), ctx, "timestamp"),
                                   text(m, "frame_id", ctx),
                                   text(m, "body_frame_id", ctx), p, q,
                                   None if lv is None else vec3(lv, ctx, "linear_velocity")))
@@ -144,7 +144,7 @@ def _scene(m: Any, ctx: Ctx, label_key: str, out: Extracted) -> None:
             vel = (_meta_float(meta, "vx", eid, k, ctx), _meta_float(meta, "vy", eid, k, ctx),
                    0.0)
         label = next((meta[key] for key in label_keys if key in meta), "unknown")
-        out.boxes.append(BoxRow(t, frame, eid, label, c, q, size, vel, meta.get("source"),
+        out.boxes.add(BoxRow(t, frame, eid, label, c, q, size, vel, meta.get("source"),
                                 yaw_hint, meta.get("missing", "")))
 
 

@@ -41,15 +41,18 @@ class TfTree:
 
     def __init__(self) -> None:
         self.static: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
-        self._rows: dict[tuple[str, str], list[tuple[int, tuple, tuple]]] = {}
+        self._rows: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
         self.dynamic: dict[tuple[str, str], _rigid.PoseTrack] = {}
         self.raw: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def add_static(self, parent: str, child: str, pos: tuple, quat: tuple) -> None:
         self.static[(parent, child)] = (np.asarray(pos, float), np.asarray(quat, float))
 
-    def add(self, parent: str, child: str, t_us: int, pos: tuple, quat: tuple) -> None:
-        self._rows.setdefault((parent, child), []).append((int(t_us), pos, quat))
+    def add(self, parent: str, child: str, t_us: np.ndarray, pos: np.ndarray,
+            quat: np.ndarray) -> None:
+        """Samples of the edge ``parent → child``: times (µs, (n,)), positions (n, 3),
+        quaternions (n, 4)."""
+        self._rows.setdefault((parent, child), []).append((t_us, pos, quat))
 
     def add_track(self, parent: str, child: str, track: _rigid.PoseTrack) -> None:
         self.dynamic[(parent, child)] = track
@@ -59,11 +62,12 @@ class TfTree:
         """Sort the time series into tracks; returns the edges with two different transforms at
         one time (the later one in the file is dropped), as warning texts."""
         issues = []
-        for edge, rows in self._rows.items():
-            rows.sort(key=lambda r: r[0])
-            t = np.array([r[0] for r in rows], dtype=np.int64)
-            pos = np.array([r[1] for r in rows], dtype=float).reshape(-1, 3)
-            q = np.array([r[2] for r in rows], dtype=float).reshape(-1, 4)
+        for edge, chunks in self._rows.items():
+            t = np.concatenate([c[0] for c in chunks]).astype(np.int64)
+            order = np.argsort(t, kind="stable")
+            t = t[order]
+            pos = np.concatenate([c[1] for c in chunks]).reshape(-1, 3)[order]
+            q = np.concatenate([c[2] for c in chunks]).reshape(-1, 4)[order]
             keep = np.ones(t.size, dtype=bool)
             dup = np.flatnonzero(np.diff(t) == 0)
             if dup.size:

@@ -17,6 +17,8 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from data_adapters.canonical import Clip, VehicleGeometry
 from data_adapters.canonical.files import READ_VERSIONS
 from data_adapters.errors import InputError
@@ -64,12 +66,24 @@ def given_fields(layout: McapLayout | dict | None) -> tuple[McapLayout, set[str]
 def _extract(sc: Scan, topic: str, role: str, label_key: str, out: Extracted,
              static: bool = False) -> None:
     for ch in sc.topics().get(topic, []):
+        if ch.id in sc.columns:  # a fixed ROS 2 layout, decoded during the scan
+            _append(out, sc.columns[ch.id].rows(), static)
+            continue
         name = base_name(sc.schema_name(ch))
         msgs = decode_channel(sc, ch)
         if ch.message_encoding == "cdr":
             ros2.extract(name, msgs, sc.path, topic, out, static=static)
         else:
             foxglove.extract(name, msgs, sc.path, topic, label_key, out, role)
+
+
+def _append(out: Extracted, rows: Extracted, static: bool) -> None:
+    """The rows of one channel appended to ``out`` (its transforms marked ``static``)."""
+    tf = rows.transforms.columns()
+    out.transforms.extend(**{**tf, "static": np.full(len(rows.transforms), static)})
+    out.ego.extend(**rows.ego.columns())
+    out.boxes.extend(**rows.boxes.columns())
+    out.box_msg_times.extend(rows.box_msg_times)
 
 
 def parse_vehicle(path: str, rec: dict[str, str]) -> VehicleGeometry | None:
@@ -136,9 +150,11 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
     plan = read_plan(path, files or [path], given, given_names, preset, allow_truncated)
     sc, lay = plan.scan, plan.layout
     rows, boxes, states, seen = _decode_topics(path, plan)
-    sc.messages.clear()  # payloads no longer needed
+    sc.messages.clear()  # payloads and decoded rows no longer needed
+    sc.columns.clear()
     # frames
-    present = {r.parent for r in rows.transforms} | {r.child for r in rows.transforms} | seen
+    tf = rows.transforms.columns()
+    present = set(tf["parent"]) | set(tf["child"]) | seen
     world = pick_frame(lay.world_frame, present)
     rig = pick_frame(lay.rig_frame, present)
 
@@ -183,9 +199,9 @@ def _decode_topics(path: str, plan: Plan) -> tuple[Extracted, Extracted, list, s
                 raise InputError(f"channel {ch.id} '{state_topic}': {EGO_STATE_SCHEMA} must be "
                                  f"json, got '{ch.message_encoding}'", file=path)
             states += decode_channel(sc, ch)
-    ego_frames = {r.parent for r in rows.ego}
-    box_frames = {b.frame for b in boxes.boxes}
-    seen = ego_frames | box_frames | ({r.child for r in rows.ego} - {""})
+    ego, box = rows.ego.columns(), boxes.boxes.columns()
+    ego_frames, box_frames = set(ego["parent"]), set(box["frame"])
+    seen = ego_frames | box_frames | (set(ego["child"]) - {""})
     world0, rig0 = pick_frame(lay.world_frame, seen), pick_frame(lay.rig_frame, seen)
     need_tf = not rows.ego or bool((ego_frames | box_frames) - {world0, rig0})
     if need_tf:
@@ -200,10 +216,15 @@ def _decode_topics(path: str, plan: Plan) -> tuple[Extracted, Extracted, list, s
 
 def _check_offset(path: str, off: int, rows: Extracted, boxes: Extracted) -> None:
     """Every message time minus ``off`` (ns) must stay in int64, or the µs times wrap."""
-    times = [r.t_ns for r in rows.ego] + [r.t_ns for r in rows.transforms if not r.static]
-    times += [b.t_ns for b in boxes.boxes] + list(boxes.box_msg_times)
-    if times and not (-(2**63) <= min(times) - off and max(times) - off + 500 < 2**63):
-        raise InputError(f"{off} puts the message times ({min(times)}..{max(times)} ns) out "
+    tf = rows.transforms.columns()
+    parts = [rows.ego.columns()["t_ns"], tf["t_ns"][~tf["static"]],
+             boxes.boxes.columns()["t_ns"], np.asarray(boxes.box_msg_times, dtype=np.int64)]
+    parts = [p for p in parts if p.size]
+    if not parts:
+        return
+    lo, hi = min(int(p.min()) for p in parts), max(int(p.max()) for p in parts)
+    if not (-(2**63) <= lo - off and hi - off + 500 < 2**63):
+        raise InputError(f"{off} puts the message times ({lo}..{hi} ns) out "
                          f"of the int64 range", file=path, field=f"{CLIP_RECORD}.time_offset_ns")
 
 
@@ -211,11 +232,18 @@ def _tf_tree(rows: Extracted, off: int) -> TfTree:
     """The transforms of ``rows`` as a tree, times in µs on the clip clock (``off``: the clip's
     time offset, ns)."""
     tree = TfTree()
-    for tr in rows.transforms:
-        if tr.static:
-            tree.add_static(tr.parent, tr.child, tr.pos, tr.quat)
-        else:
-            tree.add(tr.parent, tr.child, int(ns_to_us(tr.t_ns, off)), tr.pos, tr.quat)
+    tf = rows.transforms.columns()
+    static = tf["static"]
+    for i in np.flatnonzero(static):  # in file order: a later static transform replaces one
+        tree.add_static(tf["parent"][i], tf["child"][i], tf["pos"][i], tf["quat"][i])
+    dyn = np.flatnonzero(~static)
+    if dyn.size:
+        edges: dict[tuple[str, str], list[int]] = {}
+        for i, key in zip(dyn.tolist(), zip(tf["parent"][dyn], tf["child"][dyn])):
+            edges.setdefault(key, []).append(i)
+        t_us = ns_to_us(tf["t_ns"], off)
+        for (parent, child), idx in edges.items():
+            tree.add(parent, child, t_us[idx], tf["pos"][idx], tf["quat"][idx])
     return tree
 
 

@@ -78,19 +78,19 @@ def extract(schema: str, msgs: list[tuple[int, Any]], path: str, topic: str, out
         ctx = Ctx(path, topic, log_time)
         if schema == ROS_TF:
             for tr in m.transforms:
-                out.transforms.append(Transform(
+                out.transforms.add(Transform(
                     time_ns(tr.header.stamp, ctx, "header.stamp"), tr.header.frame_id,
                     tr.child_frame_id, _v3(tr.transform.translation), _q(tr.transform.rotation),
                     static))
         elif schema == ROS_ODOM:
             p, q = _pose(m.pose.pose)
-            out.ego.append(EgoRow(time_ns(m.header.stamp, ctx, "header.stamp"),
+            out.ego.add(EgoRow(time_ns(m.header.stamp, ctx, "header.stamp"),
                                   m.header.frame_id, m.child_frame_id, p, q,
                                   _v3(m.twist.twist.linear)))
         elif schema in (ROS_POSE, ROS_POSE_COV):
             pp = m.pose.pose if schema == ROS_POSE_COV else m.pose
             p, q = _pose(pp)
-            out.ego.append(EgoRow(time_ns(m.header.stamp, ctx, "header.stamp"),
+            out.ego.add(EgoRow(time_ns(m.header.stamp, ctx, "header.stamp"),
                                   m.header.frame_id, "", p, q))
         elif schema in (AW_TRACKED, AW_PREDICTED, AW_DETECTED):
             _autoware(schema, m, ctx, out)
@@ -130,7 +130,7 @@ def _autoware(schema: str, m: Any, ctx: Ctx, out: Extracted) -> None:
         label = _best_class(ob.classification,
                             lambda c_: AUTOWARE_CLASSES.get(int(c_.label), f"label_{c_.label}"),
                             lambda c_: c_.probability)
-        out.boxes.append(BoxRow(t, frame, tid, label, c, q, _size_of(ob.shape), vel,
+        out.boxes.add(BoxRow(t, frame, tid, label, c, q, _size_of(ob.shape), vel,
                                 vel_in_box_axes=True))
 
 
@@ -142,7 +142,7 @@ def _markers(m: Any, ctx: Ctx, out: Extracted) -> None:
         t = time_ns(mk.header.stamp, ctx, "markers.header.stamp")
         times.add(t)
         c, q = _pose(mk.pose)
-        out.boxes.append(BoxRow(t, mk.header.frame_id, f"{mk.ns}/{int(mk.id)}",
+        out.boxes.add(BoxRow(t, mk.header.frame_id, f"{mk.ns}/{int(mk.id)}",
                                 mk.ns or "unknown", c, q, _v3(mk.scale)))
     out.box_msg_times.extend(sorted(times) or [ctx.log_time])
 
@@ -157,4 +157,4 @@ def _det3d(m: Any, ctx: Ctx, out: Extracted) -> None:
                             lambda r: r.hypothesis.score)
         c, q = _pose(d.bbox.center)
         tid = str(d.id) if d.id else f"det-{t}-{i}"
-        out.boxes.append(BoxRow(t, frame, tid, label, c, q, _v3(d.bbox.size)))
+        out.boxes.add(BoxRow(t, frame, tid, label, c, q, _v3(d.bbox.size)))

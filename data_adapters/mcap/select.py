@@ -63,7 +63,10 @@ def merge_scans(scans: list[Scan], path: str) -> Scan:
             if ch.schema_id in s.schemas:
                 out.schemas[sid] = s.schemas[ch.schema_id]
             out.channels[new] = Channel(new, ch.topic, ch.message_encoding, sid)
-            out.messages[new] = s.messages.get(cid, [])
+            if cid in s.columns:
+                out.columns[new] = s.columns[cid]
+            else:
+                out.messages[new] = s.messages.get(cid, [])
             out.counts[new] = s.counts.get(cid, 0)
         out.metadata.update(s.metadata)
         out.truncated = out.truncated or s.truncated

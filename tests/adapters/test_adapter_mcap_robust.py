@@ -288,7 +288,7 @@ def test_only_the_topics_in_use_are_kept(tmp_path):
                 assert make_reader(fh).get_summary() is None
         lay, names = given_fields(None)
         plan = read_plan(str(p), [str(p)], lay, names, "auto", False)
-        kept = {plan.scan.channels[c].topic for c in plan.scan.messages}
+        kept = {plan.scan.channels[c].topic for c in plan.scan.kept()}
         assert plan.ego_topic == "/ego/pose" and plan.box_topic is None
         # with a summary the choice is made first: the debug topic's payloads are never held
         assert kept == ({"/ego/pose", "/debug/scene"} if kind == "no summary"
