@@ -154,28 +154,36 @@ def read_in_fresh_process(path: Path) -> dict:
 
 
 def per_box(n_msgs: int, n_objects: int, tmp: Path) -> tuple[float, float]:
-    """Seconds per box of the reference and of the fast decoder on the same object messages
-    (decoding to rows / columns only: no scan, no assembly)."""
-    from data_adapters.mcap import ros2, ros2_columns
-    from data_adapters.mcap.container import scan
+    """Seconds per box of the reference and of the fast decoder on the same object messages,
+    payloads in memory → rows (no container reading, no assembly)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from data_adapters.mcap import ros2
+    from data_adapters.mcap.ros2_columns import open_channel
     from data_adapters.mcap.rows import Extracted
 
     path = write_clip(tmp / "perbox.mcap", n_msgs * 21, n_objects)
-    sc = scan(str(path), {OBJ_TOPIC}, False, keep_known=False)
-    ch = next(c for c in sc.channels.values() if c.topic == OBJ_TOPIC)
-    schema = sc.schemas[ch.schema_id]
-    raw = sc.messages[ch.id] if ch.id in sc.messages else sc.raw_payloads(ch.id)
+    with open(path, "rb") as fh:
+        got = [(sc, ch, m) for sc, ch, m in make_reader(fh).iter_messages(topics=[OBJ_TOPIC])]
+    schema, channel = got[0][0], got[0][1]
+    raw = [(m.log_time, m.data) for _s, _c, m in got]
     n_box = len(raw) * n_objects
-    from mcap_ros2.decoder import DecoderFactory
-
     dec = DecoderFactory().decoder_for("cdr", schema)
-    t0 = time.perf_counter()
-    ros2.extract("autoware_perception_msgs/msg/PredictedObjects",
-                 [(t, dec(d)) for t, d in raw], str(path), OBJ_TOPIC, Extracted())
-    ref = (time.perf_counter() - t0) / n_box
-    t0 = time.perf_counter()
-    ros2_columns.decode_batch(schema, raw, str(path), OBJ_TOPIC)
-    fast = (time.perf_counter() - t0) / n_box
+    ref = fast = np.inf
+    for _ in range(3):  # best of 3, alternating (a shared machine's speed varies)
+        t0 = time.perf_counter()
+        ref_rows = Extracted()
+        ros2.extract(OBJ, [(t, dec(d)) for t, d in raw], str(path), OBJ_TOPIC, ref_rows)
+        ref = min(ref, (time.perf_counter() - t0) / n_box)
+        t0 = time.perf_counter()
+        cols = open_channel(str(path), channel, schema, OBJ)
+        for t, d in raw:
+            cols.add(t, d)
+        fast_rows = cols.rows()
+        fast = min(fast, (time.perf_counter() - t0) / n_box)
+    a, b = ref_rows.boxes.columns(), fast_rows.boxes.columns()
+    assert all(np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f") for k in a)
     return ref, fast
 
 
@@ -192,7 +200,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_mcap_") as d:
         tmp = Path(d)
         ref, fast = per_box(args.perbox_messages, args.objects, tmp)
-        print(f"Autoware PredictedObjects decode, {args.perbox_messages} messages × "
+        print(f"Autoware PredictedObjects decode (best of 3), {args.perbox_messages} messages × "
               f"{args.objects} objects: reference {ref * 1e6:.1f} µs/box, fast "
               f"{fast * 1e6:.2f} µs/box, fast/reference {fast / ref:.4f} "
               f"({ref / fast:.0f}× faster)")

@@ -175,7 +175,7 @@ class Layout:
                     self.groups[inner] = _Group(inner, group)
                 elem = self._compile(sub, f"{inner}.", inner if rec else group,
                                      wanted if rec else set())
-                sizes = self._sizes(flat) if flat is not None and not rec else None
+                sizes = self._sizes(flat) if flat is not None else None
                 ops.append((_SEQ, fixed_n, elem, inner if rec else None, sizes, path))
         close()
         return ops
@@ -235,7 +235,7 @@ class Layout:
             elif kind == _STRING:
                 pos += (-pos) & 3
                 if pos + 4 > n:
-                    raise CdrError("the message ends inside its length", op[2])
+                    raise CdrError("the message ends inside this field's length", op[2])
                 ln = _U32[le](d, pos)[0]
                 pos += 4
                 if op[1] >= 0:
@@ -245,7 +245,7 @@ class Layout:
             elif kind == _SEQ_PRIM:
                 pos += (-pos) & 3
                 if pos + 4 > n:
-                    raise CdrError("the message ends inside its length", op[2])
+                    raise CdrError("the message ends inside this field's length", op[2])
                 cnt = _U32[le](d, pos)[0]
                 pos += 4
                 if cnt:
@@ -254,7 +254,7 @@ class Layout:
             else:
                 pos = self._walk_seq(op, d, pos, n, le, row, msg, parent)
             if pos > n:
-                raise CdrError(f"the message ({n} bytes) ends inside it", op[-1])
+                raise CdrError(f"the message ({n} bytes) ends inside this field", op[-1])
         return pos
 
     def _walk_seq(self, op: tuple, d: bytes, pos: int, n: int, le: bool, row: list, msg: int,
@@ -264,11 +264,12 @@ class Layout:
         if cnt is None:
             pos += (-pos) & 3
             if pos + 4 > n:
-                raise CdrError("the message ends inside its length", name)
+                raise CdrError("the message ends inside this field's length", name)
             cnt = _U32[le](d, pos)[0]
             pos += 4
-        if sizes is not None:  # fixed elements, not wanted: skipped, in one step once the
-            while cnt > 0 and pos <= n:  # start offset modulo 8 stops changing
+        rows = None if gname is None else self.groups[gname].rows
+        if sizes is not None and rows is None:  # fixed elements, not wanted: skipped, in one
+            while cnt > 0 and pos <= n:  # step once the start offset modulo 8 stops changing
                 r = (pos - 4) & 7
                 s = sizes[r]
                 if (r + s) & 7 == r:
@@ -276,7 +277,13 @@ class Layout:
                 pos += s
                 cnt -= 1
             return pos
-        rows = None if gname is None else self.groups[gname].rows
+        if sizes is not None:  # fixed elements, wanted: one block each, its start recorded
+            for i in range(cnt):
+                rows.append([msg, parent, pos])
+                pos += sizes[(pos - 4) & 7]
+                if pos > n:
+                    raise CdrError(f"the message ({n} bytes) ends inside this field", f"{name}[{i}]")
+            return pos
         me = parent if rows is None else None
         for i in range(cnt):
             try:
@@ -291,7 +298,7 @@ class Layout:
                 exc.field = f"{name}[{i}]{inner}"
                 raise
             if pos > n:
-                raise CdrError(f"the message ({n} bytes) ends inside it", f"{name}[{i}]")
+                raise CdrError(f"the message ({n} bytes) ends inside this field", f"{name}[{i}]")
         return pos
 
     # -- the batch -----------------------------------------------------------------------
@@ -381,6 +388,17 @@ class Batch:
             out = np.where(~le if idx.ndim == 1 else ~le[:, None], be, out)
         return out.astype(dt)
 
+    def _path_of(self, leaf: _Leaf, row: int) -> str:
+        """The field of one row with its indices (``transforms[2].child_frame_id``)."""
+        path, group = leaf.path, leaf.group
+        while group:
+            parents = self._rows[group][:, 1]
+            k = row - int(np.searchsorted(parents, parents[row]))
+            head = group[:-2]
+            path = f"{head}[{k}]{path[len(group):]}"
+            row, group = int(parents[row]), self._lay.groups[group].parent
+        return path
+
     def _strings(self, leaf: _Leaf) -> np.ndarray:
         """Strings as the reference reads them: a length ≤ 1 is ``""``, else the bytes
         before the terminator, as UTF-8."""
@@ -400,7 +418,7 @@ class Batch:
                 try:
                     s = seen[raw] = raw.decode("utf-8")
                 except UnicodeDecodeError as exc:
-                    err = CdrError(f"not UTF-8 ({exc.reason})", leaf.path)
+                    err = CdrError(f"not UTF-8 ({exc.reason})", self._path_of(leaf, i))
                     err.index = int(msg[i])
                     raise err from None
             out[i] = s

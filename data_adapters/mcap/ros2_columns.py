@@ -126,7 +126,7 @@ class ChannelColumns:
             fld = exc.field or "(header)"
             self.error = InputError(
                 f"{self.label}: cannot decode the message at log time {times[exc.index]} ns: "
-                f"field '{fld}': {exc}", file=self.path, field=fld)
+                f"{exc}", file=self.path, field=fld)
 
     def rows(self) -> Extracted:
         """All rows (static flags False); InputError for a bad message or definition."""
