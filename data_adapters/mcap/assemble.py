@@ -47,7 +47,8 @@ def assemble_ego(path: str, table: Table, tree: TfTree, states: list, world: str
         raise InputError(f"the poses on '{topic}' are of frame(s) {', '.join(kids)}, not the "
                          f"rig frame '{rig}' (set -o rig_frame=…)", file=path,
                          field="child_frame_id")
-    rows = {k: v[mine] for k, v in rows.items()}  # other transforms (sensor extrinsics)
+    if not np.all(mine):  # other transforms (sensor extrinsics)
+        rows = {k: v[mine] for k, v in rows.items()}
     if np.any(mine):
         t, pos, q, vel = _ego_from_poses(path, rows, tree, world, off, topic)
     else:
@@ -212,6 +213,7 @@ def _split_duplicates(tid: np.ndarray, t: np.ndarray, c: np.ndarray) -> tuple[np
     return out, notes
 
 
+_BLOCK = 1 << 16  # boxes moved to the world frame at a time
 JUMP_SPEED = 60.0  # m/s: faster steps within one id are two instances sharing it
 
 
@@ -253,12 +255,10 @@ def assemble_boxes(path: str, ex: Extracted, tree: TfTree, world: str, off: int,
         span = (int(mt.min()), int(mt.max()))
     if not len(ex.boxes):
         return Obstacles.empty(), span, []
-    rows = ex.boxes.columns()
+    rows = ex.boxes.pop_columns()  # (changed in place below)
     t = ns_to_us(rows["t_ns"], off)
-    tid = rows["track_id"]
-    c, q, size = rows["center"].copy(), rows["quat"].copy(), rows["size"]
-    vel, hint = rows["vel"].copy(), rows["yaw_hint"].copy()
-    frames = rows["frame"]
+    tid, c, q, size = rows["track_id"], rows["center"], rows["quat"], rows["size"]
+    vel, hint, frames = rows["vel"], rows["yaw_hint"], rows["frame"]
     norms = np.linalg.norm(q, axis=1)
     bad = ~np.isfinite(c).all(axis=1) | ~np.isfinite(q).all(axis=1) | (norms < 1e-9)
     if np.any(bad):
@@ -308,21 +308,24 @@ def _boxes_to_world(path: str, topic: str, tree: TfTree, world: str, frames: np.
     for fr in sorted(set(frames) - {world}):
         sel = frames == fr
         got = tree.lookup(world, fr, t[sel])
-        i0 = int(np.flatnonzero(sel)[0])
         if got is None:
+            i0 = int(np.flatnonzero(frames == fr)[0])
             raise InputError(f"box of track '{tid[i0]}' on '{topic}' is in unknown frame "
                              f"'{fr}' (no transform chain to '{world}'; frames: "
                              f"{', '.join(sorted(tree.frames())) or 'none'})", file=path,
                              field="frame_id")
         pw, qw, ok = got
         if not np.all(ok):
-            i = int(np.flatnonzero(sel)[np.flatnonzero(~ok)[0]])
+            i = int(np.flatnonzero(frames == fr)[np.flatnonzero(~ok)[0]])
             raise InputError(f"box of track '{tid[i]}' at t_us={t[i]} is in frame '{fr}' but "
                              f"the ego poses / transforms do not cover that time", file=path,
                              field="timestamp")
-        c[sel] = pw + _rigid.quat_rotate(qw, c[sel])
-        q[sel] = _rigid.quat_mul(qw, q[sel])
-        vel[sel] = _rigid.quat_rotate(qw, vel[sel])
+        idx = np.arange(len(frames))[sel]
+        for lo in range(0, idx.size, _BLOCK):  # blocks bound the temporaries
+            b, w = idx[lo:lo + _BLOCK], slice(lo, lo + _BLOCK)
+            c[b] = pw[w] + _rigid.quat_rotate(qw[w], c[b])
+            q[b] = _rigid.quat_mul(qw[w], q[b])
+            vel[b] = _rigid.quat_rotate(qw[w], vel[b])
         hint[sel] = np.nan  # a yaw hint is only meaningful in the world frame
 
 

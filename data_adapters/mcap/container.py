@@ -26,6 +26,8 @@ from data_adapters.mcap.ros2_columns import ChannelColumns, is_column_schema, op
 from data_adapters.mcap.schemas import CLIP_RECORD, KNOWN_SCHEMAS, base_name
 
 MCAP_SUFFIXES = (".mcap", ".mcap.zstd", ".mcap.zst", ".mcap.lz4")
+_RECORD_HEAD = struct.Struct("<BQ").unpack_from  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ").unpack_from  # channel id, sequence, log, publish time
 
 
 def is_mcap_name(name: str) -> bool:
@@ -188,22 +190,24 @@ def _chunk_records(chunk: Any, index: int, path: str) -> list[Any]:
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
         raise InputError(f"{where}: CRC mismatch (stored {chunk.uncompressed_crc}, computed "
                          f"{zlib.crc32(data)}): the chunk is corrupt", file=path)
-    stream = ReadDataStream(io.BytesIO(data))
     out: list[Any] = []
+    pos, end = 0, len(data)
     try:
-        while stream.count < len(data):
-            opcode = stream.read1()
-            length = stream.read8()
-            start = stream.count
-            if opcode == Opcode.CHANNEL:
-                out.append(RChannel.read(stream))
-            elif opcode == Opcode.MESSAGE:
-                out.append(Message.read(stream, length))
+        while pos < end:
+            opcode, length = _RECORD_HEAD(data, pos)
+            start, pos = pos + 9, pos + 9 + length
+            if pos > end:
+                raise ValueError("a record runs past the end of the chunk")
+            if opcode == Opcode.MESSAGE:  # parsed here: the library's stream reader costs
+                if length < 22:           # ~10 µs a message
+                    raise ValueError("a message record shorter than its header")
+                cid, seq, log_time, pub = _MESSAGE_HEAD(data, start)
+                out.append(Message(channel_id=cid, sequence=seq, log_time=log_time,
+                                   publish_time=pub, data=data[start + 22:pos]))
+            elif opcode == Opcode.CHANNEL:
+                out.append(RChannel.read(ReadDataStream(io.BytesIO(data[start:pos]))))
             elif opcode == Opcode.SCHEMA:
-                out.append(Schema.read(stream))
-            pad = length - (stream.count - start)
-            if pad > 0:
-                stream.read(pad)
+                out.append(Schema.read(ReadDataStream(io.BytesIO(data[start:pos]))))
     except Exception as exc:  # noqa: BLE001 - malformed records inside the chunk
         raise InputError(f"{where}: malformed record inside the chunk ({type(exc).__name__})",
                          file=path) from exc

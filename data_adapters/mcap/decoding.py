@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,9 +33,11 @@ class Ctx:
                           file=self.path, field=fld)
 
 
-def decode_channel(scan: Scan, ch: Channel) -> list[tuple[int, Any]]:
-    """[(log_time, decoded message)] of one channel; InputError naming the channel when its
-    encoding is unsupported, a package is missing or a message does not decode."""
+def decode_channel(scan: Scan, ch: Channel) -> Iterator[tuple[int, Any]]:
+    """(log_time, decoded message) of one channel, one message at a time (a decoded message
+    lives only while its caller reduces it to rows); InputError naming the channel when its
+    encoding is unsupported or a package is missing (at once), or when a message does not
+    decode (when it is reached)."""
     path = scan.path
     enc = ch.message_encoding
     schema = scan.schemas.get(ch.schema_id)
@@ -53,24 +56,36 @@ def decode_channel(scan: Scan, ch: Channel) -> list[tuple[int, Any]]:
         except RecursionError:
             raise InputError(f"{label}: its jsonschema '{name}' is nested too deeply",
                              file=path, field=ch.topic) from None
-        out = []
-        for t, data in raw:
-            try:
-                msg = json.loads(data)
-                err = None if checker is None else checker(msg)
-            except RecursionError:
-                raise InputError(f"{label}: message at log time {t} ns is nested too deeply "
-                                 f"to read", file=path, field=ch.topic) from None
-            except ValueError as exc:
-                raise InputError(f"{label}: message at log time {t} ns is not JSON ({exc})",
-                                 file=path) from exc
-            if err is not None:
-                fld = err[0] or "(message)"
-                raise InputError(f"message on '{ch.topic}' at log time {t} ns does not match "
-                                 f"its schema '{name}': field '{fld}': {err[1]}", file=path,
-                                 field=fld)
-            out.append((t, msg))
-        return out
+        return _json_messages(raw, checker, label, ch.topic, name, path)
+    dec = _binary_decoder(scan, ch, label)
+    return _binary_messages(raw, dec, label, path)
+
+
+def _json_messages(raw: list, checker: Any, label: str, topic: str, name: str,
+                   path: str) -> Iterator[tuple[int, Any]]:
+    for t, data in raw:
+        try:
+            msg = json.loads(data)
+            err = None if checker is None else checker(msg)
+        except RecursionError:
+            raise InputError(f"{label}: message at log time {t} ns is nested too deeply "
+                             f"to read", file=path, field=topic) from None
+        except ValueError as exc:
+            raise InputError(f"{label}: message at log time {t} ns is not JSON ({exc})",
+                             file=path) from exc
+        if err is not None:
+            fld = err[0] or "(message)"
+            raise InputError(f"message on '{topic}' at log time {t} ns does not match "
+                             f"its schema '{name}': field '{fld}': {err[1]}", file=path,
+                             field=fld)
+        yield t, msg
+
+
+def _binary_decoder(scan: Scan, ch: Channel, label: str) -> Any:
+    """The protobuf or ROS 2 decoder of a channel; InputError when there is none."""
+    path, enc = scan.path, ch.message_encoding
+    schema = scan.schemas.get(ch.schema_id)
+    name = "" if schema is None else schema.name
     if enc == "protobuf":
         try:
             from mcap_protobuf.decoder import DecoderFactory
@@ -104,14 +119,17 @@ def decode_channel(scan: Scan, ch: Channel) -> list[tuple[int, Any]]:
     else:
         raise InputError(f"{label}: unsupported message encoding '{enc}' (supported: json, "
                          f"protobuf, cdr)", file=path)
-    out = []
+    return dec
+
+
+def _binary_messages(raw: list, dec: Any, label: str, path: str) -> Iterator[tuple[int, Any]]:
     for t, data in raw:
         try:
-            out.append((t, dec(data)))
+            msg = dec(data)
         except Exception as exc:  # noqa: BLE001 - any decoder failure
             raise InputError(f"{label}: cannot decode the message at log time {t} ns "
                              f"({type(exc).__name__}: {exc})", file=path) from exc
-    return out
+        yield t, msg
 
 
 def encoding_problems(scan: Scan, chans: list[Channel]) -> list[str]:

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import Any
 
 from data_adapters.mcap.decoding import Ctx, get, num, pose, quat, submessage, text, time_ns, vec3
@@ -27,7 +28,7 @@ def _tf(m: Any, ctx: Ctx, where: str = "") -> Transform:
                      quat(get(m, "rotation", ctx, where), ctx, pre + "rotation"))
 
 
-def extract(schema: str, msgs: list[tuple[int, Any]], path: str, topic: str, label_key: str,
+def extract(schema: str, msgs: Iterable[tuple[int, Any]], path: str, topic: str, label_key: str,
             out: Extracted, role: str) -> None:
     """Append the rows of ``msgs`` (one channel, ``schema``) to ``out``. ``role``: ``tf``,
     ``ego`` or ``boxes`` (the same schema can serve either, e.g. FrameTransform)."""

@@ -15,6 +15,8 @@ import numpy as np
 
 from data_adapters import _rigid
 
+_BLOCK = 1 << 16  # samples looked up at a time
+
 
 def unit(q: np.ndarray) -> np.ndarray:
     """Normalise quaternions whose norm is not 1 within 1e-12 (unit ones are kept bit for bit,
@@ -135,6 +137,16 @@ class TfTree:
             rt, rp, rq = self.raw[(path[0][0], path[0][1])]
             if np.array_equal(rt, t):  # the recorded samples themselves, bit for bit
                 return rp.copy(), unit(rq), np.ones(t.size, dtype=bool)
+        pos, q = np.empty((t.size, 3)), np.empty((t.size, 4))
+        ok = np.ones(t.size, dtype=bool)
+        for lo in range(0, t.size, _BLOCK):  # blocks bound the temporaries
+            part = slice(lo, lo + _BLOCK)
+            pos[part], q[part], ok[part] = self._compose_path(path, t[part])
+        return pos, q, ok
+
+    def _compose_path(self, path: list[tuple[str, str, bool]], t: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The poses along ``path`` at times ``t`` composed: (pos, unit quat, covered)."""
         n = t.size
         pos = np.zeros((n, 3))
         q = np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (n, 1))

@@ -79,10 +79,9 @@ def _extract(sc: Scan, topic: str, role: str, label_key: str, out: Extracted,
 
 def _append(out: Extracted, rows: Extracted, static: bool) -> None:
     """The rows of one channel appended to ``out`` (its transforms marked ``static``)."""
-    tf = rows.transforms.columns()
-    out.transforms.extend(**{**tf, "static": np.full(len(rows.transforms), static)})
-    out.ego.extend(**rows.ego.columns())
-    out.boxes.extend(**rows.boxes.columns())
+    out.transforms.take(rows.transforms, static=static)
+    out.ego.take(rows.ego)
+    out.boxes.take(rows.boxes)
     out.box_msg_times.extend(rows.box_msg_times)
 
 

@@ -22,6 +22,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -71,7 +72,7 @@ def _best_class(classes: list, key_label, key_prob) -> str:
     return "unknown" if best is None else key_label(best)
 
 
-def extract(schema: str, msgs: list[tuple[int, Any]], path: str, topic: str, out: Extracted,
+def extract(schema: str, msgs: Iterable[tuple[int, Any]], path: str, topic: str, out: Extracted,
             static: bool = False) -> None:
     """Append the rows of ``msgs`` (one channel) to ``out``."""
     for log_time, m in msgs:

@@ -96,6 +96,17 @@ class Table:
             self._chunks.append({k: self._as(k, cols[k]) for k in self.spec})
             self._n += n
 
+    def take(self, other: Table, **fill: Any) -> None:
+        """Move the rows of ``other`` (same columns) here, without copying them; ``fill``:
+        columns set to one value in all of them."""
+        other._flush()
+        self._flush()
+        for chunk in other._chunks:
+            n = len(chunk["t_ns"])
+            self._chunks.append({**chunk, **{k: np.full(n, v) for k, v in fill.items()}})
+            self._n += n
+        other._chunks, other._n = [], 0
+
     def _as(self, name: str, values: Any) -> np.ndarray:
         dt, width = self.spec[name]
         if dt == "O":
@@ -120,12 +131,20 @@ class Table:
             cols[name] = self._as(name, vals)
         self._chunks.append(cols)
 
+    def pop_columns(self) -> dict[str, np.ndarray]:
+        """:meth:`columns`, handed over: the table is left empty (the caller may change the
+        arrays in place)."""
+        cols = self.columns()
+        self._chunks, self._n = [], 0
+        return cols
+
     def columns(self) -> dict[str, np.ndarray]:
         self._flush()
         if len(self._chunks) != 1:
-            empty = {k: self._as(k, []) for k in self.spec}
-            self._chunks = [{k: np.concatenate([c[k] for c in self._chunks] or [empty[k]])
-                             for k in self.spec}]
+            out = {}
+            for k in self.spec:  # one column at a time, its pieces freed as it is joined
+                out[k] = np.concatenate([c.pop(k) for c in self._chunks] or [self._as(k, [])])
+            self._chunks = [out]
         return self._chunks[0]
 
 
