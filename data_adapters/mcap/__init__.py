@@ -10,7 +10,9 @@ Modules, by concern:
 - :mod:`.container`: records, chunks (compression, CRC), truncation, metadata, whole-file
   ``.mcap.zstd`` / ``.mcap.lz4``.
 - :mod:`.decoding`: decoders per encoding (json + schema check, protobuf, cdr), strict fields.
-- :mod:`.foxglove`, :mod:`.ros2`: message types → intermediate rows (:mod:`.rows`).
+- :mod:`.foxglove`, :mod:`.ros2`: message types → intermediate rows (:mod:`.rows`, columns).
+- :mod:`.ros2_columns`, :mod:`.cdr`: the fixed ROS 2 layouts (tf, Odometry, Autoware objects)
+  decoded into row columns during the pass, a batch of messages at a time.
 - :mod:`.frames`: the tf tree; :mod:`.assemble`: rows → world-frame ego poses and boxes.
 - :mod:`.conventions`: layouts, presets, detection, Autoware vehicle_info; :mod:`.select`:
   the topics in use (from the summary when there is one, so unused payloads are not kept).

@@ -253,3 +253,72 @@ def test_huge_counts_and_bad_utf8_are_named():
     assert exc.value.field == "transforms[0].child_frame_id"
     with pytest.raises(InputError, match="shorter than the 4-byte CDR header"):
         _fast(typ, text, [b"\0\1"])
+
+
+def _bag(path, messages) -> str:
+    """An MCAP file of CDR ``messages`` [(topic, type, payload bytes, log time ns)]."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2", library="test")
+        chans = {}
+        for topic, typ, data, t in messages:
+            if topic not in chans:
+                sid = w.register_schema(typ, "ros2msg", R.msgdef(typ).encode())
+                chans[topic] = w.register_channel(topic, "cdr", sid)
+            w.add_message(chans[topic], log_time=t, publish_time=t, data=data)
+        w.finish()
+    return str(path)
+
+
+def _clip_messages(broken: str) -> list:
+    """Odometry ego and PredictedObjects in map at 10 Hz, a /tf beside them; the message
+    named ``broken`` (``objects`` or ``tf``) at 0.3 s cut short."""
+    typ = R.AW_TYPES["predicted"]
+    out = []
+    for k in range(6):
+        ns = 10**9 + k * 10**8
+        odom = {"header": R.header(ns, "map"), "child_frame_id": "base_link",
+                "pose": {"pose": R.pose((k, 0, 0), (0, 0, 0, 1))},
+                "twist": {"twist": {"linear": {"x": 10.0}}}}
+        objs = {"header": R.header(ns, "map"), "objects": [R.autoware_object(
+            "predicted", "ab" * 16, "car", (k + 20.0, 2.0, 0.0), (0, 0, 0, 1), (4, 2, 1.5))]}
+        tf = R.tf_msg(ns, "map", "base_link", (k, 0, 0), (0, 0, 0, 1))
+        o, f = _encode(typ, R.msgdef(typ), objs), _encode(TF, R.msgdef(TF), tf)
+        if k == 3:
+            o = o[:-30] if broken == "objects" else o
+            f = f[:40] if broken == "tf" else f
+        out += [("/localization/kinematic_state", ODOM, _encode(ODOM, R.msgdef(ODOM), odom), ns),
+                (R.AW_TOPICS["predicted"], typ, o, ns), ("/tf", TF, f, ns)]
+    return out
+
+
+VEH = {"length": 4.8, "width": 1.9, "wheelbase": 2.8, "rear_axle_to_bbox_center": 1.4}
+
+
+def test_a_cut_message_in_a_file_names_file_channel_time_and_field(tmp_path):
+    from data_adapters.mcap import read_clip
+
+    p = _bag(tmp_path / "cut.mcap", _clip_messages("objects"))
+    with pytest.raises(InputError) as exc:
+        read_clip(p, vehicle=VEH)
+    s = str(exc.value)
+    assert s.startswith(p) and f"'{R.AW_TOPICS['predicted']}'" in s, s
+    assert f"log time {10**9 + 3 * 10**8} ns" in s and exc.value.field.startswith("objects[0]")
+
+
+def test_an_unused_broken_channel_does_not_stop_the_file(tmp_path):
+    """The /tf is not needed (ego from Odometry, boxes in map): its cut message, decoded
+    during the scan, is never reported; the fixed layouts keep no payloads."""
+    from data_adapters.mcap import read_clip
+    from data_adapters.mcap.container import scan
+
+    p = _bag(tmp_path / "tf_cut.mcap", _clip_messages("tf"))
+    clip = read_clip(p, vehicle=VEH)
+    assert len(clip.ego) == 6 and len(clip.obstacles) == 6
+    assert clip.obstacles.x.tolist() == [20.0, 21.0, 22.0, 23.0, 24.0, 25.0]
+    sc = scan(p, set(), False)
+    assert not sc.messages and len(sc.columns) == 3
+    with pytest.raises(InputError, match="log time 1300000000 ns"):
+        sc.columns[next(c.id for c in sc.channels.values() if c.topic == "/tf")].rows()
