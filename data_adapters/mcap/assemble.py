@@ -40,7 +40,7 @@ def assemble_ego(path: str, table: Table, tree: TfTree, states: list, world: str
     velocities. Also the notes to warn with."""
     notes = tree.finish()
     vel = None
-    rows = table.columns()
+    rows = table.pop_columns()
     mine = (rows["child"] == "") | (rows["child"] == rig)
     if len(table) and not np.any(mine):
         kids = sorted(set(rows["child"]))

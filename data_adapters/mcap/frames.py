@@ -65,11 +65,12 @@ class TfTree:
         one time (the later one in the file is dropped), as warning texts."""
         issues = []
         for edge, chunks in self._rows.items():
-            t = np.concatenate([c[0] for c in chunks]).astype(np.int64)
-            order = np.argsort(t, kind="stable")
-            t = t[order]
-            pos = np.concatenate([c[1] for c in chunks]).reshape(-1, 3)[order]
-            q = np.concatenate([c[2] for c in chunks]).reshape(-1, 4)[order]
+            t, pos, q = (np.concatenate([c[k] for c in chunks]) if len(chunks) > 1 else
+                         chunks[0][k] for k in range(3))
+            t, pos, q = t.astype(np.int64, copy=False), pos.reshape(-1, 3), q.reshape(-1, 4)
+            if np.any(np.diff(t) < 0):  # (a stable sort of sorted times changes nothing)
+                order = np.argsort(t, kind="stable")
+                t, pos, q = t[order], pos[order], q[order]
             keep = np.ones(t.size, dtype=bool)
             dup = np.flatnonzero(np.diff(t) == 0)
             if dup.size:
@@ -79,8 +80,10 @@ class TfTree:
                     issues.append(f"transform {edge[0]}→{edge[1]} has {int(differ.sum())} "
                                   f"time(s) with two different values; the first is used")
                 keep[dup + 1] = False
-            self.dynamic[edge] = _rigid.PoseTrack(t[keep], pos[keep], q[keep])
-            self.raw[edge] = (t[keep], pos[keep], q[keep])
+            if not np.all(keep):
+                t, pos, q = t[keep], pos[keep], q[keep]
+            self.dynamic[edge] = _rigid.PoseTrack(t, pos, q)
+            self.raw[edge] = (t, pos, q)
         self._rows = {}
         return issues
 

@@ -231,7 +231,7 @@ def _tf_tree(rows: Extracted, off: int) -> TfTree:
     """The transforms of ``rows`` as a tree, times in µs on the clip clock (``off``: the clip's
     time offset, ns)."""
     tree = TfTree()
-    tf = rows.transforms.columns()
+    tf = rows.transforms.pop_columns()  # (the tree keeps its own arrays)
     static = tf["static"]
     for i in np.flatnonzero(static):  # in file order: a later static transform replaces one
         tree.add_static(tf["parent"][i], tf["child"][i], tf["pos"][i], tf["quat"][i])
@@ -242,7 +242,8 @@ def _tf_tree(rows: Extracted, off: int) -> TfTree:
             edges.setdefault(key, []).append(i)
         t_us = ns_to_us(tf["t_ns"], off)
         for (parent, child), idx in edges.items():
-            tree.add(parent, child, t_us[idx], tf["pos"][idx], tf["quat"][idx])
+            sel = slice(None) if len(idx) == len(t_us) else idx  # one edge: no copies
+            tree.add(parent, child, t_us[sel], tf["pos"][sel], tf["quat"][sel])
     return tree
 
 

@@ -1,5 +1,9 @@
 """ROS 2 messages (decoded from CDR by ``mcap-ros2-support``) → intermediate rows.
 
+The reader reads tf, Odometry and the Autoware objects with :mod:`.ros2_columns` (the same
+rows, decoded into columns); their branches here are its plain reference, held to it by
+``tests/adapters/test_mcap_cdr_columns.py``. The other types are read here.
+
 - ``tf2_msgs/msg/TFMessage`` (``/tf``, ``/tf_static``): one transform per ``TransformStamped``.
 - ``nav_msgs/msg/Odometry``: pose of ``child_frame_id`` in ``header.frame_id``, twist in the
   child (body) frame; ``geometry_msgs/msg/PoseStamped`` / ``PoseWithCovarianceStamped``: pose
@@ -30,6 +34,7 @@ import numpy as np
 from data_adapters.mcap.decoding import Ctx, time_ns
 from data_adapters.mcap.rows import BoxRow, EgoRow, Extracted, Transform
 from data_adapters.mcap.schemas import (
+    AUTOWARE_CLASSES,
     AW_DETECTED,
     AW_PREDICTED,
     AW_TRACKED,
@@ -41,8 +46,6 @@ from data_adapters.mcap.schemas import (
     ROS_TF,
 )
 
-AUTOWARE_CLASSES = {0: "unknown", 1: "car", 2: "truck", 3: "bus", 4: "trailer",
-                    5: "motorcycle", 6: "bicycle", 7: "pedestrian"}
 _CUBE, _ADD = 1, 0
 
 

@@ -19,10 +19,15 @@ import numpy as np
 from data_adapters.errors import InputError
 from data_adapters.mcap.cdr import Batch, CdrError, Layout
 from data_adapters.mcap.rows import Extracted
-from data_adapters.mcap.schemas import AW_DETECTED, AW_PREDICTED, AW_TRACKED, ROS_ODOM, ROS_TF
+from data_adapters.mcap.schemas import (
+    AUTOWARE_CLASSES,
+    AW_DETECTED,
+    AW_PREDICTED,
+    AW_TRACKED,
+    ROS_ODOM,
+    ROS_TF,
+)
 
-AUTOWARE_CLASSES = {0: "unknown", 1: "car", 2: "truck", 3: "bus", 4: "trailer",
-                    5: "motorcycle", 6: "bicycle", 7: "pedestrian"}
 COLUMN_SCHEMAS = (ROS_TF, ROS_ODOM, AW_TRACKED, AW_PREDICTED, AW_DETECTED)
 _BATCH_MESSAGES, _BATCH_BYTES = 4096, 16 << 20
 
@@ -93,7 +98,10 @@ class ChannelColumns:
             self.layout = Layout(raw_name, schema_data.decode(), _wanted(schema),
                                  optional=("objects[].kinematics.has_twist",))
         except ImportError:
-            self.layout = None  # encoding_problems names the missing package
+            self.layout = None
+            self.error = InputError(f"{self.label}: message encoding 'cdr' (ROS 2) needs the "
+                                    f"package mcap-ros2-support (pip install "
+                                    f"'navsim-lite[ros2]')", file=path)
         except Exception as exc:  # noqa: BLE001 - bad message definition text
             self.layout = None
             self.error = InputError(f"{self.label}: cannot parse the ROS 2 message definition "

@@ -66,54 +66,65 @@ BOX_COLUMNS = {"t_ns": ("i8", 1), "frame": ("O", 1), "track_id": ("O", 1), "labe
                "center": ("f8", 3), "quat": ("f8", 4), "size": ("f8", 3), "vel": ("f8", 3),
                "source": ("O", 1), "yaw_hint": ("f8", 1), "missing": ("O", 1),
                "vel_in_box_axes": ("?", 1)}
-_FLUSH = 1 << 16  # single rows are packed into arrays every this many
+_FLUSH = 1 << 16  # single rows are packed into the columns every this many
 
 
 class Table:
-    """Append-only columns; :meth:`columns` returns them as numpy arrays (width > 1: 2-D)."""
+    """Append-only columns; :meth:`columns` returns them as numpy arrays (width > 1: 2-D).
+
+    Each column is one array grown by doubling, so appending is amortised O(1) and reading
+    needs no concatenation; the unused tail of an array is never written, and the pages of a
+    large array that are never written cost no memory."""
 
     def __init__(self, spec: dict[str, tuple[str, int]]) -> None:
         self.spec = spec
-        self._chunks: list[dict[str, np.ndarray]] = []
+        self._cols = {k: self._empty(k, 0) for k in spec}
         self._pending: list[Any] = []
         self._n = 0
 
     def __len__(self) -> int:
-        return self._n
+        return self._n + len(self._pending)
+
+    def _empty(self, name: str, n: int) -> np.ndarray:
+        dt, width = self.spec[name]
+        return np.empty((n, width) if width > 1 else (n,), dtype=dt)
 
     def add(self, row: Any) -> None:
         """One row: a dataclass with (at least) the columns' names as attributes."""
         self._pending.append(row)
-        self._n += 1
         if len(self._pending) >= _FLUSH:
             self._flush()
 
-    def extend(self, **cols: np.ndarray) -> None:
-        """A batch of rows, one array per column (all columns, equal lengths)."""
+    def extend(self, **cols: Any) -> None:
+        """A batch of rows, one array (or sequence) per column (all columns, equal lengths)."""
         self._flush()
+        self._write(cols)
+
+    def _write(self, cols: dict[str, Any]) -> None:
         n = len(next(iter(cols.values())))
-        if n:
-            self._chunks.append({k: self._as(k, cols[k]) for k in self.spec})
-            self._n += n
+        if n == 0:
+            return
+        cap = len(self._cols["t_ns"])
+        if self._n + n > cap:
+            new_cap = max(self._n + n, 2 * cap, 1024)
+            for k, old in self._cols.items():
+                grown = self._empty(k, new_cap)
+                grown[:self._n] = old[:self._n]
+                self._cols[k] = grown
+        for k, col in self._cols.items():
+            col[self._n:self._n + n] = cols[k]
+        self._n += n
 
     def take(self, other: Table, **fill: Any) -> None:
-        """Move the rows of ``other`` (same columns) here, without copying them; ``fill``:
-        columns set to one value in all of them."""
-        other._flush()
-        self._flush()
-        for chunk in other._chunks:
-            n = len(chunk["t_ns"])
-            self._chunks.append({**chunk, **{k: np.full(n, v) for k, v in fill.items()}})
-            self._n += n
-        other._chunks, other._n = [], 0
-
-    def _as(self, name: str, values: Any) -> np.ndarray:
-        dt, width = self.spec[name]
-        if dt == "O":
-            out = np.empty(len(values), dtype=object)
-            out[:] = values
-            return out
-        return np.asarray(values, dtype=dt).reshape((-1, width) if width > 1 else (-1,))
+        """Move the rows of ``other`` (same columns) here (without a copy when this table is
+        empty); ``fill``: columns set to one value in all of them."""
+        cols = other.pop_columns()
+        for k, v in fill.items():
+            cols[k][:] = v
+        if self._n == 0 and not self._pending:
+            self._cols, self._n = cols, len(cols["t_ns"])
+        else:
+            self.extend(**cols)
 
     def _flush(self) -> None:
         rows, self._pending = self._pending, []
@@ -122,30 +133,24 @@ class Table:
         cols = {}
         for name, (dt, width) in self.spec.items():
             if name.startswith("has_"):
-                vals = [getattr(r, name[4:]) is not None for r in rows]
+                cols[name] = [getattr(r, name[4:]) is not None for r in rows]
             elif dt == "f8":
                 nan = (np.nan,) * width if width > 1 else np.nan
-                vals = [nan if (v := getattr(r, name)) is None else v for r in rows]
+                cols[name] = [nan if (v := getattr(r, name)) is None else v for r in rows]
             else:
-                vals = [getattr(r, name) for r in rows]
-            cols[name] = self._as(name, vals)
-        self._chunks.append(cols)
+                cols[name] = [getattr(r, name) for r in rows]
+        self._write(cols)
 
     def pop_columns(self) -> dict[str, np.ndarray]:
         """:meth:`columns`, handed over: the table is left empty (the caller may change the
         arrays in place)."""
         cols = self.columns()
-        self._chunks, self._n = [], 0
+        self._cols, self._n = {k: self._empty(k, 0) for k in self.spec}, 0
         return cols
 
     def columns(self) -> dict[str, np.ndarray]:
         self._flush()
-        if len(self._chunks) != 1:
-            out = {}
-            for k in self.spec:  # one column at a time, its pieces freed as it is joined
-                out[k] = np.concatenate([c.pop(k) for c in self._chunks] or [self._as(k, [])])
-            self._chunks = [out]
-        return self._chunks[0]
+        return {k: v[:self._n] for k, v in self._cols.items()}
 
 
 @dataclass

@@ -30,6 +30,8 @@ AW_PREDICTED = "autoware_perception_msgs/msg/PredictedObjects"
 AW_DETECTED = "autoware_perception_msgs/msg/DetectedObjects"
 ROS_MARKERS = "visualization_msgs/msg/MarkerArray"
 ROS_DET3D = "vision_msgs/msg/Detection3DArray"
+AUTOWARE_CLASSES = {0: "unknown", 1: "car", 2: "truck", 3: "bus", 4: "trailer",
+                    5: "motorcycle", 6: "bicycle", 7: "pedestrian"}  # ObjectClassification
 
 #: schemas that carry transforms (tf trees), ego poses, and boxes
 TF_SCHEMAS = (TF_SCHEMA, TFS_SCHEMA, ROS_TF)
