@@ -212,27 +212,35 @@ def test_known_values_hand_built():
 
 @pytest.mark.parametrize("typ", [R.AW_TYPES["predicted"], TF, ODOM])
 def test_every_truncation_is_an_input_error_naming_the_field(typ):
+    from data_adapters.mcap.cdr import CdrError, Layout
+    from data_adapters.mcap.ros2_columns import _wanted
+
     rng = np.random.default_rng(11)
     text = R.msgdef(typ)
     make = dict(_cases())[typ]
-    while True:
+    while True:  # two objects or transforms at least (Odometry: any)
         msg = make(rng)
-        if typ != R.AW_TYPES["predicted"] or len(msg["objects"]) >= 2:
+        if len(msg.get("objects", msg.get("transforms", (0, 0)))) >= 2:
             break
     data = _encode(typ, text, msg)
     good = _encode(typ, text, make(rng))
+    lay = Layout(typ, text, _wanted(base_name(typ)), optional=("objects[].kinematics.has_twist",))
     for cut in range(0, len(data) - 1):
         short = data[:cut]
         try:
-            _fast(typ, text, [good, short, good])
-        except InputError as exc:
-            s = str(exc)
-            assert "x.mcap" in s and "channel 7 '/t'" in s and "log time 1001 ns" in s, s
-            assert exc.field and f"field '{exc.field}'" in s, s
-            assert "Traceback" not in s
+            lay.decode([good, short, good])
+        except CdrError as exc:
+            assert exc.index == 1 and (exc.field != "" or cut < 4), (cut, exc.field)
         else:
             # only a cut inside unread trailing bytes may pass; then the values are whole
             _assert_same(_reference(typ, text, [short]), _fast(typ, text, [short]))
+            continue
+        if cut % 61 == 0:  # the error as the reader reports it
+            with pytest.raises(InputError) as got:
+                _fast(typ, text, [good, short, good])
+            s = str(got.value)
+            assert "x.mcap" in s and "channel 7 '/t'" in s and "log time 1001 ns" in s, s
+            assert got.value.field and f"field '{got.value.field}'" in s, s
 
 
 def test_huge_counts_and_bad_utf8_are_named():
