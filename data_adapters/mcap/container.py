@@ -22,9 +22,12 @@ from pathlib import Path
 from typing import Any
 
 from data_adapters.errors import InputError, lfs_pointer_error
+from data_adapters.mcap.ros2_columns import ChannelColumns, is_column_schema, open_channel
 from data_adapters.mcap.schemas import CLIP_RECORD, KNOWN_SCHEMAS, base_name
 
 MCAP_SUFFIXES = (".mcap", ".mcap.zstd", ".mcap.zst", ".mcap.lz4")
+_RECORD_HEAD = struct.Struct("<BQ").unpack_from  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ").unpack_from  # channel id, sequence, log, publish time
 
 
 def is_mcap_name(name: str) -> bool:
@@ -109,15 +112,22 @@ class Channel:
 @dataclass
 class Scan:
     """What one pass found. ``messages``: channel id → [(log_time ns, payload bytes)] for the
-    channels kept; ``counts``: channel id → number of messages (all channels)."""
+    channels kept; ``columns``: channel id → the rows of a kept channel of a fixed ROS 2
+    layout, decoded during the pass (:mod:`.ros2_columns`; its payloads are not kept);
+    ``counts``: channel id → number of messages (all channels)."""
 
     path: str
     schemas: dict[int, Any] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     messages: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)
+    columns: dict[int, ChannelColumns] = field(default_factory=dict)
     counts: dict[int, int] = field(default_factory=dict)
     truncated: str | None = None
+
+    def kept(self) -> set[int]:
+        """The channels whose messages were kept (as payloads or as decoded rows)."""
+        return set(self.messages) | set(self.columns)
 
     def schema_name(self, ch: Channel) -> str:
         sc = self.schemas.get(ch.schema_id)
@@ -180,22 +190,24 @@ def _chunk_records(chunk: Any, index: int, path: str) -> list[Any]:
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
         raise InputError(f"{where}: CRC mismatch (stored {chunk.uncompressed_crc}, computed "
                          f"{zlib.crc32(data)}): the chunk is corrupt", file=path)
-    stream = ReadDataStream(io.BytesIO(data))
     out: list[Any] = []
+    pos, end = 0, len(data)
     try:
-        while stream.count < len(data):
-            opcode = stream.read1()
-            length = stream.read8()
-            start = stream.count
-            if opcode == Opcode.CHANNEL:
-                out.append(RChannel.read(stream))
-            elif opcode == Opcode.MESSAGE:
-                out.append(Message.read(stream, length))
+        while pos < end:
+            opcode, length = _RECORD_HEAD(data, pos)
+            start, pos = pos + 9, pos + 9 + length
+            if pos > end:
+                raise ValueError("a record runs past the end of the chunk")
+            if opcode == Opcode.MESSAGE:  # parsed here: the library's stream reader costs
+                if length < 22:           # ~10 µs a message
+                    raise ValueError("a message record shorter than its header")
+                cid, seq, log_time, pub = _MESSAGE_HEAD(data, start)
+                out.append(Message(channel_id=cid, sequence=seq, log_time=log_time,
+                                   publish_time=pub, data=data[start + 22:pos]))
+            elif opcode == Opcode.CHANNEL:
+                out.append(RChannel.read(ReadDataStream(io.BytesIO(data[start:pos]))))
             elif opcode == Opcode.SCHEMA:
-                out.append(Schema.read(stream))
-            pad = length - (stream.count - start)
-            if pad > 0:
-                stream.read(pad)
+                out.append(Schema.read(ReadDataStream(io.BytesIO(data[start:pos]))))
     except Exception as exc:  # noqa: BLE001 - malformed records inside the chunk
         raise InputError(f"{where}: malformed record inside the chunk ({type(exc).__name__})",
                          file=path) from exc
@@ -241,13 +253,22 @@ def scan(path: str, keep_topics: set[str], allow_truncated: bool,
                     raise InputError(f"message on unknown channel id {rec.channel_id}",
                                      file=path)
                 out.counts[ch.id] = out.counts.get(ch.id, 0) + 1
-                if keep[ch.id]:
+                cols = out.columns.get(ch.id)
+                if cols is not None:
+                    cols.add(rec.log_time, rec.data)
+                elif keep[ch.id]:
                     out.messages.setdefault(ch.id, []).append((rec.log_time, rec.data))
             elif isinstance(rec, RChannel):
                 ch = Channel(rec.id, rec.topic, rec.message_encoding, rec.schema_id)
                 out.channels[rec.id] = ch
+                schema = base_name(out.schema_name(ch))
                 keep[rec.id] = (rec.topic in keep_topics or (
-                    keep_known and base_name(out.schema_name(ch)) in KNOWN_SCHEMAS))
+                    keep_known and schema in KNOWN_SCHEMAS))
+                if keep[rec.id] and rec.id not in out.columns and \
+                        is_column_schema(ch.message_encoding, schema):  # (chunks repeat it)
+                    cols = open_channel(path, ch, out.schemas.get(ch.schema_id), schema)
+                    if cols is not None:
+                        out.columns[ch.id] = cols
             elif isinstance(rec, Schema):
                 out.schemas[rec.id] = rec
             elif isinstance(rec, Metadata):

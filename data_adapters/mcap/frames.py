@@ -15,6 +15,8 @@ import numpy as np
 
 from data_adapters import _rigid
 
+_BLOCK = 1 << 16  # samples looked up at a time
+
 
 def unit(q: np.ndarray) -> np.ndarray:
     """Normalise quaternions whose norm is not 1 within 1e-12 (unit ones are kept bit for bit,
@@ -41,15 +43,18 @@ class TfTree:
 
     def __init__(self) -> None:
         self.static: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
-        self._rows: dict[tuple[str, str], list[tuple[int, tuple, tuple]]] = {}
+        self._rows: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
         self.dynamic: dict[tuple[str, str], _rigid.PoseTrack] = {}
         self.raw: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def add_static(self, parent: str, child: str, pos: tuple, quat: tuple) -> None:
         self.static[(parent, child)] = (np.asarray(pos, float), np.asarray(quat, float))
 
-    def add(self, parent: str, child: str, t_us: int, pos: tuple, quat: tuple) -> None:
-        self._rows.setdefault((parent, child), []).append((int(t_us), pos, quat))
+    def add(self, parent: str, child: str, t_us: np.ndarray, pos: np.ndarray,
+            quat: np.ndarray) -> None:
+        """Samples of the edge ``parent → child``: times (µs, (n,)), positions (n, 3),
+        quaternions (n, 4)."""
+        self._rows.setdefault((parent, child), []).append((t_us, pos, quat))
 
     def add_track(self, parent: str, child: str, track: _rigid.PoseTrack) -> None:
         self.dynamic[(parent, child)] = track
@@ -59,11 +64,13 @@ class TfTree:
         """Sort the time series into tracks; returns the edges with two different transforms at
         one time (the later one in the file is dropped), as warning texts."""
         issues = []
-        for edge, rows in self._rows.items():
-            rows.sort(key=lambda r: r[0])
-            t = np.array([r[0] for r in rows], dtype=np.int64)
-            pos = np.array([r[1] for r in rows], dtype=float).reshape(-1, 3)
-            q = np.array([r[2] for r in rows], dtype=float).reshape(-1, 4)
+        for edge, chunks in self._rows.items():
+            t, pos, q = (np.concatenate([c[k] for c in chunks]) if len(chunks) > 1 else
+                         chunks[0][k] for k in range(3))
+            t, pos, q = t.astype(np.int64, copy=False), pos.reshape(-1, 3), q.reshape(-1, 4)
+            if np.any(np.diff(t) < 0):  # (a stable sort of sorted times changes nothing)
+                order = np.argsort(t, kind="stable")
+                t, pos, q = t[order], pos[order], q[order]
             keep = np.ones(t.size, dtype=bool)
             dup = np.flatnonzero(np.diff(t) == 0)
             if dup.size:
@@ -73,8 +80,10 @@ class TfTree:
                     issues.append(f"transform {edge[0]}→{edge[1]} has {int(differ.sum())} "
                                   f"time(s) with two different values; the first is used")
                 keep[dup + 1] = False
-            self.dynamic[edge] = _rigid.PoseTrack(t[keep], pos[keep], q[keep])
-            self.raw[edge] = (t[keep], pos[keep], q[keep])
+            if not np.all(keep):
+                t, pos, q = t[keep], pos[keep], q[keep]
+            self.dynamic[edge] = _rigid.PoseTrack(t, pos, q)
+            self.raw[edge] = (t, pos, q)
         self._rows = {}
         return issues
 
@@ -131,6 +140,16 @@ class TfTree:
             rt, rp, rq = self.raw[(path[0][0], path[0][1])]
             if np.array_equal(rt, t):  # the recorded samples themselves, bit for bit
                 return rp.copy(), unit(rq), np.ones(t.size, dtype=bool)
+        pos, q = np.empty((t.size, 3)), np.empty((t.size, 4))
+        ok = np.ones(t.size, dtype=bool)
+        for lo in range(0, t.size, _BLOCK):  # blocks bound the temporaries
+            part = slice(lo, lo + _BLOCK)
+            pos[part], q[part], ok[part] = self._compose_path(path, t[part])
+        return pos, q, ok
+
+    def _compose_path(self, path: list[tuple[str, str, bool]], t: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The poses along ``path`` at times ``t`` composed: (pos, unit quat, covered)."""
         n = t.size
         pos = np.zeros((n, 3))
         q = np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (n, 1))

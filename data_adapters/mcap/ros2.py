@@ -1,5 +1,9 @@
 """ROS 2 messages (decoded from CDR by ``mcap-ros2-support``) → intermediate rows.
 
+The reader reads tf, Odometry and the Autoware objects with :mod:`.ros2_columns` (the same
+rows, decoded into columns); their branches here are its plain reference, held to it by
+``tests/adapters/test_mcap_cdr_columns.py``. The other types are read here.
+
 - ``tf2_msgs/msg/TFMessage`` (``/tf``, ``/tf_static``): one transform per ``TransformStamped``.
 - ``nav_msgs/msg/Odometry``: pose of ``child_frame_id`` in ``header.frame_id``, twist in the
   child (body) frame; ``geometry_msgs/msg/PoseStamped`` / ``PoseWithCovarianceStamped``: pose
@@ -22,6 +26,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -29,6 +34,7 @@ import numpy as np
 from data_adapters.mcap.decoding import Ctx, time_ns
 from data_adapters.mcap.rows import BoxRow, EgoRow, Extracted, Transform
 from data_adapters.mcap.schemas import (
+    AUTOWARE_CLASSES,
     AW_DETECTED,
     AW_PREDICTED,
     AW_TRACKED,
@@ -40,8 +46,6 @@ from data_adapters.mcap.schemas import (
     ROS_TF,
 )
 
-AUTOWARE_CLASSES = {0: "unknown", 1: "car", 2: "truck", 3: "bus", 4: "trailer",
-                    5: "motorcycle", 6: "bicycle", 7: "pedestrian"}
 _CUBE, _ADD = 1, 0
 
 
@@ -71,26 +75,26 @@ def _best_class(classes: list, key_label, key_prob) -> str:
     return "unknown" if best is None else key_label(best)
 
 
-def extract(schema: str, msgs: list[tuple[int, Any]], path: str, topic: str, out: Extracted,
+def extract(schema: str, msgs: Iterable[tuple[int, Any]], path: str, topic: str, out: Extracted,
             static: bool = False) -> None:
     """Append the rows of ``msgs`` (one channel) to ``out``."""
     for log_time, m in msgs:
         ctx = Ctx(path, topic, log_time)
         if schema == ROS_TF:
             for tr in m.transforms:
-                out.transforms.append(Transform(
+                out.transforms.add(Transform(
                     time_ns(tr.header.stamp, ctx, "header.stamp"), tr.header.frame_id,
                     tr.child_frame_id, _v3(tr.transform.translation), _q(tr.transform.rotation),
                     static))
         elif schema == ROS_ODOM:
             p, q = _pose(m.pose.pose)
-            out.ego.append(EgoRow(time_ns(m.header.stamp, ctx, "header.stamp"),
+            out.ego.add(EgoRow(time_ns(m.header.stamp, ctx, "header.stamp"),
                                   m.header.frame_id, m.child_frame_id, p, q,
                                   _v3(m.twist.twist.linear)))
         elif schema in (ROS_POSE, ROS_POSE_COV):
             pp = m.pose.pose if schema == ROS_POSE_COV else m.pose
             p, q = _pose(pp)
-            out.ego.append(EgoRow(time_ns(m.header.stamp, ctx, "header.stamp"),
+            out.ego.add(EgoRow(time_ns(m.header.stamp, ctx, "header.stamp"),
                                   m.header.frame_id, "", p, q))
         elif schema in (AW_TRACKED, AW_PREDICTED, AW_DETECTED):
             _autoware(schema, m, ctx, out)
@@ -130,7 +134,7 @@ def _autoware(schema: str, m: Any, ctx: Ctx, out: Extracted) -> None:
         label = _best_class(ob.classification,
                             lambda c_: AUTOWARE_CLASSES.get(int(c_.label), f"label_{c_.label}"),
                             lambda c_: c_.probability)
-        out.boxes.append(BoxRow(t, frame, tid, label, c, q, _size_of(ob.shape), vel,
+        out.boxes.add(BoxRow(t, frame, tid, label, c, q, _size_of(ob.shape), vel,
                                 vel_in_box_axes=True))
 
 
@@ -142,7 +146,7 @@ def _markers(m: Any, ctx: Ctx, out: Extracted) -> None:
         t = time_ns(mk.header.stamp, ctx, "markers.header.stamp")
         times.add(t)
         c, q = _pose(mk.pose)
-        out.boxes.append(BoxRow(t, mk.header.frame_id, f"{mk.ns}/{int(mk.id)}",
+        out.boxes.add(BoxRow(t, mk.header.frame_id, f"{mk.ns}/{int(mk.id)}",
                                 mk.ns or "unknown", c, q, _v3(mk.scale)))
     out.box_msg_times.extend(sorted(times) or [ctx.log_time])
 
@@ -157,4 +161,4 @@ def _det3d(m: Any, ctx: Ctx, out: Extracted) -> None:
                             lambda r: r.hypothesis.score)
         c, q = _pose(d.bbox.center)
         tid = str(d.id) if d.id else f"det-{t}-{i}"
-        out.boxes.append(BoxRow(t, frame, tid, label, c, q, _v3(d.bbox.size)))
+        out.boxes.add(BoxRow(t, frame, tid, label, c, q, _v3(d.bbox.size)))
