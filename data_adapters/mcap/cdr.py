@@ -61,6 +61,8 @@ class _Group:
 
 
 def _msgdefs(schema_name: str, schema_text: str) -> dict[str, Any]:
+    # the reference decoder's own schema parser (a private helper of mcap_ros2, hence the
+    # upper bound on mcap-ros2-support in pyproject.toml), so that both read a schema alike
     from mcap_ros2._dynamic import TimeDefinition, _for_each_msgdef
 
     defs: dict[str, Any] = {"builtin_interfaces/Time": TimeDefinition,
