@@ -48,7 +48,7 @@ background:#fafafa}.card img{width:330px;height:auto;flex:none;background:#fff}
 img.plot{max-width:100%;height:auto;display:block;margin:8px 0}
 .wide{overflow-x:auto}.toc{font-size:13px;margin:8px 0 0}.toc a{color:#1f5fbf}.why{font-weight:600;margin:6px 0;font-size:14px}
 code{background:#f2f2f2;padding:0 3px;border-radius:3px}
-table.runs td,table.runs th{white-space:normal}table.runs td{overflow-wrap:anywhere}table.runs th{overflow-wrap:normal;word-break:normal}
+table.runs td,table.runs th{white-space:normal;text-align:left}table.runs td{overflow-wrap:break-word}table.runs th{overflow-wrap:normal;word-break:normal}table.runs td.id{white-space:nowrap}
 table.runs td:nth-child(2){max-width:260px}
 .attribution{border-left:3px solid #888;padding:2px 10px;font-size:13px;color:#333}
 .card h4,.card .note{overflow-wrap:anywhere}

@@ -24,14 +24,21 @@ def runs_table(runs: list[Run]) -> str:
         tk = s.get("toolkit") or {}
         data = (s.get("inputs") or {}).get("data") or {}
         out.append(
-            f"<tr><td>{e(r.name)}</td><td><code>{e(str(r.path))}</code></td><td>{len(r)}</td>"
+            f"<tr><td>{e(r.name)}</td><td><code>{_path_html(r.path)}</code></td><td>{len(r)}</td>"
             f"<td>{e(cov.split(': ', 1)[1])}</td>"
             f"<td>{e(str(tk.get('name', '?')))} {e(str(tk.get('version', '')))}</td>"
             f"<td>{e(_protocol_text(s.get('protocol') or {}))}</td>"
-            f"<td><code>{e(str(s.get('protocol_hash', 'n/a'))[:12])}</code></td>"
-            f"<td><code>{e(str(data.get('fingerprint', 'n/a'))[:12])}</code></td></tr>")
+            f"<td class=\"id\"><code>{e(str(s.get('protocol_hash', 'n/a'))[:12])}</code></td>"
+            f"<td class=\"id\"><code>{e(str(data.get('fingerprint', 'n/a'))[:12])}</code></td>"
+            "</tr>")
     out.append("</tbody></table></div>")
     return "\n".join(out)
+
+
+def _path_html(path) -> str:
+    """The escaped path with a line-break opportunity after each separator, so that a long
+    path wraps between its folders rather than inside a name."""
+    return "/<wbr>".join(html.escape(part) for part in str(path).split("/"))
 
 
 def _protocol_text(p: dict) -> str:

@@ -210,3 +210,18 @@ def test_report_of_a_real_argoverse_run(tmp_path, capsys):
     assert len(cards) == 2
     assert not [v for k, v in LABELLED.findall(" ".join(cards))
                 if "." in v and 0.0 < float(v) <= 1.0]
+
+
+def test_runs_table_wraps_paths_between_folders_never_inside_ids(six):
+    """Run directories break after a separator (not inside a folder's name); the 12-character
+    hashes never break."""
+    doc = build_html(six, compare=False, top_k=1)
+    css = doc[doc.index("<style>"):doc.index("</style>")]
+    assert "table.runs td.id{white-space:nowrap}" in css
+    assert "table.runs td{overflow-wrap:anywhere}" not in css
+    section = doc[doc.index('<table class="plain runs">'):]
+    section = section[:section.index("</table>")]
+    for r in six:
+        parts = str(r.path).split("/")
+        assert "<code>" + "/<wbr>".join(parts) + "</code>" in section.replace("&amp;", "&")
+    assert section.count('<td class="id"><code>') == 2 * len(six)
