@@ -31,6 +31,7 @@ from data_adapters.canonical.map_geometry import (
     ElementDefect,
     SourceDefects,
     defect,
+    first_outside,
     midline,
     polyline_array,
     settle_crossings,
@@ -148,7 +149,8 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
 def _add_area(areas: list[MapArea], eid: str, outer: np.ndarray, holes: tuple, defects
               ) -> None:
     """The area (outer ring and hole rings, (k, 2) each) checked as a source ring: left out
-    when its outer ring has a defect, kept without a hole that has one."""
+    when its outer ring has a defect, kept without a hole that has one or that is not inside
+    the outer ring."""
     try:
         ring = source_ring(outer[:, 0], outer[:, 1])
     except ElementDefect as exc:
@@ -157,9 +159,16 @@ def _add_area(areas: list[MapArea], eid: str, outer: np.ndarray, holes: tuple, d
     kept = []
     for k, h in enumerate(holes, 1):
         try:
-            kept.append(source_ring(h[:, 0], h[:, 1]))
+            hole = source_ring(h[:, 0], h[:, 1])
         except ElementDefect as exc:
             defects.add("drivable area", eid, f"hole {k}: {exc}", "kept without that hole")
+            continue
+        v = first_outside(hole, ring)
+        if v is None:
+            kept.append(hole)
+        else:
+            defects.add("drivable area", eid, f"hole {k}: vertex {v} lies outside the outer "
+                        f"ring", "kept without that hole")
     areas.append(MapArea(eid, ring, tuple(kept)))
 
 

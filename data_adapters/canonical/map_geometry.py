@@ -18,6 +18,10 @@ from data_adapters.canonical.types import ClipMap, MapArea, MapLane
 from data_adapters.errors import InputError
 
 FRAME_MARGIN_M = 50.0  # an ego pose this close to the map's bounding box counts as overlap
+# |coordinate| bound of a map vertex (metres): 10,000 km, every UTM easting and northing (the
+# south's false northing included) lies within it; beyond it a vertex is garbage and its
+# squares and cross products lose all precision or overflow
+MAX_MAP_COORD_M = 1e7
 CENTERLINE_POINTS = 50  # Argoverse 2 convention: each boundary resampled to 50 points
 _PAIRS_PER_CHUNK = 1 << 21  # candidate edge pairs tested at once (memory bound)
 
@@ -28,7 +32,8 @@ Fail = Callable[[str, str], Exception]
 def ring_array(x: Sequence[float] | np.ndarray | None, y: Sequence[float] | np.ndarray | None,
                fx: str, fy: str, fail: Fail) -> np.ndarray:
     """(k, 2) vertices of a polygon ring from its x and y lists (fields ``fx``, ``fy``): both
-    present, of equal length, finite, k ≥ 3 once a repeated closing vertex is dropped."""
+    present, of equal length, finite and within ±:data:`MAX_MAP_COORD_M`, k ≥ 3 once a
+    repeated closing vertex is dropped."""
     pts = _points(x, y, fx, fy, fail)
     if len(pts) >= 2 and np.array_equal(pts[0], pts[-1]):
         pts = pts[:-1]
@@ -40,7 +45,8 @@ def ring_array(x: Sequence[float] | np.ndarray | None, y: Sequence[float] | np.n
 def polyline_array(x: Sequence[float] | np.ndarray | None,
                    y: Sequence[float] | np.ndarray | None, fx: str, fy: str,
                    fail: Fail) -> np.ndarray:
-    """(k, 2) points of a polyline (a lane boundary or centreline), k ≥ 2, finite."""
+    """(k, 2) points of a polyline (a lane boundary or centreline), k ≥ 2, finite and within
+    ±:data:`MAX_MAP_COORD_M`."""
     pts = _points(x, y, fx, fy, fail)
     if len(pts) < 2:
         raise fail(f"a lane polyline needs at least 2 points, got {len(pts)}", fx)
@@ -60,6 +66,10 @@ def _points(x, y, fx: str, fy: str, fail: Fail) -> np.ndarray:
         bad = np.flatnonzero(~np.isfinite(a))
         if bad.size:
             raise fail(f"non-finite coordinate {a[bad[0]]} at index {int(bad[0])}", f)
+        far = np.flatnonzero(np.abs(a) > MAX_MAP_COORD_M)
+        if far.size:
+            raise fail(f"coordinate {a[far[0]]:g} m at index {int(far[0])} is beyond "
+                       f"±{MAX_MAP_COORD_M:g} m (no map frame reaches that far)", f)
     return np.stack([ax, ay], axis=1)
 
 
@@ -130,6 +140,28 @@ def crossings(rings: Sequence[np.ndarray]) -> dict[int, tuple[int, int, np.ndarr
     return {int(r[i]): (int(e1[i] - start[r[i]]), int(e2[i] - start[r[i]]),
                         _intersection(a[e1[i]], b[e1[i]], a[e2[i]], b[e2[i]]))
             for i in first.tolist()}
+
+
+def first_outside(points: np.ndarray, ring: np.ndarray) -> int | None:
+    """The index of the first of ``points`` (m, 2) outside the closed ``ring`` (k, 2) (the
+    boundary belongs to it, as in the map terms: an exact-zero orientation on an edge is on
+    the ring, else the winding number decides); None when every point is inside or on it. A
+    hole must lie in its area's outer ring: a hole outside removes nothing, so it is a ring
+    given to the wrong element. Tested in chunks of points (memory bound)."""
+    a, b = ring, np.roll(ring, -1, axis=0)
+    ax, ay, bx, by = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
+    step = max(1, _PAIRS_PER_CHUNK // max(len(ring), 1))
+    for i0 in range(0, len(points), step):
+        px, py = points[i0:i0 + step, 0:1], points[i0:i0 + step, 1:2]
+        o = (bx - ax) * (py - ay) - (px - ax) * (by - ay)
+        on = (o == 0.0) & (np.minimum(ax, bx) <= px) & (px <= np.maximum(ax, bx)) \
+            & (np.minimum(ay, by) <= py) & (py <= np.maximum(ay, by))
+        up = (ay <= py) & (by > py) & (o > 0.0)
+        down = (ay > py) & (by <= py) & (o < 0.0)
+        out = ~on.any(axis=1) & (up.sum(axis=1) == down.sum(axis=1))
+        if out.any():
+            return i0 + int(np.argmax(out))
+    return None
 
 
 def _orient(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:

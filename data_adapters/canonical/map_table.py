@@ -16,7 +16,13 @@ from collections.abc import Callable
 import numpy as np
 import pyarrow as pa
 
-from data_adapters.canonical.map_geometry import first_crossing, polyline_array, ring_array
+from data_adapters.canonical.map_geometry import (
+    MAX_MAP_COORD_M,
+    first_crossing,
+    first_outside,
+    polyline_array,
+    ring_array,
+)
 from data_adapters.canonical.types import ClipMap, MapArea, MapLane
 from data_adapters.errors import InputError
 
@@ -125,9 +131,10 @@ def parse_map(map_id: str, table: pa.Table, where: Callable[[int], tuple[str, in
               file: str) -> ClipMap:
     """The checked :class:`ClipMap` of one map's rows (``table``; ``where(i)`` gives the file
     and row of its row i, for errors). Every problem is an InputError naming file, row and
-    field: an unknown kind, a null element id, null, unequal-length or non-finite coordinate
-    lists, rings of fewer than 3 vertices (a repeated closing vertex is dropped), lane lines of
-    fewer than 2 points, a hole without its outer ring, a repeated element, crossing edges."""
+    field: an unknown kind, a null element id, null, unequal-length, non-finite or out-of-range
+    (beyond ±MAX_MAP_COORD_M) coordinate lists, rings of fewer than 3 vertices (a repeated closing vertex is dropped), lane lines of
+    fewer than 2 points, a hole without its outer ring or with a vertex outside it, a repeated
+    element, crossing edges."""
     n = table.num_rows
 
     def fail_at(i: int) -> Callable[[str, str], InputError]:
@@ -167,7 +174,7 @@ def parse_map(map_id: str, table: pa.Table, where: Callable[[int], tuple[str, in
 
 def _check_lists(lists: dict[str, _Lists], is_area: np.ndarray, fail_at) -> None:
     """Per row, vectorised: the coordinate lists its kind needs are present, of equal x/y
-    length, long enough and finite. Rows that may fail are then checked one by one in order
+    length, long enough, finite and within ±MAX_MAP_COORD_M. Rows that may fail are then checked one by one in order
     (a ring of exactly 3 values may be a triangle or 2 vertices and a closing repeat); the
     first that fails raises."""
     n = is_area.size
@@ -178,7 +185,7 @@ def _check_lists(lists: dict[str, _Lists], is_area: np.ndarray, fail_at) -> None
         maybe |= rows & ((lx < 0) | (ly < 0) | (lx != ly) | (lx < need + (need == 3)))
         for c in (cx, cy):
             lst = lists[c]
-            cs = np.concatenate([[0], np.cumsum(~np.isfinite(lst.values))])
+            cs = np.concatenate([[0], np.cumsum(~(np.abs(lst.values) <= MAX_MAP_COORD_M))])
             maybe |= rows & lst.valid & (cs[lst.off[1:]] > cs[lst.off[:-1]])
     for i in np.flatnonzero(maybe).tolist():
         fail = fail_at(i)
@@ -223,6 +230,12 @@ def _areas(lists, rows: np.ndarray, eid, ring, fail_at) -> list[tuple[MapArea, l
                                             f"(ring 0)", "ring")
         order = [rs[k] for k in sorted(rs)]
         r = [_closed(points.row(i)) for i in order]
+        for k, i, hole in zip(sorted(rs)[1:], order[1:], r[1:]):
+            v = first_outside(hole, r[0])
+            if v is not None:
+                raise fail_at(i)(f"hole {k} of drivable area {e!r} is not inside its outer "
+                                 f"ring: vertex {v} ({hole[v, 0]:.3f}, {hole[v, 1]:.3f}) lies "
+                                 f"outside ring 0", "polygon_x")
         out.append((MapArea(e, r[0], tuple(r[1:])), order))
     return out
 

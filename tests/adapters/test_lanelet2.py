@@ -260,3 +260,22 @@ def test_multipolygon_hole_with_a_defect_is_dropped_and_the_area_kept(tmp_path):
            "polygon ring needs at least 3 distinct vertices, got 2)" in str(rec[0].message)
     a = next(a for a in m.areas if a.element_id == "intersection_area:200")
     assert a.holes == () and a.outer.shape == (4, 2)
+
+
+def test_hole_outside_its_area_and_far_nodes_are_defects(tmp_path):
+    # the inner way lies east of the outer ring: it would remove nothing, so it is dropped
+    nodes = {**OSM_NODES, 40: (70.0, -5.0), 41: (90.0, -5.0), 42: (90.0, 5.0), 43: (70.0, 5.0),
+             44: (99.0, -1.0), 45: (101.0, -1.0), 46: (101.0, 1.0), 47: (99.0, 1.0),
+             1: (1e307, 1.75)}  # lanelet 100's left way starts 1e307 m away: beyond ±1e7 m
+    ways = {**OSM_WAYS, 30: ([40, 41, 42, 43, 40], {}), 32: ([44, 45, 46, 47, 44], {})}
+    rel = {**OSM_RELATIONS, 200: ({"outer": 30, "inner": 32},
+                                  {"type": "multipolygon", "subtype": "intersection_area"})}
+    p = write_small_osm(tmp_path / "mp.osm", nodes=nodes, ways=ways, relations=rel)
+    with pytest.warns(UserWarning) as rec:
+        m = read_lanelet2_map(p)
+    msg = str(rec[-1].message)
+    assert "intersection_area:200 (hole 1: vertex 0 lies outside the outer ring)" in msg
+    assert "100 (left way 10: coordinate 1e+307 m at index 0 is beyond" in msg
+    a = next(a for a in m.areas if a.element_id == "intersection_area:200")
+    assert a.holes == ()
+    assert [ln.element_id for ln in m.lanes] == ["101", "101:reverse"]

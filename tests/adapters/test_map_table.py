@@ -93,6 +93,15 @@ BAD_ROWS = [  # (edit of the map table, row, field, message part)
     (lambda t: set_value(set_value(t, "centerline_x", 3, [0.0]), "centerline_y", 3, [1.0]), 3,
      "centerline_x", "at least 2 points"),
     (lambda t: set_value(t, "right_y", 4, [-1.0, 2.0]), 4, "right_y", "right_x has 5"),
+    # beyond ±1e7 m (MAX_MAP_COORD_M): no map frame reaches that far, and squares overflow
+    (lambda t: set_value(t, "polygon_x", 2, [100.0, 1e307, 120.0, 100.0]), 2, "polygon_x",
+     "coordinate 1e+307 m at index 1 is beyond"),
+    (lambda t: set_value(t, "centerline_y", 4, [1.75, 1.75, -2e7, 1.75, 1.75]), 4,
+     "centerline_y", "coordinate -2e+07 m at index 2 is beyond"),
+    # road's hole (row 1) moved out of road's outer ring: it would remove nothing
+    (lambda t: _ring(t, 1, [140.0, 142.0, 142.0, 140.0], [-1.0, -1.0, 1.0, 1.0]), 1,
+     "polygon_x", "hole 1 of drivable area 'road' is not inside its outer ring: vertex 0 "
+     "(140.000, -1.000) lies outside ring 0"),
     # a twisted lane: the right boundary crosses over to the left side
     (lambda t: set_value(t, "right_y", 3, [-3.5, -3.5, -1.0, 2.0, 2.0]), 3, "left_x",
      "lane polygon"),
@@ -105,6 +114,15 @@ def test_bad_rows_name_file_row_and_field(data, edit, row, field, msg):
     with pytest.raises(InputError) as exc:
         list(CanonicalDataset(data).iter_clips())
     assert msg in check_error(exc, p, row=row, field=field)
+
+
+def test_bounds_and_holes_at_their_limits_are_accepted(data):
+    # exactly 1e7 m is in range; a hole touching its outer ring (closed sets) is inside
+    rewrite(data, "map", lambda t: _ring(_ring(t, 2, [100.0, 1e7, 100.0], [-10.0, -10.0, 10.0]),
+                                         1, [0.0, 2.0, 2.0, 0.0], [-1.0, -1.0, 1.0, 1.0]))
+    m = CanonicalDataset(data).read_clip("a_full").map
+    assert m.areas[1].outer[1, 0] == 1e7
+    np.testing.assert_array_equal(m.areas[0].holes[0], rect(0.0, -1.0, 2.0, 1.0))
 
 
 def test_null_ring_is_the_outer_ring(data):
