@@ -47,16 +47,26 @@ def read_av2_map(path: Path) -> ClipMap | None:
     lane segment is left). Elements with a defect (docs/adapters.md, "Defects in source
     maps") are left out or cleaned, with one warning for the file. InputError naming the file
     and the element's field (``lane_segments.<id>.left_lane_boundary``) where the file is not
-    of the format: a section or element that is not an object, a point without numbers x and
-    y, an ``is_intersection`` that is not true or false."""
+    of the format: JSON nested too deeply or with a key repeated in one object, a section or
+    element that is not an object, a point without numbers x and y (a string or a boolean
+    is not a number), an ``is_intersection`` that is not true or false."""
     where = str(path)
+    repeated: list[str] = []
     try:
         with open(path, encoding="utf-8") as fh:
-            doc = json.load(fh)
+            doc = json.load(fh, object_pairs_hook=lambda pairs: _object(pairs, repeated))
+    except RecursionError:
+        raise InputError("cannot read the map JSON (nested too deeply)", file=where) from None
     except (OSError, ValueError) as exc:
         raise InputError(f"cannot read the map JSON ({exc})", file=where) from None
     if not isinstance(doc, dict):
         raise InputError("the map JSON is not an object", file=where)
+    if repeated:
+        k = repeated[0]
+        sec = next((f"{s}.{k}" for s in ("drivable_areas", "lane_segments")
+                    if isinstance(doc.get(s), dict) and k in doc[s]), k)
+        raise InputError(f"the key {k!r} appears twice in one object (JSON would keep only the "
+                         f"last: an element lost without a word)", file=where, field=sec)
     defects = SourceDefects(where)
     areas, lanes = [], []
     for eid, el in _section(doc, "drivable_areas", where).items():
@@ -114,7 +124,26 @@ def _xy(el: dict, key: str, where: str, base: str) -> tuple[list, list]:
     if not isinstance(pts, list) or not pts:
         raise ElementDefect("no list of points (missing, null or empty)")
     try:
-        return [float(p["x"]) for p in pts], [float(p["y"]) for p in pts]
-    except (KeyError, TypeError, ValueError) as exc:
+        xs, ys = [_number(p["x"]) for p in pts], [_number(p["y"]) for p in pts]
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise InputError(f"a point is not an object with numbers x and y ({exc!r})",
                          file=where, field=f"{base}.{key}") from None
+    return xs, ys
+
+
+def _number(v) -> float:
+    """A JSON number as float; TypeError for anything else (a string such as "1.5" or a
+    boolean is not a coordinate)."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise TypeError(f"{v!r} is not a number")
+    return float(v)
+
+
+def _object(pairs: list[tuple[str, object]], repeated: list[str]) -> dict:
+    """``json`` object hook: the object's dict; a repeated key is added to ``repeated``."""
+    out: dict = {}
+    for k, v in pairs:
+        if k in out:
+            repeated.append(k)
+        out[k] = v
+    return out

@@ -63,11 +63,34 @@ def test_json_map_reads_with_midline_centreline(tmp_path):
     (lambda d: d["lane_segments"]["11"].update(is_intersection="yes"),
      "lane_segments.11.is_intersection", "true or false"),
     (lambda d: d.update(lane_segments=[]), "lane_segments", "object of elements"),
+    # a string that float() would read, a boolean, an int beyond float: not JSON numbers
+    (lambda d: d["drivable_areas"]["7"]["area_boundary"][0].update(x="1.5"),
+     "drivable_areas.7.area_boundary", "'1.5' is not a number"),
+    (lambda d: d["lane_segments"]["11"]["right_lane_boundary"][1].update(y=True),
+     "lane_segments.11.right_lane_boundary", "True is not a number"),
+    (lambda d: d["lane_segments"]["11"]["left_lane_boundary"][0].update(x=10 ** 400),
+     "lane_segments.11.left_lane_boundary", "int too large to convert to float"),
 ])
 def test_json_not_of_the_format_names_file_and_element(tmp_path, edit, field, msg):
     doc = _doc()
     edit(doc)
     p = _write(tmp_path, doc)
+    with pytest.raises(InputError) as exc:
+        read_av2_map(p)
+    assert exc.value.file == str(p) and exc.value.field == field
+    assert msg in str(exc.value)
+
+
+@pytest.mark.parametrize("text,field,msg", [
+    ('{"lane_segments": {"11": {}, "11": {}}}', "lane_segments.11", "'11' appears twice"),
+    ('{"drivable_areas": {}, "drivable_areas": {}}', "drivable_areas",
+     "'drivable_areas' appears twice"),
+    ('{"drivable_areas": {"7": {"area_boundary": ' + "[" * 100_000 + "]" * 100_000 + "}}}",
+     None, "nested too deeply"),
+])
+def test_json_that_would_lose_elements_or_recurse_is_an_error(tmp_path, text, field, msg):
+    p = tmp_path / "log_map_archive_x.json"
+    p.write_text(text)
     with pytest.raises(InputError) as exc:
         read_av2_map(p)
     assert exc.value.file == str(p) and exc.value.field == field
