@@ -49,6 +49,7 @@ class _Osm:
     """The parts of an OSM file the map needs: node coordinates, ways, relations."""
 
     def __init__(self) -> None:
+        self.nodes: set[str] = set()  # every node id, with coordinates or not
         self.local: dict[str, tuple[float, float]] = {}
         self.latlon: dict[str, tuple[float, float]] = {}
         self.ways: dict[str, tuple[list[str], dict[str, str]]] = {}
@@ -61,10 +62,13 @@ def _parse(path: Path) -> _Osm:
     try:
         for _, el in ET.iterparse(where, events=("end",)):
             if el.tag == "node":
+                _unique(osm.nodes, el, where)
                 _node(osm, el, where)
             elif el.tag == "way":
+                _unique(osm.ways, el, where)
                 osm.ways[el.get("id")] = ([nd.get("ref") for nd in el.iter("nd")], _tags(el))
             elif el.tag == "relation":
+                _unique(osm.relations, el, where)
                 osm.relations[el.get("id")] = (
                     [(m.get("type"), m.get("ref"), m.get("role")) for m in el.iter("member")],
                     _tags(el))
@@ -76,6 +80,17 @@ def _parse(path: Path) -> _Osm:
     except OSError as exc:
         raise InputError(f"cannot read the map file ({exc})", file=where) from None
     return osm
+
+
+def _unique(seen, el: ET.Element, where: str) -> None:
+    """InputError when the element's id is already in ``seen`` (a set or dict; a set gets it
+    added): a repeated id would replace the first element without a word."""
+    eid = el.get("id")
+    if eid in seen:
+        raise InputError(f"{el.tag} id {eid} appears twice", file=where,
+                         field=f"{el.tag} {eid}")
+    if isinstance(seen, set):
+        seen.add(eid)
 
 
 def _tags(el: ET.Element) -> dict[str, str]:
@@ -100,8 +115,9 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
     intersection area is left. Elements with a defect (too few points, non-finite
     coordinates, crossing edges: docs/adapters.md, "Defects in source maps") are left out or
     cleaned, with one warning for the file. InputError naming the file and the element
-    (``relation 12``) where the file does not hold together: a node without coordinates, a
-    missing member, way or node, outer ways that do not join."""
+    (``relation 12``) where the file does not hold together: a node without coordinates or
+    with a latitude/longitude off the Earth, a repeated node, way or relation id, a missing
+    member, way or node, outer ways that do not join."""
     path = Path(path)
     where = str(path)
     osm = _parse(path)
@@ -113,7 +129,9 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
         refs = osm.ways[wid][0]
         missing = [r for r in refs if r not in xy]
         if missing:
-            raise InputError(f"way {wid} names node {missing[0]}, which is not in the file",
+            why = ("has no coordinates (no local_x/local_y tags and no lat/lon)"
+                   if missing[0] in osm.nodes else "is not in the file")
+            raise InputError(f"way {wid} names node {missing[0]}, which {why}",
                              file=where, field=what)
         return np.array([xy[r] for r in refs], np.float64).reshape(-1, 2)
 
@@ -183,6 +201,12 @@ def _coordinates(osm: _Osm, projector: Projector | None, where: str
                              "info.yaml", file=where, field=f"node {nid}")
         ids = list(osm.latlon)
         ll = np.array([osm.latlon[i] for i in ids], np.float64)
+        bad = np.flatnonzero((np.abs(ll[:, 0]) > 90.0) | (np.abs(ll[:, 1]) > 180.0))
+        if bad.size:  # (NaN is a non-finite coordinate: the element's defect)
+            lat, lon = ll[bad[0]]
+            raise InputError(f"latitude {lat:g} / longitude {lon:g} is not a place on Earth "
+                             f"(latitude within ±90°, longitude within ±180°)", file=where,
+                             field=f"node {ids[bad[0]]}")
         x, y = projector.project(ll[:, 0], ll[:, 1])
         xy.update(zip(ids, zip(x.tolist(), y.tolist())))
     return xy

@@ -27,6 +27,7 @@ from data_adapters.errors import InputError
 A_WGS84 = 6378137.0
 F_WGS84 = 1.0 / 298.257223563
 K0_UTM = 0.9996
+SCALE_RANGE = (0.5, 2.0)  # a TransverseMercator scale_factor outside it is not a map scale
 _N = F_WGS84 / (2.0 - F_WGS84)
 _E = 2.0 * np.sqrt(_N) / (1.0 + _N)  # first eccentricity
 _RECT = A_WGS84 / (1.0 + _N) * (1.0 + _N**2 / 4.0 + _N**4 / 64.0 + _N**6 / 256.0)
@@ -236,6 +237,10 @@ def projector_from_yaml(path: str | Path) -> Projector:
                 raise InputError("map_origin.latitude and map_origin.longitude (and "
                                  "scale_factor) must be numbers", field="map_origin") from None
             if kind == "TransverseMercator":
+                if not SCALE_RANGE[0] <= scale <= SCALE_RANGE[1]:
+                    raise InputError(f"scale_factor must be a number from {SCALE_RANGE[0]:g} "
+                                     f"to {SCALE_RANGE[1]:g} (a map scale is near 1; UTM's is "
+                                     f"0.9996), got {scale:g}", field="scale_factor")
                 return tm_origin_projector(lat, lon, scale)
             return (origin_projector if kind == "LocalCartesianUTM"
                     else local_cartesian_projector)(lat, lon)

@@ -84,6 +84,54 @@ BAD = [
 ]
 
 
+def _text_edit(tmp_path, old: str, new: str):
+    p = write_small_osm(tmp_path / "bad.osm")
+    text = p.read_text()
+    assert old in text
+    p.write_text(text.replace(old, new, 1))
+    return p
+
+
+NODE_1 = '<node id="1" lat="" lon=""><tag k="local_x" v="0.0"/><tag k="local_y" v="1.75"/>'
+BAD_TEXT = [  # (text replaced, replacement, field, message part)
+    # a repeated id would silently replace the first element
+    ("</osm>", '<node id="1" lat="" lon=""><tag k="local_x" v="500.0"/><tag k="local_y" '
+     'v="9.0"/></node></osm>', "node 1", "node id 1 appears twice"),
+    ("</osm>", '<way id="10"><nd ref="4"/><nd ref="6"/></way></osm>', "way 10",
+     "way id 10 appears twice"),
+    ("</osm>", '<relation id="100"><tag k="type" v="lanelet"/></relation></osm>',
+     "relation 100", "relation id 100 appears twice"),
+    # a node that is in the file but has no coordinates is not "not in the file"
+    (NODE_1, '<node id="1">', "relation 100",
+     "way 10 names node 1, which has no coordinates"),
+]
+
+
+@pytest.mark.parametrize("old,new,field,msg", BAD_TEXT)
+def test_repeated_ids_and_nodes_without_coordinates(tmp_path, old, new, field, msg):
+    p = _text_edit(tmp_path, old, new)
+    with pytest.raises(InputError) as exc:
+        read_lanelet2_map(p)
+    assert exc.value.file == str(p) and exc.value.field == field, str(exc.value)
+    assert msg in str(exc.value)
+
+
+@pytest.mark.parametrize("lat,lon", [(100.5, 139.78), (35.6, 1e308), (-91.0, 0.0)])
+def test_latlon_off_the_earth_is_an_error_naming_the_node(tmp_path, lat, lon):
+    from data_adapters.projection import origin_projector
+
+    p = write_small_osm(tmp_path / "ll.osm", latlon=lambda x, y: (35.6 + y / 1e5,
+                                                                   139.78 + x / 1e5))
+    text = p.read_text()
+    head, rest = text.split('<node id="4" ', 1)
+    rest = rest.split(">", 1)[1]
+    p.write_text(f'{head}<node id="4" lat="{lat!r}" lon="{lon!r}">{rest}')
+    with pytest.raises(InputError) as exc:
+        read_lanelet2_map(p, origin_projector(35.6, 139.78))
+    assert exc.value.file == str(p) and exc.value.field == "node 4"
+    assert "is not a place on Earth" in str(exc.value)
+
+
 @pytest.mark.parametrize("edit,field,msg", BAD)
 def test_bad_maps_name_file_and_element(tmp_path, edit, field, msg):
     p = _bad(tmp_path, **edit())

@@ -134,7 +134,10 @@ def test_projector_yaml(tmp_path):
     for text, field in (("projector_type: Local\n", "projector_type"),
                         ("projector_type: MGRS\n", "mgrs_grid"),
                         ("projector_type: LocalCartesian\nmap_origin:\n  latitude: x\n",
-                         "map_origin")):
+                         "map_origin"),
+                        *((f"projector_type: TransverseMercator\nmap_origin:\n  latitude: 36.8"
+                           f"\n  longitude: 128.09\nscale_factor: {bad}\n", "scale_factor")
+                          for bad in ("0", "-1", "nan", "1e308"))):
         f.write_text(text)
         with pytest.raises(InputError) as exc:
             projector_from_yaml(f)
