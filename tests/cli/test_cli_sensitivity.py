@@ -164,6 +164,59 @@ def test_zero_runs_and_mixed_protocols_are_errors(env, tmp_path, capsys):
     assert "different protocols" in err
 
 
+def _edited_run(env, tmp_path, edit) -> str:
+    """A copy of the expert's run with its summary.json edited by ``edit(summary)``."""
+    import shutil
+
+    run = tmp_path / "edited"
+    shutil.copytree(env["runs"][0], run)
+    s = json.loads((run / "summary.json").read_text())
+    edit(s)
+    (run / "summary.json").write_text(json.dumps(s))
+    return str(run)
+
+
+@pytest.mark.parametrize("edit,says", [
+    (lambda s: s.update(protocol=[1]), "'protocol' is a list"),
+    (lambda s: s["inputs"].update(preds="p.parquet"), "'preds' is a str"),
+    (lambda s: s.update(command={"a": 1}), "'command' is a dict"),
+    (lambda s: s.update(observations="obs.parquet"), "'observations' is a str"),
+    (lambda s: s.update(coverage=[]), "'coverage' is a list"),
+    (lambda s: s.update(engine="warp"), "engine 'warp' is not one of reference, fast"),
+    # settings that no longer give the recorded hash: the run would be rescored under others
+    (lambda s: s["protocol"].update(substeps=10), "its protocol settings give the protocol "
+     "hash"),
+])
+def test_edited_summaries_are_one_line_errors(env, tmp_path, capsys, edit, says):
+    run = _edited_run(env, tmp_path, edit)
+    err = _error(capsys, ["sensitivity", run, env["runs"][1], "--variants", "substeps-10",
+                          "--out", str(tmp_path / "s")])
+    assert f"{run}/summary.json: " in err and says in err
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_variant_the_runs_were_scored_under_is_refused_or_left_out(env, tmp_path, capsys):
+    from navsim_lite.cli.commands.sensitivity import _new_to_the_runs
+    from navsim_lite.cli.commands.sensitivity_inputs import recorded_run
+
+    runs = []
+    for m in ("expert", "never_brakes"):
+        runs.append(str(tmp_path / m))
+        assert main(["score", str(env["root"] / f"{m}.parquet"), "--data", str(env["data"]),
+                     "--out", runs[-1], "--quiet", "--backend", "serial", "--variant",
+                     "ttc-horizon-0.6"]) == 0
+    err = _error(capsys, ["sensitivity", *runs, "--variants", "substeps-10,ttc-horizon-0.6",
+                          "--out", str(tmp_path / "s")])
+    assert "scored under variant 'ttc-horizon-0.6' already" in err
+    assert not (tmp_path / "s").exists()
+    import argparse
+
+    default = argparse.Namespace(variants=None, quiet=False)
+    names = _new_to_the_runs(["substeps-10", "ttc-horizon-0.6"], recorded_run(runs[0]), default)
+    assert names == ["substeps-10"]
+    assert "left out ttc-horizon-0.6" in capsys.readouterr().err
+
+
 def test_score_variant_flags(env, tmp_path, capsys):
     preds, data = str(env["root"] / "expert.parquet"), str(env["data"])
     err = _error(capsys, ["score", preds, "--data", data, "--out", str(tmp_path / "a"),

@@ -126,6 +126,27 @@ def _check_one_protocol(runs: list[RecordedRun]) -> None:
                        "hashes differ): a ranking compares runs under one protocol")
 
 
+def _new_to_the_runs(names: list[str], run: RecordedRun, args) -> list[str]:
+    """The variants that change the runs' protocol: one the runs were already scored under
+    would rescore them unchanged and report a ranking that "survives" it. Named with
+    --variants, that is an error; of the default list, it is left out with a note."""
+    from metrics import variants
+
+    already = [n for n in names if n in variants.matching(run.config)]
+    if already and args.variants is not None:
+        raise RunError(f"--variants: the runs were scored under variant '{already[0]}' "
+                       f"already (their protocol has its settings): rescoring under it "
+                       f"changes nothing")
+    if already and not args.quiet:
+        print(f"navsim-lite sensitivity: left out {', '.join(already)}: the runs were scored "
+              f"under it already", file=sys.stderr)
+    names = [n for n in names if n not in already]
+    if not names:
+        raise RunError("no protocol variant is available in this build that the runs were "
+                       "not scored under already")
+    return names
+
+
 def run(args: argparse.Namespace) -> int:
     from reports.loading import load_run, load_runs
     from reports.sensitivity import analyse
@@ -133,12 +154,11 @@ def run(args: argparse.Namespace) -> int:
     from reports.slicing import Slicer, parse_edges, read_clip_attrs
 
     names = variant_names(args.variants)
-    if not names:
-        raise RunError("no protocol variant is available in this build")
     fmt = args.format or (_SUFFIX_FORMAT.get(Path(args.report).suffix.lower(), "text")
                           if args.report else "text")
     runs = [recorded_run(d) for d in args.runs]
     _check_one_protocol(runs)
+    names = _new_to_the_runs(names, runs[0], args)
     clip_attrs = read_clip_attrs(args.data) if args.data else None
     edges = parse_edges(args.speed_bins)
     slicer = Slicer(args.by, clip_attrs, edges) if args.by else None

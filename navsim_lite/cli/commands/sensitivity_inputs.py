@@ -63,23 +63,44 @@ def _summary(run_dir: Path) -> dict:
     return s
 
 
+def _part(s: dict, key: str, path: Path, kind: type | tuple = dict):
+    """``s[key]`` when it is of ``kind`` (None when absent or null); RunError naming the
+    summary and the key otherwise (a hand-edited or foreign summary.json)."""
+    v = s.get(key)
+    if v is not None and not isinstance(v, kind):
+        raise RunError(f"{path}: '{key}' is a {type(v).__name__}, not what navsim-lite score "
+                       f"writes (edited by hand or written by another tool?)")
+    return v
+
+
 def recorded_run(run_dir: str | Path) -> RecordedRun:
-    """The run in ``run_dir`` and its inputs, from its summary.json."""
+    """The run in ``run_dir`` and its inputs, from its summary.json. RunError naming the
+    summary where a recorded field has the wrong type, the engine is unknown or the protocol
+    settings do not give the recorded protocol hash."""
+    from navsim_lite.engines import ENGINES
+
     d = Path(run_dir)
     s = _summary(d)
+    where = d / "summary.json"
     ins = s["inputs"]
-    preds, data = ins.get("preds") or {}, ins.get("data") or {}
+    preds, data = _part(ins, "preds", where) or {}, _part(ins, "data", where) or {}
     if not preds.get("path") or not data.get("path"):
-        raise RunError(f"{d / 'summary.json'}: its inputs do not name the predictions and the "
-                       f"data")
-    flags = _score_flags(s.get("command"))
-    obs = s.get("observations") or {}
+        raise RunError(f"{where}: its inputs do not name the predictions and the data")
+    flags = _score_flags(_part(s, "command", where, list))
+    obs = _part(s, "observations", where) or {}
+    engine = s.get("engine") or "fast"
+    if engine not in ENGINES:
+        raise RunError(f"{where}: engine {engine!r} is not one of {', '.join(ENGINES)}")
+    config = config_from_dict(_part(s, "protocol", where) or {})
+    if config.hash() != s.get("protocol_hash"):
+        raise RunError(f"{where}: its protocol settings give the protocol hash "
+                       f"{config.hash()[:12]}, but it records {str(s.get('protocol_hash'))[:12]}"
+                       f" (protocol settings missing or edited): rescore the run itself first")
     return RecordedRun(
         d, str(preds["path"]), str(preds.get("sha256")), str(data["path"]),
         str(data.get("fingerprint")), getattr(flags, "data_format", None) or "auto",
         parse_options(getattr(flags, "option", None)), obs.get("path"), obs.get("sha256"),
-        (s.get("coverage") or {}).get("missing") or "error", s.get("engine") or "fast",
-        config_from_dict(s.get("protocol") or {}))
+        (_part(s, "coverage", where) or {}).get("missing") or "error", engine, config)
 
 
 def _changed(run: RecordedRun, what: str, path: str, recorded: str, now: str | None) -> str:
