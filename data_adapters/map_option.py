@@ -32,6 +32,9 @@ def load_map(opts: dict[str, Any]) -> tuple[ClipMap | None, list[Path]]:
     if "map" not in opts:
         raise InputError(f"{' and '.join(sorted(opts))} given without map=PATH",
                          field="--option")
+    for k in ("map", "map_projector"):
+        if k in opts and not str(opts[k]).strip():
+            raise InputError(f"{k}= is empty: give the file", field=k)
     path = Path(str(opts["map"]))
     if not path.is_file():
         raise InputError("map file does not exist", file=str(path), field="map")

@@ -206,6 +206,8 @@ def parse_origin(value) -> tuple[float, float]:
     """``"LAT,LON"`` (degrees) or a [lat, lon] list → (lat, lon)."""
     parts = value if isinstance(value, list | tuple) else str(value).split(",")
     try:
+        if any(isinstance(p, bool) for p in parts):
+            raise TypeError("a boolean is not a degree")
         lat, lon = (float(p) for p in parts)
     except (TypeError, ValueError):
         raise InputError(f"map_origin must be LAT,LON in degrees, got {value!r}",

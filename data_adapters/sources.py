@@ -127,7 +127,7 @@ def parse_bool(key: str, value: Any) -> bool:
 def parse_options(pairs: list[str] | None) -> dict[str, Any]:
     """``["key=value", ...]`` from the command line → reader options. Values are read as JSON
     when they parse (numbers, true/false, objects such as ``vehicle={"length": 4.8, ...}``),
-    else kept as strings."""
+    else kept as strings. A key given twice is an InputError."""
     import json
 
     out: dict[str, Any] = {}
@@ -140,6 +140,8 @@ def parse_options(pairs: list[str] | None) -> dict[str, Any]:
         except ValueError:
             val = raw
         key = key.strip()
+        if key in out:  # the last would win without a word
+            raise InputError(f"reader option '{key}' is given twice", field="--option")
         out[key] = parse_bool(key, raw if isinstance(val, str) else val) \
             if key in BOOL_OPTIONS else val
     return out

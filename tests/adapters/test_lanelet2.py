@@ -327,3 +327,25 @@ def test_hole_outside_its_area_and_far_nodes_are_defects(tmp_path):
     a = next(a for a in m.areas if a.element_id == "intersection_area:200")
     assert a.holes == ()
     assert [ln.element_id for ln in m.lanes] == ["101", "101:reverse"]
+
+
+def test_empty_repeated_and_boolean_map_options_are_errors(tmp_path, capsys):
+    from data_adapters.map_option import load_map
+    from data_adapters.projection import parse_origin
+    from data_adapters.sources import parse_options
+
+    osm = write_small_osm(tmp_path / "lanelet2_map.osm")
+    for opts, field in (({"map": ""}, "map"), ({"map": str(osm), "map_projector": " "},
+                                                "map_projector")):
+        with pytest.raises(InputError, match="is empty: give the file") as exc:
+            load_map(opts)  # "" is the current directory, not a file the user named
+        assert exc.value.field == field
+    with pytest.raises(InputError, match="map_origin must be LAT,LON"):
+        parse_origin([True, False])  # -o map_origin=[true,false] is not (1°, 0°)
+    with pytest.raises(InputError, match="reader option 'map' is given twice"):
+        parse_options([f"map={osm}", "map=other.osm"])  # the last would win without a word
+    write_dataset(tmp_path / "data", make_clips())
+    assert main(["doctor", "--data", str(tmp_path / "data"), "--skip-self-test", "-o",
+                 f"map={osm}", "-o", f"map={osm}"]) == 2
+    err = capsys.readouterr().err
+    assert "reader option 'map' is given twice" in err and "Traceback" not in err
