@@ -7,7 +7,9 @@
 Both return a ``pandas.DataFrame`` with exactly the columns of ``scores.parquet``
 (docs/outputs.md), one row per observation sorted by (clip_id, t0_us) — the map terms ``dac``,
 ``ddc`` and ``pdms_map`` among them, scored where a clip has a map (``Clip.map``; null with the
-reason ``no map`` elsewhere; docs/protocol.md, "Map terms") — computed by the same engines as
+reason ``no map`` elsewhere; docs/protocol.md, "Map terms"; a map built in Python is held to
+the map table's rules first, ``data_adapters.canonical.map_table.check_clip_map``) — computed
+by the same engines as
 ``navsim-lite score``, after the same trust checks: the waypoint counts must match
 the protocol (docs/protocol.md#8-protocol-lock), and the plausibility checks
 (docs/protocol.md#10-plausibility-checks) run on the predictions. Their block is
@@ -23,6 +25,7 @@ counts must match it (docs/protocol.md#8-protocol-lock).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import warnings
 from collections.abc import Iterable, Mapping
@@ -31,7 +34,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pyarrow as pa
 
-from data_adapters.canonical import Clip
+from data_adapters.canonical import Clip, ClipMap
+from data_adapters.canonical.map_table import check_clip_map
 from data_adapters.errors import InputError
 from data_adapters.predictions import (
     MAX_WAYPOINT_ABS_M,
@@ -89,7 +93,11 @@ def _score(engine: str, config: ProtocolConfig, jobs: list, model: str | None,
     ``worker.score_part``), then the plausibility checks (see the module docstring)."""
     eng = get_engine(engine, config)
     tables, cleaned = [], []
+    maps: dict[int, ClipMap | None] = {}  # each map checked once (clips share maps)
     for clip, t0, path, speed in jobs:
+        if id(clip.map) not in maps:
+            maps[id(clip.map)] = check_clip_map(clip.map)
+        clip = dataclasses.replace(clip, map=maps[id(clip.map)])
         clip, removed = remove_self_detections(clip, config)
         table, _failures = eng.score_clip(clip, t0, path, speed, model)
         tables.append(set_removed_column(table.cast(SCORES_SCHEMA), removed))

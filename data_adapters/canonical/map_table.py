@@ -255,3 +255,56 @@ def _lanes(lists, rows: np.ndarray, eid, inter, fail_at) -> list[tuple[MapLane, 
         c, left, right = (p.row(i) for p in points)
         out.append((MapLane(eid[i], c, left, right, bool(inter[i])), i))
     return out
+
+
+def check_clip_map(m: ClipMap | None) -> ClipMap | None:
+    """A map built in Python (``Clip.map`` given to the API) held to the map table's rules:
+    the same map with float64 (k, 2) arrays, or InputError naming the map and the element
+    (field ``areas[0].outer``, ``areas[0].holes[1]``, ``lanes[2].left``): not a ClipMap, an
+    array that is not (k, 2), too few points, a non-finite or out-of-range coordinate, a hole
+    outside its outer ring, a ring or lane polygon whose edges cross."""
+    if m is None:
+        return None
+    if not isinstance(m, ClipMap):
+        raise InputError(f"Clip.map must be a ClipMap or None, got {type(m).__name__}",
+                         field="map")
+
+    def points(arr, field: str, check) -> np.ndarray:
+        def fail(msg: str, _f: str) -> InputError:
+            return InputError(f"map '{m.map_id}': {msg}", file=m.file, field=field)
+
+        try:
+            a = np.asarray(arr, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise fail(f"not an array of numbers ({exc})", field) from None
+        if a.ndim != 2 or a.shape[1] != 2:
+            raise fail(f"must be a (k, 2) array of x, y points, got shape {a.shape}", field)
+        return check(a[:, 0], a[:, 1], field, field, fail)
+
+    areas, lanes, names = [], [], []
+    for i, a in enumerate(m.areas):
+        outer = points(a.outer, f"areas[{i}].outer", ring_array)
+        holes = []
+        for k, h in enumerate(a.holes):
+            field = f"areas[{i}].holes[{k}]"
+            hole = points(h, field, ring_array)
+            v = first_outside(hole, outer)
+            if v is not None:
+                raise InputError(f"map '{m.map_id}': hole {k} of drivable area "
+                                 f"{a.element_id!r} is not inside its outer ring: vertex {v} "
+                                 f"lies outside it", file=m.file, field=field)
+            holes.append(hole)
+        areas.append(MapArea(a.element_id, outer, tuple(holes)))
+        names += [f"areas[{i}].outer", *(f"areas[{i}].holes[{k}]" for k in range(len(holes)))]
+    for i, ln in enumerate(m.lanes):
+        c, left, right = (points(getattr(ln, k), f"lanes[{i}].{k}", polyline_array)
+                          for k in ("centerline", "left", "right"))
+        lanes.append(MapLane(ln.element_id, c, left, right, bool(ln.is_intersection)))
+        names.append(f"lanes[{i}].left")
+    hit = first_crossing([r for a in areas for r in (a.outer, *a.holes)]
+                         + [ln.polygon() for ln in lanes])
+    if hit is not None:
+        k, e1, e2, p = hit
+        raise InputError(f"map '{m.map_id}': the ring crosses itself: edges {e1} and {e2} "
+                         f"cross at ({p[0]:.3f}, {p[1]:.3f})", file=m.file, field=names[k])
+    return ClipMap(m.map_id, tuple(areas), tuple(lanes), m.file)

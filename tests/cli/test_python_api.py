@@ -119,6 +119,75 @@ def test_score_frame_checks_as_the_predictions_reader_does(run):
         navsim_lite.score_frame(short, run / "data")
 
 
+def _bad_maps():
+    from data_adapters.canonical import ClipMap, MapArea, MapLane
+    from tests.fixtures.map_data import rect, small_map
+
+    m = small_map()
+    road = m.areas[0]
+    lane = m.lanes[0]
+
+    def area(outer, holes=()):
+        return ClipMap("town", (MapArea("road", outer, holes), *m.areas[1:]), m.lanes)
+
+    return [  # (map, field, message part)
+        ("town", "map", "Clip.map must be a ClipMap or None, got str"),
+        (area(np.array([[np.nan, 0.0], [1.0, 0.0], [1.0, 1.0]])), "areas[0].outer",
+         "non-finite coordinate nan"),
+        (area(road.outer + 1e307), "areas[0].outer", "beyond ±1e+07 m"),
+        (area(road.outer.ravel()), "areas[0].outer", "(k, 2) array of x, y points, got shape "
+         "(8,)"),
+        (area(road.outer[:2]), "areas[0].outer", "at least 3 distinct vertices, got 2"),
+        (area(road.outer, (rect(200.0, 0.0, 201.0, 1.0),)), "areas[0].holes[0]",
+         "not inside its outer ring"),
+        (area(road.outer[[0, 2, 1, 3]]), "areas[0].outer", "edges 0 and 2 cross"),
+        (ClipMap("town", m.areas, (MapLane("l", np.zeros((5, 3)), lane.left, lane.right),)),
+         "lanes[0].centerline", "got shape (5, 3)"),
+    ]
+
+
+@pytest.mark.parametrize("case", range(len(_bad_maps())))
+def test_hand_built_maps_are_held_to_the_map_table_rules(run, case):
+    """A Clip.map built in Python reaches the engines only through the map table's checks
+    (an InputError naming the map and element, never a numpy error or a silent number)."""
+    import dataclasses
+
+    from data_adapters.errors import InputError
+
+    bad, field, msg = _bad_maps()[case]
+    frame = _preds_frame(run / "cv.parquet")
+    clip = CanonicalDataset(run / "data").read_clip(frame.clip_id.iloc[0])
+    one = frame[frame.clip_id == clip.clip_id].iloc[:2]
+    for engine in ("fast", "reference"):
+        with pytest.raises(InputError) as exc:
+            navsim_lite.score_frame(one, [dataclasses.replace(clip, map=bad)], engine=engine)
+        assert exc.value.field == field and msg in str(exc.value)
+
+
+def test_hand_built_map_with_lists_scores_like_arrays(run):
+    import dataclasses
+
+    from data_adapters.canonical import ClipMap, MapArea
+    from tests.fixtures.map_data import small_map
+
+    frame = _preds_frame(run / "cv.parquet")
+    clip = CanonicalDataset(run / "data").read_clip(frame.clip_id.iloc[0])
+    one = frame[frame.clip_id == clip.clip_id].iloc[:2]
+    x0, y0 = float(clip.ego.x[0]), float(clip.ego.y[0])
+    m = small_map()
+    square = np.array([[x0 - 500, y0 - 500], [x0 + 500, y0 - 500], [x0 + 500, y0 + 500],
+                       [x0 - 500, y0 + 500]])
+    as_array = ClipMap("m", (MapArea("a", square),), m.lanes)
+    as_list = ClipMap("m", (MapArea("a", square.tolist()),), m.lanes)
+    want = navsim_lite.score_frame(one, [dataclasses.replace(clip, map=as_array)],
+                                   engine="reference")
+    assert (want.dac == 1.0).all()
+    for engine in ("fast", "reference"):
+        got = navsim_lite.score_frame(one, [dataclasses.replace(clip, map=as_list)],
+                                      engine=engine)
+        pd.testing.assert_frame_equal(got, want)
+
+
 def test_reports_load_run_frames(run):
     fr = reports.load_run(run / "out")
     assert isinstance(fr.scores, pd.DataFrame) and isinstance(fr.failures, pd.DataFrame)
