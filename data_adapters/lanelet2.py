@@ -1,5 +1,7 @@
 """Lanelet2 / Autoware maps (``lanelet2_map.osm``, OSM XML) → :class:`ClipMap`
-(docs/adapters.md, "Lanelet2 / Autoware maps"), read with a streaming stdlib parser.
+(docs/adapters.md, "Lanelet2 / Autoware maps"), read with a streaming stdlib parser (expat:
+its amplification limit stops entity bombs, external entities are never fetched, and each
+finished child of the root is dropped, so memory is that of the nodes, ways and relations).
 
 - Nodes: ``local_x``/``local_y`` tags (Autoware writes them: the map frame) when present, else
   ``lat``/``lon`` projected with the projector given (``-o map_origin=LAT,LON`` or
@@ -59,8 +61,14 @@ class _Osm:
 def _parse(path: Path) -> _Osm:
     where = str(path)
     osm = _Osm()
+    root, depth = None, 0
     try:
-        for _, el in ET.iterparse(where, events=("end",)):
+        for event, el in ET.iterparse(where, events=("start", "end")):
+            if event == "start":
+                root = el if root is None else root
+                depth += 1
+                continue
+            depth -= 1
             if el.tag == "node":
                 _unique(osm.nodes, el, where)
                 _node(osm, el, where)
@@ -72,9 +80,8 @@ def _parse(path: Path) -> _Osm:
                 osm.relations[el.get("id")] = (
                     [(m.get("type"), m.get("ref"), m.get("role")) for m in el.iter("member")],
                     _tags(el))
-            else:
-                continue
-            el.clear()
+            if depth == 1:  # a child of the root ended: drop it (memory: the map's data only)
+                root.clear()
     except ET.ParseError as exc:
         raise InputError(f"not a readable OSM XML file ({exc})", file=where) from None
     except OSError as exc:

@@ -349,3 +349,22 @@ def test_empty_repeated_and_boolean_map_options_are_errors(tmp_path, capsys):
                  f"map={osm}", "-o", f"map={osm}"]) == 2
     err = capsys.readouterr().err
     assert "reader option 'map' is given twice" in err and "Traceback" not in err
+
+
+def test_elements_outside_the_map_do_not_accumulate(tmp_path):
+    """A wide file of elements the reader does not use (200,000 ``<x/>``, 800 kB) is read in
+    bounded memory: each finished child of the root is dropped (it held ~16 MB, 20× the
+    file)."""
+    import tracemalloc
+
+    p = tmp_path / "junk.osm"
+    text = write_small_osm(tmp_path / "small.osm").read_text()
+    p.write_text(text.replace("</osm>", "<x/>" * 200_000 + "</osm>"))
+    tracemalloc.start()
+    try:
+        m = read_lanelet2_map(p)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert [ln.element_id for ln in m.lanes] == ["100", "101", "101:reverse"]
+    assert peak < 4e6, peak
