@@ -162,6 +162,7 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
     for wid, (_, tags) in osm.ways.items():
         if tags.get("type") == INTERSECTION:
             _add_area(areas, f"{INTERSECTION}:{wid}", way(wid, f"way {wid}"), (), defects)
+    _unique_elements(lanes, areas, where)
     areas, lanes = settle_crossings(areas, lanes, defects)
     defects.warn()
     if not lanes and not areas:
@@ -169,6 +170,21 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
                       f"intersection area; no map", UserWarning, stacklevel=2)
         return None
     return ClipMap(path.stem, tuple(areas), tuple(lanes), where)
+
+
+def _unique_elements(lanes: list[MapLane], areas: list[MapArea], where: str) -> None:
+    """InputError when two lanes or two areas get one element id (a relation ``7:reverse``
+    beside lanelet 7's reverse lane; a way and a relation with one id, both intersection
+    areas): the map table keeps element ids unique, so the converted map would not read."""
+    for what, ids in (("lane", [ln.element_id for ln in lanes]),
+                      ("drivable area", [a.element_id for a in areas])):
+        seen: set[str] = set()
+        for e in ids:
+            if e in seen:
+                raise InputError(f"two {what}s get the element id {e!r} (ids must be unique "
+                                 f"across ways and relations and the ':reverse' lanes of "
+                                 f"one_way=no lanelets)", file=where, field=e)
+            seen.add(e)
 
 
 def _add_area(areas: list[MapArea], eid: str, outer: np.ndarray, holes: tuple, defects

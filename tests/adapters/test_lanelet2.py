@@ -368,3 +368,19 @@ def test_elements_outside_the_map_do_not_accumulate(tmp_path):
         tracemalloc.stop()
     assert [ln.element_id for ln in m.lanes] == ["100", "101", "101:reverse"]
     assert peak < 4e6, peak
+
+
+@pytest.mark.parametrize("extra,field", [
+    # relation "101:reverse" beside the reverse lane of one_way=no lanelet 101
+    ('<relation id="101:reverse"><member type="way" role="left" ref="12"/><member type="way" '
+     'role="right" ref="13"/><tag k="type" v="lanelet"/></relation>', "101:reverse"),
+    # a multipolygon relation 16 beside the intersection-area way 16 (separate id spaces)
+    ('<relation id="16"><member type="way" role="outer" ref="16"/><tag k="type" '
+     'v="multipolygon"/><tag k="subtype" v="intersection_area"/></relation>',
+     "intersection_area:16"),
+])
+def test_element_ids_that_collide_are_an_error(tmp_path, extra, field):
+    p = _text_edit(tmp_path, "</osm>", extra + "</osm>")
+    with pytest.raises(InputError, match="get the element id") as exc:
+        read_lanelet2_map(p)
+    assert exc.value.file == str(p) and exc.value.field == field
