@@ -217,6 +217,23 @@ def test_a_variant_the_runs_were_scored_under_is_refused_or_left_out(env, tmp_pa
     assert "left out ttc-horizon-0.6" in capsys.readouterr().err
 
 
+def test_slices_of_another_dataset_and_an_unwritable_report(env, tmp_path, capsys):
+    import dataclasses
+
+    from data_adapters.canonical import write_dataset
+    from tests.fixtures.canonical_data import make_clips
+
+    other = tmp_path / "other"  # clips a_full, b_novehicle, c_empty: none of the runs'
+    write_dataset(other, [dataclasses.replace(c, attrs={"scenario": "x"}) for c in make_clips()])
+    err = _error(capsys, ["sensitivity", *env["runs"][:2], "--variants", "substeps-10", "--out",
+                          str(tmp_path / "s"), "--by", "scenario", "--data", str(other)])
+    assert "none of the" in err and "wrong dataset?" in err
+    assert not (tmp_path / "s").exists()  # refused before any rescoring
+    err = _error(capsys, ["sensitivity", *env["runs"][:2], "--variants", "ttc-horizon-0.6",
+                          "--out", str(env["out"]), "--quiet", "--report", str(tmp_path)])
+    assert f"--report {tmp_path}: cannot write it" in err
+
+
 def test_score_variant_flags(env, tmp_path, capsys):
     preds, data = str(env["root"] / "expert.parquet"), str(env["data"])
     err = _error(capsys, ["score", preds, "--data", data, "--out", str(tmp_path / "a"),

@@ -45,9 +45,9 @@ def float_open(lo: float, hi: float) -> Callable[[str], float]:
 seed = int_in(0, SEED_MAX)
 
 
-def write_output(path: str | os.PathLike, text: str) -> None:
+def write_output(path: str | os.PathLike, text: str, flag: str = "--out") -> None:
     """Write a command's text output to ``path`` atomically (a temporary file beside it, then
-    renamed); a path that cannot be written is a ``RunError`` naming it."""
+    renamed); a path that cannot be written is a ``RunError`` naming it and its ``flag``."""
     out = Path(path)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     try:
@@ -56,4 +56,4 @@ def write_output(path: str | os.PathLike, text: str) -> None:
     except OSError as exc:
         if tmp.parent.is_dir():
             tmp.unlink(missing_ok=True)
-        raise RunError(f"--out {out}: cannot write it ({exc.strerror or exc})") from None
+        raise RunError(f"{flag} {out}: cannot write it ({exc.strerror or exc})") from None

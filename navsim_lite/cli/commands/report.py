@@ -61,9 +61,11 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _check_slice_coverage(runs, by: str, values: dict, data: str) -> None:
+def check_slice_coverage(runs, by: str, values: dict, data: str, command: str = "report"
+                         ) -> None:
     """``--by COLUMN`` of ``--data``'s clips table: a run none of whose clips is in that
-    dataset is an error (every row would fall in "(none)"); a partial match is a warning."""
+    dataset is an error (every row would fall in "(none)"); a partial match is a warning
+    (``command`` names the command in it)."""
     for r in runs:
         if r.has_column(by):  # a scores column: sliced by the run's own values
             continue
@@ -76,7 +78,7 @@ def _check_slice_coverage(runs, by: str, values: dict, data: str) -> None:
                              f"on a clip of --data {data} (wrong dataset?); every row would "
                              f"fall in the slice '(none)'", file=data, field=by)
         if missing:
-            print(f"navsim-lite report: warning: --by {by}: {missing} of {len(ids)} "
+            print(f"navsim-lite {command}: warning: --by {by}: {missing} of {len(ids)} "
                   f"observations of {r.path} are on clips that --data {data} does not list; "
                   f"they fall in the slice '(none)'", file=sys.stderr)
 
@@ -98,7 +100,7 @@ def run(args) -> int:
     edges = parse_edges(args.speed_bins)
     slicer = Slicer(args.by, clip_attrs, edges) if args.by else None
     if slicer is not None and clip_attrs and args.by in clip_attrs:
-        _check_slice_coverage(runs, args.by, clip_attrs[args.by], args.data)
+        check_slice_coverage(runs, args.by, clip_attrs[args.by], args.data)
     if fmt == "html":
         for r in runs:
             if r.failures_path is None:

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 from navsim_lite.cli.commands.common import int_in, seed, write_output
+from navsim_lite.cli.commands.report import check_slice_coverage
 from navsim_lite.cli.commands.sensitivity_inputs import (
     RecordedRun,
     check_inputs,
@@ -162,6 +163,9 @@ def run(args: argparse.Namespace) -> int:
     clip_attrs = read_clip_attrs(args.data) if args.data else None
     edges = parse_edges(args.speed_bins)
     slicer = Slicer(args.by, clip_attrs, edges) if args.by else None
+    base = load_runs(args.runs)
+    if slicer is not None and clip_attrs and args.by in clip_attrs:
+        check_slice_coverage(base, args.by, clip_attrs[args.by], args.data, "sensitivity")
     out = Path(args.out)
 
     def log(msg: str) -> None:
@@ -169,7 +173,6 @@ def run(args: argparse.Namespace) -> int:
             print(f"navsim-lite sensitivity: {msg}", file=sys.stderr)
 
     done = rescore(runs, names, out, args, log)
-    base = load_runs(args.runs)
     res = analyse(base, {n: [load_run(p) for p in done[n]] for n in names}, slicer,
                   args.resamples, args.seed)
     write_output(out / "sensitivity.json", json.dumps(res.to_dict(), indent=1) + "\n")
@@ -178,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     text = render(res, fmt)
     if args.report:
-        write_output(args.report, text)
+        write_output(args.report, text, "--report")
         print(f"wrote {args.report}", file=sys.stderr)
     else:
         sys.stdout.write(text)
