@@ -150,7 +150,7 @@ def first_outside(points: np.ndarray, ring: np.ndarray) -> int | None:
     given to the wrong element. Tested in chunks of points (memory bound)."""
     a, b = ring, np.roll(ring, -1, axis=0)
     ax, ay, bx, by = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
-    step = max(1, _PAIRS_PER_CHUNK // max(len(ring), 1))
+    step = max(1, (_PAIRS_PER_CHUNK // 8) // max(len(ring), 1))  # ~10 MB of temporaries
     for i0 in range(0, len(points), step):
         px, py = points[i0:i0 + step, 0:1], points[i0:i0 + step, 1:2]
         o = (bx - ax) * (py - ay) - (px - ax) * (by - ay)

@@ -238,3 +238,14 @@ def test_lane_builder_is_left_of_travel():
     ln = straight_lane("n", (0.0, 0.0), np.pi / 2, 10.0, width=4.0)
     np.testing.assert_allclose(ln.left[0], [-2.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(ln.right[-1], [2.0, 10.0], atol=1e-12)
+
+
+def test_first_outside_on_a_concave_ring_in_chunks(monkeypatch):
+    # a U: x 0..3, y 0..3 without the notch x 1..2, y 1..3 (closed set: its edges are inside)
+    u = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [2.0, 3.0], [2.0, 1.0], [1.0, 1.0],
+                  [1.0, 3.0], [0.0, 3.0]])
+    pts = np.array([[0.5, 2.5], [2.0, 2.0], [1.0, 1.0], [2.5, 0.5], [1.5, 2.0], [4.0, 0.0]])
+    monkeypatch.setattr(map_geometry, "_PAIRS_PER_CHUNK", 8 * 8 * 2)  # two points a chunk
+    assert map_geometry.first_outside(pts, u) == 4  # (1.5, 2) lies in the notch
+    assert map_geometry.first_outside(pts[:4], u) is None  # inside, on edges, on a vertex
+    assert map_geometry.first_outside(pts[5:], u) == 0
