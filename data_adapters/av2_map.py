@@ -119,9 +119,13 @@ def _section(doc: dict, key: str, where: str) -> dict[str, dict]:
 def _xy(el: dict, key: str, where: str, base: str) -> tuple[list, list]:
     """The x and y lists of the points of ``el[key]`` (z and any other key ignored).
     ElementDefect when there is no list or it is empty; InputError naming ``base.key``
-    for a point that is not an object with numbers x and y."""
+    for a value that is not a list (an object, a string) or a point that is not an object
+    with numbers x and y."""
     pts = el.get(key)
-    if not isinstance(pts, list) or not pts:
+    if pts is not None and not isinstance(pts, list):
+        raise InputError(f"must be a list of points, got {type(pts).__name__}", file=where,
+                         field=f"{base}.{key}")
+    if not pts:
         raise ElementDefect("no list of points (missing, null or empty)")
     try:
         xs, ys = [_number(p["x"]) for p in pts], [_number(p["y"]) for p in pts]

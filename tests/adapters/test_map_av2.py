@@ -70,6 +70,11 @@ def test_json_map_reads_with_midline_centreline(tmp_path):
      "lane_segments.11.right_lane_boundary", "True is not a number"),
     (lambda d: d["lane_segments"]["11"]["left_lane_boundary"][0].update(x=10 ** 400),
      "lane_segments.11.left_lane_boundary", "int too large to convert to float"),
+    # not a list (was "no list of points" and the element silently left out)
+    (lambda d: d["drivable_areas"]["7"].update(area_boundary={"x": 0, "y": 0}),
+     "drivable_areas.7.area_boundary", "must be a list of points, got dict"),
+    (lambda d: d["lane_segments"]["11"].update(right_lane_boundary="0,0 50,0"),
+     "lane_segments.11.right_lane_boundary", "must be a list of points, got str"),
 ])
 def test_json_not_of_the_format_names_file_and_element(tmp_path, edit, field, msg):
     doc = _doc()
