@@ -264,21 +264,30 @@ def _lanelet(rid: str, members, tags: dict[str, str], way, where: str) -> list[M
 def _multipolygon(rid: str, members, way, where: str
                   ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
     """The outer ring and holes (unchecked points) of a ``type=multipolygon`` area: outer
-    ways chained end to end into one ring (each reversed as needed), inner ways each a hole."""
+    ways chained end to end into one ring (each reversed as needed; at each end the first way
+    in member order that starts or ends there; ways without nodes add nothing), inner ways
+    each a hole. The ways' end points are indexed, so many ways chain in linear time."""
     what = f"relation {rid}"
     outer = [way(ref, what) for typ, ref, r in members if typ == "way" and r == "outer"]
     inner = [way(ref, what) for typ, ref, r in members if typ == "way" and r == "inner"]
     if not outer:
         raise InputError("a multipolygon needs 'outer' way members", file=where, field=what)
-    ring = outer[0]
-    rest = outer[1:]
-    while rest:
-        end = ring[-1]
-        k = next((i for i, w in enumerate(rest)
-                  if np.array_equal(w[0], end) or np.array_equal(w[-1], end)), None)
+    outer = [w for w in outer if len(w)] or [np.zeros((0, 2))]
+    at: dict[tuple[float, float], set[int]] = {}  # end point → unused ways ending there
+    for i, w in enumerate(outer[1:], 1):
+        for p in (w[0], w[-1]):
+            at.setdefault((float(p[0]), float(p[1])), set()).add(i)
+    pieces, end = [outer[0]], outer[0][-1] if len(outer[0]) else None
+    for _ in range(len(outer) - 1):
+        key = None if end is None else (float(end[0]), float(end[1]))
+        k = min(at.get(key) or (), default=None)
         if k is None:
             raise InputError("the outer ways do not join end to end into one ring",
                              file=where, field=what)
-        w = rest.pop(k)
-        ring = np.concatenate([ring, (w if np.array_equal(w[0], end) else w[::-1])[1:]])
-    return ring, tuple(inner)
+        w = outer[k]
+        for p in (w[0], w[-1]):
+            at[(float(p[0]), float(p[1]))].discard(k)
+        w = w if np.array_equal(w[0], end) else w[::-1]
+        pieces.append(w[1:])
+        end = w[-1]
+    return np.concatenate(pieces), tuple(inner)

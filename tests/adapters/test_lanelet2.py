@@ -16,7 +16,7 @@ from data_adapters.sources import open_dataset
 from navsim_lite.cli import main
 from navsim_lite.run.files.inputs import input_files
 from tests.fixtures.canonical_data import make_clips
-from tests.fixtures.map_data import OSM_NODES, OSM_RELATIONS, OSM_WAYS, write_small_osm
+from tests.fixtures.map_data import OSM_NODES, OSM_RELATIONS, OSM_WAYS, osm_text, write_small_osm
 
 
 def test_small_map_from_local_coordinates(tmp_path):
@@ -384,3 +384,49 @@ def test_element_ids_that_collide_are_an_error(tmp_path, extra, field):
     with pytest.raises(InputError, match="get the element id") as exc:
         read_lanelet2_map(p)
     assert exc.value.file == str(p) and exc.value.field == field
+
+
+def _chained_area(tmp_path, n: int, empty_way: bool = False):
+    """An intersection area over x 0..n, y 0..1 whose outer ring is n + 1 ways given out of
+    order (the bottom edge in n one-metre ways, every other one stored backwards, then the
+    top): it chains to the rectangle's 2n + 2 vertices."""
+    nodes = {**OSM_NODES, **{1000 + i: (float(i), 0.0) for i in range(n + 1)},
+             **{9000000 + i: (float(i), 1.0) for i in (0, n)}}
+    ways = dict(OSM_WAYS)
+    order = np.random.default_rng(0).permutation(n)
+    for k, i in enumerate(order):
+        a, b = 1000 + int(i), 1001 + int(i)
+        ways[50000 + k] = ([a, b] if i % 2 else [b, a], {})
+    ways[49999] = ([1000 + n, 9000000 + n, 9000000, 1000], {})
+    if empty_way:
+        ways[49998] = ([], {})
+    text = osm_text(nodes, ways, {})
+    members = "".join(f'<member type="way" role="outer" ref="{w}"/>'
+                      for w in [49999, *range(50000, 50000 + n)] + ([49998] if empty_way else []))
+    p = tmp_path / "chain.osm"
+    p.write_text(text.replace("</osm>", f'<relation id="300">{members}<tag k="type" '
+                              f'v="multipolygon"/><tag k="subtype" v="intersection_area"/>'
+                              f'</relation></osm>'))
+    return p
+
+
+def test_many_outer_ways_chain_in_linear_time(tmp_path):
+    import time
+
+    n = 5000  # pairing each way by a scan of the rest took over a minute
+    p = _chained_area(tmp_path, n)
+    t = time.perf_counter()
+    m = read_lanelet2_map(p)
+    took = time.perf_counter() - t
+    a = next(a for a in m.areas if a.element_id == "intersection_area:300")
+    assert a.outer.shape == (n + 3, 2)  # 2 top corners + n + 1 bottom points
+    np.testing.assert_array_equal(a.outer[:3], [[n, 0.0], [n, 1.0], [0.0, 1.0]])
+    np.testing.assert_array_equal(a.outer[3:, 0], np.arange(n + 0.0))
+    assert took < 10.0, took
+
+
+def test_an_outer_way_without_nodes_adds_nothing(tmp_path):
+    m = read_lanelet2_map(_chained_area(tmp_path, 3, empty_way=True))
+    a = next(a for a in m.areas if a.element_id == "intersection_area:300")
+    np.testing.assert_array_equal(a.outer, [[3.0, 0.0], [3.0, 1.0], [0.0, 1.0], [0.0, 0.0],
+                                            [1.0, 0.0], [2.0, 0.0]])
