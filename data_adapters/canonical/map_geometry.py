@@ -24,6 +24,7 @@ FRAME_MARGIN_M = 50.0  # an ego pose this close to the map's bounding box counts
 MAX_MAP_COORD_M = 1e7
 CENTERLINE_POINTS = 50  # Argoverse 2 convention: each boundary resampled to 50 points
 _PAIRS_PER_CHUNK = 1 << 21  # candidate edge pairs tested at once (memory bound)
+MAX_EDGE_PAIRS = 500_000_000  # candidate pairs of one crossing test (~15 s; a road map: few)
 
 # A problem found in an element: (message, field); the caller names the file and row.
 Fail = Callable[[str, str], Exception]
@@ -73,17 +74,19 @@ def _points(x, y, fx: str, fy: str, fail: Fail) -> np.ndarray:
     return np.stack([ax, ay], axis=1)
 
 
-def first_crossing(rings: Sequence[np.ndarray]) -> tuple[int, int, int, np.ndarray] | None:
+def first_crossing(rings: Sequence[np.ndarray], file: str | None = None
+                   ) -> tuple[int, int, int, np.ndarray] | None:
     """The first ring (index) with two edges that properly cross, with the two edge indices
     and the crossing point; None when every ring is simple (see :func:`crossings`)."""
-    hits = crossings(rings)
+    hits = crossings(rings, file)
     if not hits:
         return None
     r = min(hits)
     return (r, *hits[r])
 
 
-def crossings(rings: Sequence[np.ndarray]) -> dict[int, tuple[int, int, np.ndarray]]:
+def crossings(rings: Sequence[np.ndarray], file: str | None = None
+              ) -> dict[int, tuple[int, int, np.ndarray]]:
     """Every ring (index) with two edges that properly cross → its first crossing pair (the
     two edge indices, lowest first, and the crossing point); empty when every ring is simple.
 
@@ -91,7 +94,10 @@ def crossings(rings: Sequence[np.ndarray]) -> dict[int, tuple[int, int, np.ndarr
     proper crossing counts (each edge's end points strictly on opposite sides of the other):
     shared vertices, touching and collinear overlap do not (a lane that narrows to a point
     touches itself). All rings are tested in one pass: edges are shifted apart per ring along
-    x, sorted by their left end, and only pairs whose x and y extents overlap are tested."""
+    the sweep axis (x or y, whichever pairs fewer edges), sorted by their low end, and only
+    pairs whose x and y extents overlap are tested. More than :data:`MAX_EDGE_PAIRS` pairs
+    overlapping along the sweep (rings whose long edges all overlap, such as a zigzag across
+    the map) is an InputError naming ``file``: the test would not end in reasonable time."""
     if not rings:
         return {}
     n = np.array([len(r) for r in rings], np.int64)
@@ -102,15 +108,14 @@ def crossings(rings: Sequence[np.ndarray]) -> dict[int, tuple[int, int, np.ndarr
     last = start + n - 1
     nxt[last] = start
     b = a[nxt]
-    lo_x, hi_x = np.minimum(a[:, 0], b[:, 0]), np.maximum(a[:, 0], b[:, 0])
-    span = float(hi_x.max() - lo_x.min()) + 1.0
-    shift = ring_of * span - lo_x.min()  # rings never overlap once shifted
-    key_lo, key_hi = lo_x + shift, hi_x + shift
-    order = np.argsort(key_lo, kind="stable")
-    s_lo, s_hi = key_lo[order], key_hi[order]
-    reach = np.searchsorted(s_lo, s_hi, "right")  # sorted edges j < reach[i] may overlap i
-    count = np.maximum(reach - np.arange(order.size) - 1, 0)
-    lo_y, hi_y = np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1])
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    total, axis, order, count = _best_sweep(lo, hi, ring_of)
+    if total > MAX_EDGE_PAIRS:
+        raise InputError(f"{total:,} pairs of map edges overlap ({len(rings)} ring(s), "
+                         f"{a.shape[0]:,} edges): too many to test for crossings (at most "
+                         f"{MAX_EDGE_PAIRS:,}); rings whose long edges all overlap are not a "
+                         f"road map", file=file)
+    lo_o, hi_o = lo[:, 1 - axis], hi[:, 1 - axis]
     found: list[tuple[np.ndarray, np.ndarray]] = []
     csum = np.cumsum(count)
     i0 = 0
@@ -122,7 +127,7 @@ def crossings(rings: Sequence[np.ndarray]) -> dict[int, tuple[int, int, np.ndarr
         offs = np.arange(ii.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         jj = ii + 1 + offs
         p, q = order[ii], order[jj]
-        keep = (lo_y[p] <= hi_y[q]) & (lo_y[q] <= hi_y[p])
+        keep = (lo_o[p] <= hi_o[q]) & (lo_o[q] <= hi_o[p])
         p, q = p[keep], q[keep]
         hit = _proper(a[p], b[p], a[q], b[q])
         if hit.any():
@@ -140,6 +145,26 @@ def crossings(rings: Sequence[np.ndarray]) -> dict[int, tuple[int, int, np.ndarr
     return {int(r[i]): (int(e1[i] - start[r[i]]), int(e2[i] - start[r[i]]),
                         _intersection(a[e1[i]], b[e1[i]], a[e2[i]], b[e2[i]]))
             for i in first.tolist()}
+
+
+def _best_sweep(lo: np.ndarray, hi: np.ndarray, ring_of: np.ndarray
+                ) -> tuple[int, int, np.ndarray, np.ndarray]:
+    """(pairs, axis, edge order, pairs per sorted edge) of the sweep axis (0: x, 1: y) that
+    pairs fewer edges: per ring, the edges sorted by their low end along the axis; edge i of
+    that order may overlap the next ``count[i]``."""
+    best = None
+    for axis in (0, 1):
+        lo_a, hi_a = lo[:, axis], hi[:, axis]
+        span = float(hi_a.max() - lo_a.min()) + 1.0
+        shift = ring_of * span - lo_a.min()  # rings never overlap once shifted
+        key_lo, key_hi = lo_a + shift, hi_a + shift
+        order = np.argsort(key_lo, kind="stable")
+        reach = np.searchsorted(key_lo[order], key_hi[order], "right")
+        count = np.maximum(reach - np.arange(order.size) - 1, 0)
+        total = int(count.sum())
+        if best is None or total < best[0]:
+            best = (total, axis, order, count)
+    return best
 
 
 def first_outside(points: np.ndarray, ring: np.ndarray) -> int | None:
@@ -306,7 +331,7 @@ def settle_crossings(areas: list[MapArea], lanes: list[MapLane], defects: Source
     without that hole (a hole): a missing area can put the expert outside."""
     rings = [r for a in areas for r in (a.outer, *a.holes)]
     owner = [(i, k) for i, a in enumerate(areas) for k in range(1 + len(a.holes))]
-    hits = crossings(rings + [ln.polygon() for ln in lanes])
+    hits = crossings(rings + [ln.polygon() for ln in lanes], defects.file)
     if not hits:
         return areas, lanes
     bad: dict[int, dict[int, str]] = {}

@@ -161,7 +161,7 @@ def parse_map(map_id: str, table: pa.Table, where: Callable[[int], tuple[str, in
     lanes = _lanes(lists, np.flatnonzero(~is_area), eid, inter, fail_at)
     rings = [r for a, _ in areas for r in (a.outer, *a.holes)]
     rows_of = [i for a, rs in areas for i in rs]
-    hit = first_crossing(rings + [ln.polygon() for ln, _ in lanes])
+    hit = first_crossing(rings + [ln.polygon() for ln, _ in lanes], file)
     if hit is not None:
         k, e1, e2, p = hit
         i = rows_of[k] if k < len(rings) else lanes[k - len(rings)][1]
@@ -302,7 +302,7 @@ def check_clip_map(m: ClipMap | None) -> ClipMap | None:
         lanes.append(MapLane(ln.element_id, c, left, right, bool(ln.is_intersection)))
         names.append(f"lanes[{i}].left")
     hit = first_crossing([r for a in areas for r in (a.outer, *a.holes)]
-                         + [ln.polygon() for ln in lanes])
+                         + [ln.polygon() for ln in lanes], m.file)
     if hit is not None:
         k, e1, e2, p = hit
         raise InputError(f"map '{m.map_id}': the ring crosses itself: edges {e1} and {e2} "

@@ -249,3 +249,24 @@ def test_first_outside_on_a_concave_ring_in_chunks(monkeypatch):
     assert map_geometry.first_outside(pts, u) == 4  # (1.5, 2) lies in the notch
     assert map_geometry.first_outside(pts[:4], u) is None  # inside, on edges, on a vertex
     assert map_geometry.first_outside(pts[5:], u) == 0
+
+
+def _zigzag(n: int, diagonal: bool) -> np.ndarray:
+    """A ring of n long edges across 1 km, 1 cm apart (along y, or along the diagonal), closed
+    around the outside: every edge overlaps every other along x."""
+    t = np.arange(n) * 0.01
+    x = np.where(np.arange(n) % 2 == 0, 0.0, 1000.0)
+    z = np.stack([x, t + (x if diagonal else 0.0)], axis=1)
+    return np.concatenate([z, [[1001.0, z[-1, 1]], [1001.0, -1.0], [-1.0, -1.0]]])
+
+
+def test_crossings_sweep_the_axis_with_fewer_pairs_and_refuse_too_many(monkeypatch):
+    monkeypatch.setattr(map_geometry, "MAX_EDGE_PAIRS", 50_000)  # x would pair 2e8
+    z = _zigzag(20_000, diagonal=False)
+    assert first_crossing([z]) is None  # swept along y: a few pairs per edge
+    z[101] = [1000.0, z[99, 1] - 0.005]  # edge 100 now runs back below edge 99 ...
+    k, e1, e2, _ = first_crossing([z])  # ... and crosses edge 98 (0 → 1000 at 0.98 m)
+    assert (k, e1, e2) == (0, 98, 100)
+    with pytest.raises(InputError, match="pairs of map edges overlap") as exc:
+        first_crossing([_zigzag(1000, diagonal=True)], "m.parquet")  # both axes pair all
+    assert exc.value.file == "m.parquet"
