@@ -268,26 +268,14 @@ def check_clip_map(m: ClipMap | None) -> ClipMap | None:
     if not isinstance(m, ClipMap):
         raise InputError(f"Clip.map must be a ClipMap or None, got {type(m).__name__}",
                          field="map")
-
-    def points(arr, field: str, check) -> np.ndarray:
-        def fail(msg: str, _f: str) -> InputError:
-            return InputError(f"map '{m.map_id}': {msg}", file=m.file, field=field)
-
-        try:
-            a = np.asarray(arr, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise fail(f"not an array of numbers ({exc})", field) from None
-        if a.ndim != 2 or a.shape[1] != 2:
-            raise fail(f"must be a (k, 2) array of x, y points, got shape {a.shape}", field)
-        return check(a[:, 0], a[:, 1], field, field, fail)
-
     areas, lanes, names = [], [], []
-    for i, a in enumerate(m.areas):
-        outer = points(a.outer, f"areas[{i}].outer", ring_array)
+    for i, a in enumerate(_py_elements(m, m.areas, "areas", MapArea, "a MapArea")):
+        outer = _py_points(m, a.outer, f"areas[{i}].outer", ring_array)
         holes = []
-        for k, h in enumerate(a.holes):
+        for k, h in enumerate(_py_elements(m, a.holes, f"areas[{i}].holes", np.ndarray | list | tuple,
+                                         "a (k, 2) array")):
             field = f"areas[{i}].holes[{k}]"
-            hole = points(h, field, ring_array)
+            hole = _py_points(m, h, field, ring_array)
             v = first_outside(hole, outer)
             if v is not None:
                 raise InputError(f"map '{m.map_id}': hole {k} of drivable area "
@@ -296,8 +284,8 @@ def check_clip_map(m: ClipMap | None) -> ClipMap | None:
             holes.append(hole)
         areas.append(MapArea(a.element_id, outer, tuple(holes)))
         names += [f"areas[{i}].outer", *(f"areas[{i}].holes[{k}]" for k in range(len(holes)))]
-    for i, ln in enumerate(m.lanes):
-        c, left, right = (points(getattr(ln, k), f"lanes[{i}].{k}", polyline_array)
+    for i, ln in enumerate(_py_elements(m, m.lanes, "lanes", MapLane, "a MapLane")):
+        c, left, right = (_py_points(m, getattr(ln, k), f"lanes[{i}].{k}", polyline_array)
                           for k in ("centerline", "left", "right"))
         lanes.append(MapLane(ln.element_id, c, left, right, bool(ln.is_intersection)))
         names.append(f"lanes[{i}].left")
@@ -308,3 +296,33 @@ def check_clip_map(m: ClipMap | None) -> ClipMap | None:
         raise InputError(f"map '{m.map_id}': the ring crosses itself: edges {e1} and {e2} "
                          f"cross at ({p[0]:.3f}, {p[1]:.3f})", file=m.file, field=names[k])
     return ClipMap(m.map_id, tuple(areas), tuple(lanes), m.file)
+
+
+def _py_points(m: ClipMap, arr, field: str, check) -> np.ndarray:
+    """``arr`` of the Python-built map ``m`` as checked (k, 2) float64 points (``check``:
+    :func:`ring_array` or :func:`polyline_array`); InputError naming ``field``."""
+    def fail(msg: str, _f: str) -> InputError:
+        return InputError(f"map '{m.map_id}': {msg}", file=m.file, field=field)
+
+    try:
+        a = np.asarray(arr, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise fail(f"not an array of numbers ({exc})", field) from None
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise fail(f"must be a (k, 2) array of x, y points, got shape {a.shape}", field)
+    return check(a[:, 0], a[:, 1], field, field, fail)
+
+
+def _py_elements(m: ClipMap, seq, field: str, kind, what: str) -> list:
+    """``seq`` of the Python-built map ``m`` as a list when it is a tuple or list of
+    ``kind``; else InputError naming ``field`` (and the element)."""
+    items = list(seq) if isinstance(seq, list | tuple) else None
+    bad = None if items is None else next(
+        (i for i, e in enumerate(items) if not isinstance(e, kind)), None)
+    if items is None or bad is not None:
+        got = type(seq if items is None else items[bad]).__name__
+        where = field if items is None else f"{field}[{bad}]"
+        raise InputError(f"map '{m.map_id}': {where} must be "
+                         f"{'a tuple' if items is None else what}, got {got}",
+                         file=m.file, field=where)
+    return items

@@ -143,6 +143,9 @@ def _bad_maps():
         (area(road.outer[[0, 2, 1, 3]]), "areas[0].outer", "edges 0 and 2 cross"),
         (ClipMap("town", m.areas, (MapLane("l", np.zeros((5, 3)), lane.left, lane.right),)),
          "lanes[0].centerline", "got shape (5, 3)"),
+        (area(road.outer, None), "areas[0].holes", "must be a tuple, got NoneType"),
+        (ClipMap("town", (road, lane)), "areas[1]", "must be a MapArea, got MapLane"),
+        (ClipMap("town", m.areas, None), "lanes", "must be a tuple, got NoneType"),
     ]
 
 
