@@ -1,5 +1,7 @@
 """Lanelet2 / Autoware maps (``lanelet2_map.osm``, OSM XML) → :class:`ClipMap`
-(docs/adapters.md, "Lanelet2 / Autoware maps"), read with a streaming stdlib parser.
+(docs/adapters.md, "Lanelet2 / Autoware maps"), read with a streaming stdlib parser (expat:
+its amplification limit stops entity bombs, external entities are never fetched, and each
+finished child of the root is dropped, so memory is that of the nodes, ways and relations).
 
 - Nodes: ``local_x``/``local_y`` tags (Autoware writes them: the map frame) when present, else
   ``lat``/``lon`` projected with the projector given (``-o map_origin=LAT,LON`` or
@@ -31,6 +33,7 @@ from data_adapters.canonical.map_geometry import (
     ElementDefect,
     SourceDefects,
     defect,
+    first_outside,
     midline,
     polyline_array,
     settle_crossings,
@@ -48,6 +51,7 @@ class _Osm:
     """The parts of an OSM file the map needs: node coordinates, ways, relations."""
 
     def __init__(self) -> None:
+        self.nodes: set[str] = set()  # every node id, with coordinates or not
         self.local: dict[str, tuple[float, float]] = {}
         self.latlon: dict[str, tuple[float, float]] = {}
         self.ways: dict[str, tuple[list[str], dict[str, str]]] = {}
@@ -57,24 +61,43 @@ class _Osm:
 def _parse(path: Path) -> _Osm:
     where = str(path)
     osm = _Osm()
+    root, depth = None, 0
     try:
-        for _, el in ET.iterparse(where, events=("end",)):
+        for event, el in ET.iterparse(where, events=("start", "end")):
+            if event == "start":
+                root = el if root is None else root
+                depth += 1
+                continue
+            depth -= 1
             if el.tag == "node":
+                _unique(osm.nodes, el, where)
                 _node(osm, el, where)
             elif el.tag == "way":
+                _unique(osm.ways, el, where)
                 osm.ways[el.get("id")] = ([nd.get("ref") for nd in el.iter("nd")], _tags(el))
             elif el.tag == "relation":
+                _unique(osm.relations, el, where)
                 osm.relations[el.get("id")] = (
                     [(m.get("type"), m.get("ref"), m.get("role")) for m in el.iter("member")],
                     _tags(el))
-            else:
-                continue
-            el.clear()
+            if depth == 1:  # a child of the root ended: drop it (memory: the map's data only)
+                root.clear()
     except ET.ParseError as exc:
         raise InputError(f"not a readable OSM XML file ({exc})", file=where) from None
     except OSError as exc:
         raise InputError(f"cannot read the map file ({exc})", file=where) from None
     return osm
+
+
+def _unique(seen, el: ET.Element, where: str) -> None:
+    """InputError when the element's id is already in ``seen`` (a set or dict; a set gets it
+    added): a repeated id would replace the first element without a word."""
+    eid = el.get("id")
+    if eid in seen:
+        raise InputError(f"{el.tag} id {eid} appears twice", file=where,
+                         field=f"{el.tag} {eid}")
+    if isinstance(seen, set):
+        seen.add(eid)
 
 
 def _tags(el: ET.Element) -> dict[str, str]:
@@ -99,8 +122,9 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
     intersection area is left. Elements with a defect (too few points, non-finite
     coordinates, crossing edges: docs/adapters.md, "Defects in source maps") are left out or
     cleaned, with one warning for the file. InputError naming the file and the element
-    (``relation 12``) where the file does not hold together: a node without coordinates, a
-    missing member, way or node, outer ways that do not join."""
+    (``relation 12``) where the file does not hold together: a node without coordinates or
+    with a latitude/longitude off the Earth, a repeated node, way or relation id, a missing
+    member, way or node, outer ways that do not join."""
     path = Path(path)
     where = str(path)
     osm = _parse(path)
@@ -112,7 +136,9 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
         refs = osm.ways[wid][0]
         missing = [r for r in refs if r not in xy]
         if missing:
-            raise InputError(f"way {wid} names node {missing[0]}, which is not in the file",
+            why = ("has no coordinates (no local_x/local_y tags and no lat/lon)"
+                   if missing[0] in osm.nodes else "is not in the file")
+            raise InputError(f"way {wid} names node {missing[0]}, which {why}",
                              file=where, field=what)
         return np.array([xy[r] for r in refs], np.float64).reshape(-1, 2)
 
@@ -136,6 +162,7 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
     for wid, (_, tags) in osm.ways.items():
         if tags.get("type") == INTERSECTION:
             _add_area(areas, f"{INTERSECTION}:{wid}", way(wid, f"way {wid}"), (), defects)
+    _unique_elements(lanes, areas, where)
     areas, lanes = settle_crossings(areas, lanes, defects)
     defects.warn()
     if not lanes and not areas:
@@ -145,10 +172,26 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
     return ClipMap(path.stem, tuple(areas), tuple(lanes), where)
 
 
+def _unique_elements(lanes: list[MapLane], areas: list[MapArea], where: str) -> None:
+    """InputError when two lanes or two areas get one element id (a relation ``7:reverse``
+    beside lanelet 7's reverse lane; a way and a relation with one id, both intersection
+    areas): the map table keeps element ids unique, so the converted map would not read."""
+    for what, ids in (("lane", [ln.element_id for ln in lanes]),
+                      ("drivable area", [a.element_id for a in areas])):
+        seen: set[str] = set()
+        for e in ids:
+            if e in seen:
+                raise InputError(f"two {what}s get the element id {e!r} (ids must be unique "
+                                 f"across ways and relations and the ':reverse' lanes of "
+                                 f"one_way=no lanelets)", file=where, field=e)
+            seen.add(e)
+
+
 def _add_area(areas: list[MapArea], eid: str, outer: np.ndarray, holes: tuple, defects
               ) -> None:
     """The area (outer ring and hole rings, (k, 2) each) checked as a source ring: left out
-    when its outer ring has a defect, kept without a hole that has one."""
+    when its outer ring has a defect, kept without a hole that has one or that is not inside
+    the outer ring."""
     try:
         ring = source_ring(outer[:, 0], outer[:, 1])
     except ElementDefect as exc:
@@ -157,9 +200,16 @@ def _add_area(areas: list[MapArea], eid: str, outer: np.ndarray, holes: tuple, d
     kept = []
     for k, h in enumerate(holes, 1):
         try:
-            kept.append(source_ring(h[:, 0], h[:, 1]))
+            hole = source_ring(h[:, 0], h[:, 1])
         except ElementDefect as exc:
             defects.add("drivable area", eid, f"hole {k}: {exc}", "kept without that hole")
+            continue
+        v = first_outside(hole, ring)
+        if v is None:
+            kept.append(hole)
+        else:
+            defects.add("drivable area", eid, f"hole {k}: vertex {v} lies outside the outer "
+                        f"ring", "kept without that hole")
     areas.append(MapArea(eid, ring, tuple(kept)))
 
 
@@ -174,6 +224,12 @@ def _coordinates(osm: _Osm, projector: Projector | None, where: str
                              "info.yaml", file=where, field=f"node {nid}")
         ids = list(osm.latlon)
         ll = np.array([osm.latlon[i] for i in ids], np.float64)
+        bad = np.flatnonzero((np.abs(ll[:, 0]) > 90.0) | (np.abs(ll[:, 1]) > 180.0))
+        if bad.size:  # (NaN is a non-finite coordinate: the element's defect)
+            lat, lon = ll[bad[0]]
+            raise InputError(f"latitude {lat:g} / longitude {lon:g} is not a place on Earth "
+                             f"(latitude within ±90°, longitude within ±180°)", file=where,
+                             field=f"node {ids[bad[0]]}")
         x, y = projector.project(ll[:, 0], ll[:, 1])
         xy.update(zip(ids, zip(x.tolist(), y.tolist())))
     return xy
@@ -208,21 +264,30 @@ def _lanelet(rid: str, members, tags: dict[str, str], way, where: str) -> list[M
 def _multipolygon(rid: str, members, way, where: str
                   ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
     """The outer ring and holes (unchecked points) of a ``type=multipolygon`` area: outer
-    ways chained end to end into one ring (each reversed as needed), inner ways each a hole."""
+    ways chained end to end into one ring (each reversed as needed; at each end the first way
+    in member order that starts or ends there; ways without nodes add nothing), inner ways
+    each a hole. The ways' end points are indexed, so many ways chain in linear time."""
     what = f"relation {rid}"
     outer = [way(ref, what) for typ, ref, r in members if typ == "way" and r == "outer"]
     inner = [way(ref, what) for typ, ref, r in members if typ == "way" and r == "inner"]
     if not outer:
         raise InputError("a multipolygon needs 'outer' way members", file=where, field=what)
-    ring = outer[0]
-    rest = outer[1:]
-    while rest:
-        end = ring[-1]
-        k = next((i for i, w in enumerate(rest)
-                  if np.array_equal(w[0], end) or np.array_equal(w[-1], end)), None)
+    outer = [w for w in outer if len(w)] or [np.zeros((0, 2))]
+    at: dict[tuple[float, float], set[int]] = {}  # end point → unused ways ending there
+    for i, w in enumerate(outer[1:], 1):
+        for p in (w[0], w[-1]):
+            at.setdefault((float(p[0]), float(p[1])), set()).add(i)
+    pieces, end = [outer[0]], outer[0][-1] if len(outer[0]) else None
+    for _ in range(len(outer) - 1):
+        key = None if end is None else (float(end[0]), float(end[1]))
+        k = min(at.get(key) or (), default=None)
         if k is None:
             raise InputError("the outer ways do not join end to end into one ring",
                              file=where, field=what)
-        w = rest.pop(k)
-        ring = np.concatenate([ring, (w if np.array_equal(w[0], end) else w[::-1])[1:]])
-    return ring, tuple(inner)
+        w = outer[k]
+        for p in (w[0], w[-1]):
+            at[(float(p[0]), float(p[1]))].discard(k)
+        w = w if np.array_equal(w[0], end) else w[::-1]
+        pieces.append(w[1:])
+        end = w[-1]
+    return np.concatenate(pieces), tuple(inner)

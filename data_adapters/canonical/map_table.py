@@ -16,7 +16,13 @@ from collections.abc import Callable
 import numpy as np
 import pyarrow as pa
 
-from data_adapters.canonical.map_geometry import first_crossing, polyline_array, ring_array
+from data_adapters.canonical.map_geometry import (
+    MAX_MAP_COORD_M,
+    first_crossing,
+    first_outside,
+    polyline_array,
+    ring_array,
+)
 from data_adapters.canonical.types import ClipMap, MapArea, MapLane
 from data_adapters.errors import InputError
 
@@ -125,9 +131,10 @@ def parse_map(map_id: str, table: pa.Table, where: Callable[[int], tuple[str, in
               file: str) -> ClipMap:
     """The checked :class:`ClipMap` of one map's rows (``table``; ``where(i)`` gives the file
     and row of its row i, for errors). Every problem is an InputError naming file, row and
-    field: an unknown kind, a null element id, null, unequal-length or non-finite coordinate
-    lists, rings of fewer than 3 vertices (a repeated closing vertex is dropped), lane lines of
-    fewer than 2 points, a hole without its outer ring, a repeated element, crossing edges."""
+    field: an unknown kind, a null element id, null, unequal-length, non-finite or out-of-range
+    (beyond ±MAX_MAP_COORD_M) coordinate lists, rings of fewer than 3 vertices (a repeated closing vertex is dropped), lane lines of
+    fewer than 2 points, a hole without its outer ring or with a vertex outside it, a repeated
+    element, crossing edges."""
     n = table.num_rows
 
     def fail_at(i: int) -> Callable[[str, str], InputError]:
@@ -154,7 +161,7 @@ def parse_map(map_id: str, table: pa.Table, where: Callable[[int], tuple[str, in
     lanes = _lanes(lists, np.flatnonzero(~is_area), eid, inter, fail_at)
     rings = [r for a, _ in areas for r in (a.outer, *a.holes)]
     rows_of = [i for a, rs in areas for i in rs]
-    hit = first_crossing(rings + [ln.polygon() for ln, _ in lanes])
+    hit = first_crossing(rings + [ln.polygon() for ln, _ in lanes], file)
     if hit is not None:
         k, e1, e2, p = hit
         i = rows_of[k] if k < len(rings) else lanes[k - len(rings)][1]
@@ -167,7 +174,7 @@ def parse_map(map_id: str, table: pa.Table, where: Callable[[int], tuple[str, in
 
 def _check_lists(lists: dict[str, _Lists], is_area: np.ndarray, fail_at) -> None:
     """Per row, vectorised: the coordinate lists its kind needs are present, of equal x/y
-    length, long enough and finite. Rows that may fail are then checked one by one in order
+    length, long enough, finite and within ±MAX_MAP_COORD_M. Rows that may fail are then checked one by one in order
     (a ring of exactly 3 values may be a triangle or 2 vertices and a closing repeat); the
     first that fails raises."""
     n = is_area.size
@@ -178,7 +185,7 @@ def _check_lists(lists: dict[str, _Lists], is_area: np.ndarray, fail_at) -> None
         maybe |= rows & ((lx < 0) | (ly < 0) | (lx != ly) | (lx < need + (need == 3)))
         for c in (cx, cy):
             lst = lists[c]
-            cs = np.concatenate([[0], np.cumsum(~np.isfinite(lst.values))])
+            cs = np.concatenate([[0], np.cumsum(~(np.abs(lst.values) <= MAX_MAP_COORD_M))])
             maybe |= rows & lst.valid & (cs[lst.off[1:]] > cs[lst.off[:-1]])
     for i in np.flatnonzero(maybe).tolist():
         fail = fail_at(i)
@@ -223,6 +230,12 @@ def _areas(lists, rows: np.ndarray, eid, ring, fail_at) -> list[tuple[MapArea, l
                                             f"(ring 0)", "ring")
         order = [rs[k] for k in sorted(rs)]
         r = [_closed(points.row(i)) for i in order]
+        for k, i, hole in zip(sorted(rs)[1:], order[1:], r[1:]):
+            v = first_outside(hole, r[0])
+            if v is not None:
+                raise fail_at(i)(f"hole {k} of drivable area {e!r} is not inside its outer "
+                                 f"ring: vertex {v} ({hole[v, 0]:.3f}, {hole[v, 1]:.3f}) lies "
+                                 f"outside ring 0", "polygon_x")
         out.append((MapArea(e, r[0], tuple(r[1:])), order))
     return out
 
@@ -242,3 +255,74 @@ def _lanes(lists, rows: np.ndarray, eid, inter, fail_at) -> list[tuple[MapLane, 
         c, left, right = (p.row(i) for p in points)
         out.append((MapLane(eid[i], c, left, right, bool(inter[i])), i))
     return out
+
+
+def check_clip_map(m: ClipMap | None) -> ClipMap | None:
+    """A map built in Python (``Clip.map`` given to the API) held to the map table's rules:
+    the same map with float64 (k, 2) arrays, or InputError naming the map and the element
+    (field ``areas[0].outer``, ``areas[0].holes[1]``, ``lanes[2].left``): not a ClipMap, an
+    array that is not (k, 2), too few points, a non-finite or out-of-range coordinate, a hole
+    outside its outer ring, a ring or lane polygon whose edges cross."""
+    if m is None:
+        return None
+    if not isinstance(m, ClipMap):
+        raise InputError(f"Clip.map must be a ClipMap or None, got {type(m).__name__}",
+                         field="map")
+    areas, lanes, names = [], [], []
+    for i, a in enumerate(_py_elements(m, m.areas, "areas", MapArea, "a MapArea")):
+        outer = _py_points(m, a.outer, f"areas[{i}].outer", ring_array)
+        holes = []
+        for k, h in enumerate(_py_elements(m, a.holes, f"areas[{i}].holes", np.ndarray | list | tuple,
+                                         "a (k, 2) array")):
+            field = f"areas[{i}].holes[{k}]"
+            hole = _py_points(m, h, field, ring_array)
+            v = first_outside(hole, outer)
+            if v is not None:
+                raise InputError(f"map '{m.map_id}': hole {k} of drivable area "
+                                 f"{a.element_id!r} is not inside its outer ring: vertex {v} "
+                                 f"lies outside it", file=m.file, field=field)
+            holes.append(hole)
+        areas.append(MapArea(a.element_id, outer, tuple(holes)))
+        names += [f"areas[{i}].outer", *(f"areas[{i}].holes[{k}]" for k in range(len(holes)))]
+    for i, ln in enumerate(_py_elements(m, m.lanes, "lanes", MapLane, "a MapLane")):
+        c, left, right = (_py_points(m, getattr(ln, k), f"lanes[{i}].{k}", polyline_array)
+                          for k in ("centerline", "left", "right"))
+        lanes.append(MapLane(ln.element_id, c, left, right, bool(ln.is_intersection)))
+        names.append(f"lanes[{i}].left")
+    hit = first_crossing([r for a in areas for r in (a.outer, *a.holes)]
+                         + [ln.polygon() for ln in lanes], m.file)
+    if hit is not None:
+        k, e1, e2, p = hit
+        raise InputError(f"map '{m.map_id}': the ring crosses itself: edges {e1} and {e2} "
+                         f"cross at ({p[0]:.3f}, {p[1]:.3f})", file=m.file, field=names[k])
+    return ClipMap(m.map_id, tuple(areas), tuple(lanes), m.file)
+
+
+def _py_points(m: ClipMap, arr, field: str, check) -> np.ndarray:
+    """``arr`` of the Python-built map ``m`` as checked (k, 2) float64 points (``check``:
+    :func:`ring_array` or :func:`polyline_array`); InputError naming ``field``."""
+    def fail(msg: str, _f: str) -> InputError:
+        return InputError(f"map '{m.map_id}': {msg}", file=m.file, field=field)
+
+    try:
+        a = np.asarray(arr, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise fail(f"not an array of numbers ({exc})", field) from None
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise fail(f"must be a (k, 2) array of x, y points, got shape {a.shape}", field)
+    return check(a[:, 0], a[:, 1], field, field, fail)
+
+
+def _py_elements(m: ClipMap, seq, field: str, kind, what: str) -> list:
+    """``seq`` of the Python-built map ``m`` as a list when it is a tuple or list of
+    ``kind``; else InputError naming ``field`` (and the element)."""
+    items = list(seq) if isinstance(seq, list | tuple) else None
+    bad = None if items is None else next(
+        (i for i, e in enumerate(items) if not isinstance(e, kind)), None)
+    if items is None or bad is not None:
+        got = type(seq if items is None else items[bad]).__name__
+        where = field if items is None else f"{field}[{bad}]"
+        raise InputError(f"map '{m.map_id}': {where} must be "
+                         f"{'a tuple' if items is None else what}, got {got}",
+                         file=m.file, field=where)
+    return items

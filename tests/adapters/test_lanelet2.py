@@ -16,7 +16,7 @@ from data_adapters.sources import open_dataset
 from navsim_lite.cli import main
 from navsim_lite.run.files.inputs import input_files
 from tests.fixtures.canonical_data import make_clips
-from tests.fixtures.map_data import OSM_NODES, OSM_RELATIONS, OSM_WAYS, write_small_osm
+from tests.fixtures.map_data import OSM_NODES, OSM_RELATIONS, OSM_WAYS, osm_text, write_small_osm
 
 
 def test_small_map_from_local_coordinates(tmp_path):
@@ -82,6 +82,54 @@ BAD = [
      "relation 100", "way 99 is not in the file"),
     (lambda: {"ways": {**OSM_WAYS, 10: ([1, 77], {})}}, "relation 100", "node 77"),
 ]
+
+
+def _text_edit(tmp_path, old: str, new: str):
+    p = write_small_osm(tmp_path / "bad.osm")
+    text = p.read_text()
+    assert old in text
+    p.write_text(text.replace(old, new, 1))
+    return p
+
+
+NODE_1 = '<node id="1" lat="" lon=""><tag k="local_x" v="0.0"/><tag k="local_y" v="1.75"/>'
+BAD_TEXT = [  # (text replaced, replacement, field, message part)
+    # a repeated id would silently replace the first element
+    ("</osm>", '<node id="1" lat="" lon=""><tag k="local_x" v="500.0"/><tag k="local_y" '
+     'v="9.0"/></node></osm>', "node 1", "node id 1 appears twice"),
+    ("</osm>", '<way id="10"><nd ref="4"/><nd ref="6"/></way></osm>', "way 10",
+     "way id 10 appears twice"),
+    ("</osm>", '<relation id="100"><tag k="type" v="lanelet"/></relation></osm>',
+     "relation 100", "relation id 100 appears twice"),
+    # a node that is in the file but has no coordinates is not "not in the file"
+    (NODE_1, '<node id="1">', "relation 100",
+     "way 10 names node 1, which has no coordinates"),
+]
+
+
+@pytest.mark.parametrize("old,new,field,msg", BAD_TEXT)
+def test_repeated_ids_and_nodes_without_coordinates(tmp_path, old, new, field, msg):
+    p = _text_edit(tmp_path, old, new)
+    with pytest.raises(InputError) as exc:
+        read_lanelet2_map(p)
+    assert exc.value.file == str(p) and exc.value.field == field, str(exc.value)
+    assert msg in str(exc.value)
+
+
+@pytest.mark.parametrize("lat,lon", [(100.5, 139.78), (35.6, 1e308), (-91.0, 0.0)])
+def test_latlon_off_the_earth_is_an_error_naming_the_node(tmp_path, lat, lon):
+    from data_adapters.projection import origin_projector
+
+    p = write_small_osm(tmp_path / "ll.osm", latlon=lambda x, y: (35.6 + y / 1e5,
+                                                                   139.78 + x / 1e5))
+    text = p.read_text()
+    head, rest = text.split('<node id="4" ', 1)
+    rest = rest.split(">", 1)[1]
+    p.write_text(f'{head}<node id="4" lat="{lat!r}" lon="{lon!r}">{rest}')
+    with pytest.raises(InputError) as exc:
+        read_lanelet2_map(p, origin_projector(35.6, 139.78))
+    assert exc.value.file == str(p) and exc.value.field == "node 4"
+    assert "is not a place on Earth" in str(exc.value)
 
 
 @pytest.mark.parametrize("edit,field,msg", BAD)
@@ -260,3 +308,125 @@ def test_multipolygon_hole_with_a_defect_is_dropped_and_the_area_kept(tmp_path):
            "polygon ring needs at least 3 distinct vertices, got 2)" in str(rec[0].message)
     a = next(a for a in m.areas if a.element_id == "intersection_area:200")
     assert a.holes == () and a.outer.shape == (4, 2)
+
+
+def test_hole_outside_its_area_and_far_nodes_are_defects(tmp_path):
+    # the inner way lies east of the outer ring: it would remove nothing, so it is dropped
+    nodes = {**OSM_NODES, 40: (70.0, -5.0), 41: (90.0, -5.0), 42: (90.0, 5.0), 43: (70.0, 5.0),
+             44: (99.0, -1.0), 45: (101.0, -1.0), 46: (101.0, 1.0), 47: (99.0, 1.0),
+             1: (1e307, 1.75)}  # lanelet 100's left way starts 1e307 m away: beyond ±1e7 m
+    ways = {**OSM_WAYS, 30: ([40, 41, 42, 43, 40], {}), 32: ([44, 45, 46, 47, 44], {})}
+    rel = {**OSM_RELATIONS, 200: ({"outer": 30, "inner": 32},
+                                  {"type": "multipolygon", "subtype": "intersection_area"})}
+    p = write_small_osm(tmp_path / "mp.osm", nodes=nodes, ways=ways, relations=rel)
+    with pytest.warns(UserWarning) as rec:
+        m = read_lanelet2_map(p)
+    msg = str(rec[-1].message)
+    assert "intersection_area:200 (hole 1: vertex 0 lies outside the outer ring)" in msg
+    assert "100 (left way 10: coordinate 1e+307 m at index 0 is beyond" in msg
+    a = next(a for a in m.areas if a.element_id == "intersection_area:200")
+    assert a.holes == ()
+    assert [ln.element_id for ln in m.lanes] == ["101", "101:reverse"]
+
+
+def test_empty_repeated_and_boolean_map_options_are_errors(tmp_path, capsys):
+    from data_adapters.map_option import load_map
+    from data_adapters.projection import parse_origin
+    from data_adapters.sources import parse_options
+
+    osm = write_small_osm(tmp_path / "lanelet2_map.osm")
+    for opts, field in (({"map": ""}, "map"), ({"map": str(osm), "map_projector": " "},
+                                                "map_projector")):
+        with pytest.raises(InputError, match="is empty: give the file") as exc:
+            load_map(opts)  # "" is the current directory, not a file the user named
+        assert exc.value.field == field
+    with pytest.raises(InputError, match="map_origin must be LAT,LON"):
+        parse_origin([True, False])  # -o map_origin=[true,false] is not (1°, 0°)
+    with pytest.raises(InputError, match="reader option 'map' is given twice"):
+        parse_options([f"map={osm}", "map=other.osm"])  # the last would win without a word
+    write_dataset(tmp_path / "data", make_clips())
+    assert main(["doctor", "--data", str(tmp_path / "data"), "--skip-self-test", "-o",
+                 f"map={osm}", "-o", f"map={osm}"]) == 2
+    err = capsys.readouterr().err
+    assert "reader option 'map' is given twice" in err and "Traceback" not in err
+
+
+def test_elements_outside_the_map_do_not_accumulate(tmp_path):
+    """A wide file of elements the reader does not use (200,000 ``<x/>``, 800 kB) is read in
+    bounded memory: each finished child of the root is dropped (it held ~16 MB, 20× the
+    file)."""
+    import tracemalloc
+
+    p = tmp_path / "junk.osm"
+    text = write_small_osm(tmp_path / "small.osm").read_text()
+    p.write_text(text.replace("</osm>", "<x/>" * 200_000 + "</osm>"))
+    tracemalloc.start()
+    try:
+        m = read_lanelet2_map(p)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert [ln.element_id for ln in m.lanes] == ["100", "101", "101:reverse"]
+    assert peak < 4e6, peak
+
+
+@pytest.mark.parametrize("extra,field", [
+    # relation "101:reverse" beside the reverse lane of one_way=no lanelet 101
+    ('<relation id="101:reverse"><member type="way" role="left" ref="12"/><member type="way" '
+     'role="right" ref="13"/><tag k="type" v="lanelet"/></relation>', "101:reverse"),
+    # a multipolygon relation 16 beside the intersection-area way 16 (separate id spaces)
+    ('<relation id="16"><member type="way" role="outer" ref="16"/><tag k="type" '
+     'v="multipolygon"/><tag k="subtype" v="intersection_area"/></relation>',
+     "intersection_area:16"),
+])
+def test_element_ids_that_collide_are_an_error(tmp_path, extra, field):
+    p = _text_edit(tmp_path, "</osm>", extra + "</osm>")
+    with pytest.raises(InputError, match="get the element id") as exc:
+        read_lanelet2_map(p)
+    assert exc.value.file == str(p) and exc.value.field == field
+
+
+def _chained_area(tmp_path, n: int, empty_way: bool = False):
+    """An intersection area over x 0..n, y 0..1 whose outer ring is n + 1 ways given out of
+    order (the bottom edge in n one-metre ways, every other one stored backwards, then the
+    top): it chains to the rectangle's 2n + 2 vertices."""
+    nodes = {**OSM_NODES, **{1000 + i: (float(i), 0.0) for i in range(n + 1)},
+             **{9000000 + i: (float(i), 1.0) for i in (0, n)}}
+    ways = dict(OSM_WAYS)
+    order = np.random.default_rng(0).permutation(n)
+    for k, i in enumerate(order):
+        a, b = 1000 + int(i), 1001 + int(i)
+        ways[50000 + k] = ([a, b] if i % 2 else [b, a], {})
+    ways[49999] = ([1000 + n, 9000000 + n, 9000000, 1000], {})
+    if empty_way:
+        ways[49998] = ([], {})
+    text = osm_text(nodes, ways, {})
+    members = "".join(f'<member type="way" role="outer" ref="{w}"/>'
+                      for w in [49999, *range(50000, 50000 + n)] + ([49998] if empty_way else []))
+    p = tmp_path / "chain.osm"
+    p.write_text(text.replace("</osm>", f'<relation id="300">{members}<tag k="type" '
+                              f'v="multipolygon"/><tag k="subtype" v="intersection_area"/>'
+                              f'</relation></osm>'))
+    return p
+
+
+def test_many_outer_ways_chain_in_linear_time(tmp_path):
+    import time
+
+    n = 5000  # pairing each way by a scan of the rest took over a minute
+    p = _chained_area(tmp_path, n)
+    t = time.perf_counter()
+    m = read_lanelet2_map(p)
+    took = time.perf_counter() - t
+    a = next(a for a in m.areas if a.element_id == "intersection_area:300")
+    assert a.outer.shape == (n + 3, 2)  # 2 top corners + n + 1 bottom points
+    np.testing.assert_array_equal(a.outer[:3], [[n, 0.0], [n, 1.0], [0.0, 1.0]])
+    np.testing.assert_array_equal(a.outer[3:, 0], np.arange(n + 0.0))
+    assert took < 10.0, took
+
+
+def test_an_outer_way_without_nodes_adds_nothing(tmp_path):
+    m = read_lanelet2_map(_chained_area(tmp_path, 3, empty_way=True))
+    a = next(a for a in m.areas if a.element_id == "intersection_area:300")
+    np.testing.assert_array_equal(a.outer, [[3.0, 0.0], [3.0, 1.0], [0.0, 1.0], [0.0, 0.0],
+                                            [1.0, 0.0], [2.0, 0.0]])

@@ -93,6 +93,15 @@ BAD_ROWS = [  # (edit of the map table, row, field, message part)
     (lambda t: set_value(set_value(t, "centerline_x", 3, [0.0]), "centerline_y", 3, [1.0]), 3,
      "centerline_x", "at least 2 points"),
     (lambda t: set_value(t, "right_y", 4, [-1.0, 2.0]), 4, "right_y", "right_x has 5"),
+    # beyond ±1e7 m (MAX_MAP_COORD_M): no map frame reaches that far, and squares overflow
+    (lambda t: set_value(t, "polygon_x", 2, [100.0, 1e307, 120.0, 100.0]), 2, "polygon_x",
+     "coordinate 1e+307 m at index 1 is beyond"),
+    (lambda t: set_value(t, "centerline_y", 4, [1.75, 1.75, -2e7, 1.75, 1.75]), 4,
+     "centerline_y", "coordinate -2e+07 m at index 2 is beyond"),
+    # road's hole (row 1) moved out of road's outer ring: it would remove nothing
+    (lambda t: _ring(t, 1, [140.0, 142.0, 142.0, 140.0], [-1.0, -1.0, 1.0, 1.0]), 1,
+     "polygon_x", "hole 1 of drivable area 'road' is not inside its outer ring: vertex 0 "
+     "(140.000, -1.000) lies outside ring 0"),
     # a twisted lane: the right boundary crosses over to the left side
     (lambda t: set_value(t, "right_y", 3, [-3.5, -3.5, -1.0, 2.0, 2.0]), 3, "left_x",
      "lane polygon"),
@@ -105,6 +114,15 @@ def test_bad_rows_name_file_row_and_field(data, edit, row, field, msg):
     with pytest.raises(InputError) as exc:
         list(CanonicalDataset(data).iter_clips())
     assert msg in check_error(exc, p, row=row, field=field)
+
+
+def test_bounds_and_holes_at_their_limits_are_accepted(data):
+    # exactly 1e7 m is in range; a hole touching its outer ring (closed sets) is inside
+    rewrite(data, "map", lambda t: _ring(_ring(t, 2, [100.0, 1e7, 100.0], [-10.0, -10.0, 10.0]),
+                                         1, [0.0, 2.0, 2.0, 0.0], [-1.0, -1.0, 1.0, 1.0]))
+    m = CanonicalDataset(data).read_clip("a_full").map
+    assert m.areas[1].outer[1, 0] == 1e7
+    np.testing.assert_array_equal(m.areas[0].holes[0], rect(0.0, -1.0, 2.0, 1.0))
 
 
 def test_null_ring_is_the_outer_ring(data):
@@ -220,3 +238,35 @@ def test_lane_builder_is_left_of_travel():
     ln = straight_lane("n", (0.0, 0.0), np.pi / 2, 10.0, width=4.0)
     np.testing.assert_allclose(ln.left[0], [-2.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(ln.right[-1], [2.0, 10.0], atol=1e-12)
+
+
+def test_first_outside_on_a_concave_ring_in_chunks(monkeypatch):
+    # a U: x 0..3, y 0..3 without the notch x 1..2, y 1..3 (closed set: its edges are inside)
+    u = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [2.0, 3.0], [2.0, 1.0], [1.0, 1.0],
+                  [1.0, 3.0], [0.0, 3.0]])
+    pts = np.array([[0.5, 2.5], [2.0, 2.0], [1.0, 1.0], [2.5, 0.5], [1.5, 2.0], [4.0, 0.0]])
+    monkeypatch.setattr(map_geometry, "_PAIRS_PER_CHUNK", 8 * 8 * 2)  # two points a chunk
+    assert map_geometry.first_outside(pts, u) == 4  # (1.5, 2) lies in the notch
+    assert map_geometry.first_outside(pts[:4], u) is None  # inside, on edges, on a vertex
+    assert map_geometry.first_outside(pts[5:], u) == 0
+
+
+def _zigzag(n: int, diagonal: bool) -> np.ndarray:
+    """A ring of n long edges across 1 km, 1 cm apart (along y, or along the diagonal), closed
+    around the outside: every edge overlaps every other along x."""
+    t = np.arange(n) * 0.01
+    x = np.where(np.arange(n) % 2 == 0, 0.0, 1000.0)
+    z = np.stack([x, t + (x if diagonal else 0.0)], axis=1)
+    return np.concatenate([z, [[1001.0, z[-1, 1]], [1001.0, -1.0], [-1.0, -1.0]]])
+
+
+def test_crossings_sweep_the_axis_with_fewer_pairs_and_refuse_too_many(monkeypatch):
+    monkeypatch.setattr(map_geometry, "MAX_EDGE_PAIRS", 50_000)  # x would pair 2e8
+    z = _zigzag(20_000, diagonal=False)
+    assert first_crossing([z]) is None  # swept along y: a few pairs per edge
+    z[101] = [1000.0, z[99, 1] - 0.005]  # edge 100 now runs back below edge 99 ...
+    k, e1, e2, _ = first_crossing([z])  # ... and crosses edge 98 (0 → 1000 at 0.98 m)
+    assert (k, e1, e2) == (0, 98, 100)
+    with pytest.raises(InputError, match="pairs of map edges overlap") as exc:
+        first_crossing([_zigzag(1000, diagonal=True)], "m.parquet")  # both axes pair all
+    assert exc.value.file == "m.parquet"

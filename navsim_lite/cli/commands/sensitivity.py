@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 from navsim_lite.cli.commands.common import int_in, seed, write_output
+from navsim_lite.cli.commands.report import check_slice_coverage
 from navsim_lite.cli.commands.sensitivity_inputs import (
     RecordedRun,
     check_inputs,
@@ -126,6 +127,27 @@ def _check_one_protocol(runs: list[RecordedRun]) -> None:
                        "hashes differ): a ranking compares runs under one protocol")
 
 
+def _new_to_the_runs(names: list[str], run: RecordedRun, args) -> list[str]:
+    """The variants that change the runs' protocol: one the runs were already scored under
+    would rescore them unchanged and report a ranking that "survives" it. Named with
+    --variants, that is an error; of the default list, it is left out with a note."""
+    from metrics import variants
+
+    already = [n for n in names if n in variants.matching(run.config)]
+    if already and args.variants is not None:
+        raise RunError(f"--variants: the runs were scored under variant '{already[0]}' "
+                       f"already (their protocol has its settings): rescoring under it "
+                       f"changes nothing")
+    if already and not args.quiet:
+        print(f"navsim-lite sensitivity: left out {', '.join(already)}: the runs were scored "
+              f"under it already", file=sys.stderr)
+    names = [n for n in names if n not in already]
+    if not names:
+        raise RunError("no protocol variant is available in this build that the runs were "
+                       "not scored under already")
+    return names
+
+
 def run(args: argparse.Namespace) -> int:
     from reports.loading import load_run, load_runs
     from reports.sensitivity import analyse
@@ -133,15 +155,17 @@ def run(args: argparse.Namespace) -> int:
     from reports.slicing import Slicer, parse_edges, read_clip_attrs
 
     names = variant_names(args.variants)
-    if not names:
-        raise RunError("no protocol variant is available in this build")
     fmt = args.format or (_SUFFIX_FORMAT.get(Path(args.report).suffix.lower(), "text")
                           if args.report else "text")
     runs = [recorded_run(d) for d in args.runs]
     _check_one_protocol(runs)
+    names = _new_to_the_runs(names, runs[0], args)
     clip_attrs = read_clip_attrs(args.data) if args.data else None
     edges = parse_edges(args.speed_bins)
     slicer = Slicer(args.by, clip_attrs, edges) if args.by else None
+    base = load_runs(args.runs)
+    if slicer is not None and clip_attrs and args.by in clip_attrs:
+        check_slice_coverage(base, args.by, clip_attrs[args.by], args.data, "sensitivity")
     out = Path(args.out)
 
     def log(msg: str) -> None:
@@ -149,7 +173,6 @@ def run(args: argparse.Namespace) -> int:
             print(f"navsim-lite sensitivity: {msg}", file=sys.stderr)
 
     done = rescore(runs, names, out, args, log)
-    base = load_runs(args.runs)
     res = analyse(base, {n: [load_run(p) for p in done[n]] for n in names}, slicer,
                   args.resamples, args.seed)
     write_output(out / "sensitivity.json", json.dumps(res.to_dict(), indent=1) + "\n")
@@ -158,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     text = render(res, fmt)
     if args.report:
-        write_output(args.report, text)
+        write_output(args.report, text, "--report")
         print(f"wrote {args.report}", file=sys.stderr)
     else:
         sys.stdout.write(text)
