@@ -56,7 +56,18 @@ def _data_reasons(runs: list[Run]) -> list[str]:
     if len({c.get("vehicle") for c in contents}) > 1:
         return ["the ego vehicles differ (" + ", ".join(
             f"{r.name}: {_vehicles(c.get('vehicles'))}" for r, c in zip(runs, contents)) + ")"]
+    if all("map" in c for c in contents) and len({c["map"] for c in contents}) > 1:
+        return ["the maps differ on the same clips (another map file or map source, or a run "
+                "scored without a map: " + ", ".join(
+                    f"{r.name}: {_map_text(r)}" for r in runs) + ")"]
     return []
+
+
+def _map_text(run: Run) -> str:
+    m = run.summary.get("map")
+    ids = m.get("map_ids") if isinstance(m, dict) else None
+    return "no map" if not ids else ", ".join(str(i) for i in ids[:3]) + (
+        " …" if len(ids) > 3 else "")
 
 
 def _vehicles(vs) -> str:
@@ -77,7 +88,7 @@ def check_mixed(runs: list[Run], allow: bool, command: str) -> list[str]:
     why = mixed_reasons(runs)
     if why and not allow:
         raise InputError(f"the runs are not comparable (runs compare when they share the "
-                         f"protocol, the clips, the labels and the ego vehicle): "
+                         f"protocol, the clips, the labels, the ego vehicle and the map): "
                          f"{'; '.join(why)}. Pass --allow-mixed to show them side by side "
                          f"anyway (every table is then marked)")
     return why

@@ -53,6 +53,10 @@ def env(tmp_path_factory):
             t = t.set_column(i, "width", pa.array([WIDE] * t.num_rows, pa.float64()))
         pq.write_table(t, wide / f.name)
     _score(preds, wide, root / "a_wide")
+    mapped = root / "mapped"  # the same clips, labels and vehicle, with the road's map
+    write_synthetic_dataset(mapped, scenarios=("straight", "stopped_lead"), duration_s=8.0,
+                            with_map=True)
+    _score(preds, mapped, root / "a_map")
     return root
 
 
@@ -82,7 +86,7 @@ def test_other_clips_are_refused_by_both_commands_saying_why(env, capsys, cmd):
     assert main([cmd[0], str(env / "a"), str(env / "b"), *cmd[1:]]) == 2
     err = capsys.readouterr().err
     assert "scored different clips" in err and "same protocol" not in err
-    assert "the clips, the labels and the ego vehicle" in err and "--allow-mixed" in err
+    assert "the clips, the labels, the ego vehicle and the map" in err and "--allow-mixed" in err
 
 
 @pytest.mark.parametrize("cmd", [["report"], ["compare", "--resamples", "50"]])
@@ -96,3 +100,15 @@ def test_two_vehicle_widths_are_refused_by_both_commands(env, capsys, cmd):
 def test_allow_mixed_marks_the_report(env, capsys):
     assert main(["report", str(env / "a"), str(env / "b"), "--allow-mixed"]) == 0
     assert "MIXED RUNS, not comparable: they scored different clips" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("cmd", [["report"], ["compare", "--resamples", "50"]])
+def test_the_same_clips_with_and_without_a_map_are_refused(env, capsys, cmd):
+    a = json.loads((env / "a" / "summary.json").read_text())["data_content"]
+    m = json.loads((env / "a_map" / "summary.json").read_text())["data_content"]
+    assert {k: v for k, v in m.items() if k != "map"} == {k: v for k, v in a.items() if k != "map"}
+    assert m["map"] != a["map"]
+    capsys.readouterr()
+    assert main([cmd[0], str(env / "a"), str(env / "a_map"), *cmd[1:]]) == 2
+    err = capsys.readouterr().err
+    assert "the maps differ on the same clips" in err and "/a): no map" in err, err

@@ -77,8 +77,10 @@ def clear_outputs(out: Path) -> None:
 # summary.json ``data_content``: what the run scored, as cheap content digests that two copies
 # of the same data share whatever their format (raw logs and their converted copy): per scored
 # clip, "clip_id|ego rows|first t_us|last t_us" (clips), "clip_id|obstacle rows|label span"
-# (labels) and "clip_id|length|width|wheelbase|rear axle to centre" (vehicle), each hashed
-# (sha256, first 16 bytes) and summed mod 2**128, so the parts' sums add up in any order.
+# (labels), "clip_id|length|width|wheelbase|rear axle to centre" (vehicle) and
+# "clip_id|map digest" (map: the map's elements, their ids, kinds and vertices in float64,
+# each hashed and summed, so the element order does not matter), each hashed (sha256, first
+# 16 bytes) and summed mod 2**128, so the parts' sums add up in any order.
 _MOD = 1 << 128
 
 
@@ -91,11 +93,33 @@ def _vehicle_values(v) -> list[float] | None:
                                    float(v.rear_axle_to_bbox_center)]
 
 
+def _map_digest(m) -> str:
+    """An order-free digest of a clip map's elements (``"none"`` without a map)."""
+    if m is None:
+        return "none"
+    acc = 0
+    for a in m.areas:
+        acc += _h_bytes(b"area|" + a.element_id.encode() + b"|" + _vertices(a.outer, *a.holes))
+    for ln in m.lanes:
+        acc += _h_bytes(b"lane|" + ln.element_id.encode() + b"|" + bytes([ln.is_intersection])
+                        + _vertices(ln.centerline, ln.left, ln.right))
+    return f"{acc % _MOD:032x}"
+
+
+def _vertices(*rings) -> bytes:
+    return b"|".join(np.ascontiguousarray(r, dtype="<f8").tobytes() for r in rings)
+
+
+def _h_bytes(data: bytes) -> int:
+    return int.from_bytes(hashlib.sha256(data).digest()[:16], "big")
+
+
 def clip_content(clips) -> dict:
     """One part's content sums over the clips it read (as read, before self-detections leave
     them), and its distinct vehicles (at most 5)."""
-    acc = {"clips": 0, "labels": 0, "vehicle": 0}
+    acc = {"clips": 0, "labels": 0, "vehicle": 0, "map": 0}
     vehicles = set()
+    maps: dict[int, str] = {}  # clips share their map object: each is digested once
     for c in clips:
         t = c.ego.t_us
         acc["clips"] += _h(f"{c.clip_id}|{len(t)}|{int(t[0]) if len(t) else ''}|"
@@ -105,6 +129,9 @@ def clip_content(clips) -> dict:
         vv = _vehicle_values(c.vehicle)
         acc["vehicle"] += _h(f"{c.clip_id}|{vv}")
         vehicles.add(None if vv is None else tuple(vv))
+        if id(c.map) not in maps:
+            maps[id(c.map)] = _map_digest(c.map)
+        acc["map"] += _h(f"{c.clip_id}|{maps[id(c.map)]}")
     return {"n_clips": len(clips), **{k: f"{v % _MOD:032x}" for k, v in acc.items()},
             "vehicles": [list(v) if v else None for v in sorted(vehicles, key=repr)[:5]]}
 
@@ -115,8 +142,9 @@ def merge_content(parts: list[dict | None]) -> dict | None:
     if not parts or any(p is None for p in parts):
         return None
     out: dict = {"n_clips": sum(p["n_clips"] for p in parts)}
-    for k in ("clips", "labels", "vehicle"):
-        out[k] = f"{sum(int(p[k], 16) for p in parts) % _MOD:032x}"
+    for k in ("clips", "labels", "vehicle", "map"):
+        if all(k in p for p in parts):  # parts of an older version have no "map"
+            out[k] = f"{sum(int(p[k], 16) for p in parts) % _MOD:032x}"
     vehicles = {repr(v): v for p in parts for v in p["vehicles"]}
     out["vehicles"] = [vehicles[k] for k in sorted(vehicles)][:5]
     return out
