@@ -1,6 +1,6 @@
 """The canonical clip form and its Parquet dataset (docs/adapters.md#0-the-canonical-dataset):
 the in-memory types and table schemas (``types``), the reader (``reader``: :class:`CanonicalDataset`,
-built on ``files``, ``index``, ``rows`` and ``checks``) and the writer (``writer``).
+built on ``files``, ``index``, ``rows``, ``checks`` and ``part``) and the writer (``writer``).
 
 Units: metres, radians, m/s; time stamps are int64 microseconds on the clip clock (may be
 negative). Poses and boxes are in the clip's world frame: ego poses are the rear-axle point, boxes
