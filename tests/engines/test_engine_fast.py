@@ -119,7 +119,7 @@ def test_candidates_beyond_the_scratch_rows_are_scored_in_a_second_call(monkeypa
     """The broad phase's per-candidate scratch is bounded (not tracks × horizon); observations
     with more candidates than it holds are scored by a second call with room for them, and the
     table is the same."""
-    import navsim_lite.engines.fast.engine as fast_mod
+    import navsim_lite.engines.fast.metric_steps as fast_mod
 
     rng = np.random.default_rng(12)
     n_hits = 0
@@ -137,7 +137,7 @@ def test_candidates_beyond_the_scratch_rows_are_scored_in_a_second_call(monkeypa
 
 
 def test_failure_rows_built_in_chunks_are_the_same(monkeypatch):
-    import navsim_lite.engines.fast.engine as fast_mod
+    import navsim_lite.engines.fast.metric_steps as fast_mod
 
     rng = np.random.default_rng(13)
     for c in range(3):

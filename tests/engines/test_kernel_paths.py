@@ -16,6 +16,7 @@ from metrics.config import DEFAULT
 from metrics.geometry import project_to_polyline
 from navsim_lite.engines.fast.kernels import boxes as kb
 from navsim_lite.engines.fast.kernels import ego as ke
+from navsim_lite.engines.fast.kernels import progress as kp
 from navsim_lite.engines.fast.kernels import tracks as kt
 from navsim_lite.engines.fast.kernels.rollout import simulate_batch
 from navsim_lite.protocol.rollout import simulate
@@ -37,16 +38,16 @@ def _both(xy: np.ndarray, p, x0=0.0, y0=0.0, yaw0=0.0) -> tuple[float, float]:
     wx, wy = _world(xy, x0, y0, yaw0)
     n = len(xy)
     c0, s0 = np.cos(yaw0), np.sin(yaw0)
-    pts = np.array([ke._to_ego(a, b, x0, y0, c0, s0) for a, b in zip(wx, wy)])
+    pts = np.array([kb._to_ego(a, b, x0, y0, c0, s0) for a, b in zip(wx, wy)])
     ends = np.array([*pts[0], *pts[-1]])
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(wx), np.diff(wy)))])
     cum1 = float(np.hypot(*(pts[1] - pts[0])))
     cum = np.array([0.0, cum1] + [cum1 + (arc[k] - arc[1]) for k in range(2, n)])
     box = np.empty((4, (n + 15) // 16))
     kt.row_blocks(wx, wy, 0, n, 16, 0, *box)
-    got = ke._project_blocks(wx, wy, arc, 1, n, x0, y0, c0, s0, ends, cum1, box, 16,
+    got = kp._project_blocks(wx, wy, arc, 1, n, x0, y0, c0, s0, ends, cum1, box, 16,
                              float(p[0]), float(p[1]))
-    full = ke._project(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), cum,
+    full = kp._project(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), cum,
                        n, float(p[0]), float(p[1]))
     return got, full
 

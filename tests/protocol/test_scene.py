@@ -156,9 +156,10 @@ def test_boxes_in_the_ego_frame_and_t0_speed():
 
 
 def test_ep_polyline_kernel_is_the_scene_reference():
-    """``kernels.ego.ep_polylines`` (the failure details' recorded future) is
+    """``kernels.progress.ep_polylines`` (the failure details' recorded future) is
     ``scene.ego_future``'s EP reference polyline: t0, the samples strictly inside, t0 + H."""
     from navsim_lite.engines.fast.kernels import ego as ke
+    from navsim_lite.engines.fast.kernels import progress as kp
     from navsim_lite.protocol.scene import ego_future, sample_speeds
 
     rng = np.random.default_rng(4)
@@ -175,10 +176,10 @@ def test_ep_polyline_kernel_is_the_scene_reference():
     ke.ego_at_t0(t, ego.x, ego.y, ego.yaw, spd, lo, hi, t0, pose, code)
     H = DEFAULT.num_speed * DEFAULT.dt_us
     n = np.zeros(t0.size, np.int64)
-    ke.ep_sizes(t, lo, hi, t0, H, n)
+    kp.ep_sizes(t, lo, hi, t0, H, n)
     off = np.concatenate([[0], np.cumsum(n)]).astype(np.int64)
     xs, ys = np.full(off[-1], np.nan), np.full(off[-1], np.nan)
-    ke.ep_polylines(t, ego.x, ego.y, ego.yaw, lo, hi, t0, pose, H, off, xs, ys)
+    kp.ep_polylines(t, ego.x, ego.y, ego.yaw, lo, hi, t0, pose, H, off, xs, ys)
     short = 0
     for i, q in enumerate(t0):
         ref = ego_future(ego, int(q), spd, DEFAULT).ep_reference_xy

@@ -2,7 +2,7 @@
 ``results.failure_row`` for every failing observation of a window, built as Arrow columns.
 
 The snapshot moment and the explanation come from ``results.failure_row``'s own
-``failure_snapshot``; the recorded future (the EP reference polyline, ``kernels.ego``'s) and
+``failure_snapshot``; the recorded future (the EP reference polyline, ``kernels.progress``'s) and
 the boxes at the snapshot time from kernels, one failure after the other."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 
 from metrics.config import ProtocolConfig
-from navsim_lite.engines.fast.kernels import ego as ke
+from navsim_lite.engines.fast.kernels import progress as kp
 from navsim_lite.engines.fast.kernels.boxes import snapshot_boxes
 from navsim_lite.results import FAILURE_SCORES, FAILURES_SCHEMA, NO_LOCAL_MAP, failure_snapshot
 
@@ -79,10 +79,10 @@ def failure_table(fc, cols, cfg: ProtocolConfig, rows, i, sc, pose, roll, path, 
     H_us = cfg.num_speed * cfg.dt_us
     lo, hi = fc.ego_lo[c], fc.ego_hi[c]
     n_exp = np.zeros(m, dtype=np.int64)
-    ke.ep_sizes(fc.E_t, lo, hi, t0_f, H_us, n_exp)
+    kp.ep_sizes(fc.E_t, lo, hi, t0_f, H_us, n_exp)
     e_off = np.concatenate([[0], np.cumsum(n_exp)]).astype(np.int64)
     xs, ys = np.empty(int(e_off[-1])), np.empty(int(e_off[-1]))
-    ke.ep_polylines(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, lo, hi, t0_f, p, H_us, e_off, xs, ys)
+    kp.ep_polylines(fc.E_t, fc.E_x, fc.E_y, fc.E_yaw, lo, hi, t0_f, p, H_us, e_off, xs, ys)
     # the boxes at the snapshot time
     b_lo, b_hi = a_lo[i], a_hi[i]
     b_off = np.concatenate([[0], np.cumsum(b_hi - b_lo)]).astype(np.int64)

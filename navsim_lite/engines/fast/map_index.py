@@ -1,6 +1,7 @@
-"""A map as flat arrays for the map-term kernels (``kernels/map_terms.py``), built once per map
-object per process (clips sharing a map share its ``ClipMap``, and with it one index), and the
-local map drawn in failure detail rows (both engines).
+"""A map as flat arrays for the map-term kernels (``kernels/map_grid.py``,
+``kernels/map_terms.py``), built once per map object per process (clips sharing a map share its
+``ClipMap``, and with it one index), and the local map drawn in failure detail rows (both
+engines).
 
 Drivable areas: each area's outer ring then its holes, consecutive rings; lanes: one ring each
 (``MapLane.polygon()``: the left boundary, then the right one reversed) and its centreline.
@@ -12,13 +13,13 @@ import numpy as np
 
 from data_adapters.canonical import ClipMap
 from metrics.geometry import to_frame
-from navsim_lite.engines.fast.kernels import map_terms as km
+from navsim_lite.engines.fast.kernels import map_grid as kg
 
 SLAB_EDGES = 4  # edges per slab of a ring, on average
 MAX_SLABS = 256  # slabs of one ring at most
 CELL_M = 4.0  # grid cell side (m), larger for maps wider than MAX_CELLS cells
 MAX_CELLS = 1024  # cells along each side at most
-FINE_CELL_M = 1.0  # the drivable areas' fine grid (kernels/map_terms.py), at most
+FINE_CELL_M = 1.0  # the drivable areas' fine grid (kernels/map_grid.py), at most
 MAX_FINE_CELLS = 4096  # cells along each side
 DRAW_RADIUS_M = 80.0  # failure rows draw the rings whose bounding box comes this close
 MAX_CACHED = 32  # maps whose index a process keeps (the most recently built)
@@ -27,7 +28,7 @@ _CACHE: dict[int, tuple[ClipMap, MapIndex]] = {}  # id(map) → (the map, held; 
 
 
 class MapIndex:
-    """``arrays``: the kernels' :class:`kernels.map_terms.MapArrays`; ``n_areas``,
+    """``arrays``: the kernels' :class:`kernels.map_grid.MapArrays`; ``n_areas``,
     ``n_lanes``: the map's drivable areas and lane segments."""
 
     def __init__(self, m: ClipMap) -> None:
@@ -43,14 +44,14 @@ class MapIndex:
         c_lo = c_hi - n_c
         cl = _cat([ln.centerline for ln in m.lanes])
         cx, cy = cl[:, 0].copy(), cl[:, 1].copy()
-        n_k = (np.maximum(n_c - 1, 0) + km.CHUNK - 1) // km.CHUNK
+        n_k = (np.maximum(n_c - 1, 0) + kg.CHUNK - 1) // kg.CHUNK
         k_hi = np.cumsum(n_k).astype(np.int64)
         k_lo = k_hi - n_k
         kb = np.empty((4, int(n_k.sum())))
-        km.chunk_boxes(cx, cy, c_lo, c_hi, k_lo, kb)
+        kg.chunk_boxes(cx, cy, c_lo, c_hi, k_lo, kb)
         first = ring_hi - per_area
-        outer = tuple(areas.rf[row, first] for row in (km.BX0, km.BX1, km.BY0, km.BY1))
-        self.arrays = km.MapArrays(
+        outer = tuple(areas.rf[row, first] for row in (kg.BX0, kg.BX1, kg.BY0, kg.BY1))
+        self.arrays = kg.MapArrays(
             areas, first, ring_hi, _grid(*outer, CELL_M, MAX_CELLS), _cells(areas, *outer),
             lanes, cx, cy, c_lo, c_hi, k_lo, k_hi, kb, _directions(m),
             np.array([ln.is_intersection for ln in m.lanes], dtype=np.bool_),
@@ -68,7 +69,7 @@ class MapIndex:
                                   & (by1 >= y0 - DRAW_RADIUS_M) & (by0 <= y0 + DRAW_RADIUS_M))
             xs, ys = [], []
             for r in near:
-                a, b = rg.ri[km.LO, r], rg.ri[km.HI, r]
+                a, b = rg.ri[kg.LO, r], rg.ri[kg.HI, r]
                 ex, ey = to_frame(rg.vx[a:b], rg.vy[a:b], x0, y0, yaw0)
                 xs.append(ex.tolist())
                 ys.append(ey.tolist())
@@ -114,7 +115,7 @@ def _cat(rings: list[np.ndarray]) -> np.ndarray:
         np.zeros((0, 2))
 
 
-def _rings(rings: list[np.ndarray]) -> km.Rings:
+def _rings(rings: list[np.ndarray]) -> kg.Rings:
     """Flat rings with bounding boxes (the vertices' min and max, as the reference's) and
     their edges per slab."""
     n = np.array([len(r) for r in rings], dtype=np.int64)
@@ -134,19 +135,19 @@ def _rings(rings: list[np.ndarray]) -> km.Rings:
     ri = np.ascontiguousarray(np.stack([lo, hi, slab0, nslab]).reshape(4, len(rings)))
     rf = np.ascontiguousarray(np.stack([bx0, bx1, by0, by1, inv]).reshape(5, len(rings)))
     counts = np.zeros(int(nslab.sum()), dtype=np.int64)
-    km.slab_edges(vx, vy, ri, rf, counts, counts, counts, False)
+    kg.slab_edges(vx, vy, ri, rf, counts, counts, counts, False)
     elo = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     edges = np.empty(int(elo[-1]), dtype=np.int64)
-    km.slab_edges(vx, vy, ri, rf, counts, edges, elo, True)
-    return km.Rings(vx, vy, ri.astype(np.int64), rf.astype(np.float64), elo, edges)
+    kg.slab_edges(vx, vy, ri, rf, counts, edges, elo, True)
+    return kg.Rings(vx, vy, ri.astype(np.int64), rf.astype(np.float64), elo, edges)
 
 
-def _lane_grid(lanes: km.Rings) -> tuple[km.Grid, np.ndarray]:
+def _lane_grid(lanes: kg.Rings) -> tuple[kg.Grid, np.ndarray]:
     """The lanes' fine grid and its entries' flags (near an edge of the lane: mixed)."""
     grid = _grid(*lanes.rf[:4], FINE_CELL_M, MAX_FINE_CELLS)
     flags = np.zeros(len(grid.items), np.int8)
     if lanes.ri.shape[1]:
-        km.mark_entries(lanes.vx, lanes.vy, lanes.ri, *grid, flags)
+        kg.mark_entries(lanes.vx, lanes.vy, lanes.ri, *grid, flags)
     return grid, flags
 
 
@@ -159,26 +160,26 @@ def _layout(bx0, bx1, by0, by1, cell_m: float, max_cells: int):
     return x0, y0, inv, int(wx * inv) + 1, int(wy * inv) + 1
 
 
-def _cells(areas: km.Rings, bx0, bx1, by0, by1) -> km.Cells:
+def _cells(areas: kg.Rings, bx0, bx1, by0, by1) -> kg.Cells:
     """The drivable areas' fine grid, the cells near an edge marked mixed."""
     if len(bx0) == 0:
-        return km.Cells(0.0, 0.0, -1.0, -1.0, 1.0, 1, 1, np.zeros(1, np.int8))
+        return kg.Cells(0.0, 0.0, -1.0, -1.0, 1.0, 1, 1, np.zeros(1, np.int8))
     x0, y0, inv, nx, ny = _layout(bx0, bx1, by0, by1, FINE_CELL_M, MAX_FINE_CELLS)
-    cells = km.Cells(x0, y0, x0 + nx / inv, y0 + ny / inv, inv, nx, ny,
+    cells = kg.Cells(x0, y0, x0 + nx / inv, y0 + ny / inv, inv, nx, ny,
                      np.zeros(nx * ny, np.int8))
-    km.mark_mixed(areas.vx, areas.vy, areas.ri, cells)
+    kg.mark_mixed(areas.vx, areas.vy, areas.ri, cells)
     return cells
 
 
-def _grid(bx0, bx1, by0, by1, cell_m: float, max_cells: int) -> km.Grid:
+def _grid(bx0, bx1, by0, by1, cell_m: float, max_cells: int) -> kg.Grid:
     """A grid over the items' bounding boxes listing, per cell, the items overlapping it."""
     if len(bx0) == 0:
-        return km.Grid(0.0, 0.0, 0.0, 1, 1, np.zeros(2, np.int64), np.zeros(0, np.int64))
+        return kg.Grid(0.0, 0.0, 0.0, 1, 1, np.zeros(2, np.int64), np.zeros(0, np.int64))
     x0, y0, inv, nx, ny = _layout(bx0, bx1, by0, by1, cell_m, max_cells)
     counts = np.zeros(nx * ny, dtype=np.int64)
     dummy = np.zeros(0, np.int64)
-    km.grid_items(bx0, bx1, by0, by1, x0, y0, inv, nx, ny, counts, dummy, counts, False)
+    kg.grid_items(bx0, bx1, by0, by1, x0, y0, inv, nx, ny, counts, dummy, counts, False)
     lo = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     items = np.empty(int(lo[-1]), dtype=np.int64)
-    km.grid_items(bx0, bx1, by0, by1, x0, y0, inv, nx, ny, counts, items, lo, True)
-    return km.Grid(x0, y0, inv, nx, ny, lo, items)
+    kg.grid_items(bx0, bx1, by0, by1, x0, y0, inv, nx, ny, counts, items, lo, True)
+    return kg.Grid(x0, y0, inv, nx, ny, lo, items)

@@ -2,10 +2,13 @@
 
 - :mod:`.rollout`: the whole rollout (pure pursuit, PID + kinematic-bicycle substeps);
 - :mod:`.boxes`: obstacle boxes interpolated at the times the metrics need, in the ego frame;
+- :mod:`.tracks`: a clip's obstacle rows in track order, with the broad phase's bounding boxes;
 - :mod:`.contacts`: broad phase, SAT contacts, NC and the TTC projections;
 - :mod:`.comfort`: Savitzky–Golay kinematics and the four comfort checks;
-- :mod:`.ego`: the ego at t0, the recorded future (expert waypoints, ADE/FDE) and the EP
-  projection; :mod:`.path`: the path ground truth;
+- :mod:`.ego`: the ego at t0, the recorded future (expert waypoints, ADE/FDE);
+  :mod:`.path`: the path ground truth; :mod:`.progress`: EP's projection onto the recorded path;
+- :mod:`.map_grid`: the per-map index (grids, slabs, fine cells) and point in polygon;
+  :mod:`.map_terms`: DAC and DDC over it;
 - :mod:`.checks`: the run's checks (plausibility flags, the self-detection distance test), on
   the ego of :mod:`.ego`.
 

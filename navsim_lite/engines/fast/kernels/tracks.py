@@ -1,7 +1,7 @@
 """The flat arrays of ``engines/fast/flat.py``: a clip's obstacle rows gathered into track order,
 per track its largest half-diagonal and the world-frame bounding boxes of its time buckets (the
 broad phase of :mod:`.contacts`), and those of blocks of egomotion rows (EP's projection in
-:mod:`.ego`)."""
+:mod:`.progress`)."""
 
 from __future__ import annotations
 
