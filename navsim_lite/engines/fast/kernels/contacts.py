@@ -1,11 +1,6 @@
-"""NC and TTC (docs/protocol.md, "NC" and "TTC"): broad phase, closed-box SAT contacts, the
-at-fault rule and the TTC projections, one observation at a time.
-
-The boxes of a track are only interpolated when the track passes the broad phase: its recorded
-positions over [t0, t0 + H + max Δt] (with the observations bracketing that span, whose hull
-holds every interpolated centre), in the ego frame, padded by both boxes' half-diagonals, must
-overlap the axis-aligned hull of the ego's CG path and its TTC projections. The pad carries a
-safety margin; every surviving track gets the exact test, so the broad phase changes no result.
+"""NC and TTC (docs/protocol.md, "NC" and "TTC"): closed-box SAT contacts, the at-fault rule
+and the TTC projections, one observation at a time, on the tracks that pass the broad phase
+(:mod:`.broad_phase`).
 """
 
 from __future__ import annotations
@@ -16,10 +11,24 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from navsim_lite.engines.fast.kernels.boxes import seek_left, seek_right, track_speed, wrap
+from navsim_lite.engines.fast.kernels.boxes import track_speed, wrap
+from navsim_lite.engines.fast.kernels.broad_phase import (
+    J0,
+    J1,
+    TRACK,
+    broad_phase,
+    sweep_hull,
+    world_hull,
+)
 
 KIND_AHEAD = 1
 KIND_STOPPED = 2  # a fault kind is the bit set: 3 = ahead+stopped
+# rows of nc_ttc's per-candidate scratch: its reach and SAT bounds (``lim``), its flags
+# (``flag``), and its boxes at each grid time (``box``: interpolation weight, centre, cos/sin of
+# the heading relative to the ego's at t0, length, width)
+REACH2, HALF_L, HALF_W = 0, 1, 2
+EXCLUDED, IGNORED, TOUCHED = 0, 1, 2
+WT, BX, BY, BC, BS, BL, BW = 0, 1, 2, 3, 4, 5, 6
 
 # The kernel's inputs and outputs, grouped (numba takes namedtuples of arrays as arguments).
 # Tracks of the call's clips as flat rows (``engines.flat.FlatClips.tracks``): per row time
@@ -89,36 +98,7 @@ def _far(dx, dy, ec, es, reach2, half_l, half_w):
 
 
 @njit(cache=True, error_model="numpy")
-def _boxes_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
-    """Does any world-frame bounding box b0..b1, padded, overlap [wx0, wx1] × [wy0, wy1]?"""
-    for b in range(b0, b1 + 1):
-        if BX0[b] - pad <= wx1 and BX1[b] + pad >= wx0 and BY0[b] - pad <= wy1 \
-                and BY1[b] + pad >= wy0:
-            return True
-    return False
-
-
-@njit(cache=True, error_model="numpy")
-def _near_sweep(X, Y, j0, j1, r_obs, x0, y0, c0, s0, sx0, sx1, sy0, sy1, r_ego):
-    """Broad phase for one track: can any of its boxes between rows j0 and j1 (those bracketing
-    the grid's span; half-diagonal at most ``r_obs``) reach the ego sweep's hull
-    [sx0, sx1] × [sy0, sy1] (ego frame)?"""
-    xmin, xmax, ymin, ymax = np.inf, -np.inf, np.inf, -np.inf
-    for g in range(j0, j1 + 1):
-        dx = X[g] - x0
-        dy = Y[g] - y0
-        ex = c0 * dx + s0 * dy
-        ey = -s0 * dx + c0 * dy
-        xmin = min(xmin, ex)
-        xmax = max(xmax, ex)
-        ymin = min(ymin, ey)
-        ymax = max(ymax, ey)
-    pad = (r_ego + r_obs) * (1.0 + 1e-9) + 1e-6
-    return xmin - pad <= sx1 and xmax + pad >= sx0 and ymin - pad <= sy1 and ymax + pad >= sy0
-
-
-@njit(cache=True, error_model="numpy")
-def _positions(T, X, Y, j0, j1, t0, offsets, gap_us, x0, y0, c0, s0, c, st, G, WT, bx, by):
+def _positions(T, X, Y, j0, j1, t0, offsets, gap_us, x0, y0, c0, s0, c, st, G, box):
     """Box centres of candidate c at every grid time t0 + offsets[i] in the ego frame, as
     ``boxes.track_state`` computes them, by one merge walk over the track's rows j0..j1 (those
     bracketing the horizon). st[c, i] becomes 1 (absent) or 2 (centre known; G: the row at or
@@ -134,17 +114,17 @@ def _positions(T, X, Y, j0, j1, t0, offsets, gap_us, x0, y0, c0, s0, c, st, G, W
             continue
         if q == T[j]:
             wx, wy = X[j], Y[j]
-            WT[c, i] = -1.0
+            box[WT, c, i] = -1.0
         else:
             w = (q - T[j]) / (T[j + 1] - T[j])
             wx = X[j] + w * (X[j + 1] - X[j])
             wy = Y[j] + w * (Y[j + 1] - Y[j])
-            WT[c, i] = w
+            box[WT, c, i] = w
         G[c, i] = j
         dx = wx - x0
         dy = wy - y0
-        bx[c, i] = c0 * dx + s0 * dy
-        by[c, i] = -s0 * dx + c0 * dy
+        box[BX, c, i] = c0 * dx + s0 * dy
+        box[BY, c, i] = -s0 * dx + c0 * dy
         st[c, i] = 2
 
 
@@ -173,18 +153,39 @@ def _fault_kind(ahead, stopped, ego_stopped):
     return (KIND_AHEAD if ahead else 0) + (KIND_STOPPED if stopped else 0)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _grids(T, X, Y, r_track, offsets, cand, C, t0, gap_us, x0, y0, c0, s0, L, W, r_ego, lim,
+           st, G, box):
+    """Each candidate's reach (``lim``: REACH2, the squared centre distance beyond which the
+    boxes cannot touch; HALF_L, HALF_W, the ego box's SAT bounds for any box of the track) and
+    its box centres at every grid time (:func:`_positions`)."""
+    st[:C, :] = 0
+    for c in range(C):
+        r_obs = r_track[cand[TRACK, c]]
+        rr = (r_ego + r_obs) * (1.0 + 1e-9) + 1e-6
+        lim[REACH2, c] = rr * rr
+        lim[HALF_L, c] = 0.5 * L + r_obs * (1.0 + 1e-9) + 1e-9
+        lim[HALF_W, c] = 0.5 * W + r_obs * (1.0 + 1e-9) + 1e-9
+    for c in range(C):
+        _positions(T, X, Y, cand[J0, c], cand[J1, c], t0, offsets, gap_us, x0, y0, c0, s0, c, st,
+                   G, box)
+
+
 @njit(cache=True, error_model="numpy")
 def nc_ttc(tracks, window, ego, settings, active, cap_rows, out):
     """NC and TTC of each ``active`` observation o (rollout row o), into ``out`` (a
     :class:`ContactResults` from :func:`contact_results`: −1 where not active), one
-    observation after the other (the scratch and the row hints are shared). A candidate's box
-    centres are interpolated at all grid times at once; its heading and size only where a test
-    finds the centres within both half-diagonals (plus a margin).
+    observation after the other (the scratch and the row hints are shared), in four steps:
+    the hull of the ego's sweep, the broad phase (:mod:`.broad_phase`), the candidates' box
+    centres at all grid times at once (:func:`_grids`), then step by step the NC contacts and
+    the TTC projections (a box's heading and size only where a test finds the centres within
+    both half-diagonals, plus a margin).
 
-    One loop body, the tuples' fields bound once: numba pays an atomic reference count per
+    The tuples' fields are bound once, the per-observation steps are inlined and take plain
+    arrays, and the decisions stay in this loop body: numba pays an atomic reference count per
     array on every call of a helper it does not inline and on every array bound in an inlined
-    one, and an observation's steps need some 40 arrays (split into steps, this kernel took
-    12–37 % longer on (c); docs/performance.md, "No reference counts in hot loops")."""
+    one, which in the per-box tests costs 10–20 % of this kernel (docs/performance.md, "No
+    reference counts in hot loops")."""
     T, X, Y, YAW, LEN, WID, VX, VY = tracks.T, tracks.X, tracks.Y, tracks.YAW, tracks.LEN, \
         tracks.WID, tracks.VX, tracks.VY
     start, cnt, t_first, t_last = tracks.start, tracks.cnt, tracks.t_first, tracks.t_last
@@ -217,91 +218,41 @@ def nc_ttc(tracks, window, ego, settings, active, cap_rows, out):
     width = 0
     for o in range(t0.shape[0]):
         width = max(width, alive_hi[o] - alive_lo[o])
-    cand = np.empty(width, dtype=np.int64)
-    cj0 = np.empty(width, dtype=np.int64)
-    cj1 = np.empty(width, dtype=np.int64)
+    cand = np.empty((3, width), dtype=np.int64)
     # per-candidate scratch (candidates × grid rows) for at most ``cap_rows`` candidates: an
     # observation with more gets ``need_rows`` (its count) for a call with room for them
     cap = max(1, min(width, cap_rows))
-    reach = np.empty(cap)
-    half_l, half_w = np.empty(cap), np.empty(cap)
-    st_all = np.zeros((cap, M), dtype=np.int8)
-    G = np.empty((cap, M), dtype=np.int64)
-    WT = np.empty((cap, M))
-    bx, by = np.empty((cap, M)), np.empty((cap, M))
-    bc, bs = np.empty((cap, M)), np.empty((cap, M))
-    bl, bw = np.empty((cap, M)), np.empty((cap, M))
-    excluded = np.empty(cap, dtype=np.bool_)
-    ignored = np.empty(cap, dtype=np.bool_)
-    touched = np.empty(cap, dtype=np.bool_)
-    hint0 = np.full(alive.shape[0], -1, dtype=np.int64)
-    hint1 = np.full(alive.shape[0], -1, dtype=np.int64)
+    lim, flag = np.empty((3, cap)), np.empty((3, cap), dtype=np.bool_)
+    st, G = np.zeros((cap, M), dtype=np.int8), np.empty((cap, M), dtype=np.int64)
+    box = np.empty((7, cap, M))
+    # their rows by name (views bound once: a view made per observation counts references)
+    reach, half_l, half_w = lim[REACH2], lim[HALF_L], lim[HALF_W]
+    excluded, ignored, touched = flag[EXCLUDED], flag[IGNORED], flag[TOUCHED]
+    wt, bx, by, bc, bs, bl, bw = box[WT], box[BX], box[BY], box[BC], box[BS], box[BL], box[BW]
+    hints = np.full((2, alive.shape[0]), -1, dtype=np.int64)
     for o in range(t0.shape[0]):  # in order: the scratch and the row hints are shared
         if not active[o]:
             continue
         c0, s0 = math.cos(yaw0[o]), math.sin(yaw0[o])
-        # Hull of the ego CG over the steps and the longest TTC projection (ego frame).
-        sx0, sx1, sy0, sy1 = np.inf, -np.inf, np.inf, -np.inf
-        for k in range(K + 1):
-            ex, ey = cg_x[o, k], cg_y[o, k]
-            ck, sk = cos_yaw[o, k], sin_yaw[o, k]
-            for dt in (dt_lo, dt_hi):  # the projections lie between these two
-                px = ex + v[o, k] * dt * ck
-                py = ey + v[o, k] * dt * sk
-                sx0 = min(sx0, min(ex, px))
-                sx1 = max(sx1, max(ex, px))
-                sy0 = min(sy0, min(ey, py))
-                sy1 = max(sy1, max(ey, py))
+        # 1. the hull of the ego's sweep (ego frame) and its world-frame box
+        sx0, sx1, sy0, sy1 = sweep_hull(cg_x, cg_y, cos_yaw, sin_yaw, v, o, K, dt_lo, dt_hi)
+        wx0, wx1, wy0, wy1 = world_hull(x0[o], y0[o], c0, s0, sx0, sx1, sy0, sy1)
         L, W = ego_len[o], ego_wid[o]
         r_ego = math.hypot(0.5 * L, 0.5 * W)
-        # the hull in the world frame (its corners' bbox) for the blocks' first test
-        wx0, wx1, wy0, wy1 = np.inf, -np.inf, np.inf, -np.inf
-        for hx in (sx0, sx1):
-            for hy in (sy0, sy1):
-                wx = x0[o] + c0 * hx - s0 * hy
-                wy = y0[o] + s0 * hx + c0 * hy
-                wx0, wx1 = min(wx0, wx), max(wx1, wx)
-                wy0, wy1 = min(wy0, wy), max(wy1, wy)
         slack = 1e-9 * (abs(x0[o]) + abs(y0[o]) + (sx1 - sx0) + (sy1 - sy0)) + 1e-6
-        C = 0
-        q_lo, q_hi = t0[o] + t_min, t0[o] + t_max
-        for a in range(alive_lo[o], alive_hi[o]):
-            n = alive[a]
-            if t_first[n] > q_hi or t_last[n] < q_lo:
-                continue
-            # the track's time buckets over [q_lo, q_hi] hold every centre it can have there
-            b0 = b_slot[n] + max(q_lo // bucket_us - b_first[n], 0)
-            b1 = b_slot[n] + min(q_hi // bucket_us, t_last[n] // bucket_us) - b_first[n]
-            pad = (r_ego + r_track[n]) * (1.0 + 1e-9) + slack
-            if not _boxes_near(BX0, BX1, BY0, BY1, b0, b1, wx0, wx1, wy0, wy1, pad):
-                continue
-            a0, a1 = start[n], start[n] + cnt[n]
-            r0 = seek_right(T, a0, a1, q_lo, hint0[a])
-            r1 = seek_left(T, a0, a1, q_hi, hint1[a])
-            hint0[a], hint1[a] = r0, r1
-            j0 = max(r0 - 1, a0)  # the rows bracketing [q_lo, q_hi]
-            j1 = min(r1, a1 - 1)
-            if _near_sweep(X, Y, j0, j1, r_track[n], x0[o], y0[o], c0, s0, sx0, sx1, sy0,
-                           sy1, r_ego):
-                cand[C], cj0[C], cj1[C] = n, j0, j1
-                C += 1
+        # 2. the tracks that can reach it
+        C = broad_phase(T, X, Y, start, cnt, t_first, t_last, r_track, b_first, b_slot,
+                         bucket_us, BX0, BX1, BY0, BY1, alive, alive_lo[o], alive_hi[o], hints,
+                         cand, t0[o] + t_min, t0[o] + t_max, x0[o], y0[o], c0, s0,
+                         (sx0, sx1, sy0, sy1), (wx0, wx1, wy0, wy1), r_ego, slack)
         if C > cap:
             need_rows[o] = C
             continue
-        st = st_all[:C]
-        st[:, :] = 0
-        for c in range(C):
-            rr = (r_ego + r_track[cand[c]]) * (1.0 + 1e-9) + 1e-6
-            reach[c] = rr * rr
-            # the ego box's own SAT axes bound any box of the track by its half-diagonal
-            half_l[c] = 0.5 * L + r_track[cand[c]] * (1.0 + 1e-9) + 1e-9
-            half_w[c] = 0.5 * W + r_track[cand[c]] * (1.0 + 1e-9) + 1e-9
-        for c in range(C):
-            _positions(T, X, Y, cj0[c], cj1[c], t0[o], offsets, gap_us[o], x0[o], y0[o], c0, s0,
-                       c, st, G, WT, bx, by)
-        excluded[:C] = False
-        ignored[:C] = False
-        touched[:C] = False
+        # 3. their box centres at every grid time
+        _grids(T, X, Y, r_track, offsets, cand, C, t0[o], gap_us[o], x0[o], y0[o], c0, s0, L, W,
+               r_ego, lim, st, G, box)
+        # 4. NC and TTC, step by step
+        flag[:, :C] = False
         n_excl = 0
         nc = 1
         c_step = c_track = c_fault = f_step = f_track = f_kind = -1
@@ -321,7 +272,8 @@ def nc_ttc(tracks, window, ego, settings, active, cap_rows, out):
                                                         reach[c], half_l[c], half_w[c]):
                     continue
                 if st[c, i] == 2:  # this box's heading and size, once
-                    yw, bl[c, i], bw[c, i] = _heading_size(T, YAW, LEN, WID, G[c, i], WT[c, i], q)
+                    yw, bl[c, i], bw[c, i] = _heading_size(T, YAW, LEN, WID, G[c, i], wt[c, i],
+                                                           q)
                     bc[c, i], bs[c, i] = math.cos(yw - yaw0[o]), math.sin(yw - yaw0[o])
                     st[c, i] = 3
                 if not boxes_intersect(ex, ey, ec, es, L, W, bx[c, i], by[c, i], bc[c, i],
@@ -332,7 +284,7 @@ def nc_ttc(tracks, window, ego, settings, active, cap_rows, out):
                     n_excl += 1
                     continue
                 touched[c] = True
-                n = cand[c]
+                n = cand[TRACK, c]
                 ahead = (bx[c, i] - ex) * ec + (by[c, i] - ey) * es > 0.0
                 stopped = track_speed(T, X, Y, VX, VY, start[n], cnt[n], q,
                                       G[c, i] - start[n]) < stopped_speed
@@ -369,13 +321,13 @@ def nc_ttc(tracks, window, ego, settings, active, cap_rows, out):
                         continue
                     if st[c, j] == 2:
                         yw, bl[c, j], bw[c, j] = _heading_size(T, YAW, LEN, WID, G[c, j],
-                                                               WT[c, j], qd)
+                                                               wt[c, j], qd)
                         bc[c, j], bs[c, j] = math.cos(yw - yaw0[o]), math.sin(yw - yaw0[o])
                         st[c, j] = 3
                     if boxes_intersect(px, py, ec, es, L, W, bx[c, j], by[c, j], bc[c, j],
                                        bs[c, j], bl[c, j], bw[c, j]) \
                             and (bx[c, j] - ex) * ec + (by[c, j] - ey) * es > 0.0:
-                        ttc, t_step, t_d, t_track = 0, k, d, cand[c]
+                        ttc, t_step, t_d, t_track = 0, k, d, cand[TRACK, c]
                         break
         n_excluded[o], nc_out[o], contact_step[o], contact_track[o] = n_excl, nc, c_step, \
             c_track
