@@ -3,7 +3,8 @@
 - :mod:`.rollout`: the whole rollout (pure pursuit, PID + kinematic-bicycle substeps);
 - :mod:`.boxes`: obstacle boxes interpolated at the times the metrics need, in the ego frame;
 - :mod:`.tracks`: a clip's obstacle rows in track order, with the broad phase's bounding boxes;
-- :mod:`.contacts`: broad phase, SAT contacts, NC and the TTC projections;
+- :mod:`.broad_phase`: the ego's sweep and the tracks that can reach it;
+  :mod:`.contacts`: SAT contacts, NC and the TTC projections;
 - :mod:`.comfort`: Savitzky–Golay kinematics and the four comfort checks;
 - :mod:`.ego`: the ego at t0, the recorded future (expert waypoints, ADE/FDE);
   :mod:`.path`: the path ground truth; :mod:`.progress`: EP's projection onto the recorded path;
