@@ -52,10 +52,11 @@ def whole_table(keys: tuple, columns: tuple[str, ...]) -> tuple[list[dict], np.n
 
 
 def clip_rows(files: list[Path], columns: list[str], want: np.ndarray, map_keys: set[str],
-              p: Problems) -> list[dict]:
+              p: Problems, map_id_problem: str) -> list[dict]:
     """The ``clips`` rows (``files``, ``columns`` read) of the clips at positions ``want``,
     checked: label coverage both set or both null and not reversed, a source, a map_id among
-    ``map_keys`` (those of a map table keyed by map_id, else empty)."""
+    ``map_keys`` (those of a map table keyed by map_id, else empty; ``map_id_problem`` says
+    why another one is wrong)."""
     rows, starts = whole_table(tuple(stat_key(f) for f in files), tuple(columns))
     crows = [rows[k] for k in want.tolist()]
     at = lambda k, msg, field: lambda _: _file_error(  # noqa: E731
@@ -68,7 +69,7 @@ def clip_rows(files: list[Path], columns: list[str], want: np.ndarray, map_keys:
          "label_t_max_us"),
         (lambda r: r["source"] is None, "null value in a required column", "source"),
         (lambda r: r.get("map_id") is not None and r["map_id"] not in map_keys,
-         "the clip names a map_id that has no rows in the map table", "map_id"),
+         map_id_problem, "map_id"),
     ]
     for rule, msg, field in rules:
         bad = np.array([bool(rule(r)) for r in crows], bool)

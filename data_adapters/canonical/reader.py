@@ -35,6 +35,7 @@ from data_adapters.canonical.files import (
     table_path,
 )
 from data_adapters.canonical.index import TableIndex, table_index
+from data_adapters.canonical.map_geometry import check_map_frame, map_bounds
 from data_adapters.canonical.map_reader import MapTable
 from data_adapters.canonical.part import (
     clip_rows,
@@ -45,7 +46,7 @@ from data_adapters.canonical.part import (
     vehicles,
     whole_table,
 )
-from data_adapters.canonical.types import OPTIONAL, REQUIRED, TABLES, Clip
+from data_adapters.canonical.types import OPTIONAL, REQUIRED, TABLES, Clip, ClipMap, EgoPoses
 from data_adapters.errors import InputError
 from data_adapters.hashing import update_with_file
 
@@ -103,6 +104,7 @@ class CanonicalDataset:
         self.clip_index = {c: i for i, c in enumerate(self.clip_ids)}  # clip_id → position
         map_path = table_path(self.root, "map", required=False)
         self.maps = None if map_path is None else MapTable(map_path)  # the optional map table
+        self._map_bounds: dict[int, np.ndarray] = {}  # id(ClipMap) → its bounding box
         if self.maps is not None and self.maps.key == "map_id" \
                 and "map_id" not in self.optional["clips"]:
             raise InputError("the map table is keyed by map_id but the clips table has no "
@@ -222,12 +224,37 @@ class CanonicalDataset:
             i = j
         return out
 
+    def _map_id_problem(self) -> str:
+        """What is wrong with a clips.map_id that names no map of the map table."""
+        if self.maps is None:
+            return "the clip names a map_id, but the dataset has no map table"
+        if self.maps.key == "clip_id":
+            return ("the clip names a map_id, but the map table is keyed by clip_id (each "
+                    "clip's own map): leave clips.map_id null, or key the map table by map_id")
+        return "the clip names a map_id that has no rows in the map table"
+
+    def _map_overlaps(self, m: ClipMap, ego: EgoPoses, p: Problems, want: np.ndarray,
+                      k: int) -> bool:
+        """Whether clip ``k``'s ego poses come near its map (a map in another frame is the
+        problem of that clip, naming the map file and the clip)."""
+        bounds = self._map_bounds.get(id(m))
+        if bounds is None:
+            bounds = self._map_bounds[id(m)] = map_bounds(m)
+        try:
+            check_map_frame(m, ego.x, ego.y, bounds)
+        except InputError as exc:
+            err = InputError(f"clip '{self.clip_ids[want[k]]}': {exc.detail}", file=exc.file,
+                             field=self.maps.key)
+            p.add(np.array([k]), want, lambda _, e=err: e)
+            return False
+        return True
+
     def _read(self, want: np.ndarray) -> tuple[list[Clip], Problems]:
         """The clips at positions ``want`` up to the first with a problem, and the problems."""
         p = Problems()
         by_map_id = self.maps is not None and self.maps.key == "map_id"
         crows = clip_rows(self.files["clips"], self.columns("clips"), want,
-                          self.map_keys() if by_map_id else set(), p)
+                          self.map_keys() if by_map_id else set(), p, self._map_id_problem())
         vehs = vehicles(self.files["vehicle"], self.columns("vehicle"), self.index("vehicle"),
                         self.clip_ids, want, p)
         ego, ego_cols = ego_columns(self.files["ego_poses"], self.index("ego_poses"), want,
@@ -244,8 +271,11 @@ class CanonicalDataset:
         for k in range(stop):
             crow = crows[k]
             veh, issue = vehs[k]
+            ego_k = ego_poses(ego_cols, int(e0[k]), int(e1[k]))
+            if maps[k] is not None and not self._map_overlaps(maps[k], ego_k, p, want, k):
+                break
             out.append(Clip(clip_id=self.clip_ids[want[k]], source=str(crow["source"]),
-                            ego=ego_poses(ego_cols, int(e0[k]), int(e1[k])),
+                            ego=ego_k,
                             obstacles=obstacles(obs_cols, int(o0[k]), int(o1[k])),
                             vehicle=veh, label_t_min_us=crow.get("label_t_min_us"),
                             label_t_max_us=crow.get("label_t_max_us"),

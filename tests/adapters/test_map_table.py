@@ -270,3 +270,39 @@ def test_crossings_sweep_the_axis_with_fewer_pairs_and_refuse_too_many(monkeypat
     with pytest.raises(InputError, match="pairs of map edges overlap") as exc:
         first_crossing([_zigzag(1000, diagonal=True)], "m.parquet")  # both axes pair all
     assert exc.value.file == "m.parquet"
+
+
+def _shift_x(t: pa.Table, dx: float) -> pa.Table:
+    for col in ("polygon_x", "centerline_x", "left_x", "right_x"):
+        vals = [None if v is None else [x + dx for x in v] for v in t.column(col).to_pylist()]
+        t = t.set_column(t.schema.get_field_index(col), col,
+                         pa.array(vals, t.schema.field(col).type))
+    return t
+
+
+def test_map_table_in_another_frame_is_refused_naming_the_clip(data):
+    # every vertex 1,000 km east: no ego pose comes near it (a map in another frame), as
+    # -o map= and the Argoverse 2 reader refuse; the clip before the first using it reads
+    m = rewrite(data, "map", lambda t: _shift_x(t, 1e6))
+    ds = CanonicalDataset(data)
+    with pytest.raises(InputError) as exc:
+        list(ds.iter_clips())
+    msg = check_error(exc, m, field="map_id")
+    assert "clip 'a_full'" in msg and "does not overlap the ego poses" in msg
+    assert ds.read_clip("c_empty").map is None  # a clip without a map is unaffected
+    rewrite(data, "map", lambda t: _shift_x(t, -1e6))  # back: reads again
+    assert all(c.map is not None for c in CanonicalDataset(data).iter_clips()
+               if c.clip_id != "c_empty")
+
+
+def test_map_id_beside_a_map_table_keyed_by_clip_id_or_without_a_table(data):
+    rewrite(data, "map", lambda t: _keyed_by_clip(t, "b_novehicle"))
+    with pytest.raises(InputError) as exc:
+        list(CanonicalDataset(data).iter_clips())
+    msg = check_error(exc, data / "clips.parquet", row=0, field="map_id")
+    assert "the map table is keyed by clip_id" in msg and "no rows" not in msg
+    (data / "map.parquet").unlink()
+    with pytest.raises(InputError) as exc:
+        list(CanonicalDataset(data).iter_clips())
+    assert "the dataset has no map table" in check_error(exc, data / "clips.parquet", row=0,
+                                                         field="map_id")
