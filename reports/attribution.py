@@ -1,10 +1,11 @@
 """Dataset attribution: the credit and licence line a data source asks for wherever figures or
 tables derived from it are shown (docs/reports.md, "Dataset attribution").
 
-A run's source is what its ``summary.json`` records (``inputs.data.reader.format``, written when
-``score`` read the source's own files) and, where the report is given the canonical dataset
-(``--data``), the clips table's ``source`` column for the run's clips (a converted copy:
-:func:`read_sources`).
+A run's source is what its ``summary.json`` records: ``inputs.data.reader.format`` (written when
+``score`` read the source's own files) or, for a canonical dataset (a converted copy),
+``inputs.data.reader.sources`` (its clips table's ``source`` values); and, where the report is
+given the canonical dataset (``--data``), the clips table's ``source`` column for the run's
+clips (:func:`read_sources`).
 Synthetic data and sources without terms get no line.
 """
 
@@ -60,7 +61,11 @@ def data_sources(run: Run, clip_sources: dict[str, str] | None = None) -> set[st
     """The data sources ``run`` was scored on, as far as its summary (and ``clip_sources``,
     :func:`read_sources` of its dataset) tell."""
     reader = ((run.summary.get("inputs") or {}).get("data") or {}).get("reader") or {}
-    out = {str(reader["format"])} if isinstance(reader, dict) and reader.get("format") else set()
+    if not isinstance(reader, dict):
+        reader = {}
+    out = {str(reader["format"])} if reader.get("format") else set()
+    if isinstance(reader.get("sources"), list):  # a canonical dataset: its clips' sources
+        out |= {str(v) for v in reader["sources"]}
     if clip_sources:
         out |= {clip_sources[c] for c in set(run.column("clip_id").tolist())
                 if c in clip_sources}

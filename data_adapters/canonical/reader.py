@@ -169,6 +169,15 @@ class CanonicalDataset:
             update_with_file(h, f)
         return h.hexdigest()
 
+    def describe(self) -> dict:
+        """For the run summary's ``inputs.data.reader``: the format and the distinct values
+        of the clips' ``source`` column (where the clips came from, e.g. ``av2`` for a
+        converted Argoverse 2 log: reports show that source's attribution)."""
+        rows, _ = whole_table(tuple(stat_key(f) for f in self.files["clips"]),
+                              tuple(self.columns("clips")))
+        return {"format": "canonical",
+                "sources": sorted({str(r["source"]) for r in rows if r["source"] is not None})}
+
     def columns(self, name: str) -> list[str]:
         """The columns read from table ``name``: required, the optional ones present and, for
         ``clips``, the extra (attribute) columns."""

@@ -225,3 +225,28 @@ def test_runs_table_wraps_paths_between_folders_never_inside_ids(six):
         parts = str(r.path).split("/")
         assert "<code>" + "/<wbr>".join(parts) + "</code>" in section.replace("&amp;", "&")
     assert section.count('<td class="id"><code>') == 2 * len(six)
+
+
+def test_a_run_on_a_converted_copy_records_its_sources_and_is_attributed(tmp_path, capsys):
+    """score records a canonical dataset's clip sources (``inputs.data.reader.sources``), so
+    a run on a converted Argoverse 2 copy is attributed without ``--data``."""
+    from data_adapters.canonical import CanonicalDataset
+    from navsim_lite.tools.synthetic import write_synthetic_dataset
+
+    write_synthetic_dataset(tmp_path / "data", scenarios=("straight",), duration_s=8.0)
+    clips = [dataclasses.replace(c, source="av2")
+             for c in CanonicalDataset(tmp_path / "data").iter_clips()]
+    write_dataset(tmp_path / "conv", clips)
+    for name in ("data", "conv"):
+        assert main(["baseline", "expert", "--data", str(tmp_path / name), "--out",
+                     str(tmp_path / f"{name}.parquet")]) == 0
+        assert main(["score", str(tmp_path / f"{name}.parquet"), "--data", str(tmp_path / name),
+                     "--out", str(tmp_path / f"run_{name}"), "--quiet",
+                     "--backend", "serial"]) == 0
+    conv, synth = load_runs([tmp_path / "run_conv"]), load_runs([tmp_path / "run_data"])
+    assert conv[0].summary["inputs"]["data"]["reader"] == {"format": "canonical",
+                                                           "sources": ["av2"]}
+    assert synth[0].summary["inputs"]["data"]["reader"]["sources"] == ["synthetic"]
+    assert "Argoverse 2 (Argo AI)" in _attribution_paragraphs(
+        build_html(conv, compare=False, top_k=1))[0]
+    assert _attribution_paragraphs(build_html(synth, compare=False, top_k=1)) == []
