@@ -103,8 +103,11 @@ def test_without_a_map_nothing_changes(tmp_path):
     for fmt in ("text", "md", "latex"):
         assert render_tables([a], fmt) == render_tables([b], fmt)
         assert "with map" not in render_tables([b], fmt)
-    doc_a = build_html([a], compare=False).replace(str(plain), "DIR")
-    doc_b = build_html([b], compare=False).replace(str(nomap), "DIR")
+    def page(run, d) -> str:  # the run's folder, also as the runs table writes it
+        doc = build_html([run], compare=False).replace(str(d), "DIR")
+        return doc.replace(str(d).replace("/", "/<wbr>"), "DIR")
+
+    doc_a, doc_b = page(a, plain), page(b, nomap)
     text_b = re.sub(r"base64,[^\"]+", "", doc_b)  # an image's base64 may spell "DAC"
     assert doc_a == doc_b and "PDMS+map" not in text_b and "DAC" not in text_b
     with pytest.raises(InputError, match="no run has a map"):
