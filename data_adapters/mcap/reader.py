@@ -186,18 +186,22 @@ def _decode_topics(path: str, plan: Plan) -> tuple[Extracted, Extracted, list, s
     if problems:
         raise InputError("cannot decode: " + "; ".join(problems), file=path)
     rows = Extracted()
+    tf_topics = tuple(plan.tf_topics)
     if ego_topic is not None:
         _extract(sc, ego_topic, "ego", lay.label_key, rows)
+        _release(sc, ego_topic, box_topic, state_topic, *tf_topics)
     boxes = Extracted()
     if box_topic is not None:
         _extract(sc, box_topic, "boxes", lay.label_key, boxes)
+        _release(sc, box_topic, state_topic, *tf_topics)
     states = []
     if state_topic is not None:
         for ch in sc.topics()[state_topic]:
             if ch.message_encoding != "json":
                 raise InputError(f"channel {ch.id} '{state_topic}': {EGO_STATE_SCHEMA} must be "
                                  f"json, got '{ch.message_encoding}'", file=path)
-            states += decode_channel(sc, ch)
+            states += (_state_values(path, state_topic, t, m) for t, m in decode_channel(sc, ch))
+        _release(sc, state_topic, *tf_topics)
     ego, box = rows.ego.columns(), boxes.boxes.columns()
     ego_frames, box_frames = set(ego["parent"]), set(box["frame"])
     seen = ego_frames | box_frames | (set(ego["child"]) - {""})
@@ -211,6 +215,26 @@ def _decode_topics(path: str, plan: Plan) -> tuple[Extracted, Extracted, list, s
             _extract(sc, t, "tf", lay.label_key, rows,
                      static=(t == lay.tf_static_topic))
     return rows, boxes, states, seen
+
+
+def _release(sc: Scan, topic: str, *later: str | None) -> None:
+    """Drop the payloads of ``topic``'s channels once they are decoded, unless a ``later``
+    step reads that topic again (a long clip's payloads are its largest allocation)."""
+    if topic not in later:
+        for ch in sc.topics().get(topic, []):
+            sc.messages.pop(ch.id, None)
+
+
+_STATE_KEYS = ("t_us", "timestamp", "vx", "vy", "speed", "yaw", "pose_z_valid")
+
+
+def _state_values(path: str, topic: str, t: int, m: Any) -> tuple[int, dict]:
+    """An ego-state message reduced to the fields the ego track uses, as it is decoded (a
+    clip's states are held until the poses are known; whole messages cost ~1.7 kB each)."""
+    if not isinstance(m, dict):
+        raise InputError(f"message on '{topic}' at log time {t} ns is not a JSON object",
+                         file=path, field=topic)
+    return t, {k: m[k] for k in _STATE_KEYS if k in m}
 
 
 def _check_offset(path: str, off: int, rows: Extracted, boxes: Extracted) -> None:

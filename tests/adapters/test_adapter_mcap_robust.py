@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -372,3 +373,17 @@ def test_damaged_whole_file_compression_with_allow_truncated(tmp_path):
             assert len(clip.ego) < 120
         except InputError as exc:
             assert str(p) in str(exc)
+
+
+def test_an_ego_state_that_is_not_an_object_is_an_error_not_a_traceback(tmp_path):
+    # under a permissive schema a /ego/state message may be any JSON value
+    poses = [good_pose(k) for k in range(3)]
+    p = json_mcap(tmp_path / "s.mcap", poses, extra=[("/ego/state", M.EGO_STATE_SCHEMA, [1, 2])])
+    with pytest.raises(InputError, match="is not a JSON object") as exc:
+        M.read_clip(p)
+    assert exc.value.file == str(p) and exc.value.field == "/ego/state"
+    ok = json_mcap(tmp_path / "ok.mcap", poses, extra=[
+        ("/ego/state", M.EGO_STATE_SCHEMA, {"t_us": 0, "vx": 2.0, "vy": 0.0, "speed": 2.0,
+                                            "unused": {"deep": [1, 2, 3]}})])
+    ego = M.read_clip(ok).ego
+    assert ego.speed[0] == 2.0 and np.isnan(ego.speed[1:]).all()
