@@ -33,12 +33,7 @@ def add_parser(sub) -> None:
     p.add_argument("--table", choices=("both", "main", "five", "map"), default="both",
                    help="which layout(s) to print (default both: main and five, and the "
                         "NAVSIM-style table with map when a run had a map)")
-    p.add_argument("--by", metavar="COLUMN", help="add breakdowns by a scores column, a clips "
-                   "column of --data (e.g. scenario) or speed_bin")
-    p.add_argument("--data", metavar="DATA", help="canonical dataset, to slice by its clips "
-                   "columns")
-    p.add_argument("--speed-bins", metavar="EDGES", help="speed_bin edges in m/s, comma "
-                   "separated (default 0,2,5,10,15,20)")
+    add_slice_options(p, "add breakdowns by")
     p.add_argument("--top-k", type=int, default=12, metavar="K",
                    help="html: failures shown per run in the gallery (default 12)")
     p.add_argument("--fail-under", action="append", default=[], metavar="METRIC=VALUE",
@@ -82,6 +77,17 @@ def check_slice_coverage(runs, by: str, values: dict, data: str, command: str = 
             print(f"navsim-lite {command}: warning: --by {by}: {missing} of {len(ids)} "
                   f"observations of {r.path} are on clips that --data {data} does not list; "
                   f"they fall in the slice '(none)'", file=sys.stderr)
+
+
+def add_slice_options(p, by_what: str) -> None:
+    """``--by``, ``--data`` and ``--speed-bins``, as ``report`` and ``sensitivity`` take them
+    (``by_what`` opens --by's help)."""
+    p.add_argument("--by", metavar="COLUMN", help=f"{by_what} a scores column, a clips column "
+                   "of --data (e.g. scenario) or speed_bin")
+    p.add_argument("--data", metavar="DATA", help="canonical dataset, to slice by its clips "
+                   "columns")
+    p.add_argument("--speed-bins", metavar="EDGES", help="speed_bin edges in m/s, comma "
+                   "separated (default 0,2,5,10,15,20)")
 
 
 def run(args) -> int:

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from navsim_lite.cli.commands.common import int_in, seed, write_output
-from navsim_lite.cli.commands.report import check_slice_coverage
+from navsim_lite.cli.commands.report import add_slice_options, check_slice_coverage
 from navsim_lite.cli.commands.sensitivity_inputs import (
     RecordedRun,
     check_inputs,
@@ -45,12 +45,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report", metavar="PATH",
                    help="write the report here (default: stdout; html: OUT/sensitivity.html, "
                         "the HTML report of the base runs with 'Is this ranking robust?')")
-    p.add_argument("--by", metavar="COLUMN", help="also per slice: a scores column, a clips "
-                   "column of --data (e.g. scenario) or speed_bin")
-    p.add_argument("--data", metavar="DATA", help="canonical dataset, to slice by its clips "
-                   "columns")
-    p.add_argument("--speed-bins", metavar="EDGES", help="speed_bin edges in m/s, comma "
-                   "separated (default 0,2,5,10,15,20)")
+    add_slice_options(p, "also per slice:")
     p.add_argument("--resamples", type=int_in(1, 1_000_000), default=2000,
                    help="bootstrap resamples (default 2000)")
     p.add_argument("--seed", type=seed, default=0, help="bootstrap seed (default 0)")
