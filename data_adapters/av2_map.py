@@ -12,7 +12,6 @@ arc length. ``pedestrian_crossings`` are not read (they are not drivable lanes).
 from __future__ import annotations
 
 import json
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +23,7 @@ from data_adapters.canonical.map_geometry import (
     defect,
     midline,
     polyline_array,
-    settle_crossings,
+    source_map,
     source_ring,
 )
 from data_adapters.errors import InputError
@@ -87,13 +86,8 @@ def read_av2_map(path: Path) -> ClipMap | None:
             defects.add("lane segment", eid, str(exc))
             continue
         lanes.append(MapLane(eid, midline(left, right), left, right, bool(inter)))
-    areas, lanes = settle_crossings(areas, lanes, defects)
-    defects.warn()
-    if not areas and not lanes:
-        warnings.warn(f"{where}: the map has no drivable area and no lane segment; the log "
-                      f"has no map", UserWarning, stacklevel=2)
-        return None
-    return ClipMap(path.stem, tuple(areas), tuple(lanes), where)
+    return source_map(path.stem, areas, lanes, defects, where,
+                      "the map has no drivable area and no lane segment; the log has no map")
 
 
 def _bound(el: dict, side: str, where: str, base: str) -> np.ndarray:

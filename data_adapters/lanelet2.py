@@ -22,7 +22,6 @@ finished child of the root is dropped, so memory is that of the nodes, ways and 
 
 from __future__ import annotations
 
-import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -36,7 +35,7 @@ from data_adapters.canonical.map_geometry import (
     first_outside,
     midline,
     polyline_array,
-    settle_crossings,
+    source_map,
     source_ring,
 )
 from data_adapters.errors import InputError
@@ -163,13 +162,9 @@ def read_lanelet2_map(path: str | Path, projector: Projector | None = None) -> C
         if tags.get("type") == INTERSECTION:
             _add_area(areas, f"{INTERSECTION}:{wid}", way(wid, f"way {wid}"), (), defects)
     _unique_elements(lanes, areas, where)
-    areas, lanes = settle_crossings(areas, lanes, defects)
-    defects.warn()
-    if not lanes and not areas:
-        warnings.warn(f"{where}: the map has no lanelet of a vehicle subtype and no "
-                      f"intersection area; no map", UserWarning, stacklevel=2)
-        return None
-    return ClipMap(path.stem, tuple(areas), tuple(lanes), where)
+    return source_map(path.stem, areas, lanes, defects, where,
+                      "the map has no lanelet of a vehicle subtype and no intersection area; "
+                      "no map")
 
 
 def _unique_elements(lanes: list[MapLane], areas: list[MapArea], where: str) -> None:

@@ -375,3 +375,15 @@ def _cleaned(ring: np.ndarray) -> np.ndarray | None:
     if len(c) < 3 or distinct_vertices(c) < 3 or crossings([c]):
         return None
     return c
+
+
+def source_map(map_id: str, areas: list[MapArea], lanes: list[MapLane], defects: SourceDefects,
+               where: str, empty: str) -> ClipMap | None:
+    """The map a source reader built: crossing rings settled (:func:`settle_crossings`), the
+    defects warned once, and None with the warning ``empty`` when nothing is left."""
+    areas, lanes = settle_crossings(areas, lanes, defects)
+    defects.warn()
+    if not areas and not lanes:
+        warnings.warn(f"{where}: {empty}", UserWarning, stacklevel=3)
+        return None
+    return ClipMap(map_id, tuple(areas), tuple(lanes), where)
