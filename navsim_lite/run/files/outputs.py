@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import weakref
 from collections import Counter
 from pathlib import Path
 
@@ -93,10 +94,23 @@ def _vehicle_values(v) -> list[float] | None:
                                    float(v.rear_axle_to_bbox_center)]
 
 
+_MAP_DIGESTS: dict[int, tuple[weakref.ref, str]] = {}  # id(ClipMap) → (the map, its digest)
+
+
 def _map_digest(m) -> str:
-    """An order-free digest of a clip map's elements (``"none"`` without a map)."""
+    """An order-free digest of a clip map's elements (``"none"`` without a map), computed once
+    per map object while it lives (a city map shared by every part costs ~70 ms)."""
     if m is None:
         return "none"
+    hit = _MAP_DIGESTS.get(id(m))
+    if hit is not None and hit[0]() is m:
+        return hit[1]
+    digest, key = _element_digest(m), id(m)
+    _MAP_DIGESTS[key] = (weakref.ref(m, lambda _: _MAP_DIGESTS.pop(key, None)), digest)
+    return digest
+
+
+def _element_digest(m) -> str:
     acc = 0
     for a in m.areas:
         acc += _h_bytes(b"area|" + a.element_id.encode() + b"|" + _vertices(a.outer, *a.holes))
@@ -119,7 +133,6 @@ def clip_content(clips) -> dict:
     them), and its distinct vehicles (at most 5)."""
     acc = {"clips": 0, "labels": 0, "vehicle": 0, "map": 0}
     vehicles = set()
-    maps: dict[int, str] = {}  # clips share their map object: each is digested once
     for c in clips:
         t = c.ego.t_us
         acc["clips"] += _h(f"{c.clip_id}|{len(t)}|{int(t[0]) if len(t) else ''}|"
@@ -129,9 +142,7 @@ def clip_content(clips) -> dict:
         vv = _vehicle_values(c.vehicle)
         acc["vehicle"] += _h(f"{c.clip_id}|{vv}")
         vehicles.add(None if vv is None else tuple(vv))
-        if id(c.map) not in maps:
-            maps[id(c.map)] = _map_digest(c.map)
-        acc["map"] += _h(f"{c.clip_id}|{maps[id(c.map)]}")
+        acc["map"] += _h(f"{c.clip_id}|{_map_digest(c.map)}")
     return {"n_clips": len(clips), **{k: f"{v % _MOD:032x}" for k, v in acc.items()},
             "vehicles": [list(v) if v else None for v in sorted(vehicles, key=repr)[:5]]}
 
