@@ -1,5 +1,5 @@
-"""Reading ROS 2 (CDR) MCAP clips: wall time and peak RSS against the message count, and the
-CDR decoding of Autoware objects per box, the fast column decoder against the plain reference
+"""Reading MCAP clips: wall time and peak RSS against the message count, and the CDR decoding
+of Autoware objects per box, the fast column decoder against the plain reference
 (``mcap-ros2-support`` objects → rows), measured in the same run.
 
 The clips are Autoware-style recordings: ``/tf`` map→base_link and
@@ -10,7 +10,12 @@ type is encoded once by ``mcap-ros2-support``'s serializer (the definitions of
 ``tests/fixtures/ros2bags.py``) and its numbers patched per message, so that writing a
 1M-message clip takes seconds, not the serializer's ~20 minutes.
 
+``--layout navsim`` reads JSON clips of the navsim layout (``convert --to mcap``) instead:
+``/ego/pose``, ``/ego/state``, ``/tf`` and one ``/obstacles`` SceneUpdate of three boxes per
+0.1 s, 4 messages per step (written by ``data_adapters.mcap.write_clip``, ~1 minute per 1M).
+
     nice python benchmarks/bench_mcap.py [--messages 200000 1000000] [--objects 20]
+    nice python benchmarks/bench_mcap.py --layout navsim [--messages 1000000]
 """
 
 from __future__ import annotations
@@ -134,6 +139,26 @@ def write_clip(path: Path, n_messages: int, n_objects: int) -> Path:
     return path
 
 
+def write_navsim_clip(path: Path, n_messages: int) -> Path:
+    """A navsim-layout JSON clip of ``n_messages`` (4 per 0.1 s step, 3 boxes per step)."""
+    from data_adapters.canonical import Clip, EgoPoses, Obstacles, VehicleGeometry
+    from data_adapters.mcap import write_clip as write_mcap
+
+    n = n_messages // 4
+    t = np.arange(n, dtype=np.int64) * 100_000
+    ego = EgoPoses(t_us=t, x=t / 1e6 * 10.0, y=np.zeros(n), yaw=np.zeros(n))
+    tt = np.repeat(t, 3)
+    obs = Obstacles(t_us=tt, track_id=np.array(["a", "b", "c"] * n, dtype=object),
+                    label_class=np.array(["car"] * (3 * n), dtype=object),
+                    x=tt / 1e6 * 10.0 + 20.0, y=np.tile([0.0, 3.5, -3.5], n),
+                    yaw=np.zeros(3 * n), length=np.full(3 * n, 4.5),
+                    width=np.full(3 * n, 1.9))
+    clip = Clip(clip_id="long", source="synthetic", ego=ego, obstacles=obs,
+                vehicle=VehicleGeometry(4.8, 2.0, 2.9, 1.4), label_t_min_us=0,
+                label_t_max_us=int(t[-1]))
+    return write_mcap(clip, path)
+
+
 def _read_child(path: str) -> None:
     """In a fresh process: read the clip, print wall s, peak RSS MiB and the box count."""
     from data_adapters.mcap import read_clip
@@ -192,6 +217,7 @@ def main() -> None:
     ap.add_argument("--messages", type=int, nargs="+", default=[200_000, 1_000_000])
     ap.add_argument("--objects", type=int, default=20)
     ap.add_argument("--perbox-messages", type=int, default=200)
+    ap.add_argument("--layout", choices=("autoware", "navsim"), default="autoware")
     ap.add_argument("--read", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.read:
@@ -199,14 +225,17 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory(prefix="bench_mcap_") as d:
         tmp = Path(d)
-        ref, fast = per_box(args.perbox_messages, args.objects, tmp)
-        print(f"Autoware PredictedObjects decode (best of 3), {args.perbox_messages} messages × "
-              f"{args.objects} objects: reference {ref * 1e6:.1f} µs/box, fast "
-              f"{fast * 1e6:.2f} µs/box, fast/reference {fast / ref:.4f} "
-              f"({ref / fast:.0f}× faster)")
+        if args.layout == "autoware":
+            ref, fast = per_box(args.perbox_messages, args.objects, tmp)
+            print(f"Autoware PredictedObjects decode (best of 3), {args.perbox_messages} "
+                  f"messages × {args.objects} objects: reference {ref * 1e6:.1f} µs/box, fast "
+                  f"{fast * 1e6:.2f} µs/box, fast/reference {fast / ref:.4f} "
+                  f"({ref / fast:.0f}× faster)")
         for n in args.messages:
             t0 = time.perf_counter()
-            path = write_clip(tmp / f"clip_{n}.mcap", n, args.objects)
+            path = (write_clip(tmp / f"clip_{n}.mcap", n, args.objects)
+                    if args.layout == "autoware" else
+                    write_navsim_clip(tmp / f"clip_{n}.mcap", n))
             gen = time.perf_counter() - t0
             r = read_in_fresh_process(path)
             print(f"{n:>9,} messages ({path.stat().st_size / 2**20:.0f} MiB zstd, written in "

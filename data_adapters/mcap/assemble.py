@@ -14,13 +14,13 @@ compensated for the frame's own motion). Times are ``round((t_ns − time_offset
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
 from data_adapters import _rigid
 from data_adapters.canonical import EgoPoses, Obstacles
 from data_adapters.errors import InputError
-from data_adapters.mcap.decoding import Ctx, get, num, time_ns
 from data_adapters.mcap.frames import TfTree, unit
 from data_adapters.mcap.rows import Extracted, Table
 
@@ -33,7 +33,7 @@ def ns_to_us(ns: np.ndarray | int, off: int) -> np.ndarray:
     return (d + 500) // 1000
 
 
-def assemble_ego(path: str, table: Table, tree: TfTree, states: list, world: str,
+def assemble_ego(path: str, table: Table, tree: TfTree, states: Table, world: str,
                  rig: str, off: int, topic: str, hint: str) -> tuple[EgoPoses, list[str]]:
     """The ego track in ``world`` (µs on the clip clock: ``off`` ns offset) from the pose rows
     of the rig frame, else sampled from the tf chain ``world``→``rig``; ``states`` override the
@@ -70,7 +70,7 @@ def assemble_ego(path: str, table: Table, tree: TfTree, states: list, world: str
         vw = _rigid.quat_rotate(q, vel)
         vx, vy = vw[:, 0].copy(), vw[:, 1].copy()
         speed = np.hypot(vx, vy)
-    if states:
+    if len(states):
         vx, vy, speed = _join_states(path, states, t, yaw, z, off, vx, vy, speed)
     ego = EgoPoses(t_us=t, x=pos[:, 0].copy(), y=pos[:, 1].copy(), yaw=yaw,
                    z=None if np.all(np.isnan(z)) else z, vx=vx, vy=vy, speed=speed)
@@ -150,29 +150,31 @@ def _sorted_unique(path: str, topic: str, t: np.ndarray, pos: np.ndarray, q: np.
     return t, pos, q, vel
 
 
-def _join_states(path, states, t, yaw, z, off, vx, vy, speed):
-    """navsim.EgoState samples joined on t_us (they override the odometry's velocity)."""
+def _join_states(path: str, states: Table, t, yaw, z, off, vx, vy, speed):
+    """navsim.EgoState samples joined on t_us (they override the odometry's velocity; a
+    state without a pose at its time carries nothing we use; a later state at one time
+    replaces an earlier one)."""
+    st = states.pop_columns()
+    ref = st["ref"].tolist()
+    for k in np.flatnonzero(st["from_stamp"]).tolist():  # µs on the clip clock
+        ref[k] = (ref[k] - off + 500) // 1000
     idx = {int(tt): i for i, tt in enumerate(t)}
+    at = [idx.get(r, -1) for r in ref]
     out = [np.full(t.size, np.nan) for _ in range(3)]
-    for k, (log_time, m) in enumerate(states):
-        ctx = Ctx(path, "/ego/state", log_time)
-        tu = m.get("t_us")
-        if tu is None:
-            tu = int(ns_to_us(time_ns(get(m, "timestamp", ctx), ctx, "timestamp"), off))
-        elif isinstance(tu, bool) or not isinstance(tu, int):
-            raise ctx.error(f"field 't_us' must be an integer, got {tu!r}", "t_us")
-        i = idx.get(int(tu))
-        if i is None:
-            continue  # a state without a pose at the same time carries nothing we use
-        for arr, key in zip(out, ("vx", "vy", "speed")):
-            arr[i] = np.nan if m.get(key) is None else num(m, key, ctx)
-        if m.get("yaw") is not None:
-            yw = num(m, "yaw", ctx)
+    cols = [st[key].tolist() for key in ("vx", "vy", "speed", "yaw")]
+    z_invalid = st["z_invalid"]
+    for k in [k for k, i in enumerate(at) if i >= 0]:
+        i = at[k]
+        for arr, col in zip(out, cols):
+            arr[i] = col[k]
+        yw = cols[3][k]
+        if not math.isnan(yw):
             if abs(_rigid.wrap_angle(yw - yaw[i])) > _YAW_TOL:
                 raise InputError(f"ego state yaw {yw} disagrees with the pose orientation "
-                                 f"(yaw {yaw[i]}) at t_us={tu}", file=path, row=k, field="yaw")
+                                 f"(yaw {yaw[i]}) at t_us={ref[k]}", file=path, row=k,
+                                 field="yaw")
             yaw[i] = yw
-        if m.get("pose_z_valid") is False:
+        if z_invalid[k]:
             z[i] = np.nan
     res = [None if np.all(np.isnan(a)) else a for a in out]
     if all(r is None for r in res):

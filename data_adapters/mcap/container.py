@@ -2,9 +2,10 @@
 
 One pass over the file, record by record (no summary or index needed). Chunks are decompressed
 here, not by the ``mcap`` library, so that an unknown compression, a failed decompression or a
-CRC mismatch is an error naming the chunk instead of a silent drop. Message payloads are kept
-undecoded, and only for channels whose schema the adapter knows or whose topic the caller asks
-for; decoding happens later, for the topics in use only.
+CRC mismatch is an error naming the chunk instead of a silent drop. Messages are kept only for
+channels whose schema the adapter knows or whose topic the caller asks for: the channels chosen
+for decoding (:class:`Streaming`) are decoded into rows during the pass (:mod:`.ros2_columns`,
+:mod:`.streamed`); the others keep their payloads, decoded later if the clip uses them.
 
 Whole-file compression: ``.mcap.zstd`` / ``.mcap.zst`` and ``.mcap.lz4`` (an lz4 frame) files are
 decompressed as a stream.
@@ -23,7 +24,8 @@ from typing import Any
 
 from data_adapters.errors import InputError, lfs_pointer_error
 from data_adapters.mcap.ros2_columns import ChannelColumns, is_column_schema, open_channel
-from data_adapters.mcap.schemas import CLIP_RECORD, KNOWN_SCHEMAS, base_name
+from data_adapters.mcap.schemas import CLIP_RECORD, KNOWN_SCHEMAS, ROS_MARKERS, base_name
+from data_adapters.mcap.streamed import StreamedChannel
 
 MCAP_SUFFIXES = (".mcap", ".mcap.zstd", ".mcap.zst", ".mcap.lz4")
 _RECORD_HEAD = struct.Struct("<BQ").unpack_from  # opcode, length
@@ -109,19 +111,38 @@ class Channel:
     schema_id: int
 
 
+@dataclass(frozen=True)
+class Streaming:
+    """Which kept channels of a schema the adapter reads are decoded during the pass:
+    those of ``topics``, or with ``topics`` None all of them but MarkerArray topics not asked
+    for (often debug drawings). ``label_keys``: see :class:`~.streamed.StreamedChannel`.
+    Channels of a fixed ROS 2 layout are always decoded during the pass."""
+
+    label_keys: tuple[str, ...]
+    topics: frozenset[str] | None = None
+
+    def wants(self, topic: str, schema: str, asked: set[str]) -> bool:
+        if schema not in KNOWN_SCHEMAS:
+            return False
+        if self.topics is not None:
+            return topic in self.topics
+        return schema != ROS_MARKERS or topic in asked
+
+
 @dataclass
 class Scan:
     """What one pass found. ``messages``: channel id → [(log_time ns, payload bytes)] for the
-    channels kept; ``columns``: channel id → the rows of a kept channel of a fixed ROS 2
-    layout, decoded during the pass (:mod:`.ros2_columns`; its payloads are not kept);
-    ``counts``: channel id → number of messages (all channels)."""
+    channels kept undecoded; ``columns``: channel id → the rows of a kept channel decoded
+    during the pass (a :class:`~.ros2_columns.ChannelColumns` or
+    :class:`~.streamed.StreamedChannel`; its payloads are not kept); ``counts``: channel id →
+    number of messages (all channels)."""
 
     path: str
     schemas: dict[int, Any] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     messages: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)
-    columns: dict[int, ChannelColumns] = field(default_factory=dict)
+    columns: dict[int, ChannelColumns | StreamedChannel] = field(default_factory=dict)
     counts: dict[int, int] = field(default_factory=dict)
     truncated: str | None = None
 
@@ -231,9 +252,10 @@ def iter_records(path: str) -> Iterator[Any]:
 
 
 def scan(path: str, keep_topics: set[str], allow_truncated: bool,
-         keep_known: bool = True) -> Scan:
-    """Read the file once; keep the payloads of ``keep_topics`` (and, with ``keep_known``, of
-    every channel whose schema the adapter reads)."""
+         keep_known: bool = True, streaming: Streaming | None = None) -> Scan:
+    """Read the file once; keep the messages of ``keep_topics`` (and, with ``keep_known``, of
+    every channel whose schema the adapter reads), decoded as ``streaming`` says (None: only
+    the fixed ROS 2 layouts)."""
     from mcap.exceptions import McapError
     from mcap.records import Channel as RChannel
     from mcap.records import Footer, Message, Metadata, Schema
@@ -264,11 +286,8 @@ def scan(path: str, keep_topics: set[str], allow_truncated: bool,
                 schema = base_name(out.schema_name(ch))
                 keep[rec.id] = (rec.topic in keep_topics or (
                     keep_known and schema in KNOWN_SCHEMAS))
-                if keep[rec.id] and rec.id not in out.columns and \
-                        is_column_schema(ch.message_encoding, schema):  # (chunks repeat it)
-                    cols = open_channel(path, ch, out.schemas.get(ch.schema_id), schema)
-                    if cols is not None:
-                        out.columns[ch.id] = cols
+                if keep[rec.id] and rec.id not in out.columns:  # (chunks repeat it)
+                    _open_decoder(out, ch, schema, streaming, keep_topics)
             elif isinstance(rec, Schema):
                 out.schemas[rec.id] = rec
             elif isinstance(rec, Metadata):
@@ -294,6 +313,20 @@ def scan(path: str, keep_topics: set[str], allow_truncated: bool,
         raise InputError(f"truncated or corrupt MCAP file ({out.truncated}); the reader option "
                          f"allow_truncated=true keeps the messages before the damage", file=path)
     return out
+
+
+def _open_decoder(out: Scan, ch: Channel, schema: str, streaming: Streaming | None,
+                  asked: set[str]) -> None:
+    """Decode ``ch`` during the pass (into ``out.columns``) when its layout is fixed or
+    ``streaming`` wants it."""
+    record = out.schemas.get(ch.schema_id)
+    cols: Any = None
+    if is_column_schema(ch.message_encoding, schema):
+        cols = open_channel(out.path, ch, record, schema)
+    if cols is None and streaming is not None and streaming.wants(ch.topic, schema, asked):
+        cols = StreamedChannel(out.path, ch, record, schema, streaming.label_keys)
+    if cols is not None:
+        out.columns[ch.id] = cols
 
 
 def summary_scan(path: str) -> Scan | None:

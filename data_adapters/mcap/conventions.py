@@ -24,6 +24,7 @@ from data_adapters.mcap.schemas import (
     SCENE_SCHEMA,
     base_name,
 )
+from data_adapters.mcap.streamed import split_keys
 
 PRESETS = ("navsim", "nuscenes", "foxglove", "autoware")
 
@@ -100,6 +101,14 @@ PRESET_DEFS: dict[str, Preset] = {
                        "TrackedObjects / PredictedObjects / DetectedObjects, MarkerArray, "
                        "vision_msgs Detection3DArray"),
 }
+
+
+def label_candidates(given: McapLayout) -> tuple[str, ...]:
+    """Every entity-metadata key a box's class may be read from: the caller's ``label_key``
+    and every preset's (the preset may be settled only once the file is read)."""
+    keys = [k for lay in (given, *(p.layout for p in PRESET_DEFS.values()))
+            for k in split_keys(lay.label_key)]
+    return tuple(dict.fromkeys(keys))
 
 
 def detect_preset(scan: Scan) -> str | None:

@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from data_adapters.errors import InputError
-from data_adapters.mcap.container import Channel, Scan
 from data_adapters.mcap.schemas import compile_schema, parse_json_schema
+
+if TYPE_CHECKING:
+    from data_adapters.mcap.container import Channel, Scan
 
 
 @dataclass(frozen=True)
@@ -34,16 +36,22 @@ class Ctx:
 
 
 def decode_channel(scan: Scan, ch: Channel) -> Iterator[tuple[int, Any]]:
-    """(log_time, decoded message) of one channel, one message at a time (a decoded message
-    lives only while its caller reduces it to rows); InputError naming the channel when its
-    encoding is unsupported or a package is missing (at once), or when a message does not
-    decode (when it is reached)."""
-    path = scan.path
+    """(log_time, decoded message) of one channel's kept payloads, one message at a time (a
+    decoded message lives only while its caller reduces it to rows); InputError naming the
+    channel when its encoding is unsupported or a package is missing (at once), or when a
+    message does not decode (when it is reached)."""
+    dec = message_decoder(scan.path, ch, scan.schemas.get(ch.schema_id))
+    return ((t, dec(t, data)) for t, data in scan.messages.get(ch.id, []))
+
+
+def message_decoder(path: str, ch: Channel, schema: Any) -> Callable[[int, bytes], Any]:
+    """``f(log_time ns, payload) -> message`` for one channel (``schema``: its MCAP schema
+    record or None): JSON checked against the jsonschema the channel claims, protobuf and ROS 2
+    cdr through their packages. InputError naming the channel when it cannot have a decoder
+    (at once) and, from ``f``, naming the message that does not decode."""
     enc = ch.message_encoding
-    schema = scan.schemas.get(ch.schema_id)
     name = "" if schema is None else schema.name
     label = f"channel {ch.id} '{ch.topic}'"
-    raw = scan.messages.get(ch.id, [])
     if enc == "json":
         js = None
         if schema is not None and schema.encoding == "jsonschema" and schema.data.strip():
@@ -56,14 +64,13 @@ def decode_channel(scan: Scan, ch: Channel) -> Iterator[tuple[int, Any]]:
         except RecursionError:
             raise InputError(f"{label}: its jsonschema '{name}' is nested too deeply",
                              file=path, field=ch.topic) from None
-        return _json_messages(raw, checker, label, ch.topic, name, path)
-    dec = _binary_decoder(scan, ch, label)
-    return _binary_messages(raw, dec, label, path)
+        return _json_decoder(checker, label, ch.topic, name, path)
+    return _binary_decoder(path, ch, schema, label)
 
 
-def _json_messages(raw: list, checker: Any, label: str, topic: str, name: str,
-                   path: str) -> Iterator[tuple[int, Any]]:
-    for t, data in raw:
+def _json_decoder(checker: Any, label: str, topic: str, name: str,
+                  path: str) -> Callable[[int, bytes], Any]:
+    def decode(t: int, data: bytes) -> Any:
         try:
             msg = json.loads(data)
             err = None if checker is None else checker(msg)
@@ -78,13 +85,14 @@ def _json_messages(raw: list, checker: Any, label: str, topic: str, name: str,
             raise InputError(f"message on '{topic}' at log time {t} ns does not match "
                              f"its schema '{name}': field '{fld}': {err[1]}", file=path,
                              field=fld)
-        yield t, msg
+        return msg
+    return decode
 
 
-def _binary_decoder(scan: Scan, ch: Channel, label: str) -> Any:
+def _binary_decoder(path: str, ch: Channel, schema: Any,
+                    label: str) -> Callable[[int, bytes], Any]:
     """The protobuf or ROS 2 decoder of a channel; InputError when there is none."""
-    path, enc = scan.path, ch.message_encoding
-    schema = scan.schemas.get(ch.schema_id)
+    enc = ch.message_encoding
     name = "" if schema is None else schema.name
     if enc == "protobuf":
         try:
@@ -119,17 +127,14 @@ def _binary_decoder(scan: Scan, ch: Channel, label: str) -> Any:
     else:
         raise InputError(f"{label}: unsupported message encoding '{enc}' (supported: json, "
                          f"protobuf, cdr)", file=path)
-    return dec
 
-
-def _binary_messages(raw: list, dec: Any, label: str, path: str) -> Iterator[tuple[int, Any]]:
-    for t, data in raw:
+    def decode(t: int, data: bytes) -> Any:
         try:
-            msg = dec(data)
+            return dec(data)
         except Exception as exc:  # noqa: BLE001 - any decoder failure
             raise InputError(f"{label}: cannot decode the message at log time {t} ns "
                              f"({type(exc).__name__}: {exc})", file=path) from exc
-        yield t, msg
+    return decode
 
 
 def encoding_problems(scan: Scan, chans: list[Channel]) -> list[str]:

@@ -28,18 +28,16 @@ def _tf(m: Any, ctx: Ctx, where: str = "") -> Transform:
                      quat(get(m, "rotation", ctx, where), ctx, pre + "rotation"))
 
 
-def extract(schema: str, msgs: Iterable[tuple[int, Any]], path: str, topic: str, label_key: str,
-            out: Extracted, role: str) -> None:
-    """Append the rows of ``msgs`` (one channel, ``schema``) to ``out``. ``role``: ``tf``,
-    ``ego`` or ``boxes`` (the same schema can serve either, e.g. FrameTransform)."""
+def extract(schema: str, msgs: Iterable[tuple[int, Any]], path: str, topic: str,
+            label_keys: tuple[str, ...], out: Extracted) -> None:
+    """Append the rows of ``msgs`` (one channel, ``schema``) to ``out``. A FrameTransform is a
+    transform row (:mod:`.streamed` makes it an ego row when its topic is the ego's); a box's
+    ``label`` is the tuple of its metadata values for ``label_keys`` (None where absent), so
+    that the class key can be chosen after the file is read."""
     for log_time, m in msgs:
         ctx = Ctx(path, topic, log_time)
         if schema == TF_SCHEMA:
-            tr = _tf(m, ctx)
-            if role == "ego":
-                out.ego.add(EgoRow(tr.t_ns, tr.parent, tr.child, tr.pos, tr.quat))
-            else:
-                out.transforms.add(tr)
+            out.transforms.add(_tf(m, ctx))
         elif schema == TFS_SCHEMA:
             for i, item in enumerate(get(m, "transforms", ctx) or []):
                 out.transforms.add(_tf(item, ctx, f"transforms[{i}]"))
@@ -56,7 +54,7 @@ def extract(schema: str, msgs: Iterable[tuple[int, Any]], path: str, topic: str,
                                   None if lv is None else vec3(lv, ctx, "linear_velocity")))
         elif schema == SCENE_SCHEMA:
             out.box_msg_times.append(log_time)
-            _scene(m, ctx, label_key, out)
+            _scene(m, ctx, label_keys, out)
         else:  # pragma: no cover - dispatch guarantees the schema
             raise ValueError(schema)
 
@@ -128,8 +126,7 @@ def _meta_float(meta: dict, key: str, eid: str, k: int, ctx: Ctx) -> float:
     return v
 
 
-def _scene(m: Any, ctx: Ctx, label_key: str, out: Extracted) -> None:
-    label_keys = [k.strip() for k in label_key.split(",") if k.strip()]
+def _scene(m: Any, ctx: Ctx, label_keys: tuple[str, ...], out: Extracted) -> None:
     for k, ent in enumerate(get(m, "entities", ctx, required=False, default=[]) or []):
         cubes = get(ent, "cubes", ctx, f"entities[{k}]", required=False, default=[]) or []
         if not len(cubes):
@@ -144,7 +141,7 @@ def _scene(m: Any, ctx: Ctx, label_key: str, out: Extracted) -> None:
         if "vx" in meta or "vy" in meta:
             vel = (_meta_float(meta, "vx", eid, k, ctx), _meta_float(meta, "vy", eid, k, ctx),
                    0.0)
-        label = next((meta[key] for key in label_keys if key in meta), "unknown")
+        label = tuple(meta.get(key) for key in label_keys)
         out.boxes.add(BoxRow(t, frame, eid, label, c, q, size, vel, meta.get("source"),
                                 yaw_hint, meta.get("missing", "")))
 

@@ -1,10 +1,10 @@
 """One MCAP file (or one rosbag2 directory of split files) → a canonical :class:`Clip`.
 
 Steps: pick the preset and the topics in use (:mod:`.select`, :mod:`.conventions`) while
-scanning the container(s) once (:mod:`.container`), decode only those channels
-(:mod:`.decoding`), reduce each message type
-to rows (:mod:`.foxglove`, :mod:`.ros2`), build the tf tree (:mod:`.frames`) and assemble the
-ego track and the boxes (:mod:`.assemble`).
+scanning the container(s) once (:mod:`.container`), which decodes the channels every read uses
+into rows as it goes (:mod:`.ros2_columns`, :mod:`.streamed`, :mod:`.foxglove`, :mod:`.ros2`);
+decode the other channels in use the same way, build the tf tree (:mod:`.frames`) and assemble
+the ego track and the boxes (:mod:`.assemble`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ import numpy as np
 from data_adapters.canonical import Clip, VehicleGeometry
 from data_adapters.canonical.files import READ_VERSIONS
 from data_adapters.errors import InputError
-from data_adapters.mcap import foxglove, ros2
 from data_adapters.mcap.assemble import assemble_boxes, assemble_ego, ns_to_us
 from data_adapters.mcap.container import Scan, stem
 from data_adapters.mcap.conventions import (
@@ -32,9 +31,9 @@ from data_adapters.mcap.conventions import (
     pick_frame,
     vehicle_from_autoware,
 )
-from data_adapters.mcap.decoding import decode_channel, encoding_problems
+from data_adapters.mcap.decoding import encoding_problems
 from data_adapters.mcap.frames import TfTree
-from data_adapters.mcap.rows import Extracted
+from data_adapters.mcap.rows import Extracted, Table
 from data_adapters.mcap.schemas import (
     CLIP_RECORD,
     EGO_STATE_SCHEMA,
@@ -42,6 +41,7 @@ from data_adapters.mcap.schemas import (
     base_name,
 )
 from data_adapters.mcap.select import Plan, read_plan
+from data_adapters.mcap.streamed import StreamedChannel
 from data_adapters.vehicle_option import parse_vehicle_option
 
 _VEHICLE_KEYS = ("length", "width", "wheelbase", "rear_axle_to_bbox_center")
@@ -63,18 +63,17 @@ def given_fields(layout: McapLayout | dict | None) -> tuple[McapLayout, set[str]
                     getattr(d, f.name)}
 
 
-def _extract(sc: Scan, topic: str, role: str, label_key: str, out: Extracted,
-             static: bool = False) -> None:
+def _extract(sc: Scan, topic: str, role: str, plan: Plan, out: Extracted,
+              static: bool = False) -> None:
+    """The rows of ``topic`` (in the ``role`` ego, boxes, tf or state) appended to ``out``."""
     for ch in sc.topics().get(topic, []):
-        if ch.id in sc.columns:  # a fixed ROS 2 layout, decoded during the scan
-            _append(out, sc.columns[ch.id].rows(), static)
-            continue
-        name = base_name(sc.schema_name(ch))
-        msgs = decode_channel(sc, ch)
-        if ch.message_encoding == "cdr":
-            ros2.extract(name, msgs, sc.path, topic, out, static=static)
-        else:
-            foxglove.extract(name, msgs, sc.path, topic, label_key, out, role)
+        cols = sc.columns.get(ch.id)
+        if cols is None:  # payloads kept undecoded: decoded now, the same way
+            cols = StreamedChannel(sc.path, ch, sc.schemas.get(ch.schema_id),
+                                   base_name(sc.schema_name(ch)), plan.label_keys)
+            for t, data in sc.messages.pop(ch.id, []):
+                cols.add(t, data)
+        _append(out, cols.rows(role, plan.layout.label_key), static)
 
 
 def _append(out: Extracted, rows: Extracted, static: bool) -> None:
@@ -83,6 +82,7 @@ def _append(out: Extracted, rows: Extracted, static: bool) -> None:
     out.ego.take(rows.ego)
     out.boxes.take(rows.boxes)
     out.box_msg_times.extend(rows.box_msg_times)
+    out.states.take(rows.states)
 
 
 def parse_vehicle(path: str, rec: dict[str, str]) -> VehicleGeometry | None:
@@ -149,7 +149,7 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
     plan = read_plan(path, files or [path], given, given_names, preset, allow_truncated)
     sc, lay = plan.scan, plan.layout
     rows, boxes, states, seen = _decode_topics(path, plan)
-    sc.messages.clear()  # payloads and decoded rows no longer needed
+    sc.messages.clear()  # payloads and decoders no longer needed
     sc.columns.clear()
     # frames
     tf = rows.transforms.columns()
@@ -176,7 +176,7 @@ def read_clip(path: str | os.PathLike, *, layout: McapLayout | dict | None = Non
                 attrs=attrs)
 
 
-def _decode_topics(path: str, plan: Plan) -> tuple[Extracted, Extracted, list, set[str]]:
+def _decode_topics(path: str, plan: Plan) -> tuple[Extracted, Extracted, Table, set[str]]:
     """The rows of the topics in use: ego poses (and tf, only when the poses or boxes need
     it), boxes, ego states; and the frame names the poses and boxes name."""
     sc, lay = plan.scan, plan.layout
@@ -186,22 +186,18 @@ def _decode_topics(path: str, plan: Plan) -> tuple[Extracted, Extracted, list, s
     if problems:
         raise InputError("cannot decode: " + "; ".join(problems), file=path)
     rows = Extracted()
-    tf_topics = tuple(plan.tf_topics)
     if ego_topic is not None:
-        _extract(sc, ego_topic, "ego", lay.label_key, rows)
-        _release(sc, ego_topic, box_topic, state_topic, *tf_topics)
+        _extract(sc, ego_topic, "ego", plan, rows)
     boxes = Extracted()
     if box_topic is not None:
-        _extract(sc, box_topic, "boxes", lay.label_key, boxes)
-        _release(sc, box_topic, state_topic, *tf_topics)
-    states = []
+        _extract(sc, box_topic, "boxes", plan, boxes)
+    states = Extracted()
     if state_topic is not None:
         for ch in sc.topics()[state_topic]:
             if ch.message_encoding != "json":
                 raise InputError(f"channel {ch.id} '{state_topic}': {EGO_STATE_SCHEMA} must be "
                                  f"json, got '{ch.message_encoding}'", file=path)
-            states += (_state_values(path, state_topic, t, m) for t, m in decode_channel(sc, ch))
-        _release(sc, state_topic, *tf_topics)
+        _extract(sc, state_topic, "state", plan, states)
     ego, box = rows.ego.columns(), boxes.boxes.columns()
     ego_frames, box_frames = set(ego["parent"]), set(box["frame"])
     seen = ego_frames | box_frames | (set(ego["child"]) - {""})
@@ -212,29 +208,8 @@ def _decode_topics(path: str, plan: Plan) -> tuple[Extracted, Extracted, list, s
         if problems:
             raise InputError("cannot decode: " + "; ".join(problems), file=path)
         for t in plan.tf_topics:
-            _extract(sc, t, "tf", lay.label_key, rows,
-                     static=(t == lay.tf_static_topic))
-    return rows, boxes, states, seen
-
-
-def _release(sc: Scan, topic: str, *later: str | None) -> None:
-    """Drop the payloads of ``topic``'s channels once they are decoded, unless a ``later``
-    step reads that topic again (a long clip's payloads are its largest allocation)."""
-    if topic not in later:
-        for ch in sc.topics().get(topic, []):
-            sc.messages.pop(ch.id, None)
-
-
-_STATE_KEYS = ("t_us", "timestamp", "vx", "vy", "speed", "yaw", "pose_z_valid")
-
-
-def _state_values(path: str, topic: str, t: int, m: Any) -> tuple[int, dict]:
-    """An ego-state message reduced to the fields the ego track uses, as it is decoded (a
-    clip's states are held until the poses are known; whole messages cost ~1.7 kB each)."""
-    if not isinstance(m, dict):
-        raise InputError(f"message on '{topic}' at log time {t} ns is not a JSON object",
-                         file=path, field=topic)
-    return t, {k: m[k] for k in _STATE_KEYS if k in m}
+            _extract(sc, t, "tf", plan, rows, static=(t == lay.tf_static_topic))
+    return rows, boxes, states.states, seen
 
 
 def _check_offset(path: str, off: int, rows: Extracted, boxes: Extracted) -> None:

@@ -136,8 +136,9 @@ class ChannelColumns:
                 f"{self.label}: cannot decode the message at log time {times[exc.index]} ns: "
                 f"{exc}", file=self.path, field=fld)
 
-    def rows(self) -> Extracted:
-        """All rows (static flags False); InputError for a bad message or definition."""
+    def rows(self, role: str = "", label_key: str = "") -> Extracted:
+        """All rows (static flags False); InputError for a bad message or definition.
+        (``role`` and ``label_key`` do not apply to these layouts.)"""
         self._flush()
         if self.error is not None:
             raise self.error

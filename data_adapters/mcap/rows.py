@@ -56,6 +56,22 @@ class BoxRow:
     vel_in_box_axes: bool = False  # ``vel`` is along the box's own axes (Autoware twists)
 
 
+@dataclass
+class StateRow:
+    """One ``navsim.EgoState``: ``ref`` is its ``t_us`` (µs, clip clock), or with
+    ``from_stamp`` its ``timestamp`` (ns, file clock); vx, vy, speed, yaw NaN when absent or
+    null; ``z_invalid``: ``pose_z_valid`` is false."""
+
+    log_ns: int
+    ref: int
+    from_stamp: bool
+    vx: float
+    vy: float
+    speed: float
+    yaw: float
+    z_invalid: bool
+
+
 # column name → (numpy dtype, width); ``has_X``: whether the row's ``X`` was not None (a
 # float column holds NaN for None)
 TRANSFORM_COLUMNS = {"t_ns": ("i8", 1), "parent": ("O", 1), "child": ("O", 1),
@@ -66,7 +82,10 @@ BOX_COLUMNS = {"t_ns": ("i8", 1), "frame": ("O", 1), "track_id": ("O", 1), "labe
                "center": ("f8", 3), "quat": ("f8", 4), "size": ("f8", 3), "vel": ("f8", 3),
                "source": ("O", 1), "yaw_hint": ("f8", 1), "missing": ("O", 1),
                "vel_in_box_axes": ("?", 1)}
-_FLUSH = 1 << 16  # single rows are packed into the columns every this many
+STATE_COLUMNS = {"log_ns": ("i8", 1), "ref": ("i8", 1), "from_stamp": ("?", 1),
+                 "vx": ("f8", 1), "vy": ("f8", 1), "speed": ("f8", 1), "yaw": ("f8", 1),
+                 "z_invalid": ("?", 1)}
+_FLUSH = 1 << 13  # single rows are packed into the columns every this many
 
 
 class Table:
@@ -81,6 +100,7 @@ class Table:
         self._cols = {k: self._empty(k, 0) for k in spec}
         self._pending: list[Any] = []
         self._n = 0
+        self._same: dict[Any, Any] = {}  # one object per distinct text (labels, frames, ids)
 
     def __len__(self) -> int:
         return self._n + len(self._pending)
@@ -104,7 +124,7 @@ class Table:
         n = len(next(iter(cols.values())))
         if n == 0:
             return
-        cap = len(self._cols["t_ns"])
+        cap = len(next(iter(self._cols.values())))
         if self._n + n > cap:
             new_cap = max(self._n + n, 2 * cap, 1024)
             for k, old in self._cols.items():
@@ -122,7 +142,7 @@ class Table:
         for k, v in fill.items():
             cols[k][:] = v
         if self._n == 0 and not self._pending:
-            self._cols, self._n = cols, len(cols["t_ns"])
+            self._cols, self._n = cols, len(next(iter(cols.values())))
         else:
             self.extend(**cols)
 
@@ -137,6 +157,9 @@ class Table:
             elif dt == "f8":
                 nan = (np.nan,) * width if width > 1 else np.nan
                 cols[name] = [nan if (v := getattr(r, name)) is None else v for r in rows]
+            elif dt == "O":
+                same = self._same
+                cols[name] = [same.setdefault(v, v) for v in (getattr(r, name) for r in rows)]
             else:
                 cols[name] = [getattr(r, name) for r in rows]
         self._write(cols)
@@ -159,4 +182,5 @@ class Extracted:
     ego: Table = field(default_factory=lambda: Table(EGO_COLUMNS))
     boxes: Table = field(default_factory=lambda: Table(BOX_COLUMNS))
     box_msg_times: list[int] = field(default_factory=list)  # ns, for the label span
+    states: Table = field(default_factory=lambda: Table(STATE_COLUMNS))
     warnings: list[str] = field(default_factory=list)

@@ -12,13 +12,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from data_adapters.errors import InputError
-from data_adapters.mcap.container import Channel, Scan, scan, summary_scan
+from data_adapters.mcap.container import Channel, Scan, Streaming, scan, summary_scan
 from data_adapters.mcap.conventions import (
     PRESET_DEFS,
     McapLayout,
     Preset,
     detect_preset,
     hints,
+    label_candidates,
     resolve_layout,
 )
 from data_adapters.mcap.schemas import (
@@ -46,9 +47,18 @@ class Plan:
     box_topic: str | None
     state_topic: str | None
 
+    label_keys: tuple[str, ...] = ()  # what the scan kept of each box's metadata
+
     def topics(self) -> set[str]:
         return {t for t in (*self.tf_topics, self.ego_topic, self.box_topic, self.state_topic)
                 if t}
+
+    def decoded(self) -> frozenset[str]:
+        """The topics every read decodes: ego, boxes, states, and tf without an ego topic (with
+        one, tf is read only when the poses or boxes name another frame)."""
+        tf = () if self.ego_topic else tuple(self.tf_topics)
+        return frozenset(t for t in (*tf, self.ego_topic, self.box_topic, self.state_topic)
+                         if t)
 
 
 def merge_scans(scans: list[Scan], path: str) -> Scan:
@@ -75,19 +85,23 @@ def merge_scans(scans: list[Scan], path: str) -> Scan:
 
 def read_plan(path: str, files: list[str], given: McapLayout, given_names: set[str],
               preset: str, allow_truncated: bool) -> Plan:
-    """Scan the file(s) once, keeping the payloads of the topics in use, and return the plan."""
+    """Scan the file(s) once, keeping the messages of the topics in use (the ones every read
+    decodes are decoded during the pass), and return the plan."""
     named = {getattr(given, k) for k in given_names if k.endswith("_topic")}
-    keep, known = named, True
+    labels = label_candidates(given)
+    keep, known, streaming = named, True, Streaming(labels)
     heads = [summary_scan(f) for f in files]
     if all(h is not None for h in heads):
         first = select(merge_scans(heads, path), given, given_names, preset)
         keep, known = named | first.topics(), False
-    sc = merge_scans([scan(f, keep, allow_truncated, known) for f in files], path)
+        streaming = Streaming(labels, first.decoded())
+    sc = merge_scans([scan(f, keep, allow_truncated, known, streaming) for f in files], path)
     plan = select(sc, given, given_names, preset)
     if not plan.topics() <= keep and not known:  # the summary missed a channel or a record
-        sc = merge_scans([scan(f, keep | plan.topics(), allow_truncated, True) for f in files],
-                         path)
+        sc = merge_scans([scan(f, keep | plan.topics(), allow_truncated, True,
+                               Streaming(labels)) for f in files], path)
         plan = select(sc, given, given_names, preset)
+    plan.label_keys = labels
     return plan
 
 
