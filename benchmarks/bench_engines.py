@@ -37,7 +37,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
@@ -50,6 +49,7 @@ import pyarrow.parquet as pq
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import datasets as D  # noqa: E402
+from memory import peak_rss_mb  # noqa: E402
 
 from data_adapters import CanonicalDataset, Obstacles, write_dataset  # noqa: E402
 from data_adapters.canonical import UNSCORED  # noqa: E402
@@ -92,18 +92,6 @@ def end_to_end(data: Path, preds, engine: str = "fast") -> dict:
                 timings[k] = timings.get(k, 0.0) + v
     return {"n": n, "n_failures": n_fail, "wall_s": wall, "cpu_s": cpu, "obs_per_s": n / wall,
             "obs_per_cpu_s": n / cpu, "timings": timings, "peak_rss_mb": peak_rss_mb()}
-
-
-def peak_rss_mb() -> float:
-    """This process's peak resident set (MB): VmHWM, which starts afresh at exec (unlike
-    ``ru_maxrss``, which on Linux keeps the parent's peak across fork + exec)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def per_stage(engine_name: str, data: Path, preds_path: Path, n_clips: int):

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import struct
 import subprocess
 import sys
@@ -34,6 +33,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from memory import peak_rss_mb  # noqa: E402
 
 from data_adapters.mcap.schemas import VEHICLE_RECORD  # noqa: E402
 from tests.fixtures import ros2bags as R  # noqa: E402
@@ -166,7 +168,7 @@ def _read_child(path: str) -> None:
     t0 = time.perf_counter()
     clip = read_clip(path)
     wall = time.perf_counter() - t0
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss = peak_rss_mb()
     print(json.dumps({"wall_s": wall, "rss_mib": rss, "boxes": len(clip.obstacles),
                       "ego": len(clip.ego)}))
 

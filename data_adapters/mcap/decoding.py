@@ -1,7 +1,7 @@
 """Message decoding per encoding (json, protobuf, ROS 2 cdr) and strict field access.
 
 Decoders are built per channel and only for the channels in use. JSON messages are checked
-against the jsonschema their channel claims (:func:`~.schemas.check_json`); the accessors below
+against the jsonschema their channel claims (:mod:`.json_check`); the accessors below
 then read the fields the adapter needs from JSON dicts, protobuf messages and ROS 2 messages
 alike, and a missing, null or mistyped field in a JSON message is an :class:`InputError` with the
 topic, the log time and the field (protobuf and CDR have no nulls: absent fields are defaults).
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from data_adapters.errors import InputError
-from data_adapters.mcap.schemas import compile_schema, parse_json_schema
+from data_adapters.mcap.json_check import compile_schema, parse_json_schema
 
 if TYPE_CHECKING:
     from data_adapters.mcap.container import Channel, Scan

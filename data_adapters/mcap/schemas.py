@@ -1,15 +1,7 @@
-"""Schema names, the JSON schemas the writer registers, and a small JSON-schema checker.
-
-The checker covers the keywords the foxglove and navsim schemas use (``type``, ``properties``,
-``required``, ``items``, ``minimum``, ``enum``); it is applied to every JSON message against the
-schema its channel claims, so a message of another shape is an error naming the field instead of a
-traceback or silent zeros.
-"""
+"""Schema names and the JSON schemas the writer registers (messages are checked against the
+schema their channel claims by :mod:`.json_check`)."""
 
 from __future__ import annotations
-
-import json
-from typing import Any
 
 CLIP_RECORD = "navsim.clip"
 VEHICLE_RECORD = "navsim.vehicle"
@@ -97,101 +89,3 @@ JSON_SCHEMAS: dict[str, dict] = {
                          "description": "false: the pose's z is a placeholder"}},
         "required": ["t_us"]},
 }
-
-
-_TYPES = {"object": dict, "array": list, "string": str, "boolean": bool}
-
-
-def _type_ok(value: Any, t: str) -> bool:
-    if t == "null":
-        return value is None
-    if t == "integer":
-        return isinstance(value, int) and not isinstance(value, bool)
-    if t == "number":
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    cls = _TYPES.get(t)
-    return cls is None or isinstance(value, cls)
-
-
-def _kind(value: Any) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "boolean"
-    if isinstance(value, int):
-        return "integer"
-    if isinstance(value, float):
-        return f"number {value!r}"
-    return {dict: "object", list: "array", str: "string"}.get(type(value), type(value).__name__)
-
-
-def _join(key: str, sub: str) -> str:
-    return key if not sub else (f"{key}{sub}" if sub.startswith("[") else f"{key}.{sub}")
-
-
-_PYTYPES = {"null": (type(None),), "integer": (int,), "number": (int, float),
-            "string": (str,), "object": (dict,), "array": (list,), "boolean": (bool,)}
-
-
-def compile_schema(schema: Any):
-    """A checker ``f(value) -> (field path, what) | None`` for ``schema``, built once per
-    channel. Unknown keywords are ignored; the field path is built only on a mismatch."""
-    if not isinstance(schema, dict):
-        return lambda value: None
-    t = schema.get("type")
-    allowed = None if t is None else (t if isinstance(t, list) else [t])
-    types = None
-    if allowed is not None and all(a in _PYTYPES for a in allowed):
-        types = frozenset(c for a in allowed for c in _PYTYPES[a])  # exact types: no bool
-    enum = schema.get("enum")
-    minimum = schema.get("minimum")
-    props = [(k, compile_schema(v)) for k, v in (schema.get("properties") or {}).items()]
-    required = list(schema.get("required", ()))
-    items = compile_schema(schema["items"]) if isinstance(schema.get("items"), dict) else None
-
-    def check(value: Any):
-        if types is not None and type(value) not in types:
-            return "", f"expected {' or '.join(allowed)}, got {_kind(value)}"
-        if enum is not None and value not in enum:
-            return "", f"{value!r} is not one of {enum}"
-        if minimum is not None and type(value) in (int, float) and value < minimum:
-            return "", f"{value} is below the minimum {minimum}"
-        if type(value) is dict:
-            for key in required:
-                if key not in value:
-                    return key, "missing"
-            for key, sub in props:
-                if key in value:
-                    err = sub(value[key])
-                    if err is not None:
-                        return _join(key, err[0]), err[1]
-        elif items is not None and type(value) is list:
-            for i, item in enumerate(value):
-                err = items(item)
-                if err is not None:
-                    return _join(f"[{i}]", err[0]), err[1]
-        return None
-
-    if types is not None and not (enum or minimum is not None or props or required or items):
-        def leaf(value: Any):  # the common case: a typed scalar
-            if type(value) not in types:
-                return "", f"expected {' or '.join(allowed)}, got {_kind(value)}"
-            return None
-        return leaf
-    return check
-
-
-def check_json(value: Any, schema: Any) -> str | None:
-    """The first mismatch between a decoded JSON ``value`` and ``schema`` as text naming the
-    field, or None."""
-    err = compile_schema(schema)(value)
-    return None if err is None else f"field '{err[0] or '(message)'}': {err[1]}"
-
-
-def parse_json_schema(data: bytes) -> dict | None:
-    """A channel's jsonschema bytes → dict (None when empty or not JSON: nothing to check)."""
-    try:
-        out = json.loads(data.decode() or "null")
-    except (ValueError, UnicodeDecodeError, RecursionError):
-        return None
-    return out if isinstance(out, dict) else None
