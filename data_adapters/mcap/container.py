@@ -4,8 +4,9 @@ One pass over the file, record by record (no summary or index needed). Chunks ar
 here, not by the ``mcap`` library, so that an unknown compression, a failed decompression or a
 CRC mismatch is an error naming the chunk instead of a silent drop. Messages are kept only for
 channels whose schema the adapter knows or whose topic the caller asks for: the channels chosen
-for decoding (:class:`Streaming`) are decoded into rows during the pass (:mod:`.ros2_columns`,
-:mod:`.streamed`); the others keep their payloads, decoded later if the clip uses them.
+for decoding (:class:`~.streamed.Streaming`) are decoded into rows during the pass
+(:mod:`.ros2_columns`, :mod:`.streamed`); the others keep their payloads, decoded later if the
+clip uses them.
 
 Whole-file compression: ``.mcap.zstd`` / ``.mcap.zst`` and ``.mcap.lz4`` (an lz4 frame) files are
 decompressed as a stream.
@@ -24,8 +25,8 @@ from typing import Any
 
 from data_adapters.errors import InputError, lfs_pointer_error
 from data_adapters.mcap.ros2_columns import ChannelColumns, is_column_schema, open_channel
-from data_adapters.mcap.schemas import CLIP_RECORD, KNOWN_SCHEMAS, ROS_MARKERS, base_name
-from data_adapters.mcap.streamed import StreamedChannel
+from data_adapters.mcap.schemas import CLIP_RECORD, KNOWN_SCHEMAS, base_name
+from data_adapters.mcap.streamed import StreamedChannel, Streaming
 
 MCAP_SUFFIXES = (".mcap", ".mcap.zstd", ".mcap.zst", ".mcap.lz4")
 _RECORD_HEAD = struct.Struct("<BQ").unpack_from  # opcode, length
@@ -109,24 +110,6 @@ class Channel:
     topic: str
     message_encoding: str
     schema_id: int
-
-
-@dataclass(frozen=True)
-class Streaming:
-    """Which kept channels of a schema the adapter reads are decoded during the pass:
-    those of ``topics``, or with ``topics`` None all of them but MarkerArray topics not asked
-    for (often debug drawings). ``label_keys``: see :class:`~.streamed.StreamedChannel`.
-    Channels of a fixed ROS 2 layout are always decoded during the pass."""
-
-    label_keys: tuple[str, ...]
-    topics: frozenset[str] | None = None
-
-    def wants(self, topic: str, schema: str, asked: set[str]) -> bool:
-        if schema not in KNOWN_SCHEMAS:
-            return False
-        if self.topics is not None:
-            return topic in self.topics
-        return schema != ROS_MARKERS or topic in asked
 
 
 @dataclass

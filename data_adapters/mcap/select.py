@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from data_adapters.errors import InputError
-from data_adapters.mcap.container import Channel, Scan, Streaming, scan, summary_scan
+from data_adapters.mcap.container import Channel, Scan, scan, summary_scan
 from data_adapters.mcap.conventions import (
     PRESET_DEFS,
     McapLayout,
@@ -35,6 +35,7 @@ from data_adapters.mcap.schemas import (
     TFS_SCHEMA,
     base_name,
 )
+from data_adapters.mcap.streamed import Streaming
 
 
 @dataclass

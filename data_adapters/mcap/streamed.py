@@ -13,6 +13,7 @@ clip does not use is never reported.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -24,7 +25,9 @@ from data_adapters.mcap.rows import Extracted, StateRow
 from data_adapters.mcap.schemas import (
     EGO_STATE_SCHEMA,
     FOX_ODOM_SCHEMA,
+    KNOWN_SCHEMAS,
     POSE_SCHEMA,
+    ROS_MARKERS,
     SCENE_SCHEMA,
     TF_SCHEMA,
     TFS_SCHEMA,
@@ -32,6 +35,24 @@ from data_adapters.mcap.schemas import (
 
 FOXGLOVE_SCHEMAS = (TF_SCHEMA, TFS_SCHEMA, POSE_SCHEMA, FOX_ODOM_SCHEMA, SCENE_SCHEMA)
 _STATE_NUMBERS = ("vx", "vy", "speed", "yaw")
+
+
+@dataclass(frozen=True)
+class Streaming:
+    """Which kept channels of a schema the adapter reads are decoded during the pass:
+    those of ``topics``, or with ``topics`` None all of them but MarkerArray topics not asked
+    for (often debug drawings). ``label_keys``: see :class:`StreamedChannel`.
+    Channels of a fixed ROS 2 layout are always decoded during the pass."""
+
+    label_keys: tuple[str, ...]
+    topics: frozenset[str] | None = None
+
+    def wants(self, topic: str, schema: str, asked: set[str]) -> bool:
+        if schema not in KNOWN_SCHEMAS:
+            return False
+        if self.topics is not None:
+            return topic in self.topics
+        return schema != ROS_MARKERS or topic in asked
 
 
 def split_keys(label_key: str) -> tuple[str, ...]:
