@@ -155,9 +155,10 @@ def _join_states(path: str, states: Table, t, yaw, z, off, vx, vy, speed):
     state without a pose at its time carries nothing we use; a later state at one time
     replaces an earlier one)."""
     st = states.pop_columns()
-    ref = st["ref"].tolist()
-    for k in np.flatnonzero(st["from_stamp"]).tolist():  # µs on the clip clock
-        ref[k] = (ref[k] - off + 500) // 1000
+    ref = st["ref"].copy()
+    stamped = st["from_stamp"]
+    ref[stamped] = ns_to_us(ref[stamped], off)  # µs on the clip clock
+    ref = ref.tolist()
     idx = {int(tt): i for i, tt in enumerate(t)}
     at = [idx.get(r, -1) for r in ref]
     out = [np.full(t.size, np.nan) for _ in range(3)]

@@ -62,7 +62,6 @@ class StateRow:
     ``from_stamp`` its ``timestamp`` (ns, file clock); vx, vy, speed, yaw NaN when absent or
     null; ``z_invalid``: ``pose_z_valid`` is false."""
 
-    log_ns: int
     ref: int
     from_stamp: bool
     vx: float
@@ -82,7 +81,7 @@ BOX_COLUMNS = {"t_ns": ("i8", 1), "frame": ("O", 1), "track_id": ("O", 1), "labe
                "center": ("f8", 3), "quat": ("f8", 4), "size": ("f8", 3), "vel": ("f8", 3),
                "source": ("O", 1), "yaw_hint": ("f8", 1), "missing": ("O", 1),
                "vel_in_box_axes": ("?", 1)}
-STATE_COLUMNS = {"log_ns": ("i8", 1), "ref": ("i8", 1), "from_stamp": ("?", 1),
+STATE_COLUMNS = {"ref": ("i8", 1), "from_stamp": ("?", 1),
                  "vx": ("f8", 1), "vy": ("f8", 1), "speed": ("f8", 1), "yaw": ("f8", 1),
                  "z_invalid": ("?", 1)}
 _FLUSH = 1 << 13  # single rows are packed into the columns every this many

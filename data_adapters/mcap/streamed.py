@@ -146,4 +146,6 @@ def _state_row(path: str, topic: str, t: int, m: Any) -> StateRow:
     else:
         ref, from_stamp = tu, False
     vals = [math.nan if m.get(k) is None else num(m, k, ctx) for k in _STATE_NUMBERS]
-    return StateRow(t, ref, from_stamp, *vals, m.get("pose_z_valid") is False)
+    if m.get("yaw") is not None and not math.isfinite(vals[3]):  # (NaN stands for absent)
+        raise ctx.error(f"field 'yaw' is not finite ({vals[3]})", "yaw")
+    return StateRow(ref, from_stamp, *vals, m.get("pose_z_valid") is False)

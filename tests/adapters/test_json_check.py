@@ -8,8 +8,6 @@ from __future__ import annotations
 import math
 import random
 
-import pytest
-
 from data_adapters.mcap import json_check as J
 from data_adapters.mcap.schemas import JSON_SCHEMAS
 
@@ -140,9 +138,12 @@ def test_errors_name_the_field_as_before():
     assert check(msg) is None
 
 
-@pytest.mark.parametrize("depth", [200])
-def test_a_deep_value_against_a_shallow_schema_is_checked_without_recursion(depth):
+def test_a_deep_value_is_checked_only_as_deep_as_its_schema():
+    """A value nested far beyond the recursion limit, against a two-level schema: checked to
+    the schema's depth, never recursing into the rest."""
     v: list = []
-    for _ in range(depth):
+    for _ in range(20_000):
         v = [v]
-    assert J.compile_schema({"type": "array"})(v) is None
+    assert J.compile_schema({"type": "array", "items": {"type": "array"}})(v) is None
+    assert J.compile_schema({"type": "array", "items": {"type": "integer"}})(v) == \
+        ("[0]", "expected integer, got array")

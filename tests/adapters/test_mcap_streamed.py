@@ -230,3 +230,17 @@ def test_an_ego_state_of_the_wrong_type_is_an_error_even_without_a_pose(tmp_path
                                          r"be a number") as exc:
         M.read_clip(p, vehicle=VEH)
     assert exc.value.field == "vx"
+
+
+def test_a_non_finite_ego_state_yaw_is_an_error(tmp_path):
+    """``NaN`` (which Python's JSON reader accepts) is not a yaw; it must not read as absent."""
+    out = _Out(tmp_path / "yaw.mcap", "json")
+    out.write("/ego/pose", "foxglove.PoseInFrame", {
+        "timestamp": _ts(10**9), "frame_id": "world", "pose": {
+            "position": _xyz((0, 0, 0)), "orientation": _xyzw((0, 0, 0, 1))}}, 10**9)
+    out.ch["/ego/state"] = out.w.register_channel("/ego/state", "json", out.w.register_schema(
+        "navsim.EgoState", "jsonschema", b""))
+    out.w.add_message(out.ch["/ego/state"], 10**9, b'{"t_us": 1000000, "yaw": NaN}', 0)
+    p = out.close()
+    with pytest.raises(InputError, match=r"log time 1000000000 ns: field 'yaw' is not finite"):
+        M.read_clip(p, vehicle=VEH)
